@@ -1,0 +1,41 @@
+# Two commands for a fresh machine (see README.md):
+#   make studio   set up the virtual environment and launch the studio demo
+#   make test     set up the virtual environment and run lint, type checks and the whole test suite
+PYTHON ?= python3
+VENV   ?= .venv
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.installed
+
+.PHONY: studio test lint typecheck bench maps clean
+
+$(BIN)/python:
+	$(PYTHON) -m venv $(VENV)
+
+# torch==2.13.0 first: that pin is the CPU build on this machine's disk; any other spec may pull CUDA.
+$(STAMP): $(BIN)/python pyproject.toml
+	$(BIN)/pip install --quiet --upgrade pip
+	$(BIN)/pip install --quiet "torch==2.13.0" || echo "note: torch 2.13.0 not installed (not needed until the learning components)"
+	$(BIN)/pip install --quiet -e ".[test]"
+	touch $(STAMP)
+
+studio: $(STAMP)
+	$(BIN)/tng-studio demo
+
+lint: $(STAMP)
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
+
+typecheck: $(STAMP)
+	$(BIN)/mypy
+
+test: lint typecheck
+	$(BIN)/pytest
+
+bench: $(STAMP)
+	$(BIN)/tng-studio bench sim
+
+maps: $(STAMP)
+	$(BIN)/tng-studio world map --all --out docs/maps
+
+clean:
+	rm -rf $(VENV) .mypy_cache .pytest_cache .ruff_cache

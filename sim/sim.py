@@ -1,0 +1,291 @@
+"""The simulator's loop: a Husky in a world, driven by ``(v, ω)`` commands at a fixed control rate.
+
+``Sim.step`` returns an :class:`Observation` — what a real robot would have: the camera image,
+wheel odometry and a timestamp. The simulator's ground truth (pose, distance, collision,
+clearance) is kept apart in :attr:`Sim.truth`, for the expert, a safety driver and metrics only.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from sim.bullet import HUSKY_WHEEL_RADIUS, PEDESTRIAN_SIZE, ROBOT_LENGTH, ROBOT_WIDTH, BulletScene, CameraSpec
+from sim.errors import SimError
+from sim.geometry import Polyline, rectangle_corners, rectangles_clearance, wrap_angle
+from sim.world import Pose2D, World
+
+ROBOT_FOOTPRINT = (ROBOT_LENGTH, ROBOT_WIDTH)
+
+
+@dataclass(frozen=True)
+class Command:
+    """A motion command: forward speed ``v`` in m/s and turn rate ``w`` in rad/s (left positive)."""
+
+    v: float = 0.0
+    w: float = 0.0
+
+
+STOP = Command(0.0, 0.0)
+
+
+@dataclass(frozen=True)
+class Odometry:
+    """Wheel odometry integrated from the wheel encoders, in the frame the robot had at reset."""
+
+    x: float
+    y: float
+    theta: float
+    distance: float  # metres travelled (path length)
+    v: float  # m/s, over the last control period
+    w: float  # rad/s
+
+
+@dataclass(frozen=True)
+class Observation:
+    """What the robot senses after a step."""
+
+    image: np.ndarray  # (height, width, 3) uint8 RGB
+    odometry: Odometry
+    t: float  # seconds since reset
+    step: int
+
+
+@dataclass(frozen=True)
+class GroundTruth:
+    """The simulator's truth: never given to a learner or navigator."""
+
+    pose: Pose2D
+    distance: float  # metres travelled by the robot's centre
+    collision: bool  # touching a wall, a piece of furniture or a pedestrian now
+    clearance: float  # metres from the robot's footprint to the nearest obstacle
+    t: float
+
+
+@dataclass(frozen=True)
+class RobotLimits:
+    """The Husky's limits. ``track`` is the effective track of skid steering (wider than the
+    0.571 m wheel spacing because the wheels slip sideways when turning), measured in this sim."""
+
+    max_v: float = 1.0  # m/s
+    max_w: float = 2.0  # rad/s
+    max_accel: float = 1.5  # m/s^2
+    max_ang_accel: float = 4.0  # rad/s^2
+    track: float = 0.90  # m
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    camera: CameraSpec = field(default_factory=CameraSpec)
+    control_hz: int = 10
+    physics_hz: int = 240
+    realtime: bool = False  # pace steps to the wall clock (for a person watching)
+    limits: RobotLimits = field(default_factory=RobotLimits)
+
+    def __post_init__(self) -> None:
+        if self.control_hz <= 0 or self.physics_hz % self.control_hz:
+            raise SimError(f"control_hz={self.control_hz}: expected a positive divisor of physics_hz={self.physics_hz}")
+
+
+class _Walker:
+    """A pedestrian walking its path, pausing when the robot is right in front of it."""
+
+    def __init__(self, path: Polyline, speed: float, phase: float) -> None:
+        self.path, self.speed, self.s = path, speed, phase
+        self.direction = 1.0
+
+    def advance(self, dt: float, robot_xy: tuple[float, float]) -> Pose2D:
+        here = self.path.pose_at(self.s)
+        heading = here.theta if self.direction > 0 else here.theta + math.pi
+        ahead = (robot_xy[0] - here.x) * math.cos(heading) + (robot_xy[1] - here.y) * math.sin(heading)
+        if not (0 < ahead < 1.3 and math.dist(robot_xy, here.xy) < 1.3):
+            self.s += self.direction * self.speed * dt
+            if not self.path.closed and not 0 <= self.s <= self.path.length:
+                self.direction = -self.direction  # open paths are walked back and forth
+                self.s = min(max(self.s, 0.0), self.path.length)
+        p = self.path.pose_at(self.s)
+        return Pose2D(p.x, p.y, p.theta if self.direction > 0 else p.theta + math.pi)
+
+
+class Sim:
+    """One simulated Husky in one world. Owns its pybullet client through :class:`BulletScene`."""
+
+    def __init__(self, world: World, config: SimConfig | None = None) -> None:
+        self.world = world
+        self.config = config or SimConfig()
+        self.scene = BulletScene(world, self.config.camera, self.config.physics_hz, tile=2.0)
+        self._substeps = self.config.physics_hz // self.config.control_hz
+        self.dt = 1.0 / self.config.control_hz
+        self._static_obstacles = self._obstacle_corners()
+        self._walkers: list[_Walker] = []
+        self._pose = Pose2D(0.0, 0.0, 0.0)
+        self._started = False
+
+    # ---- episode -----------------------------------------------------------------------------
+
+    def reset(self, seed: int = 0, start: Pose2D | str | None = None) -> Observation:
+        """Start an episode at ``start`` (a pose, a start name, or a route name: its first pose)."""
+        pose = self._resolve_start(start)
+        rng = np.random.default_rng(seed)
+        self.scene.reset_robot(pose)
+        self._walkers = [
+            _Walker(Polyline.of(p.path, p.closed), p.speed, float(rng.uniform(0, Polyline.of(p.path, p.closed).length)))
+            for p in self.world.pedestrians
+        ]
+        self._move_walkers(0.0, pose)
+        # Let the robot settle on its wheels before the clock starts.
+        self.scene.step_physics(self._substeps)
+        self._t, self._step_count = 0.0, 0
+        self._command = STOP
+        self._wheels = self.scene.wheel_angles()
+        self._odom = Odometry(0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+        self._pose = self.scene.robot_pose()
+        self._distance = 0.0
+        self._wall_start = time.perf_counter()
+        self._started = True
+        return self._observe()
+
+    def step(self, command: Command) -> Observation:
+        """Apply ``command`` for one control period and return the new observation."""
+        if not self._started:
+            raise SimError("Sim.step called before Sim.reset; call reset(seed, start) first")
+        limits, dt = self.config.limits, self.dt
+        v_target = float(np.clip(command.v, -limits.max_v, limits.max_v))
+        w_target = float(np.clip(command.w, -limits.max_w, limits.max_w))
+        # Ramp towards the target within acceleration limits, in 4 slices of the period.
+        slices = 4
+        per_slice = self._substeps // slices
+        v, w = self._command.v, self._command.w
+        for k in range(slices):
+            n = per_slice if k < slices - 1 else self._substeps - per_slice * (slices - 1)
+            h = n / self.config.physics_hz
+            v += float(np.clip(v_target - v, -limits.max_accel * h, limits.max_accel * h))
+            w += float(np.clip(w_target - w, -limits.max_ang_accel * h, limits.max_ang_accel * h))
+            half = w * limits.track / 2
+            self.scene.set_wheel_speeds((v - half) / HUSKY_WHEEL_RADIUS, (v + half) / HUSKY_WHEEL_RADIUS)
+            self.scene.step_physics(n)
+        self._command = Command(v, w)
+        self._t += dt
+        self._step_count += 1
+        pose = self.scene.robot_pose()
+        self._distance += math.dist(pose.xy, self._pose.xy)
+        self._pose = pose
+        self._move_walkers(dt, pose)
+        self._integrate_odometry()
+        if self.config.realtime:
+            lag = self._wall_start + self._t - time.perf_counter()
+            if lag > 0:
+                time.sleep(lag)
+        return self._observe()
+
+    def teleport(self, pose: Pose2D) -> Observation:
+        """Put the robot at ``pose`` (standing still) without ending the episode; odometry keeps
+        counting from where it was, as a real robot's would if it were carried."""
+        self.scene.reset_robot(pose)
+        self.scene.step_physics(self._substeps)
+        self._pose = self.scene.robot_pose()
+        self._command = STOP
+        self._wheels = self.scene.wheel_angles()
+        return self._observe()
+
+    @property
+    def truth(self) -> GroundTruth:
+        return GroundTruth(
+            pose=self._pose,
+            distance=self._distance,
+            collision=self.scene.in_collision(),
+            clearance=self.clearance(self._pose),
+            t=self._t,
+        )
+
+    @property
+    def command(self) -> Command:
+        """The command actually applied after acceleration limits."""
+        return self._command
+
+    def render(self, pose: Pose2D | None = None) -> np.ndarray:
+        """The camera image from the robot's pose (or any other pose, e.g. a goal)."""
+        return self.scene.render(pose or self._pose)
+
+    def clearance(self, pose: Pose2D) -> float:
+        """Metres from the robot's footprint at ``pose`` to the nearest wall, prop or pedestrian."""
+        robot = rectangle_corners(pose.x, pose.y, pose.theta, *ROBOT_FOOTPRINT)
+        obstacles = self._static_obstacles
+        near = np.linalg.norm(obstacles.mean(axis=1) - np.array(pose.xy), axis=1) < self._obstacle_radius + 3.0
+        found = [obstacles[near]]
+        for walker_pose in self._walker_poses:
+            found.append(
+                rectangle_corners(
+                    walker_pose.x, walker_pose.y, walker_pose.theta, PEDESTRIAN_SIZE[0], PEDESTRIAN_SIZE[1]
+                )[None]
+            )
+        return rectangles_clearance(robot, np.concatenate(found))
+
+    def close(self) -> None:
+        self.scene.close()
+
+    def __enter__(self) -> Sim:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # ---- internals ---------------------------------------------------------------------------
+
+    def _resolve_start(self, start: Pose2D | str | None) -> Pose2D:
+        if isinstance(start, Pose2D):
+            return start
+        if start is None:
+            if self.world.starts:
+                return self.world.starts[0].pose
+            start = self.world.routes[0].name
+        names = {s.name: s.pose for s in self.world.starts}
+        if start in names:
+            return names[start]
+        routes = {r.name: r for r in self.world.routes}
+        if start in routes:
+            r = routes[start]
+            return Polyline.of(r.waypoints, r.closed).pose_at(0.0)
+        known = ", ".join([*names, *routes])
+        raise SimError(f"start {start!r}: not a start pose or route of world {self.world.name!r}; known: {known}")
+
+    def _obstacle_corners(self) -> np.ndarray:
+        rects = []
+        for wall in self.world.walls:
+            yaw = math.atan2(wall.direction[1], wall.direction[0])
+            for s0, s1 in self.world.solid_spans(wall):
+                cx, cy = wall.point_at((s0 + s1) / 2)
+                rects.append(rectangle_corners(cx, cy, yaw, s1 - s0, wall.thickness))
+        for prop in self.world.props:
+            rects.append(rectangle_corners(prop.pose.x, prop.pose.y, prop.pose.theta, prop.size[0], prop.size[1]))
+        corners = np.array(rects)
+        self._obstacle_radius = float(np.linalg.norm(corners - corners.mean(axis=1, keepdims=True), axis=2).max())
+        return corners
+
+    def _move_walkers(self, dt: float, robot: Pose2D) -> None:
+        self._walker_poses = [w.advance(dt, robot.xy) for w in self._walkers]
+        for i, p in enumerate(self._walker_poses):
+            self.scene.place_pedestrian(i, p.x, p.y, p.theta)
+
+    def _integrate_odometry(self) -> None:
+        wheels = self.scene.wheel_angles()
+        delta = (wheels - self._wheels) * HUSKY_WHEEL_RADIUS
+        self._wheels = wheels
+        left, right = (delta[0] + delta[1]) / 2, (delta[2] + delta[3]) / 2
+        d, dtheta = (left + right) / 2, (right - left) / self.config.limits.track
+        o = self._odom
+        mid = o.theta + dtheta / 2
+        self._odom = Odometry(
+            x=o.x + d * math.cos(mid),
+            y=o.y + d * math.sin(mid),
+            theta=wrap_angle(o.theta + dtheta),
+            distance=o.distance + abs(d),
+            v=d / self.dt,
+            w=dtheta / self.dt,
+        )
+
+    def _observe(self) -> Observation:
+        return Observation(image=self.scene.render(self._pose), odometry=self._odom, t=self._t, step=self._step_count)
