@@ -31,6 +31,7 @@ HUSKY_WHEELS = ("front_left_wheel", "rear_left_wheel", "front_right_wheel", "rea
 HUSKY_WHEEL_RADIUS = 0.17775  # m, from husky.urdf
 HUSKY_TRACK = 0.5708  # m, distance between left and right wheel centres
 PEDESTRIAN_SIZE = (0.3, 0.45, 1.7)  # depth, width, height in metres
+SOLVER_ITERATIONS = 10
 ROBOT_LENGTH, ROBOT_WIDTH = 0.99, 0.67  # the Husky's footprint in metres, wheels and bumpers included
 
 
@@ -176,6 +177,9 @@ class BulletScene:
         # With cone friction the skid-steered Husky turns in place at half the commanded rate
         # (measured); the pyramid approximation lets the wheels slip sideways as real ones do.
         p.setPhysicsEngineParameter(enableConeFriction=0, physicsClientId=cid)
+        # 10 solver iterations instead of 50 halve the cost of a step; the Husky's turn rates and
+        # odometry agree with the 50-iteration solution to within 5% (measured).
+        p.setPhysicsEngineParameter(numSolverIterations=SOLVER_ITERATIONS, physicsClientId=cid)
         # A body without a visual shape is drawn from its collision shapes; give collision-only
         # bodies a speck of a visual so that the renderer skips them.
         self._speck = p.createVisualShape(

@@ -152,3 +152,26 @@ def rectangles_clearance(robot: np.ndarray, obstacles: np.ndarray) -> float:
         | _crossing(r0, r1, o0, o1).any(axis=(1, 2))
     )
     return float(np.where(overlap, 0.0, gap).min())
+
+
+def offset_polyline(points: tuple[Vec2, ...] | list[Vec2], closed: bool, left: float) -> tuple[Vec2, ...]:
+    """The polyline shifted ``left`` metres to its left (negative: right), with mitred corners."""
+    pts = np.asarray(points, dtype=np.float64)
+    n = len(pts)
+    out: list[Vec2] = []
+    for i in range(n):
+        has_prev, has_next = closed or i > 0, closed or i < n - 1
+        d_prev = pts[i] - pts[i - 1] if has_prev else pts[(i + 1) % n] - pts[i]
+        d_next = pts[(i + 1) % n] - pts[i] if has_next else d_prev
+        d_prev, d_next = d_prev / np.linalg.norm(d_prev), d_next / np.linalg.norm(d_next)
+        n_prev = np.array([-d_prev[1], d_prev[0]]) * left
+        n_next = np.array([-d_next[1], d_next[0]]) * left
+        det = d_prev[0] * -d_next[1] - d_prev[1] * -d_next[0]
+        if abs(det) < 1e-9:  # straight on
+            p = pts[i] + n_prev
+        else:  # where the two shifted segments meet
+            rhs = (pts[i] + n_next) - (pts[i] + n_prev)
+            t = (rhs[0] * -d_next[1] - rhs[1] * -d_next[0]) / det
+            p = pts[i] + n_prev + t * d_prev
+        out.append((float(p[0]), float(p[1])))
+    return tuple(out)

@@ -30,6 +30,7 @@ class Command:
 
 
 STOP = Command(0.0, 0.0)
+_NO_IMAGE = np.zeros((0, 0, 3), np.uint8)
 
 
 @dataclass(frozen=True)
@@ -74,7 +75,7 @@ class RobotLimits:
     max_w: float = 2.0  # rad/s
     max_accel: float = 1.5  # m/s^2
     max_ang_accel: float = 4.0  # rad/s^2
-    track: float = 0.90  # m
+    track: float = 0.88  # m: turn rates within ~10% of the command, in place and on arcs (measured)
 
 
 @dataclass(frozen=True)
@@ -83,6 +84,7 @@ class SimConfig:
     control_hz: int = 10
     physics_hz: int = 240
     realtime: bool = False  # pace steps to the wall clock (for a person watching)
+    render: bool = True  # False: observations carry an empty image (physics-only runs, e.g. tests)
     limits: RobotLimits = field(default_factory=RobotLimits)
 
     def __post_init__(self) -> None:
@@ -192,7 +194,13 @@ class Sim:
         return self._observe()
 
     @property
+    def pose(self) -> Pose2D:
+        """The robot's true pose (ground truth; cheap, for the expert)."""
+        return self._pose
+
+    @property
     def truth(self) -> GroundTruth:
+        """All ground truth, including collision and clearance (costs ~0.2 ms)."""
         return GroundTruth(
             pose=self._pose,
             distance=self._distance,
@@ -288,4 +296,5 @@ class Sim:
         )
 
     def _observe(self) -> Observation:
-        return Observation(image=self.scene.render(self._pose), odometry=self._odom, t=self._t, step=self._step_count)
+        image = self.scene.render(self._pose) if self.config.render else _NO_IMAGE
+        return Observation(image=image, odometry=self._odom, t=self._t, step=self._step_count)

@@ -90,7 +90,8 @@ def _shopfront(img: np.ndarray, rng: np.random.Generator, base: np.ndarray) -> N
     bay = int(rng.uniform(3.0, 5.0) * PX_PER_M)
     for x0 in range(0, w, bay):
         hue = rng.uniform(0, 180)
-        banner = cv2.cvtColor(np.uint8([[[hue, 200, 230]]]), cv2.COLOR_HSV2RGB)[0, 0].astype(np.float32)
+        hsv = np.array([[[hue, 200, 230]]], dtype=np.uint8)
+        banner = np.asarray(cv2.cvtColor(hsv, cv2.COLOR_HSV2RGB))[0, 0].astype(np.float32)
         top = int(0.55 * PX_PER_M)
         img[:top, x0 : x0 + bay] = banner
         window = img[top : h - int(0.3 * PX_PER_M), x0 + 6 : x0 + bay - 6]

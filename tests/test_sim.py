@@ -1,0 +1,192 @@
+"""The simulator: real renders and real physics, deterministic for a seed, with ground truth kept
+apart from what the robot senses."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from sim.bullet import CameraSpec
+from sim.expert import Expert, HumanNoise
+from sim.sim import Command, Observation, Sim, SimConfig
+from sim.variations import apply_variation
+from sim.world import Pose2D, World, parse_world
+
+
+def drive(sim: Sim, expert: Expert, steps: int) -> list[Observation]:
+    out = []
+    for _ in range(steps):
+        out.append(sim.step(expert.act(sim.pose, sim.dt)))
+    return out
+
+
+def test_observation_is_image_odometry_and_time_only(office: World) -> None:
+    with Sim(office) as sim:
+        obs = sim.reset(0, "T1")
+        assert {f.name for f in dataclasses.fields(obs)} == {"image", "odometry", "t", "step"}
+        assert obs.image.shape == (120, 160, 3) and obs.image.dtype == np.uint8
+        obs = sim.step(Command(0.5, 0.0))
+        assert obs.t == pytest.approx(0.1) and obs.step == 1
+
+
+def test_same_seed_gives_the_same_trajectory_and_images_bit_for_bit(office: World) -> None:
+    runs = []
+    for _ in range(2):
+        with Sim(office) as sim:
+            sim.reset(7, "T2")
+            expert = Expert(office.route("T2"), noise=HumanNoise(), seed=7)
+            obs = drive(sim, expert, 60)
+            runs.append(([o.image for o in obs], [sim.pose]))
+    (images_a, pose_a), (images_b, pose_b) = runs
+    assert pose_a == pose_b
+    assert all(np.array_equal(a, b) for a, b in zip(images_a, images_b, strict=True))
+
+
+def test_reset_replays_the_same_episode_on_one_sim(office: World) -> None:
+    with Sim(office) as sim:
+        trajectories = []
+        for _ in range(2):
+            sim.reset(3, "T3")
+            expert = Expert(office.route("T3"), noise=HumanNoise(), seed=3)
+            drive(sim, expert, 40)
+            trajectories.append(sim.pose)
+        a, b = trajectories
+        assert math.dist(a.xy, b.xy) < 1e-3 and abs(a.theta - b.theta) < 1e-3
+
+
+def test_odometry_tracks_ground_truth_on_a_straight_run(office: World) -> None:
+    with Sim(office, SimConfig(render=False)) as sim:
+        sim.reset(0, Pose2D(8.0, 3.25, 0.0))
+        for _ in range(50):
+            obs = sim.step(Command(0.8, 0.0))
+        truth = sim.truth
+        assert truth.distance == pytest.approx(obs.odometry.distance, rel=0.03)
+        assert obs.odometry.x == pytest.approx(truth.pose.x - 8.0, abs=0.15)
+        assert not truth.collision
+
+
+def test_speed_and_acceleration_limits(office: World) -> None:
+    with Sim(office, SimConfig(render=False)) as sim:
+        sim.reset(0, Pose2D(8.0, 3.25, 0.0))
+        sim.step(Command(5.0, 0.0))
+        assert sim.command.v == pytest.approx(sim.config.limits.max_accel * sim.dt)
+        for _ in range(20):
+            sim.step(Command(5.0, 9.0))
+        assert sim.command.v == sim.config.limits.max_v and sim.command.w == sim.config.limits.max_w
+
+
+def test_turning_in_place_follows_the_command(office: World) -> None:
+    with Sim(office, SimConfig(render=False)) as sim:
+        sim.reset(0, Pose2D(12.0, 3.25, 0.0))
+        for _ in range(5):
+            sim.step(Command(0.0, 1.0))
+        turned, prev = 0.0, sim.pose.theta
+        for _ in range(20):
+            sim.step(Command(0.0, 1.0))
+            turned += math.remainder(sim.pose.theta - prev, math.tau)
+            prev = sim.pose.theta
+        assert turned / 2.0 == pytest.approx(1.0, rel=0.15)
+        assert sim.truth.distance < 0.6  # skid steering drifts a little while turning in place
+
+
+def test_walls_are_solid(office: World) -> None:
+    with Sim(office, SimConfig(render=False)) as sim:
+        sim.reset(0, Pose2D(12.0, 3.25, math.pi / 2))  # facing the wing wall 1 m away
+        hit = False
+        for _ in range(40):
+            sim.step(Command(0.8, 0.0))
+            hit |= sim.truth.collision
+        assert hit
+        assert sim.pose.y < 4.2 - 0.075 - 0.99 / 2 + 0.05  # stopped by the wall, not through it
+        assert sim.truth.clearance < 0.05
+
+
+def _fov_world(angle_deg: float) -> World:
+    """Two thin tall posts 6 m ahead at +-angle from the camera axis."""
+    cam_x = 2.0 + CameraSpec().forward
+    props = []
+    for sign in (1, -1):
+        y = 5.0 + sign * 6.0 * math.tan(math.radians(angle_deg))
+        props.append({"kind": "box", "pose": [cam_x + 6.0, y, 0], "size": [0.05, 0.05, 2.0], "color": "#000000"})
+    doc = {
+        "format": "tng-world",
+        "version": 1,
+        "name": "fov",
+        "size": [20, 20],
+        "floors": [{"min": [0, 0], "max": [20, 20], "texture": "concrete", "color": "#ffffff"}],
+        "walls": [{"name": "far", "from": [19, 1], "to": [19, 19], "color": "#ffffff"}],
+        "props": props,
+        "routes": [{"name": "R", "waypoints": [[2, 5], [10, 5]]}],
+        "lighting": {"direction": [0, 0, 1], "ambient": 0.7, "diffuse": 0.3},
+    }
+    return parse_world(doc)
+
+
+def test_camera_horizontal_field_of_view_is_70_58_degrees() -> None:
+    spec = CameraSpec(width=320, height=240)
+    world = _fov_world(30.0)
+    with Sim(world, SimConfig(camera=spec)) as sim:
+        image = sim.reset(0, Pose2D(2.0, 5.0, 0.0)).image
+    row = image[spec.height // 2 + 10].astype(int).sum(axis=1)
+    dark = np.flatnonzero(row < 150)
+    left, right = dark[dark < spec.width // 2], dark[dark >= spec.width // 2]
+    focal = (spec.width / 2) / math.tan(math.radians(70.58 / 2))
+    expected = focal * math.tan(math.radians(30.0))
+    assert spec.width / 2 - left.mean() == pytest.approx(expected, abs=2.0)
+    assert right.mean() - spec.width / 2 == pytest.approx(expected, abs=2.0)
+    assert image.shape == (240, 320, 3) and spec.vfov_deg == pytest.approx(55.92, abs=0.01)
+
+
+def test_variation_changes_images_but_not_walls(office: World) -> None:
+    varied = apply_variation(office, "four-weeks-later", seed=1)
+    assert varied.walls == office.walls and varied.doors == office.doors and varied.routes == office.routes
+    assert varied.lighting != office.lighting and varied.posters != office.posters
+    assert varied.props != office.props and len(varied.pedestrians) == 3
+    images = []
+    for world in (office, varied):
+        with Sim(world) as sim:
+            images.append(sim.reset(0, "T4").image.astype(int))
+    diff = np.abs(images[0] - images[1]).mean()
+    assert diff > 5.0, diff
+    assert apply_variation(office, "four-weeks-later", seed=1) == varied  # deterministic
+
+
+def test_pedestrians_walk_and_are_obstacles(office: World) -> None:
+    world = apply_variation(office, "workday", seed=2)
+    with Sim(world, SimConfig(render=False)) as sim:
+        sim.reset(0, "T1")
+        before = [p.xy for p in sim._walker_poses]
+        for _ in range(20):
+            sim.step(Command(0.0, 0.0))
+        after = [p.xy for p in sim._walker_poses]
+        assert all(math.dist(a, b) > 1.0 for a, b in zip(before, after, strict=True))
+        people = sim._walker_poses
+        # Stand right in a person's path: the clearance sensor sees them.
+        sim.teleport(
+            Pose2D(people[0].x + 0.9 * math.cos(people[0].theta), people[0].y + 0.9 * math.sin(people[0].theta), 0.0)
+        )
+        assert sim.truth.clearance < 0.6
+
+
+def test_step_before_reset_is_a_clear_error(office: World) -> None:
+    with Sim(office, SimConfig(render=False)) as sim, pytest.raises(Exception, match="call reset"):
+        sim.step(Command())
+
+
+def test_unknown_start_names_the_choices(office: World) -> None:
+    with Sim(office, SimConfig(render=False)) as sim, pytest.raises(Exception, match="known: lobby"):
+        sim.reset(0, "roof")
+
+
+def test_importing_sim_pulls_in_no_torch_viser_or_store() -> None:
+    code = (
+        "import sys, sim, sim.sim, sim.expert, sim.variations, sim.topdown, sim.bench;"
+        "print(sorted(m for m in ('torch', 'viser', 'sqlite_utils', 'tng_studio') if m in sys.modules))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip().splitlines()[-1] == "[]"

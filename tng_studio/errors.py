@@ -1,0 +1,12 @@
+"""TNG Studio's error hierarchy. Messages name the bad value and the fix; the CLI prints them
+and the studio shows them as notifications."""
+
+from __future__ import annotations
+
+
+class TngError(Exception):
+    """Base class of every error TNG Studio raises on purpose."""
+
+
+class UsageError(TngError):
+    """A command-line argument or a request is invalid."""
