@@ -14,7 +14,7 @@ $(BIN)/python:
 # torch==2.13.0 first: that pin is the CPU build on this machine's disk; any other spec may pull CUDA.
 $(STAMP): $(BIN)/python pyproject.toml
 	$(BIN)/pip install --quiet --upgrade pip
-	$(BIN)/pip install --quiet "torch==2.13.0" || echo "note: torch 2.13.0 not installed (not needed until the learning components)"
+	$(BIN)/pip install --quiet "torch==2.13.0"
 	$(BIN)/pip install --quiet -e ".[test]"
 	touch $(STAMP)
 

@@ -121,8 +121,7 @@ def format_report(b: SimBenchmark) -> str:
         lines.append(f"  render {res:>8}: {ms:7.2f} ms/frame")
     lines += [
         f"  physics (240 Hz steps, Husky driving): {b.physics_steps_per_s:,.0f} steps/s",
-        f"  expert lap: {b.lap_sim_s:.1f} s simulated in {b.lap_wall_s:.2f} s"
-        f" -> real-time factor {b.real_time_factor:.2f}",
+        f"  expert lap: {b.lap_sim_s:.1f} s simulated in {b.lap_wall_s:.2f} s -> real-time factor {b.real_time_factor:.2f}",
         f"  render-only floor: {b.render_only_wall_s:.2f} s -> {b.render_floor_rtf:.2f}x real time",
         f"  loop / render-only: {b.loop_over_floor:.3f} (target <= 1.3); real-time factor target >= 8",
     ]

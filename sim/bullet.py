@@ -113,9 +113,7 @@ def _quiet_stdout() -> Iterator[None]:
 # and letting static bodies test each other cost 0.09 ms of a 0.12 ms physics step (measured).
 CHASSIS_GROUP, WHEEL_GROUP, OBSTACLE_GROUP, FLOOR_GROUP = 1, 2, 4, 8
 _SPECK = '<visual><origin xyz="0 0 -1"/><geometry><box size="0.001 0.001 0.001"/></geometry></visual>'
-_TINY_INERTIA = (
-    '<inertial><mass value="0.001"/><inertia ixx="1e-6" ixy="0" ixz="0" iyy="1e-6" iyz="0" izz="1e-6"/></inertial>'
-)
+_TINY_INERTIA = '<inertial><mass value="0.001"/><inertia ixx="1e-6" ixy="0" ixz="0" iyy="1e-6" iyz="0" izz="1e-6"/></inertial>'
 _COSMETIC_LINKS = ("imu_link", "top_plate_link", "user_rail_link", "front_bumper_link", "rear_bumper_link")
 
 
@@ -182,13 +180,9 @@ class BulletScene:
         p.setPhysicsEngineParameter(numSolverIterations=SOLVER_ITERATIONS, physicsClientId=cid)
         # A body without a visual shape is drawn from its collision shapes; give collision-only
         # bodies a speck of a visual so that the renderer skips them.
-        self._speck = p.createVisualShape(
-            p.GEOM_BOX, halfExtents=[1e-3] * 3, visualFramePosition=[0, 0, -1.0], physicsClientId=cid
-        )
+        self._speck = p.createVisualShape(p.GEOM_BOX, halfExtents=[1e-3] * 3, visualFramePosition=[0, 0, -1.0], physicsClientId=cid)
         ground = p.createCollisionShape(p.GEOM_PLANE, physicsClientId=cid)
-        self.ground = p.createMultiBody(
-            0, ground, self._speck, [0, 0, 0], useMaximalCoordinates=True, physicsClientId=cid
-        )
+        self.ground = p.createMultiBody(0, ground, self._speck, [0, 0, 0], useMaximalCoordinates=True, physicsClientId=cid)
         self.static_bodies: list[int] = []  # walls and furniture: what the robot can hit
         for i, floor in enumerate(self.world.floors):
             self._build_floor(i, floor.min, floor.max, floor.texture, floor.color)
@@ -370,9 +364,7 @@ class BulletScene:
         palette = [base, base * 0.7, np.clip(base * 1.25, 0, 1), np.array([0.2, 0.2, 0.22])]
         if prop.kind == "plant":
             palette = [np.array([0.55, 0.35, 0.25]), base, base * 0.75, base * 1.1]
-        atlas = np.vstack(
-            [tx.solid(tuple(c.clip(0, 1)), 8, tx.seed_of(self.world.seed, "prop", i, k)) for k, c in enumerate(palette)]
-        )
+        atlas = np.vstack([tx.solid(tuple(c.clip(0, 1)), 8, tx.seed_of(self.world.seed, "prop", i, k)) for k, c in enumerate(palette)])
 
         def cell(k: int) -> tuple[float, float, float, float]:
             return (0.1, 1 - (k * 8 + 7) / 32, 0.9, 1 - (k * 8 + 1) / 32)
@@ -427,9 +419,7 @@ class BulletScene:
         rng = np.random.default_rng(tx.seed_of(self.world.seed, "pedestrian", i))
         clothes = [tuple(rng.uniform(0.1, 0.9, 3)) for _ in range(2)]
         skin = (0.85, 0.68, 0.55)
-        atlas = np.vstack(
-            [tx.solid(c, 8, i * 3 + k) for k, c in enumerate([clothes[0], clothes[1], skin, (0.15, 0.12, 0.1)])]
-        )
+        atlas = np.vstack([tx.solid(c, 8, i * 3 + k) for k, c in enumerate([clothes[0], clothes[1], skin, (0.15, 0.12, 0.1)])])
 
         def cell(k: int) -> tuple[float, float, float, float]:
             return (0.1, 1 - (k * 8 + 7) / 32, 0.9, 1 - (k * 8 + 1) / 32)
@@ -519,10 +509,7 @@ class BulletScene:
     def in_collision(self) -> bool:
         """Whether the robot touches a wall, a piece of furniture or a pedestrian."""
         p, cid = pybullet, self.client
-        for body in [*self.static_bodies, *self.pedestrians]:
-            if p.getContactPoints(self.robot, body, physicsClientId=cid):
-                return True
-        return False
+        return any(p.getContactPoints(self.robot, body, physicsClientId=cid) for body in [*self.static_bodies, *self.pedestrians])
 
     def place_pedestrian(self, i: int, x: float, y: float, heading: float) -> None:
         quat = pybullet.getQuaternionFromEuler([0, 0, heading])

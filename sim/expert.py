@@ -50,9 +50,7 @@ class ExpertConfig:
 class Expert:
     """Follows one route. Call :meth:`act` with the true pose every control step."""
 
-    def __init__(
-        self, route: Route, config: ExpertConfig | None = None, noise: HumanNoise | None = None, seed: int = 0
-    ) -> None:
+    def __init__(self, route: Route, config: ExpertConfig | None = None, noise: HumanNoise | None = None, seed: int = 0) -> None:
         self.route = route
         self.line = Polyline.of(route.waypoints, route.closed)
         self.config = config or ExpertConfig()

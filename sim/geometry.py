@@ -110,9 +110,7 @@ def _segment_distances(p0: np.ndarray, p1: np.ndarray, q0: np.ndarray, q1: np.nd
         t = np.clip(((p - a) * ab).sum(-1) / np.maximum((ab * ab).sum(-1), 1e-12), 0, 1)
         return np.linalg.norm(a + t[..., None] * ab - p, axis=-1)
 
-    return np.minimum.reduce(
-        [point_seg(p0, q0, q1), point_seg(p1, q0, q1), point_seg(q0, p0, p1), point_seg(q1, p0, p1)]
-    )
+    return np.minimum.reduce([point_seg(p0, q0, q1), point_seg(p1, q0, q1), point_seg(q0, p0, p1), point_seg(q1, p0, p1)])
 
 
 def _inside(points: np.ndarray, polys: np.ndarray) -> np.ndarray:
@@ -146,11 +144,7 @@ def rectangles_clearance(robot: np.ndarray, obstacles: np.ndarray) -> float:
     o1 = np.roll(obstacles, -1, axis=1)[:, None, :, :]
     gap = _segment_distances(r0, r1, o0, o1).min(axis=(1, 2))
     robots = np.broadcast_to(robot, (m, 4, 2))
-    overlap = (
-        _inside(robots, obstacles).any(-1)
-        | _inside(obstacles, robots).any(-1)
-        | _crossing(r0, r1, o0, o1).any(axis=(1, 2))
-    )
+    overlap = _inside(robots, obstacles).any(-1) | _inside(obstacles, robots).any(-1) | _crossing(r0, r1, o0, o1).any(axis=(1, 2))
     return float(np.where(overlap, 0.0, gap).min())
 
 

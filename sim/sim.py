@@ -222,14 +222,10 @@ class Sim:
         """Metres from the robot's footprint at ``pose`` to the nearest wall, prop or pedestrian."""
         robot = rectangle_corners(pose.x, pose.y, pose.theta, *ROBOT_FOOTPRINT)
         obstacles = self._static_obstacles
-        near = np.linalg.norm(obstacles.mean(axis=1) - np.array(pose.xy), axis=1) < self._obstacle_radius + 3.0
+        near = np.linalg.norm(self._obstacle_centres - np.array(pose.xy), axis=1) - self._obstacle_radii < 3.0
         found = [obstacles[near]]
         for walker_pose in self._walker_poses:
-            found.append(
-                rectangle_corners(
-                    walker_pose.x, walker_pose.y, walker_pose.theta, PEDESTRIAN_SIZE[0], PEDESTRIAN_SIZE[1]
-                )[None]
-            )
+            found.append(rectangle_corners(walker_pose.x, walker_pose.y, walker_pose.theta, PEDESTRIAN_SIZE[0], PEDESTRIAN_SIZE[1])[None])
         return rectangles_clearance(robot, np.concatenate(found))
 
     def close(self) -> None:
@@ -270,7 +266,8 @@ class Sim:
         for prop in self.world.props:
             rects.append(rectangle_corners(prop.pose.x, prop.pose.y, prop.pose.theta, prop.size[0], prop.size[1]))
         corners = np.array(rects)
-        self._obstacle_radius = float(np.linalg.norm(corners - corners.mean(axis=1, keepdims=True), axis=2).max())
+        self._obstacle_centres = corners.mean(axis=1)
+        self._obstacle_radii = np.linalg.norm(corners - self._obstacle_centres[:, None, :], axis=2).max(axis=1)
         return corners
 
     def _move_walkers(self, dt: float, robot: Pose2D) -> None:

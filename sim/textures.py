@@ -129,9 +129,7 @@ def poster(style: str, width_m: float, height_m: float, seed: int, text: str | N
         bw = (w - 12) // n
         for i in range(n):
             bh = int(rng.uniform(0.15, 0.8) * (h - 20))
-            cv2.rectangle(
-                img, (6 + i * bw, h - 8 - bh), (6 + (i + 1) * bw - 3, h - 8), tuple(map(float, palette[i % 6])), -1
-            )
+            cv2.rectangle(img, (6 + i * bw, h - 8 - bh), (6 + (i + 1) * bw - 3, h - 8), tuple(map(float, palette[i % 6])), -1)
         cv2.line(img, (5, h - 7), (w - 5, h - 7), (40, 40, 40), 1)
         pts = np.stack([np.linspace(6, w - 6, 8), rng.uniform(8, h * 0.5, 8)], 1).astype(np.int32)
         cv2.polylines(img, [pts], False, (200, 30, 30), 2, cv2.LINE_AA)

@@ -44,8 +44,7 @@ PRESETS: dict[str, Variation] = {
         Variation("none", "the world as authored"),
         Variation(
             "four-weeks-later",
-            "the paper's revisit: low warm sun, furniture moved and some of it gone or new, "
-            "posters changed, a few people walking",
+            "the paper's revisit: low warm sun, furniture moved and some of it gone or new, posters changed, a few people walking",
             light_direction=(-0.6, 0.2, 0.5),
             light_color=(1.0, 0.88, 0.72),
             ambient_scale=0.85,
@@ -152,9 +151,7 @@ class _Guard:
         if len(self.walls) and rectangles_clearance(rect, self.walls) < 0.02:
             return False
         if others:
-            rects = np.array(
-                [rectangle_corners(o.pose.x, o.pose.y, o.pose.theta, o.size[0], o.size[1]) for o in others]
-            )
+            rects = np.array([rectangle_corners(o.pose.x, o.pose.y, o.pose.theta, o.size[0], o.size[1]) for o in others])
             if rectangles_clearance(rect, rects) < 0.05:
                 return False
         return self.route_distance(prop) >= keep_clear and self._on_floor(prop)
@@ -202,9 +199,7 @@ def _props(world: World, v: Variation, rng: np.random.Generator, guard: _Guard) 
             attempts += 1
             f = world.floors[int(rng.choice(len(areas), p=areas / areas.sum()))]
             kind, size = kinds[int(rng.integers(len(kinds)))]
-            pose = Pose2D(
-                rng.uniform(f.min[0], f.max[0]), rng.uniform(f.min[1], f.max[1]), rng.uniform(-math.pi, math.pi)
-            )
+            pose = Pose2D(rng.uniform(f.min[0], f.max[0]), rng.uniform(f.min[1], f.max[1]), rng.uniform(-math.pi, math.pi))
             color: Color = tuple(float(c) for c in rng.uniform(0.2, 0.8, 3))  # type: ignore[assignment]
             prop = Prop(kind=kind, pose=pose, size=size, color=color)
             if guard.fits(prop, ROUTE_KEEP_CLEAR, out):
@@ -217,9 +212,7 @@ def _posters(posters: tuple[Poster, ...], v: Variation, rng: np.random.Generator
     out = []
     for p in posters:
         if rng.random() < v.replace_posters:
-            p = dataclasses.replace(
-                p, seed=int(rng.integers(1 << 30)), style=str(rng.choice(POSTER_STYLES[:4])), text=None
-            )
+            p = dataclasses.replace(p, seed=int(rng.integers(1 << 30)), style=str(rng.choice(POSTER_STYLES[:4])), text=None)
         out.append(p)
     return tuple(out)
 

@@ -396,16 +396,13 @@ class _Parser:
         version = self.integer(doc["version"], "version")
         if version != VERSION:
             raise WorldError(
-                f"version: this simulator reads world version {VERSION}, the file says {version}; "
-                "update TNG Studio or convert the file"
+                f"version: this simulator reads world version {VERSION}, the file says {version}; update TNG Studio or convert the file"
             )
         size = self.point(doc["size"], "size")
         if size[0] <= 0 or size[1] <= 0:
             raise self.fail("size", "[width, depth] in metres, both positive", doc["size"])
         self.size = size
-        defaults = self.obj(
-            doc.get("wall_defaults", {}), "wall_defaults", (), ("height", "thickness", "texture", "color")
-        )
+        defaults = self.obj(doc.get("wall_defaults", {}), "wall_defaults", (), ("height", "thickness", "texture", "color"))
         self.wall_height = self.positive(defaults.get("height", 2.6), "wall_defaults.height")
         self.wall_thickness = self.positive(defaults.get("thickness", 0.15), "wall_defaults.thickness")
         self.wall_texture = self.choice(defaults.get("texture", "paint"), "wall_defaults.texture", WALL_TEXTURES)
@@ -583,19 +580,24 @@ class _Parser:
         pts = self.items(d["waypoints"], f"{path}.waypoints", self.point, min_len=2)
         for i, p in enumerate(pts):
             self.inside(p, f"{path}.waypoints[{i}]", d["waypoints"][i])
-        for i in range(1, len(pts)):
-            if math.dist(pts[i - 1], pts[i]) < 0.05:
-                raise self.fail(
-                    f"{path}.waypoints[{i}]", "a point at least 0.05 m from the previous one", d["waypoints"][i]
-                )
+        closed = self.boolean(d.get("closed", False), f"{path}.closed")
+        self.spaced(pts, closed, f"{path}.waypoints", d["waypoints"])
         return Route(
             name=self.string(d["name"], f"{path}.name"),
-            closed=self.boolean(d.get("closed", False), f"{path}.closed"),
+            closed=closed,
             speed=self.num(d.get("speed", 0.6), f"{path}.speed", 0.05, 2.0, "m/s"),
             waypoints=pts,
             color=self.color(d.get("color", "#e6194b"), f"{path}.color"),
             description=str(d.get("description", "")),
         )
+
+    def spaced(self, pts: tuple[Vec2, ...], closed: bool, path: str, raw: list[Any]) -> None:
+        """Consecutive points (and, on a closed line, the last and the first) at least 5 cm apart."""
+        for i in range(1, len(pts)):
+            if math.dist(pts[i - 1], pts[i]) < 0.05:
+                raise self.fail(f"{path}[{i}]", "a point at least 0.05 m from the previous one", raw[i])
+        if closed and math.dist(pts[-1], pts[0]) < 0.05:
+            raise self.fail(f"{path}[{len(pts) - 1}]", "a last point at least 0.05 m from the first (closed lines join them)", raw[-1])
 
     def start_(self, value: Any, path: str) -> Start:
         d = self.obj(value, path, ("name", "pose"), ())
@@ -606,9 +608,13 @@ class _Parser:
     def pedestrian_(self, value: Any, path: str) -> Pedestrian:
         d = self.obj(value, path, ("path",), ("name", "speed", "closed"))
         pts = self.items(d["path"], f"{path}.path", self.point, min_len=2)
+        for i, p in enumerate(pts):
+            self.inside(p, f"{path}.path[{i}]", d["path"][i])
+        closed = self.boolean(d.get("closed", False), f"{path}.closed")
+        self.spaced(pts, closed, f"{path}.path", d["path"])
         return Pedestrian(
             name=str(d.get("name", path)),
             path=pts,
             speed=self.num(d.get("speed", 1.0), f"{path}.speed", 0.05, 3.0, "m/s"),
-            closed=self.boolean(d.get("closed", False), f"{path}.closed"),
+            closed=closed,
         )

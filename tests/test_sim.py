@@ -167,9 +167,7 @@ def test_pedestrians_walk_and_are_obstacles(office: World) -> None:
         assert all(math.dist(a, b) > 1.0 for a, b in zip(before, after, strict=True))
         people = sim._walker_poses
         # Stand right in a person's path: the clearance sensor sees them.
-        sim.teleport(
-            Pose2D(people[0].x + 0.9 * math.cos(people[0].theta), people[0].y + 0.9 * math.sin(people[0].theta), 0.0)
-        )
+        sim.teleport(Pose2D(people[0].x + 0.9 * math.cos(people[0].theta), people[0].y + 0.9 * math.sin(people[0].theta), 0.0))
         assert sim.truth.clearance < 0.6
 
 

@@ -107,6 +107,12 @@ BROKEN = [
     ("routes.0.closed", "yes", 'routes[0].closed: expected true or false, got "yes"'),
     ("lighting.direction", [0, 0, 0], "lighting.direction: expected [x, y, z], not all zero, got [0, 0, 0]"),
     ("lighting.ambient", 1.5, "lighting.ambient: expected a number between 0 and 1, got 1.5"),
+    (
+        "routes.0.waypoints.3",
+        [2, 2],
+        "routes[0].waypoints[3]: expected a last point at least 0.05 m from the first (closed lines join them), got [2, 2]",
+    ),
+    ("pedestrians.0.path.1", [80, 3], "pedestrians[0].path[1]: expected [x, y] inside the world's size [10.0, 8.0], got [80, 3]"),
     ("pedestrians.0.speed", 0, "pedestrians[0].speed: expected a number in m/s between 0.05 and 3, got 0"),
     ("version", 2, "version: this simulator reads world version 1, the file says 2"),
     ("format", "gazebo", 'format: expected "tng-world", got "gazebo"'),

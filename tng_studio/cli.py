@@ -33,15 +33,21 @@ def _bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def _bench_store(args: argparse.Namespace) -> int:
+    from tng_studio import bench_store
+
+    result = bench_store.run(args.frames)
+    print(json.dumps(asdict(result), indent=2) if args.json else bench_store.format_report(result))
+    return 0
+
+
 def _world_list(args: argparse.Namespace) -> int:
     from sim.world import bundled_worlds, load_world
 
     for name in bundled_worlds():
         w = load_world(name)
         routes = ", ".join(f"{r.name}" for r in w.routes)
-        print(
-            f"{name:10} {w.size[0]:g} m x {w.size[1]:g} m, {len(w.walls)} walls, {len(w.props)} props, routes: {routes}"
-        )
+        print(f"{name:10} {w.size[0]:g} m x {w.size[1]:g} m, {len(w.walls)} walls, {len(w.props)} props, routes: {routes}")
     return 0
 
 
@@ -73,10 +79,139 @@ def _world_map(args: argparse.Namespace) -> int:
     return 0
 
 
+def _record(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from sim.sim import Sim
+    from sim.variations import apply_variation
+    from sim.world import load_world
+    from tng_studio.projects import open_or_create
+    from tng_studio.teach import TeachingService, record_expert_pass, route_meetings
+
+    if bool(args.route) == bool(args.all):
+        raise TngError("record: give either --route NAME or --all")
+    world = apply_variation(load_world(args.world), args.variation, args.seed)
+    routes = list(world.routes) if args.all else [world.route(args.route)]
+    meetings = route_meetings(world) if args.all else []
+    with open_or_create(args.project, args.world) as store, Sim(world) as sim:
+        if store.world != args.world:
+            raise TngError(f"project {store.name!r} was taught in world {store.world!r}, not {args.world!r}; use --world {store.world}")
+        service = TeachingService(store, sim)
+        existing = {t.name for t in store.trajectories()}
+        for route in routes:  # every vertex exists before intersections toward it are marked
+            if route.name not in existing:
+                store.add_trajectory(route.name, world=args.world, route=route.name, color=_hex(route.color))
+        for route in routes:
+            mine = [m for m in meetings if m.src == route.name]
+            for k in range(args.passes):
+                # Mark on every pass but the last (kept clean for held-out evaluation).
+                marks = mine if args.all and (k < args.passes - 1 or args.passes == 1) else []
+                goal_at = _route_length(route) * 0.5 if args.all and k == 0 else None
+                seed = args.seed * 1000 + k + 17 * (routes.index(route) + 1)
+                with tqdm(
+                    total=1.0,
+                    desc=f"{route.name} pass {k + 1}/{args.passes}",
+                    unit="lap",
+                    leave=True,
+                    bar_format="{desc}: {percentage:3.0f}%|{bar}| {elapsed}",
+                ) as bar:
+                    line_len = max(1e-6, _route_length(route))
+
+                    def progress(s: float, bar: tqdm = bar, line_len: float = line_len) -> None:
+                        bar.update(max(0.0, min(1.0, s / line_len) - bar.n))
+
+                    summary = record_expert_pass(service, route, seed, marks, goal_at, args.variation, progress=progress)
+                print(
+                    f"  {summary.trajectory} pass {summary.number}: {summary.frames} frames, "
+                    f"{summary.distance:.1f} m, {summary.marks} marks, {summary.seconds:.1f} s"
+                    + (f", {summary.collisions} collision steps" if summary.collisions else "")
+                )
+        _print_validation(store)
+    return 0
+
+
+def _hex(color: tuple[float, float, float]) -> str:
+    return "#" + "".join(f"{round(c * 255):02x}" for c in color)
+
+
+def _route_length(route) -> float:  # type: ignore[no-untyped-def]
+    from sim.geometry import Polyline
+
+    return Polyline.of(route.waypoints, route.closed).length
+
+
+def _print_validation(store) -> None:  # type: ignore[no-untyped-def]
+    from tng_studio.store import RECOMMENDED_PASSES
+
+    report = store.validate()
+    problems = report.lines(include_untrained=False)
+    if problems:
+        print("validation:")
+        for line in problems:
+            print(f"  - {line}")
+    else:
+        print(
+            "validation: no problems (graph strongly connected, every edge has snapshots, every trajectory has "
+            f"{RECOMMENDED_PASSES}+ passes and a goal)"
+        )
+    if report.untrained:
+        print(f"  note: no trained controllers yet ({', '.join(report.untrained)}); train them next")
+
+
+def _project_show(args: argparse.Namespace) -> int:
+    from tng_studio.projects import open_project
+
+    with open_project(args.project) as store:
+        counts = store.counts()
+        print(f"project {store.name} ({store.root}), world {store.world}")
+        print(f"{'trajectory':12} {'passes':>6} {'frames':>7} {'km':>6} {'snapshots':>9}")
+        for t in store.trajectories():
+            c = counts[t.name]
+            km = sum(p.distance for p in store.passes(t.id) if p.status == "complete") / 1000
+            print(f"{t.name:12} {c['passes']:>6} {c['frames']:>7} {km:>6.2f} {c['snapshots']:>9}")
+        edges = store.edges()
+        names = {t.id: t.name for t in store.trajectories()}
+        snaps = store.graph()
+        print(f"graph: {len(names)} vertices, {len(edges)} edges")
+        for e in edges:
+            n = snaps.edges[names[e.src], names[e.dst]]["snapshots"]
+            print(f"  {names[e.src]} -> {names[e.dst]}: {n} snapshot(s), weight {e.weight:.1f} m")
+        goals = store.snapshots(kind="goal")
+        print(f"goal snapshots: {len(goals)}")
+        _print_validation(store)
+    return 0
+
+
+def _project_export(args: argparse.Namespace) -> int:
+    from tng_studio.projects import open_project
+
+    with open_project(args.project) as store:
+        if args.graph:
+            Path(args.graph).write_text(json.dumps(store.export_graph(), indent=2))
+            print(f"graph written to {args.graph}")
+        if args.manifest:
+            Path(args.manifest).write_text(json.dumps(store.manifest(), indent=2))
+            print(f"manifest written to {args.manifest}")
+        if not args.graph and not args.manifest:
+            raise TngError("project export: give --graph FILE and/or --manifest FILE")
+    return 0
+
+
+def _project_import(args: argparse.Namespace) -> int:
+    from tng_studio.projects import open_project
+
+    try:
+        data = json.loads(Path(args.graph).read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise TngError(f"{args.graph}: cannot read graph JSON ({exc})") from exc
+    with open_project(args.project) as store:
+        changes = store.import_graph(data)
+        print("\n".join(changes) if changes else "graph unchanged")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog="tng-studio", description="TNG Studio: teach routes, then navigate to a picture."
-    )
+    parser = argparse.ArgumentParser(prog="tng-studio", description="TNG Studio: teach routes, then navigate to a picture.")
     sub = parser.add_subparsers(dest="command", required=True)
 
     demo = sub.add_parser("demo", help="the simulator demo: the expert drives a route; writes video, frames and map")
@@ -96,6 +231,10 @@ def build_parser() -> argparse.ArgumentParser:
     bsim.add_argument("--quick", action="store_true")
     bsim.add_argument("--json", action="store_true")
     bsim.set_defaults(func=_bench)
+    bstore = bench_sub.add_parser("store", help="recording cost per frame; opening and loading a 100k-frame project")
+    bstore.add_argument("--frames", type=int, default=100_000)
+    bstore.add_argument("--json", action="store_true")
+    bstore.set_defaults(func=_bench_store)
 
     world = sub.add_parser("world", help="bundled and custom worlds")
     world_sub = world.add_subparsers(dest="action", required=True)
@@ -112,6 +251,31 @@ def build_parser() -> argparse.ArgumentParser:
     wm.add_argument("--seed", type=int, default=0)
     wm.add_argument("--scale", type=float, default=20.0, help="pixels per metre")
     wm.set_defaults(func=_world_map)
+
+    rec = sub.add_parser("record", help="record expert-driven passes into a project")
+    rec.add_argument("--project", required=True, help="project name (under projects/) or path")
+    rec.add_argument("--world", default="office")
+    rec.add_argument("--route", help="one route to record")
+    rec.add_argument("--all", action="store_true", help="every route, marking intersections and goals where routes meet")
+    rec.add_argument("--passes", type=int, default=3)
+    rec.add_argument("--seed", type=int, default=0)
+    rec.add_argument("--variation", default="none")
+    rec.set_defaults(func=_record)
+
+    proj = sub.add_parser("project", help="inspect and exchange projects")
+    proj_sub = proj.add_subparsers(dest="action", required=True)
+    ps = proj_sub.add_parser("show", help="summary: trajectories, passes, frames, snapshots, graph validation")
+    ps.add_argument("project")
+    ps.set_defaults(func=_project_show)
+    pe = proj_sub.add_parser("export", help="export the graph (networkx node-link JSON) and/or a data manifest")
+    pe.add_argument("project")
+    pe.add_argument("--graph", help="output file for the graph JSON")
+    pe.add_argument("--manifest", help="output file for the data manifest JSON")
+    pe.set_defaults(func=_project_export)
+    pi = proj_sub.add_parser("import", help="replace the graph's edges from graph JSON")
+    pi.add_argument("project")
+    pi.add_argument("--graph", required=True)
+    pi.set_defaults(func=_project_import)
     return parser
 
 

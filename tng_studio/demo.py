@@ -30,9 +30,7 @@ class DemoResult:
     collisions: int
 
 
-def run_demo(
-    world_name: str, route_name: str, out: Path, variation: str = "none", seed: int = 0, laps: float = 1.0
-) -> DemoResult:
+def run_demo(world_name: str, route_name: str, out: Path, variation: str = "none", seed: int = 0, laps: float = 1.0) -> DemoResult:
     world = apply_variation(load_world(world_name), variation, seed)
     route = world.route(route_name)
     out.mkdir(parents=True, exist_ok=True)
@@ -42,9 +40,7 @@ def run_demo(
         expert.reset(sim.pose)
         h, w = obs.image.shape[:2]
         video_path = out / f"{world_name}-{route_name}.mp4"
-        writer = cv2.VideoWriter(
-            str(video_path), cv2.VideoWriter.fourcc(*"mp4v"), sim.config.control_hz, (w * 2, h * 2)
-        )
+        writer = cv2.VideoWriter(str(video_path), cv2.VideoWriter.fourcc(*"mp4v"), sim.config.control_hz, (w * 2, h * 2))
         frames, path = [], [sim.pose.xy]
         min_clear, collisions, steps = math.inf, 0, 0
         goal = expert.line.length * laps
@@ -60,7 +56,7 @@ def run_demo(
                 writer.write(big[:, :, ::-1])
                 if steps % max(1, int(goal / 0.7 / 12 * sim.config.control_hz)) == 0:
                     frames.append(obs.image)
-                bar.update(round(expert.progress, 1) - bar.n)
+                bar.update(round(min(expert.progress, goal), 1) - bar.n)
         writer.release()
     sheet = _contact_sheet(frames[:12])
     sheet_path = out / f"{world_name}-{route_name}-frames.png"

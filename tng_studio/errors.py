@@ -10,3 +10,7 @@ class TngError(Exception):
 
 class UsageError(TngError):
     """A command-line argument or a request is invalid."""
+
+
+class StoreError(TngError):
+    """A project cannot be created, opened, read or written; the message names the path and the fix."""

@@ -1,0 +1,205 @@
+"""The project store keeps what the operator teaches: safely, inspectable, ready for training."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import sqlite3
+from pathlib import Path
+
+import networkx as nx
+import numpy as np
+import pytest
+
+from tng_studio.errors import StoreError
+from tng_studio.projects import open_or_create
+from tng_studio.store import SCHEMA_VERSION, ProjectStore
+
+
+def image(seed: int) -> np.ndarray:
+    """A smooth picture (JPEG keeps it within a few grey levels), different for each seed."""
+    ys, xs = np.mgrid[0:120, 0:160]
+    rgb = np.stack([xs * 1.5 + seed * 10, ys * 2.0, (xs + ys + seed * 30) % 255], axis=-1)
+    return np.clip(rgb, 0, 255).astype(np.uint8)
+
+
+def record(store: ProjectStore, trajectory: str, frames: int = 5, complete: bool = True) -> int:
+    if trajectory not in {t.name for t in store.trajectories()}:
+        store.add_trajectory(trajectory, world="office")
+    p = store.start_pass(trajectory, "operator")
+    for k in range(frames):
+        store.add_frame(p.id, image(k), 0.1 * k, 0.5, 0.0, (0.05 * k, 0.0, 0.0, 0.05 * k), "operator", (1.0 + k, 2.0, 0.0))
+    if complete:
+        store.finish_pass(p.id)
+    return p.id
+
+
+@pytest.fixture
+def store(tmp_path: Path) -> ProjectStore:
+    s = ProjectStore.create(tmp_path / "proj", world="office")
+    yield s
+    s.close()
+
+
+def test_a_new_project_is_a_folder_with_a_wal_database(store: ProjectStore) -> None:
+    assert (store.root / "project.db").is_file()
+    assert store.db.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
+    assert store.db.execute("PRAGMA user_version").fetchone()[0] == SCHEMA_VERSION
+    assert {
+        "trajectories",
+        "passes",
+        "frames",
+        "snapshots",
+        "snapshot_images",
+        "edges",
+        "models",
+        "jobs",
+        "runs",
+    } <= set(store.db.table_names())
+
+
+def test_frames_keep_image_command_odometry_driver_and_truth_apart(store: ProjectStore) -> None:
+    pid = record(store, "T1", frames=3)
+    frames = store.frames(pid)
+    assert [f.seq for f in frames] == [0, 1, 2]
+    f = frames[2]
+    assert (f.v, f.w, f.odom_distance, f.driver) == (0.5, 0.0, pytest.approx(0.1), "operator")
+    assert (f.gt_x, f.gt_y) == (3.0, 2.0)
+    decoded = store.load_image(f.image)
+    assert decoded.shape == (120, 160, 3) and np.abs(decoded.astype(int) - image(2)).mean() < 3
+    p = store.get_pass(pid)
+    assert p.status == "complete" and p.frame_count == 3 and p.number == 1
+
+
+def test_passes_are_numbered_per_trajectory_and_discarding_deletes_their_images(store: ProjectStore) -> None:
+    a, b = record(store, "T1"), record(store, "T1")
+    assert [p.number for p in store.passes("T1")] == [1, 2]
+    files = [store.root / f.image for f in store.frames(b)]
+    store.discard_pass(b)
+    assert not any(f.exists() for f in files)
+    assert [p.id for p in store.passes("T1")] == [a]
+    assert store.get_pass(b).status == "discarded"
+
+
+def test_intersection_snapshot_creates_its_edge_and_goal_belongs_to_trajectory(store: ProjectStore) -> None:
+    pid = record(store, "T1")
+    record(store, "T2")
+    frames = store.frames(pid)[-3:]
+    snap = store.add_snapshot("intersection", "T1", frames=frames, edge_to="T2")
+    assert snap.edge_id == store.edge("T1", "T2").id and len(snap.images) == 3
+    assert store.edge("T1", "T2").at_m == pytest.approx(0.15)
+    live = store.add_snapshot("goal", "T2", images=[(image(9), (5.0, 5.0, 0.0))], label="kitchen")
+    assert live.kind == "goal" and (store.root / live.images[0].image).is_file()
+    store.delete_snapshot(live.id)
+    assert not (store.root / live.images[0].image).exists()
+    assert [s.id for s in store.snapshots(kind="intersection")] == [snap.id]
+
+
+def test_validation_names_unreachable_pairs_missing_snapshots_and_few_passes(store: ProjectStore) -> None:
+    record(store, "A")
+    record(store, "B")
+    store.add_edge("A", "B")
+    report = store.validate()
+    assert ("B", "A") in report.unreachable and ("A", "B") not in report.unreachable
+    assert report.edges_without_snapshots == (("A", "B"),)
+    assert ("A", 1) in report.few_passes
+    assert set(report.untrained) == {"A", "B"} and not report.ok
+    assert "cannot reach A from B" in report.lines()
+
+
+def test_graph_json_round_trip_gives_the_same_graph(store: ProjectStore, tmp_path: Path) -> None:
+    for name in ("A", "B", "C"):
+        record(store, name)
+    store.add_edge("A", "B", at_m=3.0)
+    store.add_edge("B", "C", turn=1.57)
+    store.add_edge("C", "A")
+    store.set_display("A", 0.2, 0.4)
+    exported = store.export_graph()
+    text = json.dumps(exported)
+    other = ProjectStore.create(tmp_path / "other", world="office")
+    for name in ("A", "B", "C"):
+        record(other, name)
+    other.add_edge("B", "A")  # to be replaced
+    changes = other.import_graph(json.loads(text))
+    assert "removed B -> A" in changes and "added A -> B" in changes
+    g1 = nx.node_link_graph(exported, edges="edges")
+    g2 = nx.node_link_graph(other.export_graph(), edges="edges")
+    assert set(g1.edges) == set(g2.edges) == {("A", "B"), ("B", "C"), ("C", "A")}
+    assert g2.edges["A", "B"]["at_m"] == 3.0 and g2.edges["B", "C"]["turn"] == 1.57
+    assert g2.nodes["A"]["display"] == [0.2, 0.4]
+    other.close()
+
+
+def test_a_copied_project_opens_in_its_new_folder(store: ProjectStore, tmp_path: Path) -> None:
+    pid = record(store, "T1")
+    store.close()
+    copy = tmp_path / "elsewhere" / "copied"
+    shutil.copytree(store.root, copy)
+    with ProjectStore.open(copy) as moved:
+        frame = moved.frames(pid)[0]
+        assert moved.load_image(frame.image).shape == (120, 160, 3)
+        assert moved.name == "copied" and moved.trajectories()[0].name == "T1"
+
+
+@pytest.mark.parametrize("name", ["../evil", "a/b", ".hidden", "", "x" * 65, "sp ace", "..", "a\\b"])
+def test_bad_project_names_are_refused(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, name: str) -> None:
+    monkeypatch.setenv("TNG_PROJECTS", str(tmp_path))
+    with pytest.raises(StoreError, match=r"project name .*no path separators, no '\.\.', no hidden names"):
+        open_or_create(name, "office")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_not_a_project_newer_schema_and_missing_image_say_what_to_do(store: ProjectStore, tmp_path: Path) -> None:
+    plain = tmp_path / "plain"
+    plain.mkdir()
+    with pytest.raises(StoreError, match=r"plain: not a TNG Studio project \(no project.db\)"):
+        ProjectStore.open(plain)
+    with pytest.raises(StoreError, match="no such project folder"):
+        ProjectStore.open(tmp_path / "nowhere")
+    pid = record(store, "T1")
+    frame = store.frames(pid)[0]
+    (store.root / frame.image).unlink()
+    with pytest.raises(StoreError, match=r"000000\.jpg: image missing or unreadable; restore it"):
+        store.load_image(frame.image)
+    store.close()
+    conn = sqlite3.connect(store.root / "project.db")
+    conn.execute(f"PRAGMA user_version = {SCHEMA_VERSION + 1}")
+    conn.close()
+    with pytest.raises(StoreError, match=rf"schema version {SCHEMA_VERSION + 1} is newer .* upgrade TNG Studio"):
+        ProjectStore.open(store.root)
+
+
+def test_trajectory_names_and_colours_are_validated(store: ProjectStore) -> None:
+    store.add_trajectory("T1")
+    with pytest.raises(StoreError, match="already used"):
+        store.add_trajectory("T1")
+    with pytest.raises(StoreError, match="trajectory name"):
+        store.add_trajectory("bad/name")
+    with pytest.raises(StoreError, match="colour"):
+        store.add_trajectory("T2", color="blue")
+    with pytest.raises(StoreError, match=r"trajectory 'T9': not in project 'proj' \(its trajectories: T1\)"):
+        store.trajectory("T9")
+
+
+def test_rename_and_delete_a_trajectory(store: ProjectStore) -> None:
+    pid = record(store, "T1")
+    record(store, "T2")
+    store.add_snapshot("intersection", "T1", frames=store.frames(pid)[-2:], edge_to="T2")
+    store.rename_trajectory("T1", "Corridor A")
+    assert store.edge("Corridor A", "T2")
+    files = [store.root / f.image for f in store.frames(pid)]
+    store.delete_trajectory("Corridor A")
+    assert [t.name for t in store.trajectories()] == ["T2"]
+    assert store.edges() == [] and store.snapshots() == [] and not any(f.exists() for f in files)
+    assert store.integrity_check() == "ok"
+
+
+def test_manifest_describes_the_data_for_other_tools(store: ProjectStore) -> None:
+    pid = record(store, "T1")
+    record(store, "T2")
+    store.add_snapshot("intersection", "T1", frames=store.frames(pid)[-1:], edge_to="T2")
+    m = store.manifest()
+    assert m["format"] == "tng-project" and m["database"] == "project.db"
+    assert m["trajectories"][0]["passes"][0]["frames"] == 5
+    assert m["snapshots"][0]["edge"] == ["T1", "T2"]
+    assert m["graph"]["edges"][0]["source"] == "T1"

@@ -1,0 +1,1090 @@
+"""The project store: the one module that owns a project's SQLite database.
+
+A project is a folder ``projects/<name>/`` holding ``project.db`` (SQLite through sqlite-utils,
+WAL mode, a schema version in ``PRAGMA user_version`` with forward migrations), camera images as
+JPEG files under ``images/``, model files under ``models/`` and run reports under ``runs/``. Paths
+in the database are relative to the project folder, so a copied project opens where it lands.
+
+The store hands out frozen dataclasses, never rows. Images are written to a temporary name and
+renamed into place before their row is inserted, so a row never points at a missing or partial
+image, even if the process is killed mid-write.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import sqlite3
+import time
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+import cv2
+import numpy as np
+import sqlite_utils
+
+from tng_studio.errors import StoreError
+
+SCHEMA_VERSION = 1
+DB_NAME = "project.db"
+JPEG_QUALITY = 90
+RECOMMENDED_PASSES = 3
+NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_-]{0,63}$")
+TRAJECTORY_NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9 _.-]{0,39}$")
+PALETTE = ("#e6194b", "#3cb44b", "#4363d8", "#f58231", "#911eb4", "#42d4f4", "#f032e6", "#bfef45", "#469990", "#9a6324")
+
+Driver = Literal["operator", "expert", "dagger"]
+PassStatus = Literal["recording", "complete", "discarded"]
+SnapshotKind = Literal["intersection", "goal"]
+
+
+# ---- values handed out ---------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    id: int
+    name: str
+    color: str
+    world: str
+    route: str | None  # the simulator route it was taught on, if any (metrics only)
+    notes: str
+    display: tuple[float, float] | None  # position of its marker in the graph diagram
+    created: float
+
+
+@dataclass(frozen=True)
+class Pass:
+    id: int
+    trajectory_id: int
+    number: int  # 1, 2, 3 ... within its trajectory
+    status: PassStatus
+    driver: Driver
+    seed: int | None
+    variation: str
+    started: float
+    ended: float | None
+    frame_count: int
+    distance: float  # odometry metres
+
+
+@dataclass(frozen=True)
+class Frame:
+    id: int
+    pass_id: int
+    seq: int
+    t: float  # seconds since the pass started
+    image: str  # path relative to the project folder
+    v: float  # commanded m/s
+    w: float  # commanded rad/s
+    odom_x: float
+    odom_y: float
+    odom_theta: float
+    odom_distance: float  # odometry metres since the pass started
+    driver: Driver
+    gt_x: float | None  # simulator ground truth: metrics only, never a model input
+    gt_y: float | None
+    gt_theta: float | None
+
+
+@dataclass(frozen=True)
+class Edge:
+    """A directed edge i -> j of the graph: an intersection where trajectory ``src`` can be left
+    for trajectory ``dst``."""
+
+    id: int
+    src: int
+    dst: int
+    weight: float  # metres: set explicitly, or the expected odometry travel on the source before leaving it
+    at_m: float | None  # odometry metres along the source trajectory where it was marked
+    entry_m: float | None  # odometry metres along the target where it is entered, if known
+    turn: float | None  # radians from leaving the source to heading along the target, if known
+    display: dict[str, Any]
+
+
+@dataclass(frozen=True)
+class SnapshotImage:
+    id: int
+    image: str
+    frame_id: int | None
+    gt_x: float | None
+    gt_y: float | None
+    gt_theta: float | None
+
+
+@dataclass(frozen=True)
+class Snapshot:
+    """A few images of a place: an intersection of an edge (taken on its source trajectory) or
+    a goal on a trajectory."""
+
+    id: int
+    kind: SnapshotKind
+    edge_id: int | None
+    trajectory_id: int
+    pass_id: int | None
+    at_m: float | None
+    marked_by: str
+    label: str
+    created: float
+    images: tuple[SnapshotImage, ...]
+
+
+@dataclass(frozen=True)
+class ValidationReport:
+    unreachable: tuple[tuple[str, str], ...]  # (from, to) trajectory names with no path
+    edges_without_snapshots: tuple[tuple[str, str], ...]
+    few_passes: tuple[tuple[str, int], ...]  # (trajectory, complete passes) below RECOMMENDED_PASSES
+    untrained: tuple[str, ...]  # trajectories without a trained controller
+    without_goal: tuple[str, ...]  # trajectories without a goal snapshot
+
+    @property
+    def ok(self) -> bool:
+        return not (self.unreachable or self.edges_without_snapshots or self.few_passes)
+
+    def lines(self, include_untrained: bool = True) -> list[str]:
+        out = [f"cannot reach {b} from {a}" for a, b in self.unreachable]
+        out += [f"edge {a} -> {b} has no intersection snapshot" for a, b in self.edges_without_snapshots]
+        out += [f"{t} has {n} complete pass(es); {RECOMMENDED_PASSES} recommended" for t, n in self.few_passes]
+        if include_untrained:
+            out += [f"{t} has no trained controller" for t in self.untrained]
+        out += [f"{t} has no goal snapshot" for t in self.without_goal]
+        return out
+
+
+# ---- migrations ----------------------------------------------------------------------------
+
+
+def _migrate_to_1(db: sqlite_utils.Database) -> None:
+    db.table("meta").create({"key": str, "value": str}, pk="key")
+    db.table("trajectories").create(
+        {
+            "id": int,
+            "name": str,
+            "color": str,
+            "world": str,
+            "route": str,
+            "notes": str,
+            "display_x": float,
+            "display_y": float,
+            "created": float,
+        },
+        pk="id",
+        not_null=["name", "color", "world"],
+    )
+    db.table("trajectories").create_index(["name"], unique=True)
+    db.table("passes").create(
+        {
+            "id": int,
+            "trajectory_id": int,
+            "number": int,
+            "status": str,
+            "driver": str,
+            "seed": int,
+            "variation": str,
+            "started": float,
+            "ended": float,
+            "frame_count": int,
+            "distance": float,
+        },
+        pk="id",
+        foreign_keys=[("trajectory_id", "trajectories", "id")],
+        not_null=["trajectory_id", "number", "status", "driver"],
+    )
+    db.table("passes").create_index(["trajectory_id", "number"], unique=True)
+    db.table("frames").create(
+        {
+            "id": int,
+            "pass_id": int,
+            "seq": int,
+            "t": float,
+            "image": str,
+            "v": float,
+            "w": float,
+            "odom_x": float,
+            "odom_y": float,
+            "odom_theta": float,
+            "odom_distance": float,
+            "driver": str,
+            "gt_x": float,
+            "gt_y": float,
+            "gt_theta": float,
+        },
+        pk="id",
+        foreign_keys=[("pass_id", "passes", "id")],
+        not_null=["pass_id", "seq", "image"],
+    )
+    db.table("frames").create_index(["pass_id", "seq"], unique=True)
+    db.table("edges").create(
+        {
+            "id": int,
+            "src_id": int,
+            "dst_id": int,
+            "weight": float,
+            "at_m": float,
+            "entry_m": float,
+            "turn": float,
+            "display": str,
+            "created": float,
+        },
+        pk="id",
+        foreign_keys=[("src_id", "trajectories", "id"), ("dst_id", "trajectories", "id")],
+        not_null=["src_id", "dst_id"],
+    )
+    db.table("edges").create_index(["src_id", "dst_id"], unique=True)
+    db.table("snapshots").create(
+        {
+            "id": int,
+            "kind": str,
+            "edge_id": int,
+            "trajectory_id": int,
+            "pass_id": int,
+            "at_m": float,
+            "marked_by": str,
+            "label": str,
+            "created": float,
+        },
+        pk="id",
+        foreign_keys=[("edge_id", "edges", "id"), ("trajectory_id", "trajectories", "id"), ("pass_id", "passes", "id")],
+        not_null=["kind", "trajectory_id"],
+    )
+    db.table("snapshot_images").create(
+        {"id": int, "snapshot_id": int, "image": str, "frame_id": int, "gt_x": float, "gt_y": float, "gt_theta": float},
+        pk="id",
+        foreign_keys=[("snapshot_id", "snapshots", "id"), ("frame_id", "frames", "id")],
+        not_null=["snapshot_id", "image"],
+    )
+    db.table("snapshot_images").create_index(["snapshot_id"])
+    # Filled by later parts of the studio (training, navigation); created now so that the schema
+    # is complete from version 1.
+    db.table("models").create(
+        {
+            "id": int,
+            "kind": str,
+            "trajectory_id": int,
+            "path": str,
+            "created": float,
+            "encoder": str,
+            "input_size": str,
+            "classes": str,
+            "data_hash": str,
+            "metrics": str,
+            "meta": str,
+        },
+        pk="id",
+        foreign_keys=[("trajectory_id", "trajectories", "id")],
+        not_null=["kind", "path"],
+    )
+    db.table("jobs").create(
+        {
+            "id": int,
+            "kind": str,
+            "params": str,
+            "status": str,
+            "progress": float,
+            "epoch": int,
+            "loss": float,
+            "created": float,
+            "started": float,
+            "ended": float,
+            "log": str,
+            "error": str,
+            "model_id": int,
+        },
+        pk="id",
+        not_null=["kind", "status"],
+    )
+    db.table("runs").create(
+        {"id": int, "kind": str, "created": float, "path": str, "settings": str, "summary": str},
+        pk="id",
+        not_null=["kind"],
+    )
+
+
+MIGRATIONS: dict[int, Callable[[sqlite_utils.Database], None]] = {1: _migrate_to_1}
+
+
+# ---- the store -----------------------------------------------------------------------------
+
+
+def validate_project_name(name: str) -> str:
+    if not isinstance(name, str) or not NAME_RE.match(name):
+        raise StoreError(
+            f"project name {name!r}: use 1-64 letters, digits, '-' or '_', starting with a letter or digit "
+            "(no path separators, no '..', no hidden names)"
+        )
+    return name
+
+
+class ProjectStore:
+    """One open project. Use :meth:`create` or :meth:`open`; close it (or use ``with``)."""
+
+    def __init__(self, root: Path, db: sqlite_utils.Database) -> None:
+        self.root = root
+        self.db = db
+
+    # ---- opening ---------------------------------------------------------------------------
+
+    @classmethod
+    def create(cls, root: Path | str, world: str, exist_ok: bool = False) -> ProjectStore:
+        """Create the project folder ``root`` (its last part is the project name)."""
+        root = Path(root)
+        validate_project_name(root.name)
+        if (root / DB_NAME).exists():
+            if exist_ok:
+                return cls.open(root)
+            raise StoreError(f"{root}: a project already exists there; open it, or choose another name")
+        if root.exists() and any(root.iterdir()):
+            raise StoreError(f"{root}: the folder exists and is not an empty project; choose another name")
+        for sub in ("images", "snapshots", "models", "runs"):
+            (root / sub).mkdir(parents=True, exist_ok=True)
+        store = cls(root, cls._connect(root / DB_NAME))
+        store._migrate()
+        with store.db.conn:
+            store.db.table("meta").insert_all(
+                [
+                    {"key": "name", "value": root.name},
+                    {"key": "world", "value": world},
+                    {"key": "created", "value": repr(time.time())},
+                ],
+                replace=True,
+            )
+        return store
+
+    @classmethod
+    def open(cls, root: Path | str) -> ProjectStore:
+        root = Path(root)
+        path = root / DB_NAME
+        if not root.is_dir():
+            raise StoreError(f"{root}: no such project folder; create it with `tng-studio record --project ...`")
+        if not path.is_file():
+            raise StoreError(f"{root}: not a TNG Studio project (no {DB_NAME}); point at a project folder")
+        db = cls._connect(path)
+        version = int(db.execute("PRAGMA user_version").fetchone()[0])
+        if version > SCHEMA_VERSION:
+            db.conn.close()
+            raise StoreError(
+                f"{path}: schema version {version} is newer than this TNG Studio understands ({SCHEMA_VERSION}); "
+                "upgrade TNG Studio to open it"
+            )
+        store = cls(root, db)
+        try:
+            store._migrate()
+        except sqlite3.DatabaseError as exc:
+            db.conn.close()
+            raise StoreError(f"{path}: not a readable project database ({exc})") from exc
+        return store
+
+    @staticmethod
+    def _connect(path: Path) -> sqlite_utils.Database:
+        try:
+            conn = sqlite3.connect(str(path), timeout=10.0, check_same_thread=False)
+            conn.execute("PRAGMA journal_mode=WAL")
+            conn.execute("PRAGMA synchronous=NORMAL")
+            conn.execute("PRAGMA foreign_keys=ON")
+        except sqlite3.DatabaseError as exc:
+            raise StoreError(f"{path}: not a readable project database ({exc})") from exc
+        return sqlite_utils.Database(conn)
+
+    def _migrate(self) -> None:
+        version = int(self.db.execute("PRAGMA user_version").fetchone()[0])
+        for target in range(version + 1, SCHEMA_VERSION + 1):
+            with self.db.conn:
+                MIGRATIONS[target](self.db)
+                self.db.execute(f"PRAGMA user_version = {target}")
+
+    def close(self) -> None:
+        self.db.conn.close()
+
+    def __enter__(self) -> ProjectStore:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    @property
+    def name(self) -> str:
+        return self.root.name
+
+    @property
+    def world(self) -> str:
+        row = self.db.execute("SELECT value FROM meta WHERE key = 'world'").fetchone()
+        return str(row[0]) if row else "office"
+
+    @contextmanager
+    def _writing(self, what: str) -> Iterator[None]:
+        """One transaction; storage failures become a StoreError naming what was being written."""
+        try:
+            with self.db.conn:
+                yield
+        except sqlite3.OperationalError as exc:
+            raise StoreError(
+                f"{self.root}: could not save {what}: {exc}; free disk space and retry — what was saved before is kept"
+            ) from exc
+
+    # ---- trajectories ----------------------------------------------------------------------
+
+    def trajectories(self) -> list[Trajectory]:
+        rows = self.db.execute("SELECT * FROM trajectories ORDER BY id").fetchall()
+        return [_trajectory(_row(self.db, "trajectories", r)) for r in rows]
+
+    def trajectory(self, key: int | str) -> Trajectory:
+        column = "id" if isinstance(key, int) else "name"
+        row = self.db.execute(f"SELECT * FROM trajectories WHERE {column} = ?", [key]).fetchone()
+        if row is None:
+            names = ", ".join(t.name for t in self.trajectories()) or "none yet"
+            raise StoreError(f"trajectory {key!r}: not in project {self.name!r} (its trajectories: {names})")
+        return _trajectory(_row(self.db, "trajectories", row))
+
+    def add_trajectory(
+        self, name: str, world: str | None = None, color: str | None = None, route: str | None = None, notes: str = ""
+    ) -> Trajectory:
+        if not isinstance(name, str) or not TRAJECTORY_NAME_RE.match(name):
+            raise StoreError(f"trajectory name {name!r}: use 1-40 letters, digits, spaces, '.', '-' or '_'")
+        if any(t.name == name for t in self.trajectories()):
+            raise StoreError(f"trajectory name {name!r}: already used in project {self.name!r}; pick another name")
+        if color is not None and not re.match(r"^#[0-9a-fA-F]{6}$", color):
+            raise StoreError(f'colour {color!r}: expected "#rrggbb"')
+        n = len(self.trajectories())
+        with self._writing(f"trajectory {name!r}"):
+            tid = (
+                self.db.table("trajectories")
+                .insert(
+                    {
+                        "name": name,
+                        "color": color or PALETTE[n % len(PALETTE)],
+                        "world": world or self.world,
+                        "route": route,
+                        "notes": notes,
+                        "created": time.time(),
+                    }
+                )
+                .last_pk
+            )
+        return self.trajectory(_pk(tid))
+
+    def rename_trajectory(self, key: int | str, new_name: str) -> Trajectory:
+        t = self.trajectory(key)
+        if not TRAJECTORY_NAME_RE.match(new_name):
+            raise StoreError(f"trajectory name {new_name!r}: use 1-40 letters, digits, spaces, '.', '-' or '_'")
+        if new_name != t.name and any(o.name == new_name for o in self.trajectories()):
+            raise StoreError(f"trajectory name {new_name!r}: already used in project {self.name!r}")
+        with self._writing("the new name"):
+            self.db.execute("UPDATE trajectories SET name = ? WHERE id = ?", [new_name, t.id])
+        return self.trajectory(t.id)
+
+    def set_display(self, key: int | str, x: float, y: float) -> None:
+        t = self.trajectory(key)
+        with self._writing("the marker position"):
+            self.db.execute("UPDATE trajectories SET display_x = ?, display_y = ? WHERE id = ?", [x, y, t.id])
+
+    def delete_trajectory(self, key: int | str) -> None:
+        """Delete a trajectory with its passes, frames, snapshots and edges (files included)."""
+        t = self.trajectory(key)
+        files: list[str] = []
+        with self._writing(f"the deletion of {t.name!r}"):
+            snaps = [
+                r[0]
+                for r in self.db.execute(
+                    "SELECT s.id FROM snapshots s LEFT JOIN edges e ON s.edge_id = e.id "
+                    "WHERE s.trajectory_id = ? OR e.src_id = ? OR e.dst_id = ?",
+                    [t.id, t.id, t.id],
+                ).fetchall()
+            ]
+            for sid in snaps:
+                files += [r[0] for r in self.db.execute("SELECT image FROM snapshot_images WHERE snapshot_id = ?", [sid])]
+                self.db.execute("DELETE FROM snapshot_images WHERE snapshot_id = ?", [sid])
+                self.db.execute("DELETE FROM snapshots WHERE id = ?", [sid])
+            self.db.execute("DELETE FROM edges WHERE src_id = ? OR dst_id = ?", [t.id, t.id])
+            for p in self.passes(t.id):
+                files += [r[0] for r in self.db.execute("SELECT image FROM frames WHERE pass_id = ?", [p.id])]
+                self.db.execute(
+                    "UPDATE snapshot_images SET frame_id = NULL WHERE frame_id IN (SELECT id FROM frames WHERE pass_id = ?)",
+                    [p.id],
+                )
+                self.db.execute("DELETE FROM frames WHERE pass_id = ?", [p.id])
+                self.db.execute("DELETE FROM passes WHERE id = ?", [p.id])
+            self.db.execute("UPDATE models SET trajectory_id = NULL WHERE trajectory_id = ?", [t.id])
+            self.db.execute("DELETE FROM trajectories WHERE id = ?", [t.id])
+        self._remove_files(files)
+
+    # ---- passes and frames -----------------------------------------------------------------
+
+    def passes(self, trajectory: int | str | None = None, include_discarded: bool = False) -> list[Pass]:
+        sql, where = "SELECT * FROM passes", []
+        args: list[Any] = []
+        if trajectory is not None:
+            where.append("trajectory_id = ?")
+            args.append(self.trajectory(trajectory).id)
+        if not include_discarded:
+            where.append("status != 'discarded'")
+        if where:
+            sql += " WHERE " + " AND ".join(where)
+        rows = self.db.execute(sql + " ORDER BY id", args).fetchall()
+        return [_pass(_row(self.db, "passes", r)) for r in rows]
+
+    def get_pass(self, pass_id: int) -> Pass:
+        row = self.db.execute("SELECT * FROM passes WHERE id = ?", [pass_id]).fetchone()
+        if row is None:
+            raise StoreError(f"pass {pass_id}: not in project {self.name!r}")
+        return _pass(_row(self.db, "passes", row))
+
+    def start_pass(self, trajectory: int | str, driver: Driver, seed: int | None = None, variation: str = "none") -> Pass:
+        t = self.trajectory(trajectory)
+        number = 1 + int(self.db.execute("SELECT COALESCE(MAX(number), 0) FROM passes WHERE trajectory_id = ?", [t.id]).fetchone()[0])
+        with self._writing(f"a new pass of {t.name!r}"):
+            pid = (
+                self.db.table("passes")
+                .insert(
+                    {
+                        "trajectory_id": t.id,
+                        "number": number,
+                        "status": "recording",
+                        "driver": driver,
+                        "seed": seed,
+                        "variation": variation,
+                        "started": time.time(),
+                        "frame_count": 0,
+                        "distance": 0.0,
+                    }
+                )
+                .last_pk
+            )
+        (self.root / "images" / f"{_pk(pid):06d}").mkdir(parents=True, exist_ok=True)
+        return self.get_pass(_pk(pid))
+
+    def add_frame(
+        self,
+        pass_id: int,
+        image: np.ndarray,
+        t: float,
+        v: float,
+        w: float,
+        odom: tuple[float, float, float, float],
+        driver: Driver,
+        gt: tuple[float, float, float] | None = None,
+    ) -> Frame:
+        """Write one camera frame (JPEG) and its row. ``odom`` is (x, y, theta, distance) since the
+        pass started; ``gt`` the simulator's true pose, kept for metrics only."""
+        seq = int(self.db.execute("SELECT COALESCE(MAX(seq), -1) + 1 FROM frames WHERE pass_id = ?", [pass_id]).fetchone()[0])
+        rel = f"images/{pass_id:06d}/{seq:06d}.jpg"
+        self._write_jpeg(rel, image)
+        row = {
+            "pass_id": pass_id,
+            "seq": seq,
+            "t": t,
+            "image": rel,
+            "v": v,
+            "w": w,
+            "odom_x": odom[0],
+            "odom_y": odom[1],
+            "odom_theta": odom[2],
+            "odom_distance": odom[3],
+            "driver": driver,
+            "gt_x": gt[0] if gt else None,
+            "gt_y": gt[1] if gt else None,
+            "gt_theta": gt[2] if gt else None,
+        }
+        with self._writing(f"frame {seq} of pass {pass_id}"):
+            cur = self.db.execute(
+                _INSERT_FRAME,
+                row,
+            )
+            self.db.execute("UPDATE passes SET frame_count = frame_count + 1, distance = ? WHERE id = ?", [odom[3], pass_id])
+        return _frame({"id": int(cur.lastrowid or 0), **row})
+
+    def finish_pass(self, pass_id: int) -> Pass:
+        with self._writing(f"the end of pass {pass_id}"):
+            self.db.execute(
+                "UPDATE passes SET status = 'complete', ended = ? WHERE id = ? AND status = 'recording'",
+                [time.time(), pass_id],
+            )
+        return self.get_pass(pass_id)
+
+    def discard_pass(self, pass_id: int) -> Pass:
+        """Mark a pass discarded and delete its frames' images and the snapshots taken on it."""
+        self.get_pass(pass_id)
+        files = [r[0] for r in self.db.execute("SELECT image FROM frames WHERE pass_id = ?", [pass_id])]
+        with self._writing(f"the discarding of pass {pass_id}"):
+            for (sid,) in self.db.execute("SELECT id FROM snapshots WHERE pass_id = ?", [pass_id]).fetchall():
+                files += [r[0] for r in self.db.execute("SELECT image FROM snapshot_images WHERE snapshot_id = ?", [sid])]
+                self.db.execute("DELETE FROM snapshot_images WHERE snapshot_id = ?", [sid])
+                self.db.execute("DELETE FROM snapshots WHERE id = ?", [sid])
+            self.db.execute(
+                "UPDATE snapshot_images SET frame_id = NULL WHERE frame_id IN (SELECT id FROM frames WHERE pass_id = ?)",
+                [pass_id],
+            )
+            self.db.execute("DELETE FROM frames WHERE pass_id = ?", [pass_id])
+            self.db.execute(
+                "UPDATE passes SET status = 'discarded', ended = ?, frame_count = 0 WHERE id = ?",
+                [time.time(), pass_id],
+            )
+        self._remove_files(files)
+        return self.get_pass(pass_id)
+
+    def frames(self, pass_id: int) -> list[Frame]:
+        rows = self.db.execute("SELECT * FROM frames WHERE pass_id = ? ORDER BY seq", [pass_id]).fetchall()
+        return [_frame(_row(self.db, "frames", r)) for r in rows]
+
+    def trajectory_frames(self, trajectory: int | str) -> list[Frame]:
+        """All frames of a trajectory's complete passes, in recording order."""
+        t = self.trajectory(trajectory)
+        rows = self.db.execute(
+            "SELECT f.* FROM frames f JOIN passes p ON f.pass_id = p.id "
+            "WHERE p.trajectory_id = ? AND p.status = 'complete' ORDER BY p.number, f.seq",
+            [t.id],
+        ).fetchall()
+        return [_frame(_row(self.db, "frames", r)) for r in rows]
+
+    def frame(self, frame_id: int) -> Frame:
+        row = self.db.execute("SELECT * FROM frames WHERE id = ?", [frame_id]).fetchone()
+        if row is None:
+            raise StoreError(f"frame {frame_id}: not in project {self.name!r}")
+        return _frame(_row(self.db, "frames", row))
+
+    def counts(self) -> dict[str, dict[str, int]]:
+        """Per trajectory: complete passes, frames and snapshots (one query each, indexed)."""
+        out: dict[str, dict[str, int]] = {t.name: {"passes": 0, "frames": 0, "snapshots": 0} for t in self.trajectories()}
+        names = {t.id: t.name for t in self.trajectories()}
+        for tid, n, frames in self.db.execute(
+            "SELECT trajectory_id, COUNT(*), SUM(frame_count) FROM passes WHERE status = 'complete' GROUP BY trajectory_id"
+        ):
+            out[names[tid]]["passes"], out[names[tid]]["frames"] = int(n), int(frames or 0)
+        for tid, n in self.db.execute("SELECT trajectory_id, COUNT(*) FROM snapshots GROUP BY trajectory_id"):
+            out[names[tid]]["snapshots"] = int(n)
+        return out
+
+    # ---- images ----------------------------------------------------------------------------
+
+    def _write_jpeg(self, rel: str, image: np.ndarray) -> None:
+        if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
+            raise StoreError(f"image for {rel}: expected an RGB uint8 array (H, W, 3), got {image.dtype} {image.shape}")
+        ok, data = cv2.imencode(".jpg", image[:, :, ::-1], [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
+        if not ok:
+            raise StoreError(f"image for {rel}: JPEG encoding failed")
+        path = self.root / rel
+        tmp = path.with_name(f".{path.name}.tmp")
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            with open(tmp, "wb") as f:
+                f.write(data.tobytes())
+            os.replace(tmp, path)
+        except OSError as exc:
+            tmp.unlink(missing_ok=True)
+            raise StoreError(
+                f"{path}: could not write the image ({exc.strerror or exc}); free disk space or fix permissions "
+                "and record again — what was saved before is kept"
+            ) from exc
+
+    def load_image(self, rel: str) -> np.ndarray:
+        """Decode a stored JPEG as RGB uint8."""
+        path = self.root / rel
+        data = cv2.imread(str(path), cv2.IMREAD_COLOR)
+        if data is None:
+            raise StoreError(f"{path}: image missing or unreadable; restore it from a backup or discard its pass")
+        return np.ascontiguousarray(data[:, :, ::-1])
+
+    def _remove_files(self, rels: Sequence[str]) -> None:
+        for rel in rels:
+            (self.root / rel).unlink(missing_ok=True)
+
+    # ---- graph -----------------------------------------------------------------------------
+
+    def edges(self) -> list[Edge]:
+        rows = self.db.execute("SELECT * FROM edges ORDER BY id").fetchall()
+        travel = self._travel()
+        return [_edge(_row(self.db, "edges", r), travel) for r in rows]
+
+    def edge(self, src: int | str, dst: int | str) -> Edge:
+        s, d = self.trajectory(src), self.trajectory(dst)
+        row = self.db.execute("SELECT * FROM edges WHERE src_id = ? AND dst_id = ?", [s.id, d.id]).fetchone()
+        if row is None:
+            raise StoreError(f"edge {s.name} -> {d.name}: not in the graph; add it first")
+        return _edge(_row(self.db, "edges", row), self._travel())
+
+    def add_edge(
+        self,
+        src: int | str,
+        dst: int | str,
+        at_m: float | None = None,
+        entry_m: float | None = None,
+        turn: float | None = None,
+        weight: float | None = None,
+    ) -> Edge:
+        """Add the edge src -> dst, or return the existing one (filling in what it lacked)."""
+        s, d = self.trajectory(src), self.trajectory(dst)
+        if s.id == d.id:
+            raise StoreError(f"edge {s.name} -> {d.name}: an edge joins two different trajectories")
+        existing = self.db.execute("SELECT id FROM edges WHERE src_id = ? AND dst_id = ?", [s.id, d.id]).fetchone()
+        with self._writing(f"edge {s.name} -> {d.name}"):
+            if existing:
+                self.db.execute(
+                    "UPDATE edges SET at_m = COALESCE(at_m, ?), entry_m = COALESCE(entry_m, ?), turn = COALESCE(turn, ?) WHERE id = ?",
+                    [at_m, entry_m, turn, existing[0]],
+                )
+            else:
+                self.db.table("edges").insert(
+                    {
+                        "src_id": s.id,
+                        "dst_id": d.id,
+                        "weight": weight,
+                        "at_m": at_m,
+                        "entry_m": entry_m,
+                        "turn": turn,
+                        "display": "{}",
+                        "created": time.time(),
+                    }
+                )
+        return self.edge(s.id, d.id)
+
+    def remove_edge(self, src: int | str, dst: int | str) -> None:
+        e = self.edge(src, dst)
+        files: list[str] = []
+        with self._writing("the edge removal"):
+            for (sid,) in self.db.execute("SELECT id FROM snapshots WHERE edge_id = ?", [e.id]).fetchall():
+                files += [r[0] for r in self.db.execute("SELECT image FROM snapshot_images WHERE snapshot_id = ?", [sid])]
+                self.db.execute("DELETE FROM snapshot_images WHERE snapshot_id = ?", [sid])
+                self.db.execute("DELETE FROM snapshots WHERE id = ?", [sid])
+            self.db.execute("DELETE FROM edges WHERE id = ?", [e.id])
+        self._remove_files(files)
+
+    def _travel(self) -> dict[int, float]:
+        """Per trajectory id: mean odometry length of its complete passes (metres)."""
+        return {
+            tid: float(m or 0.0)
+            for tid, m in self.db.execute(
+                "SELECT trajectory_id, AVG(distance) FROM passes WHERE status = 'complete' GROUP BY trajectory_id"
+            )
+        }
+
+    def graph(self) -> Any:
+        """The TNG as a networkx DiGraph: nodes are trajectory names with plain-data attributes."""
+        import networkx as nx
+
+        g = nx.DiGraph(project=self.name)
+        names = {}
+        for t in self.trajectories():
+            names[t.id] = t.name
+            g.add_node(
+                t.name,
+                id=t.id,
+                color=t.color,
+                world=t.world,
+                route=t.route,
+                display=list(t.display) if t.display else None,
+            )
+        snaps = {
+            eid: n for eid, n in self.db.execute("SELECT edge_id, COUNT(*) FROM snapshots WHERE kind = 'intersection' GROUP BY edge_id")
+        }
+        for e in self.edges():
+            g.add_edge(
+                names[e.src],
+                names[e.dst],
+                id=e.id,
+                weight=e.weight,
+                at_m=e.at_m,
+                entry_m=e.entry_m,
+                turn=e.turn,
+                snapshots=int(snaps.get(e.id, 0)),
+            )
+        return g
+
+    def export_graph(self) -> dict[str, Any]:
+        """The graph in networkx node-link form (``nx.node_link_graph`` reads it back)."""
+        import networkx as nx
+
+        data: dict[str, Any] = nx.node_link_data(self.graph(), edges="edges")
+        data["format"] = "tng-graph"
+        data["version"] = 1
+        return data
+
+    def import_graph(self, data: dict[str, Any]) -> list[str]:
+        """Replace the edges (and vertex display positions/colours) from node-link JSON. Vertices must
+        name trajectories of this project. Returns a list of what changed."""
+        if not isinstance(data, dict) or data.get("format") != "tng-graph":
+            raise StoreError('graph JSON: expected an object with "format": "tng-graph" (from `tng-studio project export`)')
+        known = {t.name: t for t in self.trajectories()}
+        nodes = data.get("nodes")
+        links = data.get("edges", data.get("links"))
+        if not isinstance(nodes, list) or not isinstance(links, list):
+            raise StoreError('graph JSON: expected "nodes" and "edges" lists (networkx node-link form)')
+        for i, n in enumerate(nodes):
+            if not isinstance(n, dict) or n.get("id") not in known:
+                raise StoreError(
+                    f"graph JSON nodes[{i}].id: {n.get('id') if isinstance(n, dict) else n!r} is not a trajectory of "
+                    f"project {self.name!r} ({', '.join(known) or 'none'})"
+                )
+        for i, link in enumerate(links):
+            if not isinstance(link, dict) or link.get("source") not in known or link.get("target") not in known:
+                raise StoreError(f"graph JSON edges[{i}]: source and target must be trajectories of project {self.name!r}")
+        wanted = {(link["source"], link["target"]): link for link in links}
+        changes = []
+        for e in self.edges():
+            key = (self.trajectory(e.src).name, self.trajectory(e.dst).name)
+            if key not in wanted:
+                self.remove_edge(*key)
+                changes.append(f"removed {key[0]} -> {key[1]}")
+        for (src, dst), link in wanted.items():
+            before = self.db.execute("SELECT 1 FROM edges WHERE src_id = ? AND dst_id = ?", [known[src].id, known[dst].id]).fetchone()
+            self.add_edge(src, dst, link.get("at_m"), link.get("entry_m"), link.get("turn"), link.get("weight"))
+            if not before:
+                changes.append(f"added {src} -> {dst}")
+        for n in nodes:
+            if isinstance(n.get("display"), list) and len(n["display"]) == 2:
+                self.set_display(n["id"], float(n["display"][0]), float(n["display"][1]))
+        return changes
+
+    # ---- snapshots -------------------------------------------------------------------------
+
+    def add_snapshot(
+        self,
+        kind: SnapshotKind,
+        trajectory: int | str,
+        frames: Sequence[Frame] = (),
+        images: Sequence[tuple[np.ndarray, tuple[float, float, float] | None]] = (),
+        edge_to: int | str | None = None,
+        marked_by: str = "operator",
+        label: str = "",
+        at_m: float | None = None,
+    ) -> Snapshot:
+        """A snapshot of a few images: picked from recorded ``frames`` and/or captured live as
+        ``images`` (RGB array, optional true pose). An intersection snapshot belongs to the edge
+        ``trajectory -> edge_to`` (created if missing); a goal snapshot to ``trajectory``."""
+        t = self.trajectory(trajectory)
+        if kind not in ("intersection", "goal"):
+            raise StoreError(f"snapshot kind {kind!r}: expected 'intersection' or 'goal'")
+        if not frames and not images:
+            raise StoreError("snapshot: give at least one image (recorded frames or live captures)")
+        pass_id = frames[0].pass_id if frames else None
+        if at_m is None and frames:
+            at_m = float(np.median([f.odom_distance for f in frames]))
+        edge_id = None
+        if kind == "intersection":
+            if edge_to is None:
+                raise StoreError("intersection snapshot: name the trajectory it leads to (edge_to)")
+            edge_id = self.add_edge(t.id, edge_to, at_m=at_m).id
+        with self._writing("the snapshot"):
+            sid = _pk(
+                self.db.table("snapshots")
+                .insert(
+                    {
+                        "kind": kind,
+                        "edge_id": edge_id,
+                        "trajectory_id": t.id,
+                        "pass_id": pass_id,
+                        "at_m": at_m,
+                        "marked_by": marked_by,
+                        "label": label,
+                        "created": time.time(),
+                    }
+                )
+                .last_pk
+            )
+        rows = []
+        for f in frames:
+            rows.append(
+                {
+                    "snapshot_id": sid,
+                    "image": f.image,
+                    "frame_id": f.id,
+                    "gt_x": f.gt_x,
+                    "gt_y": f.gt_y,
+                    "gt_theta": f.gt_theta,
+                }
+            )
+        for k, (img, gt) in enumerate(images):
+            rel = f"snapshots/{sid:06d}-{k}.jpg"
+            self._write_jpeg(rel, img)
+            rows.append(
+                {
+                    "snapshot_id": sid,
+                    "image": rel,
+                    "frame_id": None,
+                    "gt_x": gt[0] if gt else None,
+                    "gt_y": gt[1] if gt else None,
+                    "gt_theta": gt[2] if gt else None,
+                }
+            )
+        with self._writing("the snapshot images"):
+            self.db.table("snapshot_images").insert_all(rows)
+        return self.snapshot(sid)
+
+    def snapshot(self, snapshot_id: int) -> Snapshot:
+        row = self.db.execute("SELECT * FROM snapshots WHERE id = ?", [snapshot_id]).fetchone()
+        if row is None:
+            raise StoreError(f"snapshot {snapshot_id}: not in project {self.name!r}")
+        d = _row(self.db, "snapshots", row)
+        imgs = [
+            SnapshotImage(id=r[0], image=r[1], frame_id=r[2], gt_x=r[3], gt_y=r[4], gt_theta=r[5])
+            for r in self.db.execute(
+                "SELECT id, image, frame_id, gt_x, gt_y, gt_theta FROM snapshot_images WHERE snapshot_id = ? ORDER BY id",
+                [snapshot_id],
+            )
+        ]
+        return Snapshot(
+            id=d["id"],
+            kind=d["kind"],
+            edge_id=d["edge_id"],
+            trajectory_id=d["trajectory_id"],
+            pass_id=d["pass_id"],
+            at_m=d["at_m"],
+            marked_by=d["marked_by"] or "",
+            label=d["label"] or "",
+            created=d["created"] or 0.0,
+            images=tuple(imgs),
+        )
+
+    def snapshots(
+        self,
+        kind: SnapshotKind | None = None,
+        edge: tuple[int | str, int | str] | None = None,
+        trajectory: int | str | None = None,
+    ) -> list[Snapshot]:
+        sql, where = "SELECT id FROM snapshots", []
+        args: list[Any] = []
+        if kind:
+            where.append("kind = ?")
+            args.append(kind)
+        if edge:
+            where.append("edge_id = ?")
+            args.append(self.edge(*edge).id)
+        if trajectory is not None:
+            where.append("trajectory_id = ?")
+            args.append(self.trajectory(trajectory).id)
+        if where:
+            sql += " WHERE " + " AND ".join(where)
+        return [self.snapshot(r[0]) for r in self.db.execute(sql + " ORDER BY id", args).fetchall()]
+
+    def delete_snapshot(self, snapshot_id: int) -> None:
+        snap = self.snapshot(snapshot_id)
+        own = [i.image for i in snap.images if i.frame_id is None]
+        with self._writing("the snapshot removal"):
+            self.db.execute("DELETE FROM snapshot_images WHERE snapshot_id = ?", [snapshot_id])
+            self.db.execute("DELETE FROM snapshots WHERE id = ?", [snapshot_id])
+        self._remove_files(own)
+
+    # ---- validation ------------------------------------------------------------------------
+
+    def validate(self) -> ValidationReport:
+        import networkx as nx
+
+        g = self.graph()
+        names = [t.name for t in self.trajectories()]
+        reach = {n: nx.descendants(g, n) for n in names}
+        unreachable = tuple((a, b) for a in names for b in names if a != b and b not in reach[a])
+        no_snap = tuple((a, b) for a, b, d in g.edges(data=True) if d["snapshots"] == 0)
+        counts = self.counts()
+        few = tuple((n, counts[n]["passes"]) for n in names if counts[n]["passes"] < RECOMMENDED_PASSES)
+        trained = {r[0] for r in self.db.execute("SELECT DISTINCT trajectory_id FROM models WHERE kind IN ('regression', 'detection')")}
+        untrained = tuple(t.name for t in self.trajectories() if t.id not in trained)
+        goals = {r[0] for r in self.db.execute("SELECT DISTINCT trajectory_id FROM snapshots WHERE kind = 'goal'")}
+        no_goal = tuple(t.name for t in self.trajectories() if t.id not in goals)
+        return ValidationReport(unreachable, no_snap, few, untrained, no_goal)
+
+    # ---- export ----------------------------------------------------------------------------
+
+    def manifest(self) -> dict[str, Any]:
+        """A description of the project's data for other tools (see docs/project-format.md)."""
+        return {
+            "format": "tng-project",
+            "version": SCHEMA_VERSION,
+            "name": self.name,
+            "world": self.world,
+            "database": DB_NAME,
+            "trajectories": [
+                {
+                    "name": t.name,
+                    "color": t.color,
+                    "world": t.world,
+                    "route": t.route,
+                    "passes": [
+                        {
+                            "number": p.number,
+                            "driver": p.driver,
+                            "frames": p.frame_count,
+                            "distance_m": round(p.distance, 2),
+                            "images": f"images/{p.id:06d}/",
+                        }
+                        for p in self.passes(t.id)
+                    ],
+                }
+                for t in self.trajectories()
+            ],
+            "snapshots": [
+                {
+                    "kind": s.kind,
+                    "trajectory": self.trajectory(s.trajectory_id).name,
+                    "edge": self._edge_names(s.edge_id),
+                    "marked_by": s.marked_by,
+                    "images": [i.image for i in s.images],
+                }
+                for s in self.snapshots()
+            ],
+            "graph": self.export_graph(),
+        }
+
+    def _edge_names(self, edge_id: int | None) -> list[str] | None:
+        if edge_id is None:
+            return None
+        row = self.db.execute("SELECT src_id, dst_id FROM edges WHERE id = ?", [edge_id]).fetchone()
+        return [self.trajectory(row[0]).name, self.trajectory(row[1]).name]
+
+    def integrity_check(self) -> str:
+        return str(self.db.execute("PRAGMA integrity_check").fetchone()[0])
+
+
+# ---- row conversion ------------------------------------------------------------------------
+
+_COLUMNS: dict[str, list[str]] = {}
+FRAME_COLUMNS = (
+    "pass_id", "seq", "t", "image", "v", "w", "odom_x", "odom_y", "odom_theta", "odom_distance", "driver", "gt_x", "gt_y", "gt_theta",
+)  # fmt: skip
+_INSERT_FRAME = f"INSERT INTO frames ({', '.join(FRAME_COLUMNS)}) VALUES ({', '.join(':' + c for c in FRAME_COLUMNS)})"
+
+
+def _pk(value: Any) -> int:
+    if value is None:
+        raise StoreError("the database did not return the new row's id")
+    return int(value)
+
+
+def _row(db: sqlite_utils.Database, table: str, row: Sequence[Any]) -> dict[str, Any]:
+    if table not in _COLUMNS:
+        _COLUMNS[table] = [c.name for c in db.table(table).columns]
+    return dict(zip(_COLUMNS[table], row, strict=True))
+
+
+def _trajectory(d: dict[str, Any]) -> Trajectory:
+    display = (d["display_x"], d["display_y"]) if d["display_x"] is not None else None
+    return Trajectory(d["id"], d["name"], d["color"], d["world"], d["route"], d["notes"] or "", display, d["created"] or 0.0)
+
+
+def _pass(d: dict[str, Any]) -> Pass:
+    return Pass(
+        d["id"],
+        d["trajectory_id"],
+        d["number"],
+        d["status"],
+        d["driver"],
+        d["seed"],
+        d["variation"] or "none",
+        d["started"] or 0.0,
+        d["ended"],
+        d["frame_count"] or 0,
+        d["distance"] or 0.0,
+    )
+
+
+def _frame(d: dict[str, Any]) -> Frame:
+    return Frame(**d)
+
+
+def _edge(d: dict[str, Any], travel: dict[int, float]) -> Edge:
+    """An edge's weight is the one set on it, else the expected odometry travel on its source
+    before leaving it: half the mean length of the source's complete passes (a closed route can be
+    entered anywhere); at least 1 m."""
+    weight = d["weight"] if d["weight"] and d["weight"] > 0 else max(travel.get(d["src_id"], 0.0) / 2, 1.0)
+    return Edge(d["id"], d["src_id"], d["dst_id"], weight, d["at_m"], d["entry_m"], d["turn"], json.loads(d["display"] or "{}"))

@@ -1,0 +1,317 @@
+"""The teaching service: the one loop that drives the simulator while a trajectory is taught and
+writes what the robot sees into the project. The CLI uses it now; the studio drives it later.
+
+Operations: start and stop a pass of a (new or existing) trajectory, record steps, mark an
+intersection toward another trajectory, mark a goal, undo the last mark, discard a pass.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import deque
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from sim.expert import Expert, HumanNoise
+from sim.geometry import Polyline, wrap_angle
+from sim.sim import Command, Observation, Sim
+from sim.world import Route, World
+from tng_studio.errors import TngError
+from tng_studio.store import Driver, Frame, Pass, ProjectStore, Snapshot
+
+SNAPSHOT_FRAMES = 3  # images per mark
+SNAPSHOT_SPACING = 3  # frames between them (0.2 m apart at 0.7 m/s, 10 Hz)
+AUTO_MARKED = "auto (simulator route geometry)"
+
+
+class TeachError(TngError):
+    """A teaching operation is not possible now (e.g. marking with no pass being recorded)."""
+
+
+@dataclass
+class _Recording:
+    pass_: Pass
+    odom0: tuple[float, float, float, float]  # odometry at the pass start
+    t0: float
+    frames: int = 0
+
+
+class TeachingService:
+    """Drives ``sim`` and records into ``store``. Not thread-safe: one owner calls it."""
+
+    def __init__(self, store: ProjectStore, sim: Sim) -> None:
+        self.store, self.sim = store, sim
+        self._recording: _Recording | None = None
+        self._recent: deque[Frame] = deque(maxlen=SNAPSHOT_FRAMES * SNAPSHOT_SPACING)
+        self._marks: list[int] = []  # snapshot ids made in this session, for undo
+        self.last_observation: Observation | None = None
+
+    # ---- passes ----------------------------------------------------------------------------
+
+    @property
+    def recording(self) -> Pass | None:
+        return self._recording.pass_ if self._recording else None
+
+    def start_pass(
+        self,
+        trajectory: str,
+        driver: Driver = "operator",
+        route: str | None = None,
+        seed: int | None = None,
+        variation: str = "none",
+    ) -> Pass:
+        """Start recording a pass of ``trajectory``, creating the trajectory if it is new."""
+        if self._recording:
+            raise TeachError(f"already recording pass {self._recording.pass_.number} of trajectory {self._current_name()}; stop it first")
+        names = {t.name for t in self.store.trajectories()}
+        if trajectory not in names:
+            self.store.add_trajectory(trajectory, world=self.sim.world.name, route=route)
+        p = self.store.start_pass(trajectory, driver, seed=seed, variation=variation)
+        obs = self.last_observation
+        o = obs.odometry if obs else None
+        self._recording = _Recording(p, (o.x, o.y, o.theta, o.distance) if o else (0.0, 0.0, 0.0, 0.0), obs.t if obs else 0.0)
+        self._recent.clear()
+        return p
+
+    def resume_pass(self, pass_id: int) -> Pass:
+        """Continue an interrupted pass (one left 'recording' by a crash): frames are appended after
+        its last one, odometry distance continuing from there."""
+        if self._recording:
+            raise TeachError("already recording; stop the current pass first")
+        p = self.store.get_pass(pass_id)
+        if p.status != "recording":
+            raise TeachError(
+                f"pass {p.number} of {self.store.trajectory(p.trajectory_id).name} is {p.status}; only an interrupted pass can be resumed"
+            )
+        frames = self.store.frames(pass_id)
+        last_t = frames[-1].t if frames else 0.0
+        obs = self.last_observation
+        o = obs.odometry if obs else None
+        dist0 = (o.distance if o else 0.0) - (frames[-1].odom_distance if frames else 0.0)
+        self._recording = _Recording(
+            p,
+            (o.x, o.y, o.theta, dist0) if o else (0.0, 0.0, 0.0, dist0),
+            (obs.t if obs else 0.0) - last_t - self.sim.dt,
+        )
+        self._recent.clear()
+        return p
+
+    def stop_pass(self) -> Pass:
+        rec = self._require_recording("stop a pass")
+        self._recording = None
+        return self.store.finish_pass(rec.pass_.id)
+
+    def discard_pass(self) -> Pass:
+        """Throw away the pass being recorded (or, if none, the last complete one)."""
+        if self._recording:
+            pid = self._recording.pass_.id
+            self._recording = None
+        else:
+            passes = self.store.passes()
+            if not passes:
+                raise TeachError("nothing to discard: no pass has been recorded")
+            pid = passes[-1].id
+        self._marks = [m for m in self._marks if self._snapshot_exists(m)]
+        result = self.store.discard_pass(pid)
+        self._marks = [m for m in self._marks if self._snapshot_exists(m)]
+        return result
+
+    # ---- the loop --------------------------------------------------------------------------
+
+    def step(self, command: Command, driver: Driver = "operator") -> Observation:
+        """Apply ``command`` for one control period; record the frame if a pass is running."""
+        obs = self.sim.step(command)
+        self.last_observation = obs
+        if self._recording:
+            self._record(obs, self.sim.command, driver)
+        return obs
+
+    def _record(self, obs: Observation, command: Command, driver: Driver) -> Frame:
+        rec = self._recording
+        assert rec is not None
+        ox, oy, oth, od = rec.odom0
+        o = obs.odometry
+        # Odometry relative to the pass start: a pass is its own frame of reference.
+        c, s = math.cos(-oth), math.sin(-oth)
+        dx, dy = o.x - ox, o.y - oy
+        rel = (c * dx - s * dy, s * dx + c * dy, wrap_angle(o.theta - oth), o.distance - od)
+        truth = self.sim.pose
+        frame = self.store.add_frame(
+            rec.pass_.id, obs.image, obs.t - rec.t0, command.v, command.w, rel, driver, (truth.x, truth.y, truth.theta)
+        )
+        rec.frames += 1
+        self._recent.append(frame)
+        return frame
+
+    # ---- marks -----------------------------------------------------------------------------
+
+    def mark_intersection(self, target: str, marked_by: str = "operator") -> Snapshot:
+        """Here, on the trajectory being recorded, ``target`` can be entered: snapshot the last
+        few frames for the edge current -> target."""
+        rec = self._require_recording("mark an intersection")
+        frames = self._snapshot_frames()
+        self.store.trajectory(target)  # a clear error if the target does not exist
+        snap = self.store.add_snapshot("intersection", rec.pass_.trajectory_id, frames=frames, edge_to=target, marked_by=marked_by)
+        self._marks.append(snap.id)
+        return snap
+
+    def mark_goal(self, label: str = "", marked_by: str = "operator") -> Snapshot:
+        rec = self._require_recording("mark a goal")
+        snap = self.store.add_snapshot("goal", rec.pass_.trajectory_id, frames=self._snapshot_frames(), marked_by=marked_by, label=label)
+        self._marks.append(snap.id)
+        return snap
+
+    def undo_last_mark(self) -> Snapshot | None:
+        """Remove the most recent intersection or goal mark of this session; None if there is none."""
+        while self._marks:
+            sid = self._marks.pop()
+            if self._snapshot_exists(sid):
+                snap = self.store.snapshot(sid)
+                self.store.delete_snapshot(sid)
+                return snap
+        return None
+
+    def _snapshot_frames(self) -> list[Frame]:
+        recent = list(self._recent)
+        if not recent:
+            raise TeachError("no frame recorded yet in this pass; drive a little before marking")
+        picked = recent[::-1][::SNAPSHOT_SPACING][:SNAPSHOT_FRAMES]
+        return picked[::-1]
+
+    def _snapshot_exists(self, sid: int) -> bool:
+        return bool(self.store.db.execute("SELECT 1 FROM snapshots WHERE id = ?", [sid]).fetchone())
+
+    def _require_recording(self, what: str) -> _Recording:
+        if not self._recording:
+            raise TeachError(f"cannot {what}: no pass is being recorded; start a pass first")
+        return self._recording
+
+    def _current_name(self) -> str:
+        return self.store.trajectory(self._recording.pass_.trajectory_id).name if self._recording else ""
+
+
+# ---- where routes meet (the simulator-only operator who knows the building) -----------------
+
+
+@dataclass(frozen=True)
+class Meeting:
+    """A place where route ``src`` can be left for route ``dst``."""
+
+    src: str
+    dst: str
+    at: float  # arc length along src where the mark is made (the approach to the meeting)
+    entry: float  # arc length along dst where it is entered
+    turn: float  # radians, heading of dst at entry minus heading of src at the mark
+
+
+def route_meetings(world: World, near: float = 1.2, max_turn_deg: float = 100.0, step: float = 0.1) -> list[Meeting]:
+    """Where each route can be left for another, from the routes' geometry: stretches of ``src``
+    where ``dst`` passes within ``near`` metres, ahead of the robot, heading within
+    ``max_turn_deg`` of it (also 1 m after the entry). One meeting per stretch, marked where the
+    stretch begins."""
+    lines = {r.name: Polyline.of(r.waypoints, r.closed) for r in world.routes}
+    out: list[Meeting] = []
+    for src in world.routes:
+        a = lines[src.name]
+        samples = np.arange(0.0, a.length, step)
+        for dst in world.routes:
+            if dst.name == src.name:
+                continue
+            b = lines[dst.name]
+            hits: list[tuple[float, float, float] | None] = []
+            for s in samples:
+                p = a.point_at(float(s))
+                h = a.heading_at(float(s))
+                sb, d = b.project(p)
+                if d > near:
+                    hits.append(None)
+                    continue
+                q = b.point_at(sb)
+                ahead = (q[0] - p[0]) * math.cos(h) + (q[1] - p[1]) * math.sin(h)
+                turn = wrap_angle(b.heading_at(sb) - h)
+                # The target must keep that direction for a while after the entry (not be about
+                # to turn back on itself at a corner).
+                later = wrap_angle(b.heading_at(sb + 1.0) - h)
+                ok = ahead >= -0.05 and max(abs(turn), abs(later)) <= math.radians(max_turn_deg)
+                hits.append((float(s), sb, turn) if ok else None)
+            out += _stretches(src.name, dst.name, hits, a.closed)
+    return out
+
+
+def _stretches(src: str, dst: str, hits: list[tuple[float, float, float] | None], closed: bool) -> list[Meeting]:
+    n = len(hits)
+    if n == 0 or all(h is None for h in hits):
+        return []
+    # On a closed route start scanning just after a gap so a stretch across the seam stays whole.
+    start = next((i for i in range(n) if hits[i] is None), 0) if closed else 0
+    order = [(start + k) % n for k in range(n)] if closed else list(range(n))
+    found, current = [], []
+    for i in [*order, None]:
+        h = hits[i] if i is not None else None
+        if h is not None:
+            current.append(h)
+        elif current:
+            first = current[0]
+            # Enter the target where the source's heading is matched best within the stretch.
+            entry = min(current, key=lambda c: abs(c[2]))
+            found.append(Meeting(src, dst, first[0], entry[1], entry[2]))
+            current = []
+    return found
+
+
+# ---- recording with the scripted expert ------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class PassSummary:
+    trajectory: str
+    number: int
+    frames: int
+    distance: float
+    seconds: float
+    marks: int
+    collisions: int
+
+
+def record_expert_pass(
+    service: TeachingService,
+    route: Route,
+    seed: int,
+    meetings: Sequence[Meeting] = (),
+    goal_at: float | None = None,
+    variation: str = "none",
+    noise: HumanNoise | None = None,
+    progress: Callable[[float], None] | None = None,
+) -> PassSummary:
+    """Drive one lap of ``route`` with the noisy expert and record it as a pass of the trajectory of
+    the same name; at each meeting mark an intersection, at ``goal_at`` (arc length) a goal."""
+    sim = service.sim
+    started = time.perf_counter()
+    service.last_observation = sim.reset(seed, route.name)
+    expert = Expert(route, noise=noise or HumanNoise(), seed=seed)
+    expert.reset(sim.pose)
+    service.start_pass(route.name, driver="expert", route=route.name, seed=seed, variation=variation)
+    pending = sorted(meetings, key=lambda m: m.at)
+    goal_pending = goal_at is not None
+    marks = collisions = 0
+    length = expert.line.length
+    while expert.progress < length and not expert.done:
+        service.step(expert.act(sim.pose, sim.dt), driver="expert")
+        collisions += sim.truth.collision
+        s = expert.progress
+        while pending and s >= pending[0].at:
+            m = pending.pop(0)
+            service.mark_intersection(m.dst, marked_by=AUTO_MARKED)
+            service.store.add_edge(m.src, m.dst, entry_m=m.entry, turn=m.turn)
+            marks += 1
+        if goal_pending and goal_at is not None and s >= goal_at:
+            service.mark_goal(label=f"{route.name} goal", marked_by=AUTO_MARKED)
+            goal_pending = False
+            marks += 1
+        if progress:
+            progress(min(s, length))
+    done = service.stop_pass()
+    return PassSummary(route.name, done.number, done.frame_count, done.distance, time.perf_counter() - started, marks, collisions)
