@@ -112,7 +112,7 @@ class Expert:
             return Command(0.0, math.copysign(cfg.max_w * 0.7, alpha))
         # Pure pursuit: curvature of the arc through the target point.
         curvature = 2.0 * math.sin(alpha) / distance
-        w = float(np.clip(v * curvature, -cfg.max_w, cfg.max_w))
+        w = max(-cfg.max_w, min(cfg.max_w, v * curvature))
         if abs(v * curvature) > cfg.max_w:  # keep on the arc when the turn rate saturates
             v = abs(w / curvature)
         return Command(v, w)
@@ -124,4 +124,4 @@ class Expert:
         for attr, sigma, tau in (("_lateral", n.lateral_sigma, n.lateral_tau), ("_speed", n.speed_jitter, n.speed_tau)):
             x = getattr(self, attr)
             x += -x * dt / tau + sigma * math.sqrt(2 * dt / tau) * float(self._rng.normal())
-            setattr(self, attr, float(np.clip(x, -2.5 * sigma, 2.5 * sigma)))
+            setattr(self, attr, max(-2.5 * sigma, min(2.5 * sigma, x)))

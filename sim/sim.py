@@ -92,6 +92,11 @@ class SimConfig:
             raise SimError(f"control_hz={self.control_hz}: expected a positive divisor of physics_hz={self.physics_hz}")
 
 
+def _clamp(x: float, limit: float) -> float:
+    """Clamp to [-limit, limit] (plain floats: np.clip costs 15 µs a call, a lot in the loop)."""
+    return max(-limit, min(limit, float(x)))
+
+
 class _Walker:
     """A pedestrian walking its path, pausing when the robot is right in front of it."""
 
@@ -155,8 +160,8 @@ class Sim:
         if not self._started:
             raise SimError("Sim.step called before Sim.reset; call reset(seed, start) first")
         limits, dt = self.config.limits, self.dt
-        v_target = float(np.clip(command.v, -limits.max_v, limits.max_v))
-        w_target = float(np.clip(command.w, -limits.max_w, limits.max_w))
+        v_target = _clamp(command.v, limits.max_v)
+        w_target = _clamp(command.w, limits.max_w)
         # Ramp towards the target within acceleration limits, in 4 slices of the period.
         slices = 4
         per_slice = self._substeps // slices
@@ -164,8 +169,8 @@ class Sim:
         for k in range(slices):
             n = per_slice if k < slices - 1 else self._substeps - per_slice * (slices - 1)
             h = n / self.config.physics_hz
-            v += float(np.clip(v_target - v, -limits.max_accel * h, limits.max_accel * h))
-            w += float(np.clip(w_target - w, -limits.max_ang_accel * h, limits.max_ang_accel * h))
+            v += _clamp(v_target - v, limits.max_accel * h)
+            w += _clamp(w_target - w, limits.max_ang_accel * h)
             half = w * limits.track / 2
             self.scene.set_wheel_speeds((v - half) / HUSKY_WHEEL_RADIUS, (v + half) / HUSKY_WHEEL_RADIUS)
             self.scene.step_physics(n)
