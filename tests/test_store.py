@@ -203,3 +203,25 @@ def test_manifest_describes_the_data_for_other_tools(store: ProjectStore) -> Non
     assert m["trajectories"][0]["passes"][0]["frames"] == 5
     assert m["snapshots"][0]["edge"] == ["T1", "T2"]
     assert m["graph"]["edges"][0]["source"] == "T1"
+
+
+def test_a_version_1_project_is_migrated_forward_keeping_its_data(tmp_path: Path) -> None:
+    import sqlite_utils
+
+    from tng_studio.store import _migrate_to_1
+
+    root = tmp_path / "old"
+    (root / "images").mkdir(parents=True)
+    db = sqlite_utils.Database(root / "project.db")
+    _migrate_to_1(db)
+    db.execute("PRAGMA user_version = 1")
+    db.table("meta").insert_all([{"key": "name", "value": "old"}, {"key": "world", "value": "office"}])
+    db.table("trajectories").insert({"name": "T1", "color": "#ff0000", "world": "office"})
+    db.conn.commit()
+    db.conn.close()
+    with ProjectStore.open(root) as store:
+        assert store.db.execute("PRAGMA user_version").fetchone()[0] == SCHEMA_VERSION
+        assert [t.name for t in store.trajectories()] == ["T1"]
+        job = store.add_job("classifier", {})
+        store.add_job_event(job.id, 0.5, 1, 0.25)
+        assert store.job(job.id).progress == 0.5 and store.job_events(job.id)[0].loss == 0.25

@@ -210,6 +210,80 @@ def _project_import(args: argparse.Namespace) -> int:
     return 0
 
 
+TRAIN_KINDS = ("regression", "classifier")
+
+
+def _train(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from tng_studio.jobs import JobRunner
+    from tng_studio.projects import open_project, project_path
+
+    kinds = list(TRAIN_KINDS) if args.kind == "all" else [args.kind]
+    with open_project(args.project) as store:
+        names = [t.name for t in store.trajectories()]
+        if args.trajectory:
+            store.trajectory(args.trajectory)
+            names = [args.trajectory]
+    plan: list[tuple[str, dict[str, object]]] = []
+    for kind in kinds:
+        if kind == "classifier":
+            plan.append((kind, {"backend": args.backend}))
+        else:
+            plan += [(kind, {"trajectory": n, "backend": args.backend}) for n in names]
+    runner = JobRunner(project_path(args.project))
+    failed = 0
+    try:
+        for kind, params in plan:
+            job_id = runner.submit(kind, params)
+            label = f"{kind} {params.get('trajectory', '')}".strip()
+            with tqdm(total=100, desc=f"job {job_id} {label}", bar_format="{desc}: {percentage:3.0f}%|{bar}| {elapsed} {postfix}") as bar:
+
+                def show(job, bar=bar) -> None:  # type: ignore[no-untyped-def]
+                    bar.update(round(job.progress * 100) - bar.n)
+                    if job.loss is not None:
+                        bar.set_postfix_str(f"epoch {job.epoch} loss {job.loss:.4f}")
+
+                job = runner.wait(job_id, on_poll=show)
+            if job.status != "done":
+                failed += 1
+                print(f"  job {job_id} {job.status}: {job.error or ''} (log: {job.log})")
+    except KeyboardInterrupt:
+        for running in list(runner._procs):
+            runner.cancel(running)
+        raise
+    finally:
+        runner.close()
+    _models_table(args.project)
+    return 1 if failed else 0
+
+
+def _models_table(project: str) -> None:
+    from tng_studio.projects import open_project
+
+    with open_project(project) as store:
+        names = {t.id: t.name for t in store.trajectories()}
+        models = store.models()
+        print(f"{'id':>4} {'kind':11} {'trajectory':11} {'trained':19} metrics (held-out pass)")
+        for m in models:
+            held = m.metrics.get("held_out", {})
+            if m.kind == "classifier" and held:
+                summary = f"accuracy {held['accuracy'] * 100:.1f}% on {held['frames']} frames"
+            elif m.kind == "regression" and held:
+                summary = f"v MAE {held['v_mae_m_s']:.3f} m/s, w MAE {held['w_mae_rad_s']:.3f} rad/s on {held['frames']:.0f} frames"
+            else:
+                summary = json.dumps(m.metrics)[:80]
+            when = __import__("time").strftime("%Y-%m-%d %H:%M:%S", __import__("time").localtime(m.created))
+            print(f"{m.id:>4} {m.kind:11} {names.get(m.trajectory_id, '-') if m.trajectory_id else 'all':11} {when:19} {summary}")
+        if not models:
+            print("  (no models yet: tng-studio train --project " + project + ")")
+
+
+def _models(args: argparse.Namespace) -> int:
+    _models_table(args.project)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="tng-studio", description="TNG Studio: teach routes, then navigate to a picture.")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -261,6 +335,16 @@ def build_parser() -> argparse.ArgumentParser:
     rec.add_argument("--seed", type=int, default=0)
     rec.add_argument("--variation", default="none")
     rec.set_defaults(func=_record)
+
+    tr = sub.add_parser("train", help="train models in background job processes, with progress")
+    tr.add_argument("--project", required=True)
+    tr.add_argument("--kind", default="all", choices=[*TRAIN_KINDS, "all"])
+    tr.add_argument("--trajectory", help="only this trajectory's controller")
+    tr.add_argument("--backend", default="auto", choices=["auto", "onnx", "torch"], help="encoder runtime")
+    tr.set_defaults(func=_train)
+    ml = sub.add_parser("models", help="list a project's models and their offline metrics")
+    ml.add_argument("--project", required=True)
+    ml.set_defaults(func=_models)
 
     proj = sub.add_parser("project", help="inspect and exchange projects")
     proj_sub = proj.add_subparsers(dest="action", required=True)

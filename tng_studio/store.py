@@ -29,7 +29,7 @@ import sqlite_utils
 
 from tng_studio.errors import StoreError
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 DB_NAME = "project.db"
 JPEG_QUALITY = 90
 RECOMMENDED_PASSES = 3
@@ -131,6 +131,46 @@ class Snapshot:
     label: str
     created: float
     images: tuple[SnapshotImage, ...]
+
+
+@dataclass(frozen=True)
+class Job:
+    id: int
+    kind: str
+    params: dict[str, Any]
+    status: str  # queued, running, done, failed, cancelling, cancelled
+    progress: float  # 0..1
+    epoch: int | None
+    loss: float | None
+    created: float
+    started: float | None
+    ended: float | None
+    log: str | None  # path relative to the project
+    error: str | None
+    model_id: int | None
+
+
+@dataclass(frozen=True)
+class JobEvent:
+    id: int
+    t: float
+    progress: float
+    epoch: int | None
+    loss: float | None
+    message: str
+
+
+@dataclass(frozen=True)
+class ModelRecord:
+    id: int
+    kind: str  # regression, detection, classifier, recogniser
+    trajectory_id: int | None
+    path: str
+    created: float
+    encoder: str | None
+    meta: dict[str, Any]
+    metrics: dict[str, Any]
+    status: str
 
 
 @dataclass(frozen=True)
@@ -304,7 +344,20 @@ def _migrate_to_1(db: sqlite_utils.Database) -> None:
     )
 
 
-MIGRATIONS: dict[int, Callable[[sqlite_utils.Database], None]] = {1: _migrate_to_1}
+def _migrate_to_2(db: sqlite_utils.Database) -> None:
+    """Version 2: progress events of training jobs (for live loss plots) and model status."""
+    db.table("job_events").create(
+        {"id": int, "job_id": int, "t": float, "progress": float, "epoch": int, "loss": float, "message": str},
+        pk="id",
+        foreign_keys=[("job_id", "jobs", "id")],
+        not_null=["job_id", "t"],
+    )
+    db.table("job_events").create_index(["job_id", "id"])
+    db.table("models").add_column("status", str)
+    db.table("models").add_column("job_id", int)
+
+
+MIGRATIONS: dict[int, Callable[[sqlite_utils.Database], None]] = {1: _migrate_to_1, 2: _migrate_to_2}
 
 
 # ---- the store -----------------------------------------------------------------------------
@@ -966,6 +1019,113 @@ class ProjectStore:
             self.db.execute("DELETE FROM snapshots WHERE id = ?", [snapshot_id])
         self._remove_files(own)
 
+    # ---- training jobs ---------------------------------------------------------------------
+
+    def add_job(self, kind: str, params: dict[str, Any]) -> Job:
+        with self._writing(f"a {kind} job"):
+            jid = (
+                self.db.table("jobs")
+                .insert({"kind": kind, "params": json.dumps(params), "status": "queued", "progress": 0.0, "created": time.time()})
+                .last_pk
+            )
+        return self.job(_pk(jid))
+
+    def job(self, job_id: int) -> Job:
+        row = self.db.execute("SELECT * FROM jobs WHERE id = ?", [job_id]).fetchone()
+        if row is None:
+            raise StoreError(f"job {job_id}: not in project {self.name!r}")
+        return _job(_row(self.db, "jobs", row))
+
+    def jobs(self, status: str | None = None) -> list[Job]:
+        sql, args = "SELECT * FROM jobs", []
+        if status:
+            sql, args = sql + " WHERE status = ?", [status]
+        return [_job(_row(self.db, "jobs", r)) for r in self.db.execute(sql + " ORDER BY id", args).fetchall()]
+
+    def update_job(self, job_id: int, **fields: Any) -> None:
+        allowed = {"status", "progress", "epoch", "loss", "started", "ended", "log", "error", "model_id"}
+        unknown = set(fields) - allowed
+        if unknown:
+            raise StoreError(f"job fields {sorted(unknown)}: not updatable; allowed: {sorted(allowed)}")
+        sets = ", ".join(f"{k} = ?" for k in fields)
+        with self._writing(f"job {job_id}"):
+            self.db.execute(f"UPDATE jobs SET {sets} WHERE id = ?", [*fields.values(), job_id])
+
+    def set_job_status_if(self, job_id: int, expected: Sequence[str], status: str, **fields: Any) -> bool:
+        """Compare-and-set the job status (so a cancel and a finish cannot both win)."""
+        marks = ", ".join("?" * len(expected))
+        sets = ", ".join(["status = ?", *(f"{k} = ?" for k in fields)])
+        with self._writing(f"job {job_id}"):
+            cur = self.db.execute(
+                f"UPDATE jobs SET {sets} WHERE id = ? AND status IN ({marks})", [status, *fields.values(), job_id, *expected]
+            )
+        return bool(cur.rowcount)
+
+    def add_job_event(self, job_id: int, progress: float, epoch: int | None, loss: float | None, message: str = "") -> None:
+        with self._writing(f"job {job_id} progress"):
+            self.db.execute(
+                "INSERT INTO job_events (job_id, t, progress, epoch, loss, message) VALUES (?, ?, ?, ?, ?, ?)",
+                [job_id, time.time(), progress, epoch, loss, message],
+            )
+            self.db.execute("UPDATE jobs SET progress = ?, epoch = ?, loss = ? WHERE id = ?", [progress, epoch, loss, job_id])
+
+    def job_events(self, job_id: int, after: int = 0) -> list[JobEvent]:
+        rows = self.db.execute(
+            "SELECT id, t, progress, epoch, loss, message FROM job_events WHERE job_id = ? AND id > ? ORDER BY id", [job_id, after]
+        ).fetchall()
+        return [JobEvent(*r) for r in rows]
+
+    # ---- models ----------------------------------------------------------------------------
+
+    def add_model(self, kind: str, path: str, trajectory: int | None, meta: dict[str, Any], job_id: int | None = None) -> ModelRecord:
+        """Register a published model file (``path`` relative to the project)."""
+        with self._writing(f"the {kind} model"):
+            mid = (
+                self.db.table("models")
+                .insert(
+                    {
+                        "kind": kind,
+                        "trajectory_id": trajectory,
+                        "path": path,
+                        "created": time.time(),
+                        "encoder": meta.get("encoder"),
+                        "input_size": json.dumps(meta.get("input_size")),
+                        "classes": json.dumps(meta.get("classes")),
+                        "data_hash": meta.get("data_hash"),
+                        "metrics": json.dumps(meta.get("metrics", {})),
+                        "meta": json.dumps(meta),
+                        "status": "current",
+                        "job_id": job_id,
+                    }
+                )
+                .last_pk
+            )
+            # The newest model of a kind for a trajectory is current; older ones are kept, superseded.
+            self.db.execute(
+                "UPDATE models SET status = 'superseded' WHERE kind = ? AND id != ? AND "
+                "((trajectory_id IS NULL AND ? IS NULL) OR trajectory_id = ?)",
+                [kind, mid, trajectory, trajectory],
+            )
+        return self.model(_pk(mid))
+
+    def model(self, model_id: int) -> ModelRecord:
+        row = self.db.execute("SELECT * FROM models WHERE id = ?", [model_id]).fetchone()
+        if row is None:
+            raise StoreError(f"model {model_id}: not in project {self.name!r}")
+        return _model(_row(self.db, "models", row))
+
+    def models(self, kind: str | None = None, current_only: bool = True) -> list[ModelRecord]:
+        sql, where = "SELECT * FROM models", []
+        args: list[Any] = []
+        if kind:
+            where.append("kind = ?")
+            args.append(kind)
+        if current_only:
+            where.append("status = 'current'")
+        if where:
+            sql += " WHERE " + " AND ".join(where)
+        return [_model(_row(self.db, "models", r)) for r in self.db.execute(sql + " ORDER BY id", args).fetchall()]
+
     # ---- validation ------------------------------------------------------------------------
 
     def validate(self) -> ValidationReport:
@@ -978,7 +1138,12 @@ class ProjectStore:
         no_snap = tuple((a, b) for a, b, d in g.edges(data=True) if d["snapshots"] == 0)
         counts = self.counts()
         few = tuple((n, counts[n]["passes"]) for n in names if counts[n]["passes"] < RECOMMENDED_PASSES)
-        trained = {r[0] for r in self.db.execute("SELECT DISTINCT trajectory_id FROM models WHERE kind IN ('regression', 'detection')")}
+        trained = {
+            r[0]
+            for r in self.db.execute(
+                "SELECT DISTINCT trajectory_id FROM models WHERE kind IN ('regression', 'detection') AND status = 'current'"
+            )
+        }
         untrained = tuple(t.name for t in self.trajectories() if t.id not in trained)
         goals = {r[0] for r in self.db.execute("SELECT DISTINCT trajectory_id FROM snapshots WHERE kind = 'goal'")}
         no_goal = tuple(t.name for t in self.trajectories() if t.id not in goals)
@@ -1055,6 +1220,38 @@ def _row(db: sqlite_utils.Database, table: str, row: Sequence[Any]) -> dict[str,
     if table not in _COLUMNS:
         _COLUMNS[table] = [c.name for c in db.table(table).columns]
     return dict(zip(_COLUMNS[table], row, strict=True))
+
+
+def _job(d: dict[str, Any]) -> Job:
+    return Job(
+        d["id"],
+        d["kind"],
+        json.loads(d["params"] or "{}"),
+        d["status"],
+        d["progress"] or 0.0,
+        d["epoch"],
+        d["loss"],
+        d["created"] or 0.0,
+        d["started"],
+        d["ended"],
+        d["log"],
+        d["error"],
+        d["model_id"],
+    )
+
+
+def _model(d: dict[str, Any]) -> ModelRecord:
+    return ModelRecord(
+        d["id"],
+        d["kind"],
+        d["trajectory_id"],
+        d["path"],
+        d["created"] or 0.0,
+        d["encoder"],
+        json.loads(d["meta"] or "{}"),
+        json.loads(d["metrics"] or "{}"),
+        d["status"] or "current",
+    )
 
 
 def _trajectory(d: dict[str, Any]) -> Trajectory:

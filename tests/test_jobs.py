@@ -1,0 +1,97 @@
+"""Training jobs run in real background processes: progress, failure with its log, cancellation
+that stops within a second or two, and models published with metadata."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import pytest
+
+from sim.expert import Expert
+from sim.sim import Sim
+from sim.world import World
+from tng_studio.jobs import JobRunner
+from tng_studio.store import ProjectStore
+from tng_studio.teach import TeachingService
+
+
+@pytest.fixture(scope="module")
+def small_project(tmp_path_factory: pytest.TempPathFactory, office: World) -> Path:
+    """Two trajectories, two short expert passes each (real renders)."""
+    root = tmp_path_factory.mktemp("jobs") / "small"
+    with ProjectStore.create(root, "office") as store, Sim(office) as sim:
+        service = TeachingService(store, sim)
+        for route in ("T1", "T5"):
+            for seed in (1, 2):
+                service.last_observation = sim.reset(seed, route)
+                expert = Expert(office.route(route))
+                expert.reset(sim.pose)
+                service.start_pass(route, driver="expert", route=route)
+                for _ in range(120):
+                    service.step(expert.act(sim.pose, sim.dt), driver="expert")
+                service.stop_pass()
+        store.add_trajectory("empty")
+    return root
+
+
+def test_a_failing_job_is_failed_with_its_error_and_log(small_project: Path) -> None:
+    runner = JobRunner(small_project)
+    try:
+        job_id = runner.submit("regression", {"trajectory": "empty"})
+        job = runner.wait(job_id, timeout=60)
+    finally:
+        runner.close()
+    assert job.status == "failed"
+    assert job.error is not None and "has no complete pass to train on; record one first" in job.error
+    log = (small_project / str(job.log)).read_text()
+    assert "Traceback" in log and "TrainingError" in log
+
+
+def test_a_running_job_is_cancelled_within_two_seconds(small_project: Path) -> None:
+    runner = JobRunner(small_project)
+    try:
+        job_id = runner.submit("regression", {"trajectory": "T1", "config": {"epochs": 5000, "samples_per_epoch": 256}})
+        deadline = time.monotonic() + 120
+        while runner.status(job_id).progress < 0.21 and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert runner.status(job_id).status == "running"
+        asked = time.monotonic()
+        runner.cancel(job_id)
+        job = runner.wait(job_id, timeout=10)
+        took = time.monotonic() - asked
+        assert job.status == "cancelled" and took < 2.0, (job.status, took)
+        assert not runner._procs
+        assert runner.events(job_id)[-1].epoch is not None
+    finally:
+        runner.close()
+    with ProjectStore.open(small_project) as store:
+        assert store.models("regression") == []
+
+
+def test_regression_and_classifier_jobs_publish_models_with_metadata(small_project: Path) -> None:
+    from tng_studio.learning.models import ModelError, load_regression
+
+    runner = JobRunner(small_project)
+    try:
+        reg = runner.wait(runner.submit("regression", {"trajectory": "T1", "config": {"epochs": 3}}), timeout=300)
+        assert reg.status == "done", reg.error
+        events = runner.events(reg.id)
+        assert events[-1].progress == 1.0 and any(e.loss is not None for e in events)
+    finally:
+        runner.close()
+    with ProjectStore.open(small_project) as store:
+        (model,) = store.models("regression")
+        assert model.id == reg.model_id and (small_project / model.path).is_file()
+        meta = model.meta
+        assert meta["trajectory_names"] == ["T1"] and meta["input_size"] == [120, 160]
+        assert meta["metrics"]["held_out"]["frames"] == 120 and len(meta["data_hash"]) == 16
+        head = load_regression(store, model, meta["encoder"], (120, 160))
+        assert head.predict(__import__("numpy").zeros((1, 1280), "float32")).shape == (1, 2)
+        with pytest.raises(ModelError, match="the studio runs 'other'; retrain it"):
+            load_regression(store, model, "other", (120, 160))
+        with pytest.raises(ModelError, match=r"expects input \[120, 160\], the camera gives \[240, 320\]"):
+            load_regression(store, model, meta["encoder"], (240, 320))
+        (small_project / model.path).write_bytes(b"not a model")
+        with pytest.raises(ModelError, match="corrupt"):
+            load_regression(store, model, meta["encoder"], (120, 160))

@@ -1,0 +1,199 @@
+"""Training jobs in background processes.
+
+A job is a row in the project's ``jobs`` table: queued -> running -> done / failed / cancelled
+(cancelling in between). Its process reports progress (fraction, epoch, loss, message) as events
+for live plots, writes a log file under ``runs/jobs/``, and checks for cancellation at every
+progress report; a job that does not stop within ``CANCEL_GRACE_S`` is killed.
+
+The interface is small on purpose — :meth:`JobRunner.submit`, :meth:`~JobRunner.status`,
+:meth:`~JobRunner.cancel`, :meth:`~JobRunner.events` — so that an existing distributed engine (Ray,
+say) could run the same job functions when one machine is outgrown.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import multiprocessing as mp
+import time
+import traceback
+from collections.abc import Callable
+from dataclasses import dataclass
+from multiprocessing.process import BaseProcess
+from pathlib import Path
+from typing import Any, TextIO
+
+from tng_studio.errors import TngError
+from tng_studio.store import Job, JobEvent, ProjectStore
+
+CANCEL_GRACE_S = 1.5
+TERMINAL = ("done", "failed", "cancelled")
+
+
+class JobCancelled(TngError):
+    """Raised inside a job when it has been asked to stop."""
+
+
+@dataclass
+class JobContext:
+    """Handed to a job function: the store, its parameters, and progress reporting."""
+
+    store: ProjectStore
+    job: Job
+    log_file: TextIO
+    _last_event: float = 0.0
+
+    @property
+    def params(self) -> dict[str, Any]:
+        return self.job.params
+
+    def log(self, message: str) -> None:
+        self.log_file.write(f"{time.strftime('%H:%M:%S')} {message}\n")
+        self.log_file.flush()
+
+    def progress(
+        self, fraction: float, epoch: int | None = None, loss: float | None = None, message: str = "", force: bool = False
+    ) -> None:
+        """Report progress (at most 10 events a second) and stop if the job was cancelled."""
+        now = time.monotonic()
+        if force or now - self._last_event >= 0.1 or fraction >= 1.0:
+            self._last_event = now
+            self.store.add_job_event(self.job.id, float(min(max(fraction, 0.0), 1.0)), epoch, loss, message)
+            if message:
+                self.log(message)
+        self.check_cancelled()
+
+    def check_cancelled(self) -> None:
+        if self.store.job(self.job.id).status == "cancelling":
+            raise JobCancelled(f"job {self.job.id} cancelled")
+
+
+JobFunction = Callable[[JobContext], int | None]  # returns the published model id, if any
+
+
+def _registry() -> dict[str, JobFunction]:
+    from tng_studio.learning import train
+
+    return dict(train.JOBS)
+
+
+def run_job(project_root: str, job_id: int) -> None:
+    """The body of a job process (also callable in-process, e.g. by another engine)."""
+    with ProjectStore.open(project_root) as store:
+        job = store.job(job_id)
+        if not store.set_job_status_if(job_id, ["queued"], "running", started=time.time()):
+            return
+        logs = store.root / "runs" / "jobs"
+        logs.mkdir(parents=True, exist_ok=True)
+        rel = f"runs/jobs/job-{job_id}.log"
+        store.update_job(job_id, log=rel)
+        with open(store.root / rel, "a", encoding="utf-8") as log_file:
+            ctx = JobContext(store, store.job(job_id), log_file)
+            ctx.log(f"job {job_id}: {job.kind} {job.params}")
+            try:
+                fn = _registry().get(job.kind)
+                if fn is None:
+                    raise TngError(f"job kind {job.kind!r}: unknown; known kinds: {', '.join(sorted(_registry()))}")
+                model_id = fn(ctx)
+            except JobCancelled:
+                ctx.log("cancelled")
+                store.set_job_status_if(job_id, ["running", "cancelling"], "cancelled", ended=time.time())
+                return
+            except Exception as exc:
+                ctx.log(traceback.format_exc())
+                store.set_job_status_if(
+                    job_id, ["running", "cancelling"], "failed", ended=time.time(), error=f"{type(exc).__name__}: {exc}"
+                )
+                return
+            ctx.progress(1.0, message="done", force=True)
+            store.set_job_status_if(job_id, ["running", "cancelling"], "done", ended=time.time(), model_id=model_id)
+
+
+class JobRunner:
+    """Runs a project's jobs in background processes, ``max_parallel`` at a time."""
+
+    def __init__(self, project_root: Path | str, max_parallel: int = 1) -> None:
+        self.root = Path(project_root)
+        self.max_parallel = max_parallel
+        self._procs: dict[int, BaseProcess] = {}
+        self._cancel_at: dict[int, float] = {}
+        self._ctx = mp.get_context("spawn")  # no forked copies of threads, sockets or pybullet
+
+    def _store(self) -> ProjectStore:
+        return ProjectStore.open(self.root)
+
+    def submit(self, kind: str, params: dict[str, Any] | None = None) -> int:
+        if kind not in _registry():
+            raise TngError(f"job kind {kind!r}: unknown; known kinds: {', '.join(sorted(_registry()))}")
+        with self._store() as store:
+            job = store.add_job(kind, params or {})
+        self.poll()
+        return job.id
+
+    def status(self, job_id: int) -> Job:
+        self.poll()
+        with self._store() as store:
+            return store.job(job_id)
+
+    def events(self, job_id: int, after: int = 0) -> list[JobEvent]:
+        with self._store() as store:
+            return store.job_events(job_id, after)
+
+    def cancel(self, job_id: int) -> Job:
+        with self._store() as store:
+            job = store.job(job_id)
+            if job.status == "queued":
+                store.set_job_status_if(job_id, ["queued"], "cancelled", ended=time.time())
+            elif job.status == "running":
+                store.set_job_status_if(job_id, ["running"], "cancelling")
+                self._cancel_at[job_id] = time.monotonic()
+        self.poll()
+        return self.status(job_id)
+
+    def poll(self) -> None:
+        """Reap finished processes, kill ones that ignore a cancel, start queued jobs."""
+        with self._store() as store:
+            for job_id, proc in list(self._procs.items()):
+                asked = self._cancel_at.get(job_id)
+                if proc.is_alive() and asked is not None and time.monotonic() - asked > CANCEL_GRACE_S:
+                    proc.kill()
+                    proc.join(timeout=5)
+                    store.set_job_status_if(job_id, ["running", "cancelling"], "cancelled", ended=time.time())
+                if not proc.is_alive():
+                    proc.join(timeout=1)
+                    if proc.exitcode not in (0, None):
+                        store.set_job_status_if(
+                            job_id,
+                            ["running", "queued"],
+                            "failed",
+                            ended=time.time(),
+                            error=f"job process exited with code {proc.exitcode}",
+                        )
+                    del self._procs[job_id]
+                    self._cancel_at.pop(job_id, None)
+            free = self.max_parallel - len(self._procs)
+            for job in store.jobs("queued")[: max(free, 0)]:
+                proc = self._ctx.Process(target=run_job, args=(str(self.root), job.id), daemon=True)
+                proc.start()
+                self._procs[job.id] = proc
+
+    def wait(self, job_id: int, timeout: float | None = None, on_poll: Callable[[Job], None] | None = None) -> Job:
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while True:
+            job = self.status(job_id)
+            if on_poll:
+                on_poll(job)
+            if job.status in TERMINAL:
+                proc = self._procs.get(job_id)
+                if proc is not None:  # the process is on its way out: reap it
+                    proc.join(timeout=5)
+                    self.poll()
+                return job
+            if deadline is not None and time.monotonic() > deadline:
+                raise TngError(f"job {job_id} still {job.status} after {timeout} s")
+            time.sleep(0.1)
+
+    def close(self) -> None:
+        for proc in self._procs.values():
+            with contextlib.suppress(Exception):
+                proc.kill()
+        self._procs.clear()

@@ -1,0 +1,228 @@
+"""Feature caching and training data: the frozen encoder runs once per recorded frame (and per
+augmented copy), and the pooled features are kept in the project for every head to train on.
+
+Augmentations from the paper, applied to images before encoding:
+- **input/output shifting**: the image is shifted sideways by ``dx`` pixels, as if the camera were
+  turned by ``dx · hfov / width``; the turn label is corrected to steer back
+  (``ω' = ω − K · angle``, a camera turned left must turn right);
+- **random lighting**: gain, gamma and colour cast;
+- **regional dropout**: a random rectangle is blanked.
+
+Cache files: ``<project>/cache/features/<encoder id>/pass-<id>.npz``, rebuilt when the pass changes.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import re
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Protocol
+
+import cv2
+import numpy as np
+
+from tng_studio.learning.heads import CommandScale
+from tng_studio.store import Frame, Pass, ProjectStore
+
+HFOV = math.radians(70.58)
+SHIFT_PX = 12  # largest augmentation shift at 160 px width (5.3 degrees)
+SHIFT_GAIN = 1.5  # rad/s of corrective turn per radian of heading error
+
+
+class PooledEncoder(Protocol):
+    """What the cache needs from an encoder: an id and pooled features (N, D) for (N, H, W, 3) uint8."""
+
+    @property
+    def id(self) -> str: ...
+
+    def encode_pooled(self, images: np.ndarray) -> np.ndarray: ...
+
+
+def shift_image(image: np.ndarray, dx: int) -> np.ndarray:
+    """Shift sideways by ``dx`` pixels (positive: content moves right), edges replicated."""
+    h, w = image.shape[:2]
+    m = np.array([[1, 0, dx], [0, 1, 0]], dtype=np.float32)
+    return np.asarray(cv2.warpAffine(image, m, (w, h), borderMode=cv2.BORDER_REPLICATE))
+
+
+def shift_label(w: float, dx: int, width: int) -> float:
+    """The corrected turn rate for an image shifted by ``dx`` pixels."""
+    angle = dx * HFOV / width  # the camera looks this much to the left of the expert's heading
+    return w - SHIFT_GAIN * angle
+
+
+def photometric(image: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Random lighting (gain, gamma, colour cast) and regional dropout."""
+    img = image.astype(np.float32) / 255.0
+    img = img ** rng.uniform(0.7, 1.4)
+    img = img * rng.uniform(0.6, 1.3) * rng.uniform(0.85, 1.15, size=3)
+    h, w = image.shape[:2]
+    bw, bh = int(rng.integers(w // 8, w // 3)), int(rng.integers(h // 8, h // 3))
+    x0, y0 = int(rng.integers(0, w - bw)), int(rng.integers(0, h - bh))
+    img[y0 : y0 + bh, x0 : x0 + bw] = rng.uniform(0, 1)
+    return np.clip(img * 255.0, 0, 255).astype(np.uint8)
+
+
+@dataclass(frozen=True)
+class PassFeatures:
+    pass_id: int
+    frame_ids: np.ndarray  # (N,)
+    pooled: np.ndarray  # (N, D) original frames
+    shifted: np.ndarray  # (N, D) frames shifted by shift_dx
+    shift_dx: np.ndarray  # (N,) pixels
+    photo: np.ndarray  # (N, D) lighting + dropout
+
+
+@dataclass(frozen=True)
+class CacheStats:
+    passes: int
+    cached: int  # passes (re)computed now
+    images: int  # images encoded now (frames x 3 with augmentation)
+    seconds: float
+
+    @property
+    def images_per_s(self) -> float:
+        return self.images / self.seconds if self.seconds > 0 else 0.0
+
+
+def cache_dir(store: ProjectStore, encoder_id: str) -> Path:
+    return store.root / "cache" / "features" / re.sub(r"[^A-Za-z0-9_.@-]", "_", encoder_id)
+
+
+def _signature(frames: Sequence[Frame]) -> str:
+    h = hashlib.sha256()
+    for f in frames:
+        h.update(f"{f.id}:{f.image};".encode())
+    return h.hexdigest()[:16]
+
+
+def cache_features(
+    store: ProjectStore,
+    encoder: PooledEncoder,
+    passes: Sequence[Pass] | None = None,
+    batch: int = 64,
+    progress: Callable[[float, str], None] | None = None,
+) -> CacheStats:
+    """Encode every complete pass that has no up-to-date cache file."""
+    todo = [p for p in (passes if passes is not None else store.passes()) if p.status == "complete"]
+    folder = cache_dir(store, encoder.id)
+    folder.mkdir(parents=True, exist_ok=True)
+    started, images, cached = time.perf_counter(), 0, 0
+    for k, p in enumerate(todo):
+        frames = store.frames(p.id)
+        path = folder / f"pass-{p.id}.npz"
+        sig = _signature(frames)
+        if path.exists():
+            with np.load(path) as old:
+                if str(old["signature"]) == sig:
+                    continue
+        rng = np.random.default_rng(p.id)
+        pooled, shifted, photo, dxs = [], [], [], []
+        for i in range(0, len(frames), batch):
+            chunk = frames[i : i + batch]
+            imgs = np.stack([store.load_image(f.image) for f in chunk])
+            dx = rng.integers(-SHIFT_PX, SHIFT_PX + 1, size=len(chunk))
+            dx[dx == 0] = 1
+            shifted_imgs = np.stack([shift_image(im, int(d)) for im, d in zip(imgs, dx, strict=True)])
+            photo_imgs = np.stack([photometric(im, rng) for im in imgs])
+            out = encoder.encode_pooled(np.concatenate([imgs, shifted_imgs, photo_imgs]))
+            n = len(chunk)
+            pooled.append(out[:n])
+            shifted.append(out[n : 2 * n])
+            photo.append(out[2 * n :])
+            dxs.append(dx)
+            images += 3 * n
+            if progress:
+                progress((k + (i + n) / max(len(frames), 1)) / max(len(todo), 1), f"features: pass {p.id}")
+        tmp = path.with_name(path.stem + ".tmp.npz")
+        np.savez(
+            tmp,
+            signature=np.array(sig),
+            frame_ids=np.array([f.id for f in frames]),
+            pooled=np.concatenate(pooled).astype(np.float32),
+            shifted=np.concatenate(shifted).astype(np.float32),
+            shift_dx=np.concatenate(dxs),
+            photo=np.concatenate(photo).astype(np.float32),
+        )
+        tmp.replace(path)
+        cached += 1
+    return CacheStats(len(todo), cached, images, time.perf_counter() - started)
+
+
+def load_pass_features(store: ProjectStore, encoder_id: str, pass_id: int) -> PassFeatures:
+    path = cache_dir(store, encoder_id) / f"pass-{pass_id}.npz"
+    if not path.exists():
+        from tng_studio.learning.heads import TrainingError
+
+        raise TrainingError(f"{path}: no cached features for pass {pass_id}; run feature caching (it is part of `tng-studio train`)")
+    with np.load(path) as d:
+        return PassFeatures(pass_id, d["frame_ids"], d["pooled"], d["shifted"], d["shift_dx"], d["photo"])
+
+
+# ---- training sets --------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Split:
+    """Which complete passes train and which one is held out, per trajectory."""
+
+    train: dict[int, list[Pass]]  # trajectory id -> passes
+    held_out: dict[int, Pass | None]
+
+
+def split_passes(store: ProjectStore) -> Split:
+    """The last complete pass of each trajectory is held out (when it has two or more)."""
+    train: dict[int, list[Pass]] = {}
+    held: dict[int, Pass | None] = {}
+    for t in store.trajectories():
+        complete = [p for p in store.passes(t.id) if p.status == "complete"]
+        if len(complete) >= 2:
+            train[t.id], held[t.id] = complete[:-1], complete[-1]
+        else:
+            train[t.id], held[t.id] = complete, None
+    return Split(train, held)
+
+
+def regression_data(
+    store: ProjectStore, encoder_id: str, passes: Sequence[Pass], scale: CommandScale, augment: bool = True
+) -> tuple[np.ndarray, np.ndarray]:
+    """(features, targets in [-1.5, 1.5]) for the given passes, with augmented copies."""
+    xs, ys = [], []
+    for p in passes:
+        feats = load_pass_features(store, encoder_id, p.id)
+        frames = {f.id: f for f in store.frames(p.id)}
+        v = np.array([frames[int(i)].v for i in feats.frame_ids])
+        w = np.array([frames[int(i)].w for i in feats.frame_ids])
+        xs.append(feats.pooled)
+        ys.append(scale.to_output(v, w))
+        if augment:
+            w_shift = np.array([shift_label(wi, int(dx), 160) for wi, dx in zip(w, feats.shift_dx, strict=True)])
+            xs += [feats.shifted, feats.photo]
+            ys += [scale.to_output(v, w_shift), scale.to_output(v, w)]
+    return np.concatenate(xs), np.concatenate(ys)
+
+
+def classifier_data(
+    store: ProjectStore, encoder_id: str, passes_by_class: Sequence[Sequence[Pass]], augment: bool = True
+) -> tuple[np.ndarray, np.ndarray]:
+    xs, ys = [], []
+    for label, passes in enumerate(passes_by_class):
+        for p in passes:
+            feats = load_pass_features(store, encoder_id, p.id)
+            parts = [feats.pooled, feats.shifted, feats.photo] if augment else [feats.pooled]
+            for part in parts:
+                xs.append(part)
+                ys.append(np.full(len(part), label, dtype=np.int64))
+    return np.concatenate(xs), np.concatenate(ys)
+
+
+def data_hash(store: ProjectStore, passes: Sequence[Pass], extra: str = "") -> str:
+    """A hash of the training data: the frames (ids and images) of the passes, plus settings."""
+    h = hashlib.sha256(extra.encode())
+    for p in sorted(passes, key=lambda q: q.id):
+        h.update(_signature(store.frames(p.id)).encode())
+    return h.hexdigest()[:16]
