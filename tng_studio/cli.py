@@ -229,6 +229,8 @@ def _train(args: argparse.Namespace) -> int:
     for kind in kinds:
         if kind == "classifier":
             plan.append((kind, {"backend": args.backend}))
+        elif kind == "regression" and args.dagger > 0:
+            plan += [("dagger", {"trajectory": n, "backend": args.backend, "settings": {"iterations": args.dagger}}) for n in names]
         else:
             plan += [(kind, {"trajectory": n, "backend": args.backend}) for n in names]
     runner = JobRunner(project_path(args.project))
@@ -277,6 +279,37 @@ def _models_table(project: str) -> None:
             print(f"{m.id:>4} {m.kind:11} {names.get(m.trajectory_id, '-') if m.trajectory_id else 'all':11} {when:19} {summary}")
         if not models:
             print("  (no models yet: tng-studio train --project " + project + ")")
+
+
+def _drive(args: argparse.Namespace) -> int:
+    from sim.sim import Sim, SimConfig
+    from sim.variations import apply_variation
+    from sim.world import load_world
+    from tng_studio.learning.controllers import RegressionController, drive_lap
+    from tng_studio.learning.encoder import load_encoder
+    from tng_studio.learning.heads import CommandScale
+    from tng_studio.learning.models import load_regression
+    from tng_studio.projects import open_project
+
+    with open_project(args.project) as store:
+        t = store.trajectory(args.trajectory)
+        route_name = t.route or t.name
+        world = apply_variation(load_world(store.world if args.world is None else args.world), args.variation, args.seed)
+        records = [m for m in store.models("regression") if m.trajectory_id == t.id]
+        if not records:
+            raise TngError(f"trajectory {t.name!r} has no trained regression controller; run tng-studio train --project {store.name}")
+        encoder = load_encoder()
+        head = load_regression(store, records[-1], encoder.id, tuple(encoder.input_size))  # type: ignore[arg-type]
+        controller = RegressionController(head, CommandScale(**records[-1].meta.get("scale", {})))
+        with Sim(world, SimConfig()) as sim:
+            result = drive_lap(sim, encoder, controller, world.route(route_name), seed=args.seed)
+    print(
+        f"{t.name} on route {route_name} ({args.variation}): {'lap completed' if result.completed else 'lap NOT completed'} — "
+        f"{result.progress_m:.1f} of {result.route_length_m:.1f} m in {result.steps} steps, "
+        f"offset max {result.max_offset_m:.2f} m / mean {result.mean_offset_m:.2f} m, "
+        f"heading error max {result.max_heading_error_deg:.0f} deg, {result.collisions} collision steps"
+    )
+    return 0 if result.completed else 1
 
 
 def _models(args: argparse.Namespace) -> int:
@@ -341,7 +374,15 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--kind", default="all", choices=[*TRAIN_KINDS, "all"])
     tr.add_argument("--trajectory", help="only this trajectory's controller")
     tr.add_argument("--backend", default="auto", choices=["auto", "onnx", "torch"], help="encoder runtime")
+    tr.add_argument("--dagger", type=int, default=0, help="DAgger iterations for regression controllers (simulator worlds)")
     tr.set_defaults(func=_train)
+    dr = sub.add_parser("drive", help="drive one lap closed-loop with a trajectory's trained controller (no intervention)")
+    dr.add_argument("--project", required=True)
+    dr.add_argument("--trajectory", required=True)
+    dr.add_argument("--world", default=None, help="default: the project's world")
+    dr.add_argument("--variation", default="none")
+    dr.add_argument("--seed", type=int, default=0)
+    dr.set_defaults(func=_drive)
     ml = sub.add_parser("models", help="list a project's models and their offline metrics")
     ml.add_argument("--project", required=True)
     ml.set_defaults(func=_models)

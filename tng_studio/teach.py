@@ -121,15 +121,18 @@ class TeachingService:
 
     # ---- the loop --------------------------------------------------------------------------
 
-    def step(self, command: Command, driver: Driver = "operator") -> Observation:
-        """Apply ``command`` for one control period; record the frame if a pass is running."""
+    def step(self, command: Command, driver: Driver = "operator", label: Command | None = None) -> Observation:
+        """Apply ``command`` for one control period. If a pass is running, the frame the driver saw
+        when choosing it is recorded with it (or with ``label``: DAgger executes the learner's
+        command but keeps the expert's)."""
+        if self._recording and self.last_observation is not None:
+            self._record(self.last_observation, label or command, driver)
         obs = self.sim.step(command)
         self.last_observation = obs
-        if self._recording:
-            self._record(obs, self.sim.command, driver)
         return obs
 
     def _record(self, obs: Observation, command: Command, driver: Driver) -> Frame:
+        """Write ``obs`` (the robot's current view; the simulator is still at its pose)."""
         rec = self._recording
         assert rec is not None
         ox, oy, oth, od = rec.odom0

@@ -175,15 +175,18 @@ class Split:
 
 
 def split_passes(store: ProjectStore) -> Split:
-    """The last complete pass of each trajectory is held out (when it has two or more)."""
+    """The last complete taught pass of each trajectory is held out (when it has two or more);
+    DAgger passes always train."""
     train: dict[int, list[Pass]] = {}
     held: dict[int, Pass | None] = {}
     for t in store.trajectories():
         complete = [p for p in store.passes(t.id) if p.status == "complete"]
-        if len(complete) >= 2:
-            train[t.id], held[t.id] = complete[:-1], complete[-1]
+        taught = [p for p in complete if p.driver != "dagger"]
+        relabelled = [p for p in complete if p.driver == "dagger"]
+        if len(taught) >= 2:
+            train[t.id], held[t.id] = taught[:-1] + relabelled, taught[-1]
         else:
-            train[t.id], held[t.id] = complete, None
+            train[t.id], held[t.id] = taught + relabelled, None
     return Split(train, held)
 
 

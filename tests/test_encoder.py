@@ -1,0 +1,218 @@
+"""The shared frozen encoder: ImageNet weights really loaded, ONNX equal to eager torch on rendered
+frames, documented shapes, frozen and deterministic, clear errors, and a reusable, atomic ONNX cache."""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Iterator
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+import torch
+from skimage import data
+
+from sim.sim import Command, Sim
+from sim.world import World
+from tng_studio.errors import TngError
+from tng_studio.learning.encoder import (
+    EncoderError,
+    EncoderOutput,
+    OnnxEncoder,
+    TorchEncoder,
+    classify,
+    default_cache_dir,
+    default_weights_path,
+    feature_shapes,
+    load_encoder,
+    load_network,
+    onnx_cache_path,
+)
+
+FIELDS = ("pooled", "c3", "c4", "c5")
+IMAGENET_CATS = range(281, 286)  # tabby, tiger cat, Persian, Siamese, Egyptian cat
+ESPRESSO = 967
+
+
+@pytest.fixture(scope="module")
+def cache_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return tmp_path_factory.mktemp("onnx-cache")
+
+
+@pytest.fixture(scope="module")
+def onnx_encoder(cache_dir: Path) -> OnnxEncoder:
+    return OnnxEncoder.load(cache_dir=cache_dir)
+
+
+@pytest.fixture(scope="module")
+def torch_encoder() -> TorchEncoder:
+    return TorchEncoder.load()
+
+
+@pytest.fixture(scope="module")
+def frames(office: World) -> np.ndarray:
+    """Four consecutive camera images (4, 120, 160, 3) uint8 from the start of office route T1."""
+    with Sim(office) as sim:
+        images = [sim.reset(0, "T1").image]
+        images += [sim.step(Command(0.5, 0.0)).image for _ in range(3)]
+    return np.stack(images)
+
+
+@pytest.fixture(params=["onnx", "torch"])
+def encoder(request: pytest.FixtureRequest) -> Iterator[OnnxEncoder | TorchEncoder]:
+    yield request.getfixturevalue(f"{request.param}_encoder")
+
+
+def test_weights_are_imagenet_trained(torch_encoder: TorchEncoder) -> None:
+    probs = classify(
+        np.stack([cv2.resize(data.chelsea(), (224, 224)), cv2.resize(data.coffee(), (224, 224))]), network=torch_encoder.network
+    )
+    top5 = np.argsort(-probs, axis=1)[:, :5]
+    assert set(top5[0]) & set(IMAGENET_CATS), f"chelsea top-5 {top5[0]} has no cat class 281–285"
+    assert ESPRESSO in top5[1], f"coffee top-5 {top5[1]} lacks espresso (967)"
+    assert top5[0][0] in IMAGENET_CATS and top5[1][0] == ESPRESSO  # and both are the top-1 with these weights
+    np.testing.assert_allclose(probs.sum(axis=1), 1.0, rtol=1e-5)
+
+
+def test_classify_resizes_any_photo_size(torch_encoder: TorchEncoder) -> None:
+    probs = classify(data.coffee()[None], network=torch_encoder.network)  # 400×600, resized to 224×224
+    assert probs.shape == (1, 1000) and probs.dtype == np.float32
+    assert int(probs.argmax()) == ESPRESSO
+
+
+def test_onnx_equals_eager_torch_on_rendered_frames(onnx_encoder: OnnxEncoder, torch_encoder: TorchEncoder, frames: np.ndarray) -> None:
+    a, b = onnx_encoder.encode(frames), torch_encoder.encode(frames)
+    for name in FIELDS:
+        x, y = getattr(a, name), getattr(b, name)
+        scale = float(np.abs(y).max())
+        assert scale > 0.1, f"{name} is all but zero: not a meaningful comparison"
+        # Relative to the map's own scale: float32 rounding differs between the two runtimes' kernels.
+        # Measured: 1.4e-4 absolute on c3 values up to 44 (3e-6 relative), 1e-5 on pooled.
+        diff = float(np.abs(x - y).max())
+        assert diff <= 1e-4 * max(1.0, scale), f"{name}: max |onnx - torch| = {diff:.2e} for values up to {scale:.1f}"
+    assert onnx_encoder.id == torch_encoder.id == "efficientnet-lite0-imagenet@120x160"
+
+
+def test_shapes_at_camera_size(encoder: OnnxEncoder | TorchEncoder, frames: np.ndarray) -> None:
+    out = encoder.encode(frames)
+    assert isinstance(out, EncoderOutput)
+    expected = {"pooled": (4, 1280), "c3": (4, 40, 15, 20), "c4": (4, 112, 8, 10), "c5": (4, 320, 4, 5)}
+    assert {k: getattr(out, k).shape for k in FIELDS} == expected
+    assert {k: (4, *v) for k, v in feature_shapes((120, 160)).items()} == expected
+    assert all(getattr(out, k).dtype == np.float32 for k in FIELDS)
+    assert encoder.input_size == (120, 160)
+    assert (out.pooled >= 0).all() and (out.pooled <= 6).all()  # mean of ReLU6 activations
+
+
+def test_encode_pooled_equals_encode(encoder: OnnxEncoder | TorchEncoder, frames: np.ndarray) -> None:
+    np.testing.assert_array_equal(encoder.encode_pooled(frames), encoder.encode(frames).pooled)
+
+
+def test_other_image_sizes_are_resized_with_inter_area(encoder: OnnxEncoder | TorchEncoder, frames: np.ndarray) -> None:
+    big = np.stack([cv2.resize(f, (320, 240), interpolation=cv2.INTER_LINEAR) for f in frames[:2]])
+    expected = encoder.encode(np.stack([cv2.resize(f, (160, 120), interpolation=cv2.INTER_AREA) for f in big]))
+    out = encoder.encode(big)
+    for name in FIELDS:
+        np.testing.assert_array_equal(getattr(out, name), getattr(expected, name), err_msg=name)
+    assert encoder.encode_pooled(big[:, :, ::-1]).shape == (2, 1280)  # a mirrored view (not contiguous) is fine too
+
+
+def test_large_batches_are_chunked_with_the_same_result(torch_encoder: TorchEncoder, frames: np.ndarray) -> None:
+    chunked = TorchEncoder(torch_encoder.network, batch_size=3)
+    np.testing.assert_allclose(chunked.encode_pooled(frames), torch_encoder.encode_pooled(frames), rtol=1e-5, atol=1e-6)
+
+
+def test_empty_batch_gives_empty_outputs(encoder: OnnxEncoder | TorchEncoder) -> None:
+    out = encoder.encode(np.zeros((0, 120, 160, 3), np.uint8))
+    assert out.c4.shape == (0, 112, 8, 10) and out.pooled.shape == (0, 1280)
+
+
+def test_encoder_is_frozen(torch_encoder: TorchEncoder) -> None:
+    net = torch_encoder.network
+    assert not any(p.requires_grad for p in net.parameters())
+    assert not any(m.training for m in net.modules())
+
+
+def test_encoder_is_deterministic(encoder: OnnxEncoder | TorchEncoder, frames: np.ndarray) -> None:
+    first, second = encoder.encode(frames), encoder.encode(frames.copy())
+    for name in FIELDS:
+        np.testing.assert_array_equal(getattr(first, name), getattr(second, name), err_msg=name)
+
+
+@pytest.mark.parametrize(
+    ("images", "named"),
+    [
+        (np.zeros((1, 120, 160, 3), np.float32), ["float32", "(1, 120, 160, 3)", "uint8"]),
+        (np.zeros((2, 120, 160, 4), np.uint8), ["(2, 120, 160, 4)", "(N, H, W, 3)"]),
+        (np.zeros((120, 160, 3), np.uint8), ["(120, 160, 3)", "images[None]"]),
+    ],
+    ids=["float-image", "four-channels", "no-batch-axis"],
+)
+def test_bad_images_name_the_shape_and_dtype(encoder: OnnxEncoder | TorchEncoder, images: np.ndarray, named: list[str]) -> None:
+    with pytest.raises(EncoderError) as err:
+        encoder.encode(images)
+    assert isinstance(err.value, TngError)
+    for text in named:
+        assert text in str(err.value)
+
+
+def test_onnx_cache_is_reused_and_written_atomically(onnx_encoder: OnnxEncoder, cache_dir: Path, frames: np.ndarray) -> None:
+    path = onnx_encoder.path
+    assert path is not None and path == onnx_cache_path(cache_dir, default_weights_path(), (120, 160))
+    assert "120x160" in path.name and path.suffix == ".onnx"
+    mtime = path.stat().st_mtime_ns
+    again = OnnxEncoder.load(cache_dir=cache_dir)
+    assert again.path == path and path.stat().st_mtime_ns == mtime
+    assert sorted(p.name for p in cache_dir.iterdir()) == [path.name]  # no temporary file left behind
+    np.testing.assert_array_equal(again.encode_pooled(frames[:1]), onnx_encoder.encode_pooled(frames[:1]))
+
+
+def test_failed_export_leaves_no_file_and_auto_falls_back_to_torch(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
+) -> None:
+    def half_written_export(model: object, args: object, f: str, *a: object, **kw: object) -> None:
+        Path(f).write_bytes(b"\x08\x07 half an onnx file")
+        raise RuntimeError("simulated exporter crash")
+
+    monkeypatch.setattr(torch.onnx, "export", half_written_export)
+    with pytest.raises(EncoderError, match="simulated exporter crash"):
+        load_encoder("onnx", cache_dir=tmp_path)
+    assert list(tmp_path.iterdir()) == []
+    with caplog.at_level(logging.WARNING, logger="tng_studio.learning.encoder"):
+        encoder = load_encoder("auto", cache_dir=tmp_path)
+    assert isinstance(encoder, TorchEncoder)
+    assert "using eager torch" in caplog.text and "simulated exporter crash" in caplog.text
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_damaged_cache_file_is_rebuilt(tmp_path: Path, onnx_encoder: OnnxEncoder, frames: np.ndarray) -> None:
+    path = onnx_cache_path(tmp_path, default_weights_path(), (120, 160))
+    path.write_bytes(b"not an onnx model")
+    rebuilt = OnnxEncoder.load(cache_dir=tmp_path)
+    assert path.stat().st_size > 1_000_000
+    np.testing.assert_array_equal(rebuilt.encode_pooled(frames[:1]), onnx_encoder.encode_pooled(frames[:1]))
+
+
+def test_missing_or_corrupt_weights_name_the_path_and_the_fix(tmp_path: Path) -> None:
+    missing = tmp_path / "absent.pth"
+    with pytest.raises(EncoderError, match="not found") as err:
+        load_network(missing)
+    assert str(missing) in str(err.value) and "pip install" in str(err.value)
+    corrupt = tmp_path / "corrupt.pth"
+    corrupt.write_bytes(b"definitely not a state dict")
+    with pytest.raises(EncoderError, match="cannot load") as err:
+        load_network(corrupt)
+    assert str(corrupt) in str(err.value) and "pip install" in str(err.value)
+
+
+def test_unknown_backend_is_refused() -> None:
+    with pytest.raises(EncoderError, match="'tpu'"):
+        load_encoder("tpu")  # type: ignore[arg-type]
+
+
+def test_default_cache_dir_follows_xdg(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    assert default_cache_dir() == tmp_path / "tng-studio"
+    monkeypatch.delenv("XDG_CACHE_HOME")
+    assert default_cache_dir() == Path.home() / ".cache" / "tng-studio"

@@ -1,0 +1,75 @@
+"""DAgger for the regression controller (the paper's §2.1): run the learner in the simulator, let
+the scripted expert label every state it visits, aggregate those frames into the project (as
+passes driven by ``dagger``, each frame's command being the expert's label), retrain, repeat.
+
+A simulated safety net keeps the episodes useful: when the learner strays more than
+``takeover_m`` from the route the expert drives until it is back within 0.15 m (those frames are
+labelled too). The number of iterations is a setting.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from sim.expert import Expert
+from sim.sim import Sim
+from sim.world import load_world
+from tng_studio.jobs import JobContext
+from tng_studio.learning.controllers import RegressionController
+from tng_studio.learning.heads import CommandScale
+from tng_studio.learning.models import load_regression
+from tng_studio.teach import TeachingService
+
+
+@dataclass(frozen=True)
+class DaggerSettings:
+    iterations: int = 2
+    laps_per_iteration: float = 1.0
+    beta: float = 0.3  # probability that the expert's command is executed in the first iteration (halved each time)
+    takeover_m: float = 0.5
+
+
+def collect(ctx: JobContext, trajectory: str, model_id: int, settings: DaggerSettings, iteration: int) -> tuple[int, int]:
+    """One DAgger episode; returns (frames recorded, expert take-over steps)."""
+    import numpy as np
+
+    from tng_studio.learning.encoder import load_encoder
+
+    store = ctx.store
+    t = store.trajectory(trajectory)
+    world = load_world(t.world)
+    route = world.route(t.route or t.name)
+    encoder = load_encoder()
+    record = store.model(model_id)
+    controller = RegressionController(
+        load_regression(store, record, encoder.id, tuple(encoder.input_size)),  # type: ignore[arg-type]
+        CommandScale(**record.meta.get("scale", {})),
+    )
+    rng = np.random.default_rng(1000 + iteration)
+    beta = settings.beta / (2**iteration)
+    with Sim(world) as sim:
+        service = TeachingService(store, sim)
+        service.last_observation = obs = sim.reset(100 + iteration, route.name)
+        expert = Expert(route)
+        expert.reset(sim.pose)
+        service.start_pass(t.name, driver="dagger", route=route.name, seed=100 + iteration)
+        goal = expert.line.length * settings.laps_per_iteration
+        takeover, steps, limit = False, 0, int(4 * goal / route.speed * sim.config.control_hz)
+        takeovers = 0
+        while expert.progress < goal and steps < limit:
+            label = expert.act(sim.pose, sim.dt)
+            offset = expert.distance_to_route(sim.pose)
+            if offset > settings.takeover_m:
+                takeover = True
+            elif takeover and offset < 0.15:
+                takeover = False
+            learner = controller.act(encoder.encode_pooled(obs.image[None])[0])
+            executed = label if takeover or rng.random() < beta else learner
+            takeovers += takeover
+            # The frame's command is the expert's label; what was executed does not matter.
+            obs = service.step(executed, driver="dagger", label=label)
+            steps += 1
+            if steps % 20 == 0:
+                ctx.progress(min(expert.progress / goal, 1.0), message="")
+        service.stop_pass()
+    return steps, takeovers
