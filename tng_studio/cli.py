@@ -210,7 +210,7 @@ def _project_import(args: argparse.Namespace) -> int:
     return 0
 
 
-TRAIN_KINDS = ("regression", "classifier")
+TRAIN_KINDS = ("regression", "classifier", "recogniser")
 
 
 def _train(args: argparse.Namespace) -> int:
@@ -227,7 +227,7 @@ def _train(args: argparse.Namespace) -> int:
             names = [args.trajectory]
     plan: list[tuple[str, dict[str, object]]] = []
     for kind in kinds:
-        if kind == "classifier":
+        if kind in ("classifier", "recogniser"):
             plan.append((kind, {"backend": args.backend}))
         elif kind == "regression" and args.dagger > 0:
             plan += [("dagger", {"trajectory": n, "backend": args.backend, "settings": {"iterations": args.dagger}}) for n in names]
@@ -271,6 +271,11 @@ def _models_table(project: str) -> None:
             held = m.metrics.get("held_out", {})
             if m.kind == "classifier" and held:
                 summary = f"accuracy {held['accuracy'] * 100:.1f}% on {held['frames']} frames"
+            elif m.kind == "recogniser" and held:
+                summary = (
+                    f"{held['edges_found']}/{held['edges']} edges found, {held['false_fires']} false fires "
+                    f"({held['false_fires_per_100m']} per 100 m elsewhere)"
+                )
             elif m.kind == "regression" and held:
                 summary = f"v MAE {held['v_mae_m_s']:.3f} m/s, w MAE {held['w_mae_rad_s']:.3f} rad/s on {held['frames']:.0f} frames"
             else:
@@ -360,7 +365,7 @@ def build_parser() -> argparse.ArgumentParser:
     wm.set_defaults(func=_world_map)
 
     rec = sub.add_parser("record", help="record expert-driven passes into a project")
-    rec.add_argument("--project", required=True, help="project name (under projects/) or path")
+    rec.add_argument("--project", required=True, help="project name (a folder under projects/ or $TNG_PROJECTS)")
     rec.add_argument("--world", default="office")
     rec.add_argument("--route", help="one route to record")
     rec.add_argument("--all", action="store_true", help="every route, marking intersections and goals where routes meet")

@@ -157,7 +157,117 @@ def job_dagger(ctx: JobContext) -> int | None:
     return model_id
 
 
+NEAR_M = 0.6  # odometry metres around a snapshot that show the same place (calibration positives)
+AWAY_M = 4.0  # further than this from every location of an edge: elsewhere (negatives, false fires)
+FOUND_M = 2.5  # a held-out fire within this of an edge's location finds it (odometry drifts between passes)
+
+
+def _edge_recogniser(ctx: JobContext, edge_snaps: list[Any], source_passes: list[Any]) -> tuple[Any, list[float]]:
+    """Calibrate one edge's recogniser from its snapshots and the source trajectory's frames."""
+    from tng_studio.learning.recogniser import calibrate
+
+    store = ctx.store
+    snapshot_images = [store.load_image(i.image) for s in edge_snaps for i in s.images]
+    own = {i.frame_id for s in edge_snaps for i in s.images}
+    at_by_pass: dict[int, list[float]] = {}
+    for s in edge_snaps:
+        if s.pass_id is not None and s.at_m is not None:
+            at_by_pass.setdefault(s.pass_id, []).append(s.at_m)
+    positives, negatives = [], []
+    for p in source_passes:
+        marks = at_by_pass.get(p.id)
+        if not marks:
+            continue
+        for k, f in enumerate(store.frames(p.id)):
+            gap = min(abs(f.odom_distance - m) for m in marks)
+            if gap <= NEAR_M and f.id not in own:
+                positives.append(store.load_image(f.image))
+            elif gap > AWAY_M and k % 2 == 0:
+                negatives.append(store.load_image(f.image))
+    locations = sorted({round(m, 2) for ms in at_by_pass.values() for m in ms})
+    return calibrate(snapshot_images, positives, negatives), locations
+
+
+def job_recogniser(ctx: JobContext) -> int | None:
+    """Intersection recognisers h_ij for every edge and goal recognisers r for every goal, calibrated
+    from the recording and evaluated on each trajectory's held-out pass (images and odometry only)."""
+    from tng_studio.learning.recogniser import describe
+
+    store = ctx.store
+    split = split_passes(store)
+    names = {t.id: t.name for t in store.trajectories()}
+    edges = store.edges()
+    if not edges:
+        raise TrainingError("recogniser: the graph has no edges; mark intersections first")
+    entries: dict[str, Any] = {}
+    metrics: dict[str, Any] = {}
+    recognisers: dict[int, tuple[Any, list[float]]] = {}
+    for k, e in enumerate(edges):
+        label = f"{names[e.src]}->{names[e.dst]}"
+        snaps = store.snapshots(kind="intersection", edge=(e.src, e.dst))
+        if not snaps:
+            raise TrainingError(f"edge {label} has no intersection snapshot; mark it (or remove the edge) before training")
+        rec, locations = _edge_recogniser(ctx, snaps, split.train[e.src])
+        recognisers[e.id] = (rec, locations)
+        entries[label] = {"edge_id": e.id, "locations_m": locations, "recogniser": rec.to_dict(), "calibration": rec.calibration.summary()}
+        ctx.progress(0.7 * (k + 1) / len(edges), message=f"{label}: {rec.calibration.summary()}")
+    # Held-out evaluation: every out-edge recogniser on every frame of the source's held-out pass.
+    total_found = total_edges = false_fires = 0
+    elsewhere_m = 0.0
+    for tid, held in split.held_out.items():
+        out_edges = [e for e in edges if e.src == tid]
+        if held is None or not out_edges:
+            continue
+        frames = store.frames(held.id)
+        fires: dict[int, list[float]] = {e.id: [] for e in out_edges}
+        for f in frames:
+            features = describe(store.load_image(f.image))
+            for e in out_edges:
+                if recognisers[e.id][0].check_features(features).fired:
+                    fires[e.id].append(f.odom_distance)
+        near_any = [f for f in frames if any(min(abs(f.odom_distance - m) for m in recognisers[e.id][1]) <= AWAY_M for e in out_edges)]
+        elsewhere_m += held.distance * (1.0 - len(near_any) / max(len(frames), 1))
+        for e in out_edges:
+            locs = recognisers[e.id][1]
+            found = all(any(abs(d - m) <= FOUND_M for d in fires[e.id]) for m in _places(locs))
+            false = sum(1 for d in fires[e.id] if min(abs(d - m) for m in locs) > AWAY_M)
+            label = f"{names[e.src]}->{names[e.dst]}"
+            entries[label]["held_out"] = {"found": found, "fires": len(fires[e.id]), "false_fires": false}
+            total_found += found
+            total_edges += 1
+            false_fires += false
+        ctx.progress(0.7 + 0.25 * (list(split.held_out).index(tid) + 1) / len(split.held_out), message=f"evaluated {names[tid]}")
+    metrics["held_out"] = {
+        "edges_found": total_found,
+        "edges": total_edges,
+        "false_fires": false_fires,
+        "elsewhere_m": round(elsewhere_m, 1),
+        "false_fires_per_100m": round(100 * false_fires / elsewhere_m, 3) if elsewhere_m else None,
+    }
+    ctx.log(f"metrics {metrics}")
+    meta = {
+        "encoder": None,
+        "input_size": None,
+        "project_id": project_id(store),
+        "trajectory_ids": list(names),
+        "trajectory_names": list(names.values()),
+        "data_hash": data_hash(store, [p for ps in split.train.values() for p in ps]),
+        "metrics": metrics,
+    }
+    return publish(store, "recogniser", {"entries": entries}, meta, job_id=ctx.job.id).id
+
+
+def _places(locations: list[float], merge_m: float = AWAY_M) -> list[float]:
+    """Distinct places of an edge: its marks on several passes are one place when close."""
+    places: list[float] = []
+    for m in sorted(locations):
+        if not places or m - places[-1] > merge_m:
+            places.append(m)
+    return places
+
+
 JOBS: dict[str, JobFunction] = {
+    "recogniser": job_recogniser,
     "dagger": job_dagger,
     "features": job_features,
     "regression": job_regression,

@@ -1,0 +1,267 @@
+"""The keypoint recogniser on real renders of the office: three snapshots taken on one noisy pass
+just before the four-way crossing of route T1 recognise the crossing on another pass and in the
+evening, stay silent elsewhere on the loop, learn their threshold from a recording, refuse with
+a reason, and survive a save/load round trip."""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+
+from sim.expert import Expert, HumanNoise
+from sim.sim import Sim, SimConfig
+from sim.variations import apply_variation
+from sim.world import Pose2D, World
+from tng_studio.errors import TngError
+from tng_studio.learning.recogniser import (
+    Decision,
+    FeatureSettings,
+    Recogniser,
+    RecogniserError,
+    RecogniserSettings,
+    calibrate,
+    describe,
+)
+
+CROSSING_M = 25.6  # metres along T1 where it reaches the four-way crossing at (21.65, 16.65)
+SNAPSHOT_WINDOW_M = (CROSSING_M - 0.6, CROSSING_M)  # snapshots: 0-0.6 m before the crossing
+NEAR_M = 0.5  # a frame "at the same place" is within this many metres of a snapshot's position
+EXCLUDE_M = 3.0  # "elsewhere" frames are further than this along the route from the crossing
+ELSEWHERE_EVERY_M = 2.0
+SNAPSHOT_SEED, QUERY_SEED, CALIBRATION_SEED = 1, 2, 3
+LOOP_M = 63.6  # length of T1
+
+
+@dataclass(frozen=True)
+class Drive:
+    """One noisy expert pass: the true pose and the metres along the route after every step."""
+
+    poses: tuple[Pose2D, ...]
+    progress: tuple[float, ...]
+
+
+def drive(sim: Sim, seed: int, until_m: float) -> Drive:
+    sim.reset(seed, "T1")
+    expert = Expert(sim.world.route("T1"), noise=HumanNoise(), seed=seed)
+    expert.reset(sim.pose)
+    poses, progress = [], []
+    while expert.progress < until_m:
+        sim.step(expert.act(sim.pose, sim.dt))
+        poses.append(sim.pose)
+        progress.append(expert.progress)
+    return Drive(tuple(poses), tuple(progress))
+
+
+def near(run: Drive, places: list[Pose2D]) -> list[Pose2D]:
+    """Poses of ``run`` around the crossing within NEAR_M of any of ``places``."""
+    return [
+        p
+        for p, s in zip(run.poses, run.progress, strict=True)
+        if abs(s - CROSSING_M) < 3.0 and min(math.dist(p.xy, q.xy) for q in places) <= NEAR_M
+    ]
+
+
+def elsewhere(run: Drive, every_m: float) -> list[tuple[float, Pose2D]]:
+    """(metres along the route, pose) about every ``every_m`` around the loop, away from the crossing."""
+    out, next_m = [], 0.0
+    for p, s in zip(run.poses, run.progress, strict=True):
+        if s >= next_m:
+            next_m += every_m
+            if abs(s - CROSSING_M) > EXCLUDE_M:
+                out.append((s, p))
+    return out
+
+
+@dataclass(frozen=True)
+class Scene:
+    snapshot_poses: list[Pose2D]
+    snapshots: list[np.ndarray]
+    near: list[np.ndarray]  # query pass at the crossing
+    elsewhere: list[tuple[float, np.ndarray]]  # query pass around the loop
+    evening_near: list[np.ndarray]  # the same poses as ``near`` in the "evening" variation
+    calibration_near: list[np.ndarray]  # a third pass at the crossing
+    calibration_elsewhere: list[np.ndarray]  # the third pass around the loop
+
+
+@pytest.fixture(scope="module")
+def scene(office: World) -> Iterator[Scene]:
+    # Physics only while driving, then render just the frames the tests use: the same image
+    # obs.image would carry, as the office has no pedestrians that move between the two.
+    assert not office.pedestrians
+    config = SimConfig(render=False)
+    with Sim(office, config) as sim, Sim(apply_variation(office, "evening", seed=1), config) as evening:
+        first = drive(sim, SNAPSHOT_SEED, SNAPSHOT_WINDOW_M[1] + 0.2)
+        window = [p for p, s in zip(first.poses, first.progress, strict=True) if SNAPSHOT_WINDOW_M[0] <= s <= SNAPSHOT_WINDOW_M[1]]
+        snapshot_poses = [window[i] for i in np.linspace(0, len(window) - 1, 3).round().astype(int)]
+        query = drive(sim, QUERY_SEED, LOOP_M)
+        third = drive(sim, CALIBRATION_SEED, LOOP_M)
+        near_poses = near(query, snapshot_poses)
+        yield Scene(
+            snapshot_poses=snapshot_poses,
+            snapshots=[sim.render(p) for p in snapshot_poses],
+            near=[sim.render(p) for p in near_poses],
+            elsewhere=[(s, sim.render(p)) for s, p in elsewhere(query, ELSEWHERE_EVERY_M)],
+            evening_near=[evening.render(p) for p in near_poses],
+            calibration_near=[sim.render(p) for p in near(third, snapshot_poses)],
+            calibration_elsewhere=[sim.render(p) for _, p in elsewhere(third, 1.0)],
+        )
+
+
+@pytest.fixture(scope="module")
+def recogniser(scene: Scene) -> Recogniser:
+    return Recogniser.from_images(scene.snapshots, names=["snap-0.png", "snap-1.png", "snap-2.png"])
+
+
+def counts(decisions: list[Decision]) -> str:
+    return ", ".join(f"{d.inliers}/{d.matches}" + ("*" if d.fired else "") for d in decisions)
+
+
+def test_fires_at_the_crossing_on_another_pass_and_nowhere_else(scene: Scene, recogniser: Recogniser) -> None:
+    assert len(scene.near) >= 10 and len(scene.elsewhere) >= 25
+    near = [recogniser.check(img) for img in scene.near]
+    away = [(s, recogniser.check(img)) for s, img in scene.elsewhere]
+    false_fires = [f"{s:.1f} m: {d.reason}" for s, d in away if d.fired]
+    assert not false_fires, f"fired elsewhere on T1 ({len(false_fires)} of {len(away)}): {false_fires}"
+    fired = sum(d.fired for d in near)
+    assert fired >= 1, f"no fire at the crossing: inliers/matches of {len(near)} frames: {counts(near)}"
+    # Most frames of the place should fire, not just one (measured: 45 of 51).
+    assert fired >= len(near) // 2, f"{fired} of {len(near)} frames fired at the crossing: {counts(near)}"
+
+
+def test_one_description_per_frame_serves_every_recogniser(scene: Scene, recogniser: Recogniser) -> None:
+    other = Recogniser.from_images(scene.snapshots[:2])
+    features = recogniser.describe(scene.near[0])
+    assert features.count > 100 and features.size == (320, 240)  # 160x120 upscaled 2x
+    assert recogniser.check_features(features) == recogniser.check(scene.near[0])
+    assert other.check_features(features) == other.check(scene.near[0])
+    # Full and pruned evaluation agree on the decision; only the scores are more complete.
+    full = recogniser.check_features(features, try_all=True)
+    quick = recogniser.check_features(features)
+    assert (full.fired, full.inliers, full.best_snapshot) == (quick.fired, quick.inliers, quick.best_snapshot)
+    foreign = describe(scene.near[0], FeatureSettings(n_features=100))
+    with pytest.raises(RecogniserError, match="other feature settings"):
+        recogniser.check_features(foreign)
+
+
+def test_calibration_sets_the_threshold_above_every_negative(scene: Scene) -> None:
+    rec = calibrate(scene.snapshots, scene.calibration_near, scene.calibration_elsewhere, names=["a", "b", "c"])
+    cal = rec.calibration
+    assert cal is not None
+    assert len(cal.positive_inliers) == len(scene.calibration_near) and len(cal.negative_inliers) == len(scene.calibration_elsewhere)
+    assert cal.negative_max == max(cal.negative_inliers)
+    assert cal.min_inliers > cal.negative_max, cal.summary()
+    assert cal.min_inliers == max(RecogniserSettings().min_inliers, cal.negative_max + cal.margin)
+    assert rec.settings.min_inliers == cal.min_inliers and rec.settings.min_inlier_ratio == cal.min_inlier_ratio
+    assert cal.recall == sum(n >= cal.min_inliers for n in cal.positive_inliers) / len(cal.positive_inliers)
+    # Held out: the query pass, which calibration never saw.
+    held_out = [rec.check(img) for img in scene.near]
+    away = [rec.check(img) for _, img in scene.elsewhere]
+    recall = sum(d.fired for d in held_out) / len(held_out)
+    report = f"{cal.summary()}; held-out recall {recall:.2f} ({counts(held_out)}); held-out elsewhere max {max(d.inliers for d in away)}"
+    assert recall > 0, report
+    assert not any(d.fired for d in away), report
+
+
+def test_calibration_refuses_without_negatives(scene: Scene) -> None:
+    with pytest.raises(RecogniserError, match="0 negative frames"):
+        calibrate(scene.snapshots, scene.calibration_near, [])
+
+
+FIRE = re.compile(r"^fired: (\d+) inliers of (\d+) matches \(snapshot (\d+)\)$")
+SHORT = re.compile(r"^(\d+) inliers of (\d+) matches \(snapshot (\d+)\), need (\d+)$")
+KNOWN_REFUSALS = (
+    SHORT,
+    re.compile(r"^only \d+ ratio-test matches \(snapshot \d+\), need \d+ inliers$"),
+    re.compile(r"^\d+ inliers of \d+ matches \(snapshot \d+\) is a ratio of [\d.]+, need [\d.]+$"),
+    re.compile(r"^\d+ inliers of \d+ matches \(snapshot \d+\) but the homography (folds the frame|has a \d+ degree corner), need corners"),
+    re.compile(r"^0 inliers of \d+ matches \(snapshot \d+\): no homography found, need \d+$"),
+    re.compile(r"^no ratio-test matches"),
+)
+
+
+def test_every_decision_says_why(scene: Scene, recogniser: Recogniser) -> None:
+    blank = recogniser.check(np.full((120, 160, 3), 128, np.uint8))
+    assert not blank.fired and blank.best_snapshot is None
+    assert re.fullmatch(r"only 0 keypoints in the image, need at least 10", blank.reason), blank.reason
+
+    fire = next(d for d in (recogniser.check(img) for img in scene.near) if d.fired)
+    m = FIRE.match(fire.reason)
+    assert m and (int(m[1]), int(m[2]), int(m[3])) == (fire.inliers, fire.matches, fire.best_snapshot), fire.reason
+
+    away = [recogniser.check(img) for _, img in scene.elsewhere]
+    for d in away:
+        assert any(p.match(d.reason) for p in KNOWN_REFUSALS), d.reason
+    short = [d for d in away if SHORT.match(d.reason)]
+    assert short, [d.reason for d in away]
+    for d in short:
+        m = SHORT.match(d.reason)
+        assert m is not None
+        assert (int(m[1]), int(m[2]), int(m[3]), int(m[4])) == (d.inliers, d.matches, d.best_snapshot, recogniser.settings.min_inliers)
+        assert d.inlier_ratio == pytest.approx(d.inliers / d.matches)
+
+
+def test_a_snapshot_without_keypoints_is_refused_at_build_time(scene: Scene) -> None:
+    with pytest.raises(RecogniserError, match=r"snapshot 1: only 0 keypoints, need at least 10"):
+        Recogniser.from_images([scene.snapshots[0], np.zeros((120, 160, 3), np.uint8)])
+    with pytest.raises(RecogniserError, match="uint8"):
+        describe(np.zeros((120, 160, 3), np.float32))
+
+
+@pytest.mark.parametrize(
+    ("make", "field", "allowed"),
+    [
+        (lambda: RecogniserSettings(ratio=1.5), "RecogniserSettings.ratio=1.5", "(0, 1]"),
+        (lambda: RecogniserSettings(ransac_px=0.0), "RecogniserSettings.ransac_px=0.0", "from 0.1 to 50.0 pixels"),
+        (lambda: RecogniserSettings(min_inliers=3), "RecogniserSettings.min_inliers=3", "from 4 to 10000 inliers"),
+        (lambda: RecogniserSettings(min_inlier_ratio=-0.1), "RecogniserSettings.min_inlier_ratio=-0.1", "from 0.0 to 1.0"),
+        (lambda: RecogniserSettings(ransac_method="lmeds"), "RecogniserSettings.ransac_method='lmeds'", "usac_fast, ransac"),  # type: ignore[arg-type]
+        (lambda: FeatureSettings(n_levels=0), "FeatureSettings.n_levels=0", "from 1 to 8 levels"),
+        (lambda: FeatureSettings(working_width=2.5), "FeatureSettings.working_width=2.5", "an integer from 64 to 2048 pixels"),  # type: ignore[arg-type]
+    ],
+)
+def test_settings_errors_name_the_field_and_the_allowed_range(make: object, field: str, allowed: str) -> None:
+    assert callable(make)
+    with pytest.raises(RecogniserError) as err:
+        make()
+    assert field in str(err.value) and allowed in str(err.value), str(err.value)
+    assert isinstance(err.value, TngError)
+
+
+def test_defaults_are_written_down() -> None:
+    s = RecogniserSettings()
+    assert (s.ratio, s.ransac_px, s.min_inliers, s.min_inlier_ratio) == (0.8, 3.0, 10, 0.3)
+    assert RecogniserSettings.from_dict(s.to_dict()) == s
+    with pytest.raises(RecogniserError, match="unknown key"):
+        RecogniserSettings.from_dict({"ratio": 0.7, "min_inlier": 12})
+
+
+def test_saved_recogniser_gives_identical_decisions(scene: Scene, recogniser: Recogniser) -> None:
+    images = dict(zip(recogniser.names or (), scene.snapshots, strict=True))
+    data = json.loads(json.dumps(recogniser.to_dict()))
+    loaded = Recogniser.from_dict(data, images.__getitem__)
+    frames = scene.near[::4] + [img for _, img in scene.elsewhere[::3]]
+    assert [loaded.check(img) for img in frames] == [recogniser.check(img) for img in frames]
+
+    calibrated = calibrate(scene.snapshots, scene.calibration_near[::3], scene.calibration_elsewhere[::3], names=list(images))
+    again = Recogniser.from_dict(json.loads(json.dumps(calibrated.to_dict())), images.__getitem__)
+    assert again.calibration == calibrated.calibration and again.settings == calibrated.settings
+    assert [again.check(img) for img in frames] == [calibrated.check(img) for img in frames]
+
+    with pytest.raises(RecogniserError, match="format"):
+        Recogniser.from_dict({"snapshots": []}, images.__getitem__)
+    with pytest.raises(RecogniserError, match="no names"):
+        Recogniser.from_images(scene.snapshots).to_dict()
+
+
+def test_still_fires_at_the_crossing_in_the_evening(scene: Scene, recogniser: Recogniser) -> None:
+    """The paper's "4 weeks later", lighting only: dim orange light from the other side."""
+    evening = [recogniser.check(img) for img in scene.evening_near]
+    base = [recogniser.check(img) for img in scene.near]
+    report = f"evening inliers/matches: {counts(evening)}; base: {counts(base)}"
+    assert any(d.fired for d in evening), report
