@@ -31,6 +31,10 @@ def small_project(tmp_path_factory: pytest.TempPathFactory, office: World) -> Pa
                 for _ in range(120):
                     service.step(expert.act(sim.pose, sim.dt), driver="expert")
                 service.stop_pass()
+        # An intersection marked by hand on T1's first pass, from three of its frames.
+        first = store.passes("T1")[0]
+        frames = store.frames(first.id)[80:89:4]
+        store.add_snapshot("intersection", "T1", frames=frames, edge_to="T5")
         store.add_trajectory("empty")
     return root
 
@@ -95,3 +99,18 @@ def test_regression_and_classifier_jobs_publish_models_with_metadata(small_proje
         (small_project / model.path).write_bytes(b"not a model")
         with pytest.raises(ModelError, match="corrupt"):
             load_regression(store, model, meta["encoder"], (120, 160))
+
+
+def test_recogniser_job_calibrates_each_edge_and_scores_the_held_out_pass(small_project: Path) -> None:
+    runner = JobRunner(small_project)
+    try:
+        job = runner.wait(runner.submit("recogniser", {}), timeout=300)
+    finally:
+        runner.close()
+    assert job.status == "done", job.error
+    with ProjectStore.open(small_project) as store:
+        (model,) = store.models("recogniser")
+        held = model.metrics["held_out"]
+        assert held["edges"] == 1 and held["elsewhere_m"] > 0
+        log = (small_project / str(job.log)).read_text()
+        assert "T1->T5" in log and "min_inliers" in log

@@ -167,7 +167,8 @@ def _edge_recogniser(ctx: JobContext, edge_snaps: list[Any], source_passes: list
     from tng_studio.learning.recogniser import calibrate
 
     store = ctx.store
-    snapshot_images = [store.load_image(i.image) for s in edge_snaps for i in s.images]
+    snapshot_paths = [i.image for s in edge_snaps for i in s.images]
+    snapshot_images = [store.load_image(p) for p in snapshot_paths]
     own = {i.frame_id for s in edge_snaps for i in s.images}
     at_by_pass: dict[int, list[float]] = {}
     for s in edge_snaps:
@@ -185,7 +186,7 @@ def _edge_recogniser(ctx: JobContext, edge_snaps: list[Any], source_passes: list
             elif gap > AWAY_M and k % 2 == 0:
                 negatives.append(store.load_image(f.image))
     locations = sorted({round(m, 2) for ms in at_by_pass.values() for m in ms})
-    return calibrate(snapshot_images, positives, negatives), locations
+    return calibrate(snapshot_images, positives, negatives, names=snapshot_paths), locations
 
 
 def job_recogniser(ctx: JobContext) -> int | None:
