@@ -164,11 +164,24 @@ FOUND_M = 2.5  # a held-out fire within this of an edge's location finds it (odo
 
 def _edge_recogniser(ctx: JobContext, edge_snaps: list[Any], source_passes: list[Any]) -> tuple[Any, list[float]]:
     """Calibrate one edge's recogniser from its snapshots and the source trajectory's frames."""
-    from tng_studio.learning.recogniser import calibrate
+    from tng_studio.learning.recogniser import RecogniserSettings, calibrate, describe
 
     store = ctx.store
-    snapshot_paths = [i.image for s in edge_snaps for i in s.images]
-    snapshot_images = [store.load_image(p) for p in snapshot_paths]
+    # Snapshot images that show too little to match (a blank wall at a corner) are left out.
+    floor = RecogniserSettings().min_inliers
+    snapshot_paths, snapshot_images = [], []
+    for path in (i.image for s in edge_snaps for i in s.images):
+        image = store.load_image(path)
+        if describe(image).count >= floor:
+            snapshot_paths.append(path)
+            snapshot_images.append(image)
+        else:
+            ctx.log(f"snapshot image {path}: fewer than {floor} keypoints, left out")
+    if not snapshot_images:
+        n = sum(len(s.images) for s in edge_snaps)
+        raise TrainingError(
+            f"all {n} snapshot images of this edge show fewer than {floor} keypoints; mark the intersection again where more is in view"
+        )
     own = {i.frame_id for s in edge_snaps for i in s.images}
     at_by_pass: dict[int, list[float]] = {}
     for s in edge_snaps:
