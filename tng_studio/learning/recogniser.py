@@ -87,6 +87,7 @@ from tng_studio.errors import TngError
 FORMAT = "tng-recogniser/1"
 DESCRIPTOR_BYTES = 32  # ORB's rotated BRIEF: 256 binary tests
 MIN_HOMOGRAPHY_MATCHES = 4  # a homography has 8 degrees of freedom: 4 point pairs
+MIN_SNAPSHOT_KEYPOINTS = 10  # the default min_inliers: fewer keypoints cannot show a place
 
 RansacMethod = Literal["usac_fast", "ransac", "usac_accurate", "rho"]
 _RANSAC_FLAGS: dict[str, int] = {
@@ -406,7 +407,9 @@ class Recogniser:
         for i, snap in enumerate(self.snapshots):
             if snap.settings != self.settings.features:
                 raise RecogniserError(f"snapshot {i}: described with {snap.settings}, but the recogniser uses {self.settings.features}")
-            if snap.count < self.settings.min_inliers:
+            # A snapshot with fewer keypoints than a *calibrated* threshold is kept (it just cannot fire
+            # alone); one below the default floor shows too little of the place to be useful at all.
+            if snap.count < min(self.settings.min_inliers, MIN_SNAPSHOT_KEYPOINTS):
                 raise RecogniserError(
                     f"snapshot {i}: only {snap.count} keypoints, need at least {self.settings.min_inliers} "
                     "(a blank, dark or blurred view); choose another frame of the place"
