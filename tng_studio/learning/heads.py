@@ -161,6 +161,38 @@ def _batches(n: int, batch: int, rng: np.random.Generator, limit: int | None = N
     return [order[i : i + batch] for i in range(0, len(order), batch)]
 
 
+def _fit(
+    model: nn.Module,
+    opt: torch.optim.Optimizer,
+    n: int,
+    batch: int,
+    epochs: int,
+    limit: int | None,
+    rng: np.random.Generator,
+    batch_loss: Callable[[torch.Tensor], tuple[torch.Tensor, torch.Tensor]],
+    progress: ProgressCallback | None,
+) -> History:
+    """The mini-batch loop shared by the heads. ``batch_loss(indices)`` returns the loss to
+    minimise and the one to report; ``limit`` samples per epoch (a random subset) if given."""
+    history, started = History(), time.perf_counter()
+    per_epoch = min(n, limit or n)
+    for epoch in range(epochs):
+        total, seen = 0.0, 0
+        for idx in _batches(n, batch, rng, limit):
+            loss, report = batch_loss(torch.from_numpy(idx))
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            total += float(report.detach()) * len(idx)
+            seen += len(idx)
+            if progress:
+                progress(Progress((epoch + seen / per_epoch) / epochs, epoch + 1, total / seen))
+        history.loss.append(total / seen)
+    history.seconds = time.perf_counter() - started
+    model.eval()
+    return history
+
+
 def _check(features: np.ndarray, n: int, what: str) -> None:
     if features.ndim != 2 or features.shape[0] != n or n == 0:
         raise TrainingError(f"{what}: expected features (N, D) and N labels with N > 0, got {features.shape} and {n}")
@@ -180,26 +212,13 @@ def train_regression(
     opt = torch.optim.Adam(model.parameters(), lr=config.lr)
     x = torch.from_numpy(np.asarray(features, np.float32))
     y = torch.from_numpy(np.asarray(targets, np.float32))
-    history, started = History(), time.perf_counter()
     params = [p for name, p in model.named_parameters() if name.endswith("weight")]
-    for epoch in range(config.epochs):
-        total, seen = 0.0, 0
-        for idx in _batches(len(x), config.batch, rng, config.samples_per_epoch):
-            i = torch.from_numpy(idx)
-            err = ((model(x[i]) - y[i]) ** 2).sum(dim=1).mean()
-            loss = err + config.ridge * sum((p**2).sum() for p in params)
-            opt.zero_grad()
-            loss.backward()
-            opt.step()
-            total += float(err.detach()) * len(idx)
-            seen += len(idx)
-            if progress:
-                progress(Progress((epoch + seen / min(len(x), config.samples_per_epoch)) / config.epochs, epoch + 1, total / seen))
-        history.loss.append(total / seen)
-        if progress:
-            progress(Progress((epoch + 1) / config.epochs, epoch + 1, history.loss[-1]))
-    history.seconds = time.perf_counter() - started
-    model.eval()
+
+    def batch_loss(i: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        err = ((model(x[i]) - y[i]) ** 2).sum(dim=1).mean()
+        return err + config.ridge * sum((p**2).sum() for p in params), err
+
+    history = _fit(model, opt, len(x), config.batch, config.epochs, config.samples_per_epoch, rng, batch_loss, progress)
     return model, history
 
 
@@ -225,22 +244,12 @@ def train_classifier(
     loss_fn = nn.CrossEntropyLoss(weight=weights)
     x = torch.from_numpy(np.asarray(features, np.float32))
     y = torch.from_numpy(np.asarray(labels, np.int64))
-    history, started = History(), time.perf_counter()
-    for epoch in range(config.epochs):
-        total, seen = 0.0, 0
-        for idx in _batches(len(x), config.batch, rng):
-            i = torch.from_numpy(idx)
-            loss = loss_fn(model(x[i]), y[i])
-            opt.zero_grad()
-            loss.backward()
-            opt.step()
-            total += float(loss.detach()) * len(idx)
-            seen += len(idx)
-            if progress:
-                progress(Progress((epoch + seen / len(x)) / config.epochs, epoch + 1, total / seen))
-        history.loss.append(total / seen)
-    history.seconds = time.perf_counter() - started
-    model.eval()
+
+    def batch_loss(i: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        loss = loss_fn(model(x[i]), y[i])
+        return loss, loss
+
+    history = _fit(model, opt, len(x), config.batch, config.epochs, None, rng, batch_loss, progress)
     return model, history
 
 
