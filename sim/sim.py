@@ -204,6 +204,11 @@ class Sim:
         return self._pose
 
     @property
+    def collision(self) -> bool:
+        """Whether the robot touches an obstacle now (ground truth; cheaper than :attr:`truth`)."""
+        return self.scene.in_collision()
+
+    @property
     def truth(self) -> GroundTruth:
         """All ground truth, including collision and clearance (costs ~0.2 ms)."""
         return GroundTruth(

@@ -700,8 +700,8 @@ class ProjectStore:
 
     def counts(self) -> dict[str, dict[str, int]]:
         """Per trajectory: complete passes, frames and snapshots (one query each, indexed)."""
-        out: dict[str, dict[str, int]] = {t.name: {"passes": 0, "frames": 0, "snapshots": 0} for t in self.trajectories()}
         names = {t.id: t.name for t in self.trajectories()}
+        out: dict[str, dict[str, int]] = {name: {"passes": 0, "frames": 0, "snapshots": 0} for name in names.values()}
         for tid, n, frames in self.db.execute(
             "SELECT trajectory_id, COUNT(*), SUM(frame_count) FROM passes WHERE status = 'complete' GROUP BY trajectory_id"
         ):

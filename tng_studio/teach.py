@@ -114,7 +114,6 @@ class TeachingService:
             if not passes:
                 raise TeachError("nothing to discard: no pass has been recorded")
             pid = passes[-1].id
-        self._marks = [m for m in self._marks if self._snapshot_exists(m)]
         result = self.store.discard_pass(pid)
         self._marks = [m for m in self._marks if self._snapshot_exists(m)]
         return result
@@ -303,7 +302,7 @@ def record_expert_pass(
     length = expert.line.length
     while expert.progress < length and not expert.done:
         service.step(expert.act(sim.pose, sim.dt), driver="expert")
-        collisions += sim.truth.collision
+        collisions += sim.collision
         s = expert.progress
         while pending and s >= pending[0].at:
             m = pending.pop(0)
