@@ -65,7 +65,7 @@ def test_a_running_job_is_cancelled_within_two_seconds(small_project: Path) -> N
         job = runner.wait(job_id, timeout=10)
         took = time.monotonic() - asked
         assert job.status == "cancelled" and took < 2.0, (job.status, took)
-        assert not runner._procs
+        assert runner.running() == []
         assert runner.events(job_id)[-1].epoch is not None
     finally:
         runner.close()

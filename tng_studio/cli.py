@@ -251,7 +251,7 @@ def _train(args: argparse.Namespace) -> int:
                 failed += 1
                 print(f"  job {job_id} {job.status}: {job.error or ''} (log: {job.log})")
     except KeyboardInterrupt:
-        for running in list(runner._procs):
+        for running in runner.running():
             runner.cancel(running)
         raise
     finally:

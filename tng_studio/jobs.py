@@ -14,9 +14,10 @@ from __future__ import annotations
 
 import contextlib
 import multiprocessing as mp
+import threading
 import time
 import traceback
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from multiprocessing.process import BaseProcess
 from pathlib import Path
@@ -117,9 +118,21 @@ class JobRunner:
         self._procs: dict[int, BaseProcess] = {}
         self._cancel_at: dict[int, float] = {}
         self._ctx = mp.get_context("spawn")  # no forked copies of threads, sockets or pybullet
+        self._open: ProjectStore | None = None
+        self._lock = threading.RLock()
 
-    def _store(self) -> ProjectStore:
-        return ProjectStore.open(self.root)
+    @contextlib.contextmanager
+    def _store(self) -> Iterator[ProjectStore]:
+        """The runner's one connection, opened on first use (``wait`` polls ten times a second:
+        reopening the database each time repeated its pragmas and migration check)."""
+        with self._lock:
+            if self._open is None:
+                self._open = ProjectStore.open(self.root)
+            yield self._open
+
+    def running(self) -> list[int]:
+        """Ids of the jobs whose processes this runner started and are still being watched."""
+        return list(self._procs)
 
     def submit(self, kind: str, params: dict[str, Any] | None = None) -> int:
         if kind not in _registry():
@@ -197,3 +210,6 @@ class JobRunner:
             with contextlib.suppress(Exception):
                 proc.kill()
         self._procs.clear()
+        if self._open is not None:
+            self._open.close()
+            self._open = None

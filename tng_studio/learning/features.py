@@ -25,7 +25,7 @@ from typing import Protocol
 import cv2
 import numpy as np
 
-from tng_studio.learning.heads import CommandScale
+from tng_studio.learning.heads import CommandScale, TrainingError
 from tng_studio.store import Frame, Pass, ProjectStore
 
 HFOV = math.radians(70.58)
@@ -156,8 +156,6 @@ def cache_features(
 def load_pass_features(store: ProjectStore, encoder_id: str, pass_id: int) -> PassFeatures:
     path = cache_dir(store, encoder_id) / f"pass-{pass_id}.npz"
     if not path.exists():
-        from tng_studio.learning.heads import TrainingError
-
         raise TrainingError(f"{path}: no cached features for pass {pass_id}; run feature caching (it is part of `tng-studio train`)")
     with np.load(path) as d:
         return PassFeatures(pass_id, d["frame_ids"], d["pooled"], d["shifted"], d["shift_dx"], d["photo"])

@@ -40,6 +40,13 @@ def _encoder(ctx: JobContext) -> Any:
     return encoder
 
 
+def _trajectory_param(ctx: JobContext, job: str) -> Any:
+    name = ctx.params.get("trajectory")
+    if not name:
+        raise TrainingError(f"{job} job: give the trajectory to train (params.trajectory)")
+    return ctx.store.trajectory(name)
+
+
 def _scaled(ctx: JobContext, lo: float, hi: float) -> Any:
     def report(p: Progress) -> None:
         ctx.progress(lo + (hi - lo) * p.fraction, p.epoch, p.loss)
@@ -56,10 +63,7 @@ def job_features(ctx: JobContext) -> int | None:
 
 def job_regression(ctx: JobContext) -> int | None:
     store = ctx.store
-    name = ctx.params.get("trajectory")
-    if not name:
-        raise TrainingError("regression job: give the trajectory to train (params.trajectory)")
-    t = store.trajectory(name)
+    t = _trajectory_param(ctx, "regression")
     split = split_passes(store)
     train_passes = split.train[t.id]
     if not train_passes:
@@ -139,10 +143,7 @@ def job_dagger(ctx: JobContext) -> int | None:
     from tng_studio.learning.dagger import DaggerSettings, collect
 
     store = ctx.store
-    name = ctx.params.get("trajectory")
-    if not name:
-        raise TrainingError("dagger job: give the trajectory (params.trajectory)")
-    t = store.trajectory(name)
+    t = _trajectory_param(ctx, "dagger")
     settings = DaggerSettings(**ctx.params.get("settings", {}))
     current = [m for m in store.models("regression") if m.trajectory_id == t.id]
     model_id = current[-1].id if current else None
