@@ -13,15 +13,19 @@ from sim.expert import Expert
 from sim.geometry import wrap_angle
 from sim.sim import Command, Sim
 from sim.world import Route
+from tng_studio.learning.encoder import EncoderOutput
 from tng_studio.learning.heads import CommandScale, RegressionHead
 
 
 class Controller(Protocol):
-    def act(self, features: np.ndarray) -> Command: ...
+    """A vertex controller f_i. ``encoded`` is one encoder pass over one frame (batch of 1): every head
+    reads what it needs from it (pooled features, or the c3–c5 maps), so the CNN runs once per step."""
+
+    def act(self, encoded: EncoderOutput) -> Command: ...
 
 
-class PooledEncoder(Protocol):
-    def encode_pooled(self, images: np.ndarray) -> np.ndarray: ...
+class FrameEncoder(Protocol):
+    def encode(self, images: np.ndarray) -> EncoderOutput: ...
 
 
 @dataclass
@@ -31,8 +35,8 @@ class RegressionController:
     head: RegressionHead
     scale: CommandScale
 
-    def act(self, features: np.ndarray) -> Command:
-        v, w = self.scale.to_command(self.head.predict(features[None])[0])
+    def act(self, encoded: EncoderOutput) -> Command:
+        v, w = self.scale.to_command(self.head.predict(encoded.pooled)[0])
         return Command(v, w)
 
 
@@ -55,7 +59,7 @@ class LapResult:
 
 
 def drive_lap(
-    sim: Sim, encoder: PooledEncoder, controller: Controller, route: Route, seed: int = 0, max_steps: int | None = None
+    sim: Sim, encoder: FrameEncoder, controller: Controller, route: Route, seed: int = 0, max_steps: int | None = None
 ) -> LapResult:
     """Drive one lap of ``route`` with ``controller`` from the route's start, no intervention."""
     judge = Expert(route)  # only to measure progress along the route and distance from it
@@ -64,7 +68,7 @@ def drive_lap(
     limit = max_steps or int(3 * judge.line.length / max(route.speed, 0.1) * sim.config.control_hz)
     offsets, heading_err, collisions, steps = [], 0.0, 0, 0
     while judge.progress < judge.line.length and steps < limit:
-        command = controller.act(encoder.encode_pooled(obs.image[None])[0])
+        command = controller.act(encoder.encode(obs.image[None]))
         obs = sim.step(command)
         steps += 1
         judge.act(sim.pose, sim.dt)  # updates progress; its command is ignored

@@ -63,7 +63,7 @@ def collect(ctx: JobContext, trajectory: str, model_id: int, settings: DaggerSet
                 takeover = True
             elif takeover and offset < 0.15:
                 takeover = False
-            learner = controller.act(encoder.encode_pooled(obs.image[None])[0])
+            learner = controller.act(encoder.encode(obs.image[None]))
             executed = label if takeover or rng.random() < beta else learner
             takeovers += takeover
             # The frame's command is the expert's label; what was executed does not matter.
