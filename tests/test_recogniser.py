@@ -11,6 +11,7 @@ import re
 from collections.abc import Iterator
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 import pytest
 
@@ -20,6 +21,7 @@ from sim.variations import apply_variation
 from sim.world import Pose2D, World
 from tng_studio.errors import TngError
 from tng_studio.learning.recogniser import (
+    Confirmation,
     Decision,
     FeatureSettings,
     Recogniser,
@@ -265,3 +267,40 @@ def test_still_fires_at_the_crossing_in_the_evening(scene: Scene, recogniser: Re
     base = [recogniser.check(img) for img in scene.near]
     report = f"evening inliers/matches: {counts(evening)}; base: {counts(base)}"
     assert any(d.fired for d in evening), report
+
+
+def test_matrix_matching_equals_opencv_knn_ratio_test(scene: Scene, recogniser: Recogniser) -> None:
+    """The batched matcher gives exactly the ratio-test matches of OpenCV's brute-force 2-NN."""
+    ratio = recogniser.settings.ratio
+    for img in [*scene.near[:5], *(im for _, im in scene.elsewhere[:5])]:
+        query = describe(img)
+        ours = recogniser._all_ratio_matches(query)
+        for snap, (src, dst) in zip(recogniser.snapshots, ours, strict=True):
+            pairs = cv2.BFMatcher(cv2.NORM_HAMMING).knnMatch(query.descriptors, snap.descriptors, k=2)
+            kept = [m for m, n in pairs if m.distance < ratio * n.distance]
+            assert len(kept) == len(src)
+            np.testing.assert_array_equal(src, query.points[[m.queryIdx for m in kept]])
+            np.testing.assert_array_equal(dst, snap.points[[m.trainIdx for m in kept]])
+
+
+def test_calibration_keeps_at_most_the_asked_snapshots(scene: Scene) -> None:
+    images = [*scene.snapshots, *scene.calibration_near[:2]]
+    names = [f"s{i}" for i in range(len(images))]
+    rec = calibrate(images, scene.calibration_near[2:], scene.calibration_elsewhere, names=names, max_snapshots=2)
+    cal = rec.calibration
+    assert cal is not None and cal.offered == len(images)
+    assert 1 <= len(rec.snapshots) == len(cal.kept) <= 2
+    assert rec.names == tuple(names[i] for i in cal.kept)
+    assert "of 5 snapshot images" in cal.summary()
+    # The kept subset's numbers are the ones the recogniser decides with.
+    assert cal.min_inliers == max(RecogniserSettings().min_inliers, cal.negative_max + cal.margin)
+    with pytest.raises(RecogniserError, match="max_snapshots=0"):
+        calibrate(images, scene.calibration_near, scene.calibration_elsewhere, max_snapshots=0)
+
+
+def test_confirmation_fires_once_per_run_of_consecutive_fires() -> None:
+    confirm = Confirmation(2)
+    seen = [confirm.update(f) for f in [True, False, True, True, True, False, True, True]]
+    assert seen == [False, False, False, True, False, False, False, True]
+    with pytest.raises(RecogniserError, match=r"Confirmation\.frames=0"):
+        Confirmation(0)

@@ -272,8 +272,9 @@ def _models_table(project: str) -> None:
             if m.kind == "classifier" and held:
                 summary = f"accuracy {held['accuracy'] * 100:.1f}% on {held['frames']} frames"
             elif m.kind == "recogniser" and held:
+                places = f" ({held['places_found']}/{held['places']} places)" if "places" in held else ""
                 summary = (
-                    f"{held['edges_found']}/{held['edges']} edges found, {held['false_fires']} false fires "
+                    f"{held['edges_found']}/{held['edges']} edges found{places}, {held['false_fires']} false fires "
                     f"({held['false_fires_per_100m']} per 100 m elsewhere)"
                 )
             elif m.kind == "regression" and held:
@@ -315,6 +316,21 @@ def _drive(args: argparse.Namespace) -> int:
         f"heading error max {result.max_heading_error_deg:.0f} deg, {result.collisions} collision steps"
     )
     return 0 if result.completed else 1
+
+
+def _serve(args: argparse.Namespace) -> int:
+    from tng_studio.studio import Studio, StudioConfig, host_warning
+
+    warning = host_warning(args.host)
+    if warning:
+        print(warning, file=sys.stderr)
+    studio = Studio.start(StudioConfig(project=args.project, world=args.world, host=args.host, port=args.port))
+    try:
+        print(f"TNG Studio: project {studio.store.name} (world {studio.world.name}) at {studio.url} — open it in a browser; Ctrl+C stops")
+        studio.wait()
+    finally:
+        studio.close()
+    return 0
 
 
 def _models(args: argparse.Namespace) -> int:
@@ -391,6 +407,13 @@ def build_parser() -> argparse.ArgumentParser:
     ml = sub.add_parser("models", help="list a project's models and their offline metrics")
     ml.add_argument("--project", required=True)
     ml.set_defaults(func=_models)
+
+    sv = sub.add_parser("serve", help="the studio in the browser: teach, graph, train (viser)")
+    sv.add_argument("--project", default="demo", help="project name (created empty on first run; default: demo)")
+    sv.add_argument("--world", default=None, help="world of a new project (default office); must match an existing project's")
+    sv.add_argument("--host", default="127.0.0.1", help="interface to listen on (default loopback only)")
+    sv.add_argument("--port", type=int, default=8080)
+    sv.set_defaults(func=_serve)
 
     proj = sub.add_parser("project", help="inspect and exchange projects")
     proj_sub = proj.add_subparsers(dest="action", required=True)

@@ -315,6 +315,26 @@ class Decision:
     scores: tuple[SnapshotScore, ...] = ()  # every snapshot, in snapshot order
 
 
+class Confirmation:
+    """Debounces a recogniser: a place is *recognised* when the recogniser fires on ``frames``
+    consecutive frames (an event, reported once per run of fires). The calibrated false fires left
+    were single frames (module notes), so the navigator and the offline metrics switch on this."""
+
+    def __init__(self, frames: int = 2) -> None:
+        if not isinstance(frames, int) or isinstance(frames, bool) or frames < 1:
+            raise RecogniserError(f"Confirmation.frames={frames!r}: expected a whole number of consecutive frames >= 1")
+        self.frames = frames
+        self.run = 0
+
+    def update(self, fired: bool) -> bool:
+        """Feed one frame's decision; True exactly once per run of ``frames`` consecutive fires."""
+        self.run = self.run + 1 if fired else 0
+        return self.run == self.frames
+
+    def reset(self) -> None:
+        self.run = 0
+
+
 # ---- calibration ------------------------------------------------------------------------------
 
 
@@ -330,6 +350,8 @@ class Calibration:
     min_inliers: int  # chosen: max(floor, negative_max + margin)
     min_inlier_ratio: float  # chosen
     recall: float  # fraction of the positives that fire with the chosen settings
+    kept: tuple[int, ...] = ()  # indices of the snapshot images kept, into the images given to calibrate
+    offered: int = 0  # snapshot images given to calibrate (count)
 
     @property
     def positive_min(self) -> int:
@@ -346,7 +368,8 @@ class Calibration:
     def summary(self) -> str:
         """One line for logs and the UI."""
         n_pos = len(self.positive_inliers)
-        return (
+        kept = f"{len(self.kept)} of {self.offered} snapshot images; " if self.offered else ""
+        return kept + (
             f"min_inliers {self.min_inliers} (worst of {len(self.negative_inliers)} negatives {self.negative_max} + margin {self.margin}), "
             f"min_inlier_ratio {self.min_inlier_ratio:.2f}; positives min/median/max "
             f"{self.positive_min}/{self.positive_median:g}/{self.positive_max}: {round(self.recall * n_pos)} of {n_pos} fire "
@@ -357,6 +380,7 @@ class Calibration:
         data = dataclasses.asdict(self)
         data["positive_inliers"] = list(self.positive_inliers)
         data["negative_inliers"] = list(self.negative_inliers)
+        data["kept"] = list(self.kept)
         return data
 
     @classmethod
@@ -373,6 +397,8 @@ class Calibration:
                 min_inliers=int(data["min_inliers"]),
                 min_inlier_ratio=float(data["min_inlier_ratio"]),
                 recall=float(data["recall"]),
+                kept=tuple(int(v) for v in data.get("kept", ())),
+                offered=int(data.get("offered", 0)),
             )
         except (KeyError, TypeError, ValueError) as exc:
             raise RecogniserError(f"recogniser calibration: missing or malformed field ({exc}); save it again with to_dict()") from exc
@@ -460,7 +486,7 @@ class Recogniser:
         need = s.min_inliers
         if features.count < need:
             return Decision(False, 0, 0, None, 0.0, f"only {features.count} keypoints in the image, need at least {need}", features.count)
-        matched = [self._ratio_matches(features, snap) for snap in self.snapshots]
+        matched = self._all_ratio_matches(features)
         order = sorted(range(len(self.snapshots)), key=lambda i: -len(matched[i][0]))
         scores: dict[int, SnapshotScore] = {}
         best_fired: SnapshotScore | None = None
@@ -494,16 +520,23 @@ class Recogniser:
         b = max(ordered, key=lambda sc: (sc.inliers, sc.matches))
         return Decision(False, b.inliers, b.matches, b.snapshot, b.inlier_ratio, b.reason, features.count, ordered)
 
-    def _ratio_matches(self, query: Features, snap: Features) -> tuple[np.ndarray, np.ndarray]:
-        """Matched point pairs (frame, snapshot) that pass Lowe's ratio test."""
-        if query.count == 0 or snap.count < 2:
-            empty = np.zeros((0, 2), np.float32)
-            return empty, empty
-        # batchDistance returns the two nearest neighbours as arrays (no DMatch objects to unpack);
-        # it is the same brute-force Hamming search as BFMatcher(NORM_HAMMING).knnMatch(k=2).
-        dist, idx = cv2.batchDistance(query.descriptors, snap.descriptors, cv2.CV_32S, normType=cv2.NORM_HAMMING, K=2)
-        keep = np.flatnonzero(dist[:, 0] < self.settings.ratio * dist[:, 1])
-        return query.points[keep], snap.points[idx[keep, 0]]
+    def _all_ratio_matches(self, query: Features) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Matched point pairs (frame, snapshot) that pass Lowe's ratio test, for every snapshot.
+
+        ``cv2.batchDistance`` with ``K=2`` is the brute-force Hamming 2-NN search of
+        ``BFMatcher(NORM_HAMMING).knnMatch(k=2)`` returning arrays (no DMatch objects to unpack):
+        0.17 ms per 200 x 200 keypoints here. One float32 matrix product of +/-1 bits against all
+        snapshots at once was tried and is 3x slower, the top-2 selection included (measured)."""
+        empty = np.zeros((0, 2), np.float32)
+        out = []
+        for snap in self.snapshots:
+            if query.count == 0 or snap.count < 2:
+                out.append((empty, empty))
+                continue
+            dist, idx = cv2.batchDistance(query.descriptors, snap.descriptors, cv2.CV_32S, normType=cv2.NORM_HAMMING, K=2)
+            keep = np.flatnonzero(dist[:, 0] < self.settings.ratio * dist[:, 1])
+            out.append((query.points[keep], snap.points[idx[keep, 0]]))
+        return out
 
     def _geometry(self, i: int, src: np.ndarray, dst: np.ndarray, size: tuple[int, int]) -> SnapshotScore:
         s = self.settings
@@ -565,10 +598,42 @@ class Recogniser:
 # ---- calibration from a recording ---------------------------------------------------------------
 
 
-def _evidence(decision: Decision, min_ratio: float, min_angle: float) -> int:
-    """Inliers of the best snapshot that passes the ratio and angle checks (0 if none does)."""
-    ok = [sc.inliers for sc in decision.scores if sc.matches and sc.inliers / sc.matches >= min_ratio and sc.corner_angle_deg >= min_angle]
-    return max(ok, default=0)
+def _evidence_matrix(decisions: Sequence[Decision], n_snapshots: int, min_ratio: float, min_angle: float) -> np.ndarray:
+    """(frames, snapshots) inliers of each snapshot on each frame that pass the ratio and angle checks (0 otherwise)."""
+    out = np.zeros((len(decisions), n_snapshots), dtype=np.int64)
+    for k, d in enumerate(decisions):
+        for sc in d.scores:
+            if sc.matches and sc.inliers / sc.matches >= min_ratio and sc.corner_angle_deg >= min_angle:
+                out[k, sc.snapshot] = sc.inliers
+    return out
+
+
+def _subset_score(pos: np.ndarray, neg: np.ndarray, subset: Sequence[int], floor: int, margin: int) -> tuple[float, int, int]:
+    """(recall, threshold, negative max) when only ``subset`` of the snapshots is kept."""
+    cols = list(subset)
+    negative_max = int(neg[:, cols].max(initial=0))
+    threshold = max(floor, negative_max + margin)
+    recall = float(np.mean(pos[:, cols].max(axis=1) >= threshold)) if len(pos) else 0.0
+    return recall, threshold, negative_max
+
+
+def _choose_snapshots(pos: np.ndarray, neg: np.ndarray, floor: int, margin: int, limit: int) -> list[int]:
+    """Greedy: keep adding the snapshot that raises recall most (ties: the lower threshold) until
+    ``limit`` are kept or none helps. Fewer snapshots cost less per frame, and a snapshot that
+    matches the rest of the route raises everyone's threshold, so leaving it out can raise recall."""
+    chosen: list[int] = []
+    best_recall = -1.0
+    while len(chosen) < limit:
+        candidates = [i for i in range(pos.shape[1]) if i not in chosen]
+        if not candidates:
+            break
+        scored = [(_subset_score(pos, neg, [*chosen, i], floor, margin), i) for i in candidates]
+        (recall, _, _), pick = max(scored, key=lambda t: (t[0][0], -t[0][1], -t[1]))
+        if chosen and recall <= best_recall:
+            break
+        chosen.append(pick)
+        best_recall = recall
+    return sorted(chosen)
 
 
 def calibrate(
@@ -579,16 +644,19 @@ def calibrate(
     names: Sequence[str] | None = None,
     margin: int = 3,
     ratio_choices: Sequence[float] = (0.3, 0.4, 0.5),
+    max_snapshots: int = 4,
 ) -> Recogniser:
-    """A recogniser whose thresholds are learned from a recording of the route.
+    """A recogniser whose thresholds, and which of the snapshot images it keeps, are learned from
+    a recording of the route.
 
     ``positives`` are frames of the same place on other passes (e.g. within about 1 m before
     the snapshots), ``negatives`` frames elsewhere on the same trajectory (the more, the safer:
     the threshold is set by the worst one). For each inlier ratio in ``ratio_choices`` (never
-    below ``settings.min_inlier_ratio``), ``min_inliers`` becomes the smallest count that keeps
-    every negative below it by ``margin`` inliers, never below ``settings.min_inliers``; the
-    ratio with the best recall on the positives wins (ties: the smaller ratio). Raises
-    :class:`RecogniserError` when no positive would fire.
+    below ``settings.min_inlier_ratio``), at most ``max_snapshots`` images are kept (greedily, by
+    recall) and ``min_inliers`` becomes the smallest count that keeps every negative below it by
+    ``margin`` inliers, never below ``settings.min_inliers``; the ratio with the best recall on the
+    positives wins (ties: the smaller ratio). Matching cost grows with the snapshots kept: four of
+    six cost two thirds as much per frame. Raises :class:`RecogniserError` when no positive would fire.
     """
     base = settings or RecogniserSettings()
     if not positives or not negatives:
@@ -598,21 +666,25 @@ def calibrate(
         )
     if not isinstance(margin, int) or isinstance(margin, bool) or margin < 0:
         raise RecogniserError(f"calibrate: margin={margin!r}: expected a whole number of inliers >= 0")
+    if not isinstance(max_snapshots, int) or isinstance(max_snapshots, bool) or max_snapshots < 1:
+        raise RecogniserError(f"calibrate: max_snapshots={max_snapshots!r}: expected a whole number of images >= 1")
     ratios = sorted({max(float(r), base.min_inlier_ratio) for r in ratio_choices} or {base.min_inlier_ratio})
     for r in ratios:
         _check_range("calibrate", "ratio_choices", r, 0.0, 1.0)
     recogniser = Recogniser.from_images(snapshots, base, names)
+    n = len(recogniser.snapshots)
     # Score with the floor threshold so every snapshot that could pass is tried.
     pos = [recogniser.check_features(recogniser.describe(img), try_all=True) for img in positives]
     neg = [recogniser.check_features(recogniser.describe(img), try_all=True) for img in negatives]
     best: Calibration | None = None
     for r in ratios:
-        pos_ev = tuple(_evidence(d, r, base.min_corner_angle_deg) for d in pos)
-        neg_ev = tuple(_evidence(d, r, base.min_corner_angle_deg) for d in neg)
-        negative_max = max(neg_ev)
-        threshold = max(base.min_inliers, negative_max + margin)
-        recall = sum(e >= threshold for e in pos_ev) / len(pos_ev)
-        candidate = Calibration(pos_ev, neg_ev, negative_max, margin, threshold, r, recall)
+        pos_m = _evidence_matrix(pos, n, r, base.min_corner_angle_deg)
+        neg_m = _evidence_matrix(neg, n, r, base.min_corner_angle_deg)
+        kept = _choose_snapshots(pos_m, neg_m, base.min_inliers, margin, max_snapshots)
+        recall, threshold, negative_max = _subset_score(pos_m, neg_m, kept, base.min_inliers, margin)
+        pos_ev = tuple(int(v) for v in pos_m[:, kept].max(axis=1))
+        neg_ev = tuple(int(v) for v in neg_m[:, kept].max(axis=1))
+        candidate = Calibration(pos_ev, neg_ev, negative_max, margin, threshold, r, recall, tuple(kept), n)
         if best is None or candidate.recall > best.recall:
             best = candidate
     assert best is not None  # ratios is never empty
@@ -623,4 +695,6 @@ def calibrate(
             "distinctive view or more positives"
         )
     chosen = dataclasses.replace(base, min_inliers=best.min_inliers, min_inlier_ratio=best.min_inlier_ratio)
-    return recogniser.with_settings(chosen, best)
+    keep = list(best.kept)
+    kept_names = [recogniser.names[i] for i in keep] if recogniser.names is not None else None
+    return Recogniser([recogniser.snapshots[i] for i in keep], chosen, kept_names, best)

@@ -160,6 +160,7 @@ def job_dagger(ctx: JobContext) -> int | None:
 
 NEAR_M = 0.6  # odometry metres around a snapshot that show the same place (calibration positives)
 AWAY_M = 4.0  # further than this from every location of an edge: elsewhere (negatives, false fires)
+CONFIRM_FRAMES = 2  # consecutive frames that must fire to recognise an edge (see recogniser.Confirmation)
 FOUND_M = 2.5  # a held-out fire within this of an edge's location finds it (odometry drifts between passes)
 
 
@@ -206,7 +207,7 @@ def _edge_recogniser(ctx: JobContext, edge_snaps: list[Any], source_passes: list
 def job_recogniser(ctx: JobContext) -> int | None:
     """Intersection recognisers h_ij for every edge and goal recognisers r for every goal, calibrated
     from the recording and evaluated on each trajectory's held-out pass (images and odometry only)."""
-    from tng_studio.learning.recogniser import describe
+    from tng_studio.learning.recogniser import Confirmation, describe
 
     store = ctx.store
     split = split_passes(store)
@@ -226,35 +227,48 @@ def job_recogniser(ctx: JobContext) -> int | None:
         recognisers[e.id] = (rec, locations)
         entries[label] = {"edge_id": e.id, "locations_m": locations, "recogniser": rec.to_dict(), "calibration": rec.calibration.summary()}
         ctx.progress(0.7 * (k + 1) / len(edges), message=f"{label}: {rec.calibration.summary()}")
-    # Held-out evaluation: every out-edge recogniser on every frame of the source's held-out pass.
-    total_found = total_edges = false_fires = 0
+    # Held-out evaluation: every out-edge recogniser on every frame of the source's held-out pass, as the
+    # navigator uses them: an edge is recognised when it fires on CONFIRM_FRAMES consecutive frames.
+    total_found = total_edges = false_fires = places_found = places = 0
     elsewhere_m = 0.0
     for tid, held in split.held_out.items():
         out_edges = [e for e in edges if e.src == tid]
         if held is None or not out_edges:
             continue
         frames = store.frames(held.id)
-        fires: dict[int, list[float]] = {e.id: [] for e in out_edges}
+        events: dict[int, list[float]] = {e.id: [] for e in out_edges}
+        confirm = {e.id: Confirmation(CONFIRM_FRAMES) for e in out_edges}
         for f in frames:
             features = describe(store.load_image(f.image))
             for e in out_edges:
-                if recognisers[e.id][0].check_features(features).fired:
-                    fires[e.id].append(f.odom_distance)
+                if confirm[e.id].update(recognisers[e.id][0].check_features(features).fired):
+                    events[e.id].append(f.odom_distance)
         near_any = [f for f in frames if any(min(abs(f.odom_distance - m) for m in recognisers[e.id][1]) <= AWAY_M for e in out_edges)]
         elsewhere_m += held.distance * (1.0 - len(near_any) / max(len(frames), 1))
         for e in out_edges:
             locs = recognisers[e.id][1]
-            found = all(any(abs(d - m) <= FOUND_M for d in fires[e.id]) for m in _places(locs))
-            false = sum(1 for d in fires[e.id] if min(abs(d - m) for m in locs) > AWAY_M)
+            hits = [any(abs(d - m) <= FOUND_M for d in events[e.id]) for m in _places(locs)]
+            false = sum(1 for d in events[e.id] if min(abs(d - m) for m in locs) > AWAY_M)
             label = f"{names[e.src]}->{names[e.dst]}"
-            entries[label]["held_out"] = {"found": found, "fires": len(fires[e.id]), "false_fires": false}
-            total_found += found
+            entries[label]["held_out"] = {
+                "found": any(hits),
+                "places_found": sum(hits),
+                "places": len(hits),
+                "events": len(events[e.id]),
+                "false_fires": false,
+            }
+            total_found += any(hits)
             total_edges += 1
+            places_found += sum(hits)
+            places += len(hits)
             false_fires += false
         ctx.progress(0.7 + 0.25 * (list(split.held_out).index(tid) + 1) / len(split.held_out), message=f"evaluated {names[tid]}")
     metrics["held_out"] = {
         "edges_found": total_found,
         "edges": total_edges,
+        "places_found": places_found,
+        "places": places,
+        "confirm_frames": CONFIRM_FRAMES,
         "false_fires": false_fires,
         "elsewhere_m": round(elsewhere_m, 1),
         "false_fires_per_100m": round(100 * false_fires / elsewhere_m, 3) if elsewhere_m else None,
