@@ -1,0 +1,8 @@
+"""TNG Studio in the browser: a viser server with Teach, Graph and Train tabs over one simulated
+robot (``tng-studio serve``). See :mod:`tng_studio.studio.server`."""
+
+from __future__ import annotations
+
+from tng_studio.studio.server import Studio, StudioConfig, TabSpec, host_warning
+
+__all__ = ["Studio", "StudioConfig", "TabSpec", "host_warning"]

@@ -1,0 +1,406 @@
+"""The Graph tab: the topological graph drawn two ways that agree — an SVG diagram in the panel and
+markers in the 3D view (a clickable sphere on each trajectory's route, an arrow at each marked
+intersection) — with editing (add / remove edges, snapshots from the camera or from recorded
+frames, renaming vertices), validation warnings, and JSON import / export."""
+
+from __future__ import annotations
+
+import base64
+import html
+import json
+import math
+import threading
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import viser
+
+from tng_studio.errors import UsageError
+from tng_studio.store import ProjectStore
+from tng_studio.studio.scene import hex_rgb
+from tng_studio.studio.server import Studio, guarded, notify, set_value
+from tng_studio.teach import TeachingService
+
+NONE = "(none)"
+MARKER_Z = 1.6  # vertex markers float above the cut-away walls (metres)
+ARROW_Z = 1.3
+MAX_IMPORT_BYTES = 2_000_000
+
+
+@dataclass(frozen=True)
+class VertexView:
+    id: int
+    name: str
+    color: str
+    display: tuple[float, float] | None
+    anchor: tuple[float, float] | None  # a point on its recorded route (metres), if recorded
+    passes: int
+
+
+@dataclass(frozen=True)
+class EdgeView:
+    src: str
+    dst: str
+    weight: float
+    snapshots: int
+    images: tuple[str, ...]  # snapshot image paths relative to the project
+    places: tuple[tuple[float, float], ...]  # where its snapshots were taken (metres; display only)
+
+    @property
+    def label(self) -> str:
+        return f"{self.src} → {self.dst}"
+
+
+@dataclass(frozen=True)
+class GraphView:
+    vertices: tuple[VertexView, ...]
+    edges: tuple[EdgeView, ...]
+    warnings: tuple[str, ...]
+
+
+def read_graph(store: ProjectStore) -> GraphView:
+    """What the graph panel draws, read in one go from the store."""
+    counts = store.counts()
+    vertices = []
+    for t in store.trajectories():
+        anchor = None
+        complete = [p for p in store.passes(t.id) if p.status == "complete"]
+        if complete:
+            frames = store.frames(complete[0].id)
+            if frames:
+                f = frames[len(frames) // 4]
+                anchor = (f.gt_x, f.gt_y) if f.gt_x is not None and f.gt_y is not None else None
+        vertices.append(VertexView(t.id, t.name, t.color, t.display, anchor, counts[t.name]["passes"]))
+    names = {v.id: v.name for v in vertices}
+    edges = []
+    for e in store.edges():
+        snaps = store.snapshots(kind="intersection", edge=(e.src, e.dst))
+        images = tuple(i.image for s in snaps for i in s.images)
+        places = tuple((i.gt_x, i.gt_y) for s in snaps for i in s.images[-1:] if i.gt_x is not None and i.gt_y is not None)
+        edges.append(EdgeView(names[e.src], names[e.dst], e.weight, len(snaps), images, places))
+    return GraphView(tuple(vertices), tuple(edges), tuple(store.validate().lines()))
+
+
+def diagram_svg(view: GraphView, selected: str | None = None, width: int = 440, height: int = 320) -> str:
+    """The graph as an SVG diagram: vertices at their display positions (0..1; a circle layout for
+    those without), directed edges as curved arrows (dashed orange when the edge has no snapshot)."""
+    n = len(view.vertices)
+    pos: dict[str, tuple[float, float]] = {}
+    for k, v in enumerate(view.vertices):
+        if v.display is not None:
+            x, y = v.display
+        else:
+            a = 2 * math.pi * k / max(n, 1) - math.pi / 2
+            x, y = 0.5 + 0.36 * math.cos(a), 0.5 + 0.36 * math.sin(a)
+        pos[v.name] = (40 + x * (width - 80), 30 + y * (height - 60))
+    r = 17
+    parts = [
+        f'<svg xmlns="http://www.w3.org/2000/svg" viewBox="0 0 {width} {height}" id="tng-graph-svg" role="img" '
+        f'aria-label="graph with {n} vertices and {len(view.edges)} edges">',
+        "<defs>",
+        '<marker id="tng-arrow" viewBox="0 0 10 10" refX="9" refY="5" markerWidth="7" markerHeight="7" orient="auto-start-reverse">'
+        '<path d="M0,0 L10,5 L0,10 z" fill="#495057"/></marker>',
+        '<marker id="tng-arrow-warn" viewBox="0 0 10 10" refX="9" refY="5" markerWidth="7" markerHeight="7" '
+        'orient="auto-start-reverse"><path d="M0,0 L10,5 L0,10 z" fill="#e8590c"/></marker>',
+        "</defs>",
+    ]
+    if n == 0:
+        parts.append(f'<text x="{width / 2}" y="{height / 2}" text-anchor="middle" fill="#868e96" font-size="14">')
+        parts.append("no trajectories yet: record one in the Teach tab</text>")
+    for e in view.edges:
+        (x1, y1), (x2, y2) = pos[e.src], pos[e.dst]
+        dx, dy = x2 - x1, y2 - y1
+        d = math.hypot(dx, dy) or 1.0
+        ux, uy = dx / d, dy / d
+        # Bend to the left of the direction of travel, so i -> j and j -> i are two separate arcs.
+        mx, my = (x1 + x2) / 2 - uy * 0.18 * d, (y1 + y2) / 2 + ux * 0.18 * d
+        sx, sy = _toward(x1, y1, mx, my, r + 2)
+        ex, ey = _toward(x2, y2, mx, my, r + 4)
+        warn = e.snapshots == 0
+        stroke = "#e8590c" if warn else "#495057"
+        dash = ' stroke-dasharray="5 4"' if warn else ""
+        parts.append(
+            f'<path class="edge" data-src="{html.escape(e.src)}" data-dst="{html.escape(e.dst)}" data-snapshots="{e.snapshots}" '
+            f'd="M{sx:.1f},{sy:.1f} Q{mx:.1f},{my:.1f} {ex:.1f},{ey:.1f}" fill="none" stroke="{stroke}" stroke-width="2"{dash} '
+            f'marker-end="url(#{"tng-arrow-warn" if warn else "tng-arrow"})"><title>{html.escape(e.label)}: '
+            f"{e.snapshots} snapshot(s), weight {e.weight:.1f} m</title></path>"
+        )
+        lx, ly = 0.5 * mx + 0.25 * (x1 + x2), 0.5 * my + 0.25 * (y1 + y2)
+        parts.append(f'<text x="{lx:.1f}" y="{ly:.1f}" font-size="10" fill="{stroke}" text-anchor="middle">{e.snapshots}</text>')
+    for v in view.vertices:
+        x, y = pos[v.name]
+        ring = ' stroke="#212529" stroke-width="3"' if v.name == selected else ' stroke="white" stroke-width="2"'
+        parts.append(
+            f'<g class="vertex" data-name="{html.escape(v.name)}"><circle cx="{x:.1f}" cy="{y:.1f}" r="{r}" fill="{v.color}"{ring}>'
+            f"<title>{html.escape(v.name)}: {v.passes} complete pass(es)</title></circle>"
+            f'<text x="{x:.1f}" y="{y + 4:.1f}" text-anchor="middle" font-size="11" font-weight="700" fill="white">'
+            f"{html.escape(v.name[:6])}</text></g>"
+        )
+    parts.append("</svg>")
+    return "".join(parts)
+
+
+def _toward(x: float, y: float, tx: float, ty: float, dist: float) -> tuple[float, float]:
+    d = math.hypot(tx - x, ty - y) or 1.0
+    return x + (tx - x) / d * dist, y + (ty - y) / d * dist
+
+
+class GraphPanel:
+    def __init__(self, studio: Studio) -> None:
+        self.studio = studio
+        self.loop = studio.loop
+        gui = studio.server.gui
+        self._lock = threading.Lock()
+        self._view = GraphView((), (), ())
+        self._frames: list[Any] = []
+        self._shown_edge_images: tuple[str, ...] | None = None
+
+        self.diagram = gui.add_html("")
+        self.warnings = gui.add_html("")
+        with gui.add_folder("Vertex"):
+            self.vertex = gui.add_dropdown("Vertex", (NONE,), initial_value=NONE)
+            self.vertex_name = gui.add_text("Rename vertex to", initial_value="")
+            self.rename_btn = gui.add_button("Rename vertex", icon=viser.Icon.PENCIL)
+        with gui.add_folder("Edges"):
+            self.edge = gui.add_dropdown("Edge", (NONE,), initial_value=NONE)
+            self.edge_info = gui.add_html("")
+            self.remove_btn = gui.add_button("Remove edge…", icon=viser.Icon.TRASH, color="red")
+        with gui.add_folder("Add edge", expand_by_default=False):
+            self.src = gui.add_dropdown("From", (NONE,), initial_value=NONE)
+            self.dst = gui.add_dropdown("To", (NONE,), initial_value=NONE)
+            self.add_btn = gui.add_button("Add edge", icon=viser.Icon.PLUS)
+            self.capture_btn = gui.add_button("Add with a snapshot from the camera now", icon=viser.Icon.CAMERA)
+            self.frame_pick = gui.add_slider("Frame of 'From'", min=0, max=1, step=1, initial_value=0, disabled=True)
+            self.frame_preview = gui.add_image(np.zeros((120, 160, 3), np.uint8), label="Picked frame", format="jpeg")
+            self.pick_btn = gui.add_button("Add with the picked frame as snapshot", icon=viser.Icon.PHOTO_PLUS)
+        with gui.add_folder("Import / export", expand_by_default=False):
+            self.export_btn = gui.add_button("Export graph JSON", icon=viser.Icon.DOWNLOAD)
+            self.import_btn = gui.add_upload_button("Import graph JSON", icon=viser.Icon.UPLOAD, mime_type="application/json")
+
+        self.vertex.on_update(lambda e: self._redraw_diagram())
+        self.rename_btn.on_click(guarded("Rename vertex")(self._rename))
+        self.edge.on_update(guarded("Edge")(lambda e: self._show_edge()))
+        self.remove_btn.on_click(guarded("Remove edge")(self._remove))
+        self.add_btn.on_click(guarded("Add edge")(lambda e: self._add(e, None)))
+        self.capture_btn.on_click(guarded("Add edge")(lambda e: self._add(e, "camera")))
+        self.pick_btn.on_click(guarded("Add edge")(lambda e: self._add(e, "frame")))
+        self.src.on_update(guarded("From")(lambda e: self._load_frames()))
+        self.frame_pick.on_update(guarded("Frame")(lambda e: self._show_frame()))
+        self.export_btn.on_click(guarded("Export graph")(self._export))
+        self.import_btn.on_upload(guarded("Import graph")(self._import))
+        self.refresh()
+
+    # ---- reading and drawing ------------------------------------------------------------
+
+    def refresh(self, select: str | None = None) -> None:
+        view = self.loop.call(lambda s: read_graph(s.store))
+        with self._lock:
+            self._view = view
+        names = [v.name for v in view.vertices]
+        labels = [e.label for e in view.edges]
+        with self.studio.server.atomic():
+            for dd, options, keep in (
+                (self.vertex, names, select or self.vertex.value),
+                (self.src, names, self.src.value),
+                (self.dst, names, self.dst.value),
+                (self.edge, labels, self.edge.value),
+            ):
+                opts = tuple(options) or (NONE,)
+                dd.options = opts
+                set_value(dd, keep if keep in opts else opts[0])
+            if self.dst.value == self.src.value and len(names) > 1:
+                set_value(self.dst, next(n for n in names if n != self.src.value))
+            items = "".join(f'<div class="tng-warn">⚠ {html.escape(w)}</div>' for w in view.warnings)
+            self.warnings.content = f'<div id="tng-warnings">{items or "<div class=tng-ok>✓ no validation warnings</div>"}</div>'
+        self._redraw_diagram()
+        self._draw_3d(view)
+        self._show_edge()
+        self._load_frames()
+
+    def _redraw_diagram(self) -> None:
+        with self._lock:
+            view = self._view
+        selected = self.vertex.value if self.vertex.value != NONE else None
+        self.diagram.content = f'<div class="tng-graph">{diagram_svg(view, selected)}</div>'
+
+    def _draw_3d(self, view: GraphView) -> None:
+        scene = self.studio.server.scene
+        scene.remove_by_name("/graph")
+        anchors = {v.name: v.anchor for v in view.vertices}
+        for v in view.vertices:
+            if v.anchor is None:
+                continue
+            x, y = v.anchor
+            marker = scene.add_icosphere(f"/graph/vertices/{v.id}", radius=0.45, color=hex_rgb(v.color), position=(x, y, MARKER_Z))
+            scene.add_label(f"/graph/labels/{v.id}", v.name, position=(x, y, MARKER_Z + 0.7))
+            marker.on_click(self._vertex_clicked(v.name))
+        arrows, colors = [], []
+        for e in view.edges:
+            dst_anchor = anchors.get(e.dst)
+            for px, py in e.places:
+                # From where the intersection was marked, 2 m toward the target trajectory's marker.
+                tx, ty = dst_anchor if dst_anchor else (px + 1.0, py)
+                d = math.hypot(tx - px, ty - py) or 1.0
+                arrows.append([(px, py, ARROW_Z), (px + (tx - px) / d * 2.0, py + (ty - py) / d * 2.0, ARROW_Z)])
+                colors.append(hex_rgb(next(v.color for v in view.vertices if v.name == e.dst)))
+        if arrows:
+            scene.add_arrows(
+                "/graph/edges",
+                np.array(arrows, np.float32),
+                np.array(colors, np.uint8),
+                shaft_radius=0.07,
+                head_radius=0.2,
+                head_length=0.4,
+            )
+
+    def _vertex_clicked(self, name: str) -> Any:
+        def clicked(event: Any) -> None:
+            teach = self.studio.panels.get("Teach")
+            if teach is not None and hasattr(teach, "note_node_click"):
+                teach.note_node_click()
+            set_value(self.vertex, name)
+            notify(event.client, "Vertex", f"selected {name} (Graph tab)", "blue", 3)
+
+        return clicked
+
+    def _edge_view(self) -> EdgeView | None:
+        with self._lock:
+            return next((e for e in self._view.edges if e.label == self.edge.value), None)
+
+    def _show_edge(self) -> None:
+        e = self._edge_view()
+        if e is None:
+            self.edge_info.content = '<div class="tng-status">no edges yet: mark an intersection while recording, or add one</div>'
+            return
+        if e.images == self._shown_edge_images:
+            return
+        self._shown_edge_images = e.images
+        thumbs = "".join(
+            f'<img alt="snapshot image {k + 1}" src="data:image/jpeg;base64,{_b64(self.studio.store.root / p)}">'
+            for k, p in enumerate(e.images[:9])
+        )
+        more = f" (showing 9 of {len(e.images)})" if len(e.images) > 9 else ""
+        self.edge_info.content = (
+            f'<div class="tng-status" id="tng-edge-info"><b>{html.escape(e.label)}</b>: {e.snapshots} snapshot(s), '
+            f"{len(e.images)} image(s){more}, weight {e.weight:.1f} m</div>"
+            f'<div class="tng-thumbs">{thumbs or "<span class=tng-warn>no snapshot: add one (Add edge)</span>"}</div>'
+        )
+
+    def _load_frames(self) -> None:
+        src = self.src.value
+        if src == NONE:
+            self._frames = []
+        else:
+            self._frames = self.loop.call(lambda s: s.store.trajectory_frames(src))
+        n = len(self._frames)
+        self.frame_pick.disabled = n < 2
+        self.frame_pick.max = max(n - 1, 1)
+        set_value(self.frame_pick, min(int(self.frame_pick.value), max(n - 1, 0)))
+        self._show_frame()
+
+    def _show_frame(self) -> None:
+        k = int(self.frame_pick.value)
+        if not self._frames or k >= len(self._frames):
+            return
+        f = self._frames[k]
+        self.frame_preview.image = self.studio.store.load_image(f.image)
+        self.frame_preview.label = f"Picked frame {k} of {self.src.value} ({f.odom_distance:.1f} m along its pass)"
+
+    def tick(self) -> None:
+        pass
+
+    # ---- editing ------------------------------------------------------------------------
+
+    def _rename(self, event: viser.GuiEvent[viser.GuiButtonHandle]) -> None:
+        old, new = self.vertex.value, self.vertex_name.value.strip()
+        if old == NONE:
+            raise UsageError("Vertex: none to rename yet; record a trajectory first")
+        if not new:
+            raise UsageError(f"Rename vertex to: is empty; type the new name for {old!r}")
+        self.loop.call(lambda s: s.store.rename_trajectory(old, new))
+        set_value(self.vertex_name, "")
+        self.studio.panels_changed(select=new)
+
+    def _remove(self, event: viser.GuiEvent[viser.GuiButtonHandle]) -> None:
+        e = self._edge_view()
+        if e is None:
+            raise UsageError("Edge: there is no edge to remove")
+        client = event.client
+        if client is None:
+            return
+        with client.gui.add_modal("Remove edge") as modal:
+            client.gui.add_markdown(f"Remove the edge **{e.label}** and its {e.snapshots} snapshot(s)?")
+            yes = client.gui.add_button(f"Remove {e.label}", color="red")
+            no = client.gui.add_button("Cancel")
+
+        @yes.on_click
+        @guarded("Remove edge")
+        def _(ev: viser.GuiEvent[viser.GuiButtonHandle]) -> None:
+            modal.close()
+            self.loop.call(lambda s: s.store.remove_edge(e.src, e.dst))
+            self.studio.panels_changed()
+            notify(client, "Edge removed", e.label, "gray", 4)
+
+        @no.on_click
+        def _(ev: viser.GuiEvent[viser.GuiButtonHandle]) -> None:
+            modal.close()
+
+    def _add(self, event: viser.GuiEvent[viser.GuiButtonHandle], snapshot: str | None) -> None:
+        src, dst = self.src.value, self.dst.value
+        if src == NONE or dst == NONE:
+            raise UsageError("From / To: the graph needs two trajectories for an edge; record them first")
+        if src == dst:
+            raise UsageError(f"To: {dst!r} is also 'From'; an edge joins two different trajectories, pick another")
+        frame = None
+        if snapshot == "frame":
+            k = int(self.frame_pick.value)
+            if not self._frames or k >= len(self._frames):
+                raise UsageError(f"Frame of 'From': {src} has no recorded frame to pick; record a pass of it first")
+            frame = self._frames[k]
+
+        def add(s: TeachingService) -> str:
+            store = s.store
+            if snapshot is None:
+                store.add_edge(src, dst)
+                return "no snapshot yet"
+            if snapshot == "camera":
+                image = s.sim.render()
+                p = s.sim.pose
+                snap = store.add_snapshot("intersection", src, images=[(image, (p.x, p.y, p.theta))], edge_to=dst)
+            else:
+                assert frame is not None
+                snap = store.add_snapshot("intersection", src, frames=[frame], edge_to=dst)
+            return f"snapshot {snap.id} with {len(snap.images)} image"
+
+        what = self.loop.call(add)
+        self.studio.panels_changed()
+        set_value(self.edge, f"{src} → {dst}")
+        self._show_edge()
+        notify(event.client, "Edge added", f"{src} → {dst}: {what}", "green", 5)
+
+    def _export(self, event: viser.GuiEvent[viser.GuiButtonHandle]) -> None:
+        data = self.loop.call(lambda s: s.store.export_graph())
+        if event.client is not None:
+            name = f"{self.studio.store.name}-graph-{time.strftime('%Y%m%d-%H%M%S')}.json"
+            event.client.send_file_download(name, json.dumps(data, indent=2).encode(), save_immediately=True)
+
+    def _import(self, event: viser.GuiEvent[viser.GuiUploadButtonHandle]) -> None:
+        f = event.target.value
+        if len(f.content) > MAX_IMPORT_BYTES:
+            raise UsageError(f"Import graph JSON: {f.name} is {len(f.content)} bytes; a graph file is at most {MAX_IMPORT_BYTES} bytes")
+        try:
+            data = json.loads(f.content.decode("utf-8"))
+        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise UsageError(f"Import graph JSON: {f.name} is not JSON ({exc}); export a graph with 'Export graph JSON'") from exc
+        changes = self.loop.call(lambda s: s.store.import_graph(data))
+        self.studio.panels_changed()
+        notify(event.client, "Graph imported", ", ".join(changes) if changes else "graph unchanged", "green", 8)
+
+
+def _b64(path: Any) -> str:
+    try:
+        return base64.b64encode(path.read_bytes()).decode()
+    except OSError:
+        return ""

@@ -1,0 +1,91 @@
+"""Above the tabs: the live camera image, who is driving (with take-over), recording state and
+counters. Also moves the robot in the 3D view with every display frame."""
+
+from __future__ import annotations
+
+import html
+import threading
+
+import cv2
+import numpy as np
+import viser
+
+from tng_studio.studio import assets
+from tng_studio.studio.server import Studio, guarded, notify
+from tng_studio.studio.sim_loop import LiveFrame
+
+# GUI order of the elements above the tabs (the tabs come after them).
+DISPLAY_SCALE = 2
+ORDER_CAMERA, ORDER_STATUS, ORDER_YOU, ORDER_TAKE = 0.1, 0.2, 0.25, 0.3
+
+
+class LivePanel:
+    def __init__(self, studio: Studio) -> None:
+        self.studio = studio
+        gui = studio.server.gui
+        gui.add_html(assets.css(), order=0.0)
+        blank = np.zeros((120, 160, 3), np.uint8)
+        self.camera = gui.add_image(blank, label="Robot camera", format="jpeg", jpeg_quality=85, order=ORDER_CAMERA)
+        self.status = gui.add_html("", order=ORDER_STATUS)
+        self.take = gui.add_button("Take over driving", icon=viser.Icon.STEERING_WHEEL, color="gray", order=ORDER_TAKE)
+        self._last_status = ""
+        self._frames = 0
+        self._lock = threading.Lock()
+        self.take.on_click(guarded("Take over")(self._take_over))
+        studio.lock.changed.append(lambda holder: self.tick())
+        studio.loop.add_listener(self._on_frame)
+        studio.loop.add_error_listener(lambda message: studio.broadcast("Recording", message))
+
+        @studio.server.on_client_connect
+        def _(client: viser.ClientHandle) -> None:
+            client.gui.add_html(
+                f'<div class="tng-status">You are <b>client {client.client_id}</b>.</div>',
+                order=ORDER_YOU,
+            )
+
+    def _on_frame(self, frame: LiveFrame) -> None:
+        # On the sim thread: only cheap handle updates (viser queues them).
+        # Sent at twice the camera's size: the browser shows a GUI image at its pixel size.
+        self.camera.image = cv2.resize(frame.image, None, fx=DISPLAY_SCALE, fy=DISPLAY_SCALE, interpolation=cv2.INTER_LINEAR)
+        self.studio.scene.set_robot(frame.pose)
+
+    def _take_over(self, event: viser.GuiEvent[viser.GuiButtonHandle]) -> None:
+        cid = event.client_id
+        if cid is None:
+            return
+        before = self.studio.lock.take_over(cid)
+        if before is not None and before != cid:
+            self.studio.loop.stop_driving()
+            other = self.studio.server.get_clients().get(before)
+            notify(other, "Driving", f"client {cid} took over driving", color="orange", seconds=6)
+
+    def refresh(self, select: str | None = None) -> None:
+        self.tick()
+
+    def tick(self) -> None:
+        s = self.studio.loop.state
+        holder = self.studio.lock.holder
+        drive = (
+            f'<span class="tng-pill tng-drive">driving: client {holder}</span>'
+            if holder is not None
+            else '<span class="tng-pill tng-idle">driving: nobody</span>'
+        )
+        if s.recording is not None:
+            rec = (
+                f'<span class="tng-pill tng-rec">● REC</span> <b>{html.escape(s.recording)}</b> pass {s.pass_number}: '
+                f"<b>{s.pass_frames}</b> frames, {s.pass_distance:.1f} m"
+            )
+        else:
+            rec = '<span class="tng-pill tng-idle">not recording</span>'
+        speed = f"v {s.command.v:+.2f} m/s, ω {s.command.w:+.2f} rad/s"
+        text = (
+            f'<div class="tng-status" id="tng-status" data-holder="{holder if holder is not None else ""}" '
+            f'data-frames="{s.pass_frames}" data-x="{s.pose.x:.3f}" data-y="{s.pose.y:.3f}" data-theta="{s.pose.theta:.3f}">'
+            f"{drive} {rec}<br>pose x {s.pose.x:.2f} m, y {s.pose.y:.2f} m, heading {np.degrees(s.pose.theta):.0f}° · {speed} "
+            f"· camera {s.display_fps:.0f} fps</div>"
+        )
+        with self._lock:
+            if text == self._last_status:
+                return
+            self._last_status = text
+        self.status.content = text

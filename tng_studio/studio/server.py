@@ -1,0 +1,302 @@
+"""The studio application: one viser server, one simulator loop, one job runner, and the tabs.
+
+Threads: viser runs its callbacks in a thread pool; the simulator runs on its own thread
+(:class:`~tng_studio.studio.sim_loop.SimLoop`) and is reached only through ``loop.call``/``loop.drive``;
+a UI ticker refreshes counters, job progress and plots a few times a second. The drive lock and each
+panel's own state are guarded by locks.
+"""
+
+from __future__ import annotations
+
+import functools
+import ipaddress
+import logging
+import threading
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal, Protocol, TypeVar
+
+import viser
+
+from sim.errors import SimError
+from sim.world import World, load_world
+from tng_studio.errors import TngError, UsageError
+from tng_studio.jobs import JobRunner
+from tng_studio.projects import project_path
+from tng_studio.store import ProjectStore
+from tng_studio.studio import assets
+from tng_studio.studio.scene import WorldScene
+from tng_studio.studio.sim_loop import SimLoop
+
+log = logging.getLogger(__name__)
+E = TypeVar("E")
+
+DEMO_PROJECT = "demo"
+TICK_HZ = 5.0  # counters, job progress and plots (charts stay at or below 10 Hz)
+
+
+@dataclass(frozen=True)
+class StudioConfig:
+    """How ``tng-studio serve`` runs. ``world`` None: the project's world (``office`` for a new one)."""
+
+    project: str = DEMO_PROJECT
+    world: str | None = None
+    host: str = "127.0.0.1"
+    port: int = 8080  # 0: any free port (tests)
+    root: Path | None = None  # the project folder; default: projects/<project> (or under $TNG_PROJECTS)
+    display_fps: int = 30
+    start: str | None = None  # the robot's start pose name (default: the world's first)
+
+
+def host_warning(host: str) -> str | None:
+    """A warning for a host that is not loopback: the studio has no login."""
+    try:
+        loopback = host == "localhost" or ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        loopback = False
+    if loopback:
+        return None
+    return (
+        f"WARNING: --host {host} makes the studio reachable from other machines. It has no login and accepts "
+        "connections from any web page's origin: anyone who can reach this port can drive the robot and edit or "
+        "delete the project. Use the default --host 127.0.0.1 (and an SSH tunnel) unless this network is trusted."
+    )
+
+
+class Panel(Protocol):
+    def tick(self) -> None:
+        """Refresh what changes over time (called ``TICK_HZ`` times a second on the UI ticker)."""
+
+    def refresh(self, select: str | None = None) -> None:
+        """Re-read the project after it changed (``select``: a trajectory name to show)."""
+
+
+@dataclass(frozen=True)
+class TabSpec:
+    """A tab of the studio: its label, icon and the panel class built inside it (``build(studio)``)."""
+
+    label: str
+    icon: Any
+    build: Callable[[Studio], Panel]
+
+
+class DriveLock:
+    """One client drives at a time. The first to drive takes the free lock; another client must take
+    it over explicitly; a client that disconnects lets it go."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._holder: int | None = None
+        self.changed: list[Callable[[int | None], None]] = []
+
+    @property
+    def holder(self) -> int | None:
+        return self._holder
+
+    def acquire(self, client_id: int) -> bool:
+        """True if ``client_id`` holds the lock now (taking it if free)."""
+        with self._lock:
+            if self._holder is not None:
+                return self._holder == client_id
+            self._holder = client_id
+        self._notify()
+        return True
+
+    def take_over(self, client_id: int) -> int | None:
+        """Give the lock to ``client_id``; returns the previous holder."""
+        with self._lock:
+            before, self._holder = self._holder, client_id
+        if before != client_id:
+            self._notify()
+        return before
+
+    def release(self, client_id: int) -> None:
+        with self._lock:
+            if self._holder != client_id:
+                return
+            self._holder = None
+        self._notify()
+
+    def _notify(self) -> None:
+        for fn in self.changed:
+            fn(self._holder)
+
+
+NoteColor = Literal["red", "orange", "green", "gray", "blue"]
+
+
+def notify(client: viser.ClientHandle | None, title: str, body: str, color: NoteColor = "red", seconds: float = 10.0) -> None:
+    """A notification for one client (the one whose action failed)."""
+    if client is None:
+        return
+    client.add_notification(title, body, color=color, auto_close_seconds=seconds)
+
+
+def set_value(handle: Any, value: object) -> None:
+    """Assign a GUI input's value (viser's typed property trips mypy: its setter takes T | ndarray)."""
+    handle.value = value
+
+
+def guarded(title: str) -> Callable[[Callable[[E], None]], Callable[[E], None]]:
+    """Decorate a viser callback: a TngError/SimError becomes a notification to the client that
+    acted (its message names the value and the fix); anything else is logged and reported too."""
+
+    def wrap(fn: Callable[[E], None]) -> Callable[[E], None]:
+        @functools.wraps(fn)
+        def run(event: E) -> None:
+            client = getattr(event, "client", None)
+            try:
+                fn(event)
+            except (TngError, SimError) as exc:
+                notify(client, title, str(exc))
+            except Exception as exc:
+                log.exception("%s failed", title)
+                notify(client, title, f"internal error: {type(exc).__name__}: {exc} (see the server log)")
+
+        return run
+
+    return wrap
+
+
+@dataclass
+class Studio:
+    """A running studio. Build with :meth:`start`; stop with :meth:`close`."""
+
+    config: StudioConfig
+    server: viser.ViserServer
+    store: ProjectStore
+    world: World
+    loop: SimLoop
+    runner: JobRunner
+    scene: WorldScene
+    lock: DriveLock = field(default_factory=DriveLock)
+    panels: dict[str, Panel] = field(default_factory=dict)
+    _stop: threading.Event = field(default_factory=threading.Event)
+    _ticker: threading.Thread | None = None
+
+    @property
+    def port(self) -> int:
+        return int(self.server.get_port())
+
+    @property
+    def url(self) -> str:
+        host = self.config.host if self.config.host not in ("0.0.0.0", "::") else "127.0.0.1"
+        return f"http://{host}:{self.port}"
+
+    @classmethod
+    def start(cls, config: StudioConfig, tabs: Sequence[TabSpec] | None = None) -> Studio:
+        from tng_studio.studio.tabs import default_tabs
+
+        root = config.root or project_path(config.project)
+        if (root / "project.db").exists():
+            store = ProjectStore.open(root)
+            if config.world is not None and config.world != store.world:
+                store.close()
+                raise UsageError(
+                    f"--world {config.world}: project {store.name!r} was taught in world {store.world!r}; "
+                    f"use --world {store.world} or another --project"
+                )
+        else:
+            store = ProjectStore.create(root, config.world or "office")
+        try:
+            world = load_world(store.world)
+            server = _start_server(config.host, config.port)
+        except BaseException:
+            store.close()
+            raise
+        assets.apply_theme(server)
+        scene = WorldScene(server, world)
+        loop = SimLoop(store, world, display_fps=config.display_fps, start=config.start)
+        try:
+            loop.start()
+        except BaseException:
+            server.stop()
+            store.close()
+            raise
+        studio = cls(config, server, store, world, loop, JobRunner(store.root), scene)
+        studio._build(tabs if tabs is not None else default_tabs())
+        return studio
+
+    def _build(self, tabs: Sequence[TabSpec]) -> None:
+        from tng_studio.studio.live_panel import LivePanel
+
+        gui = self.server.gui
+        self.panels["live"] = LivePanel(self)
+        group = gui.add_tab_group()
+        for spec in tabs:
+            with group.add_tab(spec.label, spec.icon):
+                self.panels[spec.label] = spec.build(self)
+        with gui.add_folder("Help", expand_by_default=False):
+            gui.add_markdown(assets.help_markdown())
+
+        @self.server.on_client_connect
+        def _(client: viser.ClientHandle) -> None:
+            center = (self.world.size[0] / 2, self.world.size[1] / 2, 0.0)
+            client.camera.position = (center[0], center[1] - 30.0, 32.0)
+            client.camera.look_at = center
+
+        @self.server.on_client_disconnect
+        def _(client: viser.ClientHandle) -> None:
+            if self.lock.holder == client.client_id:
+                self.loop.stop_driving()
+            self.lock.release(client.client_id)
+
+        self._ticker = threading.Thread(target=self._tick, name="tng-ui-ticker", daemon=True)
+        self._ticker.start()
+
+    def _tick(self) -> None:
+        period = 1.0 / TICK_HZ
+        while not self._stop.wait(period):
+            for name, panel in list(self.panels.items()):
+                try:
+                    panel.tick()
+                except Exception:
+                    log.exception("refreshing the %s panel failed", name)
+
+    def panels_changed(self, select: str | None = None) -> None:
+        """The project changed (a pass, a mark, an edge, a name): every panel re-reads it."""
+        for name, panel in list(self.panels.items()):
+            try:
+                panel.refresh(select)
+            except Exception:
+                log.exception("refreshing the %s panel failed", name)
+
+    def broadcast(self, title: str, body: str, color: NoteColor = "red") -> None:
+        for client in self.server.get_clients().values():
+            notify(client, title, body, color)
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._ticker is not None:
+            self._ticker.join(timeout=2)
+        self.loop.close()
+        for panel in self.panels.values():
+            close = getattr(panel, "close", None)
+            if close is not None:
+                close()
+        self.runner.close()
+        self.server.stop()
+        self.store.close()
+
+    def wait(self) -> None:
+        """Block until interrupted (Ctrl+C)."""
+        try:
+            while not self._stop.wait(1.0):
+                pass
+        except KeyboardInterrupt:
+            pass
+
+
+def _start_server(host: str, port: int) -> viser.ViserServer:
+    server = viser.ViserServer(host=host, port=port, verbose=False)
+    got = server.get_port()
+    if port != 0 and got != port:
+        # viser quietly moves to the next free port; a studio at an unexpected address is a trap
+        # (an old studio may still be running on the asked one).
+        server.stop()
+        raise UsageError(
+            f"port {port} on {host} is busy (another program — perhaps another studio — is listening there); "
+            f"stop it, or choose another port with --port (e.g. --port {got})"
+        )
+    return server

@@ -1,0 +1,286 @@
+"""The studio's simulator thread: the one owner of the :class:`~sim.sim.Sim`, the
+:class:`~tng_studio.teach.TeachingService` and the project store connection they write through.
+
+It steps the robot at the control rate (10 Hz) paced to the wall clock, and between control steps
+renders extra display frames from the pose extrapolated with the applied command, so the camera view
+in the browser moves at ``display_fps`` (30) while recorded frames stay the real 10 Hz observations.
+
+Everything else reaches the simulator, the teaching service or the store through :meth:`SimLoop.call`
+(run a function on this thread between frames and wait for its result) or :meth:`SimLoop.drive`
+(set the command, with a deadline: a watchdog stops the robot when the deadline passes, because a
+browser sends no key-up and no button-release for a held key). UI callbacks never step or render.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import queue
+import threading
+import time
+from collections.abc import Callable
+from concurrent.futures import Future
+from dataclasses import dataclass
+from typing import Any, TypeVar
+
+import numpy as np
+
+from sim.sim import STOP, Command, Sim, SimConfig
+from sim.world import Pose2D, World
+from tng_studio.store import ProjectStore
+from tng_studio.teach import TeachingService
+
+log = logging.getLogger(__name__)
+T = TypeVar("T")
+
+CALL_TIMEOUT_S = 30.0
+
+
+@dataclass(frozen=True)
+class LiveFrame:
+    """One display frame: the camera image (RGB uint8) and the robot's true pose (metres, radians)."""
+
+    image: np.ndarray
+    pose: Pose2D
+    t: float  # simulator seconds since reset
+    observed: bool  # True for a real control-step observation, False for an extrapolated display frame
+
+
+@dataclass(frozen=True)
+class LiveState:
+    """What the panels show about the loop, read without waiting for it."""
+
+    pose: Pose2D
+    command: Command  # the command applied after acceleration limits
+    target: Command  # the command asked for now (STOP once its deadline passed)
+    driver: str  # who set the target ("" when stopped)
+    recording: str | None  # trajectory name of the pass being recorded
+    pass_number: int | None
+    pass_frames: int  # frames recorded so far in that pass
+    pass_distance: float  # odometry metres of that pass
+    step: int
+    display_fps: float  # display frames produced per second (measured over the last second)
+
+
+@dataclass
+class _Drive:
+    command: Command = STOP
+    deadline: float = 0.0  # time.monotonic() after which the command lapses to STOP
+    source: str = ""
+
+
+class SimLoop:
+    """Runs the simulator on its own thread. Start with :meth:`start`, end with :meth:`close`."""
+
+    def __init__(self, store: ProjectStore, world: World, control_hz: int = 10, display_fps: int = 30, start: str | None = None) -> None:
+        if display_fps < control_hz or display_fps % control_hz:
+            raise ValueError(f"display_fps={display_fps}: expected a multiple of control_hz={control_hz}")
+        self.store, self.world = store, world
+        self.control_hz, self.display_fps = control_hz, display_fps
+        self._start = start
+        self.sim: Sim | None = None
+        self.service: TeachingService | None = None
+        self._calls: queue.SimpleQueue[tuple[Callable[[TeachingService], Any], Future[Any]]] = queue.SimpleQueue()
+        self._drive = _Drive()
+        self._drive_lock = threading.Lock()
+        self._listeners: list[Callable[[LiveFrame], None]] = []
+        self._error_listeners: list[Callable[[str], None]] = []
+        self._state_lock = threading.Lock()
+        self._state: LiveState | None = None
+        self._stop = threading.Event()
+        self._ready = threading.Event()
+        self._failed: BaseException | None = None
+        self._thread = threading.Thread(target=self._run, name="tng-sim-loop", daemon=True)
+        self._frame_times: list[float] = []
+
+    # ---- control from other threads ------------------------------------------------------
+
+    def start(self, timeout: float = 60.0) -> None:
+        """Start the thread and wait until the simulator is built and the robot placed."""
+        self._thread.start()
+        if not self._ready.wait(timeout):
+            raise RuntimeError(f"the simulator did not start within {timeout:.0f} s")
+        if self._failed is not None:
+            raise self._failed
+
+    def add_listener(self, fn: Callable[[LiveFrame], None]) -> None:
+        """``fn`` is called on the sim thread with every display frame: keep it cheap (set a handle)."""
+        self._listeners.append(fn)
+
+    def add_error_listener(self, fn: Callable[[str], None]) -> None:
+        """``fn(message)`` is called when the loop had to stop recording (e.g. the disk is full)."""
+        self._error_listeners.append(fn)
+
+    def call(self, fn: Callable[[TeachingService], T], timeout: float = CALL_TIMEOUT_S) -> T:
+        """Run ``fn(service)`` on the sim thread between frames; return its result or raise its error."""
+        if threading.current_thread() is self._thread:
+            assert self.service is not None
+            return fn(self.service)
+        if self._stop.is_set():
+            raise RuntimeError("the simulator loop has stopped")
+        fut: Future[T] = Future()
+        self._calls.put((fn, fut))
+        return fut.result(timeout)
+
+    def drive(self, command: Command, hold_s: float, source: str) -> None:
+        """Drive with ``command`` until ``hold_s`` seconds from now unless renewed (the watchdog)."""
+        with self._drive_lock:
+            self._drive = _Drive(command, time.monotonic() + hold_s, source)
+
+    def stop_driving(self) -> None:
+        with self._drive_lock:
+            self._drive = _Drive()
+
+    @property
+    def state(self) -> LiveState:
+        with self._state_lock:
+            assert self._state is not None, "SimLoop.state read before start()"
+            return self._state
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(timeout=5)
+        while True:
+            try:
+                _, fut = self._calls.get_nowait()
+            except queue.Empty:
+                break
+            fut.set_exception(RuntimeError("the simulator loop has stopped"))
+
+    # ---- the thread ----------------------------------------------------------------------
+
+    def _target(self, now: float) -> tuple[Command, str]:
+        with self._drive_lock:
+            d = self._drive
+        if now > d.deadline:
+            return STOP, ""
+        return d.command, d.source
+
+    def _run(self) -> None:
+        try:
+            self.sim = Sim(self.world, SimConfig(control_hz=self.control_hz))
+            self.service = TeachingService(self.store, self.sim)
+            self.service.last_observation = self.sim.reset(0, self._start)
+        except BaseException as exc:  # reported to start()
+            self._failed = exc
+            self._ready.set()
+            return
+        obs = self.service.last_observation
+        self._publish(LiveFrame(obs.image, self.sim.pose, obs.t, True), STOP, "")
+        self._ready.set()
+        try:
+            self._loop()
+        finally:
+            self.sim.close()
+
+    def _loop(self) -> None:
+        assert self.sim is not None and self.service is not None
+        sim, service = self.sim, self.service
+        period = 1.0 / self.control_hz
+        subframes = self.display_fps // self.control_hz
+        next_step = time.monotonic()
+        while not self._stop.is_set():
+            self._run_calls()
+            target, source = self._target(time.monotonic())
+            try:
+                obs = service.step(target)
+            except Exception as exc:  # e.g. a full disk while recording: stop recording, keep the loop alive
+                log.exception("step failed")
+                self._fail_recording(exc)
+                obs = sim.step(target)
+                service.last_observation = obs
+            self._publish(LiveFrame(obs.image, sim.pose, obs.t, True), target, source)
+            moving = abs(sim.command.v) > 1e-3 or abs(sim.command.w) > 1e-3
+            for k in range(1, subframes):
+                self._sleep_until(next_step + k * period / subframes)
+                self._run_calls()
+                if self._stop.is_set():
+                    return
+                if moving:
+                    pose = _extrapolate(sim.pose, sim.command, k * period / subframes)
+                    self._publish(LiveFrame(sim.render(pose), pose, obs.t + k * period / subframes, False), target, source)
+            next_step += period
+            now = time.monotonic()
+            if next_step < now - period:  # fell behind (a slow call or a busy machine): skip, do not race to catch up
+                next_step = now
+            self._sleep_until(next_step)
+
+    def _sleep_until(self, when: float) -> None:
+        # Wake early for calls: a UI action waits at most a few milliseconds.
+        while not self._stop.is_set():
+            left = when - time.monotonic()
+            if left <= 0:
+                return
+            time.sleep(min(left, 0.01))
+            if not self._calls.empty():
+                self._run_calls()
+
+    def _run_calls(self) -> None:
+        assert self.service is not None
+        while True:
+            try:
+                fn, fut = self._calls.get_nowait()
+            except queue.Empty:
+                return
+            if not fut.set_running_or_notify_cancel():
+                continue
+            try:
+                fut.set_result(fn(self.service))
+            except BaseException as exc:
+                fut.set_exception(exc)
+
+    def _fail_recording(self, exc: Exception) -> None:
+        assert self.service is not None
+        if self.service.recording is not None:
+            try:
+                self.service.stop_pass()
+            except Exception:
+                log.exception("could not close the pass after a recording error")
+        for fn in self._error_listeners:
+            fn(f"recording stopped: {exc}")
+
+    def _publish(self, frame: LiveFrame, target: Command, source: str) -> None:
+        assert self.sim is not None and self.service is not None
+        now = time.monotonic()
+        self._frame_times = [t for t in self._frame_times if now - t < 1.0]
+        self._frame_times.append(now)
+        rec = self.service.recording
+        name = number = None
+        frames, distance = 0, 0.0
+        if rec is not None and frame.observed:
+            p = self.store.get_pass(rec.id)
+            name, number, frames, distance = self._trajectory_name(p.trajectory_id), p.number, p.frame_count, p.distance
+        elif rec is not None and self._state is not None:
+            last = self._state
+            name, number, frames, distance = last.recording, last.pass_number, last.pass_frames, last.pass_distance
+        state = LiveState(
+            pose=frame.pose,
+            command=self.sim.command,
+            target=target,
+            driver=source,
+            recording=name,
+            pass_number=number,
+            pass_frames=frames,
+            pass_distance=distance,
+            step=self.service.last_observation.step if self.service.last_observation else 0,
+            display_fps=float(len(self._frame_times)),
+        )
+        with self._state_lock:
+            self._state = state
+        for fn in self._listeners:
+            try:
+                fn(frame)
+            except Exception:
+                log.exception("display listener failed")
+
+    def _trajectory_name(self, trajectory_id: int) -> str:
+        return self.store.trajectory(trajectory_id).name
+
+
+def _extrapolate(pose: Pose2D, command: Command, dt: float) -> Pose2D:
+    """Where a robot at ``pose`` moving with ``command`` is ``dt`` seconds later (a display guess)."""
+    theta = pose.theta + command.w * dt
+    mid = pose.theta + command.w * dt / 2
+    x, y = pose.x + command.v * dt * math.cos(mid), pose.y + command.v * dt * math.sin(mid)
+    return Pose2D(x, y, math.atan2(math.sin(theta), math.cos(theta)))

@@ -1,0 +1,314 @@
+"""The Train tab: start training jobs (one model, one trajectory, or everything stale) in background
+processes through :class:`~tng_studio.jobs.JobRunner`; see them queued / running / done with
+progress bars and live loss plots; cancel; read a failed job's log; offline metrics per model."""
+
+from __future__ import annotations
+
+import html
+import threading
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import viser
+import viser.uplot as uplot
+
+from tng_studio.errors import UsageError
+from tng_studio.store import Job, ProjectStore
+from tng_studio.studio.server import Studio, guarded, notify, set_value
+
+NONE = "(none)"
+# Job kinds that train one trajectory's model (params {"trajectory": name}); the others are
+# project-wide. "detection" is the detection controller being added to tng_studio.learning.train.
+PER_TRAJECTORY = ("regression", "detection", "dagger")
+# What "train this trajectory" runs: its controllers (DAgger is an alternative to plain regression).
+TRAJECTORY_KINDS = ("regression", "detection")
+PROJECT_KINDS = ("classifier", "recogniser")
+LOG_TAIL_CHARS = 6000
+CHART_MIN_S = 0.2  # loss plot updates at most 5 times a second
+
+
+def job_kinds() -> list[str]:
+    """The job names the learning package registers (``tng_studio.learning.train.JOBS``)."""
+    from tng_studio.learning.train import JOBS
+
+    return sorted(JOBS)
+
+
+@dataclass(frozen=True)
+class Planned:
+    kind: str
+    params: dict[str, Any]
+    why: str
+
+
+def stale_plan(store: ProjectStore, kinds: list[str]) -> list[Planned]:
+    """The jobs that bring every model up to date: a model is stale when it is missing or older than
+    the data it learns from (a pass completed, or for recognisers a snapshot taken, after it)."""
+    plan: list[Planned] = []
+    trajectories = store.trajectories()
+    ended: dict[int, float] = {}
+    for p in store.passes():
+        if p.status == "complete":
+            ended[p.trajectory_id] = max(ended.get(p.trajectory_id, 0.0), p.ended or p.started)
+    models = store.models()
+
+    def newest(kind: str, trajectory_id: int | None) -> float | None:
+        found = [m.created for m in models if m.kind == kind and m.trajectory_id == trajectory_id]
+        return max(found) if found else None
+
+    for t in trajectories:
+        if t.id not in ended:
+            continue
+        for kind in TRAJECTORY_KINDS:
+            if kind not in kinds:
+                continue
+            made = newest(kind, t.id)
+            if made is None or made < ended[t.id]:
+                plan.append(Planned(kind, {"trajectory": t.name}, "no model yet" if made is None else "new passes since"))
+    recorded = [t for t in trajectories if t.id in ended]
+    if "classifier" in kinds and len(recorded) >= 2 and len(recorded) == len(trajectories):
+        made = newest("classifier", None)
+        latest = max(ended.values())
+        if made is None or made < latest:
+            plan.append(Planned("classifier", {}, "no model yet" if made is None else "new passes since"))
+    edges = store.edges()
+    if "recogniser" in kinds and edges:
+        snaps = store.snapshots(kind="intersection")
+        with_snaps = {s.edge_id for s in snaps}
+        if all(e.id in with_snaps for e in edges):
+            made = newest("recogniser", None)
+            latest = max([s.created for s in snaps] + list(ended.values()))
+            if made is None or made < latest:
+                plan.append(Planned("recogniser", {}, "no model yet" if made is None else "new snapshots or passes since"))
+    return plan
+
+
+def _job_label(job: Job) -> str:
+    t = job.params.get("trajectory")
+    return f"job {job.id}: {job.kind}{' ' + str(t) if t else ''} — {job.status}"
+
+
+def _metrics_summary(kind: str, metrics: dict[str, Any]) -> str:
+    held = metrics.get("held_out")
+    if not isinstance(held, dict) or not held:
+        loss = metrics.get("train_loss")
+        return f"train loss {loss:.4f} (no held-out pass)" if isinstance(loss, float) else "no held-out metrics"
+    if kind == "classifier" and "accuracy" in held:
+        return f"accuracy {held['accuracy'] * 100:.1f}% on {held.get('frames', '?')} held-out frames"
+    if kind in ("regression", "detection") and "v_mae_m_s" in held:
+        return f"v MAE {held['v_mae_m_s']:.3f} m/s, ω MAE {held['w_mae_rad_s']:.3f} rad/s on {held.get('frames', 0):.0f} frames"
+    if kind == "recogniser" and "edges" in held:
+        return f"{held['edges_found']}/{held['edges']} edges found, {held['false_fires']} false fires"
+    return ", ".join(f"{k} {v:.3g}" if isinstance(v, float) else f"{k} {v}" for k, v in held.items() if not isinstance(v, dict | list))
+
+
+class TrainPanel:
+    def __init__(self, studio: Studio) -> None:
+        self.studio = studio
+        self.loop = studio.loop
+        self.runner = studio.runner
+        gui = studio.server.gui
+        self._lock = threading.RLock()
+        # Its own connection for the 5 Hz job and model listing (used under self._lock), so the
+        # refresh never waits for the simulator thread.
+        self._reader = ProjectStore.open(studio.store.root)
+        self._kinds = job_kinds()
+        self._events: dict[int, list[tuple[float, float]]] = {}
+        self._event_after: dict[int, int] = {}
+        self._chart_at = 0.0
+        self._last_table = ""
+        self._last_models = ""
+        self._last_log: tuple[int, str, float] | None = None
+
+        with gui.add_folder("Start training"):
+            self.kind = gui.add_dropdown(
+                "Model kind", tuple(self._kinds), initial_value="regression" if "regression" in self._kinds else self._kinds[0]
+            )
+            self.trajectory = gui.add_dropdown("Trajectory", (NONE,), initial_value=NONE)
+            self.one_btn = gui.add_button("Train this model", icon=viser.Icon.PLAYER_PLAY)
+            self.traj_btn = gui.add_button("Train this trajectory's controllers", icon=viser.Icon.ROUTE)
+            self.stale_btn = gui.add_button("Train everything stale", icon=viser.Icon.REFRESH)
+        self.jobs_table = gui.add_html("")
+        with gui.add_folder("Job"):
+            self.job = gui.add_dropdown("Job", (NONE,), initial_value=NONE)
+            self.progress = gui.add_progress_bar(0.0, animated=False, color="green")
+            self.chart = gui.add_uplot(
+                (np.zeros(1), np.zeros(1)),
+                (uplot.Series(label="step"), uplot.Series(label="loss", stroke="#1f7a5a", width=2)),
+                title="Training loss",
+                aspect=2.0,
+            )
+            self.cancel_btn = gui.add_button("Cancel job", icon=viser.Icon.X, color="red")
+            self.log = gui.add_html("")
+        with gui.add_folder("Models (offline metrics)"):
+            self.models = gui.add_html("")
+
+        self.one_btn.on_click(guarded("Train")(self._train_one))
+        self.traj_btn.on_click(guarded("Train")(self._train_trajectory))
+        self.stale_btn.on_click(guarded("Train")(self._train_stale))
+        self.cancel_btn.on_click(guarded("Cancel job")(self._cancel))
+        self.job.on_update(lambda e: self._select_job())
+        self.refresh()
+
+    # ---- starting -----------------------------------------------------------------------
+
+    def _submit(self, kind: str, params: dict[str, Any]) -> int:
+        job_id = self.runner.submit(kind, params)
+        self.tick()
+        set_value(self.job, next((o for o in self.job.options if o.startswith(f"job {job_id}:")), self.job.value))
+        self._select_job()
+        return job_id
+
+    def _train_one(self, event: viser.GuiEvent[viser.GuiButtonHandle]) -> None:
+        kind = self.kind.value
+        params: dict[str, Any] = {}
+        if kind in PER_TRAJECTORY:
+            if self.trajectory.value == NONE:
+                raise UsageError(f"Trajectory: a {kind} model is trained per trajectory; record a trajectory first")
+            params["trajectory"] = self.trajectory.value
+        if kind == "dagger":
+            params["settings"] = {"iterations": 1}
+        job_id = self._submit(kind, params)
+        notify(event.client, "Training", f"job {job_id}: {kind} {params.get('trajectory', '')} queued", "green", 4)
+
+    def _train_trajectory(self, event: viser.GuiEvent[viser.GuiButtonHandle]) -> None:
+        name = self.trajectory.value
+        if name == NONE:
+            raise UsageError("Trajectory: none yet; record a trajectory in the Teach tab first")
+        kinds = [k for k in TRAJECTORY_KINDS if k in self._kinds]
+        ids = [self._submit(k, {"trajectory": name}) for k in kinds]
+        notify(event.client, "Training", f"{name}: jobs {', '.join(map(str, ids))} ({', '.join(kinds)}) queued", "green", 5)
+
+    def _train_stale(self, event: viser.GuiEvent[viser.GuiButtonHandle]) -> None:
+        plan = self.loop.call(lambda s: stale_plan(s.store, self._kinds))
+        if not plan:
+            notify(event.client, "Training", "every model is up to date (or there is nothing recorded to train on)", "gray", 5)
+            return
+        ids = [self._submit(p.kind, p.params) for p in plan]
+        text = "; ".join(f"{p.kind} {p.params.get('trajectory', '')} ({p.why})".replace("  ", " ") for p in plan)
+        notify(event.client, "Training", f"jobs {', '.join(map(str, ids))} queued: {text}", "green", 8)
+
+    def _cancel(self, event: viser.GuiEvent[viser.GuiButtonHandle]) -> None:
+        job_id = self._selected_id()
+        if job_id is None:
+            raise UsageError("Job: no job selected")
+        job = self.runner.cancel(job_id)
+        notify(event.client, "Cancel job", f"job {job_id}: {job.status}", "orange", 4)
+
+    # ---- refresh ------------------------------------------------------------------------
+
+    def refresh(self, select: str | None = None) -> None:
+        names = self.loop.call(lambda s: [t.name for t in s.store.trajectories()])
+        opts = tuple(names) or (NONE,)
+        keep = select if select in opts else self.trajectory.value
+        self.trajectory.options = opts
+        set_value(self.trajectory, keep if keep in opts else opts[0])
+        self.tick()
+
+    def _selected_id(self) -> int | None:
+        v = self.job.value
+        if not v.startswith("job "):
+            return None
+        return int(v.split(":")[0].removeprefix("job "))
+
+    def _select_job(self) -> None:
+        self._chart_at = 0.0
+        self._last_log = None
+        self.tick()
+
+    def tick(self) -> None:
+        with self._lock:
+            self.runner.poll()
+            jobs = self.runner_jobs()
+            self._update_table(jobs)
+            job_id = self._selected_id()
+            job = next((j for j in jobs if j.id == job_id), None)
+            if job is not None:
+                self._update_job(job)
+            self._update_models()
+
+    def runner_jobs(self) -> list[Job]:
+        return self._reader.jobs()
+
+    def close(self) -> None:
+        with self._lock:
+            self._reader.close()
+
+    def _update_table(self, jobs: list[Job]) -> None:
+        rows = []
+        for j in reversed(jobs[-12:]):
+            pct = round(j.progress * 100)
+            bar = f'<div class="tng-bar"><div style="width:{pct}%"></div></div>'
+            t = html.escape(str(j.params.get("trajectory", "")))
+            rows.append(
+                f'<tr data-job="{j.id}" data-status="{j.status}" data-progress="{pct}"><td>{j.id}</td>'
+                f"<td>{html.escape(j.kind)}</td><td>{t}</td><td>{j.status}</td><td style='width:30%'>{bar}</td><td>{pct}%</td></tr>"
+            )
+        table = (
+            '<table class="tng-table" id="tng-jobs"><tr><th>job</th><th>kind</th><th>trajectory</th><th>status</th>'
+            "<th>progress</th><th></th></tr>" + ("".join(rows) or "<tr><td colspan=6>no jobs yet</td></tr>") + "</table>"
+        )
+        if table != self._last_table:
+            self._last_table = table
+            self.jobs_table.content = table
+            options = tuple(_job_label(j) for j in reversed(jobs)) or (NONE,)
+            selected = self._selected_id()
+            self.job.options = options
+            set_value(self.job, next((o for o in options if selected is not None and o.startswith(f"job {selected}:")), options[0]))
+
+    def _update_job(self, job: Job) -> None:
+        set_value(self.progress, round(job.progress * 100, 1))
+        self.progress.animated = job.status in ("running", "queued", "cancelling")
+        self.progress.color = "red" if job.status == "failed" else "gray" if job.status == "cancelled" else "green"
+        self.cancel_btn.disabled = job.status not in ("queued", "running")
+        now = time.monotonic()
+        if now - self._chart_at >= CHART_MIN_S:
+            self._chart_at = now
+            after = self._event_after.get(job.id, 0)
+            new = self.runner.events(job.id, after)
+            if new:
+                self._event_after[job.id] = new[-1].id
+                self._events.setdefault(job.id, []).extend((e.progress, e.loss) for e in new if e.loss is not None)
+            points = self._events.get(job.id, [])
+            if points:
+                xs = np.arange(len(points), dtype=np.float64)
+                self.chart.data = (xs, np.array([p[1] for p in points], np.float64))
+            else:
+                self.chart.data = (np.zeros(1), np.zeros(1))
+        key = (job.id, job.status, job.progress)
+        if key != self._last_log:
+            self._last_log = key
+            self.log.content = self._log_html(job)
+
+    def _log_html(self, job: Job) -> str:
+        head = f"<b>job {job.id}</b> {html.escape(job.kind)}: {job.status}, {job.progress * 100:.0f}%"
+        if job.loss is not None:
+            head += f", epoch {job.epoch}, loss {job.loss:.4f}"
+        error = f'<div class="tng-warn" id="tng-job-error">{html.escape(job.error)}</div>' if job.error else ""
+        text = ""
+        if job.log:
+            try:
+                text = (self.studio.store.root / job.log).read_text(encoding="utf-8", errors="replace")[-LOG_TAIL_CHARS:]
+            except OSError:
+                text = ""
+        return f'<div class="tng-status" id="tng-job">{head}</div>{error}<div class="tng-log" id="tng-job-log">{html.escape(text)}</div>'
+
+    def _update_models(self) -> None:
+        names = {t.id: t.name for t in self._reader.trajectories()}
+        models = self._reader.models()
+        rows = "".join(
+            f"<tr><td>{m.id}</td><td>{html.escape(m.kind)}</td>"
+            f"<td>{html.escape(names.get(m.trajectory_id, '-') if m.trajectory_id else 'all')}</td>"
+            f"<td>{time.strftime('%H:%M:%S', time.localtime(m.created))}</td>"
+            f"<td>{html.escape(_metrics_summary(m.kind, m.metrics))}</td></tr>"
+            for m in models
+        )
+        table = (
+            '<table class="tng-table" id="tng-models"><tr><th>id</th><th>kind</th><th>trajectory</th><th>trained</th>'
+            "<th>held-out metrics</th></tr>" + (rows or "<tr><td colspan=5>no models yet</td></tr>") + "</table>"
+        )
+        if table != self._last_models:
+            self._last_models = table
+            self.models.content = table
