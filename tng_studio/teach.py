@@ -204,16 +204,21 @@ class Meeting:
 
     src: str
     dst: str
-    at: float  # arc length along src where the mark is made (the approach to the meeting)
+    at: float  # arc length along src where the mark is made (and where the robot leaves src)
     entry: float  # arc length along dst where it is entered
     turn: float  # radians, heading of dst at entry minus heading of src at the mark
+
+
+TURNING = math.radians(30)  # a meeting with a larger turn is a crossing: the robot turns there
 
 
 def route_meetings(world: World, near: float = 1.2, max_turn_deg: float = 100.0, step: float = 0.1) -> list[Meeting]:
     """Where each route can be left for another, from the routes' geometry: stretches of ``src``
     where ``dst`` passes within ``near`` metres, ahead of the robot, heading within
-    ``max_turn_deg`` of it (also 1 m after the entry). One meeting per stretch, marked where the
-    stretch begins."""
+    ``max_turn_deg`` of it (also 1 m after the entry). One meeting per stretch. Where the routes
+    run alongside (turn within :data:`TURNING`) it is marked where the stretch begins and the
+    target is entered where the headings agree best; where they cross, it is marked at the
+    crossing itself (the source point closest to the target), where the robot turns onto it."""
     lines = {r.name: Polyline.of(r.waypoints, r.closed) for r in world.routes}
     out: list[Meeting] = []
     for src in world.routes:
@@ -223,7 +228,7 @@ def route_meetings(world: World, near: float = 1.2, max_turn_deg: float = 100.0,
             if dst.name == src.name:
                 continue
             b = lines[dst.name]
-            hits: list[tuple[float, float, float] | None] = []
+            hits: list[tuple[float, float, float, float] | None] = []
             for s in samples:
                 p = a.point_at(float(s))
                 h = a.heading_at(float(s))
@@ -238,12 +243,12 @@ def route_meetings(world: World, near: float = 1.2, max_turn_deg: float = 100.0,
                 # to turn back on itself at a corner).
                 later = wrap_angle(b.heading_at(sb + 1.0) - h)
                 ok = ahead >= -0.05 and max(abs(turn), abs(later)) <= math.radians(max_turn_deg)
-                hits.append((float(s), sb, turn) if ok else None)
+                hits.append((float(s), sb, turn, d) if ok else None)
             out += _stretches(src.name, dst.name, hits, a.closed)
     return out
 
 
-def _stretches(src: str, dst: str, hits: list[tuple[float, float, float] | None], closed: bool) -> list[Meeting]:
+def _stretches(src: str, dst: str, hits: list[tuple[float, float, float, float] | None], closed: bool) -> list[Meeting]:
     n = len(hits)
     if n == 0 or all(h is None for h in hits):
         return []
@@ -256,10 +261,13 @@ def _stretches(src: str, dst: str, hits: list[tuple[float, float, float] | None]
         if h is not None:
             current.append(h)
         elif current:
-            first = current[0]
-            # Enter the target where the source's heading is matched best within the stretch.
+            # Alongside: enter the target where the source's heading is matched best within the stretch.
             entry = min(current, key=lambda c: abs(c[2]))
-            found.append(Meeting(src, dst, first[0], entry[1], entry[2]))
+            if abs(entry[2]) <= TURNING:
+                found.append(Meeting(src, dst, current[0][0], entry[1], entry[2]))
+            else:  # a crossing: mark, leave and enter where the routes are closest
+                cross = min(current, key=lambda c: c[3])
+                found.append(Meeting(src, dst, cross[0], cross[1], cross[2]))
             current = []
     return found
 
