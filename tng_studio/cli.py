@@ -415,6 +415,10 @@ def build_parser() -> argparse.ArgumentParser:
     sv.add_argument("--port", type=int, default=8080)
     sv.set_defaults(func=_serve)
 
+    from tng_studio.navigation.commands import add_parsers as add_navigation
+
+    add_navigation(sub)
+
     proj = sub.add_parser("project", help="inspect and exchange projects")
     proj_sub = proj.add_subparsers(dest="action", required=True)
     ps = proj_sub.add_parser("show", help="summary: trajectories, passes, frames, snapshots, graph validation")

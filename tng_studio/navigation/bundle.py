@@ -1,0 +1,230 @@
+"""Everything a navigator loads from a project: the shared encoder, the trajectory classifier, one
+controller per vertex, the intersection recognisers, the graph with its distances, and a memory of
+the recorded frames (pooled features and odometry) to say *where along* a trajectory an image was
+taken — for the start of a plan and for a goal image.
+
+Goals: :meth:`NavigationModels.goal` turns an image into a target vertex (``argmax g``), a place on
+it (the recorded frame that matches the image best, by features and then keypoint geometry) and a
+goal recogniser ``r`` calibrated on the recording around that place.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import numpy as np
+import torch
+
+from tng_studio.errors import TngError
+from tng_studio.learning.controllers import Controller, RegressionController
+from tng_studio.learning.encoder import Encoder, EncoderOutput, load_encoder
+from tng_studio.learning.features import TrainingError, load_pass_features
+from tng_studio.learning.heads import ClassifierHead, CommandScale
+from tng_studio.learning.models import load_classifier, load_regression
+from tng_studio.learning.recogniser import Recogniser, RecogniserError, calibrate
+from tng_studio.navigation.planner import GraphEdge
+from tng_studio.store import ProjectStore
+
+ControllerKind = Literal["regression", "detection"]
+
+GOAL_MIN_PROBABILITY = 0.5  # g's best probability for a goal image below this: refuse, name the candidates
+GOAL_NEAR_M = (-0.8, 0.2)  # recorded frames this far before/after the goal's place show it (calibration positives)
+GOAL_AWAY_M = 4.0  # frames further than this from the goal's place are elsewhere (negatives)
+GOAL_CANDIDATES = 8  # recorded frames per pass verified by keypoints when placing a goal
+
+
+class NavigationError(TngError):
+    """The project cannot be navigated (a model is missing, a goal is refused); the message says
+    what to do."""
+
+
+@dataclass(frozen=True)
+class Memory:
+    """The recorded frames of one trajectory: unit-length pooled features and where they were taken."""
+
+    features: np.ndarray  # (N, D) float32, L2-normalised
+    at_m: np.ndarray  # (N,) odometry metres along the trajectory
+    pass_ids: np.ndarray  # (N,)
+    images: tuple[str, ...]  # (N,) project-relative image paths
+    length_m: float  # median pass length
+
+
+@dataclass(frozen=True)
+class Goal:
+    vertex: str
+    at_m: float  # metres along the vertex where the goal image was taken (median over passes)
+    probabilities: dict[str, float]  # g on the goal image
+    recogniser: Recogniser
+    image: np.ndarray
+
+    def describe(self) -> str:
+        p = self.probabilities[self.vertex]
+        return f"goal on {self.vertex} at {self.at_m:.1f} m (g = {p:.2f}); recogniser needs {self.recogniser.settings.min_inliers} inliers"
+
+
+@dataclass
+class NavigationModels:
+    store: ProjectStore
+    encoder: Encoder
+    classifier: ClassifierHead
+    classes: list[str]
+    controllers: dict[str, Controller]
+    controller_kind: ControllerKind
+    recognisers: dict[tuple[str, str], Recogniser]
+    edges: list[GraphEdge]
+    memory: dict[str, Memory]
+
+    @property
+    def lengths(self) -> dict[str, float]:
+        return {k: m.length_m for k, m in self.memory.items()}
+
+    @classmethod
+    def load(cls, store: ProjectStore, controller: ControllerKind = "regression", encoder: Encoder | None = None) -> NavigationModels:
+        """Load the latest model of every kind the navigator needs.
+
+        Raises:
+            NavigationError: naming the missing models and the command that trains them.
+        """
+        encoder = encoder or load_encoder()
+        size = (int(encoder.input_size[0]), int(encoder.input_size[1]))
+        trajectories = store.trajectories()
+        names = {t.id: t.name for t in trajectories}
+        project = store.name
+        classifiers = store.models("classifier")
+        if not classifiers:
+            raise NavigationError(f"no trajectory classifier in {project!r}: tng-studio train --project {project} --kind classifier")
+        classifier = load_classifier(store, classifiers[-1], encoder.id, size)
+        classes = list(classifiers[-1].meta.get("classes", []))
+        missing = sorted(set(names.values()) - set(classes))
+        if missing:
+            raise NavigationError(
+                f"the classifier knows {', '.join(classes)} but not {', '.join(missing)}: retrain it "
+                f"(tng-studio train --project {project} --kind classifier)"
+            )
+        controllers: dict[str, Controller] = {}
+        untrained = []
+        for t in trajectories:
+            records = [m for m in store.models(controller) if m.trajectory_id == t.id]
+            if not records:
+                untrained.append(t.name)
+                continue
+            controllers[t.name] = _controller(store, controller, records[-1], encoder.id, size)
+        if untrained:
+            raise NavigationError(
+                f"no {controller} controller for {', '.join(untrained)}: tng-studio train --project {project} --kind {controller}"
+            )
+        recogniser_models = store.models("recogniser")
+        if not recogniser_models:
+            raise NavigationError(f"no intersection recognisers in {project!r}: tng-studio train --project {project} --kind recogniser")
+        entries = torch.load(store.root / recogniser_models[-1].path, weights_only=True)["entries"]
+        recognisers: dict[tuple[str, str], Recogniser] = {}
+        edges: list[GraphEdge] = []
+        for e in store.edges():
+            label = f"{names[e.src]}->{names[e.dst]}"
+            if label not in entries:
+                raise NavigationError(f"edge {label} has no trained recogniser: tng-studio train --project {project} --kind recogniser")
+            recognisers[(names[e.src], names[e.dst])] = Recogniser.from_dict(entries[label]["recogniser"], store.load_image)
+            if e.at_m is None:
+                raise NavigationError(f"edge {label} has no position along {names[e.src]}; mark it again while driving a pass")
+            edges.append(GraphEdge(names[e.src], names[e.dst], float(e.at_m), float(e.entry_m or 0.0), float(e.turn or 0.0)))
+        memory = {t.name: _memory(store, encoder.id, t.id, t.name) for t in trajectories}
+        return cls(store, encoder, classifier, classes, controllers, controller, recognisers, edges, memory)
+
+    # ---- perception helpers -------------------------------------------------------------------
+
+    def probabilities(self, encoded: EncoderOutput) -> dict[str, float]:
+        p = self.classifier.probabilities(encoded.pooled)[0]
+        return {c: float(v) for c, v in zip(self.classes, p, strict=True)}
+
+    def locate(self, vertex: str, pooled: np.ndarray) -> float:
+        """Metres along ``vertex`` of the recorded frame whose features are closest (cosine)."""
+        m = self.memory[vertex]
+        q = pooled.reshape(-1) / max(float(np.linalg.norm(pooled)), 1e-9)
+        return float(m.at_m[int(np.argmax(m.features @ q))])
+
+    def goal(self, image: np.ndarray) -> Goal:
+        """Target vertex, place and recogniser for a goal image.
+
+        Raises:
+            NavigationError: g is unsure (naming the best candidates), or the image cannot be placed
+                on the target trajectory by keypoints.
+        """
+        encoded = self.encoder.encode(image[None])
+        probs = self.probabilities(encoded)
+        ranked = sorted(probs.items(), key=lambda kv: -kv[1])
+        vertex, best = ranked[0]
+        if best < GOAL_MIN_PROBABILITY:
+            top = ", ".join(f"{k} {v:.2f}" for k, v in ranked[:3])
+            raise NavigationError(
+                f"goal image: no trajectory is likely enough (best candidates: {top}; need {GOAL_MIN_PROBABILITY:.2f}); "
+                "pick an image taken on a taught route"
+            )
+        m = self.memory[vertex]
+        try:
+            probe = Recogniser.from_images([image])
+        except RecogniserError as exc:
+            raise NavigationError(f"goal image: {exc}") from exc
+        q = encoded.pooled[0] / max(float(np.linalg.norm(encoded.pooled[0])), 1e-9)
+        sim = m.features @ q
+        places: dict[int, float] = {}
+        for pid in np.unique(m.pass_ids):
+            idx = np.flatnonzero(m.pass_ids == pid)
+            candidates = idx[np.argsort(-sim[idx])[:GOAL_CANDIDATES]]
+            scored = [(probe.check(self.store.load_image(m.images[i])).inliers, i) for i in candidates]
+            inliers, i = max(scored)
+            if inliers >= probe.settings.min_inliers:
+                places[int(pid)] = float(m.at_m[i])
+        if not places:
+            raise NavigationError(
+                f"goal image: g says {vertex} ({best:.2f}) but no recorded frame of {vertex} matches it by keypoints; "
+                "pick an image with more texture in view (posters, doors), or teach the route there again"
+            )
+        positives, negatives = [], []
+        for k, (rel, at, pid) in enumerate(zip(m.images, m.at_m, m.pass_ids, strict=True)):
+            if int(pid) not in places:
+                continue
+            gap = at - places[int(pid)]
+            if GOAL_NEAR_M[0] <= gap <= GOAL_NEAR_M[1]:
+                positives.append(self.store.load_image(rel))
+            elif abs(gap) > GOAL_AWAY_M and k % 3 == 0:
+                negatives.append(self.store.load_image(rel))
+        try:
+            recogniser = calibrate([image], positives, negatives, names=["goal"])
+        except RecogniserError as exc:
+            raise NavigationError(f"goal image: {exc}") from exc
+        return Goal(vertex, float(np.median(list(places.values()))), probs, recogniser, image)
+
+
+def _controller(store: ProjectStore, kind: str, record: Any, encoder_id: str, size: tuple[int, int]) -> Controller:
+    if kind == "regression":
+        scale = CommandScale(**record.meta.get("scale", {}))
+        return RegressionController(load_regression(store, record, encoder_id, size), scale)
+    if kind == "detection":
+        from tng_studio.learning.detection import load_detection
+
+        return load_detection(store, record, encoder_id, size)
+    raise NavigationError(f"controller kind {kind!r}: expected 'regression' or 'detection'")
+
+
+def _memory(store: ProjectStore, encoder_id: str, trajectory_id: int, name: str) -> Memory:
+    passes = [p for p in store.passes(trajectory_id) if p.status == "complete"]
+    if not passes:
+        raise NavigationError(f"trajectory {name} has no complete pass; record one")
+    feats: list[np.ndarray] = []
+    at: list[float] = []
+    pids: list[int] = []
+    images: list[str] = []
+    for p in passes:
+        try:
+            pf = load_pass_features(store, encoder_id, p.id)
+        except TrainingError as exc:
+            raise NavigationError(f"{exc} (tng-studio train --project {store.name})") from exc
+        frames = {f.id: f for f in store.frames(p.id)}
+        feats.append(pf.pooled)
+        at.extend(frames[int(i)].odom_distance for i in pf.frame_ids)
+        images.extend(frames[int(i)].image for i in pf.frame_ids)
+        pids.extend([p.id] * len(pf.frame_ids))
+    f = np.concatenate(feats).astype(np.float32)
+    f /= np.maximum(np.linalg.norm(f, axis=1, keepdims=True), 1e-9)
+    return Memory(f, np.asarray(at), np.asarray(pids), tuple(images), float(np.median([p.distance for p in passes])))

@@ -1,0 +1,68 @@
+"""CLI commands of navigation: ``tng-studio navigate`` (one episode) and ``tng-studio experiment``."""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+from typing import Any
+
+from tng_studio.errors import UsageError
+
+
+def _place(text: str, what: str) -> tuple[str, float]:
+    route, _, at = text.partition(":")
+    try:
+        return route, float(at or 0.0)
+    except ValueError:
+        raise UsageError(f"{what}={text!r}: expected ROUTE:METRES, e.g. T3:20") from None
+
+
+def _navigate(args: argparse.Namespace) -> int:
+    from sim.sim import Sim, SimConfig
+    from sim.variations import apply_variation
+    from sim.world import load_world
+    from tng_studio.navigation.bundle import NavigationModels
+    from tng_studio.navigation.episode import EpisodeSpec, run_episode
+    from tng_studio.navigation.navigator import NavEvent
+    from tng_studio.projects import open_project
+
+    start = _place(args.start, "--start")
+    goal = _place(args.goal, "--goal")
+    stack = contextlib.ExitStack()
+    log = stack.enter_context(open(args.log, "w")) if args.log else None  # noqa: SIM115 (closed by the stack)
+    last_state = [""]
+
+    def on_event(event: NavEvent, human: bool) -> None:
+        if log:
+            log.write(json.dumps({**event.to_dict(), "human": human}) + "\n")
+        if args.verbose or event.state != last_state[0]:
+            who = "HUMAN " if human else ""
+            print(f"{event.t:7.1f} s {who}{event.state:9} {event.vertex or '-':4} {event.message}")
+            last_state[0] = event.state
+
+    with stack, open_project(args.project) as store:
+        world = apply_variation(load_world(store.world), args.variation, args.seed)
+        models = NavigationModels.load(store, controller=args.controller)
+        with Sim(world, SimConfig()) as sim:
+            result = run_episode(sim, models, EpisodeSpec(start[0], start[1], goal[0], goal[1], args.seed), on_event=on_event)
+    verdict = "SUCCESS" if result.success else "FAILED"
+    print(
+        f"{verdict}: {result.reason}; PA {result.pa:.1f} ({result.human_s:.1f} s of {result.total_s:.1f} s by the safety driver, "
+        f"{len(result.takeovers)} take-overs); goal error {result.goal_error_m:.2f} m, heading {result.heading_error_deg:.0f} deg; "
+        f"driven {result.driven_m:.1f} m for a {result.path_m:.1f} m path; real-time factor {result.real_time_factor:.1f}"
+    )
+    return 0 if result.success else 1
+
+
+def add_parsers(sub: Any) -> None:
+    nv = sub.add_parser("navigate", help="one navigation episode in the simulator: start pose, goal image, safety driver, PA")
+    nv.add_argument("--project", required=True)
+    nv.add_argument("--start", required=True, help="ROUTE:METRES of the start pose, e.g. T1:5")
+    nv.add_argument("--goal", required=True, help="ROUTE:METRES where the goal image is rendered, e.g. T3:20")
+    nv.add_argument("--controller", default="regression", choices=["regression", "detection"])
+    nv.add_argument("--variation", default="none", help="none, four-weeks-later, workday, evening, rearranged")
+    nv.add_argument("--seed", type=int, default=0)
+    nv.add_argument("--log", help="write every step's event as JSON lines here")
+    nv.add_argument("--verbose", action="store_true", help="print every step, not only state changes")
+    nv.set_defaults(func=_navigate)

@@ -1,0 +1,149 @@
+"""One navigation episode in the simulator: start pose, goal image, navigator and safety driver.
+
+The navigator sees only :class:`sim.sim.Observation` (image, odometry); the safety driver and the
+scoring see ground truth. An episode succeeds when the navigator says it has arrived within
+``success_m`` of the pose the goal image was rendered at, before the time limit.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+from sim.geometry import Polyline, wrap_angle
+from sim.sim import Sim
+from sim.world import Pose2D
+from tng_studio.navigation.bundle import NavigationError, NavigationModels
+from tng_studio.navigation.navigator import ARRIVED, NavEvent, Navigator, NavigatorSettings
+from tng_studio.navigation.planner import PlanError
+from tng_studio.navigation.safety import SafetyDriver, SafetySettings, percentage_autonomy, plan_truth
+
+
+@dataclass(frozen=True)
+class EpisodeSpec:
+    start_route: str
+    start_m: float  # route metres of the start pose
+    goal_route: str
+    goal_m: float
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class EpisodeSettings:
+    success_m: float = 0.75
+    time_factor: float = 2.5  # time limit: this many times the planned path at the route's speed...
+    time_margin_s: float = 30.0  # ...plus this
+    trace_every: int = 5  # keep every n-th pose of the driven path for the map
+
+
+@dataclass
+class EpisodeResult:
+    spec: EpisodeSpec
+    success: bool
+    arrived: bool
+    reason: str
+    pa: float
+    human_s: float
+    total_s: float
+    path_m: float  # planned path length (truth)
+    driven_m: float
+    goal_error_m: float
+    heading_error_deg: float
+    takeovers: list[dict[str, Any]]
+    relocalisations: int
+    steps: int
+    wall_s: float
+    goal: str = ""
+    trace: list[tuple[float, float, bool]] = field(default_factory=list)  # (x, y, human driving)
+
+    @property
+    def real_time_factor(self) -> float:
+        return self.total_s / self.wall_s if self.wall_s > 0 else 0.0
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["real_time_factor"] = round(self.real_time_factor, 2)
+        return d
+
+
+def route_pose(sim: Sim, route: str, s: float) -> Pose2D:
+    r = sim.world.route(route)
+    return Polyline.of(r.waypoints, r.closed).pose_at(s)
+
+
+def run_episode(
+    sim: Sim,
+    models: NavigationModels,
+    spec: EpisodeSpec,
+    settings: EpisodeSettings | None = None,
+    safety: SafetySettings | None = None,
+    navigator_settings: NavigatorSettings | None = None,
+    on_event: Callable[[NavEvent, bool], None] | None = None,
+) -> EpisodeResult:
+    """Drive from ``spec``'s start to its goal; ``on_event(event, human_driving)`` sees every step."""
+    cfg = settings or EpisodeSettings()
+    started = time.perf_counter()
+    goal_pose = route_pose(sim, spec.goal_route, spec.goal_m)
+    start_pose = route_pose(sim, spec.start_route, spec.start_m)
+    obs = sim.reset(spec.seed, start_pose)
+    goal_image = sim.render(goal_pose)
+    truth_plan = plan_truth(sim.world, models.edges, start_pose, goal_pose, spec.start_route, spec.goal_route)
+
+    def failed(reason: str) -> EpisodeResult:
+        return EpisodeResult(spec, False, False, reason, 0.0, 0.0, 0.0, truth_plan.distance_m, 0.0, math.inf, 180.0, [], 0, 0, 0.0)
+
+    try:
+        goal = models.goal(goal_image)
+    except NavigationError as exc:
+        return failed(f"goal refused: {exc}")
+    navigator = Navigator(models, goal, navigator_settings or NavigatorSettings())
+    driver = SafetyDriver(sim.world, truth_plan, start_pose, safety, speed=sim.world.route(spec.start_route).speed)
+    limit_s = cfg.time_factor * truth_plan.distance_m / max(sim.world.route(spec.start_route).speed, 0.1) + cfg.time_margin_s
+    trace: list[tuple[float, float, bool]] = []
+    steps = 0
+    reason = "time limit"
+    while obs.t < limit_s:
+        command, event = navigator.step(obs)
+        truth = sim.truth
+        human = driver.update(truth, sim.dt)
+        if on_event:
+            on_event(event, human is not None)
+        if event.state == ARRIVED and human is None:
+            reason = event.message
+            break
+        obs = sim.step(human if human is not None else command)
+        steps += 1
+        if steps % cfg.trace_every == 0:
+            trace.append((round(truth.pose.x, 2), round(truth.pose.y, 2), human is not None))
+    truth = sim.truth
+    arrived = navigator.state == ARRIVED
+    error = math.dist(truth.pose.xy, goal_pose.xy)
+    heading = abs(math.degrees(wrap_angle(truth.pose.theta - goal_pose.theta)))
+    success = arrived and error <= cfg.success_m
+    if arrived and not success:
+        reason = f"stopped {error:.2f} m from the goal (success needs {cfg.success_m} m)"
+    return EpisodeResult(
+        spec=spec,
+        success=success,
+        arrived=arrived,
+        reason=reason,
+        pa=percentage_autonomy(driver.human_s, obs.t),
+        human_s=driver.human_s,
+        total_s=obs.t,
+        path_m=truth_plan.distance_m,
+        driven_m=truth.distance,
+        goal_error_m=error,
+        heading_error_deg=heading,
+        takeovers=[{"t": round(k.t, 1), "reason": k.reason} for k in driver.takeovers],
+        relocalisations=navigator.relocalisations,
+        steps=steps,
+        wall_s=time.perf_counter() - started,
+        goal=goal.describe(),
+        trace=trace,
+    )
+
+
+__all__ = ["EpisodeResult", "EpisodeSettings", "EpisodeSpec", "PlanError", "run_episode"]

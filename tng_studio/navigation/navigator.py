@@ -1,0 +1,302 @@
+"""The TNG navigator: one ``step(observation) -> (command, event)`` per control period.
+
+States (``NavEvent.state``)::
+
+    localise --> follow --(next edge recognised)--> [turn] --> follow --> ... --> follow goal leg --> arrived
+        ^          |  \\-- g disagrees with the plan, or the edge was not seen where expected --> localise
+        |          \\---- detection controller unsure --> unsure (stopped) --> follow when sure again
+        \\---- lost: g cannot tell the trajectory, or no plan (the event says why; it keeps trying)
+
+* **localise**: stand still for a few frames, average the classifier ``g``; the vertex is the
+  argmax, the place along it the recorded frame with the closest features; then **plan**
+  (:func:`~tng_studio.navigation.planner.plan`, Dijkstra with recorded distances).
+* **follow**: the active vertex's controller drives. Odometry counts the metres driven on the
+  leg; the recogniser of the next edge is only consulted within a window around where the plan
+  expects the intersection (``window_m`` or ``window_fraction`` of the leg, whichever is larger),
+  which keeps repeated doors elsewhere from switching it, and costs nothing away from it. A place
+  is recognised on ``confirm_frames`` consecutive fires.
+* **turn** (crossings, ``|turn| > turn_threshold_deg``): the edge stores the turn from the
+  source's heading to the target's, measured when it was taught. The robot turns in place,
+  measured by odometry, and stops turning once it has turned ``|turn| - tolerance`` *and* the
+  target vertex's classifier probability is at least ``turn_confident`` (or at ``|turn| +
+  tolerance`` regardless). Alongside meetings switch controllers without stopping.
+* **arrived**: on the goal's vertex the goal recogniser replaces the edge's; when it is
+  confirmed the robot stops.
+
+The navigator's inputs are the camera image and wheel odometry (:class:`sim.sim.Observation`);
+ground truth never reaches it.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from sim.geometry import wrap_angle
+from sim.sim import STOP, Command, Observation
+from tng_studio.learning.recogniser import Confirmation, Decision, Recogniser, describe
+from tng_studio.navigation.bundle import Goal, NavigationModels
+from tng_studio.navigation.planner import Leg, Plan, PlanError, plan
+
+LOCALISE, FOLLOW, TURN, ARRIVED, UNSURE, LOST = "localise", "follow", "turn", "arrived", "unsure", "lost"
+
+
+@dataclass(frozen=True)
+class NavigatorSettings:
+    localise_frames: int = 5  # frames averaged while standing still to localise
+    min_localise_probability: float = 0.6  # below: lost, the event names the candidates
+    window_m: float = 4.0  # recognisers are consulted this many metres either side of the expected place...
+    window_fraction: float = 0.15  # ...or this fraction of the leg, whichever is larger
+    confirm_frames: int = 2  # consecutive recogniser fires that recognise a place
+    disagree_s: float = 4.0  # g prefers another vertex for this long: relocalise and replan
+    disagree_probability: float = 0.85  # ...with at least this smoothed probability
+    smoothing_s: float = 1.0  # time constant of the smoothed g
+    grace_s: float = 3.0  # after a switch, g is not checked against the plan for this long
+    turn_threshold_deg: float = 30.0  # larger turns at an edge are made in place
+    turn_rate: float = 1.0  # rad/s while turning in place
+    turn_tolerance_deg: float = 20.0
+    turn_confident: float = 0.6  # g of the target vertex that ends a turn
+    max_relocalisations: int = 6
+
+
+@dataclass(frozen=True)
+class NavEvent:
+    """Everything the navigator decided in one step (the CLI logs these; the studio draws them)."""
+
+    step: int
+    t: float
+    state: str
+    vertex: str | None
+    plan: tuple[str, ...]
+    leg: int
+    command: tuple[float, float]
+    message: str
+    probabilities: dict[str, float]
+    leg_travelled_m: float
+    leg_expected_m: float | None
+    recogniser: dict[str, Any] | None = None  # what: edge label or "goal", inliers, need, fired, reason
+    detection: dict[str, Any] | None = None  # box, confidence, error, unsure (detection controllers)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {k: getattr(self, k) for k in self.__dataclass_fields__}
+
+
+@dataclass
+class _Leg:
+    leg: Leg
+    start_m: float  # odometry distance when the leg began
+
+
+@dataclass
+class Navigator:
+    models: NavigationModels
+    goal: Goal
+    settings: NavigatorSettings = field(default_factory=NavigatorSettings)
+
+    def __post_init__(self) -> None:
+        self.state = LOCALISE
+        self.message = "localising"
+        self.plan: Plan | None = None
+        self.leg_index = 0
+        self.current: _Leg | None = None
+        self.relocalisations = 0
+        self._seen: deque[tuple[np.ndarray, np.ndarray]] = deque()
+        self._smoothed: np.ndarray | None = None
+        self._disagree_since: float | None = None
+        self._leg_started_t = 0.0
+        self._confirm = Confirmation(self.settings.confirm_frames)
+        self._turn_from: float | None = None
+        self._turn_target: float = 0.0
+
+    @property
+    def vertex(self) -> str | None:
+        return self.current.leg.vertex if self.current else None
+
+    def step(self, observation: Observation) -> tuple[Command, NavEvent]:
+        """Decide the next command from the camera image and wheel odometry."""
+        if not isinstance(observation, Observation):
+            raise TypeError(f"Navigator.step takes a sim.sim.Observation (camera image and odometry), got {type(observation).__name__}")
+        encoded = self.models.encoder.encode(observation.image[None])
+        probs = self.models.probabilities(encoded)
+        self._smooth(np.array([probs[c] for c in self.models.classes]), observation.t)
+        rec_info: dict[str, Any] | None = None
+        det_info: dict[str, Any] | None = None
+        command = STOP
+        odo = observation.odometry
+        if self.state in (LOCALISE, LOST):
+            command = self._localise(encoded.pooled[0], probs, observation)
+        elif self.state == TURN:
+            command = self._turn(probs, observation)
+        elif self.state in (FOLLOW, UNSURE):
+            assert self.current is not None
+            leg = self.current.leg
+            controller = self.models.controllers[leg.vertex]
+            command = controller.act(encoded)
+            det_info = _detection_info(controller)
+            if det_info is not None and det_info.get("unsure"):
+                self.state, self.message = UNSURE, f"unsure on {leg.vertex}: {det_info.get('reason', 'low confidence')}; stopped"
+                command = STOP
+            else:
+                self.state = FOLLOW
+                travelled = odo.distance - self.current.start_m
+                window = max(self.settings.window_m, self.settings.window_fraction * leg.distance_m)
+                if travelled >= leg.distance_m - window:
+                    decision, what = self._check(observation.image, leg)
+                    rec_info = {
+                        "what": what,
+                        "inliers": decision.inliers,
+                        "need": self._recogniser(leg).settings.min_inliers,
+                        "fired": decision.fired,
+                        "reason": decision.reason,
+                    }
+                    if self._confirm.update(decision.fired):
+                        command = self._recognised(leg, observation)
+                    elif travelled > leg.distance_m + window:
+                        where = f"{window:.1f} m of where the plan expects it ({leg.distance_m:.1f} m)"
+                        self._relocalise(f"{what} not recognised within {where}")
+                        command = STOP
+                if self.state == FOLLOW:
+                    self._check_agreement(leg.vertex, observation.t)
+                    if self.state != FOLLOW:
+                        command = STOP
+        leg_now = self.current.leg if self.current else None
+        event = NavEvent(
+            step=observation.step,
+            t=observation.t,
+            state=self.state,
+            vertex=self.vertex,
+            plan=tuple(self.plan.vertices) if self.plan else (),
+            leg=self.leg_index,
+            command=(command.v, command.w),
+            message=self.message,
+            probabilities=probs,
+            leg_travelled_m=(odo.distance - self.current.start_m) if self.current else 0.0,
+            leg_expected_m=leg_now.distance_m if leg_now else None,
+            recogniser=rec_info,
+            detection=det_info,
+        )
+        return command, event
+
+    # ---- states -------------------------------------------------------------------------------
+
+    def _localise(self, pooled: np.ndarray, probs: dict[str, float], obs: Observation) -> Command:
+        s = self.settings
+        self._seen.append((pooled, np.array([probs[c] for c in self.models.classes])))
+        if len(self._seen) < s.localise_frames:
+            self.message = f"localising ({len(self._seen)}/{s.localise_frames} frames)"
+            return STOP
+        mean_p = np.mean([p for _, p in self._seen], axis=0)
+        mean_f = np.mean([f for f, _ in self._seen], axis=0)
+        self._seen.clear()
+        order = np.argsort(-mean_p)
+        vertex = self.models.classes[int(order[0])]
+        if mean_p[order[0]] < s.min_localise_probability:
+            top = ", ".join(f"{self.models.classes[int(i)]} {mean_p[i]:.2f}" for i in order[:3])
+            self.state, self.message = LOST, f"lost: cannot tell the trajectory (g: {top}); drive me onto a taught route"
+            return STOP
+        at = self.models.locate(vertex, mean_f)
+        try:
+            self.plan = plan(self.models.edges, self.models.lengths, (vertex, at), (self.goal.vertex, self.goal.at_m))
+        except PlanError as exc:
+            self.state, self.message = LOST, f"no plan: {exc}"
+            return STOP
+        self.leg_index = 0
+        self._start_leg(obs)
+        self.message = f"on {vertex} at {at:.1f} m (g {mean_p[order[0]]:.2f}); plan {self.plan.describe()}"
+        return STOP
+
+    def _start_leg(self, obs: Observation) -> None:
+        assert self.plan is not None
+        self.current = _Leg(self.plan.legs[self.leg_index], obs.odometry.distance)
+        self.state = FOLLOW
+        self._confirm.reset()
+        self._leg_started_t = obs.t
+        self._disagree_since = None
+        self._smoothed = None
+
+    def _recogniser(self, leg: Leg) -> Recogniser:
+        if leg.edge is None:
+            return self.goal.recogniser
+        return self.models.recognisers[(leg.edge.src, leg.edge.dst)]
+
+    def _check(self, image: np.ndarray, leg: Leg) -> tuple[Decision, str]:
+        rec = self._recogniser(leg)
+        what = "goal" if leg.edge is None else f"{leg.edge.src}->{leg.edge.dst}"
+        return rec.check_features(describe(image, rec.settings.features)), what
+
+    def _recognised(self, leg: Leg, obs: Observation) -> Command:
+        assert self.plan is not None
+        if leg.edge is None:
+            self.state, self.message = ARRIVED, f"arrived: goal recognised on {leg.vertex}"
+            return STOP
+        e = leg.edge
+        self.leg_index += 1
+        if abs(math.degrees(e.turn)) > self.settings.turn_threshold_deg:
+            self.state = TURN
+            self._turn_from = obs.odometry.theta
+            self._turn_target = e.turn
+            self.message = f"at {e.src}->{e.dst}: turning {math.degrees(e.turn):+.0f} degrees onto {e.dst}"
+            return Command(0.0, math.copysign(self.settings.turn_rate, e.turn))
+        self._start_leg(obs)
+        self.message = f"at {e.src}->{e.dst}: following {e.dst}"
+        return STOP
+
+    def _turn(self, probs: dict[str, float], obs: Observation) -> Command:
+        assert self.plan is not None and self._turn_from is not None
+        s = self.settings
+        target = self.plan.legs[self.leg_index].vertex
+        turned = abs(wrap_angle(obs.odometry.theta - self._turn_from))
+        need = abs(self._turn_target)
+        tol = math.radians(s.turn_tolerance_deg)
+        if (turned >= need - tol and probs.get(target, 0.0) >= s.turn_confident) or turned >= need + tol:
+            self._start_leg(obs)
+            self.message = f"turned {math.degrees(turned):.0f} degrees; following {target} (g {probs.get(target, 0.0):.2f})"
+            return STOP
+        self.message = f"turning onto {target}: {math.degrees(turned):.0f} of {math.degrees(need):.0f} degrees"
+        return Command(0.0, math.copysign(s.turn_rate, self._turn_target))
+
+    def _relocalise(self, why: str) -> None:
+        self.relocalisations += 1
+        self.current = None
+        self.plan = None
+        self._seen.clear()
+        if self.relocalisations > self.settings.max_relocalisations:
+            self.state, self.message = LOST, f"lost: {why}; relocalised {self.relocalisations - 1} times already"
+        else:
+            self.state, self.message = LOCALISE, f"relocalising: {why}"
+
+    def _smooth(self, p: np.ndarray, t: float) -> None:
+        if self._smoothed is None:
+            self._smoothed, self._smoothed_t = p, t
+            return
+        a = 1.0 - math.exp(-max(t - self._smoothed_t, 0.0) / self.settings.smoothing_s)
+        self._smoothed = (1 - a) * self._smoothed + a * p
+        self._smoothed_t = t
+
+    def _check_agreement(self, vertex: str, t: float) -> None:
+        s = self.settings
+        if self._smoothed is None or t - self._leg_started_t < s.grace_s:
+            return
+        best = int(np.argmax(self._smoothed))
+        other = self.models.classes[best]
+        if other != vertex and self._smoothed[best] >= s.disagree_probability:
+            if self._disagree_since is None:
+                self._disagree_since = t
+            elif t - self._disagree_since >= s.disagree_s:
+                self._relocalise(
+                    f"g says {other} ({self._smoothed[best]:.2f}) for {t - self._disagree_since:.0f} s; the plan says {vertex}"
+                )
+        else:
+            self._disagree_since = None
+
+
+def _detection_info(controller: object) -> dict[str, Any] | None:
+    last = getattr(controller, "last", None)
+    if last is None:
+        return None
+    to_dict = getattr(last, "to_dict", None)
+    return dict(to_dict()) if callable(to_dict) else dict(vars(last))

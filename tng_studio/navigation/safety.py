@@ -1,0 +1,142 @@
+"""The simulated safety driver (the paper's human): it watches ground truth and takes over.
+
+It knows the path the robot should be on — the planned sequence of taught routes joined where
+they meet, from the true start to the true goal — and takes over when the robot strays more than
+``max_offset_m`` from it, turns more than ``max_heading_deg`` from it, or comes within
+``min_clearance_m`` of an obstacle. It then drives back with the scripted expert and hands control
+back once within ``handback_offset_m`` and ``handback_heading_deg``. Its driving time is ``τ_h``;
+percentage autonomy is ``PA = 100 · (1 − τ_h / τ)``.
+
+Simulator only: this is the one navigation module that reads ground truth.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from sim.expert import Expert
+from sim.geometry import Polyline, wrap_angle
+from sim.sim import Command, GroundTruth
+from sim.world import Pose2D, Route, World
+from tng_studio.navigation.planner import GraphEdge, Plan, plan
+from tng_studio.teach import route_meetings
+
+
+BEYOND_GOAL_M = 8.0  # the safety driver's path runs on past the goal (an overshoot is the navigator's failure, not a stop)
+
+
+@dataclass(frozen=True)
+class SafetySettings:
+    max_offset_m: float = 0.5
+    max_heading_deg: float = 45.0
+    min_clearance_m: float = 0.15
+    handback_offset_m: float = 0.15
+    handback_heading_deg: float = 10.0
+    corner_window_m: float = 0.75  # at a corner of the path, either heading within this arc length is right
+
+    def to_dict(self) -> dict[str, float]:
+        return asdict(self)
+
+
+def percentage_autonomy(human_s: float, total_s: float) -> float:
+    """``PA = 100 · (1 − τ_h / τ)``; 100 when nothing was timed."""
+    return 100.0 * (1.0 - human_s / total_s) if total_s > 0 else 100.0
+
+
+def true_graph(world: World, taught: Sequence[GraphEdge]) -> list[GraphEdge]:
+    """The taught edges placed exactly on the routes' geometry (route metres): for every taught
+    ``src -> dst`` the meeting of the two routes nearest to where it was marked."""
+    meetings = route_meetings(world)
+    out = []
+    for e in taught:
+        same = [m for m in meetings if m.src == e.src and m.dst == e.dst]
+        if same:
+            m = min(same, key=lambda m: abs(m.at - e.at_m))
+            out.append(GraphEdge(m.src, m.dst, m.at, m.entry, m.turn))
+    return out
+
+
+def path_polyline(world: World, legs: Plan, step: float = 0.1, beyond_m: float = 0.0) -> Polyline:
+    """The planned legs as one open polyline along the routes, continued ``beyond_m`` past the goal
+    (so a robot that overshoots is still on a path the expert can follow)."""
+    points: list[np.ndarray] = []
+    for k_leg, leg in enumerate(legs.legs):
+        line = Polyline.of(world.route(leg.vertex).waypoints, world.route(leg.vertex).closed)
+        length = leg.distance_m + (beyond_m if k_leg == len(legs.legs) - 1 else 0.0)
+        n = max(int(length / step), 1)
+        points += [line.point_at(leg.from_m + length * k / n) for k in range(n + 1)]
+    pts = [points[0]]
+    for p in points[1:]:
+        if np.linalg.norm(p - pts[-1]) > 1e-6:
+            pts.append(p)
+    return Polyline.of(np.array(pts), closed=False)
+
+
+@dataclass(frozen=True)
+class Takeover:
+    t: float
+    reason: str
+
+
+class SafetyDriver:
+    """Call :meth:`update` with the ground truth every control step: it returns the expert's
+    command while the safety driver is driving, else None."""
+
+    def __init__(self, world: World, path: Plan, start: Pose2D, settings: SafetySettings | None = None, speed: float | None = None) -> None:
+        self.settings = settings or SafetySettings()
+        self.plan = path
+        self.line = path_polyline(world, path, beyond_m=BEYOND_GOAL_M)
+        first = world.route(path.legs[0].vertex)
+        route = Route("plan", False, speed or first.speed, tuple((float(x), float(y)) for x, y in self.line.points), first.color, "")
+        self.expert = Expert(route)
+        self.expert.reset(start)
+        self.driving = False
+        self.human_s = 0.0
+        self.takeovers: list[Takeover] = []
+        self.offset_m = 0.0
+        self.heading_deg = 0.0
+
+    @property
+    def progress_m(self) -> float:
+        return self.expert.s
+
+    def errors(self, pose: Pose2D) -> tuple[float, float]:
+        """(metres from the path, degrees from its heading) near the expert's place on it."""
+        s, d = self.line.project(pose.xy, near=self.expert.s, window=3.0)
+        w = self.settings.corner_window_m
+        heading = min(abs(wrap_angle(pose.theta - self.line.heading_at(min(max(s + k, 0.0), self.line.length)))) for k in (-w, 0.0, w))
+        return d, math.degrees(heading)
+
+    def update(self, truth: GroundTruth, dt: float) -> Command | None:
+        s = self.settings
+        command = self.expert.act(truth.pose, dt)  # keeps its place on the path every step
+        self.offset_m, self.heading_deg = self.errors(truth.pose)
+        if not self.driving:
+            reason = None
+            if self.offset_m > s.max_offset_m:
+                reason = f"{self.offset_m:.2f} m from the path"
+            elif self.heading_deg > s.max_heading_deg:
+                reason = f"heading {self.heading_deg:.0f} degrees off the path"
+            elif truth.clearance < s.min_clearance_m:
+                reason = f"{truth.clearance:.2f} m from an obstacle"
+            if reason is None:
+                return None
+            self.driving = True
+            self.takeovers.append(Takeover(truth.t, reason))
+        elif self.offset_m <= s.handback_offset_m and self.heading_deg <= s.handback_heading_deg and truth.clearance >= s.min_clearance_m:
+            self.driving = False
+            return None
+        self.human_s += dt
+        return command
+
+
+def plan_truth(world: World, taught: Sequence[GraphEdge], start: Pose2D, goal: Pose2D, start_route: str, goal_route: str) -> Plan:
+    """The path the robot should take, on the routes' geometry (for the safety driver and scoring)."""
+    lengths = {r.name: Polyline.of(r.waypoints, r.closed).length for r in world.routes}
+    s0, _ = Polyline.of(world.route(start_route).waypoints, world.route(start_route).closed).project(start.xy)
+    s1, _ = Polyline.of(world.route(goal_route).waypoints, world.route(goal_route).closed).project(goal.xy)
+    return plan(true_graph(world, taught), lengths, (start_route, s0), (goal_route, s1))
