@@ -617,12 +617,12 @@ def _subset_score(pos: np.ndarray, neg: np.ndarray, subset: Sequence[int], floor
     return recall, threshold, negative_max
 
 
-def _choose_snapshots(pos: np.ndarray, neg: np.ndarray, floor: int, margin: int, limit: int) -> list[int]:
+def _choose_snapshots(pos: np.ndarray, neg: np.ndarray, floor: int, margin: int, limit: int, keep: Sequence[int] = ()) -> list[int]:
     """Greedy: keep adding the snapshot that raises recall most (ties: the lower threshold) until
     ``limit`` are kept or none helps. Fewer snapshots cost less per frame, and a snapshot that
     matches the rest of the route raises everyone's threshold, so leaving it out can raise recall."""
-    chosen: list[int] = []
-    best_recall = -1.0
+    chosen: list[int] = sorted(set(keep))
+    best_recall = _subset_score(pos, neg, chosen, floor, margin)[0] if chosen else -1.0
     while len(chosen) < limit:
         candidates = [i for i in range(pos.shape[1]) if i not in chosen]
         if not candidates:
@@ -645,6 +645,7 @@ def calibrate(
     margin: int = 3,
     ratio_choices: Sequence[float] = (0.3, 0.4, 0.5),
     max_snapshots: int = 4,
+    keep: Sequence[int] = (),
 ) -> Recogniser:
     """A recogniser whose thresholds, and which of the snapshot images it keeps, are learned from
     a recording of the route.
@@ -655,7 +656,8 @@ def calibrate(
     below ``settings.min_inlier_ratio``), at most ``max_snapshots`` images are kept (greedily, by
     recall) and ``min_inliers`` becomes the smallest count that keeps every negative below it by
     ``margin`` inliers, never below ``settings.min_inliers``; the ratio with the best recall on the
-    positives wins (ties: the smaller ratio). Matching cost grows with the snapshots kept: four of
+    positives wins (ties: the smaller ratio). Snapshots listed in ``keep`` (indices) are always kept
+    (a goal's own image, say). Matching cost grows with the snapshots kept: four of
     six cost two thirds as much per frame. Raises :class:`RecogniserError` when no positive would fire.
     """
     base = settings or RecogniserSettings()
@@ -671,6 +673,9 @@ def calibrate(
     ratios = sorted({max(float(r), base.min_inlier_ratio) for r in ratio_choices} or {base.min_inlier_ratio})
     for r in ratios:
         _check_range("calibrate", "ratio_choices", r, 0.0, 1.0)
+    bad = [k for k in keep if not (isinstance(k, int) and 0 <= k < len(snapshots))]
+    if bad:
+        raise RecogniserError(f"calibrate: keep={list(keep)!r}: indices must name snapshot images 0-{len(snapshots) - 1}")
     recogniser = Recogniser.from_images(snapshots, base, names)
     n = len(recogniser.snapshots)
     # Score with the floor threshold so every snapshot that could pass is tried.
@@ -680,7 +685,7 @@ def calibrate(
     for r in ratios:
         pos_m = _evidence_matrix(pos, n, r, base.min_corner_angle_deg)
         neg_m = _evidence_matrix(neg, n, r, base.min_corner_angle_deg)
-        kept = _choose_snapshots(pos_m, neg_m, base.min_inliers, margin, max_snapshots)
+        kept = _choose_snapshots(pos_m, neg_m, base.min_inliers, margin, max(max_snapshots, len(set(keep))), keep)
         recall, threshold, negative_max = _subset_score(pos_m, neg_m, kept, base.min_inliers, margin)
         pos_ev = tuple(int(v) for v in pos_m[:, kept].max(axis=1))
         neg_ev = tuple(int(v) for v in neg_m[:, kept].max(axis=1))

@@ -168,29 +168,35 @@ class NavigationModels:
         q = encoded.pooled[0] / max(float(np.linalg.norm(encoded.pooled[0])), 1e-9)
         sim = m.features @ q
         places: dict[int, float] = {}
+        extra: dict[int, int] = {}  # pass id -> index of its recorded frame that matches the goal image best
         for pid in np.unique(m.pass_ids):
             idx = np.flatnonzero(m.pass_ids == pid)
             candidates = idx[np.argsort(-sim[idx])[:GOAL_CANDIDATES]]
-            scored = [(probe.check(self.store.load_image(m.images[i])).inliers, i) for i in candidates]
+            scored = [(probe.check(self.store.load_image(m.images[i])).inliers, int(i)) for i in candidates]
             inliers, i = max(scored)
             if inliers >= probe.settings.min_inliers:
                 places[int(pid)] = float(m.at_m[i])
+                extra[int(pid)] = i
         if not places:
             raise NavigationError(
                 f"goal image: g says {vertex} ({best:.2f}) but no recorded frame of {vertex} matches it by keypoints; "
                 "pick an image with more texture in view (posters, doors), or teach the route there again"
             )
+        # One image is a narrow view of the place: the recorded frames that match it best (taken a
+        # little to either side on other passes) join it as snapshots; calibration keeps the useful ones.
         positives, negatives = [], []
         for k, (rel, at, pid) in enumerate(zip(m.images, m.at_m, m.pass_ids, strict=True)):
-            if int(pid) not in places:
+            if int(pid) not in places or k == extra[int(pid)]:
                 continue
             gap = at - places[int(pid)]
             if GOAL_NEAR_M[0] <= gap <= GOAL_NEAR_M[1]:
                 positives.append(self.store.load_image(rel))
             elif abs(gap) > GOAL_AWAY_M and k % 3 == 0:
                 negatives.append(self.store.load_image(rel))
+        snapshots = [image, *(self.store.load_image(m.images[i]) for i in extra.values())]
+        names = ["goal", *(m.images[i] for i in extra.values())]
         try:
-            recogniser = calibrate([image], positives, negatives, names=["goal"])
+            recogniser = calibrate(snapshots, positives, negatives, names=names, keep=[0])
         except RecogniserError as exc:
             raise NavigationError(f"goal image: {exc}") from exc
         return Goal(vertex, float(np.median(list(places.values()))), probs, recogniser, image)

@@ -25,7 +25,6 @@ from sim.world import Pose2D, Route, World
 from tng_studio.navigation.planner import GraphEdge, Plan, plan
 from tng_studio.teach import route_meetings
 
-
 BEYOND_GOAL_M = 8.0  # the safety driver's path runs on past the goal (an overshoot is the navigator's failure, not a stop)
 
 
