@@ -114,13 +114,14 @@ class NavigationModels:
             raise NavigationError(
                 f"no {controller} controller for {', '.join(untrained)}: tng-studio train --project {project} --kind {controller}"
             )
-        recogniser_models = store.models("recogniser")
-        if not recogniser_models:
-            raise NavigationError(f"no intersection recognisers in {project!r}: tng-studio train --project {project} --kind recogniser")
-        entries = torch.load(store.root / recogniser_models[-1].path, weights_only=True)["entries"]
         recognisers: dict[tuple[str, str], Recogniser] = {}
         edges: list[GraphEdge] = []
-        for e in store.edges():
+        graph_edges = store.edges()
+        recogniser_models = store.models("recogniser")
+        if graph_edges and not recogniser_models:
+            raise NavigationError(f"no intersection recognisers in {project!r}: tng-studio train --project {project} --kind recogniser")
+        entries = torch.load(store.root / recogniser_models[-1].path, weights_only=True)["entries"] if graph_edges else {}
+        for e in graph_edges:
             label = f"{names[e.src]}->{names[e.dst]}"
             if label not in entries:
                 raise NavigationError(f"edge {label} has no trained recogniser: tng-studio train --project {project} --kind recogniser")

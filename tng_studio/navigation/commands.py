@@ -66,3 +66,47 @@ def add_parsers(sub: Any) -> None:
     nv.add_argument("--log", help="write every step's event as JSON lines here")
     nv.add_argument("--verbose", action="store_true", help="print every step, not only state changes")
     nv.set_defaults(func=_navigate)
+    add_experiment_parser(sub)
+
+
+def _experiment(args: argparse.Namespace) -> int:
+    from tng_studio.navigation.experiments import (
+        ControllersExperiment,
+        NavigationExperiment,
+        navigation_pairs,
+        run_controllers,
+        run_navigation,
+    )
+    from tng_studio.projects import open_project
+
+    with open_project(args.project) as store:
+        if args.which == "navigation":
+            pairs = navigation_pairs(store, args.quick)
+            folder, summary = run_navigation(store, NavigationExperiment(seed=args.seed, variation=args.variation, pairs=tuple(pairs)))
+            print(
+                f"navigation: {summary['success']}/{summary['episodes']} pairs reached the goal; mean PA {summary['mean_pa']} "
+                f"(paper {summary['paper']['mean_pa']}), worst {summary['worst_pa']} (paper {summary['paper']['worst_pa']}); "
+                f"median goal error {summary['median_goal_error_m']} m; mean real-time factor {summary['mean_real_time_factor']}"
+            )
+        else:
+            kinds = tuple(args.controllers.split(","))
+            laps = 1 if args.quick else args.laps
+            routes = tuple(t.name for t in store.trajectories())[:1] if args.quick else ()
+            folder, summary = run_controllers(store, ControllersExperiment(seed=args.seed, laps=laps, kinds=kinds, routes=routes))
+            for route, by_kind in sorted(summary["table"].items()):
+                for kind, cell in by_kind.items():
+                    print(f"{route} {kind:10} " + ", ".join(f"{v}: PA {pa}" for v, pa in cell.items()))
+    print(f"report: {folder / 'report.md'}")
+    return 0
+
+
+def add_experiment_parser(sub: Any) -> None:
+    ex = sub.add_parser("experiment", help="the paper's experiments in simulation (Table 1: controllers, Table 2: navigation)")
+    ex.add_argument("which", choices=["controllers", "navigation"])
+    ex.add_argument("--project", required=True, help="a trained project: of world loops (controllers) or office (navigation)")
+    ex.add_argument("--seed", type=int, default=0)
+    ex.add_argument("--quick", action="store_true", help="a few episodes only (minutes), for the test suite")
+    ex.add_argument("--laps", type=int, default=10, help="controllers: laps per loop, controller and condition")
+    ex.add_argument("--controllers", default="regression,detection", help="controllers: comma-separated kinds")
+    ex.add_argument("--variation", default="workday", help="navigation: the variation of the world (default workday)")
+    ex.set_defaults(func=_experiment)

@@ -18,7 +18,6 @@ from sim.sim import Sim
 from sim.world import Pose2D
 from tng_studio.navigation.bundle import NavigationError, NavigationModels
 from tng_studio.navigation.navigator import ARRIVED, NavEvent, Navigator, NavigatorSettings
-from tng_studio.navigation.planner import PlanError
 from tng_studio.navigation.safety import SafetyDriver, SafetySettings, percentage_autonomy, plan_truth
 
 
@@ -146,4 +145,69 @@ def run_episode(
     )
 
 
-__all__ = ["EpisodeResult", "EpisodeSettings", "EpisodeSpec", "PlanError", "run_episode"]
+@dataclass
+class LapResult:
+    """One lap of a loop by a vertex controller with the safety driver (Table 1)."""
+
+    route: str
+    controller: str
+    variation: str
+    seed: int
+    completed: bool
+    pa: float
+    human_s: float
+    total_s: float
+    takeovers: list[dict[str, Any]]
+    collisions: int
+    wall_s: float
+    trace: list[tuple[float, float, bool]] = field(default_factory=list)
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def run_lap(
+    sim: Sim,
+    encoder: Any,
+    controller: Any,
+    route: str,
+    seed: int,
+    controller_kind: str = "regression",
+    safety: SafetySettings | None = None,
+    trace_every: int = 5,
+) -> LapResult:
+    """One lap of ``route`` from its start with ``controller`` driving and the safety driver watching."""
+    from tng_studio.navigation.planner import Leg, Plan
+
+    started = time.perf_counter()
+    r = sim.world.route(route)
+    line = Polyline.of(r.waypoints, r.closed)
+    obs = sim.reset(seed, route)
+    lap = Plan((Leg(route, 0.0, line.length, line.length, None),))
+    driver = SafetyDriver(sim.world, lap, sim.pose, safety, speed=r.speed)
+    limit_s = 3.0 * line.length / max(r.speed, 0.1) + 30.0
+    trace: list[tuple[float, float, bool]] = []
+    collisions = steps = 0
+    while obs.t < limit_s and driver.progress_m < line.length - 0.3:
+        command = controller.act(encoder.encode(obs.image[None]))
+        truth = sim.truth
+        human = driver.update(truth, sim.dt)
+        obs = sim.step(human if human is not None else command)
+        collisions += sim.collision
+        steps += 1
+        if steps % trace_every == 0:
+            trace.append((round(truth.pose.x, 2), round(truth.pose.y, 2), human is not None))
+    return LapResult(
+        route=route,
+        controller=controller_kind,
+        variation="",
+        seed=seed,
+        completed=driver.progress_m >= line.length - 0.3,
+        pa=percentage_autonomy(driver.human_s, obs.t),
+        human_s=driver.human_s,
+        total_s=obs.t,
+        takeovers=[{"t": round(k.t, 1), "reason": k.reason} for k in driver.takeovers],
+        collisions=collisions,
+        wall_s=time.perf_counter() - started,
+        trace=trace,
+    )

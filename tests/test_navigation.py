@@ -1,0 +1,108 @@
+"""Navigation: planning with recorded distances, the navigator's inputs, the safety driver's
+accounting, and an end-to-end episode on a taught loop (record, train, navigate to a goal image)."""
+
+from __future__ import annotations
+
+import inspect
+import math
+import os
+import subprocess
+import sys
+import typing
+from pathlib import Path
+
+import pytest
+
+from sim.geometry import Polyline
+from sim.sim import GroundTruth, Observation
+from sim.world import Pose2D, World
+from tng_studio.navigation.navigator import Navigator
+from tng_studio.navigation.planner import GraphEdge, Leg, Plan, PlanError, along, plan
+from tng_studio.navigation.safety import SafetyDriver, SafetySettings, percentage_autonomy
+
+
+def test_distance_along_a_closed_trajectory_wraps() -> None:
+    assert along(10.0, 30.0, 100.0) == 20.0
+    assert along(90.0, 10.0, 100.0) == 20.0
+
+
+def test_plan_takes_the_shorter_way_by_recorded_distances() -> None:
+    lengths = {"A": 100.0, "B": 50.0, "C": 80.0}
+    edges = [
+        GraphEdge("A", "B", at_m=20.0, entry_m=5.0, turn=0.0),
+        GraphEdge("A", "C", at_m=70.0, entry_m=0.0, turn=math.pi / 2),
+        GraphEdge("B", "C", at_m=15.0, entry_m=60.0, turn=0.0),
+    ]
+    # From A at 10 m to C at 70 m: via B (10 + 10 + 10 m) beats A->C directly (60 + 70 m).
+    p = plan(edges, lengths, ("A", 10.0), ("C", 70.0))
+    assert p.vertices == ["A", "B", "C"]
+    assert [round(leg.distance_m, 1) for leg in p.legs] == [10.0, 10.0, 10.0]
+    assert p.legs[-1].edge is None
+    # Same vertex: straight along it, even if that wraps around.
+    assert plan(edges, lengths, ("A", 90.0), ("A", 5.0)).distance_m == pytest.approx(15.0)
+
+
+def test_no_path_names_the_unreachable_vertices() -> None:
+    lengths = {"A": 100.0, "B": 50.0, "C": 80.0}
+    with pytest.raises(PlanError, match=r"no path from A to C: .*reaches A, B; unreachable: C"):
+        plan([GraphEdge("A", "B", 20.0, 5.0, 0.0)], lengths, ("A", 0.0), ("C", 1.0))
+    with pytest.raises(PlanError, match="'D' is not a trajectory"):
+        plan([], lengths, ("D", 0.0), ("A", 1.0))
+
+
+def test_the_navigator_takes_camera_and_odometry_only() -> None:
+    hints = typing.get_type_hints(Navigator.step)
+    assert hints["observation"] is Observation
+    fields = set(inspect.signature(Observation).parameters)
+    assert fields == {"image", "odometry", "t", "step"}  # no pose, no ground truth
+    nav = Navigator.__new__(Navigator)
+    with pytest.raises(TypeError, match=r"takes a sim\.sim\.Observation"):
+        nav.step(GroundTruth(Pose2D(0, 0, 0), 0.0, False, 1.0, 0.0))  # type: ignore[arg-type]
+
+
+def test_percentage_autonomy() -> None:
+    assert percentage_autonomy(0.0, 100.0) == 100.0
+    assert percentage_autonomy(3.0, 100.0) == pytest.approx(97.0)
+
+
+def test_safety_driver_takes_over_off_the_path_and_hands_back_on_it(office: World) -> None:
+    route = office.route("T1")
+    line = Polyline.of(route.waypoints, route.closed)
+    lap = Plan((Leg("T1", 0.0, 20.0, 20.0, None),))
+    start = line.pose_at(2.0)
+    driver = SafetyDriver(office, lap, start, SafetySettings())
+
+    def truth(pose: Pose2D, t: float) -> GroundTruth:
+        return GroundTruth(pose, 0.0, False, 1.0, t)
+
+    assert driver.update(truth(start, 0.0), 0.1) is None  # on the path: nobody intervenes
+    p = line.pose_at(3.0)
+    off = Pose2D(p.x - 0.6 * math.sin(p.theta), p.y + 0.6 * math.cos(p.theta), p.theta)
+    assert driver.update(truth(off, 0.1), 0.1) is not None  # 0.6 m off: the safety driver drives
+    assert driver.takeovers[0].reason.startswith("0.60 m from the path")
+    assert driver.update(truth(line.pose_at(3.1), 0.2), 0.1) is None  # back on the path: handed back
+    turned = Pose2D(p.x, p.y, p.theta + math.radians(60))
+    assert driver.update(truth(turned, 0.3), 0.1) is not None and "heading" in driver.takeovers[1].reason
+    assert driver.human_s == pytest.approx(0.2)
+
+
+def run(*args: str, projects: Path, timeout: float = 900) -> subprocess.CompletedProcess[str]:
+    env = {**os.environ, "TNG_PROJECTS": str(projects)}
+    return subprocess.run([sys.executable, "-m", "tng_studio", *args], env=env, capture_output=True, text=True, timeout=timeout)
+
+
+def test_navigate_to_a_goal_image_on_a_taught_loop(tmp_path: Path) -> None:
+    """As a user: teach two loops, train, and send the robot to a picture taken on one of them."""
+    for route, passes in (("L1", "3"), ("L2", "2")):
+        recorded = run("record", "--project", "lp", "--world", "loops", "--route", route, "--passes", passes, projects=tmp_path)
+        assert recorded.returncode == 0, recorded.stderr
+    for kind in ("regression", "classifier"):
+        trained = run("train", "--project", "lp", "--kind", kind, projects=tmp_path)
+        assert trained.returncode == 0, trained.stdout + trained.stderr
+    nav = run(
+        "navigate", "--project", "lp", "--start", "L1:3", "--goal", "L1:30", "--log", str(tmp_path / "events.jsonl"), projects=tmp_path
+    )
+    assert nav.returncode == 0 and nav.stdout.splitlines()[-1].startswith("SUCCESS"), nav.stdout + nav.stderr
+    states = {line.split()[2] for line in nav.stdout.splitlines() if " s " in line and not line.startswith(("SUCCESS", "FAILED"))}
+    assert {"localise", "follow", "arrived"} <= states, nav.stdout
+    assert (tmp_path / "events.jsonl").stat().st_size > 0

@@ -1,0 +1,366 @@
+"""The paper's experiments in simulation, one command each, reproducible from a seed.
+
+* ``tng-studio experiment controllers`` — Table 1: each controller kind on every loop of ``loops``,
+  laps with the safety driver, percentage autonomy before and after the "four weeks later"
+  variation.
+* ``tng-studio experiment navigation`` — Table 2: every ordered pair of trajectories of ``office``,
+  from a random pose on the source route to a goal image rendered fresh at a random pose on the
+  target route, under the "workday" variation (pedestrians).
+
+Each run writes ``<project>/runs/<experiment>-<seed>-<time>/``: ``results.json`` (every episode,
+every setting, the seed, the code version), ``report.md`` (tables beside the paper's numbers),
+``pa.png`` (heatmap) and ``map.png`` (each episode's driven path, coloured by who drove).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import statistics
+import subprocess
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any, Protocol
+
+import cv2
+import numpy as np
+
+from sim.sim import Sim, SimConfig
+from sim.topdown import PathOverlay, render_map, save_png
+from sim.variations import apply_variation
+from sim.world import World
+from tng_studio.navigation.bundle import NavigationError, NavigationModels
+from tng_studio.navigation.episode import EpisodeResult, EpisodeSettings, EpisodeSpec, run_episode
+from tng_studio.navigation.navigator import NavigatorSettings
+from tng_studio.navigation.safety import SafetySettings
+from tng_studio.store import ProjectStore
+
+PAPER_TABLE_2 = {"mean_pa": 96.3, "worst_pa": 92.1}
+PAPER_TABLE_1 = {  # route: (regression before, after, detection before, after)
+    "L1": (99.9, 97.0, 98.0, 97.1),
+    "L2": (99.8, 98.7, 99.7, 99.5),
+    "L3": (100.0, 99.6, 100.0, 99.2),
+    "L4": (100.0, 99.0, 99.9, 99.2),
+}
+
+
+def code_version() -> str:
+    try:
+        out = subprocess.run(
+            ["git", "describe", "--always", "--dirty"], capture_output=True, text=True, timeout=5, cwd=Path(__file__).parent
+        )
+        return out.stdout.strip() or "unknown"
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def run_folder(store: ProjectStore, name: str, seed: int) -> Path:
+    folder = store.root / "runs" / f"{name}-seed{seed}-{time.strftime('%Y%m%d-%H%M%S')}"
+    folder.mkdir(parents=True, exist_ok=False)
+    return folder
+
+
+@dataclass(frozen=True)
+class NavigationExperiment:
+    seed: int = 0
+    variation: str = "workday"
+    pairs: tuple[tuple[str, str], ...] = ()  # default: every ordered pair of trajectories
+    controller: str = "regression"
+
+
+def navigation_pairs(store: ProjectStore, quick: bool) -> list[tuple[str, str]]:
+    names = [t.name for t in store.trajectories()]
+    pairs = [(a, b) for a in names for b in names if a != b]
+    return pairs[:: max(len(pairs) // 3, 1)][:3] if quick else pairs
+
+
+def run_navigation(
+    store: ProjectStore,
+    experiment: NavigationExperiment,
+    progress: Callable[[str], None] = print,
+    settings: EpisodeSettings | None = None,
+    safety: SafetySettings | None = None,
+) -> tuple[Path, dict[str, Any]]:
+    """Table 2 on ``store``'s trained models. Returns the run folder and the summary."""
+    from sim.world import load_world
+
+    settings = settings or EpisodeSettings()
+    safety = safety or SafetySettings()
+    base = load_world(store.world)
+    world = apply_variation(base, experiment.variation, experiment.seed)
+    models = NavigationModels.load(store, controller=experiment.controller)  # type: ignore[arg-type]
+    rng = np.random.default_rng(experiment.seed)
+    pairs = list(experiment.pairs) or navigation_pairs(store, quick=False)
+    episodes: list[EpisodeResult] = []
+    lengths = {r.name: _route_length(world, r.name) for r in world.routes}
+    with Sim(world, SimConfig()) as sim:
+        for k, (src, dst) in enumerate(pairs):
+            spec = EpisodeSpec(
+                src, float(rng.uniform(0, lengths[src])), dst, float(rng.uniform(0, lengths[dst])), int(rng.integers(1 << 30))
+            )
+            result = run_episode(sim, models, spec, settings, safety)
+            episodes.append(result)
+            progress(
+                f"[{k + 1}/{len(pairs)}] {src}->{dst}: {'ok' if result.success else 'FAILED'} PA {result.pa:.1f}, "
+                f"goal error {result.goal_error_m:.2f} m, {result.driven_m:.0f} m in {result.total_s:.0f} s "
+                f"(RTF {result.real_time_factor:.1f}); {result.reason}"
+            )
+    folder = run_folder(store, "navigation", experiment.seed)
+    summary = _navigation_summary(episodes)
+    data = {
+        "experiment": "navigation",
+        "seed": experiment.seed,
+        "code_version": code_version(),
+        "project": store.name,
+        "world": store.world,
+        "settings": {
+            "experiment": asdict(experiment),
+            "episode": asdict(settings),
+            "safety": safety.to_dict(),
+            "navigator": asdict(NavigatorSettings()),
+        },
+        "summary": summary,
+        "episodes": [e.to_dict() for e in episodes],
+    }
+    (folder / "results.json").write_text(json.dumps(data, indent=1))
+    names = sorted({p for pair in pairs for p in pair})
+    save_png(
+        _heatmap(names, {(e.spec.start_route, e.spec.goal_route): e.pa for e in episodes}, "PA, navigation (row: from, column: to)"),
+        str(folder / "pa.png"),
+    )
+    save_png(_episode_map(world, episodes, "navigation episodes: blue autonomous, red safety driver"), str(folder / "map.png"))
+    (folder / "report.md").write_text(_navigation_report(data, names, episodes))
+    return folder, summary
+
+
+def _route_length(world: World, name: str) -> float:
+    from sim.geometry import Polyline
+
+    r = world.route(name)
+    return Polyline.of(r.waypoints, r.closed).length
+
+
+def _navigation_summary(episodes: Sequence[EpisodeResult]) -> dict[str, Any]:
+    pas = [e.pa for e in episodes]
+    errors = [e.goal_error_m for e in episodes if math.isfinite(e.goal_error_m)]
+    return {
+        "episodes": len(episodes),
+        "success": sum(e.success for e in episodes),
+        "mean_pa": round(statistics.fmean(pas), 2) if pas else None,
+        "worst_pa": round(min(pas), 2) if pas else None,
+        "median_goal_error_m": round(statistics.median(errors), 3) if errors else None,
+        "mean_real_time_factor": round(statistics.fmean(e.real_time_factor for e in episodes), 2) if episodes else None,
+        "paper": PAPER_TABLE_2,
+    }
+
+
+def _navigation_report(data: dict[str, Any], names: list[str], episodes: Sequence[EpisodeResult]) -> str:
+    s = data["summary"]
+    by = {(e.spec.start_route, e.spec.goal_route): e for e in episodes}
+
+    def matrix(value: Callable[[EpisodeResult], str]) -> list[str]:
+        rows = ["| from \\ to | " + " | ".join(names) + " |", "|---" * (len(names) + 1) + "|"]
+        for a in names:
+            cells = [value(by[(a, b)]) if (a, b) in by else ("—" if a == b else "") for b in names]
+            rows.append(f"| **{a}** | " + " | ".join(cells) + " |")
+        return rows
+
+    lines = [
+        f"# Navigation experiment (Table 2) — project {data['project']}, seed {data['seed']}, code {data['code_version']}",
+        "",
+        f"Variation `{data['settings']['experiment']['variation']}`, controller `{data['settings']['experiment']['controller']}`; "
+        f"safety driver {data['settings']['safety']}.",
+        "",
+        "| | this run | paper |",
+        "|---|---|---|",
+        f"| pairs reaching the goal | {s['success']} / {s['episodes']} | — |",
+        f"| mean PA | {s['mean_pa']} | {PAPER_TABLE_2['mean_pa']} |",
+        f"| worst pair PA | {s['worst_pa']} | {PAPER_TABLE_2['worst_pa']} |",
+        f"| median goal error | {s['median_goal_error_m']} m | — |",
+        f"| mean real-time factor | {s['mean_real_time_factor']} | — |",
+        "",
+        "## PA",
+        "",
+        *matrix(lambda e: f"{e.pa:.1f}" + ("" if e.success else " ✗")),
+        "",
+        "## Distance driven (m) / planned path (m)",
+        "",
+        *matrix(lambda e: f"{e.driven_m:.0f} / {e.path_m:.0f}"),
+        "",
+        "## Episodes",
+        "",
+        "| pair | success | PA | goal error (m) | heading error (deg) | take-overs | reason |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for e in episodes:
+        lines.append(
+            f"| {e.spec.start_route}->{e.spec.goal_route} | {'yes' if e.success else 'no'} | {e.pa:.1f} | {e.goal_error_m:.2f} | "
+            f"{e.heading_error_deg:.0f} | {len(e.takeovers)} | {e.reason} |"
+        )
+    lines += ["", "![PA](pa.png)", "", "![map](map.png)", ""]
+    return "\n".join(lines)
+
+
+def _heatmap(names: list[str], values: dict[tuple[str, str], float], title: str, cell: int = 90) -> np.ndarray:
+    n = len(names)
+    img = np.full((cell * (n + 1) + 40, cell * (n + 1), 3), 255, np.uint8)
+    cv2.putText(img, title, (8, 24), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
+    top = 40
+    for i, name in enumerate(names):
+        cv2.putText(img, name, (cell * (i + 1) + 30, top + cell // 2), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (0, 0, 0), 1, cv2.LINE_AA)
+        cv2.putText(img, name, (20, top + cell * (i + 1) + cell // 2), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (0, 0, 0), 1, cv2.LINE_AA)
+    for i, a in enumerate(names):
+        for j, b in enumerate(names):
+            x0, y0 = cell * (j + 1), top + cell * (i + 1)
+            if (a, b) not in values:
+                cv2.rectangle(img, (x0, y0), (x0 + cell - 2, y0 + cell - 2), (225, 225, 225), -1)
+                continue
+            pa = values[(a, b)]
+            k = float(np.clip((pa - 90.0) / 10.0, 0.0, 1.0))  # 90 and below red, 100 green
+            color = (int(220 * (1 - k) + 40 * k), int(60 * (1 - k) + 170 * k), 60)
+            cv2.rectangle(img, (x0, y0), (x0 + cell - 2, y0 + cell - 2), color, -1)
+            cv2.putText(img, f"{pa:.1f}", (x0 + 14, y0 + cell // 2 + 6), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (255, 255, 255), 2, cv2.LINE_AA)
+    return img
+
+
+class _Traced(Protocol):
+    trace: list[tuple[float, float, bool]]
+
+
+def _episode_map(world: World, episodes: Sequence[_Traced], title: str) -> np.ndarray:
+    overlays: list[PathOverlay] = []
+    for e in episodes:
+        run: list[tuple[float, float]] = []
+        human = None
+        for x, y, h in e.trace:
+            if human is not None and h != human and run:
+                overlays.append(PathOverlay(run, (0.85, 0.1, 0.1) if human else (0.1, 0.3, 0.85), 2))
+                run = run[-1:]
+            run.append((x, y))
+            human = h
+        if len(run) > 1:
+            overlays.append(PathOverlay(run, (0.85, 0.1, 0.1) if human else (0.1, 0.3, 0.85), 2))
+    return render_map(world, paths=overlays, title=title)
+
+
+# ---- Table 1: controllers on loops ----------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class ControllersExperiment:
+    seed: int = 0
+    laps: int = 10
+    kinds: tuple[str, ...] = ("regression", "detection")
+    routes: tuple[str, ...] = ()  # default: every trajectory of the project
+    variations: tuple[str, ...] = ("none", "four-weeks-later")
+
+
+def run_controllers(
+    store: ProjectStore, experiment: ControllersExperiment, progress: Callable[[str], None] = print, safety: SafetySettings | None = None
+) -> tuple[Path, dict[str, Any]]:
+    """Table 1 on ``store``'s trained controllers (a project of the ``loops`` world)."""
+    from sim.world import load_world
+    from tng_studio.learning.encoder import load_encoder
+    from tng_studio.navigation.bundle import _controller
+    from tng_studio.navigation.episode import LapResult, run_lap
+
+    safety = safety or SafetySettings()
+    encoder = load_encoder()
+    size = (int(encoder.input_size[0]), int(encoder.input_size[1]))
+    routes = list(experiment.routes) or [t.name for t in store.trajectories()]
+    base = load_world(store.world)
+    laps: list[LapResult] = []
+    for variation in experiment.variations:
+        world = apply_variation(base, variation, experiment.seed)
+        with Sim(world, SimConfig()) as sim:
+            for kind in experiment.kinds:
+                for route in routes:
+                    t = store.trajectory(route)
+                    records = [m for m in store.models(kind) if m.trajectory_id == t.id]
+                    if not records:
+                        raise NavigationError(f"no {kind} controller for {route}: tng-studio train --project {store.name} --kind {kind}")
+                    controller = _controller(store, kind, records[-1], encoder.id, size)
+                    for lap in range(experiment.laps):
+                        result = run_lap(sim, encoder, controller, t.route or route, experiment.seed * 1000 + lap, kind, safety)
+                        result.variation = variation
+                        laps.append(result)
+                        progress(
+                            f"{variation:16} {kind:10} {route} lap {lap + 1}/{experiment.laps}: PA {result.pa:.1f} "
+                            f"({len(result.takeovers)} take-overs, {result.collisions} collision steps)"
+                        )
+    table: dict[str, dict[str, dict[str, float]]] = {}
+    for r in laps:
+        cell = table.setdefault(r.route, {}).setdefault(r.controller, {})
+        cell.setdefault(r.variation, 0.0)
+    for route, by_kind in table.items():
+        for kind, cell in by_kind.items():
+            for variation in list(cell):
+                pas = [x.pa for x in laps if x.route == route and x.controller == kind and x.variation == variation]
+                cell[variation] = round(statistics.fmean(pas), 2)
+    folder = run_folder(store, "controllers", experiment.seed)
+    data = {
+        "experiment": "controllers",
+        "seed": experiment.seed,
+        "code_version": code_version(),
+        "project": store.name,
+        "world": store.world,
+        "settings": {"experiment": asdict(experiment), "safety": safety.to_dict()},
+        "table": table,
+        "paper": PAPER_TABLE_1,
+        "laps": [x.to_dict() for x in laps],
+    }
+    (folder / "results.json").write_text(json.dumps(data, indent=1))
+    (folder / "report.md").write_text(_controllers_report(data, experiment))
+    cols = [f"{k[:3]}/{v[:4]}" for k in experiment.kinds for v in experiment.variations]
+    values = {(route, f"{k[:3]}/{v[:4]}"): table[route][k][v] for route in table for k in experiment.kinds for v in experiment.variations}
+    save_png(
+        _heatmap_rect(sorted(table), cols, values, "PA per lap, mean (row: loop, column: controller/variation)"), str(folder / "pa.png")
+    )
+    save_png(_episode_map(base, laps, "controller laps: blue autonomous, red safety driver"), str(folder / "map.png"))
+    return folder, {"table": table}
+
+
+def _controllers_report(data: dict[str, Any], experiment: ControllersExperiment) -> str:
+    v0, v1 = (*experiment.variations, "", "")[:2]
+    lines = [
+        f"# Controllers experiment (Table 1) — project {data['project']}, seed {data['seed']}, code {data['code_version']}",
+        "",
+        f"{experiment.laps} lap(s) per loop, controller and condition; safety driver {data['settings']['safety']}.",
+        "",
+        "| loop | controller | PA before | PA after (" + v1 + ") | difference | paper before → after |",
+        "|---|---|---|---|---|---|",
+    ]
+    for route, by_kind in sorted(data["table"].items()):
+        for kind, cell in by_kind.items():
+            before, after = cell.get(v0), cell.get(v1)
+            paper = PAPER_TABLE_1.get(route)
+            ref = ""
+            if paper:
+                b, a = (paper[0], paper[1]) if kind == "regression" else (paper[2], paper[3])
+                ref = f"{b} → {a}"
+            diff = f"{after - before:+.2f}" if before is not None and after is not None else ""
+            lines.append(f"| {route} | {kind} | {before} | {after} | {diff} | {ref} |")
+    lines += ["", "![PA](pa.png)", "", "![map](map.png)", ""]
+    return "\n".join(lines)
+
+
+def _heatmap_rect(rows: list[str], cols: list[str], values: dict[tuple[str, str], float], title: str, cell: int = 90) -> np.ndarray:
+    img = np.full((cell * (len(rows) + 1) + 40, cell * (len(cols) + 1), 3), 255, np.uint8)
+    cv2.putText(img, title, (8, 24), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
+    top = 40
+    for j, c in enumerate(cols):
+        cv2.putText(img, c, (cell * (j + 1) + 6, top + cell // 2), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
+    for i, r in enumerate(rows):
+        cv2.putText(img, r, (20, top + cell * (i + 1) + cell // 2), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (0, 0, 0), 1, cv2.LINE_AA)
+        for j, c in enumerate(cols):
+            x0, y0 = cell * (j + 1), top + cell * (i + 1)
+            pa = values.get((r, c))
+            if pa is None:
+                continue
+            k = float(np.clip((pa - 90.0) / 10.0, 0.0, 1.0))
+            color = (int(220 * (1 - k) + 40 * k), int(60 * (1 - k) + 170 * k), 60)
+            cv2.rectangle(img, (x0, y0), (x0 + cell - 2, y0 + cell - 2), color, -1)
+            cv2.putText(img, f"{pa:.1f}", (x0 + 14, y0 + cell // 2 + 6), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (255, 255, 255), 2, cv2.LINE_AA)
+    return img
