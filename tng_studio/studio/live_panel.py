@@ -4,12 +4,14 @@ counters. Also moves the robot in the 3D view with every display frame."""
 from __future__ import annotations
 
 import html
+import math
 import threading
 
 import cv2
 import numpy as np
 import viser
 
+from sim.world import Pose2D
 from tng_studio.studio import assets
 from tng_studio.studio.server import Studio, guarded, notify
 from tng_studio.studio.sim_loop import LiveFrame
@@ -29,7 +31,7 @@ class LivePanel:
         self.status = gui.add_html("", order=ORDER_STATUS)
         self.take = gui.add_button("Take over driving", icon=viser.Icon.STEERING_WHEEL, color="gray", order=ORDER_TAKE)
         self._last_status = ""
-        self._frames = 0
+        self._shown_pose: Pose2D | None = None
         self._lock = threading.Lock()
         self.take.on_click(guarded("Take over")(self._take_over))
         studio.lock.changed.append(lambda holder: self.tick())
@@ -47,7 +49,16 @@ class LivePanel:
         # On the sim thread: only cheap handle updates (viser queues them).
         # Sent at twice the camera's size: the browser shows a GUI image at its pixel size.
         self.camera.image = cv2.resize(frame.image, None, fx=DISPLAY_SCALE, fy=DISPLAY_SCALE, interpolation=cv2.INTER_LINEAR)
-        self.studio.scene.set_robot(frame.pose)
+        # The 3D view redraws on every change (viser renders on demand, in software WebGL without a
+        # GPU): move the robot there at the control rate, and only when it moved.
+        last = self._shown_pose
+        if frame.observed and (
+            last is None
+            or math.dist(last.xy, frame.pose.xy) > 0.002
+            or abs(math.remainder(last.theta - frame.pose.theta, math.tau)) > 0.002
+        ):
+            self._shown_pose = frame.pose
+            self.studio.scene.set_robot(frame.pose)
 
     def _take_over(self, event: viser.GuiEvent[viser.GuiButtonHandle]) -> None:
         cid = event.client_id

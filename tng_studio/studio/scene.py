@@ -74,6 +74,8 @@ class WorldScene:
             color=ROBOT_COLOR,
             dimensions=(ROBOT_LENGTH, ROBOT_WIDTH, 0.32),
             position=(0.0, 0.0, 0.26),
+            cast_shadow=False,
+            receive_shadow=False,
         )
         scene.add_box("/robot/nose", color=(40, 40, 40), dimensions=(0.12, 0.3, 0.1), position=(ROBOT_LENGTH / 2, 0.0, 0.38))
         c = self.camera
@@ -99,7 +101,7 @@ class WorldScene:
             for f in w.floors
         ]
         base = _box((w.size[0] / 2, w.size[1] / 2, -0.05), (w.size[0], w.size[1], 0.02), 0.0, (236, 236, 232))
-        self.server.scene.add_mesh_trimesh("/world/floor", _concat([base, *floors]), cast_shadow=False)
+        self.server.scene.add_mesh_trimesh("/world/floor", _concat([base, *floors]), cast_shadow=False, receive_shadow=False)
         walls = []
         for wall in w.walls:
             yaw = math.atan2(wall.direction[1], wall.direction[0])
@@ -116,10 +118,10 @@ class WorldScene:
             cx, cy = wall.point_at(door.at)
             off = side * (wall.thickness / 2 + 0.02)
             walls.append(_box((cx + nx * off, cy + ny * off, 0.5), (door.width, 0.03, 1.0), yaw, _rgb255(door.color)))
-        self.server.scene.add_mesh_trimesh("/world/walls", _concat(walls))
+        self.server.scene.add_mesh_trimesh("/world/walls", _concat(walls), cast_shadow=False, receive_shadow=False)
         props = [_box((p.pose.x, p.pose.y, p.size[2] / 2), p.size, p.pose.theta, _rgb255(p.color)) for p in w.props if p.size[2] > 0.01]
         if props:
-            self.server.scene.add_mesh_trimesh("/world/props", _concat(props))
+            self.server.scene.add_mesh_trimesh("/world/props", _concat(props), cast_shadow=False, receive_shadow=False)
 
     def set_robot(self, pose: Pose2D) -> None:
         with self.server.atomic():

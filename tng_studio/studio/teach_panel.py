@@ -98,7 +98,7 @@ class TeachPanel:
             self.undo_btn = gui.add_button("Undo last mark", icon=viser.Icon.ARROW_BACK_UP, color="gray")
             self.counts = gui.add_html("")
         with gui.add_folder("Trajectories", expand_by_default=False):
-            self.manage = gui.add_dropdown("Trajectory ", (NONE,), initial_value=NONE)
+            self.manage = gui.add_dropdown("Trajectory to edit", (NONE,), initial_value=NONE)
             self.rename_to = gui.add_text("Rename to", initial_value="")
             self.rename_btn = gui.add_button("Rename", icon=viser.Icon.PENCIL)
             self.delete_btn = gui.add_button("Delete…", icon=viser.Icon.TRASH, color="red")

@@ -126,7 +126,7 @@ class TrainPanel:
             self.kind = gui.add_dropdown(
                 "Model kind", tuple(self._kinds), initial_value="regression" if "regression" in self._kinds else self._kinds[0]
             )
-            self.trajectory = gui.add_dropdown("Trajectory", (NONE,), initial_value=NONE)
+            self.trajectory = gui.add_dropdown("Trajectory to train", (NONE,), initial_value=NONE)
             self.one_btn = gui.add_button("Train this model", icon=viser.Icon.PLAYER_PLAY)
             self.traj_btn = gui.add_button("Train this trajectory's controllers", icon=viser.Icon.ROUTE)
             self.stale_btn = gui.add_button("Train everything stale", icon=viser.Icon.REFRESH)

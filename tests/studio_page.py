@@ -1,0 +1,120 @@
+"""Helpers for the real-browser studio tests: start a studio on a free loopback port, open it in
+a page, and act through the page as a person would (hold buttons, press keys, fill fields)."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from tng_studio.studio import Studio, StudioConfig
+
+ARTIFACTS = Path(__file__).resolve().parents[1] / "artifacts" / "studio"
+VIEWPORT = {"width": 1200, "height": 850}
+
+
+def start_studio(root: Path) -> Studio:
+    return Studio.start(StudioConfig(root=root, host="127.0.0.1", port=0))
+
+
+def wait_for(predicate: Callable[[], bool], timeout: float, what: str, every: float = 0.02) -> float:
+    """Poll until ``predicate()``; returns the seconds waited or fails naming ``what``."""
+    start = time.monotonic()
+    while not predicate():
+        if time.monotonic() - start > timeout:
+            raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+        time.sleep(every)
+    return time.monotonic() - start
+
+
+class StudioPage:
+    """One browser page on the studio."""
+
+    def __init__(self, page, studio: Studio) -> None:  # type: ignore[no-untyped-def]
+        self.page, self.studio = page, studio
+
+    @classmethod
+    def open(cls, browser, studio: Studio) -> StudioPage:  # type: ignore[no-untyped-def]
+        context = browser.new_context(viewport=VIEWPORT)
+        page = context.new_page()
+        page.goto(studio.url)
+        page.get_by_role("button", name="Forward i").wait_for(timeout=30_000)
+        # The software-WebGL notice (top left) is closed if it shows; it covers none of the controls.
+        notice = page.get_by_text("Software WebGL rendering detected")
+        if notice.count():
+            close = page.locator("button.mantine-Notification-closeButton").first
+            if close.count():
+                close.click()
+        return cls(page, studio)
+
+    def close(self) -> None:
+        self.page.context.close()
+
+    def tab(self, name: str) -> None:
+        self.page.get_by_role("tab", name=name).click()
+
+    def button(self, name: str):  # type: ignore[no-untyped-def]
+        return self.page.get_by_role("button", name=name, exact=True)
+
+    def click(self, name: str) -> None:
+        self.button(name).click()
+
+    def hold(self, name: str, seconds: float) -> float:
+        """Hold the mouse on a button for ``seconds``; returns time.monotonic() right after release."""
+        box = self.button(name).bounding_box()
+        assert box is not None, f"button {name!r} is not visible"
+        self.page.mouse.move(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
+        self.page.mouse.down()
+        time.sleep(seconds)
+        self.page.mouse.up()
+        return time.monotonic()
+
+    def fill(self, label: str, text: str) -> None:
+        field = self.page.locator(f"xpath=//*[normalize-space(text())='{label}']/following::input[1]")
+        field.fill(text)
+        field.press("Tab")  # viser sends a text input's value on change
+
+    def choose(self, label: str, option: str) -> None:
+        self.page.get_by_role("combobox", name=label, exact=True).click()
+        self.page.get_by_role("option", name=option, exact=True).click()
+
+    def notification(self, contains: str, timeout: float = 10.0) -> str:
+        loc = self.page.locator(".mantine-Notification-root", has_text=contains).first
+        loc.wait_for(timeout=timeout * 1000)
+        return str(loc.inner_text())
+
+    def status(self) -> dict[str, str]:
+        el = self.page.locator("#tng-status")
+        return {k: el.get_attribute(f"data-{k}") or "" for k in ("holder", "frames", "x", "y")}
+
+    def camera_pixels(self) -> np.ndarray:
+        """The camera image as the page shows it (a screenshot of the element), as an RGB array."""
+        import cv2
+
+        png = self.camera().screenshot()
+        data = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)
+        return np.asarray(data[:, :, ::-1])
+
+    def camera(self):  # type: ignore[no-untyped-def]
+        return self.page.locator("xpath=//*[normalize-space(text())='Robot camera']/following::img[1]")
+
+    def camera_fps(self, seconds: float = 3.0) -> float:
+        """Distinct camera images the page received per second (counted in the page)."""
+        n = self.camera().evaluate(
+            """(img, ms) => new Promise(done => {
+                let n = 0; const seen = new Set();
+                const obs = new MutationObserver(() => { if (!seen.has(img.src)) { seen.add(img.src); n++; } });
+                obs.observe(img, {attributes: true, attributeFilter: ["src"]});
+                setTimeout(() => { obs.disconnect(); done(n); }, ms);
+            })""",
+            seconds * 1000,
+        )
+        return float(n) / seconds
+
+    def screenshot(self, name: str) -> Path:
+        ARTIFACTS.mkdir(parents=True, exist_ok=True)
+        path = ARTIFACTS / f"{name}.png"
+        self.page.screenshot(path=str(path))
+        return path

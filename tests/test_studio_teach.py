@@ -1,0 +1,163 @@
+"""The Teach tab in a real browser (headless Debian Chromium through Playwright), against a studio on
+a free loopback port: the live camera, hold-to-drive with the release watchdog, key driving,
+recording a pass, a bad name, marking an intersection (seen in the SVG graph), and two clients
+sharing the drive lock. The tests run in order on one studio, as one operator's session would."""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+from studio_page import StudioPage, start_studio, wait_for
+
+from sim.sim import STOP
+from tng_studio.studio import Studio
+
+
+@pytest.fixture(scope="module")
+def studio(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Studio]:
+    s = start_studio(tmp_path_factory.mktemp("studio-teach") / "teach")
+    yield s
+    s.close()
+
+
+@pytest.fixture(scope="module")
+def ui(chromium, studio: Studio) -> Iterator[StudioPage]:  # type: ignore[no-untyped-def]
+    page = StudioPage.open(chromium, studio)
+    yield page
+    page.close()
+
+
+def _xy(studio: Studio) -> tuple[float, float]:
+    return studio.loop.state.pose.xy
+
+
+def test_the_page_shows_the_live_camera_and_the_3d_world(ui: StudioPage, studio: Studio) -> None:
+    wait_for(lambda: ui.camera().count() > 0, 10, "the camera image")
+    pixels = ui.camera_pixels()
+    assert pixels.shape[0] >= 200 and pixels.shape[1] >= 280, pixels.shape  # shown at twice the camera's 160x120
+    assert pixels.std() > 12, "the camera image is blank"
+    assert ui.page.locator("canvas").count() >= 1  # the 3D view
+    assert ui.page.get_by_text("driving: nobody").count() == 1
+    ui.screenshot("01-teach-start")
+
+
+def test_holding_forward_drives_and_releasing_stops_within_0_3_s(ui: StudioPage, studio: Studio) -> None:
+    start = _xy(studio)
+    released = ui.hold("Forward i", 1.5)
+    # The command goes to zero at once on release (the click that ends a hold) or by the watchdog.
+    stop_latency = wait_for(lambda: studio.loop.state.target == STOP, 1.0, "the drive command to stop")
+    moved = math.dist(start, _xy(studio))
+    assert moved > 0.25, f"the robot moved {moved:.2f} m while the button was held"
+    assert stop_latency <= 0.3, f"stop took {stop_latency:.3f} s after release"
+    # Then it brakes within its deceleration limit (1.5 m/s²: 0.33 s from 0.5 m/s) and stays put.
+    wait_for(lambda: abs(studio.loop.state.command.v) < 0.01, 1.5, "the robot to stand still")
+    stopped_after = time.monotonic() - released
+    assert stopped_after < 1.0, f"still moving {stopped_after:.2f} s after release"
+    here = _xy(studio)
+    time.sleep(0.5)
+    assert math.dist(here, _xy(studio)) < 0.02
+    assert ui.status()["holder"] != ""  # the first client to drive holds the lock
+
+
+def test_keys_drive_with_key_repeat_and_k_stops(ui: StudioPage, studio: Studio) -> None:
+    ui.page.mouse.click(300, 450)  # focus the 3D view (hotkeys are ignored while a text field has focus)
+    theta0 = studio.loop.state.pose.theta
+    for _ in range(12):  # a held key: the OS repeats it about every 30-80 ms
+        ui.page.keyboard.press("j")
+        time.sleep(0.08)
+    ui.page.keyboard.press("k")
+    wait_for(lambda: studio.loop.state.target == STOP, 0.5, "k to stop the robot")
+    turned = abs(math.remainder(studio.loop.state.pose.theta - theta0, 2 * math.pi))
+    assert turned > math.radians(20), f"turned {math.degrees(turned):.0f} degrees on key j"
+    xy = _xy(studio)
+    for _ in range(10):
+        ui.page.keyboard.press("i")
+        time.sleep(0.08)
+    wait_for(lambda: studio.loop.state.target == STOP, 1.5, "the key watchdog to stop the robot")
+    assert math.dist(xy, _xy(studio)) > 0.15
+
+
+def test_recording_a_pass_writes_frames_to_the_project(ui: StudioPage, studio: Studio) -> None:
+    ui.fill("New trajectory name", "Corridor")
+    ui.click("Start pass")
+    wait_for(lambda: studio.loop.state.recording == "Corridor", 5, "recording to start")
+    ui.hold("Forward i", 2.0)
+    wait_for(lambda: studio.loop.state.pass_frames >= 15, 5, "frames to be recorded")
+    assert int(ui.status()["frames"] or 0) > 0 or studio.loop.state.pass_frames > 0
+    ui.screenshot("02-teach-recording")
+    ui.click("Stop pass")
+    wait_for(lambda: studio.loop.state.recording is None, 5, "the pass to stop")
+    passes = studio.loop.call(lambda s: s.store.passes("Corridor"))
+    assert len(passes) == 1 and passes[0].status == "complete" and passes[0].frame_count >= 15
+    frames = studio.loop.call(lambda s: s.store.frames(passes[0].id))
+    assert all((studio.store.root / f.image).is_file() for f in frames)
+    assert max(f.v for f in frames) > 0.2  # the operator's command is recorded with each frame
+    ui.page.locator("#tng-counts", has_text="Corridor").wait_for(timeout=5000)
+
+
+def test_a_bad_trajectory_name_is_explained_and_nothing_is_lost(ui: StudioPage, studio: Studio) -> None:
+    ui.choose("Trajectory", "(new trajectory)")
+    ui.fill("New trajectory name", "Corridor")
+    ui.click("Start pass")
+    text = ui.notification("already exists")
+    assert "New trajectory name" in text and "'Corridor'" in text and "pick it under 'Trajectory'" in text
+    assert studio.loop.state.recording is None
+    ui.fill("New trajectory name", "")
+    ui.click("Start pass")
+    assert "is empty" in ui.notification("is empty")
+    passes = studio.loop.call(lambda s: s.store.passes("Corridor"))
+    assert len(passes) == 1 and passes[0].frame_count >= 15  # the recorded pass is untouched
+
+
+def test_marking_an_intersection_creates_an_edge_with_a_snapshot_shown_in_the_graph(ui: StudioPage, studio: Studio) -> None:
+    ui.choose("Trajectory", "(new trajectory)")
+    ui.fill("New trajectory name", "Hall")
+    ui.click("Start pass")
+    wait_for(lambda: studio.loop.state.recording == "Hall", 5, "recording of Hall to start")
+    ui.hold("Left j", 0.8)
+    ui.hold("Forward i", 1.5)
+    wait_for(lambda: studio.loop.state.pass_frames >= 10, 5, "frames of Hall")
+    ui.choose("Intersection toward", "Corridor")
+    ui.click("Mark intersection")
+    ui.notification("Intersection marked")
+    ui.click("Stop pass")
+    wait_for(lambda: studio.loop.state.recording is None, 5, "the pass to stop")
+    edge = studio.loop.call(lambda s: s.store.edge("Hall", "Corridor"))
+    snaps = studio.loop.call(lambda s: s.store.snapshots(kind="intersection", edge=("Hall", "Corridor")))
+    assert edge.at_m is not None and len(snaps) == 1 and len(snaps[0].images) >= 1
+    ui.tab("Graph")
+    arrow = ui.page.locator("#tng-graph-svg path.edge[data-src='Hall'][data-dst='Corridor']")
+    arrow.wait_for(timeout=5000)
+    assert arrow.get_attribute("data-snapshots") == "1"
+    assert ui.page.locator("#tng-graph-svg g.vertex").count() == 2
+    ui.page.locator("#tng-edge-info img").first.wait_for(timeout=5000)  # the edge's snapshot images are shown
+    ui.screenshot("03-graph-after-intersection")
+    ui.tab("Teach")
+
+
+def test_two_browsers_share_the_robot_and_one_drives_at_a_time(chromium, ui: StudioPage, studio: Studio, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+    other = StudioPage.open(chromium, studio)
+    try:
+        holder = ui.status()["holder"]
+        assert holder != ""
+        other.page.locator(f"#tng-status[data-holder='{holder}']").wait_for(timeout=5000)  # the second browser sees who drives
+        before = _xy(studio)
+        other.hold("Forward i", 0.8)
+        assert "is driving" in other.notification("is driving")
+        time.sleep(0.3)
+        assert math.dist(before, _xy(studio)) < 0.02, "a client without the lock moved the robot"
+        other.click("Take over driving")
+        wait_for(lambda: studio.lock.holder is not None and str(studio.lock.holder) != holder, 5, "the take-over")
+        new_holder = str(studio.lock.holder)
+        ui.page.locator(f"#tng-status[data-holder='{new_holder}']").wait_for(timeout=5000)  # the first browser sees it too
+        ui.notification("took over driving")
+        other.hold("Forward i", 1.0)
+        wait_for(lambda: math.dist(before, _xy(studio)) > 0.1, 3, "the new driver to move the robot")
+        other.screenshot("04-second-client-driving")
+    finally:
+        other.close()
+    wait_for(lambda: studio.lock.holder is None, 5, "the lock to be released when its holder leaves")
