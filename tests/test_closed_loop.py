@@ -25,6 +25,12 @@ def test_regression_controller_drives_a_lap_of_L1_closed_loop(tmp_path: Path) ->
         (model,) = store.models("regression")
         held = model.metrics["held_out"]
         assert held["w_mae_rad_s"] < 0.2 and held["v_mae_m_s"] < 0.15, held
+        # The simulator's offset views (rendered off the route, labelled by the expert) joined training.
+        from tng_studio.learning.sim_views import load_views
+
+        views = [load_views(store, model.encoder or "", p.id) for p in store.passes("L1")[:2]]
+        assert all(v is not None and len(v.frame_ids) > 100 for v in views)
+        assert any(abs(w) > 0.2 for v in views if v is not None for w in v.w)  # corrections back to the route
     drive = run("drive", "--project", "l1", "--trajectory", "L1", projects=tmp_path)
     assert drive.returncode == 0 and "lap completed" in drive.stdout, drive.stdout + drive.stderr
     assert ", 0 collision steps" in drive.stdout

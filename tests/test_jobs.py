@@ -114,3 +114,20 @@ def test_recogniser_job_calibrates_each_edge_and_scores_the_held_out_pass(small_
         assert held["edges"] == 1 and held["elsewhere_m"] > 0
         log = (small_project / str(job.log)).read_text()
         assert "T1->T5" in log and "min_inliers" in log
+
+
+def test_a_job_left_running_by_a_runner_that_died_is_failed_saying_so(tmp_path: Path) -> None:
+    import subprocess
+
+    gone = subprocess.Popen(["true"])
+    gone.wait()
+    with ProjectStore.create(tmp_path / "p", "office") as store:
+        job = store.add_job("features", {})
+        assert store.set_job_status_if(job.id, ["queued"], "running", started=time.time(), pid=gone.pid)
+    runner = JobRunner(tmp_path / "p")
+    try:
+        job = runner.status(job.id)
+    finally:
+        runner.close()
+    assert job.status == "failed"
+    assert job.error is not None and f"interrupted: its process (pid {gone.pid}) stopped" in job.error and "start it again" in job.error

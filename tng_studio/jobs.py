@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import contextlib
 import multiprocessing as mp
+import os
 import threading
 import time
 import traceback
@@ -81,7 +82,7 @@ def run_job(project_root: str, job_id: int) -> None:
     """The body of a job process (also callable in-process, e.g. by another engine)."""
     with ProjectStore.open(project_root) as store:
         job = store.job(job_id)
-        if not store.set_job_status_if(job_id, ["queued"], "running", started=time.time()):
+        if not store.set_job_status_if(job_id, ["queued"], "running", started=time.time(), pid=os.getpid()):
             return
         logs = store.root / "runs" / "jobs"
         logs.mkdir(parents=True, exist_ok=True)
@@ -109,6 +110,16 @@ def run_job(project_root: str, job_id: int) -> None:
             store.set_job_status_if(job_id, ["running", "cancelling"], "done", ended=time.time(), model_id=model_id)
 
 
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
 class JobRunner:
     """Runs a project's jobs in background processes, ``max_parallel`` at a time."""
 
@@ -128,7 +139,23 @@ class JobRunner:
         with self._lock:
             if self._open is None:
                 self._open = ProjectStore.open(self.root)
+                self._fail_orphans(self._open)
             yield self._open
+
+    @staticmethod
+    def _fail_orphans(store: ProjectStore) -> None:
+        """Jobs left running by a runner that died (its job processes die with it): failed, saying so."""
+        for job in [*store.jobs("running"), *store.jobs("cancelling")]:
+            if job.pid is not None and _alive(job.pid):
+                continue
+            who = f"its process (pid {job.pid})" if job.pid else "its process"
+            store.set_job_status_if(
+                job.id,
+                ["running", "cancelling"],
+                "failed",
+                ended=time.time(),
+                error=f"interrupted: {who} stopped before it finished (the program that started it quit or was killed); start it again",
+            )
 
     def running(self) -> list[int]:
         """Ids of the jobs whose processes this runner started and are still being watched."""

@@ -29,7 +29,7 @@ import sqlite_utils
 
 from tng_studio.errors import StoreError
 
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
 DB_NAME = "project.db"
 JPEG_QUALITY = 90
 RECOMMENDED_PASSES = 3
@@ -148,6 +148,7 @@ class Job:
     log: str | None  # path relative to the project
     error: str | None
     model_id: int | None
+    pid: int | None = None  # the process running it, while it runs
 
 
 @dataclass(frozen=True)
@@ -357,7 +358,12 @@ def _migrate_to_2(db: sqlite_utils.Database) -> None:
     db.table("models").add_column("job_id", int)
 
 
-MIGRATIONS: dict[int, Callable[[sqlite_utils.Database], None]] = {1: _migrate_to_1, 2: _migrate_to_2}
+def _migrate_to_3(db: sqlite_utils.Database) -> None:
+    """Version 3: the process id that runs a job (to tell a running job from one whose runner died)."""
+    db.table("jobs").add_column("pid", int)
+
+
+MIGRATIONS: dict[int, Callable[[sqlite_utils.Database], None]] = {1: _migrate_to_1, 2: _migrate_to_2, 3: _migrate_to_3}
 
 
 # ---- the store -----------------------------------------------------------------------------
@@ -1043,7 +1049,7 @@ class ProjectStore:
         return [_job(_row(self.db, "jobs", r)) for r in self.db.execute(sql + " ORDER BY id", args).fetchall()]
 
     def update_job(self, job_id: int, **fields: Any) -> None:
-        allowed = {"status", "progress", "epoch", "loss", "started", "ended", "log", "error", "model_id"}
+        allowed = {"status", "progress", "epoch", "loss", "started", "ended", "log", "error", "model_id", "pid"}
         unknown = set(fields) - allowed
         if unknown:
             raise StoreError(f"job fields {sorted(unknown)}: not updatable; allowed: {sorted(allowed)}")
@@ -1237,6 +1243,7 @@ def _job(d: dict[str, Any]) -> Job:
         d["log"],
         d["error"],
         d["model_id"],
+        d.get("pid"),
     )
 
 

@@ -191,7 +191,10 @@ def split_passes(store: ProjectStore) -> Split:
 def regression_data(
     store: ProjectStore, encoder_id: str, passes: Sequence[Pass], scale: CommandScale, augment: bool = True
 ) -> tuple[np.ndarray, np.ndarray]:
-    """(features, targets in [-1.5, 1.5]) for the given passes, with augmented copies."""
+    """(features, targets in [-1.5, 1.5]) for the given passes, with augmented copies (and, with
+    ``augment``, the simulator's offset views of :mod:`~tng_studio.learning.sim_views` when cached)."""
+    from tng_studio.learning.sim_views import load_views
+
     xs, ys = [], []
     for p in passes:
         feats = load_pass_features(store, encoder_id, p.id)
@@ -204,17 +207,26 @@ def regression_data(
             w_shift = np.array([shift_label(wi, int(dx), 160) for wi, dx in zip(w, feats.shift_dx, strict=True)])
             xs += [feats.shifted, feats.photo]
             ys += [scale.to_output(v, w_shift), scale.to_output(v, w)]
+            views = load_views(store, encoder_id, p.id)
+            if views is not None and len(views.frame_ids):
+                xs.append(views.pooled)
+                ys.append(scale.to_output(views.v, views.w))
     return np.concatenate(xs), np.concatenate(ys)
 
 
 def classifier_data(
     store: ProjectStore, encoder_id: str, passes_by_class: Sequence[Sequence[Pass]], augment: bool = True
 ) -> tuple[np.ndarray, np.ndarray]:
+    from tng_studio.learning.sim_views import load_views
+
     xs, ys = [], []
     for label, passes in enumerate(passes_by_class):
         for p in passes:
             feats = load_pass_features(store, encoder_id, p.id)
             parts = [feats.pooled, feats.shifted, feats.photo] if augment else [feats.pooled]
+            views = load_views(store, encoder_id, p.id) if augment else None
+            if views is not None and len(views.frame_ids):
+                parts.append(views.pooled)
             for part in parts:
                 xs.append(part)
                 ys.append(np.full(len(part), label, dtype=np.int64))

@@ -54,6 +54,17 @@ def _scaled(ctx: JobContext, lo: float, hi: float) -> Any:
     return report
 
 
+def _cache_views(ctx: JobContext, encoder: Any, passes: list[Any], lo: float, hi: float) -> None:
+    """The simulator's offset views of the training passes (``params.sim_views``, default on)."""
+    if not ctx.params.get("sim_views", True):
+        return
+    from tng_studio.learning.sim_views import cache_views
+
+    stats = cache_views(ctx.store, encoder, passes, progress=lambda f: ctx.progress(lo + (hi - lo) * f))
+    if stats.cached:
+        ctx.log(f"offset views: {stats.images} rendered, labelled and encoded for {stats.cached} passes in {stats.seconds:.1f} s")
+
+
 def job_features(ctx: JobContext) -> int | None:
     encoder = _encoder(ctx)
     stats = cache_features(ctx.store, encoder, progress=lambda f, m: ctx.progress(f, message=""))
@@ -70,12 +81,13 @@ def job_regression(ctx: JobContext) -> int | None:
         raise TrainingError(f"trajectory {t.name!r} has no complete pass to train on; record one first")
     encoder = _encoder(ctx)
     held = split.held_out[t.id]
-    cache_features(store, encoder, [*train_passes, *([held] if held else [])], progress=lambda f, m: ctx.progress(0.2 * f))
+    cache_features(store, encoder, [*train_passes, *([held] if held else [])], progress=lambda f, m: ctx.progress(0.15 * f))
+    _cache_views(ctx, encoder, train_passes, 0.15, 0.25)
     scale = CommandScale()
     x, y = regression_data(store, encoder.id, train_passes, scale, augment=ctx.params.get("augment", True))
     cfg = RegressionConfig(**{k: v for k, v in ctx.params.get("config", {}).items()})
     ctx.log(f"training on {len(x)} samples ({len(train_passes)} passes, augmented)")
-    model, history = train_regression(x, y, cfg, _scaled(ctx, 0.2, 0.95))
+    model, history = train_regression(x, y, cfg, _scaled(ctx, 0.25, 0.95))
     metrics: dict[str, Any] = {"train_loss": history.loss[-1], "seconds": history.seconds}
     if held:
         hx, hy = regression_data(store, encoder.id, [held], scale, augment=False)
