@@ -76,6 +76,7 @@ def cache_views(
             key = (p.variation, p.seed or 0)
             if key not in sims:
                 sims[key] = Sim(apply_variation(base, p.variation, p.seed or 0), SimConfig())
+                sims[key].reset(p.seed or 0, route_name)  # places the walkers (clearance needs them)
             sim = sims[key]
             route = sim.world.route(route_name)
             rng = np.random.default_rng([seed, p.id])
