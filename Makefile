@@ -1,12 +1,12 @@
 # Two commands for a fresh machine (see README.md):
-#   make studio   set up the virtual environment and launch the studio demo
+#   make studio   set up the virtual environment and open the studio in the browser (http://127.0.0.1:8080)
 #   make test     set up the virtual environment and run lint, type checks and the whole test suite
 PYTHON ?= python3
 VENV   ?= .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: studio test lint typecheck bench maps clean
+.PHONY: studio test lint typecheck chromium bench maps clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -19,7 +19,7 @@ $(STAMP): $(BIN)/python pyproject.toml
 	touch $(STAMP)
 
 studio: $(STAMP)
-	$(BIN)/tng-studio demo
+	$(BIN)/tng-studio serve
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
@@ -28,7 +28,12 @@ lint: $(STAMP)
 typecheck: $(STAMP)
 	$(BIN)/mypy
 
-test: lint typecheck
+# The studio's browser tests drive Debian's Chromium (never `playwright install`, which downloads).
+chromium:
+	@command -v chromium >/dev/null || { [ "$$(id -u)" = 0 ] && apt-get update -qq && apt-get install -y -qq chromium; } \
+		|| { echo "install Chromium for the browser tests: sudo apt-get install -y chromium"; exit 1; }
+
+test: lint typecheck chromium
 	$(BIN)/pytest
 
 bench: $(STAMP)

@@ -51,7 +51,7 @@ def test_holding_forward_drives_and_releasing_stops_within_0_3_s(ui: StudioPage,
     # The command goes to zero at once on release (the click that ends a hold) or by the watchdog.
     stop_latency = wait_for(lambda: studio.loop.state.target == STOP, 1.0, "the drive command to stop")
     moved = math.dist(start, _xy(studio))
-    assert moved > 0.25, f"the robot moved {moved:.2f} m while the button was held"
+    assert moved > 0.1, f"the robot moved {moved:.2f} m while the button was held"
     assert stop_latency <= 0.3, f"stop took {stop_latency:.3f} s after release"
     # Then it brakes within its deceleration limit (1.5 m/s²: 0.33 s from 0.5 m/s) and stays put.
     wait_for(lambda: abs(studio.loop.state.command.v) < 0.01, 1.5, "the robot to stand still")

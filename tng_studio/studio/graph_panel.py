@@ -283,9 +283,9 @@ class GraphPanel:
         )
         more = f" (showing 9 of {len(e.images)})" if len(e.images) > 9 else ""
         self.edge_info.content = (
-            f'<div class="tng-status" id="tng-edge-info"><b>{html.escape(e.label)}</b>: {e.snapshots} snapshot(s), '
+            f'<div id="tng-edge-info"><div class="tng-status"><b>{html.escape(e.label)}</b>: {e.snapshots} snapshot(s), '
             f"{len(e.images)} image(s){more}, weight {e.weight:.1f} m</div>"
-            f'<div class="tng-thumbs">{thumbs or "<span class=tng-warn>no snapshot: add one (Add edge)</span>"}</div>'
+            f'<div class="tng-thumbs">{thumbs or "<span class=tng-warn>no snapshot: add one (Add edge)</span>"}</div></div>'
         )
 
     def _load_frames(self) -> None:

@@ -1,0 +1,98 @@
+"""The Graph and Train tabs in a real browser: add an edge with a snapshot from the camera and
+delete it again, and start training jobs from the page — one reaches done with its progress at
+100% and a model with offline metrics, one fails and shows its error and log."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+
+import pytest
+from studio_page import StudioPage, start_studio, wait_for
+
+from sim.expert import Expert
+from sim.sim import Sim
+from sim.world import World
+from tng_studio.store import ProjectStore
+from tng_studio.studio import Studio
+from tng_studio.teach import TeachingService
+
+
+@pytest.fixture(scope="module")
+def studio(tmp_path_factory: pytest.TempPathFactory, office: World) -> Iterator[Studio]:
+    """A project with two short expert-driven trajectories (real renders) and an empty one."""
+    root = tmp_path_factory.mktemp("studio-graph") / "graph"
+    with ProjectStore.create(root, "office") as store, Sim(office) as sim:
+        service = TeachingService(store, sim)
+        for route in ("T1", "T5"):
+            service.last_observation = sim.reset(1, route)
+            expert = Expert(office.route(route))
+            expert.reset(sim.pose)
+            service.start_pass(route, driver="expert", route=route)
+            for _ in range(60):
+                service.step(expert.act(sim.pose, sim.dt), driver="expert")
+            service.stop_pass()
+        store.add_trajectory("empty")
+    s = start_studio(root)
+    yield s
+    s.close()
+
+
+@pytest.fixture(scope="module")
+def ui(chromium, studio: Studio) -> Iterator[StudioPage]:  # type: ignore[no-untyped-def]
+    page = StudioPage.open(chromium, studio)
+    yield page
+    page.close()
+
+
+def test_adding_an_edge_with_a_camera_snapshot_and_removing_it(ui: StudioPage, studio: Studio) -> None:
+    ui.tab("Graph")
+    ui.page.locator("#tng-graph-svg g.vertex").nth(2).wait_for(timeout=10_000)
+    ui.page.get_by_text("Add edge", exact=True).first.click()  # open the folder
+    ui.choose("From", "T1")
+    ui.choose("To", "T5")
+    ui.click("Add with a snapshot from the camera now")
+    ui.notification("Edge added")
+    snaps = studio.loop.call(lambda s: s.store.snapshots(kind="intersection", edge=("T1", "T5")))
+    assert len(snaps) == 1 and len(snaps[0].images) == 1
+    ui.page.locator("#tng-graph-svg path.edge[data-src='T1'][data-dst='T5'][data-snapshots='1']").wait_for(timeout=5000)
+    ui.page.locator("#tng-edge-info img").first.wait_for(timeout=5000)
+    ui.screenshot("05-graph-edge-added")
+    ui.click("Remove edge…")
+    ui.click("Remove T1 → T5")
+    ui.notification("Edge removed")
+    assert studio.loop.call(lambda s: s.store.edges()) == []
+    ui.page.locator("#tng-graph-svg path.edge").first.wait_for(state="detached", timeout=5000)
+    assert ui.page.locator("#tng-warnings", has_text="cannot reach").count() == 1  # validation warnings next to the graph
+
+
+def test_a_training_job_started_from_the_page_reaches_100_percent(ui: StudioPage, studio: Studio) -> None:
+    ui.tab("Train")
+    ui.choose("Model kind", "regression")
+    ui.choose("Trajectory to train", "T1")
+    ui.click("Train this model")
+    row = ui.page.locator("#tng-jobs tr[data-job]").first
+    row.wait_for(timeout=10_000)
+    job_id = int(row.get_attribute("data-job") or 0)
+    wait_for(lambda: studio.runner.status(job_id).status in ("running", "done"), 60, "the job to run", every=0.2)
+    seen = set()
+
+    def finished() -> bool:
+        seen.add(row.get_attribute("data-progress"))
+        return row.get_attribute("data-status") in ("done", "failed")
+
+    wait_for(finished, 240, "the job to finish in the page", every=0.25)
+    assert row.get_attribute("data-status") == "done", studio.runner.status(job_id).error
+    assert row.get_attribute("data-progress") == "100"
+    assert len(seen) >= 2, f"progress was not seen moving: {seen}"
+    # The new model with its offline metrics (one pass only: no held-out pass, so its training loss).
+    ui.page.locator("#tng-models tr", has_text="regression").filter(has_text="train loss").wait_for(timeout=10_000)
+    ui.screenshot("06-train-done")
+
+
+def test_a_failed_job_shows_its_error_and_log(ui: StudioPage, studio: Studio) -> None:
+    ui.choose("Trajectory to train", "empty")
+    ui.click("Train this model")
+    error = ui.page.locator("#tng-job-error", has_text="has no complete pass")
+    error.wait_for(timeout=120_000)
+    ui.page.locator("#tng-job-log", has_text="Traceback").wait_for(timeout=10_000)
+    ui.screenshot("07-train-failed")
