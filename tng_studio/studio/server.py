@@ -192,11 +192,12 @@ class Studio:
         if (root / "project.db").exists():
             store = ProjectStore.open(root)
             if config.world is not None and config.world != store.world:
-                store.close()
-                raise UsageError(
+                message = (
                     f"--world {config.world}: project {store.name!r} was taught in world {store.world!r}; "
                     f"use --world {store.world} or another --project"
                 )
+                store.close()
+                raise UsageError(message)
         else:
             store = ProjectStore.create(root, config.world or "office")
         try:
