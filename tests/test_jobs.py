@@ -57,7 +57,7 @@ def test_a_running_job_is_cancelled_within_two_seconds(small_project: Path) -> N
     try:
         job_id = runner.submit("regression", {"trajectory": "T1", "config": {"epochs": 5000, "samples_per_epoch": 256}})
         deadline = time.monotonic() + 120
-        while runner.status(job_id).progress < 0.21 and time.monotonic() < deadline:
+        while runner.status(job_id).progress < 0.26 and time.monotonic() < deadline:  # training, past the caches
             time.sleep(0.1)
         assert runner.status(job_id).status == "running"
         asked = time.monotonic()
@@ -131,3 +131,37 @@ def test_a_job_left_running_by_a_runner_that_died_is_failed_saying_so(tmp_path: 
         runner.close()
     assert job.status == "failed"
     assert job.error is not None and f"interrupted: its process (pid {gone.pid}) stopped" in job.error and "start it again" in job.error
+
+
+def test_a_job_stops_when_the_program_that_started_it_dies(small_project: Path) -> None:
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    script = (
+        "import sys, time\n"
+        "from tng_studio.jobs import JobRunner\n"
+        "runner = JobRunner(sys.argv[1])\n"
+        "print(runner.submit('regression', {'trajectory': 'T1', 'config': {'epochs': 5000, 'samples_per_epoch': 256}}), flush=True)\n"
+        "time.sleep(600)\n"
+    )
+    proc = subprocess.Popen([sys.executable, "-c", script, str(small_project)], stdout=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout is not None
+        job_id = int(proc.stdout.readline())
+        deadline = time.monotonic() + 120
+        with ProjectStore.open(small_project) as store:
+            while store.job(job_id).progress < 0.26 and time.monotonic() < deadline:
+                time.sleep(0.1)
+            pid = store.job(job_id).pid
+            assert store.job(job_id).status == "running" and pid is not None
+            os.kill(proc.pid, signal.SIGKILL)
+            deadline = time.monotonic() + 10
+            while store.job(job_id).status == "running" and time.monotonic() < deadline:
+                time.sleep(0.1)
+            job = store.job(job_id)
+        assert job.status == "failed" and job.error is not None and "interrupted: the program that started" in job.error, job
+    finally:
+        proc.kill()
+        proc.wait()

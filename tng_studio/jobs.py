@@ -19,7 +19,7 @@ import threading
 import time
 import traceback
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from multiprocessing.process import BaseProcess
 from pathlib import Path
 from typing import Any, TextIO
@@ -35,6 +35,10 @@ class JobCancelled(TngError):
     """Raised inside a job when it has been asked to stop."""
 
 
+class JobInterrupted(TngError):
+    """Raised inside a job whose runner has died (a job does not outlive the program that started it)."""
+
+
 @dataclass
 class JobContext:
     """Handed to a job function: the store, its parameters, and progress reporting."""
@@ -43,6 +47,7 @@ class JobContext:
     job: Job
     log_file: TextIO
     _last_event: float = 0.0
+    _parent: int = field(default_factory=os.getppid)  # the runner; if it dies, the job stops too
 
     @property
     def params(self) -> dict[str, Any]:
@@ -65,6 +70,8 @@ class JobContext:
         self.check_cancelled()
 
     def check_cancelled(self) -> None:
+        if os.getppid() != self._parent:
+            raise JobInterrupted(f"interrupted: the program that started job {self.job.id} (pid {self._parent}) stopped; start it again")
         if self.store.job(self.job.id).status == "cancelling":
             raise JobCancelled(f"job {self.job.id} cancelled")
 

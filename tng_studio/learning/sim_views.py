@@ -81,7 +81,10 @@ def cache_views(
             route = sim.world.route(route_name)
             rng = np.random.default_rng([seed, p.id])
             ids, imgs, vs, ws = [], [], [], []
-            for f in frames[::EVERY]:
+            chosen = frames[::EVERY]
+            for n, f in enumerate(chosen):
+                if progress and n % 10 == 0:
+                    progress((k + n / len(chosen)) / len(todo))
                 assert f.gt_x is not None and f.gt_y is not None and f.gt_theta is not None
                 true = Pose2D(f.gt_x, f.gt_y, f.gt_theta)
                 pose = None
