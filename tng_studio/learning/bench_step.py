@@ -1,5 +1,6 @@
 """Per-control-step perception cost beside the bare encoder pass, measured in one run:
-encoder + the active vertex's controller + the classifier + the recogniser checks of its out-edges.
+encoder + the active vertex's controller + the classifier + the recogniser checks of its out-edges
+(and, beside it, what the navigator does near an intersection: the next planned edge only).
 
     python -m tng_studio.learning.bench_step --project demo [--trajectory T5] [--json]
 
@@ -82,6 +83,14 @@ def run(project: str, trajectory: str | None = None, n: int = 100) -> dict[str, 
         query = describe(np.ascontiguousarray(as_stored))
         return [r.check_features(query) for r in out]
 
+    def navigator_step() -> object:
+        # What the navigator does near an intersection: one encoder pass for the controller and g,
+        # then the next planned edge's recogniser only (away from it, no keypoints at all).
+        features = encoder.encode_pooled(batch)
+        head.predict(features)
+        classifier.probabilities(features)
+        return out[0].check_features(describe(image)) if out else None
+
     features = encoder.encode_pooled(batch)
     parts = {
         "encoder_ms": _median_ms(encoder_only, n),
@@ -90,6 +99,7 @@ def run(project: str, trajectory: str | None = None, n: int = 100) -> dict[str, 
         "describe_ms": _median_ms(lambda: describe(image), n),
         "checks_ms": _median_ms(lambda: [r.check_features(describe(image)) for r in out], n) - _median_ms(lambda: describe(image), n),
         "step_ms": _median_ms(full_step, n),
+        "navigator_step_ms": _median_ms(navigator_step, n),
     }
     return {
         "project": project,
@@ -98,6 +108,7 @@ def run(project: str, trajectory: str | None = None, n: int = 100) -> dict[str, 
         "encoder": encoder.id,
         **{k: round(v, 3) for k, v in parts.items()},
         "step_over_encoder": round(parts["step_ms"] / parts["encoder_ms"], 2),
+        "navigator_step_over_encoder": round(parts["navigator_step_ms"] / parts["encoder_ms"], 2),
         "target": "step_over_encoder <= 2.5",
         "vertices": list(names.values()),
     }
@@ -115,9 +126,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(json.dumps(result, indent=2))
     else:
         print(f"per-step perception on vertex {result['active_vertex']} ({result['out_edges']} out-edges), {result['encoder']}")
-        for key in ("encoder_ms", "controller_ms", "classifier_ms", "describe_ms", "checks_ms", "step_ms"):
-            print(f"  {key[:-3]:>10}: {result[key]:7.2f} ms")
-        print(f"  step / bare encoder: {result['step_over_encoder']:.2f} (target <= 2.5)")
+        for key in ("encoder_ms", "controller_ms", "classifier_ms", "describe_ms", "checks_ms", "step_ms", "navigator_step_ms"):
+            print(f"  {key[:-3]:>14}: {result[key]:7.2f} ms")
+        print(f"  step (all out-edges) / bare encoder: {result['step_over_encoder']:.2f} (target <= 2.5)")
+        print(f"  navigator step (next edge only) / bare encoder: {result['navigator_step_over_encoder']:.2f}")
     return 0
 
 
