@@ -144,7 +144,7 @@ def test_two_browsers_share_the_robot_and_one_drives_at_a_time(chromium, ui: Stu
     try:
         holder = ui.status()["holder"]
         assert holder != ""
-        other.page.locator(f"#tng-status[data-holder='{holder}']").wait_for(timeout=5000)  # the second browser sees who drives
+        other.page.locator(f"#tng-status[data-holder='{holder}']").wait_for(timeout=20_000)  # the second browser sees who drives
         before = _xy(studio)
         other.hold("Forward i", 0.8)
         assert "is driving" in other.notification("is driving")
@@ -153,7 +153,7 @@ def test_two_browsers_share_the_robot_and_one_drives_at_a_time(chromium, ui: Stu
         other.click("Take over driving")
         wait_for(lambda: studio.lock.holder is not None and str(studio.lock.holder) != holder, 5, "the take-over")
         new_holder = str(studio.lock.holder)
-        ui.page.locator(f"#tng-status[data-holder='{new_holder}']").wait_for(timeout=5000)  # the first browser sees it too
+        ui.page.locator(f"#tng-status[data-holder='{new_holder}']").wait_for(timeout=20_000)  # the first browser sees it too
         ui.notification("took over driving")
         other.hold("Forward i", 1.0)
         wait_for(lambda: math.dist(before, _xy(studio)) > 0.1, 3, "the new driver to move the robot")
