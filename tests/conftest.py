@@ -45,3 +45,36 @@ def chromium():  # type: ignore[no-untyped-def]
         browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
         yield browser
         browser.close()
+
+
+# ---- a taught and trained project, shared by the navigation tests -------------------------------
+
+
+def run_cli(*args: str, projects: object, timeout: float = 1200) -> object:
+    """``python -m tng_studio ARGS`` with ``TNG_PROJECTS=projects``, as a user runs it."""
+    import os
+    import subprocess
+    import sys
+
+    env = {**os.environ, "TNG_PROJECTS": str(projects)}
+    return subprocess.run([sys.executable, "-m", "tng_studio", *args], env=env, capture_output=True, text=True, timeout=timeout)
+
+
+@pytest.fixture(scope="session")
+def cli() -> object:
+    """Runs the CLI in a subprocess: ``cli(*args, projects=folder)``."""
+    return run_cli
+
+
+@pytest.fixture(scope="session")
+def taught_loops(tmp_path_factory: pytest.TempPathFactory) -> tuple[object, str]:
+    """Project ``lp`` of the loops world: L1 taught three times, L2 twice, with regression
+    controllers and the trajectory classifier trained. Returns (projects folder, project name)."""
+    projects = tmp_path_factory.mktemp("taught")
+    for route, passes in (("L1", "3"), ("L2", "2")):
+        done = run_cli("record", "--project", "lp", "--world", "loops", "--route", route, "--passes", passes, projects=projects)
+        assert done.returncode == 0, done.stderr  # type: ignore[attr-defined]
+    for kind in ("regression", "classifier"):
+        done = run_cli("train", "--project", "lp", "--kind", kind, projects=projects)
+        assert done.returncode == 0, done.stdout + done.stderr  # type: ignore[attr-defined]
+    return projects, "lp"

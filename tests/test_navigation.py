@@ -5,11 +5,9 @@ from __future__ import annotations
 
 import inspect
 import math
-import os
-import subprocess
-import sys
 import typing
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -86,22 +84,11 @@ def test_safety_driver_takes_over_off_the_path_and_hands_back_on_it(office: Worl
     assert driver.human_s == pytest.approx(0.2)
 
 
-def run(*args: str, projects: Path, timeout: float = 900) -> subprocess.CompletedProcess[str]:
-    env = {**os.environ, "TNG_PROJECTS": str(projects)}
-    return subprocess.run([sys.executable, "-m", "tng_studio", *args], env=env, capture_output=True, text=True, timeout=timeout)
-
-
-def test_navigate_to_a_goal_image_on_a_taught_loop(tmp_path: Path) -> None:
+def test_navigate_to_a_goal_image_on_a_taught_loop(taught_loops: tuple[Path, str], cli: Any, tmp_path: Path) -> None:
     """As a user: teach two loops, train, and send the robot to a picture taken on one of them."""
-    for route, passes in (("L1", "3"), ("L2", "2")):
-        recorded = run("record", "--project", "lp", "--world", "loops", "--route", route, "--passes", passes, projects=tmp_path)
-        assert recorded.returncode == 0, recorded.stderr
-    for kind in ("regression", "classifier"):
-        trained = run("train", "--project", "lp", "--kind", kind, projects=tmp_path)
-        assert trained.returncode == 0, trained.stdout + trained.stderr
-    nav = run(
-        "navigate", "--project", "lp", "--start", "L1:3", "--goal", "L1:30", "--log", str(tmp_path / "events.jsonl"), projects=tmp_path
-    )
+    projects, name = taught_loops
+    log = str(tmp_path / "events.jsonl")
+    nav = cli("navigate", "--project", name, "--start", "L1:3", "--goal", "L1:30", "--log", log, projects=projects)
     assert nav.returncode == 0 and nav.stdout.splitlines()[-1].startswith("SUCCESS"), nav.stdout + nav.stderr
     states = {line.split()[2] for line in nav.stdout.splitlines() if " s " in line and not line.startswith(("SUCCESS", "FAILED"))}
     assert {"localise", "follow", "arrived"} <= states, nav.stdout
