@@ -1,10 +1,12 @@
-"""DAgger for the regression controller (the paper's §2.1): run the learner in the simulator, let
-the scripted expert label every state it visits, aggregate those frames into the project (as
-passes driven by ``dagger``, each frame's command being the expert's label), retrain, repeat.
+"""DAgger for the vertex controllers (the paper's §2.1; for the detection controller its future work):
+run the learner in the simulator, let the scripted expert label every state it visits, aggregate those
+frames into the project (as passes driven by ``dagger``, each frame's command being the expert's label),
+retrain, repeat. The learner is a regression or a detection controller (:func:`learner_controller`).
 
 A simulated safety net keeps the episodes useful: when the learner strays more than
-``takeover_m`` from the route the expert drives until it is back within 0.15 m (those frames are
-labelled too). The number of iterations is a setting.
+``takeover_m`` from the route the expert drives until it is back within 0.15 m, and it drives
+whenever the learner says it is unsure (a detection controller below its confidence threshold stops);
+those frames are labelled too. The number of iterations is a setting.
 """
 
 from __future__ import annotations
@@ -15,9 +17,10 @@ from sim.expert import Expert
 from sim.sim import Sim
 from sim.world import load_world
 from tng_studio.jobs import JobContext
-from tng_studio.learning.controllers import RegressionController
-from tng_studio.learning.heads import CommandScale
+from tng_studio.learning.controllers import Controller, RegressionController
+from tng_studio.learning.heads import CommandScale, TrainingError
 from tng_studio.learning.models import load_regression
+from tng_studio.store import ModelRecord, ProjectStore
 from tng_studio.teach import TeachingService
 
 
@@ -27,6 +30,17 @@ class DaggerSettings:
     laps_per_iteration: float = 1.0
     beta: float = 0.3  # probability that the expert's command is executed in the first iteration (halved each time)
     takeover_m: float = 0.5
+
+
+def learner_controller(store: ProjectStore, record: ModelRecord, encoder_id: str, input_size: tuple[int, int]) -> Controller:
+    """The controller of a published regression or detection model (checked against the project and encoder)."""
+    if record.kind == "regression":
+        return RegressionController(load_regression(store, record, encoder_id, input_size), CommandScale(**record.meta.get("scale", {})))
+    if record.kind == "detection":
+        from tng_studio.learning.detection import load_detection
+
+        return load_detection(store, record, encoder_id, input_size)
+    raise TrainingError(f"DAgger: model {record.id} is a {record.kind} model; the learner must be a regression or detection controller")
 
 
 def collect(ctx: JobContext, trajectory: str, model_id: int, settings: DaggerSettings, iteration: int) -> tuple[int, int]:
@@ -40,11 +54,7 @@ def collect(ctx: JobContext, trajectory: str, model_id: int, settings: DaggerSet
     world = load_world(t.world)
     route = world.route(t.route or t.name)
     encoder = load_encoder()
-    record = store.model(model_id)
-    controller = RegressionController(
-        load_regression(store, record, encoder.id, tuple(encoder.input_size)),  # type: ignore[arg-type]
-        CommandScale(**record.meta.get("scale", {})),
-    )
+    controller = learner_controller(store, store.model(model_id), encoder.id, (int(encoder.input_size[0]), int(encoder.input_size[1])))
     rng = np.random.default_rng(1000 + iteration)
     beta = settings.beta / (2**iteration)
     with Sim(world) as sim:
@@ -64,8 +74,10 @@ def collect(ctx: JobContext, trajectory: str, model_id: int, settings: DaggerSet
             elif takeover and offset < 0.15:
                 takeover = False
             learner = controller.act(encoder.encode(obs.image[None]))
-            executed = label if takeover or rng.random() < beta else learner
-            takeovers += takeover
+            # A detection controller that is unsure has stopped: the safety driver (the expert) drives on.
+            expert_drives = takeover or bool(getattr(controller, "unsure", False))
+            executed = label if expert_drives or rng.random() < beta else learner
+            takeovers += expert_drives
             # The frame's command is the expert's label; what was executed does not matter.
             obs = service.step(executed, driver="dagger", label=label)
             steps += 1

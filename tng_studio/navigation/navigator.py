@@ -20,8 +20,12 @@ States (``NavEvent.state``)::
   measured by odometry, and stops turning once it has turned ``|turn| - tolerance`` *and* the
   target vertex's classifier probability is at least ``turn_confident`` (or at ``|turn| +
   tolerance`` regardless). Alongside meetings switch controllers without stopping.
-* **arrived**: on the goal's vertex the goal recogniser replaces the edge's; when it is
-  confirmed the robot stops.
+* **approach**: a recognised goal or crossing is usually recognised a little before it is
+  reached. The robot drives on while the recogniser's inliers grow, and is *at* the place once
+  they fall below ``peak_drop`` of their peak on ``peak_frames`` frames (or after
+  ``approach_max_m``): then it turns (crossing) or stops.
+* **arrived**: on the goal's vertex the goal recogniser replaces the edge's; once it is confirmed
+  and approached the robot stops.
 
 The navigator's inputs are the camera image and wheel odometry (:class:`sim.sim.Observation`);
 ground truth never reaches it.
@@ -42,7 +46,7 @@ from tng_studio.learning.recogniser import Confirmation, Decision, Recogniser, d
 from tng_studio.navigation.bundle import Goal, NavigationModels
 from tng_studio.navigation.planner import Leg, Plan, PlanError, plan
 
-LOCALISE, FOLLOW, TURN, ARRIVED, UNSURE, LOST = "localise", "follow", "turn", "arrived", "unsure", "lost"
+LOCALISE, FOLLOW, APPROACH, TURN, ARRIVED, UNSURE, LOST = "localise", "follow", "approach", "turn", "arrived", "unsure", "lost"
 
 
 @dataclass(frozen=True)
@@ -60,6 +64,9 @@ class NavigatorSettings:
     turn_rate: float = 1.0  # rad/s while turning in place
     turn_tolerance_deg: float = 20.0
     turn_confident: float = 0.6  # g of the target vertex that ends a turn
+    peak_drop: float = 0.6  # approach: the place is passed when inliers fall below this share of their peak...
+    peak_frames: int = 2  # ...on this many consecutive frames
+    approach_max_m: float = 3.0  # ...or after this many metres since it was recognised
     max_relocalisations: int = 6
 
 
@@ -111,6 +118,8 @@ class Navigator:
         self._confirm = Confirmation(self.settings.confirm_frames)
         self._turn_from: float | None = None
         self._turn_target: float = 0.0
+        self._peak = self._below = 0
+        self._approach_from = 0.0
 
     @property
     def vertex(self) -> str | None:
@@ -131,6 +140,13 @@ class Navigator:
             command = self._localise(encoded.pooled[0], probs, observation)
         elif self.state == TURN:
             command = self._turn(probs, observation)
+        elif self.state == APPROACH:
+            assert self.current is not None
+            leg = self.current.leg
+            command = self.models.controllers[leg.vertex].act(encoded)
+            decision, what = self._check(observation.image, leg)
+            rec_info = self._rec_info(decision, what, leg)
+            command = self._approach_step(decision, leg, observation, command)
         elif self.state in (FOLLOW, UNSURE):
             assert self.current is not None
             leg = self.current.leg
@@ -146,15 +162,15 @@ class Navigator:
                 window = max(self.settings.window_m, self.settings.window_fraction * leg.distance_m)
                 if travelled >= leg.distance_m - window:
                     decision, what = self._check(observation.image, leg)
-                    rec_info = {
-                        "what": what,
-                        "inliers": decision.inliers,
-                        "need": self._recogniser(leg).settings.min_inliers,
-                        "fired": decision.fired,
-                        "reason": decision.reason,
-                    }
+                    rec_info = self._rec_info(decision, what, leg)
                     if self._confirm.update(decision.fired):
-                        command = self._recognised(leg, observation)
+                        if leg.edge is None or abs(math.degrees(leg.edge.turn)) > self.settings.turn_threshold_deg:
+                            # The goal, or a crossing: go on until the view matches best, then stop or turn.
+                            self.state = APPROACH
+                            self._peak, self._below, self._approach_from = decision.inliers, 0, odo.distance
+                            self.message = f"{what} recognised ({decision.inliers} inliers); approaching until the view matches best"
+                        else:
+                            command = self._recognised(leg, observation)
                     elif travelled > leg.distance_m + window:
                         where = f"{window:.1f} m of where the plan expects it ({leg.distance_m:.1f} m)"
                         self._relocalise(f"{what} not recognised within {where}")
@@ -228,10 +244,29 @@ class Navigator:
         what = "goal" if leg.edge is None else f"{leg.edge.src}->{leg.edge.dst}"
         return rec.check_features(describe(image, rec.settings.features)), what
 
+    def _rec_info(self, decision: Decision, what: str, leg: Leg) -> dict[str, Any]:
+        return {
+            "what": what,
+            "inliers": decision.inliers,
+            "need": self._recogniser(leg).settings.min_inliers,
+            "fired": decision.fired,
+            "reason": decision.reason,
+        }
+
+    def _approach_step(self, decision: Decision, leg: Leg, obs: Observation, command: Command) -> Command:
+        """Past the place once the inliers fall well below their peak (or after approach_max_m)."""
+        s = self.settings
+        self._peak = max(self._peak, decision.inliers)
+        self._below = self._below + 1 if decision.inliers < s.peak_drop * self._peak else 0
+        went = obs.odometry.distance - self._approach_from
+        if self._below >= s.peak_frames or went > s.approach_max_m:
+            return self._recognised(leg, obs)
+        return command
+
     def _recognised(self, leg: Leg, obs: Observation) -> Command:
         assert self.plan is not None
         if leg.edge is None:
-            self.state, self.message = ARRIVED, f"arrived: goal recognised on {leg.vertex}"
+            self.state, self.message = ARRIVED, f"arrived: goal recognised on {leg.vertex} (best match {self._peak} inliers)"
             return STOP
         e = leg.edge
         self.leg_index += 1

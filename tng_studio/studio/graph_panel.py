@@ -11,6 +11,7 @@ import json
 import math
 import threading
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -83,9 +84,22 @@ def read_graph(store: ProjectStore) -> GraphView:
     return GraphView(tuple(vertices), tuple(edges), tuple(store.validate().lines()))
 
 
-def diagram_svg(view: GraphView, selected: str | None = None, width: int = 440, height: int = 320) -> str:
+PLAN_COLOR = "#f08c00"  # the navigator's planned path and active vertex
+
+
+def diagram_svg(
+    view: GraphView,
+    selected: str | None = None,
+    width: int = 440,
+    height: int = 320,
+    active: str | None = None,
+    plan: Sequence[str] = (),
+) -> str:
     """The graph as an SVG diagram: vertices at their display positions (0..1; a circle layout for
-    those without), directed edges as curved arrows (dashed orange when the edge has no snapshot)."""
+    those without), directed edges as curved arrows (dashed orange when the edge has no snapshot).
+    While navigating, the planned path (``plan``: vertex names in order) is drawn thick in
+    ``PLAN_COLOR`` and the ``active`` vertex gets a ring (``class="vertex active"``)."""
+    planned_edges = set(zip(plan, plan[1:], strict=False))
     n = len(view.vertices)
     pos: dict[str, tuple[float, float]] = {}
     for k, v in enumerate(view.vertices):
@@ -104,6 +118,8 @@ def diagram_svg(view: GraphView, selected: str | None = None, width: int = 440, 
         '<path d="M0,0 L10,5 L0,10 z" fill="#495057"/></marker>',
         '<marker id="tng-arrow-warn" viewBox="0 0 10 10" refX="9" refY="5" markerWidth="7" markerHeight="7" '
         'orient="auto-start-reverse"><path d="M0,0 L10,5 L0,10 z" fill="#e8590c"/></marker>',
+        '<marker id="tng-arrow-plan" viewBox="0 0 10 10" refX="9" refY="5" markerWidth="5" markerHeight="5" '
+        f'orient="auto-start-reverse"><path d="M0,0 L10,5 L0,10 z" fill="{PLAN_COLOR}"/></marker>',
         "</defs>",
     ]
     if n == 0:
@@ -119,22 +135,33 @@ def diagram_svg(view: GraphView, selected: str | None = None, width: int = 440, 
         sx, sy = _toward(x1, y1, mx, my, r + 2)
         ex, ey = _toward(x2, y2, mx, my, r + 4)
         warn = e.snapshots == 0
-        stroke = "#e8590c" if warn else "#495057"
-        dash = ' stroke-dasharray="5 4"' if warn else ""
+        on_plan = (e.src, e.dst) in planned_edges
+        stroke = PLAN_COLOR if on_plan else "#e8590c" if warn else "#495057"
+        dash = ' stroke-dasharray="5 4"' if warn and not on_plan else ""
+        marker = "tng-arrow-plan" if on_plan else "tng-arrow-warn" if warn else "tng-arrow"
         parts.append(
-            f'<path class="edge" data-src="{html.escape(e.src)}" data-dst="{html.escape(e.dst)}" data-snapshots="{e.snapshots}" '
-            f'd="M{sx:.1f},{sy:.1f} Q{mx:.1f},{my:.1f} {ex:.1f},{ey:.1f}" fill="none" stroke="{stroke}" stroke-width="2"{dash} '
-            f'marker-end="url(#{"tng-arrow-warn" if warn else "tng-arrow"})"><title>{html.escape(e.label)}: '
-            f"{e.snapshots} snapshot(s), weight {e.weight:.1f} m</title></path>"
+            f'<path class="edge{" planned" if on_plan else ""}" data-src="{html.escape(e.src)}" data-dst="{html.escape(e.dst)}" '
+            f'data-snapshots="{e.snapshots}" d="M{sx:.1f},{sy:.1f} Q{mx:.1f},{my:.1f} {ex:.1f},{ey:.1f}" fill="none" '
+            f'stroke="{stroke}" stroke-width="{4 if on_plan else 2}"{dash} marker-end="url(#{marker})"><title>{html.escape(e.label)}: '
+            f"{e.snapshots} snapshot(s), weight {e.weight:.1f} m{' (planned)' if on_plan else ''}</title></path>"
         )
         lx, ly = 0.5 * mx + 0.25 * (x1 + x2), 0.5 * my + 0.25 * (y1 + y2)
         parts.append(f'<text x="{lx:.1f}" y="{ly:.1f}" font-size="10" fill="{stroke}" text-anchor="middle">{e.snapshots}</text>')
     for v in view.vertices:
         x, y = pos[v.name]
         ring = ' stroke="#212529" stroke-width="3"' if v.name == selected else ' stroke="white" stroke-width="2"'
+        classes = "vertex" + (" planned" if v.name in plan else "") + (" active" if v.name == active else "")
+        halo = ""
+        if v.name == active:
+            halo = f'<circle cx="{x:.1f}" cy="{y:.1f}" r="{r + 7}" fill="none" stroke="{PLAN_COLOR}" stroke-width="5"/>'
+        elif v.name in plan:
+            halo = (
+                f'<circle cx="{x:.1f}" cy="{y:.1f}" r="{r + 5}" fill="none" stroke="{PLAN_COLOR}" stroke-width="2" stroke-dasharray="4 3"/>'
+            )
+        on_it = " (the robot is on it)" if v.name == active else ""
         parts.append(
-            f'<g class="vertex" data-name="{html.escape(v.name)}"><circle cx="{x:.1f}" cy="{y:.1f}" r="{r}" fill="{v.color}"{ring}>'
-            f"<title>{html.escape(v.name)}: {v.passes} complete pass(es)</title></circle>"
+            f'<g class="{classes}" data-name="{html.escape(v.name)}">{halo}<circle cx="{x:.1f}" cy="{y:.1f}" r="{r}" fill="{v.color}"{ring}>'
+            f"<title>{html.escape(v.name)}: {v.passes} complete pass(es){on_it}</title></circle>"
             f'<text x="{x:.1f}" y="{y + 4:.1f}" text-anchor="middle" font-size="11" font-weight="700" fill="white">'
             f"{html.escape(v.name[:6])}</text></g>"
         )
@@ -156,6 +183,7 @@ class GraphPanel:
         self._view = GraphView((), (), ())
         self._frames: list[Any] = []
         self._shown_edge_images: tuple[str, ...] | None = None
+        self._navigation: tuple[str | None, tuple[str, ...]] = (None, ())  # active vertex, plan (Navigate tab)
 
         self.diagram = gui.add_html("")
         self.warnings = gui.add_html("")
@@ -222,8 +250,22 @@ class GraphPanel:
     def _redraw_diagram(self) -> None:
         with self._lock:
             view = self._view
+            active, plan = self._navigation
         selected = self.vertex.value if self.vertex.value != NONE else None
-        self.diagram.content = f'<div class="tng-graph">{diagram_svg(view, selected)}</div>'
+        self.diagram.content = f'<div class="tng-graph">{diagram_svg(view, selected, active=active, plan=plan)}</div>'
+
+    def set_navigation(self, active: str | None, plan: Sequence[str]) -> None:
+        """Highlight the navigator's active vertex and planned path (None, (): none) in the diagram."""
+        with self._lock:
+            if self._navigation == (active, tuple(plan)):
+                return
+            self._navigation = (active, tuple(plan))
+        self._redraw_diagram()
+
+    @property
+    def view(self) -> GraphView:
+        with self._lock:
+            return self._view
 
     def _draw_3d(self, view: GraphView) -> None:
         scene = self.studio.server.scene

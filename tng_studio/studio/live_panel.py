@@ -1,11 +1,15 @@
-"""Above the tabs: the live camera image, who is driving (with take-over), recording state and
-counters. Also moves the robot in the 3D view with every display frame."""
+"""Above the tabs: the live camera image, who is driving (with take-over), recording and navigation
+state and counters. Also moves the robot in the 3D view with every display frame. A panel may draw
+on the streamed camera image (:attr:`LivePanel.overlay`: the Navigate tab's detection box or turn
+arrow)."""
 
 from __future__ import annotations
 
 import html
+import logging
 import math
 import threading
+from collections.abc import Callable
 
 import cv2
 import numpy as np
@@ -15,6 +19,8 @@ from sim.world import Pose2D
 from tng_studio.studio import assets
 from tng_studio.studio.server import Studio, guarded, notify
 from tng_studio.studio.sim_loop import LiveFrame
+
+log = logging.getLogger(__name__)
 
 # GUI order of the elements above the tabs (the tabs come after them).
 DISPLAY_SCALE = 2
@@ -33,6 +39,9 @@ class LivePanel:
         self._last_status = ""
         self._shown_pose: Pose2D | None = None
         self._lock = threading.Lock()
+        # Called on the sim thread with each display image (RGB, DISPLAY_SCALE x the camera); returns
+        # the image to stream. Keep it cheap: it runs up to display_fps times a second.
+        self.overlay: Callable[[np.ndarray], np.ndarray] | None = None
         self.take.on_click(guarded("Take over")(self._take_over))
         studio.lock.changed.append(lambda holder: self.tick())
         studio.loop.add_listener(self._on_frame)
@@ -48,7 +57,15 @@ class LivePanel:
     def _on_frame(self, frame: LiveFrame) -> None:
         # On the sim thread: only cheap handle updates (viser queues them).
         # Sent at twice the camera's size: the browser shows a GUI image at its pixel size.
-        self.camera.image = cv2.resize(frame.image, None, fx=DISPLAY_SCALE, fy=DISPLAY_SCALE, interpolation=cv2.INTER_LINEAR)
+        image = cv2.resize(frame.image, None, fx=DISPLAY_SCALE, fy=DISPLAY_SCALE, interpolation=cv2.INTER_LINEAR)
+        overlay = self.overlay
+        if overlay is not None:
+            try:
+                image = overlay(image)
+            except Exception:
+                log.exception("camera overlay failed; it is switched off")
+                self.overlay = None
+        self.camera.image = image
         # The 3D view redraws on every change (viser renders on demand, in software WebGL without a
         # GPU): move the robot there at the control rate, and only when it moved.
         last = self._shown_pose
@@ -88,6 +105,10 @@ class LivePanel:
             )
         else:
             rec = '<span class="tng-pill tng-idle">not recording</span>'
+        if s.autopilot == "driving":
+            rec += ' <span class="tng-pill" style="background:#f08c00">navigating</span>'
+        elif s.autopilot == "taken over":
+            rec += f' <span class="tng-pill tng-rec">navigation taken over by {html.escape(s.driver or "the operator")}</span>'
         speed = f"v {s.command.v:+.2f} m/s, ω {s.command.w:+.2f} rad/s"
         text = (
             f'<div class="tng-status" id="tng-status" data-holder="{holder if holder is not None else ""}" '

@@ -9,6 +9,13 @@ Everything else reaches the simulator, the teaching service or the store through
 (run a function on this thread between frames and wait for its result) or :meth:`SimLoop.drive`
 (set the command, with a deadline: a watchdog stops the robot when the deadline passes, because a
 browser sends no key-up and no button-release for a held key). UI callbacks never step or render.
+
+An **autopilot** (:meth:`SimLoop.set_autopilot`, e.g. the navigator) is called on this thread once
+per control step with the latest :class:`~sim.sim.Observation` and drives instead of the operator.
+An operator command while it is installed (:meth:`drive`, or :meth:`stop_driving` with ``by``)
+**takes over**: from then on the operator's command is applied and the autopilot is told
+``human=True`` (it keeps perceiving, as the navigator does under a safety driver) until
+:meth:`hand_back`.
 """
 
 from __future__ import annotations
@@ -25,7 +32,7 @@ from typing import Any, TypeVar
 
 import numpy as np
 
-from sim.sim import STOP, Command, Sim, SimConfig
+from sim.sim import STOP, Command, Observation, Sim, SimConfig
 from sim.world import Pose2D, World
 from tng_studio.store import ProjectStore
 from tng_studio.teach import TeachingService
@@ -34,6 +41,10 @@ log = logging.getLogger(__name__)
 T = TypeVar("T")
 
 CALL_TIMEOUT_S = 30.0
+
+# An autopilot: ``fn(observation, human)`` on the sim thread each control step; returns the command
+# to apply (ignored while the operator has taken over: ``human`` True), or None when it is done.
+Autopilot = Callable[[Observation, bool], Command | None]
 
 
 @dataclass(frozen=True)
@@ -60,6 +71,7 @@ class LiveState:
     pass_distance: float  # odometry metres of that pass
     step: int
     display_fps: float  # display frames produced per second (measured over the last second)
+    autopilot: str = ""  # "" none; "driving": the autopilot drives; "taken over": the operator does
 
 
 @dataclass
@@ -83,6 +95,10 @@ class SimLoop:
         self._calls: queue.SimpleQueue[tuple[Callable[[TeachingService], Any], Future[Any]]] = queue.SimpleQueue()
         self._drive = _Drive()
         self._drive_lock = threading.Lock()
+        self._autopilot: Autopilot | None = None
+        self._autopilot_source = ""
+        self._taken_over = False
+        self._taken_by = ""
         self._listeners: list[Callable[[LiveFrame], None]] = []
         self._error_listeners: list[Callable[[str], None]] = []
         self._state_lock = threading.Lock()
@@ -123,13 +139,57 @@ class SimLoop:
         return fut.result(timeout)
 
     def drive(self, command: Command, hold_s: float, source: str) -> None:
-        """Drive with ``command`` until ``hold_s`` seconds from now unless renewed (the watchdog)."""
+        """Drive with ``command`` until ``hold_s`` seconds from now unless renewed (the watchdog).
+        While an autopilot is installed this takes over from it (until :meth:`hand_back`)."""
         with self._drive_lock:
             self._drive = _Drive(command, time.monotonic() + hold_s, source)
+            if self._autopilot is not None and not self._taken_over:
+                self._taken_over, self._taken_by = True, source
 
-    def stop_driving(self) -> None:
+    def stop_driving(self, by: str = "") -> None:
+        """Stop the robot. With ``by`` (an operator's stop key) while an autopilot drives, the
+        operator takes over; without it (a released button, a teleport) the autopilot is left alone."""
         with self._drive_lock:
             self._drive = _Drive()
+            if by and self._autopilot is not None and not self._taken_over:
+                self._taken_over, self._taken_by = True, by
+
+    def set_autopilot(self, fn: Autopilot | None, source: str = "autopilot") -> None:
+        """Install ``fn`` to drive from the next control step (None: remove it and stop the robot).
+        A held operator command still pending is dropped, so it does not count as a take-over."""
+        with self._drive_lock:
+            self._autopilot, self._autopilot_source = fn, source
+            self._taken_over, self._taken_by = False, ""
+            self._drive = _Drive()
+
+    def clear_autopilot(self, fn: Autopilot) -> bool:
+        """Remove ``fn`` if it is still the installed autopilot (True) and stop the robot."""
+        with self._drive_lock:
+            if self._autopilot is not fn:
+                return False
+            self._autopilot, self._autopilot_source = None, ""
+            self._taken_over, self._taken_by = False, ""
+            self._drive = _Drive()
+            return True
+
+    def hand_back(self) -> bool:
+        """End an operator take-over: the autopilot drives again. False if nothing was taken over."""
+        with self._drive_lock:
+            if self._autopilot is None or not self._taken_over:
+                return False
+            self._taken_over, self._taken_by = False, ""
+            self._drive = _Drive()
+            return True
+
+    @property
+    def autopilot(self) -> Autopilot | None:
+        return self._autopilot
+
+    @property
+    def taken_over(self) -> str:
+        """Who took over from the autopilot ("" when nobody did or no autopilot is installed)."""
+        with self._drive_lock:
+            return self._taken_by if self._taken_over else ""
 
     @property
     def state(self) -> LiveState:
@@ -153,9 +213,22 @@ class SimLoop:
     def _target(self, now: float) -> tuple[Command, str]:
         with self._drive_lock:
             d = self._drive
-        if now > d.deadline:
-            return STOP, ""
-        return d.command, d.source
+            pilot, pilot_source, taken, taken_by = self._autopilot, self._autopilot_source, self._taken_over, self._taken_by
+        operator = now <= d.deadline
+        if pilot is None:
+            return (d.command, d.source) if operator else (STOP, "")
+        assert self.service is not None and self.service.last_observation is not None
+        try:
+            command = pilot(self.service.last_observation, taken)
+        except Exception:
+            log.exception("the autopilot failed; it is removed and the robot stopped")
+            command = None
+        if command is None:
+            self.clear_autopilot(pilot)
+            return (d.command, d.source) if operator else (STOP, "")
+        if taken:
+            return (d.command, d.source) if operator else (STOP, taken_by)
+        return command, pilot_source
 
     def _run(self) -> None:
         try:
@@ -265,6 +338,7 @@ class SimLoop:
             pass_distance=distance,
             step=self.service.last_observation.step if self.service.last_observation else 0,
             display_fps=float(len(self._frame_times)),
+            autopilot="" if self._autopilot is None else "taken over" if self._taken_over else "driving",
         )
         with self._state_lock:
             self._state = state

@@ -148,7 +148,7 @@ class TeachPanel:
         def hold(event: viser.GuiEvent[viser.GuiButtonHandle]) -> None:
             if self.may_drive(event.client_id, event.client, quiet=True):
                 if dk.key == "K":
-                    self.loop.stop_driving()
+                    self.loop.stop_driving(by=f"client {event.client_id}")
                 else:
                     self.loop.drive(self._command(dk), BUTTON_HOLD_S, f"client {event.client_id}")
 
@@ -165,7 +165,7 @@ class TeachPanel:
             if not self.may_drive(event.client_id, event.client, quiet=True):
                 return
             if dk.key == "K":
-                self.loop.stop_driving()
+                self.loop.stop_driving(by=f"client {event.client_id}")
             else:
                 self.loop.drive(self._command(dk), KEY_HOLD_S, f"client {event.client_id}")
 
@@ -179,6 +179,8 @@ class TeachPanel:
 
     def _start_pass(self, event: viser.GuiEvent[viser.GuiButtonHandle]) -> None:
         self._require_driver(event)
+        if self.loop.autopilot is not None:
+            raise UsageError("Start pass: the robot is navigating to a goal; press Stop navigating (Navigate tab) first")
         choice = self.trajectory.value
         if choice == NEW:
             name = self.new_name.value.strip()
