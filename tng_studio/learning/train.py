@@ -9,6 +9,8 @@ from __future__ import annotations
 
 from typing import Any
 
+import numpy as np
+
 from tng_studio.jobs import JobContext, JobFunction
 from tng_studio.learning.features import (
     cache_features,
@@ -260,8 +262,15 @@ def job_recogniser(ctx: JobContext) -> int | None:
         for e in out_edges:
             locs = recognisers[e.id][1]
             hits = [any(abs(d - m) <= FOUND_M for d in events[e.id]) for m in _places(locs)]
+            # How far before the place the edge is recognised: the navigator drives on that far before it turns.
+            early = [
+                m - min(d for d in events[e.id] if abs(d - m) <= FOUND_M)
+                for m in _places(locs)
+                if any(abs(d - m) <= FOUND_M for d in events[e.id])
+            ]
             false = sum(1 for d in events[e.id] if min(abs(d - m) for m in locs) > AWAY_M)
             label = f"{names[e.src]}->{names[e.dst]}"
+            entries[label]["approach_m"] = round(max(float(np.median(early)), 0.0), 2) if early else 0.0
             entries[label]["held_out"] = {
                 "found": any(hits),
                 "places_found": sum(hits),

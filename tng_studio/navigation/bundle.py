@@ -22,7 +22,7 @@ from tng_studio.learning.encoder import Encoder, EncoderOutput, load_encoder
 from tng_studio.learning.features import TrainingError, load_pass_features
 from tng_studio.learning.heads import ClassifierHead, CommandScale
 from tng_studio.learning.models import load_classifier, load_regression
-from tng_studio.learning.recogniser import Recogniser, RecogniserError, calibrate
+from tng_studio.learning.recogniser import Confirmation, Recogniser, RecogniserError, calibrate, describe
 from tng_studio.navigation.planner import GraphEdge
 from tng_studio.store import ProjectStore
 
@@ -32,6 +32,8 @@ GOAL_MIN_PROBABILITY = 0.5  # g's best probability for a goal image below this: 
 GOAL_NEAR_M = (-0.8, 0.2)  # recorded frames this far before/after the goal's place show it (calibration positives)
 GOAL_AWAY_M = 4.0  # frames further than this from the goal's place are elsewhere (negatives)
 GOAL_CANDIDATES = 8  # recorded frames per pass verified by keypoints when placing a goal
+APPROACH_REPLAY_M = 6.0  # how far before a place the recording is replayed to learn where its recogniser fires
+CONFIRM_FRAMES = 2  # consecutive fires that recognise a place (as the navigator and the offline metrics)
 
 
 class NavigationError(TngError):
@@ -57,10 +59,14 @@ class Goal:
     probabilities: dict[str, float]  # g on the goal image
     recogniser: Recogniser
     image: np.ndarray
+    approach_m: float = 0.0  # the recogniser is confirmed this many metres before the place (median over the recording)
 
     def describe(self) -> str:
         p = self.probabilities[self.vertex]
-        return f"goal on {self.vertex} at {self.at_m:.1f} m (g = {p:.2f}); recogniser needs {self.recogniser.settings.min_inliers} inliers"
+        return (
+            f"goal on {self.vertex} at {self.at_m:.1f} m (g = {p:.2f}); recogniser needs {self.recogniser.settings.min_inliers} inliers, "
+            f"fires {self.approach_m:.1f} m before the place"
+        )
 
 
 @dataclass
@@ -128,7 +134,8 @@ class NavigationModels:
             recognisers[(names[e.src], names[e.dst])] = Recogniser.from_dict(entries[label]["recogniser"], store.load_image)
             if e.at_m is None:
                 raise NavigationError(f"edge {label} has no position along {names[e.src]}; mark it again while driving a pass")
-            edges.append(GraphEdge(names[e.src], names[e.dst], float(e.at_m), float(e.entry_m or 0.0), float(e.turn or 0.0)))
+            approach = float(entries[label].get("approach_m", 0.0))
+            edges.append(GraphEdge(names[e.src], names[e.dst], float(e.at_m), float(e.entry_m or 0.0), float(e.turn or 0.0), approach))
         memory = {t.name: _memory(store, encoder.id, t.id, t.name) for t in trajectories}
         return cls(store, encoder, classifier, classes, controllers, controller, recognisers, edges, memory)
 
@@ -200,7 +207,20 @@ class NavigationModels:
             recogniser = calibrate(snapshots, positives, negatives, names=names, keep=[0])
         except RecogniserError as exc:
             raise NavigationError(f"goal image: {exc}") from exc
-        return Goal(vertex, float(np.median(list(places.values()))), probs, recogniser, image)
+        approach = self._approach(recogniser, m, places)
+        return Goal(vertex, float(np.median(list(places.values()))), probs, recogniser, image, approach)
+
+    def _approach(self, recogniser: Recogniser, m: Memory, places: dict[int, float]) -> float:
+        """How far before the place the recogniser is confirmed, replayed on the recorded passes."""
+        offsets = []
+        for pid, place in places.items():
+            confirm = Confirmation(CONFIRM_FRAMES)
+            for k in np.flatnonzero((m.pass_ids == pid) & (m.at_m >= place - APPROACH_REPLAY_M) & (m.at_m <= place + 1.0)):
+                image = self.store.load_image(m.images[k])
+                if confirm.update(recogniser.check_features(describe(image, recogniser.settings.features)).fired):
+                    offsets.append(place - float(m.at_m[k]))
+                    break
+        return max(float(np.median(offsets)), 0.0) if offsets else 0.0
 
 
 def _controller(store: ProjectStore, kind: str, record: Any, encoder_id: str, size: tuple[int, int]) -> Controller:

@@ -20,10 +20,10 @@ States (``NavEvent.state``)::
   measured by odometry, and stops turning once it has turned ``|turn| - tolerance`` *and* the
   target vertex's classifier probability is at least ``turn_confident`` (or at ``|turn| +
   tolerance`` regardless). Alongside meetings switch controllers without stopping.
-* **approach**: a recognised goal or crossing is usually recognised a little before it is
-  reached. The robot drives on while the recogniser's inliers grow, and is *at* the place once
-  they fall below ``peak_drop`` of their peak on ``peak_frames`` frames (or after
-  ``approach_max_m``): then it turns (crossing) or stops.
+* **approach**: a goal or crossing is usually recognised a little before it is reached. How far
+  before was measured by replaying the recording through its recogniser (``approach_m``: the goal
+  when it is set, each edge when its recogniser is trained); the robot drives on that far by
+  odometry, then turns (crossing) or stops.
 * **arrived**: on the goal's vertex the goal recogniser replaces the edge's; once it is confirmed
   and approached the robot stops.
 
@@ -64,9 +64,6 @@ class NavigatorSettings:
     turn_rate: float = 1.0  # rad/s while turning in place
     turn_tolerance_deg: float = 20.0
     turn_confident: float = 0.6  # g of the target vertex that ends a turn
-    peak_drop: float = 0.6  # approach: the place is passed when inliers fall below this share of their peak...
-    peak_frames: int = 2  # ...on this many consecutive frames
-    approach_max_m: float = 3.0  # ...or after this many metres since it was recognised
     max_relocalisations: int = 6
 
 
@@ -118,8 +115,7 @@ class Navigator:
         self._confirm = Confirmation(self.settings.confirm_frames)
         self._turn_from: float | None = None
         self._turn_target: float = 0.0
-        self._peak = self._below = 0
-        self._approach_from = 0.0
+        self._approach_from = self._approach_m = 0.0
 
     @property
     def vertex(self) -> str | None:
@@ -144,9 +140,8 @@ class Navigator:
             assert self.current is not None
             leg = self.current.leg
             command = self.models.controllers[leg.vertex].act(encoded)
-            decision, what = self._check(observation.image, leg)
-            rec_info = self._rec_info(decision, what, leg)
-            command = self._approach_step(decision, leg, observation, command)
+            if odo.distance - self._approach_from >= self._approach_m:
+                command = self._recognised(leg, observation)
         elif self.state in (FOLLOW, UNSURE):
             assert self.current is not None
             leg = self.current.leg
@@ -167,8 +162,11 @@ class Navigator:
                         if leg.edge is None or abs(math.degrees(leg.edge.turn)) > self.settings.turn_threshold_deg:
                             # The goal, or a crossing: go on until the view matches best, then stop or turn.
                             self.state = APPROACH
-                            self._peak, self._below, self._approach_from = decision.inliers, 0, odo.distance
-                            self.message = f"{what} recognised ({decision.inliers} inliers); approaching until the view matches best"
+                            self._approach_from = odo.distance
+                            self._approach_m = self.goal.approach_m if leg.edge is None else leg.edge.approach_m
+                            self.message = f"{what} recognised ({decision.inliers} inliers); {self._approach_m:.1f} m to go"
+                            if self._approach_m <= 0.05:
+                                command = self._recognised(leg, observation)
                         else:
                             command = self._recognised(leg, observation)
                     elif travelled > leg.distance_m + window:
@@ -253,20 +251,10 @@ class Navigator:
             "reason": decision.reason,
         }
 
-    def _approach_step(self, decision: Decision, leg: Leg, obs: Observation, command: Command) -> Command:
-        """Past the place once the inliers fall well below their peak (or after approach_max_m)."""
-        s = self.settings
-        self._peak = max(self._peak, decision.inliers)
-        self._below = self._below + 1 if decision.inliers < s.peak_drop * self._peak else 0
-        went = obs.odometry.distance - self._approach_from
-        if self._below >= s.peak_frames or went > s.approach_max_m:
-            return self._recognised(leg, obs)
-        return command
-
     def _recognised(self, leg: Leg, obs: Observation) -> Command:
         assert self.plan is not None
         if leg.edge is None:
-            self.state, self.message = ARRIVED, f"arrived: goal recognised on {leg.vertex} (best match {self._peak} inliers)"
+            self.state, self.message = ARRIVED, f"arrived: goal recognised on {leg.vertex}"
             return STOP
         e = leg.edge
         self.leg_index += 1

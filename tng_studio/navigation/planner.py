@@ -35,6 +35,7 @@ class GraphEdge:
     at_m: float  # odometry metres along src where it is left
     entry_m: float  # odometry metres along dst where it is entered
     turn: float  # radians from src's heading to dst's at the switch (0 when unknown)
+    approach_m: float = 0.0  # its recogniser is confirmed this many metres before the place (from the recording)
 
 
 @dataclass(frozen=True)
