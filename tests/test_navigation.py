@@ -4,6 +4,7 @@ accounting, and an end-to-end episode on a taught loop (record, train, navigate 
 from __future__ import annotations
 
 import inspect
+import json
 import math
 import typing
 from pathlib import Path
@@ -93,3 +94,21 @@ def test_navigate_to_a_goal_image_on_a_taught_loop(taught_loops: tuple[Path, str
     states = {line.split()[2] for line in nav.stdout.splitlines() if " s " in line and not line.startswith(("SUCCESS", "FAILED"))}
     assert {"localise", "follow", "arrived"} <= states, nav.stdout
     assert (tmp_path / "events.jsonl").stat().st_size > 0
+
+
+def test_experiments_write_their_reports(taught_loops: tuple[Path, str], cli: Any) -> None:
+    """Both experiment commands, quick, on the taught loops: JSON, Markdown and PNGs in a run folder."""
+    projects, name = taught_loops
+    ctl = cli("experiment", "controllers", "--project", name, "--quick", "--controllers", "regression", projects=projects)
+    assert ctl.returncode == 0, ctl.stdout + ctl.stderr
+    assert "L1 regression  none: PA" in ctl.stdout and "four-weeks-later: PA" in ctl.stdout, ctl.stdout
+    nav = cli("experiment", "navigation", "--project", name, "--pairs", "L2-L2", "--variation", "none", projects=projects)
+    assert nav.returncode == 0, nav.stdout + nav.stderr
+    for out in (ctl.stdout, nav.stdout):
+        folder = Path(out.strip().splitlines()[-1].removeprefix("report: ")).parent
+        assert {"results.json", "report.md", "pa.png", "map.png"} <= {p.name for p in folder.iterdir()}
+        data = json.loads((folder / "results.json").read_text())
+        assert data["seed"] == 0 and data["code_version"] and data["settings"]["safety"]["max_offset_m"] == 0.5
+    assert "| mean PA |" in (folder / "report.md").read_text()
+    bad = cli("experiment", "navigation", "--project", name, "--pairs", "L1-X9", projects=projects)
+    assert bad.returncode != 0 and "X9" in bad.stderr and "known: L1, L2" in bad.stderr

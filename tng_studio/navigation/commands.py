@@ -69,6 +69,16 @@ def add_parsers(sub: Any) -> None:
     add_experiment_parser(sub)
 
 
+def _pairs(text: str) -> list[tuple[str, str]]:
+    out = []
+    for part in text.split(","):
+        a, sep, b = part.strip().partition("-")
+        if not sep or not a or not b:
+            raise UsageError(f"--pairs: {part!r} is not SOURCE-TARGET; write e.g. T1-T3,T2-T5")
+        out.append((a, b))
+    return out
+
+
 def _experiment(args: argparse.Namespace) -> int:
     from tng_studio.navigation.experiments import (
         ControllersExperiment,
@@ -81,7 +91,7 @@ def _experiment(args: argparse.Namespace) -> int:
 
     with open_project(args.project) as store:
         if args.which == "navigation":
-            pairs = navigation_pairs(store, args.quick)
+            pairs = _pairs(args.pairs) if args.pairs else navigation_pairs(store, args.quick)
             folder, summary = run_navigation(store, NavigationExperiment(seed=args.seed, variation=args.variation, pairs=tuple(pairs)))
             print(
                 f"navigation: {summary['success']}/{summary['episodes']} pairs reached the goal; mean PA {summary['mean_pa']} "
@@ -109,4 +119,5 @@ def add_experiment_parser(sub: Any) -> None:
     ex.add_argument("--laps", type=int, default=10, help="controllers: laps per loop, controller and condition")
     ex.add_argument("--controllers", default="regression,detection", help="controllers: comma-separated kinds")
     ex.add_argument("--variation", default="workday", help="navigation: the variation of the world (default workday)")
+    ex.add_argument("--pairs", help="navigation: only these (source-target) pairs, e.g. T1-T3,T2-T2 (default: every ordered pair)")
     ex.set_defaults(func=_experiment)

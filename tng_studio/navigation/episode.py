@@ -18,6 +18,7 @@ from sim.sim import Sim
 from sim.world import Pose2D
 from tng_studio.navigation.bundle import NavigationError, NavigationModels
 from tng_studio.navigation.navigator import ARRIVED, NavEvent, Navigator, NavigatorSettings
+from tng_studio.navigation.planner import PlanError
 from tng_studio.navigation.safety import SafetyDriver, SafetySettings, percentage_autonomy, plan_truth
 
 
@@ -89,15 +90,21 @@ def run_episode(
     start_pose = route_pose(sim, spec.start_route, spec.start_m)
     obs = sim.reset(spec.seed, start_pose)
     goal_image = sim.render(goal_pose)
-    truth_plan = plan_truth(sim.world, models.edges, start_pose, goal_pose, spec.start_route, spec.goal_route)
 
-    def failed(reason: str) -> EpisodeResult:
-        return EpisodeResult(spec, False, False, reason, 0.0, 0.0, 0.0, truth_plan.distance_m, 0.0, math.inf, 180.0, [], 0, 0, 0.0)
+    def failed(reason: str, path_m: float = 0.0) -> EpisodeResult:
+        return EpisodeResult(
+            spec, False, False, reason, 0.0, 0.0, 0.0, path_m, 0.0, math.inf, 180.0, [], 0, 0, time.perf_counter() - started
+        )
+
+    try:
+        truth_plan = plan_truth(sim.world, models.edges, start_pose, goal_pose, spec.start_route, spec.goal_route)
+    except PlanError as exc:
+        return failed(f"the taught graph has no path for this pair: {exc}")
 
     try:
         goal = models.goal(goal_image)
     except NavigationError as exc:
-        return failed(f"goal refused: {exc}")
+        return failed(f"goal refused: {exc}", truth_plan.distance_m)
     navigator = Navigator(models, goal, navigator_settings or NavigatorSettings())
     driver = SafetyDriver(sim.world, truth_plan, start_pose, safety, speed=sim.world.route(spec.start_route).speed)
     limit_s = cfg.time_factor * truth_plan.distance_m / max(sim.world.route(spec.start_route).speed, 0.1) + cfg.time_margin_s

@@ -93,6 +93,10 @@ def run_navigation(
     models = NavigationModels.load(store, controller=experiment.controller)  # type: ignore[arg-type]
     rng = np.random.default_rng(experiment.seed)
     pairs = list(experiment.pairs) or navigation_pairs(store, quick=False)
+    known = {t.name for t in store.trajectories()} & set(models.lengths)
+    unknown = sorted({v for pair in pairs for v in pair} - known)
+    if unknown:
+        raise NavigationError(f"pairs name {', '.join(unknown)}, not trajectories of {store.name!r} (known: {', '.join(sorted(known))})")
     episodes: list[EpisodeResult] = []
     lengths = {r.name: _route_length(world, r.name) for r in world.routes}
     with Sim(world, SimConfig()) as sim:
