@@ -82,8 +82,12 @@ class RegressionConfig:
     batch: int = 512
     samples_per_epoch: int = 3000  # a random subset each epoch: 10 Hz frames are highly redundant
     seed: int = 0
+    turn_weight: float = 4.0  # frames turning harder than turn_above are drawn this many times as often...
+    turn_above: float = 0.3  # ...(|output ω| in the [-1.5, 1.5] range): turns are rare, and missing one leaves the route
 
     def __post_init__(self) -> None:
+        if self.turn_weight < 1.0:
+            raise TrainingError(f"turn_weight={self.turn_weight}: expected at least 1 (1 draws every frame equally)")
         if self.epochs < 1 or self.batch < 1 or self.samples_per_epoch < 1:
             raise TrainingError(
                 f"epochs={self.epochs}, batch={self.batch}, samples_per_epoch={self.samples_per_epoch}: all must be at least 1"
@@ -156,8 +160,11 @@ class History:
     seconds: float = 0.0
 
 
-def _batches(n: int, batch: int, rng: np.random.Generator, limit: int | None = None) -> list[np.ndarray]:
-    order = rng.permutation(n)[: limit or n]
+def _batches(n: int, batch: int, rng: np.random.Generator, limit: int | None = None, weights: np.ndarray | None = None) -> list[np.ndarray]:
+    if weights is None:
+        order = rng.permutation(n)[: limit or n]
+    else:
+        order = rng.choice(n, size=min(limit or n, n), replace=False, p=weights / weights.sum())
     return [order[i : i + batch] for i in range(0, len(order), batch)]
 
 
@@ -171,6 +178,7 @@ def _fit(
     rng: np.random.Generator,
     batch_loss: Callable[[torch.Tensor], tuple[torch.Tensor, torch.Tensor]],
     progress: ProgressCallback | None,
+    weights: np.ndarray | None = None,
 ) -> History:
     """The mini-batch loop shared by the heads. ``batch_loss(indices)`` returns the loss to
     minimise and the one to report; ``limit`` samples per epoch (a random subset) if given."""
@@ -178,7 +186,7 @@ def _fit(
     per_epoch = min(n, limit or n)
     for epoch in range(epochs):
         total, seen = 0.0, 0
-        for idx in _batches(n, batch, rng, limit):
+        for idx in _batches(n, batch, rng, limit, weights):
             loss, report = batch_loss(torch.from_numpy(idx))
             opt.zero_grad()
             loss.backward()
@@ -218,7 +226,9 @@ def train_regression(
         err = ((model(x[i]) - y[i]) ** 2).sum(dim=1).mean()
         return err + config.ridge * sum((p**2).sum() for p in params), err
 
-    history = _fit(model, opt, len(x), config.batch, config.epochs, config.samples_per_epoch, rng, batch_loss, progress)
+    turning = np.abs(np.asarray(targets)[:, 1]) > config.turn_above
+    weights = np.where(turning, config.turn_weight, 1.0)
+    history = _fit(model, opt, len(x), config.batch, config.epochs, config.samples_per_epoch, rng, batch_loss, progress, weights)
     return model, history
 
 

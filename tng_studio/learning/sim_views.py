@@ -29,9 +29,9 @@ from tng_studio.store import Pass, ProjectStore
 
 LATERAL_M = 0.35  # largest sideways offset of the camera (m)
 YAW_DEG = 12.0  # largest rotation (degrees)
-EVERY = 2  # one view per this many recorded frames
+EVERY = 1  # one view per this many recorded frames
 MIN_CLEARANCE_M = 0.05  # a view inside furniture is skipped
-VERSION = "views-1"
+VERSION = "views-2"
 
 
 @dataclass(frozen=True)
