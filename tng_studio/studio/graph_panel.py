@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import base64
 import html
+import itertools
 import json
 import math
 import threading
@@ -99,7 +100,7 @@ def diagram_svg(
     those without), directed edges as curved arrows (dashed orange when the edge has no snapshot).
     While navigating, the planned path (``plan``: vertex names in order) is drawn thick in
     ``PLAN_COLOR`` and the ``active`` vertex gets a ring (``class="vertex active"``)."""
-    planned_edges = set(zip(plan, plan[1:], strict=False))
+    planned_edges = set(itertools.pairwise(plan))
     n = len(view.vertices)
     pos: dict[str, tuple[float, float]] = {}
     for k, v in enumerate(view.vertices):
@@ -160,7 +161,8 @@ def diagram_svg(
             )
         on_it = " (the robot is on it)" if v.name == active else ""
         parts.append(
-            f'<g class="{classes}" data-name="{html.escape(v.name)}">{halo}<circle cx="{x:.1f}" cy="{y:.1f}" r="{r}" fill="{v.color}"{ring}>'
+            f'<g class="{classes}" data-name="{html.escape(v.name)}">{halo}'
+            f'<circle cx="{x:.1f}" cy="{y:.1f}" r="{r}" fill="{v.color}"{ring}>'
             f"<title>{html.escape(v.name)}: {v.passes} complete pass(es){on_it}</title></circle>"
             f'<text x="{x:.1f}" y="{y + 4:.1f}" text-anchor="middle" font-size="11" font-weight="700" fill="white">'
             f"{html.escape(v.name[:6])}</text></g>"

@@ -1,0 +1,198 @@
+"""The Navigate and Evaluate tabs in a real browser (headless Debian Chromium through Playwright)
+against a studio on the taught loops project (L1 and L2 taught, regression controllers and the
+classifier trained, no edges). One page load serves every check, in order, as one operator's
+session would: pick a frame of L1 about 27 m along, click it, watch the navigator localise, follow
+(with a take-over by a drive key and a hand-back) and arrive; a refused upload and a refused goal;
+the Evaluate tab refusing an experiment that does not fit the project and showing a report."""
+
+from __future__ import annotations
+
+import math
+import shutil
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+from studio_page import ARTIFACTS, StudioPage, start_studio, wait_for
+
+from sim.geometry import Polyline
+from tng_studio.studio import Studio
+from tng_studio.studio.navigate_panel import MAX_UPLOAD_BYTES, STATE_COLORS, read_upload
+from tng_studio.studio.scene import hex_rgb
+
+GOAL_M = (25.0, 30.0)  # the goal frame: this far along L1's first pass
+START_BEFORE_M = 12.0  # the robot starts this far before it (the sim runs in real time: ~20 s of driving)
+
+
+@pytest.fixture(scope="module")
+def studio(taught_loops: tuple[Path, str]) -> Iterator[Studio]:
+    projects, name = taught_loops  # the session-wide project: navigating reads it only
+    s = start_studio(Path(str(projects)) / name)
+    yield s
+    s.close()
+
+
+@pytest.fixture(scope="module")
+def ui(chromium, studio: Studio) -> Iterator[StudioPage]:  # type: ignore[no-untyped-def]
+    page = StudioPage.open(chromium, studio)
+    page.tab("Navigate")
+    yield page
+    page.close()
+
+
+def _nav(ui: StudioPage, attr: str) -> str:
+    return ui.page.locator("#tng-nav").get_attribute(f"data-{attr}") or ""
+
+
+def test_click_a_frame_of_l1_and_the_robot_gets_there_with_a_take_over(ui: StudioPage, studio: Studio) -> None:
+    page = ui.page
+    strip = page.locator("[data-trajectory='L1'] button.tng-goal")
+    strip.nth(2).wait_for(timeout=20_000)
+    # The slider picks the place: two steps of 0.5 m to the right move the strip's centre by 1 m.
+    before = float(strip.nth(2).inner_text().split()[1])
+    page.get_by_role("slider").first.focus()
+    page.keyboard.press("ArrowRight")
+    page.keyboard.press("ArrowRight")
+    wait_for(lambda: abs(float(strip.nth(2).inner_text().split()[1]) - (before + 1.0)) < 0.3, 10, "the strip to follow the slider")
+    cards = [(float(strip.nth(k).inner_text().split()[1]), k) for k in range(strip.count())]
+    at, k = min((c for c in cards if GOAL_M[0] <= c[0] <= GOAL_M[1]), key=lambda c: abs(c[0] - 27.5))
+    frame_id = int((strip.nth(k).get_attribute("data-goal") or "frame:0").split(":")[1])
+    goal = studio.loop.call(lambda s: s.store.frame(frame_id))
+    # Start a few metres before the goal (setup, not the story: the Teach tab can put the robot on a route's start only).
+    r = studio.world.route("L1")
+    start = Polyline.of(r.waypoints, r.closed).pose_at(max(at - START_BEFORE_M, 0.0))
+    studio.loop.call(lambda s: setattr(s, "last_observation", s.sim.teleport(start)))
+
+    t0 = time.monotonic()
+    strip.nth(k).click()
+    wait_for(lambda: "follow" in _nav(ui, "states").split(","), 90, "the navigator to localise and follow")
+    print(f"[{time.monotonic() - t0:.1f} s] following")
+    states = _nav(ui, "states").split(",")
+    assert states[0] == "localise" and states.index("follow") > 0, states  # state text: localising, then following
+    assert studio.loop.state.autopilot == "driving"
+    # The streamed camera image carries the navigator's view: a banner in the state's colour and
+    # the regression controller's commanded turn as an arrow.
+    streamed = np.asarray(studio.panels["live"].camera.image)  # type: ignore[attr-defined]
+    ARTIFACTS.mkdir(parents=True, exist_ok=True)
+    cv2.imwrite(str(ARTIFACTS / "08-navigate-camera-following.png"), streamed[:, :, ::-1])
+    assert np.abs(streamed[4, 4].astype(int) - hex_rgb(STATE_COLORS[_nav(ui, "state") or "follow"])).max() < 40, streamed[4, 4]
+
+    # A drive key takes over: that time is human time, and PA drops below 100.
+    page.mouse.click(300, 450)  # focus the 3D view (hotkeys are ignored while a field has focus)
+    for _ in range(4):
+        page.keyboard.press("i")
+        time.sleep(0.08)
+    print(f"[{time.monotonic() - t0:.1f} s] keys pressed")
+    wait_for(lambda: _nav(ui, "taken") == "1", 10, "the take-over to show")
+    assert studio.loop.state.autopilot == "taken over"
+    page.locator("#tng-nav", has_text="taken over").wait_for(timeout=5000)
+    h1 = float(_nav(ui, "human"))
+    wait_for(lambda: float(_nav(ui, "human")) >= h1 + 0.8, 15, "τ_h to grow while taken over")
+    assert float(_nav(ui, "pa")) < 100.0
+    # While taken over the robot waits for the operator: the readout, the active vertex in both
+    # diagrams, g's probabilities and the camera (with the take-over banner) can be looked at.
+    page.locator("#tng-pa", has_text="PA").wait_for(timeout=5000)
+    page.locator("#tng-nav-graph g.vertex.active[data-name='L1']").wait_for(timeout=5000)
+    assert page.locator("#tng-graph-svg g.vertex.active[data-name='L1']").count() == 1  # the Graph tab's diagram too
+    assert page.locator(".tng-prob[data-name='L1']").count() == 1
+    ui.camera().scroll_into_view_if_needed()
+    assert ui.camera_pixels().std() > 12, "the camera image is blank"
+    ui.screenshot("09-navigate-taken-over")
+    print(f"[{time.monotonic() - t0:.1f} s] taken over")
+    ui.click("Hand back to the navigator")
+    wait_for(lambda: _nav(ui, "taken") == "0", 10, "the hand-back")
+    human = float(_nav(ui, "human"))
+
+    print(f"[{time.monotonic() - t0:.1f} s] handed back")
+    assert float(_nav(ui, "human")) == pytest.approx(human, abs=0.15), "τ_h kept growing after the hand-back"
+    assert studio.loop.state.autopilot in ("driving", "")  # the navigator drives again (or has arrived already)
+
+    wait_for(lambda: _nav(ui, "state") in ("arrived", "stopped"), 150, "arrival", every=0.25)
+    took = time.monotonic() - t0
+    assert _nav(ui, "state") == "arrived", page.locator("#tng-nav").inner_text()
+    assert "arrived" in _nav(ui, "states").split(",")
+    page.locator("#tng-nav-say", has_text="arrived").wait_for(timeout=5000)  # the state in words
+    pose = studio.loop.state.pose
+    assert goal.gt_x is not None and goal.gt_y is not None
+    error = math.dist(pose.xy, (goal.gt_x, goal.gt_y))
+    pa, total = float(_nav(ui, "pa")), float(_nav(ui, "total"))
+    assert 0.0 < pa < 100.0 and total > 0
+    ui.camera().scroll_into_view_if_needed()
+    ui.screenshot("10-navigate-arrived")
+    step = page.locator("#tng-nav-step").get_attribute("data-ms")
+    print(
+        f"navigation: {took:.1f} s in the browser; stopped {error:.2f} m from the goal frame; PA {pa:.1f} over {total:.1f} s; "
+        f"navigator step {step} ms"
+    )
+    assert error < 1.5, f"stopped {error:.2f} m from where the goal frame was taken"
+    assert studio.loop.autopilot is None and studio.loop.state.autopilot == ""
+
+
+def test_an_upload_that_is_not_an_image_is_refused(ui: StudioPage, studio: Studio) -> None:
+    upload = studio.panels["Navigate"].upload  # type: ignore[attr-defined]
+    field = ui.page.locator(f"#file_upload_{upload._impl.uuid}")
+    field.set_input_files(files=[{"name": "notes.txt", "mimeType": "text/plain", "buffer": b"drive to the kitchen, please\n"}])
+    text = ui.notification("is not an image")
+    assert "notes.txt" in text and "PNG or JPEG" in text and "2 MB" in text, text
+    assert studio.loop.autopilot is None
+
+
+def test_a_goal_the_classifier_cannot_place_is_refused_saying_why(ui: StudioPage, studio: Studio) -> None:
+    blank = np.full((120, 160, 3), 128, np.uint8)  # a grey picture: no trajectory looks like it, no keypoints
+    _, png = cv2.imencode(".png", blank)
+    upload = studio.panels["Navigate"].upload  # type: ignore[attr-defined]
+    ui.page.locator(f"#file_upload_{upload._impl.uuid}").set_input_files(
+        files=[{"name": "grey.png", "mimeType": "image/png", "buffer": png.tobytes()}]
+    )
+    text = ui.notification("goal refused", timeout=60)
+    print(f"refused: {text}")
+    assert "goal image" in text, text
+    assert studio.loop.autopilot is None
+    ui.page.locator("#tng-gallery button.tng-goal[data-goal^='upload:']").wait_for(timeout=5000)  # kept in the gallery
+
+
+def test_evaluate_refuses_an_experiment_of_another_world_and_shows_a_report(
+    ui: StudioPage, studio: Studio, request: pytest.FixtureRequest
+) -> None:
+    ui.tab("Evaluate")
+    ui.choose("Experiment", "navigation — Table 2 (office world)")
+    ui.click("Run experiment")
+    text = ui.notification("is of world 'loops'")
+    assert "office" in text and "tng-studio serve" in text, text
+    # The one that fits runs as a background process of the CLI, with its progress lines; cancel it.
+    ui.choose("Experiment", "controllers — Table 1 (loops world)")
+    ui.click("Run experiment")
+    progress = ui.page.locator("#tng-eval[data-state='running']")
+    progress.filter(has_text="tng-studio experiment controllers --quick").wait_for(timeout=10_000)
+    assert "--controllers regression" in " ".join(studio.panels["Evaluate"]._proc.args)  # type: ignore[attr-defined]
+    ui.click("Cancel experiment")
+    ui.page.locator("#tng-eval[data-state='cancelled']").wait_for(timeout=10_000)
+    wait_for(lambda: studio.panels["Evaluate"]._proc.poll() is not None, 10, "the experiment process to end")  # type: ignore[attr-defined]
+    # A finished run of the project (as `tng-studio experiment` writes it) is shown: tables and images.
+    run = studio.store.root / "runs" / "controllers-seed0-20260101-000000"
+    run.mkdir(parents=True)
+    request.addfinalizer(lambda: shutil.rmtree(run))
+    (run / "report.md").write_text(
+        "# Controllers experiment (Table 1) — project lp, seed 0\n\n| loop | controller | PA before | PA after |\n"
+        "|---|---|---|---|\n| L1 | regression | 99.5 | 98.7 |\n\n![PA](pa.png)\n\n![map](map.png)\n"
+    )
+    for name, color in (("pa.png", (40, 170, 60)), ("map.png", (60, 60, 200))):
+        cv2.imwrite(str(run / name), np.full((90, 180, 3), color, np.uint8))
+    ui.page.locator("table", has_text="regression").filter(has_text="98.7").wait_for(timeout=10_000)
+    ui.page.get_by_text("PA heatmap").wait_for(timeout=10_000)
+    ui.page.locator("table", has_text="98.7").scroll_into_view_if_needed()
+    ui.screenshot("11-evaluate-report")
+
+
+def test_read_upload_limits_and_fits_the_camera() -> None:
+    with pytest.raises(Exception, match=r"over the limit of 2,000,000 bytes"):
+        read_upload("big.png", b"0" * (MAX_UPLOAD_BYTES + 1), (160, 120))
+    _, png = cv2.imencode(".png", np.zeros((300, 600, 3), np.uint8))
+    image, note = read_upload("wide.png", png.tobytes(), (160, 120))
+    assert image.shape == (120, 160, 3) and "cropped" in note and "resized" in note
+    _, tiny = cv2.imencode(".png", np.zeros((10, 10, 3), np.uint8))
+    with pytest.raises(Exception, match=r"10×10 pixels; a goal image must be 32 to 4096"):
+        read_upload("tiny.png", tiny.tobytes(), (160, 120))
