@@ -111,6 +111,8 @@ def report_markdown(folder: Path) -> tuple[str, list[Path]]:
     text = (folder / "report.md").read_text(encoding="utf-8")
     images = [folder / m for m in re.findall(r"!\[[^\]]*\]\(([^)]+)\)", text)]
     body = re.sub(r"^!\[[^\]]*\]\([^)]+\)\s*$", "", text, flags=re.MULTILINE).strip()
+    # A narrow panel: the report's title and section headings two levels smaller.
+    body = re.sub(r"^(#{1,4}) ", lambda m: "#" * (len(m.group(1)) + 2) + " ", body, flags=re.MULTILINE)
     return body, [p for p in images if p.is_file() and p.parent == folder]
 
 
