@@ -101,7 +101,7 @@ def test_experiments_write_their_reports(taught_loops: tuple[Path, str], cli: An
     projects, name = taught_loops
     ctl = cli("experiment", "controllers", "--project", name, "--quick", "--controllers", "regression", projects=projects)
     assert ctl.returncode == 0, ctl.stdout + ctl.stderr
-    assert "L1 regression  none: PA" in ctl.stdout and "four-weeks-later: PA" in ctl.stdout, ctl.stdout
+    assert "L1 regression none: PA" in ctl.stdout and "four-weeks-later: PA" in ctl.stdout, ctl.stdout
     nav = cli("experiment", "navigation", "--project", name, "--pairs", "L2-L2", "--variation", "none", projects=projects)
     assert nav.returncode == 0, nav.stdout + nav.stderr
     for out in (ctl.stdout, nav.stdout):

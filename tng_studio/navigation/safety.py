@@ -25,6 +25,7 @@ from sim.world import Pose2D, Route, World
 from tng_studio.navigation.planner import GraphEdge, Plan, plan
 from tng_studio.teach import route_meetings
 
+REVERSE_MPS = -0.3  # the safety driver backs out of a collision at this speed
 BEYOND_GOAL_M = 8.0  # the safety driver's path runs on past the goal (an overshoot is the navigator's failure, not a stop)
 
 
@@ -130,6 +131,9 @@ class SafetyDriver:
             self.driving = False
             return None
         self.human_s += dt
+        if truth.collision:
+            # Pressed against something (a wall, a moved prop, a pedestrian): back out first, as a person would.
+            return Command(REVERSE_MPS, 0.0)
         return command
 
 
