@@ -37,9 +37,9 @@ def learner_controller(store: ProjectStore, record: ModelRecord, encoder_id: str
     if record.kind == "regression":
         return RegressionController(load_regression(store, record, encoder_id, input_size), CommandScale(**record.meta.get("scale", {})))
     if record.kind == "detection":
-        from tng_studio.learning.detection import load_detection
+        from tng_studio.learning.controllers import load_detection_controller
 
-        return load_detection(store, record, encoder_id, input_size)
+        return load_detection_controller(store, record, encoder_id, input_size)
     raise TrainingError(f"DAgger: model {record.id} is a {record.kind} model; the learner must be a regression or detection controller")
 
 

@@ -228,9 +228,9 @@ def _controller(store: ProjectStore, kind: str, record: Any, encoder_id: str, si
         scale = CommandScale(**record.meta.get("scale", {}))
         return RegressionController(load_regression(store, record, encoder_id, size), scale)
     if kind == "detection":
-        from tng_studio.learning.detection import load_detection
+        from tng_studio.learning.controllers import load_detection_controller
 
-        return load_detection(store, record, encoder_id, size)
+        return load_detection_controller(store, record, encoder_id, size)
     raise NavigationError(f"controller kind {kind!r}: expected 'regression' or 'detection'")
 
 
