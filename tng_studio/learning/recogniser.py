@@ -75,7 +75,6 @@ keypoints / matches / inliers, angles in degrees, times in milliseconds.
 from __future__ import annotations
 
 import dataclasses
-import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Literal
@@ -260,20 +259,6 @@ def describe(image: np.ndarray, settings: FeatureSettings | None = None) -> Feat
     return Features(points, np.ascontiguousarray(descriptors), size, settings)
 
 
-def _scale(homography: np.ndarray, size: tuple[int, int]) -> float:
-    """Area ratio, square-rooted, of the frame's central half mapped by ``homography``: above 1 the
-    snapshot sees the matched scene larger (closer) than the frame does."""
-    w, h = size
-    quad = np.array([[w / 4, h / 4, 1.0], [3 * w / 4, h / 4, 1.0], [3 * w / 4, 3 * h / 4, 1.0], [w / 4, 3 * h / 4, 1.0]])
-    mapped = quad @ np.asarray(homography, dtype=np.float64).T
-    if np.any(np.abs(mapped[:, 2]) < 1e-12):
-        return 0.0
-    pts = mapped[:, :2] / mapped[:, 2:3]
-    x, y = pts[:, 0], pts[:, 1]
-    area = 0.5 * abs(float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))
-    return math.sqrt(area / (w * h / 4))
-
-
 def _smallest_corner_angle(homography: np.ndarray, size: tuple[int, int]) -> float:
     """Smallest interior angle, in degrees, of the frame's rectangle (``size`` pixels) mapped by
     ``homography``; 0 when the mapped quadrilateral is not convex or crosses the horizon (the
@@ -310,7 +295,6 @@ class SnapshotScore:
     corner_angle_deg: float  # smallest corner angle of the frame projected by the homography; 0 if folded or none
     accepted: bool
     reason: str
-    scale: float = 0.0  # how much the homography enlarges the frame into the snapshot (> 1: the place is still ahead); 0 if none
 
     @property
     def inlier_ratio(self) -> float:
@@ -570,12 +554,11 @@ class Recogniser:
             return SnapshotScore(i, m, 0, 0.0, False, f"0 inliers of {m} matches (snapshot {i}): no homography found, need {need}")
         n = int(np.count_nonzero(mask))
         angle = _smallest_corner_angle(homography, size)
-        scale = _scale(homography, size)
         head = f"{n} inliers of {m} matches (snapshot {i})"
         if n < need:
-            return SnapshotScore(i, m, n, angle, False, f"{head}, need {need}", scale)
+            return SnapshotScore(i, m, n, angle, False, f"{head}, need {need}")
         if n / m < s.min_inlier_ratio:
-            return SnapshotScore(i, m, n, angle, False, f"{head} is a ratio of {n / m:.2f}, need {s.min_inlier_ratio:.2f}", scale)
+            return SnapshotScore(i, m, n, angle, False, f"{head} is a ratio of {n / m:.2f}, need {s.min_inlier_ratio:.2f}")
         if angle < s.min_corner_angle_deg:
             shape = "folds the frame" if angle == 0.0 else f"has a {angle:.0f} degree corner"
             return SnapshotScore(
@@ -585,9 +568,8 @@ class Recogniser:
                 angle,
                 False,
                 f"{head} but the homography {shape}, need corners of at least {s.min_corner_angle_deg:g} degrees",
-                scale,
             )
-        return SnapshotScore(i, m, n, angle, True, f"fired: {head}", scale)
+        return SnapshotScore(i, m, n, angle, True, f"fired: {head}")
 
     # ---- saving -----------------------------------------------------------------------------
 
