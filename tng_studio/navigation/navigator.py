@@ -168,7 +168,7 @@ class Navigator:
                             if self._approach_m <= 0.05:
                                 command = self._recognised(leg, observation)
                         else:
-                            command = self._recognised(leg, observation)
+                            self._recognised(leg, observation)  # alongside: the next controller takes over next step, no stop
                     elif travelled > leg.distance_m + window:
                         where = f"{window:.1f} m of where the plan expects it ({leg.distance_m:.1f} m)"
                         self._relocalise(f"{what} not recognised within {where}")
