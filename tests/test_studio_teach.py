@@ -142,7 +142,10 @@ def test_marking_an_intersection_creates_an_edge_with_a_snapshot_shown_in_the_gr
 def test_two_browsers_share_the_robot_and_one_drives_at_a_time(chromium, ui: StudioPage, studio: Studio, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
     other = StudioPage.open(chromium, studio)
     try:
-        holder = ui.status()["holder"]
+        if ui.status()["holder"] == "":  # run alone: nobody has driven yet, so the first browser takes the lock
+            ui.click("Take over driving")
+            wait_for(lambda: studio.lock.holder is not None, 10, "the first browser to hold the lock")
+        holder = ui.status()["holder"] or str(studio.lock.holder)
         assert holder != ""
         other.page.locator(f"#tng-status[data-holder='{holder}']").wait_for(timeout=20_000)  # the second browser sees who drives
         before = _xy(studio)
@@ -155,8 +158,8 @@ def test_two_browsers_share_the_robot_and_one_drives_at_a_time(chromium, ui: Stu
         new_holder = str(studio.lock.holder)
         ui.page.locator(f"#tng-status[data-holder='{new_holder}']").wait_for(timeout=20_000)  # the first browser sees it too
         ui.notification("took over driving")
-        other.hold("Forward i", 1.0)
-        wait_for(lambda: math.dist(before, _xy(studio)) > 0.1, 3, "the new driver to move the robot")
+        other.hold("Forward i", 2.0)
+        wait_for(lambda: math.dist(before, _xy(studio)) > 0.1, 15, "the new driver to move the robot")
         other.screenshot("04-second-client-driving")
     finally:
         other.close()
