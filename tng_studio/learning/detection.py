@@ -53,12 +53,14 @@ reproduces the expert's turn rate; ``ki`` and ``kd`` default to 0 (the labels al
 command). ``v`` is the set speed (the demonstrations' median speed when driving straight) lowered in sharp
 turns, linearly to ``min_speed_factor`` of it at ``|ω| = max_w``. Below ``min_confidence`` the
 controller is *unsure*: it stops and says why (``controller.unsure``, ``controller.reason``,
-``controller.last``). Measured on an L1 detector: its own route's frames score 0.87–0.996, a lap driven
-by it at least 0.54; unrelated photos (skimage's cat, coffee, astronaut) 0.62–0.66, noise 0.61, an
-upside-down frame 0.43 — lower, as the paper says, but above the default threshold of 0.3; frames of the
-``office`` world score as high as its own (0.82–0.996). So the threshold stops the robot on views far
-outside the training data (see the metrics' ``unsure_fraction`` and ``confidence_*`` to tune it), not
-on a similar-looking other building.
+``controller.last``). Measured on two L1 detectors: its own route's frames score 0.87–0.999, a lap driven by it at least
+0.54; unrelated photos (skimage's cat, coffee, astronaut) 0.51–0.84, noise 0.54–0.61, an upside-down
+frame 0.31–0.43 — lower, as the paper says, but mostly above the default threshold of 0.3; frames of
+the ``office`` world score as high as its own (0.71–0.999). So the threshold stops the robot on views
+far outside the training data (tune it with the metrics' ``unsure_fraction`` and ``confidence_*``),
+not on a similar-looking other building.
+
+The head costs 3.9 ms per frame in eager PyTorch against the ONNX encoder's 5.3 ms (batch 1, 2 threads).
 
 **Training data**: the c3–c5 maps of recorded frames, of a shifted copy and of a lighting + dropout copy
 of each are cached as float16 in ``<project>/cache/maps/<encoder id>/pass-<id>.npz``, rebuilt when the
@@ -313,17 +315,18 @@ def _conv3(c_in: int, c_out: int) -> nn.Conv2d:
 
 class Subnet(nn.Module):
     """RetinaNet's classification or box subnet: ``layers`` 3×3 convs + ReLU, then a 3×3 conv to ``out``
-    channels; with coordinate channels, they are appended to the input of every conv (CoordConv)."""
+    channels; ``extra`` channels (each position's coordinates and the view's gist) are appended to the
+    input of every conv."""
 
     def __init__(self, channels: int, extra: int, out: int, layers: int) -> None:
         super().__init__()
         self.hidden = nn.ModuleList(_conv3(channels + extra, channels) for _ in range(layers))
         self.last = _conv3(channels + extra, out)
 
-    def forward(self, x: torch.Tensor, coords: torch.Tensor | None) -> torch.Tensor:
+    def forward(self, x: torch.Tensor, extra: torch.Tensor | None) -> torch.Tensor:
         for conv in self.hidden:
-            x = F.relu(conv(x if coords is None else torch.cat([x, coords], dim=1)))
-        return self.last(x if coords is None else torch.cat([x, coords], dim=1))
+            x = F.relu(conv(x if extra is None else torch.cat([x, extra], dim=1)))
+        return self.last(x if extra is None else torch.cat([x, extra], dim=1))
 
 
 class Detector(nn.Module):
@@ -420,10 +423,10 @@ class Detector(nn.Module):
                 extra.append(getattr(self, f"{name}_coords").expand(n, -1, -1, -1))
             if self.config.context_components:
                 extra.append(gist[:, :, None, None].expand(-1, -1, *p.shape[-2:]))
-            coords = torch.cat(extra, dim=1) if extra else None
+            appended = torch.cat(extra, dim=1) if extra else None
             # (N, A, H, W) -> (N, H, W, A): the order of make_anchors.
-            logits.append(self.cls_subnet(p, coords).permute(0, 2, 3, 1).reshape(n, -1))
-            deltas.append(self.box_subnet(p, coords).permute(0, 2, 3, 1).reshape(n, -1, 4))
+            logits.append(self.cls_subnet(p, appended).permute(0, 2, 3, 1).reshape(n, -1))
+            deltas.append(self.box_subnet(p, appended).permute(0, 2, 3, 1).reshape(n, -1, 4))
         return torch.cat(logits, dim=1), torch.cat(deltas, dim=1)
 
     def check_maps(self, encoded: EncoderOutput) -> None:
@@ -1016,6 +1019,11 @@ class DetectionController:
         self._integral, self._previous = 0.0, None
 
     def act(self, encoded: EncoderOutput) -> Command:
+        """The command for one encoder pass over one frame (its c3–c5 maps); :attr:`last` says why.
+
+        Raises:
+            ModelError: not one frame, or maps of another input size than the detector's.
+        """
         if encoded.c3.shape[0] != 1:
             raise ModelError(f"DetectionController.act: got {encoded.c3.shape[0]} frames; expected one encoder pass over one frame")
         self.detector.check_maps(encoded)

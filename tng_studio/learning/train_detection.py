@@ -7,13 +7,20 @@
 ``backend`` (``auto`` | ``onnx`` | ``torch``). It caches the c3–c5 maps of the trajectory's passes,
 trains on every pass but the held-out one (the last taught pass), evaluates on the held-out pass and
 publishes a ``detection`` model; it returns the model's id.
+
+Measured on the 2 cores: office T1, three passes of 991–1002 frames, two trained on and one held out —
+39 s caching maps (6,945 images), 34 s rendering and encoding 1,981 offset views, 42 s training with
+the cores to itself (load average 1.2; 72–83 s while other work shared them); held-out IoU 0.963 mean
+(100% >= 0.5), box centre 1.94 px, turn-rate error 0.121 rad/s (the regression controller's 0.109,
+always straight 0.108). Print it with
+``python -m tng_studio.learning.train_detection --project demo --trajectory T1``.
 """
 
 from __future__ import annotations
 
 import sys
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, Literal
 
 from tng_studio.errors import TngError
 from tng_studio.jobs import JobContext
@@ -186,6 +193,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--trajectory", required=True)
     parser.add_argument("--config", default="{}", help="DetectionConfig settings as JSON, e.g. '{\"epochs\": 4}'")
     parser.add_argument("--backend", default="auto", choices=_BACKENDS)
+    parser.add_argument("--drive", action="store_true", help="then drive one lap closed-loop with the new model (simulator routes)")
     args = parser.parse_args(argv)
     try:
         config = json.loads(args.config)
@@ -211,7 +219,37 @@ def main(argv: Sequence[str] | None = None) -> int:
         store.set_job_status_if(job.id, ["running"], "done", ended=time.time(), model_id=model_id, progress=1.0)
         assert model_id is not None
         print(summary_line(store, model_id) + f" [load average {os.getloadavg()[0]:.1f}]")
+        if args.drive:
+            return drive_one_lap(store, model_id, args.backend)
     return 0
+
+
+def drive_one_lap(store: ProjectStore, model_id: int, backend: Literal["auto", "onnx", "torch"] = "auto") -> int:
+    """Drive one lap of the model's trajectory in the project's world with the detection controller, no
+    intervention (``controllers.drive_lap``); print the result; 0 if the lap was completed."""
+    from sim.sim import Sim
+    from sim.world import load_world
+    from tng_studio.learning.controllers import drive_lap
+    from tng_studio.learning.detection import load_detection
+    from tng_studio.learning.encoder import load_encoder
+
+    record = store.model(model_id)
+    if record.trajectory_id is None:
+        raise TrainingError(f"model {model_id} has no trajectory to drive")
+    t = store.trajectory(record.trajectory_id)
+    encoder = load_encoder(backend)
+    controller = load_detection(store, record, encoder.id, (int(encoder.input_size[0]), int(encoder.input_size[1])))
+    world = load_world(store.world)
+    with Sim(world) as sim:
+        result = drive_lap(sim, encoder, controller, world.route(t.route or t.name))
+    print(
+        f"{t.name} closed loop with the detection controller: {'lap completed' if result.completed else 'lap NOT completed'} — "
+        f"{result.progress_m:.1f} of {result.route_length_m:.1f} m in {result.steps} steps, "
+        f"offset max {result.max_offset_m:.2f} m / mean {result.mean_offset_m:.2f} m, "
+        f"heading error max {result.max_heading_error_deg:.0f} deg, {result.collisions} collision steps"
+        + (f"; stopped unsure: {controller.reason}" if controller.unsure else "")
+    )
+    return 0 if result.completed else 1
 
 
 if __name__ == "__main__":
