@@ -210,7 +210,7 @@ def _project_import(args: argparse.Namespace) -> int:
     return 0
 
 
-TRAIN_KINDS = ("regression", "classifier", "recogniser")
+TRAIN_KINDS = ("regression", "detection", "classifier", "recogniser")
 
 
 def _train(args: argparse.Namespace) -> int:
@@ -229,8 +229,9 @@ def _train(args: argparse.Namespace) -> int:
     for kind in kinds:
         if kind in ("classifier", "recogniser"):
             plan.append((kind, {"backend": args.backend}))
-        elif kind == "regression" and args.dagger > 0:
-            plan += [("dagger", {"trajectory": n, "backend": args.backend, "settings": {"iterations": args.dagger}}) for n in names]
+        elif args.dagger > 0:
+            dagger_kind = "dagger" if kind == "regression" else "detection_dagger"
+            plan += [(dagger_kind, {"trajectory": n, "backend": args.backend, "settings": {"iterations": args.dagger}}) for n in names]
         else:
             plan += [(kind, {"trajectory": n, "backend": args.backend}) for n in names]
     runner = JobRunner(project_path(args.project))
@@ -279,6 +280,11 @@ def _models_table(project: str) -> None:
                 )
             elif m.kind == "regression" and held:
                 summary = f"v MAE {held['v_mae_m_s']:.3f} m/s, w MAE {held['w_mae_rad_s']:.3f} rad/s on {held['frames']:.0f} frames"
+            elif m.kind == "detection" and held:
+                summary = (
+                    f"IoU {held['iou_mean']:.3f}, w MAE {held['w_mae_rad_s']:.3f} rad/s, "
+                    f"unsure {100 * held['unsure_fraction']:.1f}% on {held['frames']:.0f} frames"
+                )
             else:
                 summary = json.dumps(m.metrics)[:80]
             when = __import__("time").strftime("%Y-%m-%d %H:%M:%S", __import__("time").localtime(m.created))
@@ -291,7 +297,7 @@ def _drive(args: argparse.Namespace) -> int:
     from sim.sim import Sim, SimConfig
     from sim.variations import apply_variation
     from sim.world import load_world
-    from tng_studio.learning.controllers import RegressionController, drive_lap
+    from tng_studio.learning.controllers import Controller, RegressionController, drive_lap, load_detection_controller
     from tng_studio.learning.encoder import load_encoder
     from tng_studio.learning.heads import CommandScale
     from tng_studio.learning.models import load_regression
@@ -301,16 +307,25 @@ def _drive(args: argparse.Namespace) -> int:
         t = store.trajectory(args.trajectory)
         route_name = t.route or t.name
         world = apply_variation(load_world(store.world if args.world is None else args.world), args.variation, args.seed)
-        records = [m for m in store.models("regression") if m.trajectory_id == t.id]
+        records = [m for m in store.models(args.controller) if m.trajectory_id == t.id]
         if not records:
-            raise TngError(f"trajectory {t.name!r} has no trained regression controller; run tng-studio train --project {store.name}")
+            raise TngError(
+                f"trajectory {t.name!r} has no trained {args.controller} controller; "
+                f"run tng-studio train --project {store.name} --kind {args.controller} --trajectory {t.name}"
+            )
         encoder = load_encoder()
-        head = load_regression(store, records[-1], encoder.id, tuple(encoder.input_size))  # type: ignore[arg-type]
-        controller = RegressionController(head, CommandScale(**records[-1].meta.get("scale", {})))
+        size = (int(encoder.input_size[0]), int(encoder.input_size[1]))
+        controller: Controller
+        if args.controller == "detection":
+            controller = load_detection_controller(store, records[-1], encoder.id, size)
+        else:
+            head = load_regression(store, records[-1], encoder.id, size)
+            controller = RegressionController(head, CommandScale(**records[-1].meta.get("scale", {})))
         with Sim(world, SimConfig()) as sim:
             result = drive_lap(sim, encoder, controller, world.route(route_name), seed=args.seed)
     print(
-        f"{t.name} on route {route_name} ({args.variation}): {'lap completed' if result.completed else 'lap NOT completed'} — "
+        f"{t.name} on route {route_name} ({args.variation}, {args.controller} controller): "
+        f"{'lap completed' if result.completed else 'lap NOT completed'} — "
         f"{result.progress_m:.1f} of {result.route_length_m:.1f} m in {result.steps} steps, "
         f"offset max {result.max_offset_m:.2f} m / mean {result.mean_offset_m:.2f} m, "
         f"heading error max {result.max_heading_error_deg:.0f} deg, {result.collisions} collision steps"
@@ -395,7 +410,7 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--kind", default="all", choices=[*TRAIN_KINDS, "all"])
     tr.add_argument("--trajectory", help="only this trajectory's controller")
     tr.add_argument("--backend", default="auto", choices=["auto", "onnx", "torch"], help="encoder runtime")
-    tr.add_argument("--dagger", type=int, default=0, help="DAgger iterations for regression controllers (simulator worlds)")
+    tr.add_argument("--dagger", type=int, default=0, help="DAgger iterations for the controllers (simulator worlds)")
     tr.set_defaults(func=_train)
     dr = sub.add_parser("drive", help="drive one lap closed-loop with a trajectory's trained controller (no intervention)")
     dr.add_argument("--project", required=True)
@@ -403,6 +418,7 @@ def build_parser() -> argparse.ArgumentParser:
     dr.add_argument("--world", default=None, help="default: the project's world")
     dr.add_argument("--variation", default="none")
     dr.add_argument("--seed", type=int, default=0)
+    dr.add_argument("--controller", default="regression", choices=["regression", "detection"])
     dr.set_defaults(func=_drive)
     ml = sub.add_parser("models", help="list a project's models and their offline metrics")
     ml.add_argument("--project", required=True)

@@ -3,7 +3,6 @@ evaluation and (later) the navigator. No if/elif over model kinds in the control
 
 from __future__ import annotations
 
-import importlib
 import math
 from dataclasses import dataclass
 from typing import Any, Protocol, cast
@@ -14,7 +13,6 @@ from sim.expert import Expert
 from sim.geometry import wrap_angle
 from sim.sim import Command, Sim
 from sim.world import Route
-from tng_studio.errors import TngError
 from tng_studio.learning.encoder import EncoderOutput
 from tng_studio.learning.heads import CommandScale, RegressionHead
 
@@ -92,12 +90,7 @@ def drive_lap(
 
 
 def load_detection_controller(store: Any, record: Any, encoder_id: str, input_size: tuple[int, int]) -> Controller:
-    """The detection controller of a published model, from :mod:`tng_studio.learning.detection` when
-    this build has it (it is being finished: see the README's status table)."""
-    try:
-        detection = importlib.import_module("tng_studio.learning.detection")
-    except ModuleNotFoundError as exc:
-        raise TngError(
-            f"model {record.id} is a detection model, but this build has no detection controller yet; use a regression controller"
-        ) from exc
-    return cast(Controller, detection.load_detection(store, record, encoder_id, input_size))
+    """The detection controller (box + PID) of a published ``detection`` model."""
+    from tng_studio.learning.detection import load_detection
+
+    return cast(Controller, load_detection(store, record, encoder_id, input_size))

@@ -316,7 +316,14 @@ def _places(locations: list[float], merge_m: float = AWAY_M) -> list[float]:
     return places
 
 
+def _detection_jobs() -> dict[str, JobFunction]:
+    from tng_studio.learning.train_detection import job_detection, job_detection_dagger
+
+    return {"detection": job_detection, "detection_dagger": job_detection_dagger}
+
+
 JOBS: dict[str, JobFunction] = {
+    **_detection_jobs(),
     "recogniser": job_recogniser,
     "dagger": job_dagger,
     "features": job_features,

@@ -20,8 +20,9 @@ from tng_studio.studio.server import Studio, guarded, notify, set_value
 
 NONE = "(none)"
 # Job kinds that train one trajectory's model (params {"trajectory": name}); the others are
-# project-wide. "detection" is the detection controller being added to tng_studio.learning.train.
-PER_TRAJECTORY = ("regression", "detection", "dagger")
+# project-wide.
+PER_TRAJECTORY = ("regression", "detection", "dagger", "detection_dagger")
+DAGGER_KINDS = ("dagger", "detection_dagger")
 # What "train this trajectory" runs: its controllers (DAgger is an alternative to plain regression).
 TRAJECTORY_KINDS = ("regression", "detection")
 PROJECT_KINDS = ("classifier", "recogniser")
@@ -97,7 +98,12 @@ def _metrics_summary(kind: str, metrics: dict[str, Any]) -> str:
         return f"train loss {loss:.4f} (no held-out pass)" if isinstance(loss, float) else "no held-out metrics"
     if kind == "classifier" and "accuracy" in held:
         return f"accuracy {held['accuracy'] * 100:.1f}% on {held.get('frames', '?')} held-out frames"
-    if kind in ("regression", "detection") and "v_mae_m_s" in held:
+    if kind == "detection" and "iou_mean" in held:
+        return (
+            f"box IoU {held['iou_mean']:.3f}, ω MAE {held['w_mae_rad_s']:.3f} rad/s, "
+            f"unsure {100 * held.get('unsure_fraction', 0.0):.1f}% on {held.get('frames', 0):.0f} frames"
+        )
+    if kind == "regression" and "v_mae_m_s" in held:
         return f"v MAE {held['v_mae_m_s']:.3f} m/s, ω MAE {held['w_mae_rad_s']:.3f} rad/s on {held.get('frames', 0):.0f} frames"
     if kind == "recogniser" and "edges" in held:
         return f"{held['edges_found']}/{held['edges']} edges found, {held['false_fires']} false fires"
@@ -168,7 +174,7 @@ class TrainPanel:
             if self.trajectory.value == NONE:
                 raise UsageError(f"Trajectory: a {kind} model is trained per trajectory; record a trajectory first")
             params["trajectory"] = self.trajectory.value
-        if kind == "dagger":
+        if kind in DAGGER_KINDS:
             params["settings"] = {"iterations": 1}
         job_id = self._submit(kind, params)
         notify(event.client, "Training", f"job {job_id}: {kind} {params.get('trajectory', '')} queued", "green", 4)
