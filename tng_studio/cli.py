@@ -262,6 +262,7 @@ def _train(args: argparse.Namespace) -> int:
 
 
 def _models_table(project: str) -> None:
+    from tng_studio.learning.models import metrics_summary
     from tng_studio.projects import open_project
 
     with open_project(project) as store:
@@ -269,24 +270,7 @@ def _models_table(project: str) -> None:
         models = store.models()
         print(f"{'id':>4} {'kind':11} {'trajectory':11} {'trained':19} metrics (held-out pass)")
         for m in models:
-            held = m.metrics.get("held_out", {})
-            if m.kind == "classifier" and held:
-                summary = f"accuracy {held['accuracy'] * 100:.1f}% on {held['frames']} frames"
-            elif m.kind == "recogniser" and held:
-                places = f" ({held['places_found']}/{held['places']} places)" if "places" in held else ""
-                summary = (
-                    f"{held['edges_found']}/{held['edges']} edges found{places}, {held['false_fires']} false fires "
-                    f"({held['false_fires_per_100m']} per 100 m elsewhere)"
-                )
-            elif m.kind == "regression" and held:
-                summary = f"v MAE {held['v_mae_m_s']:.3f} m/s, w MAE {held['w_mae_rad_s']:.3f} rad/s on {held['frames']:.0f} frames"
-            elif m.kind == "detection" and held:
-                summary = (
-                    f"IoU {held['iou_mean']:.3f}, w MAE {held['w_mae_rad_s']:.3f} rad/s, "
-                    f"unsure {100 * held['unsure_fraction']:.1f}% on {held['frames']:.0f} frames"
-                )
-            else:
-                summary = json.dumps(m.metrics)[:80]
+            summary = metrics_summary(m.kind, m.metrics)
             when = __import__("time").strftime("%Y-%m-%d %H:%M:%S", __import__("time").localtime(m.created))
             print(f"{m.id:>4} {m.kind:11} {names.get(m.trajectory_id, '-') if m.trajectory_id else 'all':11} {when:19} {summary}")
         if not models:

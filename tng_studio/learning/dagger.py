@@ -11,7 +11,9 @@ those frames are labelled too. The number of iterations is a setting.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 from sim.expert import Expert
 from sim.sim import Sim
@@ -85,3 +87,30 @@ def collect(ctx: JobContext, trajectory: str, model_id: int, settings: DaggerSet
                 ctx.progress(min(expert.progress / goal, 1.0), message="")
         service.stop_pass()
     return steps, takeovers
+
+
+def run_dagger(ctx: JobContext, kind: str, train: Callable[[JobContext], int | None]) -> int | None:
+    """The DAgger job of one trajectory's ``kind`` controller (``params.trajectory``; ``params.settings``
+    a dict of :class:`DaggerSettings`): start from its newest model (``train`` one when there is none),
+    then per iteration collect one episode and retrain with ``train``. Returns the last model's id."""
+    store = ctx.store
+    name = ctx.params.get("trajectory")
+    if not name or not isinstance(name, str):
+        raise TrainingError(f"{kind} DAgger job: give the trajectory to train (params.trajectory, a name such as 'T1'), got {name!r}")
+    t = store.trajectory(name)
+    raw: Any = ctx.params.get("settings") or {}
+    try:
+        settings = DaggerSettings(**raw)
+    except TypeError as e:
+        raise TrainingError(f"{kind} DAgger job: params.settings: {e}; settings: iterations, laps_per_iteration, beta, takeover_m") from e
+    current = [m for m in store.models(kind) if m.trajectory_id == t.id]
+    model_id = current[-1].id if current else None
+    for it in range(settings.iterations):
+        if model_id is None:
+            model_id = train(ctx)
+        assert model_id is not None
+        frames, takeovers = collect(ctx, t.name, model_id, settings, it)
+        ctx.log(f"{kind} DAgger iteration {it + 1}: {frames} frames relabelled, the expert drove {takeovers} of them")
+        ctx.progress((it + 0.5) / settings.iterations, message=f"iteration {it + 1}: {takeovers} take-over steps of {frames}")
+        model_id = train(ctx)
+    return model_id

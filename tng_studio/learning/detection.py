@@ -76,7 +76,6 @@ from __future__ import annotations
 
 import hashlib
 import math
-import re
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field, fields
@@ -88,15 +87,22 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from sim.expert import Expert
-from sim.sim import STOP, Command, Sim, SimConfig
-from sim.variations import apply_variation
-from sim.world import Pose2D, load_world
+from sim.sim import STOP, Command
 from tng_studio.learning.encoder import MAP_CHANNELS, MAP_STRIDES, EncoderOutput, feature_shapes
-from tng_studio.learning.features import SHIFT_PX, photometric, shift_image, shift_label
+from tng_studio.learning.features import (
+    SHIFT_PX,
+    CacheStats,
+    cache_folder,
+    cache_is_current,
+    frames_signature,
+    photometric,
+    save_atomically,
+    shift_image,
+    shift_label,
+)
 from tng_studio.learning.heads import CommandScale, History, Progress, ProgressCallback, TrainingError
 from tng_studio.learning.models import ModelError, check_compatible
-from tng_studio.learning.sim_views import LATERAL_M, MIN_CLEARANCE_M, YAW_DEG
+from tng_studio.learning.sim_views import render_views, stale_views
 from tng_studio.store import Frame, ModelRecord, Pass, ProjectStore
 
 KIND = "detection"
@@ -641,39 +647,16 @@ class PassMaps:
     image_width: int
 
 
-@dataclass(frozen=True)
-class MapCacheStats:
-    passes: int
-    cached: int  # passes (re)computed now
-    images: int  # images encoded now (frames × 3 with augmentation)
-    seconds: float
-
-    @property
-    def images_per_s(self) -> float:
-        return self.images / self.seconds if self.seconds > 0 else 0.0
+MapCacheStats = CacheStats  # what the map caches report (same fields as the feature cache's)
 
 
 def maps_dir(store: ProjectStore, encoder_id: str) -> Path:
-    return store.root / "cache" / "maps" / re.sub(r"[^A-Za-z0-9_.@-]", "_", encoder_id)
+    return cache_folder(store, "maps", encoder_id)
 
 
 def _signature(frames: Sequence[Frame]) -> str:
     """Changes when the pass's frames (ids, images) or what is cached for them changes."""
-    h = hashlib.sha256(f"maps v{MAPS_VERSION} shift {SHIFT_PX};".encode())
-    for f in frames:
-        h.update(f"{f.id}:{f.image};".encode())
-    return h.hexdigest()[:16]
-
-
-def _cache_is_current(path: Path, signature: str, copies: int = 1) -> bool:
-    """The file exists, was made for these frames and holds at least ``copies`` copies of each."""
-    if not path.exists():
-        return False
-    try:
-        with np.load(path) as old:
-            return str(old["signature"]) == signature and ("copies" not in old or int(old["copies"]) >= copies)
-    except Exception:  # a damaged file (e.g. disk full while writing) is rebuilt
-        return False
+    return frames_signature(frames, salt=f"maps v{MAPS_VERSION} shift {SHIFT_PX};")
 
 
 def cache_maps(
@@ -698,7 +681,7 @@ def cache_maps(
         path = folder / f"pass-{p.id}.npz"
         sig = _signature(frames)
         copies = 3 if augment else 1
-        if _cache_is_current(path, sig, copies):
+        if cache_is_current(path, sig, copies):
             continue
         rng = np.random.default_rng(10_000 + p.id)
         parts: dict[str, list[np.ndarray]] = {name: [] for name in LEVELS}
@@ -725,7 +708,6 @@ def cache_maps(
                 progress((k + (i + n) / max(len(frames), 1)) / len(todo), f"maps: pass {p.id}")
         if not frames:
             continue
-        tmp = path.with_name(path.stem + ".tmp.npz")
         arrays: dict[str, Any] = {name: np.concatenate(parts[name], axis=1) for name in LEVELS}
         arrays.update(
             signature=np.array(sig),
@@ -734,8 +716,7 @@ def cache_maps(
             shift_dx=np.concatenate(dxs),
             image_width=np.array(width),
         )
-        np.savez(tmp, **arrays)
-        tmp.replace(path)
+        save_atomically(path, arrays)
         cached += 1
     return MapCacheStats(len(todo), cached, images, time.perf_counter() - started)
 
@@ -783,81 +764,25 @@ def cache_map_views(
     its maps cached in ``pass-<id>.views.npz``. These are the off-route states a learner visits and a
     human demonstrator rarely records. Passes without a simulator route or ground truth are skipped."""
     started, images, cached = time.perf_counter(), 0, 0
-    folder = maps_dir(store, encoder.id)
-    folder.mkdir(parents=True, exist_ok=True)
-    todo = []
-    for p in passes:
-        t = store.trajectory(p.trajectory_id)
-        frames = store.frames(p.id)
-        if p.status != "complete" or not t.route or not frames or frames[0].gt_x is None:
-            continue
-        path = _views_path(store, encoder.id, p.id)
-        sig = f"views seed {seed}:{_signature(frames)}"
-        if not _cache_is_current(path, sig):
-            todo.append((p, t.route, frames, path, sig))
-    if not todo:
-        return MapCacheStats(len(passes), 0, 0, time.perf_counter() - started)
-    base = load_world(store.world)
-    sims: dict[tuple[str, int], Sim] = {}
-    try:
-        for k, (p, route_name, frames, path, sig) in enumerate(todo):
-            key = (p.variation, p.seed or 0)
-            if key not in sims:
-                sims[key] = Sim(apply_variation(base, p.variation, p.seed or 0), SimConfig())
-                sims[key].reset(p.seed or 0, route_name)  # places the walkers (clearance needs them)
-            sim = sims[key]
-            route = sim.world.route(route_name)
-            rng = np.random.default_rng([seed, p.id])
-            ids: list[int] = []
-            ws: list[float] = []
-            parts: dict[str, list[np.ndarray]] = {name: [] for name in LEVELS}
-            pending: list[np.ndarray] = []
-            for n, f in enumerate(frames):
-                assert f.gt_x is not None and f.gt_y is not None and f.gt_theta is not None
-                true = Pose2D(f.gt_x, f.gt_y, f.gt_theta)
-                pose = None
-                for scale in (1.0, 0.5, 0.25):
-                    lateral = scale * rng.uniform(-LATERAL_M, LATERAL_M)
-                    yaw = math.radians(scale * rng.uniform(-YAW_DEG, YAW_DEG))
-                    cand = Pose2D(true.x - lateral * math.sin(true.theta), true.y + lateral * math.cos(true.theta), true.theta + yaw)
-                    if sim.clearance(cand) >= MIN_CLEARANCE_M:
-                        pose = cand
-                        break
-                if pose is None:
-                    continue
-                expert = Expert(route)
-                expert.reset(true)
-                ids.append(f.id)
-                ws.append(expert.act(pose, sim.dt).w)
-                pending.append(sim.render(pose))
-                if len(pending) == batch:
-                    _encode_into(encoder, pending, parts)
-                if progress and n % 10 == 0:
-                    progress((k + n / len(frames)) / len(todo), f"offset views: pass {p.id}")
-            if pending:
-                _encode_into(encoder, pending, parts)
-            images += len(ids)
-            shapes = feature_shapes(encoder.input_size)
-            arrays: dict[str, Any] = {
-                name: np.concatenate(parts[name]) if parts[name] else np.zeros((0, *shapes[name]), np.float16) for name in LEVELS
-            }
-            arrays.update(signature=np.array(sig), frame_ids=np.array(ids, np.int64), w=np.array(ws, np.float32))
-            tmp = path.with_name(path.stem + ".tmp.npz")
-            np.savez(tmp, **arrays)
-            tmp.replace(path)
-            cached += 1
-    finally:
-        for sim in sims.values():
-            sim.close()
+    maps_dir(store, encoder.id).mkdir(parents=True, exist_ok=True)
+    todo = stale_views(store, passes, lambda p: _views_path(store, encoder.id, p.id), f"views seed {seed}")
+    shapes = feature_shapes(encoder.input_size)
+
+    def encode(images: np.ndarray) -> dict[str, np.ndarray]:
+        out = encoder.encode(images)
+        return {name: getattr(out, name).astype(np.float16) for name in LEVELS}
+
+    flat = (lambda f: progress(f, "offset views")) if progress else None
+    for task, views in render_views(store, todo, encode, seed, batch, flat):
+        arrays: dict[str, Any] = {
+            name: np.concatenate([b[name] for b in views.encoded]) if views.encoded else np.zeros((0, *shapes[name]), np.float16)
+            for name in LEVELS
+        }
+        arrays.update(signature=np.array(task.signature), frame_ids=np.array(views.frame_ids, np.int64), w=np.array(views.w, np.float32))
+        save_atomically(task.path, arrays)
+        images += len(views.frame_ids)
+        cached += 1
     return MapCacheStats(len(passes), cached, images, time.perf_counter() - started)
-
-
-def _encode_into(encoder: MapEncoder, images: list[np.ndarray], parts: dict[str, list[np.ndarray]]) -> None:
-    """Encode ``images`` (emptying the list) and append their maps, as float16, to ``parts``."""
-    out = encoder.encode(np.stack(images))
-    for name in LEVELS:
-        parts[name].append(getattr(out, name).astype(np.float16))
-    images.clear()
 
 
 def load_pass_views(store: ProjectStore, encoder_id: str, pass_id: int) -> PassViewMaps | None:

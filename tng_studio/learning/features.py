@@ -20,7 +20,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Protocol
+from typing import Any, Protocol
 
 import cv2
 import numpy as np
@@ -89,15 +89,40 @@ class CacheStats:
         return self.images / self.seconds if self.seconds > 0 else 0.0
 
 
+def cache_folder(store: ProjectStore, what: str, encoder_id: str) -> Path:
+    """``<project>/cache/<what>/<encoder id>``: caches of one encoder's outputs."""
+    return store.root / "cache" / what / re.sub(r"[^A-Za-z0-9_.@-]", "_", encoder_id)
+
+
 def cache_dir(store: ProjectStore, encoder_id: str) -> Path:
-    return store.root / "cache" / "features" / re.sub(r"[^A-Za-z0-9_.@-]", "_", encoder_id)
+    return cache_folder(store, "features", encoder_id)
 
 
-def _signature(frames: Sequence[Frame]) -> str:
-    h = hashlib.sha256()
+def frames_signature(frames: Sequence[Frame], salt: str = "") -> str:
+    """Changes when a pass's frames (ids, images) change — or ``salt``, what is cached for them."""
+    h = hashlib.sha256(salt.encode())
     for f in frames:
         h.update(f"{f.id}:{f.image};".encode())
     return h.hexdigest()[:16]
+
+
+def cache_is_current(path: Path, signature: str, copies: int = 1) -> bool:
+    """A cache file exists, was made for ``signature`` and holds at least ``copies`` copies of each
+    frame (files that do not say how many hold one). A damaged file is not current: it is rebuilt."""
+    if not path.exists():
+        return False
+    try:
+        with np.load(path) as old:
+            return str(old["signature"]) == signature and int(old.get("copies", 1)) >= copies
+    except Exception:  # e.g. cut short by a full disk
+        return False
+
+
+def save_atomically(path: Path, arrays: dict[str, Any]) -> None:
+    """Write a cache file beside ``path`` and rename it into place, so a reader never sees half a file."""
+    tmp = path.with_name(path.stem + ".tmp.npz")
+    np.savez(tmp, **arrays)
+    tmp.replace(path)
 
 
 def cache_features(
@@ -115,11 +140,9 @@ def cache_features(
     for k, p in enumerate(todo):
         frames = store.frames(p.id)
         path = folder / f"pass-{p.id}.npz"
-        sig = _signature(frames)
-        if path.exists():
-            with np.load(path) as old:
-                if str(old["signature"]) == sig:
-                    continue
+        sig = frames_signature(frames)
+        if cache_is_current(path, sig):
+            continue
         rng = np.random.default_rng(p.id)
         pooled, shifted, photo, dxs = [], [], [], []
         for i in range(0, len(frames), batch):
@@ -138,17 +161,17 @@ def cache_features(
             images += 3 * n
             if progress:
                 progress((k + (i + n) / max(len(frames), 1)) / max(len(todo), 1), f"features: pass {p.id}")
-        tmp = path.with_name(path.stem + ".tmp.npz")
-        np.savez(
-            tmp,
-            signature=np.array(sig),
-            frame_ids=np.array([f.id for f in frames]),
-            pooled=np.concatenate(pooled).astype(np.float32),
-            shifted=np.concatenate(shifted).astype(np.float32),
-            shift_dx=np.concatenate(dxs),
-            photo=np.concatenate(photo).astype(np.float32),
+        save_atomically(
+            path,
+            {
+                "signature": np.array(sig),
+                "frame_ids": np.array([f.id for f in frames]),
+                "pooled": np.concatenate(pooled).astype(np.float32),
+                "shifted": np.concatenate(shifted).astype(np.float32),
+                "shift_dx": np.concatenate(dxs),
+                "photo": np.concatenate(photo).astype(np.float32),
+            },
         )
-        tmp.replace(path)
         cached += 1
     return CacheStats(len(todo), cached, images, time.perf_counter() - started)
 
@@ -237,5 +260,5 @@ def data_hash(store: ProjectStore, passes: Sequence[Pass], extra: str = "") -> s
     """A hash of the training data: the frames (ids and images) of the passes, plus settings."""
     h = hashlib.sha256(extra.encode())
     for p in sorted(passes, key=lambda q: q.id):
-        h.update(_signature(store.frames(p.id)).encode())
+        h.update(frames_signature(store.frames(p.id)).encode())
     return h.hexdigest()[:16]

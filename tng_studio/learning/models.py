@@ -125,3 +125,27 @@ def load_classifier(store: ProjectStore, record: ModelRecord, encoder_id: str, i
     model.load_state_dict(data["state_dict"])
     model.eval()
     return model
+
+
+def metrics_summary(kind: str, metrics: dict[str, Any]) -> str:
+    """One line of a model's offline metrics on its held-out pass, for the CLI and the studio."""
+    held = metrics.get("held_out")
+    if not isinstance(held, dict) or not held:
+        loss = metrics.get("train_loss")
+        return f"train loss {loss:.4f} (no held-out pass)" if isinstance(loss, float) else "no held-out metrics"
+    if kind == "classifier" and "accuracy" in held:
+        return f"accuracy {held['accuracy'] * 100:.1f}% on {held.get('frames', 0):.0f} held-out frames"
+    if kind == "recogniser" and "edges" in held:
+        places = f" ({held['places_found']}/{held['places']} places)" if "places" in held else ""
+        return (
+            f"{held['edges_found']}/{held['edges']} edges found{places}, {held['false_fires']} false fires "
+            f"({held.get('false_fires_per_100m', '?')} per 100 m elsewhere)"
+        )
+    if kind == "detection" and "iou_mean" in held:
+        return (
+            f"box IoU {held['iou_mean']:.3f}, ω MAE {held['w_mae_rad_s']:.3f} rad/s, "
+            f"unsure {100 * held.get('unsure_fraction', 0.0):.1f}% on {held.get('frames', 0):.0f} frames"
+        )
+    if kind == "regression" and "v_mae_m_s" in held:
+        return f"v MAE {held['v_mae_m_s']:.3f} m/s, ω MAE {held['w_mae_rad_s']:.3f} rad/s on {held.get('frames', 0):.0f} frames"
+    return ", ".join(f"{k} {v:.3g}" if isinstance(v, float) else f"{k} {v}" for k, v in held.items() if not isinstance(v, dict | list))

@@ -15,8 +15,10 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Generic, TypeVar
 
 import numpy as np
 
@@ -24,67 +26,85 @@ from sim.expert import Expert
 from sim.sim import Sim, SimConfig
 from sim.variations import apply_variation
 from sim.world import Pose2D, load_world
-from tng_studio.learning.features import CacheStats, PooledEncoder, _signature, cache_dir
-from tng_studio.store import Pass, ProjectStore
+from tng_studio.learning.features import CacheStats, PooledEncoder, cache_dir, cache_is_current, frames_signature, save_atomically
+from tng_studio.store import Frame, Pass, ProjectStore
 
 LATERAL_M = 0.35  # largest sideways offset of the camera (m)
 YAW_DEG = 12.0  # largest rotation (degrees)
-EVERY = 1  # one view per this many recorded frames
 MIN_CLEARANCE_M = 0.05  # a view inside furniture is skipped
 VERSION = "views-2"
 
+T = TypeVar("T")
+
 
 @dataclass(frozen=True)
-class PassViews:
-    pass_id: int
-    frame_ids: np.ndarray
-    pooled: np.ndarray  # (N, D)
-    v: np.ndarray  # expert labels at the offset poses
-    w: np.ndarray
+class ViewTask:
+    """One simulator pass whose offset views are missing or stale, and the cache file they go to."""
+
+    pass_: Pass
+    route: str
+    frames: list[Frame]
+    path: Path
+    signature: str
 
 
-def cache_views(
-    store: ProjectStore,
-    encoder: PooledEncoder,
-    passes: Sequence[Pass],
-    seed: int = 0,
-    progress: Callable[[float], None] | None = None,
-) -> CacheStats:
-    """Render, label and encode offset views of every simulator pass without an up-to-date file."""
-    started, images, cached = time.perf_counter(), 0, 0
-    folder = cache_dir(store, encoder.id)
-    folder.mkdir(parents=True, exist_ok=True)
+@dataclass
+class RenderedViews(Generic[T]):
+    """A pass's offset views: for each view the frame it was made from, the expert's command at the
+    offset pose, and the caller's encoding of the rendered images, one entry per batch."""
+
+    frame_ids: list[int] = field(default_factory=list)
+    v: list[float] = field(default_factory=list)
+    w: list[float] = field(default_factory=list)
+    encoded: list[T] = field(default_factory=list)
+
+
+def stale_views(store: ProjectStore, passes: Sequence[Pass], path_of: Callable[[Pass], Path], salt: str) -> list[ViewTask]:
+    """The complete simulator passes (a route and ground-truth poses) whose view file at ``path_of(pass)``
+    was not made for their frames with ``salt``; passes taught outside the simulator have no views."""
     todo = []
     for p in passes:
         t = store.trajectory(p.trajectory_id)
         frames = store.frames(p.id)
         if p.status != "complete" or not t.route or not frames or frames[0].gt_x is None:
             continue
-        path = folder / f"pass-{p.id}.views.npz"
-        sig = f"{VERSION}:{_signature(frames)}"
-        if path.exists():
-            with np.load(path) as old:
-                if str(old["signature"]) == sig:
-                    continue
-        todo.append((p, t.route, frames, path, sig))
+        path = path_of(p)
+        sig = f"{salt}:{frames_signature(frames)}"
+        if not cache_is_current(path, sig):
+            todo.append(ViewTask(p, t.route, frames, path, sig))
+    return todo
+
+
+def render_views(
+    store: ProjectStore,
+    todo: Sequence[ViewTask],
+    encode: Callable[[np.ndarray], T],
+    seed: int = 0,
+    batch: int = 32,
+    progress: Callable[[float], None] | None = None,
+) -> Iterator[tuple[ViewTask, RenderedViews[T]]]:
+    """Render, label and ``encode`` (in batches of ``batch`` images) one offset view of every frame of
+    each task; yields each pass when it is done. A pose inside furniture is tried at half and a quarter
+    of its offset, then skipped. The same seed gives the same views."""
     if not todo:
-        return CacheStats(len(passes), 0, 0, time.perf_counter() - started)
+        return
     base = load_world(store.world)
     sims: dict[tuple[str, int], Sim] = {}
     try:
-        for k, (p, route_name, frames, path, sig) in enumerate(todo):
+        for k, task in enumerate(todo):
+            p = task.pass_
             key = (p.variation, p.seed or 0)
             if key not in sims:
                 sims[key] = Sim(apply_variation(base, p.variation, p.seed or 0), SimConfig())
-                sims[key].reset(p.seed or 0, route_name)  # places the walkers (clearance needs them)
+                sims[key].reset(p.seed or 0, task.route)  # places the walkers (clearance needs them)
             sim = sims[key]
-            route = sim.world.route(route_name)
+            route = sim.world.route(task.route)
             rng = np.random.default_rng([seed, p.id])
-            ids, imgs, vs, ws = [], [], [], []
-            chosen = frames[::EVERY]
-            for n, f in enumerate(chosen):
+            out: RenderedViews[T] = RenderedViews()
+            pending: list[np.ndarray] = []
+            for n, f in enumerate(task.frames):
                 if progress and n % 10 == 0:
-                    progress((k + n / len(chosen)) / len(todo))
+                    progress((k + n / len(task.frames)) / len(todo))
                 assert f.gt_x is not None and f.gt_y is not None and f.gt_theta is not None
                 true = Pose2D(f.gt_x, f.gt_y, f.gt_theta)
                 pose = None
@@ -100,29 +120,68 @@ def cache_views(
                 expert = Expert(route)
                 expert.reset(true)
                 label = expert.act(pose, sim.dt)
-                ids.append(f.id)
-                imgs.append(sim.render(pose))
-                vs.append(label.v)
-                ws.append(label.w)
-            pooled = encoder.encode_pooled(np.stack(imgs)) if imgs else np.zeros((0, 1280), np.float32)
-            images += len(imgs)
-            tmp = path.with_name(path.stem + ".tmp.npz")
-            np.savez(
-                tmp, signature=np.array(sig), frame_ids=np.array(ids), pooled=pooled.astype(np.float32), v=np.array(vs), w=np.array(ws)
-            )
-            tmp.replace(path)
-            cached += 1
+                out.frame_ids.append(f.id)
+                out.v.append(label.v)
+                out.w.append(label.w)
+                pending.append(sim.render(pose))
+                if len(pending) == batch:
+                    out.encoded.append(encode(np.stack(pending)))
+                    pending.clear()
+            if pending:
+                out.encoded.append(encode(np.stack(pending)))
             if progress:
                 progress((k + 1) / len(todo))
+            yield task, out
     finally:
         for s in sims.values():
             s.close()
+
+
+@dataclass(frozen=True)
+class PassViews:
+    pass_id: int
+    frame_ids: np.ndarray
+    pooled: np.ndarray  # (N, D)
+    v: np.ndarray  # expert labels at the offset poses
+    w: np.ndarray
+
+
+def _views_path(store: ProjectStore, encoder_id: str, pass_id: int) -> Path:
+    return cache_dir(store, encoder_id) / f"pass-{pass_id}.views.npz"
+
+
+def cache_views(
+    store: ProjectStore,
+    encoder: PooledEncoder,
+    passes: Sequence[Pass],
+    seed: int = 0,
+    progress: Callable[[float], None] | None = None,
+) -> CacheStats:
+    """Render, label and encode (pooled features) offset views of every simulator pass without an
+    up-to-date file."""
+    started, images, cached = time.perf_counter(), 0, 0
+    cache_dir(store, encoder.id).mkdir(parents=True, exist_ok=True)
+    todo = stale_views(store, passes, lambda p: _views_path(store, encoder.id, p.id), VERSION)
+    for task, views in render_views(store, todo, encoder.encode_pooled, seed, batch=64, progress=progress):
+        pooled = np.concatenate(views.encoded) if views.encoded else np.zeros((0, 1280), np.float32)
+        images += len(views.frame_ids)
+        save_atomically(
+            task.path,
+            {
+                "signature": np.array(task.signature),
+                "frame_ids": np.array(views.frame_ids, np.int64),
+                "pooled": pooled.astype(np.float32),
+                "v": np.array(views.v),
+                "w": np.array(views.w),
+            },
+        )
+        cached += 1
     return CacheStats(len(passes), cached, images, time.perf_counter() - started)
 
 
 def load_views(store: ProjectStore, encoder_id: str, pass_id: int) -> PassViews | None:
     """The pass's offset views, or None when it has none (not a simulator pass, or not cached)."""
-    path = cache_dir(store, encoder_id) / f"pass-{pass_id}.views.npz"
+    path = _views_path(store, encoder_id, pass_id)
     if not path.exists():
         return None
     with np.load(path) as d:

@@ -154,22 +154,9 @@ def job_classifier(ctx: JobContext) -> int | None:
 
 def job_dagger(ctx: JobContext) -> int | None:
     """DAgger iterations for one trajectory's regression controller (simulator worlds only)."""
-    from tng_studio.learning.dagger import DaggerSettings, collect
+    from tng_studio.learning.dagger import run_dagger
 
-    store = ctx.store
-    t = _trajectory_param(ctx, "dagger")
-    settings = DaggerSettings(**ctx.params.get("settings", {}))
-    current = [m for m in store.models("regression") if m.trajectory_id == t.id]
-    model_id = current[-1].id if current else None
-    for it in range(settings.iterations):
-        if model_id is None:
-            model_id = job_regression(ctx)
-        assert model_id is not None
-        frames, takeovers = collect(ctx, t.name, model_id, settings, it)
-        ctx.log(f"dagger iteration {it + 1}: {frames} frames relabelled, expert drove {takeovers} of them")
-        ctx.progress((it + 0.5) / settings.iterations, message=f"iteration {it + 1}: {takeovers} take-over steps of {frames}")
-        model_id = job_regression(ctx)
-    return model_id
+    return run_dagger(ctx, "regression", job_regression)
 
 
 NEAR_M = 0.6  # odometry metres around a snapshot that show the same place (calibration positives)

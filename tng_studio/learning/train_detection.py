@@ -137,25 +137,9 @@ def job_detection_dagger(ctx: JobContext) -> int | None:
     expert labels every visited state (and drives while the learner is off the route or unsure), the
     frames are aggregated as ``dagger`` passes, and the detector is retrained. Parameters as
     :func:`job_detection`, plus ``settings`` (a dict of :class:`~tng_studio.learning.dagger.DaggerSettings`)."""
-    from tng_studio.learning.dagger import DaggerSettings, collect
+    from tng_studio.learning.dagger import run_dagger
 
-    store = ctx.store
-    t = _trajectory(ctx, "detection DAgger")
-    try:
-        settings = DaggerSettings(**_dict_param(ctx, "settings"))
-    except TypeError as e:
-        raise TrainingError(f"detection DAgger job: params.settings: {e}") from e
-    current = [m for m in store.models(KIND) if m.trajectory_id == t.id]
-    model_id = current[-1].id if current else None
-    for it in range(settings.iterations):
-        if model_id is None:
-            model_id = job_detection(ctx)
-        assert model_id is not None
-        frames, takeovers = collect(ctx, t.name, model_id, settings, it)
-        ctx.log(f"detection dagger iteration {it + 1}: {frames} frames relabelled, expert drove {takeovers} of them")
-        ctx.progress((it + 0.5) / settings.iterations, message=f"iteration {it + 1}: {takeovers} take-over steps of {frames}")
-        model_id = job_detection(ctx)
-    return model_id
+    return run_dagger(ctx, KIND, job_detection)
 
 
 def summary_line(store: ProjectStore, model_id: int) -> str:

@@ -15,6 +15,7 @@ import viser
 import viser.uplot as uplot
 
 from tng_studio.errors import UsageError
+from tng_studio.learning.models import metrics_summary
 from tng_studio.store import Job, ProjectStore
 from tng_studio.studio.server import Studio, guarded, notify, set_value
 
@@ -89,25 +90,6 @@ def stale_plan(store: ProjectStore, kinds: list[str]) -> list[Planned]:
 def _job_label(job: Job) -> str:
     t = job.params.get("trajectory")
     return f"job {job.id}: {job.kind}{' ' + str(t) if t else ''} — {job.status}"
-
-
-def _metrics_summary(kind: str, metrics: dict[str, Any]) -> str:
-    held = metrics.get("held_out")
-    if not isinstance(held, dict) or not held:
-        loss = metrics.get("train_loss")
-        return f"train loss {loss:.4f} (no held-out pass)" if isinstance(loss, float) else "no held-out metrics"
-    if kind == "classifier" and "accuracy" in held:
-        return f"accuracy {held['accuracy'] * 100:.1f}% on {held.get('frames', '?')} held-out frames"
-    if kind == "detection" and "iou_mean" in held:
-        return (
-            f"box IoU {held['iou_mean']:.3f}, ω MAE {held['w_mae_rad_s']:.3f} rad/s, "
-            f"unsure {100 * held.get('unsure_fraction', 0.0):.1f}% on {held.get('frames', 0):.0f} frames"
-        )
-    if kind == "regression" and "v_mae_m_s" in held:
-        return f"v MAE {held['v_mae_m_s']:.3f} m/s, ω MAE {held['w_mae_rad_s']:.3f} rad/s on {held.get('frames', 0):.0f} frames"
-    if kind == "recogniser" and "edges" in held:
-        return f"{held['edges_found']}/{held['edges']} edges found, {held['false_fires']} false fires"
-    return ", ".join(f"{k} {v:.3g}" if isinstance(v, float) else f"{k} {v}" for k, v in held.items() if not isinstance(v, dict | list))
 
 
 class TrainPanel:
@@ -308,7 +290,7 @@ class TrainPanel:
             f"<tr><td>{m.id}</td><td>{html.escape(m.kind)}</td>"
             f"<td>{html.escape(names.get(m.trajectory_id, '-') if m.trajectory_id else 'all')}</td>"
             f"<td>{time.strftime('%H:%M:%S', time.localtime(m.created))}</td>"
-            f"<td>{html.escape(_metrics_summary(m.kind, m.metrics))}</td></tr>"
+            f"<td>{html.escape(metrics_summary(m.kind, m.metrics))}</td></tr>"
             for m in models
         )
         table = (
