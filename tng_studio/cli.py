@@ -84,9 +84,9 @@ def _record(args: argparse.Namespace) -> int:
 
     from sim.sim import Sim
     from sim.variations import apply_variation
-    from sim.world import load_world
+    from sim.world import Route, load_world
     from tng_studio.projects import open_or_create
-    from tng_studio.teach import TeachingService, record_expert_pass, route_meetings
+    from tng_studio.teach import PassSummary, record_routes, route_meetings
 
     if bool(args.route) == bool(args.all):
         raise TngError("record: give either --route NAME or --all")
@@ -96,48 +96,29 @@ def _record(args: argparse.Namespace) -> int:
     with open_or_create(args.project, args.world) as store, Sim(world) as sim:
         if store.world != args.world:
             raise TngError(f"project {store.name!r} was taught in world {store.world!r}, not {args.world!r}; use --world {store.world}")
-        service = TeachingService(store, sim)
-        existing = {t.name for t in store.trajectories()}
-        for route in routes:  # every vertex exists before intersections toward it are marked
-            if route.name not in existing:
-                store.add_trajectory(route.name, world=args.world, route=route.name, color=_hex(route.color))
-        for route in routes:
-            mine = [m for m in meetings if m.src == route.name]
-            for k in range(args.passes):
-                # Mark on every pass but the last (kept clean for held-out evaluation).
-                marks = mine if args.all and (k < args.passes - 1 or args.passes == 1) else []
-                goal_at = _route_length(route) * 0.5 if args.all and k == 0 else None
-                seed = args.seed * 1000 + k + 17 * (routes.index(route) + 1)
-                with tqdm(
-                    total=1.0,
-                    desc=f"{route.name} pass {k + 1}/{args.passes}",
-                    unit="lap",
-                    leave=True,
-                    bar_format="{desc}: {percentage:3.0f}%|{bar}| {elapsed}",
-                ) as bar:
-                    line_len = max(1e-6, _route_length(route))
+        bars: dict[tuple[str, int], tqdm] = {}
 
-                    def progress(s: float, bar: tqdm = bar, line_len: float = line_len) -> None:
-                        bar.update(max(0.0, min(1.0, s / line_len) - bar.n))
+        def on_start(route: Route, k: int) -> None:
+            desc = f"{route.name} pass {k + 1}/{args.passes}"
+            bars[(route.name, k)] = tqdm(total=1.0, desc=desc, leave=True, bar_format="{desc}: {percentage:3.0f}%|{bar}| {elapsed}")
 
-                    summary = record_expert_pass(service, route, seed, marks, goal_at, args.variation, progress=progress)
-                print(
-                    f"  {summary.trajectory} pass {summary.number}: {summary.frames} frames, "
-                    f"{summary.distance:.1f} m, {summary.marks} marks, {summary.seconds:.1f} s"
-                    + (f", {summary.collisions} collision steps" if summary.collisions else "")
-                )
+        def progress(route: Route, k: int, fraction: float) -> None:
+            bar = bars[(route.name, k)]
+            bar.update(max(0.0, min(1.0, fraction) - bar.n))
+
+        def on_pass(summary: PassSummary) -> None:
+            for bar in bars.values():
+                bar.close()
+            bars.clear()
+            print(
+                f"  {summary.trajectory} pass {summary.number}: {summary.frames} frames, "
+                f"{summary.distance:.1f} m, {summary.marks} marks, {summary.seconds:.1f} s"
+                + (f", {summary.collisions} collision steps" if summary.collisions else "")
+            )
+
+        record_routes(store, sim, routes, args.passes, args.seed, args.variation, meetings, on_start, progress, on_pass)
         _print_validation(store)
     return 0
-
-
-def _hex(color: tuple[float, float, float]) -> str:
-    return "#" + "".join(f"{round(c * 255):02x}" for c in color)
-
-
-def _route_length(route) -> float:  # type: ignore[no-untyped-def]
-    from sim.geometry import Polyline
-
-    return Polyline.of(route.waypoints, route.closed).length
 
 
 def _print_validation(store) -> None:  # type: ignore[no-untyped-def]
@@ -319,11 +300,14 @@ def _drive(args: argparse.Namespace) -> int:
 
 def _serve(args: argparse.Namespace) -> int:
     from tng_studio.studio import Studio, StudioConfig, host_warning
+    from tng_studio.studio.server import DEMO_PROJECT
 
     warning = host_warning(args.host)
     if warning:
         print(warning, file=sys.stderr)
-    studio = Studio.start(StudioConfig(project=args.project, world=args.world, host=args.host, port=args.port))
+    demo = args.project is None and not args.no_demo
+    config = StudioConfig(project=args.project or DEMO_PROJECT, world=args.world, host=args.host, port=args.port, build_demo=demo)
+    studio = Studio.start(config)
     try:
         print(f"TNG Studio: project {studio.store.name} (world {studio.world.name}) at {studio.url} — open it in a browser; Ctrl+C stops")
         studio.wait()
@@ -362,6 +346,11 @@ def build_parser() -> argparse.ArgumentParser:
     bstore.add_argument("--frames", type=int, default=100_000)
     bstore.add_argument("--json", action="store_true")
     bstore.set_defaults(func=_bench_store)
+    bstudio = bench_sub.add_parser("studio", help="the studio in headless Chromium: camera fps while recording, drive-to-motion latency")
+    bstudio.add_argument("--seconds", type=float, default=20.0, help="camera measuring window (default 20)")
+    bstudio.add_argument("--trials", type=int, default=10, help="latency trials per input, key and button (default 10)")
+    bstudio.add_argument("--json", action="store_true")
+    bstudio.set_defaults(func=lambda a: __import__("tng_studio.studio.bench_browser", fromlist=["main"]).main(a))
 
     world = sub.add_parser("world", help="bundled and custom worlds")
     world_sub = world.add_subparsers(dest="action", required=True)
@@ -409,7 +398,13 @@ def build_parser() -> argparse.ArgumentParser:
     ml.set_defaults(func=_models)
 
     sv = sub.add_parser("serve", help="the studio in the browser: teach, graph, train (viser)")
-    sv.add_argument("--project", default="demo", help="project name (created empty on first run; default: demo)")
+    sv.add_argument(
+        "--project",
+        default=None,
+        help="project name (created empty when new); default: the office demo project 'demo', which the expert records and "
+        "trains in the background on first run",
+    )
+    sv.add_argument("--no-demo", action="store_true", help="leave a new demo project empty (teach it yourself)")
     sv.add_argument("--world", default=None, help="world of a new project (default office); must match an existing project's")
     sv.add_argument("--host", default="127.0.0.1", help="interface to listen on (default loopback only)")
     sv.add_argument("--port", type=int, default=8080)

@@ -81,8 +81,9 @@ JobFunction = Callable[[JobContext], int | None]  # returns the published model 
 
 def _registry() -> dict[str, JobFunction]:
     from tng_studio.learning import train
+    from tng_studio.teach import job_record
 
-    return dict(train.JOBS)
+    return {**train.JOBS, "record": job_record}
 
 
 def run_job(project_root: str, job_id: int) -> None:

@@ -20,6 +20,7 @@ from sim.geometry import Polyline, wrap_angle
 from sim.sim import Command, Observation, Sim
 from sim.world import Route, World
 from tng_studio.errors import TngError
+from tng_studio.jobs import JobContext
 from tng_studio.store import Driver, Frame, Pass, ProjectStore, Snapshot
 
 SNAPSHOT_FRAMES = 3  # images per mark
@@ -325,3 +326,79 @@ def record_expert_pass(
             progress(min(s, length))
     done = service.stop_pass()
     return PassSummary(route.name, done.number, done.frame_count, done.distance, time.perf_counter() - started, marks, collisions)
+
+
+def _hex(color: tuple[float, float, float]) -> str:
+    return "#" + "".join(f"{round(c * 255):02x}" for c in color)
+
+
+def record_routes(
+    store: ProjectStore,
+    sim: Sim,
+    routes: Sequence[Route],
+    passes: int,
+    seed: int = 0,
+    variation: str = "none",
+    meetings: Sequence[Meeting] = (),
+    on_start: Callable[[Route, int], None] | None = None,
+    progress: Callable[[Route, int, float], None] | None = None,
+    on_pass: Callable[[PassSummary], None] | None = None,
+) -> list[PassSummary]:
+    """``passes`` expert-driven passes of each route into trajectories of the same names (created when
+    missing, in the route's colour). ``meetings`` (from :func:`route_meetings`) are marked as
+    intersections on every pass but the last, which stays clean for held-out evaluation (on the only
+    pass when there is one), and a goal is marked half-way round on the first pass when meetings are
+    given. ``progress(route, pass index, fraction of the lap)``."""
+    service = TeachingService(store, sim)
+    existing = {t.name for t in store.trajectories()}
+    for route in routes:  # every vertex exists before intersections toward it are marked
+        if route.name not in existing:
+            store.add_trajectory(route.name, world=store.world, route=route.name, color=_hex(route.color))
+    summaries = []
+    for r, route in enumerate(routes):
+        mine = [m for m in meetings if m.src == route.name]
+        length = max(1e-6, Polyline.of(route.waypoints, route.closed).length)
+        for k in range(passes):
+            marks = mine if k < passes - 1 or passes == 1 else []
+            goal_at = length * 0.5 if meetings and k == 0 else None
+            if on_start:
+                on_start(route, k)
+            lap = (lambda s, route=route, k=k, length=length: progress(route, k, s / length)) if progress else None
+            summary = record_expert_pass(service, route, seed * 1000 + k + 17 * (r + 1), marks, goal_at, variation, progress=lap)
+            summaries.append(summary)
+            if on_pass:
+                on_pass(summary)
+    return summaries
+
+
+def job_record(ctx: JobContext) -> int | None:
+    """A job that records expert-driven passes of the project world's routes (simulator worlds):
+    ``params.routes`` (names; default all), ``params.passes`` (default 3), ``params.mark`` (default
+    true: intersections and goals where the routes meet, as ``record --all`` does)."""
+    from sim.world import load_world
+
+    store = ctx.store
+    world = load_world(store.world)
+    names = ctx.params.get("routes") or list(world.routes)
+    passes = int(ctx.params.get("passes", 3))
+    if passes < 1:
+        raise TeachError(f"record job: params.passes={passes}; record at least one pass")
+    routes = [world.route(n) for n in names]
+    meetings = route_meetings(world) if ctx.params.get("mark", True) else []
+    total = len(routes) * passes
+    done = 0
+
+    def progress(route: Route, k: int, fraction: float) -> None:
+        ctx.progress((done + min(fraction, 1.0)) / total, message="")
+
+    def on_start(route: Route, k: int) -> None:
+        ctx.progress(done / total, message=f"recording {route.name} pass {k + 1} of {passes}", force=True)
+
+    def on_pass(summary: PassSummary) -> None:
+        nonlocal done
+        done += 1
+        ctx.log(f"{summary.trajectory} pass {summary.number}: {summary.frames} frames, {summary.distance:.1f} m, {summary.marks} marks")
+
+    with Sim(world) as sim:
+        record_routes(store, sim, routes, passes, meetings=meetings, on_start=on_start, progress=progress, on_pass=on_pass)
+    return None

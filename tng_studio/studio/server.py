@@ -47,6 +47,9 @@ class StudioConfig:
     root: Path | None = None  # the project folder; default: projects/<project> (or under $TNG_PROJECTS)
     display_fps: int = 30
     start: str | None = None  # the robot's start pose name (default: the world's first)
+    build_demo: bool = False  # an empty project is filled by the expert and trained (serve's default demo)
+    demo_routes: tuple[str, ...] | None = None  # routes the expert records for it (default: all of the world's)
+    demo_passes: int = 3
 
 
 def host_warning(host: str) -> str | None:
@@ -224,6 +227,10 @@ class Studio:
 
         gui = self.server.gui
         self.panels["live"] = LivePanel(self)
+        if self.config.build_demo:
+            from tng_studio.studio.demo_panel import DemoBuilder
+
+            self.panels["demo"] = DemoBuilder(self)
         group = gui.add_tab_group()
         for spec in tabs:
             with group.add_tab(spec.label, spec.icon):
