@@ -183,6 +183,7 @@ def test_trajectory_names_and_colours_are_validated(store: ProjectStore) -> None
 
 def test_rename_and_delete_a_trajectory(store: ProjectStore) -> None:
     pid = record(store, "T1")
+    store.discard_pass(record(store, "T1"))  # a discarded pass's row remains: deleting must not trip on it
     record(store, "T2")
     store.add_snapshot("intersection", "T1", frames=store.frames(pid)[-2:], edge_to="T2")
     store.rename_trajectory("T1", "Corridor A")

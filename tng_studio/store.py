@@ -558,7 +558,7 @@ class ProjectStore:
                 self.db.execute("DELETE FROM snapshot_images WHERE snapshot_id = ?", [sid])
                 self.db.execute("DELETE FROM snapshots WHERE id = ?", [sid])
             self.db.execute("DELETE FROM edges WHERE src_id = ? OR dst_id = ?", [t.id, t.id])
-            for p in self.passes(t.id):
+            for p in self.passes(t.id, include_discarded=True):  # a discarded pass's row still names the trajectory
                 files += [r[0] for r in self.db.execute("SELECT image FROM frames WHERE pass_id = ?", [p.id])]
                 self.db.execute(
                     "UPDATE snapshot_images SET frame_id = NULL WHERE frame_id IN (SELECT id FROM frames WHERE pass_id = ?)",
