@@ -4,6 +4,7 @@ trajectories, put the robot somewhere; and the recorded paths in the 3D view."""
 from __future__ import annotations
 
 import html
+import math
 import threading
 import time
 from collections.abc import Callable
@@ -16,7 +17,7 @@ from sim.geometry import Polyline
 from sim.sim import Command
 from sim.world import Pose2D
 from tng_studio.errors import UsageError
-from tng_studio.store import TRAJECTORY_NAME_RE, ProjectStore
+from tng_studio.store import TRAJECTORY_NAME_RE, Edge, ProjectStore, Snapshot
 from tng_studio.studio.scene import floor_point
 from tng_studio.studio.server import Studio, guarded, notify, set_value
 from tng_studio.teach import TeachingService
@@ -27,6 +28,10 @@ BUTTON_HOLD_S = 0.3  # watchdog: a held button repeats every 0.1 s; a lost relea
 KEY_HOLD_S = 0.6  # a held key repeats only after the OS's repeat delay (about 0.5 s)
 HOLD_HZ = 10.0
 PATH_EVERY = 3  # draw every third recorded frame of a pass
+# How the robot turns from the trajectory being recorded onto the one an intersection leads to
+# (radians, left positive). The navigator turns in place by it at a crossing (over 30 degrees);
+# without it an operator-marked edge is treated as running alongside (no turn).
+TURNS = {"straight on / alongside": 0.0, "left (90°)": math.pi / 2, "right (90°)": -math.pi / 2, "back (180°)": math.pi}
 
 
 @dataclass(frozen=True)
@@ -92,6 +97,7 @@ class TeachPanel:
             self.stop_btn = gui.add_button("Stop pass", icon=viser.Icon.PLAYER_STOP)
             self.discard_btn = gui.add_button("Discard pass…", icon=viser.Icon.TRASH, color="gray")
             self.target = gui.add_dropdown("Intersection toward", (NONE,), initial_value=NONE)
+            self.turn_onto = gui.add_dropdown("Turn onto it", tuple(TURNS), initial_value=next(iter(TURNS)))
             self.mark_btn = gui.add_button("Mark intersection", icon=viser.Icon.ARROWS_SPLIT)
             self.goal_label = gui.add_text("Goal label", initial_value="")
             self.goal_btn = gui.add_button("Mark goal", icon=viser.Icon.FLAG)
@@ -246,10 +252,22 @@ class TeachPanel:
         target = self.target.value
         if target == NONE:
             raise UsageError("Intersection toward: no other trajectory yet; record the trajectory this place leads to first")
-        snap = self.loop.call(lambda s: s.mark_intersection(target))
-        src = self.loop.call(lambda s: s.store.trajectory(snap.trajectory_id).name)
+        turn = TURNS[self.turn_onto.value]
+
+        def mark(s: TeachingService) -> tuple[Snapshot, str, Edge]:
+            snap = s.mark_intersection(target)
+            src = s.store.trajectory(snap.trajectory_id).name
+            return snap, src, _fill_edge(s.store, src, target, snap.at_m, turn)
+
+        snap, src, edge = self.loop.call(mark)
         self.studio.panels_changed()
-        notify(event.client, "Intersection marked", f"edge {src} → {target}: snapshot of {len(snap.images)} frames", "green", 5)
+        kept = edge.turn if edge.turn is not None else turn
+        turned = f"turn {math.degrees(kept):+.0f}°"
+        if abs(kept - turn) > 1e-6:
+            turned += " (kept from its first mark: remove the edge in the Graph tab to change it)"
+        where = f"enters {target} at {edge.entry_m:.1f} m" if edge.entry_m is not None else f"mark {target} → {src} there too"
+        text = f"edge {src} → {target}: snapshot of {len(snap.images)} frames, {turned}; {where}"
+        notify(event.client, "Intersection marked", text, "green", 8)
 
     def _mark_goal(self, event: viser.GuiEvent[viser.GuiButtonHandle]) -> None:
         self._require_driver(event)
@@ -429,6 +447,18 @@ class TeachPanel:
             points, color = list(self._live_path), self._live_color
         if len(points) >= 2:
             self.studio.scene.set_path("live", points, color)
+
+
+def _fill_edge(store: ProjectStore, src: str, dst: str, at_m: float | None, turn: float) -> Edge:
+    """After a mark ``src -> dst`` at ``at_m``: give the edge its turn (the operator's choice; the
+    first mark's counts) and where it enters ``dst``. A crossing is one place: where ``dst -> src``
+    was marked on ``dst`` is where ``src -> dst`` enters it, and the reverse edge enters ``src`` here."""
+    s_id, d_id = store.trajectory(src).id, store.trajectory(dst).id
+    reverse = next((e for e in store.edges() if e.src == d_id and e.dst == s_id), None)
+    edge = store.add_edge(src, dst, entry_m=reverse.at_m if reverse else None, turn=turn)  # fills only what is unknown
+    if reverse is not None and at_m is not None:
+        store.add_edge(dst, src, entry_m=at_m)
+    return edge
 
 
 def _paths(store: ProjectStore) -> dict[str, tuple[list[tuple[float, float]], str]]:

@@ -126,6 +126,7 @@ class TrainPanel:
                 (np.zeros(1), np.zeros(1)),
                 (uplot.Series(label="step"), uplot.Series(label="loss", stroke="#1f7a5a", width=2)),
                 title="Training loss",
+                scales={"x": uplot.Scale(time=False)},  # steps, not UNIX times (uPlot's default x axis is dates)
                 aspect=2.0,
             )
             self.cancel_btn = gui.add_button("Cancel job", icon=viser.Icon.X, color="red")
