@@ -3,6 +3,7 @@ a page, and act through the page as a person would (hold buttons, press keys, fi
 
 from __future__ import annotations
 
+import contextlib
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -46,7 +47,9 @@ class StudioPage:
         if notice.count():
             close = page.locator("button.mantine-Notification-closeButton").first
             if close.count():
-                close.click()
+                # A page busy rendering (software WebGL) may not take the click; the notice covers nothing.
+                with contextlib.suppress(Exception):
+                    close.click(timeout=5000)
         return cls(page, studio)
 
     def close(self) -> None:
