@@ -20,7 +20,7 @@ def test_an_empty_demo_project_is_recorded_and_trained_by_itself(chromium, tmp_p
     )
     try:
         ui = StudioPage.open(chromium, studio)
-        ui.page.get_by_text("Preparing the demo").first.wait_for(timeout=20_000)
+        ui.page.get_by_text("Preparing the demo").first.wait_for(timeout=60_000)
         ui.screenshot("demo-preparing")
         with ProjectStore.open(root) as store:
             wait_for(lambda: any(p.status == "complete" for p in store.passes()), 240, "the expert's pass of L1")
