@@ -224,6 +224,13 @@ def job_recogniser(ctx: JobContext) -> int | None:
         snaps = store.snapshots(kind="intersection", edge=(e.src, e.dst))
         if not snaps:
             raise TrainingError(f"edge {label} has no intersection snapshot; mark it (or remove the edge) before training")
+        held = split.held_out[e.src]
+        if held is not None and all(sn.pass_id == held.id for sn in snaps):
+            raise TrainingError(
+                f"edge {label}: its snapshots are all on {names[e.src]}'s held-out pass (pass {held.number}, the last one, kept "
+                f"for evaluation), so there is nothing to calibrate on; record another pass of {names[e.src]} and mark the "
+                f"intersection toward {names[e.dst]} on it"
+            )
         rec, locations = _edge_recogniser(ctx, snaps, split.train[e.src])
         recognisers[e.id] = (rec, locations)
         entries[label] = {"edge_id": e.id, "locations_m": locations, "recogniser": rec.to_dict(), "calibration": rec.calibration.summary()}
