@@ -5,6 +5,7 @@ from __future__ import annotations
 import pytest
 
 from sim.world import World, load_world
+from tng_studio.studio.browser import CHROMIUM, CHROMIUM_ARGS
 
 
 @pytest.fixture(scope="session")
@@ -18,18 +19,6 @@ def loops() -> World:
 
 
 # ---- the studio in a real browser (tests/test_studio_*.py) ------------------------------------
-
-CHROMIUM = "/usr/bin/chromium"  # Debian's package (`apt-get install -y chromium`); never `playwright install`
-CHROMIUM_ARGS = [
-    "--headless",
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-quic",
-    "--no-first-run",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-]
 
 
 @pytest.fixture(scope="session")

@@ -47,18 +47,8 @@ from typing import Any
 from PIL import Image
 
 from tng_studio.studio import Studio, StudioConfig
+from tng_studio.studio.browser import CHROMIUM, CHROMIUM_ARGS
 
-CHROMIUM = "/usr/bin/chromium"  # Debian's package; never `playwright install`
-CHROMIUM_ARGS = [
-    "--headless",
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-quic",
-    "--no-first-run",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-]
 VIEWPORT = {"width": 1200, "height": 850}
 CANVAS_SPOT = (120, 760)  # a click here focuses the 3D view (drive keys are ignored while a field has focus)
 
