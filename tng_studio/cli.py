@@ -350,6 +350,7 @@ def build_parser() -> argparse.ArgumentParser:
     bstudio.add_argument("--seconds", type=float, default=20.0, help="camera measuring window (default 20)")
     bstudio.add_argument("--trials", type=int, default=10, help="latency trials per input, key and button (default 10)")
     bstudio.add_argument("--json", action="store_true")
+    bstudio.add_argument("--hide-3d", action="store_true", help="diagnostic: hide the 3D view to see what it costs the page")
     bstudio.set_defaults(func=lambda a: __import__("tng_studio.studio.bench_browser", fromlist=["main"]).main(a))
 
     world = sub.add_parser("world", help="bundled and custom worlds")

@@ -1,0 +1,781 @@
+"""Studio benchmark in a real browser: the camera stream's frame rate as the page displays it while
+a pass is being recorded, and drive-command-to-motion latency from a key press or a button press in
+the page until the page shows the robot moving.
+
+    tng-studio bench studio [--seconds 20] [--trials 10] [--json] [--hide-3d]
+
+Targets: camera >= 20 fps and drive-to-motion latency <= 150 ms, in a real browser.
+
+Measured (headless Chromium 156, viser 1.1.1) on this shared 2-core machine, with other people's
+tests, trainings and browsers running: the load average (1 min) is given with each run.
+-------------------------------------------------------------------------------------------------
+``tng-studio bench studio`` (20 s camera window, 10 trials per input), load 2.7 -> 3.3:
+
+- camera displayed **3.1 fps** mean, 2.0 fps 5th-percentile 1 s window, interval p50 301 ms /
+  p95 412 ms (received by the page 4.7 fps; published by the server 23.5 fps);
+- latency, key ``i``: median **631 ms**, p95 803 ms, max 873 ms; button **Forward i**: median
+  **552 ms**, p95 823 ms, max 909 ms.
+
+Other runs: load 3.0 -> 4.3: 3.0 fps, key 1377 / 1926 / 1959 ms, button 462 / 795 / 864 ms;
+load 8.1 -> 7.5: 1.2 fps, key median 1556 ms, button median 1665 ms. Both targets are missed by far.
+
+Why: **the 3D view**. Without a GPU, Chromium runs WebGL in SwiftShader in its GPU process, and one
+frame of the studio's 3D view (canvas 1200x803, drawn at 900x601 once viser lowers the DPR) costs
+**410-660 ms of CPU** (409 in the first run). viser renders on demand, but every scene change opens a
+250 ms window of continuous frames and a 1 s heartbeat renders one anyway; while driving, the live
+panel moves the robot node at 10 Hz and the Teach panel redraws the live path once a second, so the
+3D view renders without pause. The page's main thread waits on the GPU process: 96% of its time is
+in long tasks and the page paints about 3 frames a second (0.1-1.5 in the seconds after it loaded,
+robot standing), so the camera ``<img>`` can change only that often and input events wait too. The
+GPU process takes 1.3 of the 2 cores, which also keeps the server below 30 published frames a second.
+
+The diagnostic ``--hide-3d`` (the 3D canvas ``display: none`` through the studio's GUI, so viser
+stops rendering it), run right after, load 3.3 -> 4.6:
+
+- camera displayed 19.1 fps mean, 7.6 fps p5 window, interval p50 37 ms / p95 129 ms (received
+  21.8, published 25.5 with one 744 ms stall of the simulator thread); the page paints 55 frames a
+  second with no long tasks, 16 ms GPU-process CPU per page frame;
+- latency, key: median 148 ms, p95 217 ms, max 220 ms; button: median 154 ms, p95 218 ms, max 227 ms.
+  Median parts: press -> server 6-10 ms; server -> first moving frame 58-83 ms (the command waits
+  for the next 10 Hz control step, 0-100 ms, then the step: physics, render, record); that frame
+  -> motion shown 57-73 ms (websocket, viser's client, image decode, paint).
+- an earlier run at load 4.1 -> 5.0: 17.2 fps; key 164 / 195 / 196 ms, button 142 / 187 / 199 ms.
+
+So even without the 3D view both targets are only just missed here: the server publishes 23-27 of
+its 30 frames a second on this loaded box (the simulator thread renders each display frame in about
+8 ms; viser's JPEG encode of 320x240 takes 0.3 ms) and the page drops another 10-20%; and the wait
+for the next control step adds 0-100 ms to every press.
+
+What one 3D frame costs with viser's settings changed through ``run(prepare=...)`` (GPU-process CPU
+per page frame over 8 s windows at load 6-16, so noisy): as served 657 ms; no environment map
+(``server.scene.configure_environment_map(hdri=None)``) 210 ms; no shadows
+(``configure_default_lights(cast_shadow=False)``) 470 ms; neither 107 ms; ``?fixedDpr=0.5`` 141 ms;
+hidden 10 ms. Without the environment map the page at rest paints 34 frames a second instead of 1.
+
+How it measures
+---------------
+A studio starts on a free 127.0.0.1 port with a fresh temporary project (office world, the robot
+at the ``lobby`` start, facing down a 25 m corridor). Debian's ``/usr/bin/chromium`` is launched
+headless through Playwright (never ``playwright install``) with a fresh ``--user-data-dir`` and the
+page is used as a person would: type a trajectory name, click **Start pass**, drive, click **Stop
+pass**. Everything timed is timed *in the page*, on ``performance.now()``:
+
+- a ``MutationObserver`` sees each new ``src`` of the camera ``<img>`` (a frame *received*);
+- a ``requestAnimationFrame`` loop counts a frame *displayed* when the ``<img>`` has a new,
+  loaded source at an animation frame (the frame about to be painted shows it); it also draws the
+  image into a canvas and counts the pixels that changed (any channel by more than
+  ``PIXEL_DELTA``) against the previous displayed frame and against a reference taken at rest;
+- a trial's press time is the ``timeStamp`` of the ``keydown`` (key ``i``) or the ``pointerdown``
+  on **Forward i**, caught in the page's capture phase; its motion time is the first displayed
+  frame after it whose image differs from the at-rest reference in at least ``MOTION_PIXELS``
+  pixels (the robot is still when no displayed frame changed for ``STILL_MS`` and at least 3
+  animation frames; each trial starts from still, at a varied phase of the 10 Hz loop). The pose numbers
+  in the status line (``#tng-status``, refreshed at 5 Hz) changing are timed too, as a second,
+  coarser on-page indication.
+
+The camera rate is measured while the mouse holds **Left j** (turning in place: every display
+frame is a different view, and the robot stays in the corridor however long the run). The rate is
+reported as the mean over the window and as the 5th percentile of 1 s sliding windows; intervals
+between displayed frames as p50/p95.
+
+Diagnostics, to say where the time goes when a target is missed (they do not enter the figures
+above): the server's publish times of each display frame and of each drive command reaching
+``SimLoop.drive`` (epoch clock; the page's ``performance.timeOrigin + performance.now()`` is on the
+same clock, to about a millisecond), the frames produced per second, the CPU of the studio's threads
+and of Chromium's processes over the camera window, the rate of animation frames in the page, and the
+load average (this is a shared 2-core machine: other work on it shows in the figures).
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import itertools
+import json
+import math
+import os
+import shutil
+import tempfile
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from tng_studio.studio.browser import CHROMIUM, CHROMIUM_ARGS  # Debian's package; never `playwright install`
+
+VIEWPORT_W, VIEWPORT_H = 1200, 850  # as the browser tests
+TARGET_FPS = 20.0
+TARGET_LATENCY_MS = 150.0
+PIXEL_DELTA = 16  # a pixel changed when a channel differs by more than this (JPEG noise is below)
+MOTION_PIXELS = 500  # changed pixels (of 320x240) that count as "the robot moved": the first frame
+# after a forward command (9 mm moved) changes about 1,800; a frame at rest changes none (the robot
+# settling just after a reset: about 260)
+IDLE_S = 3.0  # the page at rest, before recording
+STILL_MS = 600.0  # no changing displayed frame for this long: the robot stands still
+MOTION_TIMEOUT_MS = 10000.0  # a trial without motion shown by then counts as missed
+TRAJECTORY = "bench"
+
+# Installed once in the page; all times are performance.now() milliseconds.
+MONITOR_JS = r"""
+([pixelDelta, motionPixels]) => {
+  if (window.__tngBench) return true;
+  const XPATH = "//*[normalize-space(text())='Robot camera']/following::img[1]";
+  const S = {img: null, lastSrc: null, prev: null, recv: [], shown: [], changed: [], raf: [], long: [],
+             lastChange: performance.now(), stillFrames: 0, trial: null};
+  try {
+    new PerformanceObserver((list) => {
+      for (const e of list.getEntries()) S.long.push([e.startTime, e.duration]);
+    }).observe({type: "longtask", buffered: true});
+  } catch (e) { /* no long-task timing in this browser */ }
+  const canvas = document.createElement("canvas");
+  let ctx = null;
+  const camera = () => {
+    if (S.img && S.img.isConnected) return S.img;
+    S.img = document.evaluate(XPATH, document, null, XPathResult.FIRST_ORDERED_NODE_TYPE, null).singleNodeValue;
+    return S.img;
+  };
+  const pixels = (img) => {
+    const w = img.naturalWidth, h = img.naturalHeight;
+    if (!ctx || canvas.width !== w || canvas.height !== h) {
+      canvas.width = w; canvas.height = h;
+      ctx = canvas.getContext("2d", {willReadFrequently: true});
+    }
+    ctx.drawImage(img, 0, 0);
+    return ctx.getImageData(0, 0, w, h).data;
+  };
+  const changed = (a, b) => {
+    if (!a || !b || a.length !== b.length) return -1;
+    let n = 0;
+    for (let i = 0; i < a.length; i += 4) {
+      if (Math.abs(a[i] - b[i]) > pixelDelta || Math.abs(a[i + 1] - b[i + 1]) > pixelDelta ||
+          Math.abs(a[i + 2] - b[i + 2]) > pixelDelta) n++;
+    }
+    return n;
+  };
+  const statusXY = () => {
+    const el = document.getElementById("tng-status");
+    return el ? el.dataset.x + "," + el.dataset.y : null;
+  };
+  new MutationObserver((muts) => {
+    const t = performance.now();
+    const img = camera();
+    for (const m of muts) if (m.target === img) S.recv.push(t);
+  }).observe(document.body, {subtree: true, attributes: true, attributeFilter: ["src"]});
+  const frame = () => {
+    const t = performance.now();
+    S.raf.push(t);
+    S.stillFrames++;  // animation frames since the last displayed change
+    if (S.raf.length > 20000) S.raf.splice(0, 10000);
+    const img = camera();
+    if (img && img.complete && img.naturalWidth > 0 && img.currentSrc && img.currentSrc !== S.lastSrc) {
+      S.lastSrc = img.currentSrc;
+      let px = null;
+      try { px = pixels(img); } catch (e) { px = null; }
+      const d = changed(px, S.prev);
+      S.shown.push(t); S.changed.push(d);
+      if (d >= motionPixels) { S.lastChange = t; S.stillFrames = 0; }
+      S.prev = px;
+      const tr = S.trial;
+      if (tr && tr.press !== null && tr.motion === null && t > tr.press) {
+        const dRef = changed(px, tr.ref);
+        if (tr.seen.length < 20) tr.seen.push([Math.round(t - tr.press), dRef]);
+        if (dRef >= motionPixels) { tr.motion = t; tr.motionPixels = dRef; if (tr.done) tr.done(); }
+      }
+    }
+    const tr = S.trial;
+    if (tr && tr.press !== null && tr.statusMotion === null) {
+      const xy = statusXY();
+      if (xy !== null && xy !== tr.statusRef) tr.statusMotion = t;
+    }
+    requestAnimationFrame(frame);
+  };
+  requestAnimationFrame(frame);
+  window.addEventListener("keydown", (e) => {
+    const tr = S.trial;
+    if (tr && tr.kind === "key" && tr.press === null && e.key === tr.key && !e.repeat) tr.press = e.timeStamp;
+  }, true);
+  window.addEventListener("pointerdown", (e) => {
+    const tr = S.trial;
+    if (tr && tr.kind === "button" && tr.press === null && tr.button && tr.button.contains(e.target)) tr.press = e.timeStamp;
+  }, true);
+  const epoch = (t) => performance.timeOrigin + t;
+  window.__tngBench = {
+    epoch,
+    now: () => performance.now(),
+    frames: (since) => ({
+      recv: S.recv.filter((t) => t >= since), shown: S.shown.filter((t) => t >= since),
+      changed: S.changed.filter((c, i) => S.shown[i] >= since), raf: S.raf.filter((t) => t >= since),
+      long: S.long.filter((e) => e[0] >= since),
+    }),
+    waitStill: (stillMs, timeoutMs) => new Promise((done) => {
+      const start = performance.now();
+      const poll = () => {
+        const t = performance.now();
+        // Still: no displayed change for stillMs and for at least 3 animation frames (a starved page
+        // that paints once a second is not taken as still). At rest the server sends no new images
+        // (the same picture is not re-sent), so this cannot wait for unchanged images.
+        if (S.prev !== null && t - S.lastChange >= stillMs && S.stillFrames >= 3) return done(true);
+        if (t - start > timeoutMs) return done(false);
+        setTimeout(poll, 20);
+      };
+      poll();
+    }),
+    arm: (kind, key, buttonLabel) => {
+      let button = null;
+      if (kind === "button") {
+        button = [...document.querySelectorAll("button")].find((b) => b.textContent.trim() === buttonLabel) || null;
+        if (!button) return false;
+      }
+      S.trial = {kind, key, button, ref: S.prev, statusRef: statusXY(), press: null, motion: null,
+                 motionPixels: null, statusMotion: null, seen: [], done: null};
+      return S.prev !== null;
+    },
+    waitMotion: (timeoutMs) => new Promise((done) => {
+      const tr = S.trial;
+      const finish = () => {
+        tr.done = null;
+        done({press: tr.press, motion: tr.motion, motionPixels: tr.motionPixels, statusMotion: tr.statusMotion,
+              seen: tr.seen, pressEpoch: tr.press === null ? null : epoch(tr.press)});
+      };
+      if (tr.motion !== null) return finish();
+      tr.done = finish;
+      setTimeout(() => { if (tr.done) finish(); }, timeoutMs);
+    }),
+    waitStatus: (timeoutMs) => new Promise((done) => {
+      const tr = S.trial, start = performance.now();
+      const poll = () => {
+        if (tr.statusMotion !== null || performance.now() - start > timeoutMs) return done(tr.statusMotion);
+        setTimeout(poll, 20);
+      };
+      poll();
+    }),
+  };
+  return true;
+}
+"""
+
+
+CANVAS_JS = """() => {
+  const c = [...document.querySelectorAll("canvas")].sort((a, b) => b.width * b.height - a.width * a.height)[0];
+  if (!c) return null;
+  const r = c.getBoundingClientRect();
+  return {css: [Math.round(r.width), Math.round(r.height)], buffer: [c.width, c.height], dpr: window.devicePixelRatio,
+          shown: r.width > 0 && r.height > 0 && getComputedStyle(c).display !== "none"};
+}"""
+
+
+# ---- statistics ---------------------------------------------------------------------------
+
+
+def percentile(values: list[float], q: float) -> float:
+    """The ``q``-th percentile (0-100) with linear interpolation; NaN for no values."""
+    if not values:
+        return math.nan
+    s = sorted(values)
+    k = (len(s) - 1) * q / 100.0
+    lo, hi = math.floor(k), math.ceil(k)
+    return s[lo] + (s[hi] - s[lo]) * (k - lo)
+
+
+def rate_stats(times_ms: list[float], start_ms: float, end_ms: float, window_ms: float = 1000.0) -> dict[str, float]:
+    """Frames per second of event times within [start, end): mean, the 5th percentile and minimum of
+    sliding ``window_ms`` windows (every 100 ms), and the p50/p95/max interval between events."""
+    ts = sorted(t for t in times_ms if start_ms <= t < end_ms)
+    span = (end_ms - start_ms) / 1000.0
+    windows = []
+    w0 = start_ms
+    while w0 + window_ms <= end_ms + 1e-6:
+        windows.append(sum(1 for t in ts if w0 <= t < w0 + window_ms) * 1000.0 / window_ms)
+        w0 += 100.0
+    gaps = [b - a for a, b in itertools.pairwise(ts)]
+    return {
+        "frames": float(len(ts)),
+        "fps_mean": len(ts) / span if span > 0 else math.nan,
+        "fps_p5_window": percentile(windows, 5),
+        "fps_min_window": min(windows) if windows else math.nan,
+        "interval_ms_p50": percentile(gaps, 50),
+        "interval_ms_p95": percentile(gaps, 95),
+        "interval_ms_max": max(gaps) if gaps else math.nan,
+    }
+
+
+def summary_ms(values: list[float]) -> dict[str, float]:
+    return {
+        "n": float(len(values)),
+        "median": percentile(values, 50),
+        "p95": percentile(values, 95),
+        "max": max(values) if values else math.nan,
+        "min": min(values) if values else math.nan,
+    }
+
+
+# ---- process CPU (from /proc; no extra dependency) ----------------------------------------
+
+_TICK = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+
+
+def _cpu_ticks(stat_path: str) -> int:
+    try:
+        with open(stat_path) as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+        return int(fields[11]) + int(fields[12])  # utime + stime
+    except (OSError, IndexError, ValueError):
+        return 0
+
+
+def _descendants(pid: int) -> dict[int, str]:
+    """Processes below ``pid`` (the Playwright driver and Chromium) -> a short kind."""
+    parents: dict[int, int] = {}
+    names: dict[int, str] = {}
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        try:
+            with open(f"/proc/{entry}/stat") as f:
+                head, tail = f.read().rsplit(")", 1)
+            parents[int(entry)] = int(tail.split()[1])
+            with open(f"/proc/{entry}/cmdline", "rb") as f:
+                cmd = f.read().split(b"\0")
+        except (OSError, ValueError, IndexError):
+            continue
+        # Chromium rewrites its argv into one string: split on spaces.
+        words = b" ".join(cmd).decode(errors="replace").split()
+        exe = os.path.basename(words[0]) if words else head.split("(", 1)[-1]
+        kind = next((w.split("=", 1)[1] for w in words if w.startswith("--type=")), "")
+        names[int(entry)] = f"{exe}:{kind}" if kind else exe
+    out: dict[int, str] = {}
+    frontier = [pid]
+    while frontier:
+        p = frontier.pop()
+        for child, parent in parents.items():
+            if parent == p and child not in out:
+                out[child] = names.get(child, "?")
+                frontier.append(child)
+    return out
+
+
+class CpuMeter:
+    """CPU seconds of this process's named threads and of the child processes between two points."""
+
+    def __init__(self) -> None:
+        self.threads = {t.native_id: t.name for t in threading.enumerate() if t.native_id is not None}
+        self.procs = _descendants(os.getpid())
+        self._t0 = time.monotonic()
+        self._own0 = _cpu_ticks("/proc/self/stat")
+        self._thr0 = {tid: _cpu_ticks(f"/proc/self/task/{tid}/stat") for tid in self.threads}
+        self._proc0 = {pid: _cpu_ticks(f"/proc/{pid}/stat") for pid in self.procs}
+
+    def stop(self) -> dict[str, Any]:
+        wall = time.monotonic() - self._t0
+        pct = lambda ticks: round(100.0 * ticks / _TICK / wall, 1) if wall > 0 else math.nan  # noqa: E731
+        threads: dict[str, float] = {}
+        for tid, name in self.threads.items():
+            key = name if name.startswith(("tng-", "MainThread")) else "viser/other threads"
+            threads[key] = threads.get(key, 0.0) + pct(_cpu_ticks(f"/proc/self/task/{tid}/stat") - self._thr0[tid])
+        procs: dict[str, float] = {}
+        for pid, name in self.procs.items():
+            procs[name] = procs.get(name, 0.0) + pct(_cpu_ticks(f"/proc/{pid}/stat") - self._proc0[pid])
+        return {
+            "wall_s": round(wall, 2),
+            "studio_process_pct": pct(_cpu_ticks("/proc/self/stat") - self._own0),
+            "studio_threads_pct": {k: round(v, 1) for k, v in sorted(threads.items(), key=lambda kv: -kv[1])},
+            "browser_processes_pct": {k: round(v, 1) for k, v in sorted(procs.items(), key=lambda kv: -kv[1]) if v > 0},
+            "browser_total_pct": round(sum(procs.values()), 1),
+        }
+
+
+# ---- server-side probes (diagnostics only) -------------------------------------------------
+
+
+class ServerProbe:
+    """Epoch times of display frames published by the sim loop and of drive commands reaching it."""
+
+    def __init__(self, studio: Any) -> None:
+        self.frames: list[tuple[float, bool, float, float]] = []  # (epoch s, observed, v, w)
+        self.drives: list[float] = []
+        self._lock = threading.Lock()
+        loop = studio.loop
+        original: Callable[..., None] = loop.drive
+
+        def drive(*args: Any, **kwargs: Any) -> None:
+            with self._lock:
+                self.drives.append(time.time())
+            original(*args, **kwargs)
+
+        loop.drive = drive  # instance attribute: the Teach panel's loop.drive(...) lands here
+        loop.add_listener(self._on_frame)  # after the live panel's: the image is already set
+        self._loop = loop
+
+    def _on_frame(self, frame: Any) -> None:
+        c = self._loop.state.command
+        with self._lock:
+            self.frames.append((time.time(), bool(frame.observed), float(c.v), float(c.w)))
+
+    def published(self, start: float, end: float) -> list[float]:
+        with self._lock:
+            return [t for t, *_ in self.frames if start <= t < end]
+
+    def first_drive_after(self, t: float) -> float | None:
+        with self._lock:
+            return next((d for d in self.drives if d >= t), None)
+
+    def first_moving_frame_after(self, t: float) -> float | None:
+        with self._lock:
+            return next((f[0] for f in self.frames if f[0] >= t and (abs(f[2]) > 1e-3 or abs(f[3]) > 1e-3)), None)
+
+
+# ---- the benchmark -------------------------------------------------------------------------
+
+
+def run(
+    seconds: float = 20.0,
+    trials: int = 10,
+    log: Callable[[str], None] | None = None,
+    prepare: Callable[[Any], None] | None = None,
+    hide_3d: bool = False,
+) -> dict[str, Any]:
+    """Start a studio and Chromium, record a pass through the page, measure; always stops both.
+
+    ``seconds``: the camera window; ``trials``: latency trials per input (key, button); ``log``:
+    progress lines; ``prepare(studio)``: called before the page opens (diagnostic experiments);
+    ``hide_3d``: a diagnostic run with the 3D view hidden (``display: none`` through the studio's
+    GUI, so viser stops rendering it), to see what the 3D view costs the page."""
+    from playwright.sync_api import sync_playwright
+
+    from tng_studio.studio import Studio, StudioConfig
+
+    say = log or (lambda _m: None)
+    if not os.path.exists(CHROMIUM):
+        raise RuntimeError(f"{CHROMIUM} is missing: install it with `apt-get install -y chromium`")
+    tmp = Path(tempfile.mkdtemp(prefix="tng-bench-studio-"))
+    load_before = os.getloadavg()
+    studio = None
+    try:
+        t0 = time.monotonic()
+        studio = Studio.start(StudioConfig(root=tmp / "project", host="127.0.0.1", port=0))
+        studio_start_s = time.monotonic() - t0
+        probe = ServerProbe(studio)
+        if hide_3d:
+            studio.server.gui.add_html("<style>canvas { display: none !important; }</style>")
+        if prepare is not None:
+            prepare(studio)
+        say(f"studio at {studio.url} (started in {studio_start_s:.1f} s)")
+        with sync_playwright() as pw:
+            context = pw.chromium.launch_persistent_context(
+                str(tmp / "chromium-profile"),
+                executable_path=CHROMIUM,
+                args=list(CHROMIUM_ARGS),
+                headless=True,
+                viewport={"width": VIEWPORT_W, "height": VIEWPORT_H},
+            )
+            try:
+                result = _measure(context, studio, probe, seconds, trials, say)
+            finally:
+                context.close()
+        result["studio_start_s"] = round(studio_start_s, 2)
+    finally:
+        if studio is not None:
+            studio.close()
+        shutil.rmtree(tmp, ignore_errors=True)
+    load_after = os.getloadavg()
+    result["machine"] = {
+        "cpus": os.cpu_count(),
+        "loadavg_before": [round(x, 2) for x in load_before],
+        "loadavg_after": [round(x, 2) for x in load_after],
+        "note": "a shared 2-core machine: other work on it shows in these figures",
+    }
+    result["hide_3d"] = hide_3d
+    result["targets"] = {"camera_fps_min": TARGET_FPS, "latency_ms_max": TARGET_LATENCY_MS}
+    cam = result["camera"]["displayed"]
+    result["meets"] = {
+        "camera_fps": bool(cam["fps_mean"] >= TARGET_FPS),
+        "camera_fps_p5_window": bool(cam["fps_p5_window"] >= TARGET_FPS),
+        "latency_key_median": bool(result["latency"]["key"]["summary"]["median"] <= TARGET_LATENCY_MS),
+        "latency_button_median": bool(result["latency"]["button"]["summary"]["median"] <= TARGET_LATENCY_MS),
+        "latency_key_p95": bool(result["latency"]["key"]["summary"]["p95"] <= TARGET_LATENCY_MS),
+        "latency_button_p95": bool(result["latency"]["button"]["summary"]["p95"] <= TARGET_LATENCY_MS),
+    }
+    return result
+
+
+def _measure(context: Any, studio: Any, probe: ServerProbe, seconds: float, trials: int, say: Callable[[str], None]) -> dict[str, Any]:
+    page = context.pages[0] if context.pages else context.new_page()
+    page.set_default_timeout(120_000)  # a starved page (software WebGL on a busy machine) is slow, not broken
+    t0 = time.monotonic()
+    page.goto(studio.url)
+    forward = page.get_by_role("button", name="Forward i", exact=True)
+    forward.wait_for(timeout=60_000)
+    page_ready_s = time.monotonic() - t0
+    # The "Software WebGL rendering detected" notice (top left) covers none of the controls used here.
+    page.evaluate(MONITOR_JS, [PIXEL_DELTA, MOTION_PIXELS])
+    page.wait_for_function("window.__tngBench.frames(0).shown.length > 0", timeout=60_000)
+    say(f"page ready in {page_ready_s:.1f} s")
+
+    # The page at rest (robot standing, nothing recorded): what the page costs when nothing moves.
+    idle = _page_window(page, IDLE_S)
+    say(f"idle page: {idle['animation_fps']:.1f} animation frames/s, {100 * idle['long_task_fraction']:.0f}% in long tasks")
+
+    # Start a pass as a person would: type a name, click Start pass, see REC in the status line.
+    name_field = page.locator("xpath=//*[normalize-space(text())='New trajectory name']/following::input[1]")
+    name_field.fill(TRAJECTORY)
+    name_field.press("Tab")  # viser sends a text input's value on change
+    page.get_by_role("button", name="Start pass", exact=True).click()
+    page.locator("#tng-status", has_text="REC").wait_for(timeout=30_000)
+    say("recording")
+
+    # Latency trials first (the robot faces down the corridor), then the camera window (turning in place).
+    page.mouse.click(300, 450)  # focus the 3D view: hotkeys are ignored while a text field has focus
+    bench = "window.__tngBench"
+    page.evaluate(f"{bench}.waitStill({STILL_MS}, 5000)")
+    key_trials = [_trial(page, probe, "key", n, say) for n in range(trials)]
+    say(f"key trials: {[t['latency_ms'] for t in key_trials]}")
+    button_trials = [_trial(page, probe, "button", n, say) for n in range(trials)]
+    say(f"button trials: {[t['latency_ms'] for t in button_trials]}")
+
+    # Camera window: hold "Left j" (turning in place: every display frame differs).
+    box = page.get_by_role("button", name="Left j", exact=True).bounding_box()
+    assert box is not None, "the 'Left j' button is not visible"
+    page.mouse.move(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
+    page.mouse.down()
+    try:
+        time.sleep(1.0)  # accelerate to the turn rate first
+        start_ms = float(page.evaluate(f"{bench}.now()"))
+        start_epoch = float(page.evaluate(f"{bench}.epoch({start_ms})")) / 1000.0
+        cpu = CpuMeter()
+        time.sleep(seconds)
+        cpu_use = cpu.stop()
+        end_ms = float(page.evaluate(f"{bench}.now()"))
+    finally:
+        page.mouse.up()
+    end_epoch = start_epoch + (end_ms - start_ms) / 1000.0
+    frames = page.evaluate(f"{bench}.frames({start_ms})")
+    displayed = rate_stats(frames["shown"], start_ms, end_ms)
+    received = rate_stats(frames["recv"], start_ms, end_ms)
+    raf = rate_stats(frames["raf"], start_ms, end_ms)
+    long_ms = sum(min(t + dur, end_ms) - t for t, dur in frames["long"] if start_ms <= t < end_ms)
+    long_n = sum(1 for t, _ in frames["long"] if start_ms <= t < end_ms)
+    published_epoch_ms = [t * 1000.0 for t in probe.published(start_epoch, end_epoch)]
+    published = rate_stats(published_epoch_ms, start_epoch * 1000.0, end_epoch * 1000.0)
+    changed = [c for c, t in zip(frames["changed"], frames["shown"], strict=False) if start_ms <= t < end_ms]
+    unchanged = sum(1 for c in changed if 0 <= c < MOTION_PIXELS)
+    say(f"camera: displayed {displayed['fps_mean']:.1f} fps, received {received['fps_mean']:.1f}, published {published['fps_mean']:.1f}")
+
+    page.evaluate(f"{bench}.waitStill({STILL_MS}, 5000)")
+    page.get_by_role("button", name="Stop pass", exact=True).click()
+    saved = page.locator(".mantine-Notification-root", has_text="Pass saved").first
+    saved.wait_for(timeout=15_000)
+    saved_text = " ".join(str(saved.inner_text()).split())
+    say(saved_text)
+
+    def latency(ts: list[dict[str, Any]]) -> dict[str, Any]:
+        ok = [t["latency_ms"] for t in ts if t["latency_ms"] is not None]
+        status = [t["status_latency_ms"] for t in ts if t["status_latency_ms"] is not None]
+        return {
+            "samples_ms": ok,
+            "summary": summary_ms(ok),
+            "missed": len(ts) - len(ok),
+            # Samples to doubt: the robot was not seen standing still before the press, or the page
+            # showed motion before the server had published a moving frame.
+            "suspect": sum(1 for t in ts if not t["still_before"] or t.get("after_server_frame") is False),
+            "status_line_ms": summary_ms(status),
+            "breakdown_median_ms": {
+                k: percentile([t[k] for t in ts if t.get(k) is not None], 50)
+                for k in ("press_to_server_ms", "server_to_moving_frame_ms", "moving_frame_to_shown_ms")
+            },
+            "trials": ts,
+        }
+
+    return {
+        "seconds": seconds,
+        "page_ready_s": round(page_ready_s, 2),
+        "idle_page": idle,
+        "camera": {
+            "while": "recording a pass, holding 'Left j' (turning in place)",
+            "displayed": displayed,
+            "received": received,
+            "published_by_server": published,
+            "displayed_without_visible_change": unchanged,
+            "page_animation_frames": {"fps_mean": raf["fps_mean"], "interval_ms_p95": raf["interval_ms_p95"]},
+            "page_long_tasks": {"count": long_n, "busy_fraction": round(long_ms / max(end_ms - start_ms, 1.0), 3)},
+            # CPU of Chromium's GPU process (SwiftShader: software WebGL and compositing) per page frame
+            "gpu_process_cpu_ms_per_page_frame": round(
+                10.0 * cpu_use["browser_processes_pct"].get("chromium:gpu-process", 0.0) / raf["fps_mean"], 1
+            )
+            if raf["fps_mean"] > 0
+            else math.nan,
+            "canvas_3d": page.evaluate(CANVAS_JS),
+            "cpu": cpu_use,
+        },
+        "latency": {"key": latency(key_trials), "button": latency(button_trials)},
+        "pass_saved": saved_text,
+    }
+
+
+def _page_window(page: Any, seconds: float) -> dict[str, Any]:
+    """Animation frames per second and the share of time in long tasks over ``seconds``."""
+    bench = "window.__tngBench"
+    start_ms = float(page.evaluate(f"{bench}.now()"))
+    cpu = CpuMeter()
+    time.sleep(seconds)
+    cpu_use = cpu.stop()
+    end_ms = float(page.evaluate(f"{bench}.now()"))
+    frames = page.evaluate(f"{bench}.frames({start_ms})")
+    raf = rate_stats(frames["raf"], start_ms, end_ms)
+    long_ms = sum(min(t + dur, end_ms) - t for t, dur in frames["long"] if start_ms <= t < end_ms)
+    return {
+        "animation_fps": raf["fps_mean"],
+        "long_task_fraction": round(long_ms / max(end_ms - start_ms, 1.0), 3),
+        "gpu_process_pct": cpu_use["browser_processes_pct"].get("chromium:gpu-process", 0.0),
+        "camera_fps_displayed": rate_stats(frames["shown"], start_ms, end_ms)["fps_mean"],
+    }
+
+
+def _trial(page: Any, probe: ServerProbe, kind: str, n: int, say: Callable[[str], None]) -> dict[str, Any]:
+    """Press (key ``i`` or the Forward button), wait until the page shows motion, release, wait
+    until the robot stands still. Times in ms, from the page's clock."""
+    bench = "window.__tngBench"
+    still = bool(page.evaluate(f"{bench}.waitStill({STILL_MS}, 8000)"))
+    time.sleep(0.05 + 0.037 * n % 0.1)  # do not fall into step with the 10 Hz control loop
+    if not page.evaluate(f"{bench}.arm('{kind}', 'i', 'Forward i')"):
+        raise RuntimeError(f"{kind} trial {n}: the page has no camera image or no 'Forward i' button")
+    if kind == "key":
+        page.keyboard.down("i")
+    else:
+        box = page.get_by_role("button", name="Forward i", exact=True).bounding_box()
+        assert box is not None, "the 'Forward i' button is not visible"
+        page.mouse.move(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
+        page.mouse.down()
+    try:
+        got = page.evaluate(f"{bench}.waitMotion({MOTION_TIMEOUT_MS})")
+        status = page.evaluate(f"{bench}.waitStatus(1000)")
+    finally:
+        if kind == "key":
+            page.keyboard.up("i")
+        else:
+            page.mouse.up()
+    press, motion = got["press"], got["motion"]
+    out: dict[str, Any] = {
+        "kind": kind,
+        "latency_ms": round(motion - press, 1) if press is not None and motion is not None else None,
+        "status_latency_ms": round(status - press, 1) if press is not None and status is not None else None,
+        "still_before": still,
+        "changed_pixels": got["motionPixels"],
+        "frames_after_press": got["seen"][:8],  # [ms after press, changed pixels vs rest] per displayed frame
+    }
+    if got["pressEpoch"] is not None:
+        press_s = got["pressEpoch"] / 1000.0
+        drive = probe.first_drive_after(press_s - 0.005)
+        moving = probe.first_moving_frame_after(drive) if drive is not None else None
+        if drive is not None:
+            out["press_to_server_ms"] = round((drive - press_s) * 1000.0, 1)
+        if drive is not None and moving is not None:
+            out["server_to_moving_frame_ms"] = round((moving - drive) * 1000.0, 1)
+        if moving is not None and out["latency_ms"] is not None:
+            out["moving_frame_to_shown_ms"] = round(out["latency_ms"] - (moving - press_s) * 1000.0, 1)
+            # The motion shown must come after the server published the first moving frame (the
+            # page's and this process's epoch clocks agree to about a millisecond).
+            out["after_server_frame"] = out["moving_frame_to_shown_ms"] > -2.0
+    say(f"{kind} trial {n + 1}: {out['latency_ms']} ms (status line {out['status_latency_ms']} ms; robot still before: {still})")
+    return out
+
+
+# ---- report and CLI ------------------------------------------------------------------------
+
+
+def _f(x: float, nd: int = 1) -> str:
+    return "n/a" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:.{nd}f}"
+
+
+def _pcts(d: dict[str, float]) -> str:
+    return ", ".join(f"{k} {v:g}" for k, v in d.items())
+
+
+def _canvas(c: dict[str, Any] | None) -> str:
+    if not c:
+        return "no canvas"
+    if not c["shown"]:
+        return "hidden"
+    return f"canvas {c['css'][0]}x{c['css'][1]} CSS px, drawn at {c['buffer'][0]}x{c['buffer'][1]}"
+
+
+def format_report(r: dict[str, Any]) -> str:
+    cam = r["camera"]
+    d, rc, pb = cam["displayed"], cam["received"], cam["published_by_server"]
+    m = r["machine"]
+    lines = [
+        "Studio in a real browser (headless Debian Chromium, Playwright), a pass being recorded"
+        + (" — DIAGNOSTIC RUN: 3D view hidden" if r.get("hide_3d") else ""),
+        f"machine: {m['cpus']} CPUs, load average {m['loadavg_before']} before, {m['loadavg_after']} after ({m['note']})",
+        f"page at rest (robot standing): {_f(r['idle_page']['animation_fps'])} animation frames/s, "
+        f"{_f(100 * r['idle_page']['long_task_fraction'], 0)}% of the main thread in long tasks, "
+        f"Chromium GPU process {_f(r['idle_page']['gpu_process_pct'], 0)}% CPU",
+        "",
+        f"camera over {r['seconds']:g} s while holding 'Left j' (target >= {TARGET_FPS:g} fps):",
+        f"  displayed  {_f(d['fps_mean'])} fps mean, {_f(d['fps_p5_window'])} fps 5th-percentile 1 s window "
+        f"(min {_f(d['fps_min_window'])}); interval p50 {_f(d['interval_ms_p50'])} ms, p95 {_f(d['interval_ms_p95'])} ms, "
+        f"max {_f(d['interval_ms_max'])} ms",
+        f"  received   {_f(rc['fps_mean'])} fps mean, {_f(rc['fps_p5_window'])} fps p5 window",
+        f"  published  {_f(pb['fps_mean'])} fps mean by the server (diagnostic)",
+        f"  page animation frames {_f(cam['page_animation_frames']['fps_mean'])} /s; "
+        f"{cam['displayed_without_visible_change']} displayed frames changed < {MOTION_PIXELS} pixels; "
+        f"main thread in long tasks {_f(100 * cam['page_long_tasks']['busy_fraction'], 0)}% ({cam['page_long_tasks']['count']})",
+        f"  3D view: {_canvas(cam['canvas_3d'])}; Chromium's GPU process (software WebGL and compositing) spends "
+        f"{_f(cam['gpu_process_cpu_ms_per_page_frame'], 0)} ms CPU per page frame",
+        f"  CPU (% of one core): studio {cam['cpu']['studio_process_pct']} ({_pcts(cam['cpu']['studio_threads_pct'])}), "
+        f"browser {cam['cpu']['browser_total_pct']} ({_pcts(cam['cpu']['browser_processes_pct'])})",
+        "",
+        f"drive command to motion shown in the page (target <= {TARGET_LATENCY_MS:g} ms):",
+    ]
+    for kind, label in (("key", "key 'i'         "), ("button", "button 'Forward i'")):
+        lat = r["latency"][kind]
+        s, st, b = lat["summary"], lat["status_line_ms"], lat["breakdown_median_ms"]
+        lines.append(
+            f"  {label}  median {_f(s['median'])} ms, p95 {_f(s['p95'])} ms, max {_f(s['max'])} ms "
+            f"({int(s['n'])} samples, {lat['missed']} missed, {lat['suspect']} suspect); status line: median {_f(st['median'])} ms"
+        )
+        lines.append(
+            f"      median parts: press->server {_f(b['press_to_server_ms'])} ms, server->first moving frame "
+            f"{_f(b['server_to_moving_frame_ms'])} ms, that frame->motion shown {_f(b['moving_frame_to_shown_ms'])} ms"
+        )
+    meets = ", ".join(f"{k} {'yes' if v else 'NO'}" for k, v in r["meets"].items())
+    lines += ["", f"meets targets: {meets}", f"pass: {r['pass_saved']}"]
+    return "\n".join(lines)
+
+
+def json_safe(value: Any) -> Any:
+    """``value`` with NaN and infinities replaced by None (strict JSON)."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: json_safe(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [json_safe(v) for v in value]
+    return value
+
+
+def main(args: argparse.Namespace) -> int:
+    """``tng-studio bench studio``."""
+    import sys
+
+    t0 = time.monotonic()
+    progress = None if args.json else (lambda m: print(f"… {time.monotonic() - t0:5.1f} s  {m}", file=sys.stderr, flush=True))
+    # viser prints its banner and "Server stopped" on stdout: keep stdout for the figures (--json).
+    with contextlib.redirect_stdout(sys.stderr):
+        result = run(
+            seconds=float(args.seconds),
+            trials=int(getattr(args, "trials", 10)),
+            log=progress,
+            hide_3d=bool(getattr(args, "hide_3d", False)),
+        )
+    print(json.dumps(json_safe(result), indent=2, allow_nan=False) if args.json else format_report(result))
+    return 0
+
+
+if __name__ == "__main__":
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0] if __doc__ else None)
+    parser.add_argument("--seconds", type=float, default=20.0)
+    parser.add_argument("--trials", type=int, default=10)
+    parser.add_argument("--json", action="store_true")
+    parser.add_argument("--hide-3d", action="store_true")
+    raise SystemExit(main(parser.parse_args()))
