@@ -67,6 +67,11 @@ class WorldScene:
         self._paths: set[str] = set()
         scene = server.scene
         scene.set_up_direction("+z")
+        # Without a GPU, Chromium draws WebGL in software, and viser's default image-based lighting and
+        # shadows made one 3D frame cost 410-660 ms of CPU, starving the camera stream (measured by
+        # `tng-studio bench studio`: 3 fps); plain default lights without shadows cost about a sixth.
+        scene.configure_environment_map(hdri=None)
+        scene.configure_default_lights(enabled=True, cast_shadow=False)
         self._add_world()
         self.robot = scene.add_frame("/robot", show_axes=False)
         scene.add_box(
