@@ -56,23 +56,3 @@ def test_bad_training_data_is_refused_clearly() -> None:
         train_classifier(np.full((4, 8), np.nan, np.float32), np.array([0, 1, 0, 1]), ["a", "b"], ClassifierConfig())
     with pytest.raises(TrainingError, match="epochs=0"):
         RegressionConfig(epochs=0)
-
-
-def test_inference_without_torch_gives_the_networks_outputs_and_follows_weight_updates() -> None:
-    import torch
-
-    from tng_studio.learning.heads import ClassifierHead, RegressionHead
-
-    torch.manual_seed(0)
-    x = np.random.default_rng(1).random((50, 1280), dtype=np.float32)
-    reg, cls = RegressionHead(RegressionConfig()), ClassifierHead(ClassifierConfig(), ["A", "B", "C"])
-    for _update in range(2):
-        with torch.no_grad():
-            want_reg = reg.net(torch.from_numpy(x)).clamp(-PAD_RANGE, PAD_RANGE).numpy()
-            want_cls = torch.softmax(cls.net(torch.from_numpy(x)), -1).numpy()
-        assert np.allclose(reg.predict(x), want_reg, atol=1e-5)
-        assert np.allclose(reg.predict(x[:1]), want_reg[:1], atol=1e-5)
-        assert np.allclose(cls.probabilities(x), want_cls, atol=1e-5)
-        with torch.no_grad():  # what an optimiser step does: in-place updates of every parameter
-            for p in [*reg.parameters(), *cls.parameters()]:
-                p.mul_(1.5).add_(0.01)

@@ -70,32 +70,6 @@ def _mlp(sizes: Sequence[int]) -> nn.Sequential:
     return nn.Sequential(*layers)
 
 
-class _NumpyMLP:
-    """The frozen MLP run with NumPy: at batch 1 eager PyTorch spends more on dispatch than on the
-    matrix products (0.72 ms vs 0.13 ms for the regression head here, measured in ``bench_step``).
-    The weights are copied when first needed and again whenever a parameter changed since (torch
-    counts in-place updates in ``Tensor._version``), so a head that trains on is never stale."""
-
-    def __init__(self, net: nn.Sequential) -> None:
-        self.net = net
-        self._key: tuple[int, ...] | None = None
-        self._layers: list[tuple[np.ndarray, np.ndarray]] = []
-
-    def __call__(self, features: np.ndarray) -> np.ndarray:
-        linears = [m for m in self.net if isinstance(m, nn.Linear)]
-        key = tuple(v for m in linears for v in (id(m.weight), m.weight._version, id(m.bias), m.bias._version))
-        if key != self._key:
-            self._layers = [(m.weight.detach().numpy().T.copy(), m.bias.detach().numpy().copy()) for m in linears]
-            self._key = key
-        x = np.asarray(features, np.float32)
-        for k, (w, b) in enumerate(self._layers):
-            x = x @ w
-            x += b
-            if k < len(self._layers) - 1:
-                np.maximum(x, 0.0, out=x)
-        return x
-
-
 # ---- regression controller ------------------------------------------------------------------
 
 
@@ -129,14 +103,15 @@ class RegressionHead(nn.Module):
         super().__init__()
         self.config = config
         self.net = _mlp([in_dim, *config.hidden, 2])
-        self._fast = _NumpyMLP(self.net)
 
     def forward(self, features: torch.Tensor) -> torch.Tensor:
         return self.net(features)
 
+    @torch.no_grad()
     def predict(self, features: np.ndarray) -> np.ndarray:
         """Clipped outputs (N, 2) in [-1.5, 1.5]."""
-        return np.clip(self._fast(features), -PAD_RANGE, PAD_RANGE)
+        out = self.forward(torch.from_numpy(np.asarray(features, np.float32)))
+        return out.clamp(-PAD_RANGE, PAD_RANGE).numpy()
 
 
 # ---- trajectory classifier ------------------------------------------------------------------
@@ -166,16 +141,14 @@ class ClassifierHead(nn.Module):
         self.config = config
         self.classes = tuple(classes)
         self.net = _mlp([in_dim, *config.hidden, len(classes)])
-        self._fast = _NumpyMLP(self.net)
 
     def forward(self, features: torch.Tensor) -> torch.Tensor:
         return self.net(features)
 
+    @torch.no_grad()
     def probabilities(self, features: np.ndarray) -> np.ndarray:
-        logits = self._fast(features)
-        logits -= logits.max(axis=-1, keepdims=True)
-        e = np.exp(logits)
-        return e / e.sum(axis=-1, keepdims=True)
+        logits = self.forward(torch.from_numpy(np.asarray(features, np.float32)))
+        return torch.softmax(logits, dim=-1).numpy()
 
 
 # ---- training ------------------------------------------------------------------------------
