@@ -12,7 +12,6 @@ operator can look around and drive; a banner above the tabs says what is happeni
 
 from __future__ import annotations
 
-import threading
 import time
 
 from tng_studio.store import ProjectStore
@@ -29,7 +28,6 @@ class DemoBuilder:
     def __init__(self, studio: Studio) -> None:
         self.studio = studio
         self.runner = studio.runner
-        self._lock = threading.Lock()
         self._reader = ProjectStore.open(studio.store.root)
         self._polled = 0.0
         self._passes = 0
@@ -62,12 +60,11 @@ class DemoBuilder:
         now = time.monotonic()
         if self.stage in ("idle", "ready", "stopped") or now - self._polled < POLL_S:
             return
-        self._polled = now
-        with self._lock:
-            if self.stage == "recording":
-                self._tick_recording()
-            elif self.stage == "training":
-                self._tick_training()
+        self._polled = now  # only the UI ticker thread calls tick: no lock needed
+        if self.stage == "recording":
+            self._tick_recording()
+        elif self.stage == "training":
+            self._tick_training()
 
     def _tick_recording(self) -> None:
         assert self.record_job is not None
