@@ -67,3 +67,33 @@ def taught_loops(tmp_path_factory: pytest.TempPathFactory) -> tuple[object, str]
         done = run_cli("train", "--project", "lp", "--kind", kind, projects=projects)
         assert done.returncode == 0, done.stdout + done.stderr  # type: ignore[attr-defined]
     return projects, "lp"
+
+
+# ---- what the page showed when a browser test failed --------------------------------------------
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo[None]):  # type: ignore[no-untyped-def]
+    """A failed studio test saves a screenshot of its page and reports what the page showed: the
+    tabs, any open dialog, the connection state and the start of the page's text."""
+    outcome = yield
+    report = outcome.get_result()
+    ui = getattr(item, "funcargs", {}).get("ui")
+    if report.when != "call" or not report.failed or ui is None:
+        return
+    try:
+        from studio_page import ARTIFACTS
+
+        ARTIFACTS.mkdir(parents=True, exist_ok=True)
+        shot = ARTIFACTS / f"FAILED-{item.name}.png"
+        ui.page.screenshot(path=str(shot), timeout=10_000)
+        seen = ui.page.evaluate(
+            """() => ({
+                tabs: [...document.querySelectorAll('[role=tab]')].map(t => t.textContent),
+                dialogs: [...document.querySelectorAll('[role=dialog]')].map(d => d.innerText.slice(0, 200)),
+                text: document.body.innerText.slice(0, 1500),
+            })"""
+        )
+        report.sections.append(("the page when it failed", f"screenshot: {shot}\n{seen}"))
+    except Exception as exc:  # the page itself may be gone: say so
+        report.sections.append(("the page when it failed", f"could not be read: {exc!r}"))

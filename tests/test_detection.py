@@ -6,11 +6,8 @@ the ``loops`` world's L1 driven closed-loop by it."""
 from __future__ import annotations
 
 import dataclasses
-import os
 import re
 import shutil
-import subprocess
-import sys
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -132,23 +129,19 @@ class Trained:
     encoder: Encoder
 
 
-def _run_cli(*args: str, projects: Path) -> subprocess.CompletedProcess[str]:
-    env = {**os.environ, "TNG_PROJECTS": str(projects)}
-    return subprocess.run([sys.executable, "-m", "tng_studio", *args], env=env, capture_output=True, text=True, timeout=600)
-
-
 @pytest.fixture(scope="module")
-def l1(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Trained]:
-    """Three expert passes of L1 in ``loops`` (the CLI's ``record``) and a detection controller trained on
-    the first two by the job function (the third is held out)."""
-    projects = tmp_path_factory.mktemp("detection")
-    recorded = _run_cli("record", "--project", "l1", "--world", "loops", "--route", "L1", "--passes", "3", projects=projects)
-    assert recorded.returncode == 0, recorded.stderr
-    with ProjectStore.open(projects / "l1") as store, open(projects / "job.log", "w") as log:
+def l1(taught_loops: tuple[Path, str], tmp_path_factory: pytest.TempPathFactory) -> Iterator[Trained]:
+    """Three expert passes of L1 in ``loops`` (the shared ``taught_loops`` project, recorded with the
+    CLI's ``record``; copied, with its feature cache) and a detection controller trained on the first two
+    by the job function (the third is held out)."""
+    projects, name = taught_loops
+    root = tmp_path_factory.mktemp("detection") / "l1"
+    shutil.copytree(projects / name, root)
+    with ProjectStore.open(root) as store, open(root.parent / "job.log", "w") as log:
         job = store.add_job("detection", {"trajectory": "L1"})
         model_id = job_detection(JobContext(store, job, log))
     assert model_id is not None
-    yield Trained(projects / "l1", model_id, load_encoder())
+    yield Trained(root, model_id, load_encoder())
 
 
 def test_training_publishes_held_out_metrics_and_its_settings(l1: Trained) -> None:
@@ -176,7 +169,7 @@ def test_training_publishes_held_out_metrics_and_its_settings(l1: Trained) -> No
 
 def test_the_shifted_copies_carry_the_corrected_turn_rate(l1: Trained) -> None:
     with ProjectStore.open(l1.root) as store:
-        first = store.passes()[0]
+        first = store.passes("L1")[0]
         frames = store.frames(first.id)
         data = map_data(store, l1.encoder.id, [first])
         n = len(frames)
@@ -194,7 +187,7 @@ def test_the_shifted_copies_carry_the_corrected_turn_rate(l1: Trained) -> None:
 
 def test_the_detector_overfits_a_small_batch_of_real_frames(l1: Trained) -> None:
     with ProjectStore.open(l1.root) as store:
-        data = map_data(store, l1.encoder.id, [store.passes()[0]], augment=False)
+        data = map_data(store, l1.encoder.id, [store.passes("L1")[0]], augment=False)
     pick = np.argsort(data.w)[np.linspace(0, len(data) - 1, 32).astype(int)]  # the whole range of turns
     small = dataclasses.replace(data, c3=data.c3[pick], c4=data.c4[pick], c5=data.c5[pick], w=data.w[pick])
     cfg = DetectionConfig(epochs=150, batch=16, samples_per_epoch=32, warmup_steps=10)
@@ -230,7 +223,7 @@ def test_a_published_model_loads_only_where_it_fits(l1: Trained) -> None:
 def test_below_the_confidence_threshold_the_robot_stops_and_says_why(l1: Trained) -> None:
     with ProjectStore.open(l1.root) as store:
         record = store.model(l1.model_id)
-        frame = store.load_image(store.frames(store.passes()[-1].id)[100].image)
+        frame = store.load_image(store.frames(store.passes("L1")[-1].id)[100].image)
         sure = load_detection(store, record, l1.encoder.id, SIZE)
         command = sure.act(l1.encoder.encode(frame[None]))
         assert not sure.unsure and command.v > 0.2 and sure.reason == ""
@@ -269,7 +262,7 @@ def test_dagger_collects_with_the_detection_controller_as_the_learner(l1: Traine
 def test_predict_gives_one_box_and_confidence_per_frame(l1: Trained) -> None:
     with ProjectStore.open(l1.root) as store:
         controller = load_detection(store, store.model(l1.model_id), l1.encoder.id, SIZE)
-        data = map_data(store, l1.encoder.id, [store.passes()[0]], augment=False)
+        data = map_data(store, l1.encoder.id, [store.passes("L1")[0]], augment=False)
     boxes, conf = predict(controller.detector, data)
     assert boxes.shape == (len(data), 4) and conf.shape == (len(data),)
     assert ((conf >= 0) & (conf <= 1)).all()

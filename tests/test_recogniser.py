@@ -304,3 +304,51 @@ def test_confirmation_fires_once_per_run_of_consecutive_fires() -> None:
     assert seen == [False, False, False, True, False, False, False, True]
     with pytest.raises(RecogniserError, match=r"Confirmation\.frames=0"):
         Confirmation(0)
+
+
+# ---- the feature gate (place_gate): pooled encoder features first, keypoints only when alike -------
+
+
+def test_the_feature_gate_keeps_every_fire_and_skips_keypoints_elsewhere(scene: Scene) -> None:
+    from tng_studio.learning.encoder import load_encoder
+    from tng_studio.learning.place_gate import FeatureGate, GateError, calibrate_gate
+
+    encoder = load_encoder()
+
+    def pooled(images: list[np.ndarray]) -> np.ndarray:
+        return np.asarray(encoder.encode_pooled(np.stack(images)))
+
+    rec = calibrate(scene.snapshots, scene.calibration_near, scene.calibration_elsewhere, names=["a", "b", "c"])
+    assert rec.calibration is not None
+    kept = [scene.snapshots[i] for i in rec.calibration.kept]
+    fired = np.array(rec.calibration.positive_inliers) >= rec.calibration.min_inliers
+    positives = pooled(scene.calibration_near)
+    gate = calibrate_gate(encoder.id, pooled(kept), positives, pooled(scene.calibration_elsewhere), fired)
+    gated = rec.with_gate(gate)
+    assert gate.threshold == pytest.approx(gate.positive_min - 0.10, abs=1e-3)
+    assert all(gate.passes(f)[0] for f in positives[fired])  # never refuses a positive the recogniser fires on
+
+    # Held out (the query pass, never seen): every frame that fires on keypoints passes the gate, and
+    # most of the route elsewhere is refused without keypoints.
+    near, away = pooled(scene.near), pooled([img for _, img in scene.elsewhere])
+    fires = [f for f, img in zip(near, scene.near, strict=True) if rec.check(img).fired]
+    assert fires and all(gate.passes(f)[0] for f in fires), gate.summary()
+    refused = [gated.screen(f) for f in away]
+    share = sum(d is not None for d in refused) / len(refused)
+    assert share >= 0.75, f"the gate refused only {100 * share:.0f}% of {len(refused)} frames elsewhere: {gate.summary()}"
+    evening = [f for f, img in zip(pooled(scene.evening_near), scene.evening_near, strict=True) if rec.check(img).fired]
+    assert evening and all(gate.passes(f)[0] for f in evening), gate.summary()  # measured: 34 of 34 kept
+    said = next(d for d in refused if d is not None)
+    assert not said.fired and said.reason.startswith("unlike the place: feature similarity") and "keypoints not tried" in said.reason
+
+    # Saved with the recogniser and read back: the same first look.
+    again = Recogniser.from_dict(json.loads(json.dumps(gated.to_dict())), lambda name: kept[0])
+    assert again.gate is not None and again.gate.threshold == gate.threshold
+    assert [again.screen(f) is None for f in away] == [d is None for d in refused]
+    assert Recogniser.from_dict(json.loads(json.dumps(rec.to_dict())), lambda name: kept[0]).gate is None  # older files: no gate
+    with pytest.raises(GateError, match="got 7 features, expected 1280"):
+        gate.similarity(np.zeros(7, np.float32))
+    with pytest.raises(GateError, match="negatives must be a non-empty"):
+        calibrate_gate(encoder.id, pooled(kept), near, near[:0])
+    with pytest.raises(GateError, match="missing or malformed field"):
+        FeatureGate.from_dict({"encoder": encoder.id})

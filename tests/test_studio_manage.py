@@ -22,8 +22,9 @@ def studio(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Studio]:
     s.close()
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture()
 def ui(chromium, studio: Studio) -> Iterator[StudioPage]:  # type: ignore[no-untyped-def]
+    """A fresh page for each test (the studio, and what the tests recorded in it, stay)."""
     page = StudioPage.open(chromium, studio)
     yield page
     page.close()

@@ -2,7 +2,12 @@
 encoder + the active vertex's controller + the classifier + the recogniser checks of its out-edges
 (and, beside it, what the navigator does near an intersection: the next planned edge only).
 
-    python -m tng_studio.learning.bench_step --project demo [--trajectory T5] [--json]
+    python -m tng_studio.learning.bench_step --project demo [--trajectory T5] [-n 200] [--json]
+
+Steps are timed on ``n`` real frames of the vertex's last pass, in driving order: a recogniser's
+feature gate (place_gate) lets only frames that look like its place go on to keypoint matching, so
+the cost varies along the route; the mean, median and 95th percentile are reported, beside the
+same steps with keypoints on every frame.
 
 The project needs trained regression controllers, a classifier and recognisers
 (``tng-studio train --project demo``).
@@ -18,7 +23,6 @@ import time
 from collections.abc import Callable, Sequence
 from typing import Any
 
-import cv2
 import numpy as np
 import torch
 
@@ -36,7 +40,7 @@ def _median_ms(fn: Callable[[], object], n: int) -> float:
     return statistics.median(times)
 
 
-def run(project: str, trajectory: str | None = None, n: int = 100) -> dict[str, Any]:
+def run(project: str, trajectory: str | None = None, n: int = 200) -> dict[str, Any]:
     from tng_studio.learning.encoder import load_encoder
     from tng_studio.learning.models import load_classifier, load_regression
     from tng_studio.learning.recogniser import Recogniser, describe
@@ -66,49 +70,83 @@ def run(project: str, trajectory: str | None = None, n: int = 100) -> dict[str, 
             for label, e in entries.items()
             if label.startswith(f"{active}->") and store.edge(t.id, label.split("->")[1]).src == t.id
         ]
-        frame = store.trajectory_frames(t.id)[len(store.trajectory_frames(t.id)) // 2]
-        image = store.load_image(frame.image)
-    batch = image[None]
+        # Real frames in driving order: the trajectory's last pass (the held-out one), evenly sampled.
+        passes = [p for p in store.passes(t.id) if p.status == "complete"]
+        frames = store.frames(passes[-1].id) if passes else []
+        if not frames:
+            raise TngError(f"trajectory {active} has no complete pass to replay")
+        picked = [frames[int(i)] for i in np.linspace(0, len(frames) - 1, min(n, len(frames)))]
+        images = [store.load_image(f.image) for f in picked]
 
-    def encoder_only() -> object:
-        return encoder.encode_pooled(batch)
+    def encoder_only(image: np.ndarray) -> object:
+        return encoder.encode_pooled(image[None])
 
-    def full_step() -> object:
-        features = encoder.encode_pooled(batch)
+    def step(image: np.ndarray, gated: bool = True) -> int:
+        """One control step's perception; returns how many out-edge checks went on to keypoints."""
+        features = encoder.encode_pooled(image[None])
         head.predict(features)
         classifier.probabilities(features)
-        # Recognisers are calibrated on stored JPEG frames: live frames are round-tripped first.
-        _, data = cv2.imencode(".jpg", image[:, :, ::-1], [cv2.IMWRITE_JPEG_QUALITY, 90])
-        as_stored = np.asarray(cv2.imdecode(data, cv2.IMREAD_COLOR))[:, :, ::-1]
-        query = describe(np.ascontiguousarray(as_stored))
-        return [r.check_features(query) for r in out]
+        keypoints, matched = None, 0
+        for r in out:
+            if gated and r.screen(features[0]) is not None:
+                continue  # the feature gate: unlike the place, no keypoints
+            if keypoints is None:
+                keypoints = describe(image)
+            r.check_features(keypoints)
+            matched += 1
+        return matched
 
-    def navigator_step() -> object:
+    def navigator_step(image: np.ndarray) -> object:
         # What the navigator does near an intersection: one encoder pass for the controller and g,
-        # then the next planned edge's recogniser only (away from it, no keypoints at all).
-        features = encoder.encode_pooled(batch)
+        # then the next planned edge's recogniser only (away from it, no recogniser at all).
+        features = encoder.encode_pooled(image[None])
         head.predict(features)
         classifier.probabilities(features)
-        return out[0].check_features(describe(image)) if out else None
+        if not out:
+            return None
+        return out[0].screen(features[0]) or out[0].check_features(describe(image))
 
-    features = encoder.encode_pooled(batch)
+    for image in images[:3]:  # warm up
+        step(image, gated=False)
+
+    def timed(fn: Callable[[np.ndarray], object]) -> list[float]:
+        times = []
+        for image in images:
+            t0 = time.perf_counter()
+            fn(image)
+            times.append((time.perf_counter() - t0) * 1000)
+        return times
+
+    encoder_ms = timed(encoder_only)
+    features = encoder.encode_pooled(images[0][None])
+    gated_ms = timed(step)
+    ungated_ms = timed(lambda im: step(im, gated=False))
+    through = [step(im) for im in images]
     parts = {
-        "encoder_ms": _median_ms(encoder_only, n),
-        "controller_ms": _median_ms(lambda: head.predict(features), n),
-        "classifier_ms": _median_ms(lambda: classifier.probabilities(features), n),
-        "describe_ms": _median_ms(lambda: describe(image), n),
-        "checks_ms": _median_ms(lambda: [r.check_features(describe(image)) for r in out], n) - _median_ms(lambda: describe(image), n),
-        "step_ms": _median_ms(full_step, n),
-        "navigator_step_ms": _median_ms(navigator_step, n),
+        "encoder_ms": statistics.median(encoder_ms),
+        "controller_ms": _median_ms(lambda: head.predict(features), 100),
+        "classifier_ms": _median_ms(lambda: classifier.probabilities(features), 100),
+        "gate_ms": _median_ms(lambda: [r.screen(features[0]) for r in out], 100),
+        "describe_ms": _median_ms(lambda: describe(images[0]), 100),
+        "step_mean_ms": statistics.fmean(gated_ms),
+        "step_p50_ms": statistics.median(gated_ms),
+        "step_p95_ms": float(np.percentile(gated_ms, 95)),
+        "ungated_step_mean_ms": statistics.fmean(ungated_ms),
+        "navigator_step_mean_ms": statistics.fmean(timed(navigator_step)),
     }
     return {
         "project": project,
         "active_vertex": active,
         "out_edges": len(out),
+        "gated_edges": sum(1 for r in out if r.gate is not None),
+        "frames": len(images),
         "encoder": encoder.id,
         **{k: round(v, 3) for k, v in parts.items()},
-        "step_over_encoder": round(parts["step_ms"] / parts["encoder_ms"], 2),
-        "navigator_step_over_encoder": round(parts["navigator_step_ms"] / parts["encoder_ms"], 2),
+        "keypoint_frames": round(sum(1 for k in through if k) / len(through), 3),
+        "step_over_encoder": round(parts["step_mean_ms"] / parts["encoder_ms"], 2),
+        "step_p95_over_encoder": round(parts["step_p95_ms"] / parts["encoder_ms"], 2),
+        "ungated_step_over_encoder": round(parts["ungated_step_mean_ms"] / parts["encoder_ms"], 2),
+        "navigator_step_over_encoder": round(parts["navigator_step_mean_ms"] / parts["encoder_ms"], 2),
         "target": "step_over_encoder <= 2.5",
         "vertices": list(names.values()),
     }
@@ -118,7 +156,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m tng_studio.learning.bench_step", description=__doc__.splitlines()[0])
     parser.add_argument("--project", required=True)
     parser.add_argument("--trajectory", default=None)
-    parser.add_argument("-n", type=int, default=100)
+    parser.add_argument("-n", type=int, default=200, help="frames of the last pass to time (evenly spaced)")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
     result = run(args.project, args.trajectory, args.n)
@@ -126,9 +164,18 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(json.dumps(result, indent=2))
     else:
         print(f"per-step perception on vertex {result['active_vertex']} ({result['out_edges']} out-edges), {result['encoder']}")
-        for key in ("encoder_ms", "controller_ms", "classifier_ms", "describe_ms", "checks_ms", "step_ms", "navigator_step_ms"):
-            print(f"  {key[:-3]:>14}: {result[key]:7.2f} ms")
-        print(f"  step (all out-edges) / bare encoder: {result['step_over_encoder']:.2f} (target <= 2.5)")
+        print(
+            f"  {result['frames']} frames of its last pass in driving order; {result['gated_edges']} of the recognisers have a feature gate"
+        )
+        keys = ("encoder_ms", "controller_ms", "classifier_ms", "gate_ms", "describe_ms", "step_mean_ms", "step_p50_ms", "step_p95_ms")
+        for key in (*keys, "ungated_step_mean_ms", "navigator_step_mean_ms"):
+            print(f"  {key[:-3]:>20}: {result[key]:7.2f} ms")
+        print(f"  frames whose keypoints were matched (a gate let them through): {100 * result['keypoint_frames']:.0f}%")
+        print(
+            f"  step (every out-edge checked) / bare encoder: mean {result['step_over_encoder']:.2f} (target <= 2.5), "
+            f"p95 {result['step_p95_over_encoder']:.2f}"
+        )
+        print(f"  without the gates (keypoints on every frame) / bare encoder: {result['ungated_step_over_encoder']:.2f}")
         print(f"  navigator step (next edge only) / bare encoder: {result['navigator_step_over_encoder']:.2f}")
     return 0
 

@@ -83,6 +83,7 @@ import cv2
 import numpy as np
 
 from tng_studio.errors import TngError
+from tng_studio.learning.place_gate import FeatureGate
 
 FORMAT = "tng-recogniser/1"
 DESCRIPTOR_BYTES = 32  # ORB's rotated BRIEF: 256 binary tests
@@ -421,11 +422,13 @@ class Recogniser:
         settings: RecogniserSettings | None = None,
         names: Sequence[str] | None = None,
         calibration: Calibration | None = None,
+        gate: FeatureGate | None = None,
     ) -> None:
         self.settings = settings or RecogniserSettings()
         self.snapshots = tuple(snapshots)
         self.names = tuple(names) if names is not None else None
         self.calibration = calibration
+        self.gate = gate  # a first look on the encoder's pooled features (place_gate), or None
         if not self.snapshots:
             raise RecogniserError("recogniser: no snapshot images; give at least one image of the place (3-9 work well)")
         if self.names is not None and len(self.names) != len(self.snapshots):
@@ -457,13 +460,35 @@ class Recogniser:
         """The same snapshots with other matching settings (the feature settings must not change)."""
         if settings.features != self.settings.features:
             raise RecogniserError("with_settings: the feature settings differ; build a new recogniser with from_images")
-        return Recogniser(self.snapshots, settings, self.names, calibration)
+        return Recogniser(self.snapshots, settings, self.names, calibration, self.gate)
+
+    def with_gate(self, gate: FeatureGate | None) -> Recogniser:
+        """The same recogniser with a feature gate (see :mod:`tng_studio.learning.place_gate`)."""
+        return Recogniser(self.snapshots, self.settings, self.names, self.calibration, gate)
 
     # ---- per frame --------------------------------------------------------------------------
 
     def describe(self, image: np.ndarray) -> Features:
         """Keypoints of a frame with this recogniser's feature settings."""
         return describe(image, self.settings.features)
+
+    def screen(self, pooled: np.ndarray | None) -> Decision | None:
+        """The feature gate's first look at a frame from its pooled encoder features: a decision
+        that does not fire (and says why) when the frame is unlike every snapshot, or None when
+        keypoints must decide (no gate, no features given, or similar enough)."""
+        if self.gate is None or pooled is None:
+            return None
+        ok, similarity = self.gate.passes(pooled)
+        if ok:
+            return None
+        return Decision(
+            False,
+            0,
+            0,
+            None,
+            0.0,
+            f"unlike the place: feature similarity {similarity:.2f} < {self.gate.threshold:.2f}, keypoints not tried",
+        )
 
     def check(self, image: np.ndarray) -> Decision:
         """Does ``image`` (RGB uint8) show the place?"""
@@ -583,6 +608,7 @@ class Recogniser:
             "snapshots": list(self.names),
             "settings": self.settings.to_dict(),
             "calibration": self.calibration.to_dict() if self.calibration else None,
+            **({"gate": self.gate.to_dict()} if self.gate is not None else {}),
         }
 
     @classmethod
@@ -597,7 +623,8 @@ class Recogniser:
             raise RecogniserError("recogniser metadata: 'snapshots' must be a list of image names")
         settings = RecogniserSettings.from_dict(data.get("settings", {}))
         calibration = Calibration.from_dict(data["calibration"]) if data.get("calibration") is not None else None
-        return cls([describe(load_image(n), settings.features) for n in names], settings, names, calibration)
+        gate = FeatureGate.from_dict(data["gate"]) if data.get("gate") is not None else None
+        return cls([describe(load_image(n), settings.features) for n in names], settings, names, calibration, gate)
 
 
 # ---- calibration from a recording ---------------------------------------------------------------

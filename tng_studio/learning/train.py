@@ -16,6 +16,7 @@ from tng_studio.learning.features import (
     cache_features,
     classifier_data,
     data_hash,
+    load_pass_features,
     regression_data,
     split_passes,
 )
@@ -165,8 +166,26 @@ CONFIRM_FRAMES = 2  # consecutive frames that must fire to recognise an edge (se
 FOUND_M = 2.5  # a held-out fire within this of an edge's location finds it (odometry drifts between passes)
 
 
-def _edge_recogniser(ctx: JobContext, edge_snaps: list[Any], source_passes: list[Any]) -> tuple[Any, list[float]]:
-    """Calibrate one edge's recogniser from its snapshots and the source trajectory's frames."""
+def _pooled(store: Any, encoder: Any, pass_id: int, frames: list[Any]) -> np.ndarray:
+    """Pooled encoder features of ``frames`` of one pass: from the feature cache when it holds them,
+    else encoded now (the recogniser job does not need the cache, only uses it)."""
+    if not frames:
+        return np.zeros((0, 0), np.float32)
+    try:
+        cached = load_pass_features(store, encoder.id, pass_id)
+    except TrainingError:
+        cached = None
+    if cached is not None:
+        index = {int(f): i for i, f in enumerate(cached.frame_ids)}
+        if all(f.id in index for f in frames):
+            return np.asarray(cached.pooled[[index[f.id] for f in frames]])
+    return np.asarray(encoder.encode_pooled(np.stack([store.load_image(f.image) for f in frames])))
+
+
+def _edge_recogniser(ctx: JobContext, encoder: Any, edge_snaps: list[Any], source_passes: list[Any]) -> tuple[Any, list[float]]:
+    """Calibrate one edge's recogniser from its snapshots and the source trajectory's frames, with
+    its feature gate (place_gate) on the same frames' pooled encoder features."""
+    from tng_studio.learning.place_gate import calibrate_gate
     from tng_studio.learning.recogniser import RecogniserSettings, calibrate, describe
 
     store = ctx.store
@@ -190,19 +209,35 @@ def _edge_recogniser(ctx: JobContext, edge_snaps: list[Any], source_passes: list
     for s in edge_snaps:
         if s.pass_id is not None and s.at_m is not None:
             at_by_pass.setdefault(s.pass_id, []).append(s.at_m)
-    positives, negatives = [], []
+    positives, negatives, pos_f, neg_f = [], [], [], []
     for p in source_passes:
         marks = at_by_pass.get(p.id)
         if not marks:
             continue
+        pos_here, neg_here = [], []
         for k, f in enumerate(store.frames(p.id)):
             gap = min(abs(f.odom_distance - m) for m in marks)
             if gap <= NEAR_M and f.id not in own:
                 positives.append(store.load_image(f.image))
+                pos_here.append(f)
             elif gap > AWAY_M and k % 2 == 0:
                 negatives.append(store.load_image(f.image))
+                neg_here.append(f)
+        pos_f.append(_pooled(store, encoder, p.id, pos_here))
+        neg_f.append(_pooled(store, encoder, p.id, neg_here))
     locations = sorted({round(m, 2) for ms in at_by_pass.values() for m in ms})
-    return calibrate(snapshot_images, positives, negatives, names=snapshot_paths), locations
+    rec = calibrate(snapshot_images, positives, negatives, names=snapshot_paths)
+    if rec.calibration is not None:
+        kept = np.stack([snapshot_images[i] for i in rec.calibration.kept])
+        gate = calibrate_gate(
+            encoder.id,
+            encoder.encode_pooled(kept),
+            np.concatenate([x for x in pos_f if len(x)]),
+            np.concatenate([x for x in neg_f if len(x)]),
+            fired=np.array(rec.calibration.positive_inliers) >= rec.calibration.min_inliers,
+        )
+        rec = rec.with_gate(gate)
+    return rec, locations
 
 
 def job_recogniser(ctx: JobContext) -> int | None:
@@ -219,6 +254,7 @@ def job_recogniser(ctx: JobContext) -> int | None:
     entries: dict[str, Any] = {}
     metrics: dict[str, Any] = {}
     recognisers: dict[int, tuple[Any, list[float]]] = {}
+    encoder = _encoder(ctx)
     for k, e in enumerate(edges):
         label = f"{names[e.src]}->{names[e.dst]}"
         snaps = store.snapshots(kind="intersection", edge=(e.src, e.dst))
@@ -231,25 +267,35 @@ def job_recogniser(ctx: JobContext) -> int | None:
                 f"for evaluation), so there is nothing to calibrate on; record another pass of {names[e.src]} and mark the "
                 f"intersection toward {names[e.dst]} on it"
             )
-        rec, locations = _edge_recogniser(ctx, snaps, split.train[e.src])
+        rec, locations = _edge_recogniser(ctx, encoder, snaps, split.train[e.src])
         recognisers[e.id] = (rec, locations)
         entries[label] = {"edge_id": e.id, "locations_m": locations, "recogniser": rec.to_dict(), "calibration": rec.calibration.summary()}
         ctx.progress(0.7 * (k + 1) / len(edges), message=f"{label}: {rec.calibration.summary()}")
     # Held-out evaluation: every out-edge recogniser on every frame of the source's held-out pass, as the
     # navigator uses them: an edge is recognised when it fires on CONFIRM_FRAMES consecutive frames.
     total_found = total_edges = false_fires = places_found = places = 0
+    checks = keypoint_checks = 0
     elsewhere_m = 0.0
     for tid, held in split.held_out.items():
         out_edges = [e for e in edges if e.src == tid]
         if held is None or not out_edges:
             continue
         frames = store.frames(held.id)
+        pooled = _pooled(store, encoder, held.id, frames)
         events: dict[int, list[float]] = {e.id: [] for e in out_edges}
         confirm = {e.id: Confirmation(CONFIRM_FRAMES) for e in out_edges}
-        for f in frames:
-            features = describe(store.load_image(f.image))
+        for f, feats in zip(frames, pooled, strict=True):
+            keypoints = None  # described once per frame, and only if a gate lets the frame through
             for e in out_edges:
-                if confirm[e.id].update(recognisers[e.id][0].check_features(features).fired):
+                rec = recognisers[e.id][0]
+                decision = rec.screen(feats)
+                checks += 1
+                if decision is None:
+                    if keypoints is None:
+                        keypoints = describe(store.load_image(f.image))
+                    decision = rec.check_features(keypoints)
+                    keypoint_checks += 1
+                if confirm[e.id].update(decision.fired):
                     events[e.id].append(f.odom_distance)
         near_any = [f for f in frames if any(min(abs(f.odom_distance - m) for m in recognisers[e.id][1]) <= AWAY_M for e in out_edges)]
         elsewhere_m += held.distance * (1.0 - len(near_any) / max(len(frames), 1))
@@ -287,11 +333,13 @@ def job_recogniser(ctx: JobContext) -> int | None:
         "false_fires": false_fires,
         "elsewhere_m": round(elsewhere_m, 1),
         "false_fires_per_100m": round(100 * false_fires / elsewhere_m, 3) if elsewhere_m else None,
+        # Recogniser checks on the held-out frames that the feature gate let through to keypoint matching.
+        "keypoint_check_fraction": round(keypoint_checks / checks, 4) if checks else None,
     }
     ctx.log(f"metrics {metrics}")
     meta = {
-        "encoder": None,
-        "input_size": None,
+        "encoder": encoder.id,  # of the feature gates
+        "input_size": list(encoder.input_size),
         "project_id": project_id(store),
         "trajectory_ids": list(names),
         "trajectory_names": list(names.values()),

@@ -131,7 +131,13 @@ class NavigationModels:
             label = f"{names[e.src]}->{names[e.dst]}"
             if label not in entries:
                 raise NavigationError(f"edge {label} has no trained recogniser: tng-studio train --project {project} --kind recogniser")
-            recognisers[(names[e.src], names[e.dst])] = Recogniser.from_dict(entries[label]["recogniser"], store.load_image)
+            rec = Recogniser.from_dict(entries[label]["recogniser"], store.load_image)
+            if rec.gate is not None and rec.gate.encoder != encoder.id:
+                raise NavigationError(
+                    f"edge {label}: its recogniser's feature gate was trained on encoder {rec.gate.encoder!r}, this encoder is "
+                    f"{encoder.id!r}; tng-studio train --project {project} --kind recogniser"
+                )
+            recognisers[(names[e.src], names[e.dst])] = rec
             if e.at_m is None:
                 raise NavigationError(f"edge {label} has no position along {names[e.src]}; mark it again while driving a pass")
             approach = float(entries[label].get("approach_m", 0.0))

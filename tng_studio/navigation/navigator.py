@@ -156,7 +156,7 @@ class Navigator:
                 travelled = odo.distance - self.current.start_m
                 window = max(self.settings.window_m, self.settings.window_fraction * leg.distance_m)
                 if travelled >= leg.distance_m - window:
-                    decision, what = self._check(observation.image, leg)
+                    decision, what = self._check(observation.image, encoded.pooled[0], leg)
                     rec_info = self._rec_info(decision, what, leg)
                     if self._confirm.update(decision.fired):
                         if leg.edge is None or abs(math.degrees(leg.edge.turn)) > self.settings.turn_threshold_deg:
@@ -237,9 +237,14 @@ class Navigator:
             return self.goal.recogniser
         return self.models.recognisers[(leg.edge.src, leg.edge.dst)]
 
-    def _check(self, image: np.ndarray, leg: Leg) -> tuple[Decision, str]:
+    def _check(self, image: np.ndarray, pooled: np.ndarray, leg: Leg) -> tuple[Decision, str]:
+        """The leg's recogniser on this frame: its feature gate first (the pooled features this step
+        already has), keypoints only when the frame looks like the place."""
         rec = self._recogniser(leg)
         what = "goal" if leg.edge is None else f"{leg.edge.src}->{leg.edge.dst}"
+        screened = rec.screen(pooled)
+        if screened is not None:
+            return screened, what
         return rec.check_features(describe(image, rec.settings.features)), what
 
     def _rec_info(self, decision: Decision, what: str, leg: Leg) -> dict[str, Any]:
