@@ -17,6 +17,10 @@ Pipeline (one ORB pass per camera frame, then a cheap test per recogniser):
 4. The frame matches the place if any snapshot is accepted; the :class:`Decision` reports the
    best snapshot, and every refusal says why ("7 inliers of 43 matches (snapshot 1), need 12").
 
+A recogniser trained by the recogniser job also carries a feature gate
+(:mod:`tng_studio.learning.place_gate`): :meth:`Recogniser.screen` refuses, from the control step's
+pooled encoder features alone, frames that look nothing like the place, before step 1.
+
 Defaults and the numbers behind them. Measured in the office world on route T1 at its four-way
 crossing (about 25.6 m along it): 3 snapshots from one noisy expert pass 0-0.6 m before the
 crossing, for each of 5 passes, tested on each of the 4 other passes (20 pairs). "Near" = the

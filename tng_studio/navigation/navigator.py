@@ -13,8 +13,10 @@ States (``NavEvent.state``)::
 * **follow**: the active vertex's controller drives. Odometry counts the metres driven on the
   leg; the recogniser of the next edge is only consulted within a window around where the plan
   expects the intersection (``window_m`` or ``window_fraction`` of the leg, whichever is larger),
-  which keeps repeated doors elsewhere from switching it, and costs nothing away from it. A place
-  is recognised on ``confirm_frames`` consecutive fires.
+  which keeps repeated doors elsewhere from switching it, and costs nothing away from it. Within
+  the window, the recogniser's feature gate (:mod:`~tng_studio.learning.place_gate`, on the pooled
+  features this step already computed) decides first whether the keypoints are worth matching. A
+  place is recognised on ``confirm_frames`` consecutive fires.
 * **turn** (crossings, ``|turn| > turn_threshold_deg``): the edge stores the turn from the
   source's heading to the target's, measured when it was taught. The robot turns in place,
   measured by odometry, and stops turning once it has turned ``|turn| - tolerance`` *and* the
