@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import torch
 
 from tng_studio.learning.heads import (
     PAD_RANGE,
@@ -56,3 +57,25 @@ def test_bad_training_data_is_refused_clearly() -> None:
         train_classifier(np.full((4, 8), np.nan, np.float32), np.array([0, 1, 0, 1]), ["a", "b"], ClassifierConfig())
     with pytest.raises(TrainingError, match="epochs=0"):
         RegressionConfig(epochs=0)
+
+
+def test_bfloat16_training_fits_as_well_as_float32_and_is_recorded() -> None:
+    from tng_studio.learning.heads import native_bf16, resolve_precision
+
+    rng = np.random.default_rng(2)
+    x = rng.normal(0, 1, size=(2000, 1280)).astype(np.float32)
+    w = rng.normal(0, 0.03, size=(1280, 2)).astype(np.float32)
+    y = np.clip(x @ w, -1.4, 1.4)
+    held = rng.normal(0, 1, size=(500, 1280)).astype(np.float32)
+    errors = {}
+    for precision in ("fp32", "bf16"):
+        model, history = train_regression(x, y, RegressionConfig(epochs=8, samples_per_epoch=2000, precision=precision))
+        assert history.precision == precision
+        assert next(model.parameters()).dtype == torch.float32  # weights and inference stay float32
+        errors[precision] = float(np.abs(model.predict(held) - np.clip(held @ w, -1.4, 1.4)).mean())
+    assert errors["bf16"] < 1.1 * errors["fp32"], errors
+    assert resolve_precision("auto") == ("bf16" if native_bf16() else "fp32")
+    with pytest.raises(TrainingError, match=r"precision='fp16': expected one of auto, fp32, bf16"):
+        RegressionConfig(precision="fp16")
+    with pytest.raises(TrainingError, match=r"precision='half'"):
+        ClassifierConfig(precision="half")

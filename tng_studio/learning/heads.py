@@ -8,6 +8,12 @@ trajectory classifier ``g`` (the paper's §2.1 and §3.2).
 
 Each family is a config dataclass, an ``nn.Module`` whose ``forward`` has one purpose, and a
 ``train_*`` function taking data and a progress callback (which may ask to stop).
+
+**Training precision** (``precision`` in both configs): ``"auto"`` trains with bfloat16 autocast
+on CPUs with native bfloat16 (AVX512-BF16 / AMX, as here) and float32 elsewhere; weights, the
+optimiser and inference stay float32. Measured here in one run (a 512-frame Adam step on 2 cores,
+another job running): regression 235-261 ms float32, 127-147 ms bfloat16; classifier 32-33 ms and
+22 ms; the same losses. The precision used is recorded with each model (``History.precision``).
 """
 
 from __future__ import annotations
@@ -70,6 +76,24 @@ def _mlp(sizes: Sequence[int]) -> nn.Sequential:
     return nn.Sequential(*layers)
 
 
+Precision = str  # "auto", "fp32" or "bf16"
+PRECISIONS = ("auto", "fp32", "bf16")
+
+
+def native_bf16() -> bool:
+    """Does this CPU do bfloat16 matrix products natively (AVX512-BF16 or AMX)?"""
+    cpu = torch.cpu
+    return bool(getattr(cpu, "_is_avx512_bf16_supported", lambda: False)() or getattr(cpu, "_is_amx_tile_supported", lambda: False)())
+
+
+def resolve_precision(precision: Precision) -> str:
+    if precision not in PRECISIONS:
+        raise TrainingError(f"precision={precision!r}: expected one of {', '.join(PRECISIONS)}")
+    if precision == "auto":
+        return "bf16" if native_bf16() else "fp32"
+    return precision
+
+
 # ---- regression controller ------------------------------------------------------------------
 
 
@@ -84,8 +108,10 @@ class RegressionConfig:
     seed: int = 0
     turn_weight: float = 4.0  # frames turning harder than turn_above are drawn this many times as often...
     turn_above: float = 0.3  # ...(|output ω| in the [-1.5, 1.5] range): turns are rare, and missing one leaves the route
+    precision: Precision = "auto"  # training arithmetic (module notes)
 
     def __post_init__(self) -> None:
+        resolve_precision(self.precision)
         if self.turn_weight < 1.0:
             raise TrainingError(f"turn_weight={self.turn_weight}: expected at least 1 (1 draws every frame equally)")
         if self.epochs < 1 or self.batch < 1 or self.samples_per_epoch < 1:
@@ -125,8 +151,10 @@ class ClassifierConfig:
     epochs: int = 15
     batch: int = 512
     seed: int = 0
+    precision: Precision = "auto"  # training arithmetic (module notes)
 
     def __post_init__(self) -> None:
+        resolve_precision(self.precision)
         if self.epochs < 1 or self.batch < 1:
             raise TrainingError(f"epochs={self.epochs}, batch={self.batch}: both must be at least 1")
 
@@ -158,6 +186,7 @@ class ClassifierHead(nn.Module):
 class History:
     loss: list[float] = field(default_factory=list)
     seconds: float = 0.0
+    precision: str = "fp32"  # the arithmetic training used ("fp32" or "bf16")
 
 
 def _batches(n: int, batch: int, rng: np.random.Generator, limit: int | None = None, weights: np.ndarray | None = None) -> list[np.ndarray]:
@@ -179,15 +208,18 @@ def _fit(
     batch_loss: Callable[[torch.Tensor], tuple[torch.Tensor, torch.Tensor]],
     progress: ProgressCallback | None,
     weights: np.ndarray | None = None,
+    precision: Precision = "auto",
 ) -> History:
     """The mini-batch loop shared by the heads. ``batch_loss(indices)`` returns the loss to
     minimise and the one to report; ``limit`` samples per epoch (a random subset) if given."""
-    history, started = History(), time.perf_counter()
+    history, started = History(precision=resolve_precision(precision)), time.perf_counter()
+    bf16 = history.precision == "bf16"
     per_epoch = min(n, limit or n)
     for epoch in range(epochs):
         total, seen = 0.0, 0
         for idx in _batches(n, batch, rng, limit, weights):
-            loss, report = batch_loss(torch.from_numpy(idx))
+            with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+                loss, report = batch_loss(torch.from_numpy(idx))
             opt.zero_grad()
             loss.backward()
             opt.step()
@@ -223,12 +255,14 @@ def train_regression(
     params = [p for name, p in model.named_parameters() if name.endswith("weight")]
 
     def batch_loss(i: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        err = ((model(x[i]) - y[i]) ** 2).sum(dim=1).mean()
+        err = ((model(x[i]).float() - y[i]) ** 2).sum(dim=1).mean()
         return err + config.ridge * sum((p**2).sum() for p in params), err
 
     turning = np.abs(np.asarray(targets)[:, 1]) > config.turn_above
     weights = np.where(turning, config.turn_weight, 1.0)
-    history = _fit(model, opt, len(x), config.batch, config.epochs, config.samples_per_epoch, rng, batch_loss, progress, weights)
+    history = _fit(
+        model, opt, len(x), config.batch, config.epochs, config.samples_per_epoch, rng, batch_loss, progress, weights, config.precision
+    )
     return model, history
 
 
@@ -256,10 +290,10 @@ def train_classifier(
     y = torch.from_numpy(np.asarray(labels, np.int64))
 
     def batch_loss(i: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        loss = loss_fn(model(x[i]), y[i])
+        loss = loss_fn(model(x[i]).float(), y[i])
         return loss, loss
 
-    history = _fit(model, opt, len(x), config.batch, config.epochs, None, rng, batch_loss, progress)
+    history = _fit(model, opt, len(x), config.batch, config.epochs, None, rng, batch_loss, progress, precision=config.precision)
     return model, history
 
 

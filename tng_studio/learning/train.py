@@ -91,7 +91,7 @@ def job_regression(ctx: JobContext) -> int | None:
     cfg = RegressionConfig(**{k: v for k, v in ctx.params.get("config", {}).items()})
     ctx.log(f"training on {len(x)} samples ({len(train_passes)} passes, augmented)")
     model, history = train_regression(x, y, cfg, _scaled(ctx, 0.25, 0.95))
-    metrics: dict[str, Any] = {"train_loss": history.loss[-1], "seconds": history.seconds}
+    metrics: dict[str, Any] = {"train_loss": history.loss[-1], "seconds": history.seconds, "precision": history.precision}
     if held:
         hx, hy = regression_data(store, encoder.id, [held], scale, augment=False)
         metrics["held_out"] = regression_metrics(model, hx, hy, scale)
@@ -130,7 +130,7 @@ def job_classifier(ctx: JobContext) -> int | None:
     x, y = classifier_data(store, encoder.id, [split.train[t.id] for t in trajectories], augment=ctx.params.get("augment", True))
     cfg = ClassifierConfig(**{k: v for k, v in ctx.params.get("config", {}).items()})
     model, history = train_classifier(x, y, classes, cfg, _scaled(ctx, 0.3, 0.95))
-    metrics: dict[str, Any] = {"train_loss": history.loss[-1], "seconds": history.seconds}
+    metrics: dict[str, Any] = {"train_loss": history.loss[-1], "seconds": history.seconds, "precision": history.precision}
     held = [[h] if (h := split.held_out[t.id]) is not None else [] for t in trajectories]
     if all(held):
         hx, hy = classifier_data(store, encoder.id, held, augment=False)
