@@ -350,5 +350,7 @@ def test_the_feature_gate_keeps_every_fire_and_skips_keypoints_elsewhere(scene: 
         gate.similarity(np.zeros(7, np.float32))
     with pytest.raises(GateError, match="negatives must be a non-empty"):
         calibrate_gate(encoder.id, pooled(kept), near, near[:0])
+    with pytest.raises(GateError, match="groups must name the pass of each of the"):
+        calibrate_gate(encoder.id, pooled(kept), positives, pooled(scene.calibration_elsewhere), fired, groups=np.zeros(2))
     with pytest.raises(GateError, match="missing or malformed field"):
         FeatureGate.from_dict({"encoder": encoder.id})

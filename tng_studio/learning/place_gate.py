@@ -32,6 +32,16 @@ negatives' mean, margin 0.15    0.394  0.244      0.26      0.24      34 of 34
 Hence centring on the negatives and a margin of 0.10: every evening fire is kept, and about nine
 frames in ten elsewhere skip keypoints.
 
+**Exemplars.** The recogniser job also passes each positive's pass (``groups``): the firing
+positives join the snapshots as exemplars of the place, and the threshold is measured leave one
+pass out (each positive against the snapshots and the other passes' exemplars), as a new pass
+meets them. On the office project from ``record --all --passes 3`` (20 edges), vertex T1's four
+out-edge gates, with snapshots only, let 80 % of a held-out pass's frames through to keypoints
+(``bench_step``: mean step 2.74x the bare encoder); with exemplars 37 % (2.16x and 1.84x in two
+runs), with the same held-out recogniser metrics (20 of 20 edges found, 1 false fire in 206 m;
+on another office project, the same before the gate existed); 12.7 % of all held-out recogniser
+checks went on to keypoints.
+
 Units: similarities are cosines in [-1, 1]; fractions in [0, 1].
 """
 
@@ -123,11 +133,16 @@ def calibrate_gate(
     positives: np.ndarray,
     negatives: np.ndarray,
     fired: np.ndarray | None = None,
+    groups: np.ndarray | None = None,
     margin: float = MARGIN,
 ) -> FeatureGate:
     """A gate from pooled features (rows) of the snapshot images kept by the recogniser, of the
     positive frames (the place on other passes) and of the negative frames (the route elsewhere).
-    ``fired`` marks the positives that fire on keypoints (default: all); the threshold keeps them."""
+    ``fired`` marks the positives that fire on keypoints (default: all); the threshold keeps them.
+
+    With ``groups`` (the pass of each positive), the firing positives join the snapshots as
+    exemplars of the place, and each positive's similarity is measured against the snapshots and the
+    exemplars of the *other* passes only — as a new pass will meet them. Without, the snapshots alone."""
     for name, x in (("snapshots", snapshots), ("positives", positives), ("negatives", negatives)):
         if not isinstance(x, np.ndarray) or x.ndim != 2 or len(x) == 0:
             got = getattr(x, "shape", type(x).__name__)
@@ -137,13 +152,22 @@ def calibrate_gate(
     keep = np.ones(len(positives), bool) if fired is None else np.asarray(fired, bool)
     if keep.shape != (len(positives),) or not keep.any():
         raise GateError(f"calibrate_gate: fired must mark at least one of the {len(positives)} positives, got {keep.sum()} of {keep.size}")
+    if groups is not None and np.shape(groups) != (len(positives),):
+        raise GateError(
+            f"calibrate_gate: groups must name the pass of each of the {len(positives)} positives, got shape {np.shape(groups)}"
+        )
     center = negatives.mean(axis=0).astype(np.float32)
-    vectors = _unit_rows(snapshots - center)
-
-    def best(x: np.ndarray) -> np.ndarray:
-        return np.asarray((_unit_rows(x - center) @ vectors.T).max(axis=1))
-
-    positive_min = float(best(positives[keep]).min())
+    snaps = _unit_rows(snapshots - center)
+    pos = _unit_rows(positives[keep] - center)
+    if groups is None:
+        vectors = snaps
+        positive_sim = (pos @ snaps.T).max(axis=1)
+    else:
+        g = np.asarray(groups)[keep]
+        vectors = np.concatenate([snaps, pos])
+        others = np.where(g[:, None] != g[None, :], pos @ pos.T, -1.0)  # exemplars of other passes only
+        positive_sim = np.maximum((pos @ snaps.T).max(axis=1), others.max(axis=1))
+    positive_min = float(positive_sim.min())
     threshold = positive_min - margin
-    passed = float(np.mean(best(negatives) >= threshold))
+    passed = float(np.mean((_unit_rows(negatives - center) @ vectors.T).max(axis=1) >= threshold))
     return FeatureGate(encoder, center, vectors, round(threshold, 4), round(positive_min, 4), round(passed, 4))

@@ -235,6 +235,7 @@ def _edge_recogniser(ctx: JobContext, encoder: Any, edge_snaps: list[Any], sourc
             np.concatenate([x for x in pos_f if len(x)]),
             np.concatenate([x for x in neg_f if len(x)]),
             fired=np.array(rec.calibration.positive_inliers) >= rec.calibration.min_inliers,
+            groups=np.concatenate([np.full(len(x), k) for k, x in enumerate(pos_f)]),
         )
         rec = rec.with_gate(gate)
     return rec, locations
