@@ -7,6 +7,7 @@ import time
 from pathlib import Path
 
 import pytest
+import torch
 
 from sim.expert import Expert
 from sim.sim import Sim
@@ -112,6 +113,10 @@ def test_recogniser_job_calibrates_each_edge_and_scores_the_held_out_pass(small_
         (model,) = store.models("recogniser")
         held = model.metrics["held_out"]
         assert held["edges"] == 1 and held["elsewhere_m"] > 0
+        assert 0.0 <= held["keypoint_check_fraction"] <= 1.0  # the feature gate's share sent on to keypoints
+        entry = torch.load(small_project / model.path, weights_only=True)["entries"]["T1->T5"]
+        gate = entry["recogniser"]["gate"]
+        assert gate["encoder"] == model.meta["encoder"] and len(gate["vectors"]) >= 1 and 0.0 <= gate["negatives_passed"] <= 1.0
         log = (small_project / str(job.log)).read_text()
         assert "T1->T5" in log and "min_inliers" in log
 

@@ -166,9 +166,10 @@ CONFIRM_FRAMES = 2  # consecutive frames that must fire to recognise an edge (se
 FOUND_M = 2.5  # a held-out fire within this of an edge's location finds it (odometry drifts between passes)
 
 
-def _pooled(store: Any, encoder: Any, pass_id: int, frames: list[Any]) -> np.ndarray:
+def _pooled(store: Any, encoder: Any, pass_id: int, frames: list[Any], images: list[np.ndarray] | None = None) -> np.ndarray:
     """Pooled encoder features of ``frames`` of one pass: from the feature cache when it holds them,
-    else encoded now (the recogniser job does not need the cache, only uses it)."""
+    else encoded now from ``images`` (the frames' images, when the caller has them loaded) — the
+    recogniser job does not need the cache, only uses it."""
     if not frames:
         return np.zeros((0, 0), np.float32)
     try:
@@ -179,7 +180,8 @@ def _pooled(store: Any, encoder: Any, pass_id: int, frames: list[Any]) -> np.nda
         index = {int(f): i for i, f in enumerate(cached.frame_ids)}
         if all(f.id in index for f in frames):
             return np.asarray(cached.pooled[[index[f.id] for f in frames]])
-    return np.asarray(encoder.encode_pooled(np.stack([store.load_image(f.image) for f in frames])))
+    loaded = images if images is not None else [store.load_image(f.image) for f in frames]
+    return np.asarray(encoder.encode_pooled(np.stack(loaded)))
 
 
 def _edge_recogniser(ctx: JobContext, encoder: Any, edge_snaps: list[Any], source_passes: list[Any]) -> tuple[Any, list[float]]:
@@ -218,13 +220,15 @@ def _edge_recogniser(ctx: JobContext, encoder: Any, edge_snaps: list[Any], sourc
         for k, f in enumerate(store.frames(p.id)):
             gap = min(abs(f.odom_distance - m) for m in marks)
             if gap <= NEAR_M and f.id not in own:
-                positives.append(store.load_image(f.image))
                 pos_here.append(f)
             elif gap > AWAY_M and k % 2 == 0:
-                negatives.append(store.load_image(f.image))
                 neg_here.append(f)
-        pos_f.append(_pooled(store, encoder, p.id, pos_here))
-        neg_f.append(_pooled(store, encoder, p.id, neg_here))
+        pos_images = [store.load_image(f.image) for f in pos_here]
+        neg_images = [store.load_image(f.image) for f in neg_here]
+        positives += pos_images
+        negatives += neg_images
+        pos_f.append(_pooled(store, encoder, p.id, pos_here, pos_images))
+        neg_f.append(_pooled(store, encoder, p.id, neg_here, neg_images))
     locations = sorted({round(m, 2) for ms in at_by_pass.values() for m in ms})
     rec = calibrate(snapshot_images, positives, negatives, names=snapshot_paths)
     if rec.calibration is not None:
