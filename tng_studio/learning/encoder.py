@@ -468,13 +468,17 @@ def export_onnx(network: EfficientNetLite0, path: Path, input_size: tuple[int, i
         raise EncoderError(f"cannot export the encoder to ONNX at {path} ({type(e).__name__}: {e}); use backend='torch'") from e
 
 
+ONNX_BATCH = 16  # images per onnxruntime call; measured at 120x160 on 2 threads (768 frames, twice):
+# batch 8: 317-345 img/s, 16: 334-355, 32: 294-311, 64: 283-291 (larger batches leave the caches)
+
+
 class OnnxEncoder(Encoder):
     """The network exported once to ONNX and run by onnxruntime on the CPU (the default backend)."""
 
     backend = "onnx"
 
     def __init__(
-        self, session: Any, input_size: tuple[int, int] = DEFAULT_INPUT_SIZE, batch_size: int = 64, path: Path | None = None
+        self, session: Any, input_size: tuple[int, int] = DEFAULT_INPUT_SIZE, batch_size: int = ONNX_BATCH, path: Path | None = None
     ) -> None:
         super().__init__(input_size, batch_size)
         self.session = session  # onnxruntime.InferenceSession (the package ships no type information)
@@ -486,7 +490,7 @@ class OnnxEncoder(Encoder):
         input_size: tuple[int, int] = DEFAULT_INPUT_SIZE,
         cache_dir: Path | None = None,
         weights_path: Path | None = None,
-        batch_size: int = 64,
+        batch_size: int = ONNX_BATCH,
     ) -> OnnxEncoder:
         """Open the cached ONNX file for these weights and input size, exporting it first if absent
         (or unreadable), and start an onnxruntime session with :data:`ENCODER_THREADS` intra-op threads.
