@@ -143,6 +143,7 @@ def run(project: str, trajectory: str | None = None, n: int = 200) -> dict[str, 
         "encoder": encoder.id,
         **{k: round(v, 3) for k, v in parts.items()},
         "keypoint_frames": round(sum(1 for k in through if k) / len(through), 3),
+        # Ratios over the encoder's median (not its mean, which jitter raises): the conservative side.
         "step_over_encoder": round(parts["step_mean_ms"] / parts["encoder_ms"], 2),
         "step_p95_over_encoder": round(parts["step_p95_ms"] / parts["encoder_ms"], 2),
         "ungated_step_over_encoder": round(parts["ungated_step_mean_ms"] / parts["encoder_ms"], 2),
