@@ -206,7 +206,7 @@ def test_a_published_model_loads_only_where_it_fits(l1: Trained) -> None:
         assert held is not None
         again = detection_metrics(controller.detector, map_data(store, l1.encoder.id, [held], augment=False), 0.3)
         assert again["w_mae_rad_s"] == pytest.approx(record.metrics["held_out"]["w_mae_rad_s"], rel=1e-5)
-        with pytest.raises(ModelError, match=r"trained on encoder 'efficientnet-lite0-imagenet@120x160'.*resnet.*retrain"):
+        with pytest.raises(ModelError, match=rf"trained on encoder '{re.escape(l1.encoder.id)}'.*resnet.*retrain"):
             load_detection(store, record, "resnet18@120x160", SIZE)
         with pytest.raises(ModelError, match=r"expects input \[120, 160\]"):
             load_detection(store, record, l1.encoder.id, (240, 320))

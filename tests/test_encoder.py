@@ -1,5 +1,6 @@
 """The shared frozen encoder: ImageNet weights really loaded, ONNX equal to eager torch on rendered
-frames, documented shapes, frozen and deterministic, clear errors, and a reusable, atomic ONNX cache."""
+frames, the int8 network close to both and still an ImageNet classifier, documented shapes, frozen
+and deterministic, clear errors, and a reusable, atomic ONNX cache."""
 
 from __future__ import annotations
 
@@ -51,6 +52,16 @@ def torch_encoder() -> TorchEncoder:
 
 
 @pytest.fixture(scope="module")
+def int8_cache_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return tmp_path_factory.mktemp("int8-cache")
+
+
+@pytest.fixture(scope="module")
+def int8_encoder(int8_cache_dir: Path) -> OnnxEncoder:
+    return OnnxEncoder.load(cache_dir=int8_cache_dir, precision="int8")
+
+
+@pytest.fixture(scope="module")
 def frames(office: World) -> np.ndarray:
     """Four consecutive camera images (4, 120, 160, 3) uint8 from the start of office route T1."""
     with Sim(office) as sim:
@@ -59,7 +70,7 @@ def frames(office: World) -> np.ndarray:
     return np.stack(images)
 
 
-@pytest.fixture(params=["onnx", "torch"])
+@pytest.fixture(params=["onnx", "torch", "int8"])
 def encoder(request: pytest.FixtureRequest) -> Iterator[OnnxEncoder | TorchEncoder]:
     yield request.getfixturevalue(f"{request.param}_encoder")
 
@@ -92,6 +103,59 @@ def test_onnx_equals_eager_torch_on_rendered_frames(onnx_encoder: OnnxEncoder, t
         diff = float(np.abs(x - y).max())
         assert diff <= 1e-4 * max(1.0, scale), f"{name}: max |onnx - torch| = {diff:.2e} for values up to {scale:.1f}"
     assert onnx_encoder.id == torch_encoder.id == "efficientnet-lite0-imagenet@120x160"
+
+
+def test_int8_features_stay_close_to_float32(int8_encoder: OnnxEncoder, onnx_encoder: OnnxEncoder, frames: np.ndarray) -> None:
+    a, b = int8_encoder.encode(frames), onnx_encoder.encode(frames)
+    # Measured on 400 recorded office frames: pooled cosine 0.986 on average, 0.949 at worst; every
+    # map within 17% of its mean magnitude on average.
+    cos = (a.pooled * b.pooled).sum(1) / np.linalg.norm(a.pooled, axis=1) / np.linalg.norm(b.pooled, axis=1)
+    assert cos.min() >= 0.94, f"pooled cosine int8 vs float32: {cos.round(3)}"
+    for name in FIELDS:
+        x, y = getattr(a, name), getattr(b, name)
+        assert x.shape == y.shape and x.dtype == np.float32
+        rel = float(np.abs(x - y).mean() / np.abs(y).mean())
+        assert rel <= 0.3, f"{name}: int8 differs from float32 by {rel:.0%} of the mean magnitude"
+    assert int8_encoder.id == "efficientnet-lite0-imagenet-int8@120x160" != onnx_encoder.id
+    assert int8_encoder.precision == "int8" and onnx_encoder.precision == "fp32"
+
+
+def test_int8_network_still_classifies_imagenet_photos(
+    int8_encoder: OnnxEncoder, onnx_encoder: OnnxEncoder, torch_encoder: TorchEncoder
+) -> None:
+    photos = np.stack([cv2.resize(p, (160, 120), interpolation=cv2.INTER_AREA) for p in (data.chelsea(), data.coffee())])
+    fc = torch_encoder.network._fc
+    top5 = {}
+    for name, enc in (("int8", int8_encoder), ("fp32", onnx_encoder)):
+        with torch.inference_mode():
+            probs = torch.softmax(fc(torch.from_numpy(enc.encode_pooled(photos))), dim=1).numpy()
+        top5[name] = np.argsort(-probs, axis=1)[:, :5]
+    # Measured: the same five classes in the same order for both photos.
+    assert top5["int8"][0][0] in IMAGENET_CATS and top5["int8"][1][0] == ESPRESSO, top5
+    for i in range(2):
+        assert len(set(top5["int8"][i]) & set(top5["fp32"][i])) >= 4, top5
+
+
+def test_int8_build_is_cached_and_reproducible(int8_encoder: OnnxEncoder, int8_cache_dir: Path, tmp_path: Path) -> None:
+    path = int8_encoder.path
+    assert path is not None and path.parent == int8_cache_dir and path.name.endswith("-int8-q1.onnx")
+    mtime = path.stat().st_mtime_ns
+    assert OnnxEncoder.load(cache_dir=int8_cache_dir, precision="int8").path == path and path.stat().st_mtime_ns == mtime
+    assert not [p for p in int8_cache_dir.iterdir() if p.suffix != ".onnx"], "a temporary file was left behind"
+    other = OnnxEncoder.load(cache_dir=tmp_path, precision="int8")  # built again from scratch elsewhere
+    assert other.path is not None and other.path.read_bytes() == path.read_bytes()
+
+
+def test_precision_is_checked_and_named(monkeypatch: pytest.MonkeyPatch) -> None:
+    with pytest.raises(EncoderError, match=r"precision='fp16': expected one of fp32, int8"):
+        load_encoder(precision="fp16")  # type: ignore[arg-type]
+    monkeypatch.setenv("TNG_ENCODER_PRECISION", "int4")
+    with pytest.raises(EncoderError, match=r"TNG_ENCODER_PRECISION='int4'"):
+        load_encoder()
+    monkeypatch.setenv("TNG_ENCODER_PRECISION", "fp32")
+    assert load_encoder("torch").id == "efficientnet-lite0-imagenet@120x160"
+    with pytest.raises(EncoderError, match=r"backend='torch' runs the float32 network only"):
+        load_encoder("torch", precision="int8")
 
 
 def test_shapes_at_camera_size(encoder: OnnxEncoder | TorchEncoder, frames: np.ndarray) -> None:

@@ -58,13 +58,13 @@ def run(project: str, trajectory: str | None = None, n: int = 200) -> dict[str, 
         regs = [m for m in store.models("regression") if m.trajectory_id == t.id]
         clss = store.models("classifier")
         recs = store.models("recogniser")
-        if not (regs and clss and recs):
+        if not (regs and clss and (recs or out_degree[active] == 0)):
             raise TngError(
                 f"project {project!r} lacks a trained regression controller for {active}, a classifier or recognisers; train them first"
             )
         head = load_regression(store, regs[-1], encoder.id, size)  # type: ignore[arg-type]
         classifier = load_classifier(store, clss[-1], encoder.id, size)  # type: ignore[arg-type]
-        entries = torch.load(store.root / recs[-1].path, weights_only=True)["entries"]
+        entries = torch.load(store.root / recs[-1].path, weights_only=True)["entries"] if recs else {}
         out = [
             Recogniser.from_dict(e["recogniser"], store.load_image)
             for label, e in entries.items()
@@ -160,7 +160,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("-n", type=int, default=200, help="frames of the last pass to time (evenly spaced)")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
-    result = run(args.project, args.trajectory, args.n)
+    try:
+        result = run(args.project, args.trajectory, args.n)
+    except TngError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 1
     if args.json:
         print(json.dumps(result, indent=2))
     else:

@@ -14,6 +14,12 @@ on CPUs with native bfloat16 (AVX512-BF16 / AMX, as here) and float32 elsewhere;
 optimiser and inference stay float32. Measured here in one run (a 512-frame Adam step on 2 cores,
 another job running): regression 235-261 ms float32, 127-147 ms bfloat16; classifier 32-33 ms and
 22 ms; the same losses. The precision used is recorded with each model (``History.precision``).
+
+**Input dropout of the classifier** (``input_dropout``, default 0.2): each training batch zeroes a
+random fifth of the 1280 features (one mask per batch, rescaled), so no single feature can carry a
+trajectory. Without it, held-out accuracy on a three-pass office project depended on the seed:
+85.2 / 99.2 / 99.1% (seeds 0-2) on int8 features, 99.3 / 96.9% on float32 ones; with it 99.6 /
+99.4 / 99.6% and 99.3 / 99.1 / 99.5%, in about the same time.
 """
 
 from __future__ import annotations
@@ -22,6 +28,7 @@ import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
+from typing import Protocol
 
 import numpy as np
 import torch
@@ -65,6 +72,12 @@ class Progress:
 
 
 ProgressCallback = Callable[[Progress], None]
+
+
+class HeadRuntime(Protocol):
+    """What runs a trained head's MLP outside torch (:class:`~tng_studio.learning.onnx_heads.OnnxHead`)."""
+
+    def run(self, features: np.ndarray) -> np.ndarray: ...
 
 
 def _mlp(sizes: Sequence[int]) -> nn.Sequential:
@@ -129,6 +142,7 @@ class RegressionHead(nn.Module):
         super().__init__()
         self.config = config
         self.net = _mlp([in_dim, *config.hidden, 2])
+        self.runtime: HeadRuntime | None = None  # onnxruntime at control time (onnx_heads), else torch
 
     def forward(self, features: torch.Tensor) -> torch.Tensor:
         return self.net(features)
@@ -136,6 +150,8 @@ class RegressionHead(nn.Module):
     @torch.no_grad()
     def predict(self, features: np.ndarray) -> np.ndarray:
         """Clipped outputs (N, 2) in [-1.5, 1.5]."""
+        if self.runtime is not None:
+            return np.clip(self.runtime.run(features), -PAD_RANGE, PAD_RANGE)
         out = self.forward(torch.from_numpy(np.asarray(features, np.float32)))
         return out.clamp(-PAD_RANGE, PAD_RANGE).numpy()
 
@@ -152,11 +168,14 @@ class ClassifierConfig:
     batch: int = 512
     seed: int = 0
     precision: Precision = "auto"  # training arithmetic (module notes)
+    input_dropout: float = 0.2  # share of input features zeroed per training batch (module notes)
 
     def __post_init__(self) -> None:
         resolve_precision(self.precision)
         if self.epochs < 1 or self.batch < 1:
             raise TrainingError(f"epochs={self.epochs}, batch={self.batch}: both must be at least 1")
+        if not (0.0 <= self.input_dropout < 1.0):
+            raise TrainingError(f"input_dropout={self.input_dropout}: expected 0 <= input_dropout < 1")
 
 
 class ClassifierHead(nn.Module):
@@ -169,12 +188,23 @@ class ClassifierHead(nn.Module):
         self.config = config
         self.classes = tuple(classes)
         self.net = _mlp([in_dim, *config.hidden, len(classes)])
+        self.runtime: HeadRuntime | None = None  # onnxruntime at control time (onnx_heads), else torch
 
     def forward(self, features: torch.Tensor) -> torch.Tensor:
+        p = self.config.input_dropout
+        if self.training and p > 0:
+            # One mask of features per batch, not per sample: the same regulariser for the head
+            # (no feature can be relied on alone) at 1/batch of the random numbers.
+            keep = (torch.rand(features.shape[-1]) >= p).to(features.dtype) / (1.0 - p)
+            features = features * keep
         return self.net(features)
 
     @torch.no_grad()
     def probabilities(self, features: np.ndarray) -> np.ndarray:
+        if self.runtime is not None:
+            z = self.runtime.run(features)
+            e = np.exp(z - z.max(axis=-1, keepdims=True))
+            return np.asarray(e / e.sum(axis=-1, keepdims=True), np.float32)
         logits = self.forward(torch.from_numpy(np.asarray(features, np.float32)))
         return torch.softmax(logits, dim=-1).numpy()
 

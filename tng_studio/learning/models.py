@@ -21,6 +21,7 @@ import torch
 
 from tng_studio.errors import TngError
 from tng_studio.learning.heads import ClassifierConfig, ClassifierHead, RegressionConfig, RegressionHead
+from tng_studio.learning.onnx_heads import compile_head
 from tng_studio.store import ModelRecord, ProjectStore
 
 
@@ -103,17 +104,26 @@ def project_id(store: ProjectStore) -> str:
     return f"{store.db.execute('SELECT value FROM meta WHERE key = ?', ['name']).fetchone()[0]}@{row[0] if row else '?'}"
 
 
-def load_regression(store: ProjectStore, record: ModelRecord, encoder_id: str, input_size: tuple[int, int]) -> RegressionHead:
+def load_regression(
+    store: ProjectStore, record: ModelRecord, encoder_id: str, input_size: tuple[int, int], runtime: bool = True
+) -> RegressionHead:
+    """A saved regression controller, its MLP on onnxruntime with int8 weights (:mod:`onnx_heads`)
+    unless ``runtime`` is False (then eager torch, float32)."""
     check_compatible(store, record, encoder_id, input_size)
     data = _load_file(store, record)
     cfg = data["config"]
     model = RegressionHead(RegressionConfig(**{**cfg, "hidden": tuple(cfg["hidden"])}), int(data["in_dim"]))
     model.load_state_dict(data["state_dict"])
     model.eval()
+    if runtime:
+        model.runtime = compile_head(model.net, f"regression controller {record.id}", "int8")
     return model
 
 
-def load_classifier(store: ProjectStore, record: ModelRecord, encoder_id: str, input_size: tuple[int, int]) -> ClassifierHead:
+def load_classifier(
+    store: ProjectStore, record: ModelRecord, encoder_id: str, input_size: tuple[int, int], runtime: bool = True
+) -> ClassifierHead:
+    """A saved trajectory classifier, on onnxruntime (float32) unless ``runtime`` is False."""
     check_compatible(store, record, encoder_id, input_size)
     data = _load_file(store, record)
     cfg = data["config"]
@@ -124,6 +134,8 @@ def load_classifier(store: ProjectStore, record: ModelRecord, encoder_id: str, i
     model = ClassifierHead(ClassifierConfig(**{**cfg, "hidden": tuple(cfg["hidden"])}), classes, int(data["in_dim"]))
     model.load_state_dict(data["state_dict"])
     model.eval()
+    if runtime:
+        model.runtime = compile_head(model.net, f"classifier {record.id}", "fp32")
     return model
 
 

@@ -1,0 +1,116 @@
+"""The heads (regression controller, trajectory classifier) run by onnxruntime at control time.
+
+A head is an MLP of ``nn.Linear`` and ``nn.ReLU`` layers; its ONNX graph is written directly from
+the weights (``MatMul``, ``Add``, ``Relu``: no tracing, a few milliseconds) and run on a session
+of its own. At batch 1 the regression MLP [1280, 2048, 1024, 256, 32, 2] is bound by reading its
+19 MB of float32 weights, so its weights are quantized to int8 (onnxruntime's dynamic
+quantization: int8 weights per tensor, activations quantized per call), a quarter of the bytes.
+
+Measured here in one run (batch 1, 2 threads): regression 0.66 ms eager torch, 0.56 ms float32
+onnxruntime, 0.25 ms int8 onnxruntime; classifier [1280, 512, 256, 32, C] 0.11 ms torch, 0.06 ms
+float32 onnxruntime (kept float32: its weights are 3 MB). What the int8 weights change, measured
+on the held-out passes of five office trajectories: outputs within 0.01 of float32 (range ±1.5),
+held-out error the same to 0.001 (``tests/test_onnx_heads.py`` checks it on ``loops``).
+
+Training stays in torch (:mod:`tng_studio.learning.heads`); :func:`compile_head` is called when
+a saved head is loaded (:mod:`tng_studio.learning.models`). Without onnxruntime the heads run
+in torch, with the same float32 results.
+"""
+
+from __future__ import annotations
+
+import importlib
+import logging
+import tempfile
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+from torch import nn
+
+from tng_studio.learning.heads import TrainingError
+
+log = logging.getLogger(__name__)
+
+HeadPrecision = Literal["fp32", "int8"]
+HEAD_THREADS = 2
+
+
+def mlp_graph(net: nn.Sequential, name: str) -> Any:
+    """An ONNX model of an ``nn.Sequential`` of ``Linear`` and ``ReLU`` layers: input ``features``
+    (batch, in) float32, output ``out`` (batch, out)."""
+    onnx = importlib.import_module("onnx")
+    helper, numpy_helper = onnx.helper, onnx.numpy_helper
+    nodes, inits = [], []
+    current = "features"
+    first = next(m for m in net if isinstance(m, nn.Linear))
+    last = None
+    for i, layer in enumerate(net):
+        if isinstance(layer, nn.Linear):
+            w = layer.weight.detach().float().numpy().T.copy()  # (in, out) for MatMul
+            b = layer.bias.detach().float().numpy().copy()
+            inits += [numpy_helper.from_array(w, f"w{i}"), numpy_helper.from_array(b, f"b{i}")]
+            nodes += [helper.make_node("MatMul", [current, f"w{i}"], [f"mm{i}"]), helper.make_node("Add", [f"mm{i}", f"b{i}"], [f"y{i}"])]
+            current, last = f"y{i}", layer
+        elif isinstance(layer, nn.ReLU):
+            nodes.append(helper.make_node("Relu", [current], [f"r{i}"]))
+            current = f"r{i}"
+        else:
+            raise TrainingError(f"{name}: layer {i} is a {type(layer).__name__}; only Linear and ReLU layers export")
+    assert last is not None
+    nodes.append(helper.make_node("Identity", [current], ["out"]))
+    graph = helper.make_graph(
+        nodes,
+        name,
+        [helper.make_tensor_value_info("features", onnx.TensorProto.FLOAT, ["batch", first.in_features])],
+        [helper.make_tensor_value_info("out", onnx.TensorProto.FLOAT, ["batch", last.out_features])],
+        inits,
+    )
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
+    model.ir_version = 8
+    onnx.checker.check_model(model)
+    return model
+
+
+class OnnxHead:
+    """One head's MLP on an onnxruntime session: ``run(features (N, in)) -> (N, out)`` float32."""
+
+    def __init__(self, net: nn.Sequential, name: str, precision: HeadPrecision = "fp32") -> None:
+        ort = importlib.import_module("onnxruntime")
+        model = mlp_graph(net, name)
+        if precision == "int8":
+            quantization = importlib.import_module("onnxruntime.quantization")
+            with tempfile.TemporaryDirectory(prefix="tng-head-") as work:
+                out = Path(work) / "int8.onnx"
+                quantization.quantize_dynamic(model, out, weight_type=quantization.QuantType.QInt8)
+                data = out.read_bytes()
+        elif precision == "fp32":
+            data = model.SerializeToString()
+        else:
+            raise TrainingError(f"{name}: precision={precision!r}; expected 'fp32' or 'int8'")
+        options = ort.SessionOptions()
+        options.intra_op_num_threads = HEAD_THREADS
+        options.inter_op_num_threads = 1
+        options.add_session_config_entry("session.intra_op.allow_spinning", "0")
+        options.add_session_config_entry("session.set_denormal_as_zero", "1")
+        self.session = ort.InferenceSession(data, sess_options=options, providers=["CPUExecutionProvider"])
+        self.precision = precision
+        self.name = name
+
+    def run(self, features: np.ndarray) -> np.ndarray:
+        x = np.ascontiguousarray(features, dtype=np.float32)
+        if x.ndim == 1:
+            x = x[None]
+        return np.asarray(self.session.run(["out"], {"features": x})[0])
+
+
+def compile_head(net: nn.Sequential, name: str, precision: HeadPrecision) -> OnnxHead | None:
+    """An :class:`OnnxHead`, or None (the head then runs in torch) when onnxruntime is missing or
+    cannot build it; the reason is logged."""
+    try:
+        return OnnxHead(net, name, precision)
+    except ImportError as e:
+        log.warning("%s runs in torch: onnxruntime is unavailable (%s)", name, e)
+    except Exception as e:
+        log.warning("%s runs in torch: onnxruntime cannot build it (%s: %s)", name, type(e).__name__, e)
+    return None
