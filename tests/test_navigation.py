@@ -6,6 +6,7 @@ from __future__ import annotations
 import inspect
 import json
 import math
+import re
 import typing
 from pathlib import Path
 from typing import Any
@@ -93,6 +94,9 @@ def test_navigate_to_a_goal_image_on_a_taught_loop(taught_loops: tuple[Path, str
     assert nav.returncode == 0 and nav.stdout.splitlines()[-1].startswith("SUCCESS"), nav.stdout + nav.stderr
     states = {line.split()[2] for line in nav.stdout.splitlines() if " s " in line and not line.startswith(("SUCCESS", "FAILED"))}
     assert {"localise", "follow", "arrived"} <= states, nav.stdout
+    # The goal is placed on the likely trajectories by keypoints: L1's passes show it.
+    placed = next(line for line in nav.stdout.splitlines() if line.startswith("  goal on "))
+    assert placed.startswith("  goal on L1 at ") and re.search(r"seen on [123]/3 passes", placed), placed
     assert (tmp_path / "events.jsonl").stat().st_size > 0
 
 

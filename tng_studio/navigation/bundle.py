@@ -10,7 +10,7 @@ goal recogniser ``r`` calibrated on the recording around that place.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Literal
 
 import numpy as np
@@ -32,6 +32,7 @@ GOAL_MIN_PROBABILITY = 0.5  # g's best probability for a goal image below this: 
 GOAL_NEAR_M = (-0.8, 0.2)  # recorded frames this far before/after the goal's place show it (calibration positives)
 GOAL_AWAY_M = 4.0  # frames further than this from the goal's place are elsewhere (negatives)
 GOAL_CANDIDATES = 8  # recorded frames per pass verified by keypoints when placing a goal
+GOAL_CANDIDATE_PROBABILITY = 0.05  # trajectories this likely by g are searched for the goal too (shared corridors)
 APPROACH_REPLAY_M = 6.0  # how far before a place the recording is replayed to learn where its recogniser fires
 CONFIRM_FRAMES = 2  # consecutive fires that recognise a place (as the navigator and the offline metrics)
 
@@ -60,12 +61,18 @@ class Goal:
     recogniser: Recogniser
     image: np.ndarray
     approach_m: float = 0.0  # the recogniser is confirmed this many metres before the place (median over the recording)
+    # Each likely trajectory searched for the goal: (passes that show it, passes, best inliers).
+    matched: dict[str, tuple[int, int, int]] = field(default_factory=dict)
 
     def describe(self) -> str:
         p = self.probabilities[self.vertex]
+        others = [f"{v}: g {self.probabilities[v]:.2f}, {k}/{n} passes" for v, (k, n, _) in self.matched.items() if v != self.vertex]
+        k, n, _ = self.matched.get(self.vertex, (0, 0, 0))
+        shown = f", seen on {k}/{n} passes" if n else ""
+        also = f" (also searched {'; '.join(others)})" if others else ""
         return (
-            f"goal on {self.vertex} at {self.at_m:.1f} m (g = {p:.2f}); recogniser needs {self.recogniser.settings.min_inliers} inliers, "
-            f"fires {self.approach_m:.1f} m before the place"
+            f"goal on {self.vertex} at {self.at_m:.1f} m (g = {p:.2f}{shown}){also}; recogniser needs "
+            f"{self.recogniser.settings.min_inliers} inliers, fires {self.approach_m:.1f} m before the place"
         )
 
 
@@ -160,42 +167,48 @@ class NavigationModels:
     def goal(self, image: np.ndarray) -> Goal:
         """Target vertex, place and recogniser for a goal image.
 
+        g names the likely trajectories; where routes share a corridor it may prefer one that only
+        passes near the goal. So every trajectory with ``g >= GOAL_CANDIDATE_PROBABILITY`` (the
+        best always) is searched by keypoints for the recorded frames that show the goal, and the
+        one whose passes show it best (keypoint inliers per pass, 0 for a pass that does not show
+        it; then g) is the target.
+
         Raises:
             NavigationError: g is unsure (naming the best candidates), or the image cannot be placed
-                on the target trajectory by keypoints.
+                on any likely trajectory by keypoints.
         """
         encoded = self.encoder.encode(image[None])
         probs = self.probabilities(encoded)
         ranked = sorted(probs.items(), key=lambda kv: -kv[1])
-        vertex, best = ranked[0]
+        first, best = ranked[0]
         if best < GOAL_MIN_PROBABILITY:
             top = ", ".join(f"{k} {v:.2f}" for k, v in ranked[:3])
             raise NavigationError(
                 f"goal image: no trajectory is likely enough (best candidates: {top}; need {GOAL_MIN_PROBABILITY:.2f}); "
                 "pick an image taken on a taught route"
             )
-        m = self.memory[vertex]
         try:
             probe = Recogniser.from_images([image])
         except RecogniserError as exc:
             raise NavigationError(f"goal image: {exc}") from exc
         q = encoded.pooled[0] / max(float(np.linalg.norm(encoded.pooled[0])), 1e-9)
-        sim = m.features @ q
-        places: dict[int, float] = {}
-        extra: dict[int, int] = {}  # pass id -> index of its recorded frame that matches the goal image best
-        for pid in np.unique(m.pass_ids):
-            idx = np.flatnonzero(m.pass_ids == pid)
-            candidates = idx[np.argsort(-sim[idx])[:GOAL_CANDIDATES]]
-            scored = [(probe.check(self.store.load_image(m.images[i])).inliers, int(i)) for i in candidates]
-            inliers, i = max(scored)
-            if inliers >= probe.settings.min_inliers:
-                places[int(pid)] = float(m.at_m[i])
-                extra[int(pid)] = i
-        if not places:
+        candidates = [v for k, (v, pv) in enumerate(ranked) if k == 0 or pv >= GOAL_CANDIDATE_PROBABILITY]
+        found = {v: self._place_goal(probe, v, q) for v in candidates}
+        placed = {v: f for v, f in found.items() if f[0]}
+        if not placed:
             raise NavigationError(
-                f"goal image: g says {vertex} ({best:.2f}) but no recorded frame of {vertex} matches it by keypoints; "
+                f"goal image: g says {first} ({best:.2f}) but no recorded frame of {', '.join(candidates)} matches it by keypoints; "
                 "pick an image with more texture in view (posters, doors), or teach the route there again"
             )
+
+        def evidence(v: str) -> tuple[float, float]:
+            # Inliers per pass, a pass that does not show the goal counting 0: many passes seeing it
+            # and seeing it well both count; a stray match on one pass of a neighbour does not win.
+            return (sum(placed[v][2]) / len(np.unique(self.memory[v].pass_ids)), probs[v])
+
+        vertex = max(placed, key=evidence)
+        places, extra, _ = placed[vertex]
+        m = self.memory[vertex]
         # One image is a narrow view of the place: the recorded frames that match it best (taken a
         # little to either side on other passes) join it as snapshots; calibration keeps the useful ones.
         positives, negatives = [], []
@@ -214,7 +227,28 @@ class NavigationModels:
         except RecogniserError as exc:
             raise NavigationError(f"goal image: {exc}") from exc
         approach = self._approach(recogniser, m, places)
-        return Goal(vertex, float(np.median(list(places.values()))), probs, recogniser, image, approach)
+        matched = {v: (len(f[0]), len(np.unique(self.memory[v].pass_ids)), max(f[2], default=0)) for v, f in found.items()}
+        return Goal(vertex, float(np.median(list(places.values()))), probs, recogniser, image, approach, matched)
+
+    def _place_goal(self, probe: Recogniser, vertex: str, q: np.ndarray) -> tuple[dict[int, float], dict[int, int], list[int]]:
+        """Where on ``vertex`` the goal image was taken, per pass: the recorded frames most like it
+        by features, verified by keypoints. Returns (pass id -> metres along, pass id -> frame
+        index in the vertex's memory, best inliers of each matched pass)."""
+        m = self.memory[vertex]
+        sim = m.features @ q
+        places: dict[int, float] = {}
+        extra: dict[int, int] = {}
+        inliers_of: list[int] = []
+        for pid in np.unique(m.pass_ids):
+            idx = np.flatnonzero(m.pass_ids == pid)
+            candidates = idx[np.argsort(-sim[idx])[:GOAL_CANDIDATES]]
+            scored = [(probe.check(self.store.load_image(m.images[i])).inliers, int(i)) for i in candidates]
+            inliers, i = max(scored)
+            if inliers >= probe.settings.min_inliers:
+                places[int(pid)] = float(m.at_m[i])
+                extra[int(pid)] = i
+                inliers_of.append(inliers)
+        return places, extra, inliers_of
 
     def _approach(self, recogniser: Recogniser, m: Memory, places: dict[int, float]) -> float:
         """How far before the place the recogniser is confirmed, replayed on the recorded passes."""

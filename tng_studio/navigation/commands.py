@@ -46,6 +46,8 @@ def _navigate(args: argparse.Namespace) -> int:
         models = NavigationModels.load(store, controller=args.controller)
         with Sim(world, SimConfig()) as sim:
             result = run_episode(sim, models, EpisodeSpec(start[0], start[1], goal[0], goal[1], args.seed), on_event=on_event)
+    if result.goal:
+        print(f"  {result.goal}")
     for k in result.takeovers:
         print(f"  take-over at {k['t']:.1f} s: {k['reason']}")
     verdict = "SUCCESS" if result.success else "FAILED"
