@@ -198,6 +198,23 @@ def test_the_detector_overfits_a_small_batch_of_real_frames(l1: Trained) -> None
     assert metrics["confidence_min"] > 0.5, metrics
 
 
+def test_a_loaded_detector_runs_on_onnxruntime_with_torch_results(l1: Trained) -> None:
+    with ProjectStore.open(l1.root) as store:
+        record = store.model(l1.model_id)
+        fast = load_detection(store, record, l1.encoder.id, SIZE)
+        slow = load_detection(store, record, l1.encoder.id, SIZE, runtime=False)
+        assert fast.detector.runtime is not None and slow.detector.runtime is None
+        held = split_passes(store).held_out[record.trajectory_id or 0]
+        assert held is not None
+        data = map_data(store, l1.encoder.id, [held], augment=False)
+    n = min(len(data), 64)
+    boxes, conf = fast.detector.detect(data.c3[:n], data.c4[:n], data.c5[:n])
+    want_boxes, want_conf = slow.detector.detect(data.c3[:n], data.c4[:n], data.c5[:n])
+    # Measured: logits equal to 6e-6, so the same anchor wins; boxes to a thousandth of a pixel.
+    np.testing.assert_allclose(boxes, want_boxes, rtol=0, atol=1e-3)
+    np.testing.assert_allclose(conf, want_conf, rtol=0, atol=1e-5)
+
+
 def test_a_published_model_loads_only_where_it_fits(l1: Trained) -> None:
     with ProjectStore.open(l1.root) as store:
         record = store.model(l1.model_id)

@@ -102,6 +102,7 @@ from tng_studio.learning.features import (
 )
 from tng_studio.learning.heads import CommandScale, History, Progress, ProgressCallback, TrainingError
 from tng_studio.learning.models import ModelError, check_compatible
+from tng_studio.learning.onnx_heads import OnnxDetector, compile_detector
 from tng_studio.learning.sim_views import render_views, stale_views
 from tng_studio.store import Frame, ModelRecord, Pass, ProjectStore
 
@@ -346,6 +347,7 @@ class Detector(nn.Module):
     def __init__(self, config: DetectionConfig, input_size: tuple[int, int]) -> None:
         super().__init__()
         self.config = config
+        self.runtime: OnnxDetector | None = None  # set when a published detector is loaded (onnx_heads)
         self.input_size = (int(input_size[0]), int(input_size[1]))
         self.map_shapes = {name: feature_shapes(self.input_size)[name] for name in LEVELS}
         c = config.channels
@@ -447,9 +449,14 @@ class Detector(nn.Module):
 
     @torch.no_grad()
     def detect(self, c3: np.ndarray, c4: np.ndarray, c5: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The best box (N, 4) in pixels and its confidence (N,) in [0, 1] for N frames' maps."""
+        """The best box (N, 4) in pixels and its confidence (N,) in [0, 1] for N frames' maps (on
+        :attr:`runtime` when a loaded detector has one, else in torch)."""
         self.eval()
-        logits, deltas = self.forward(*(torch.from_numpy(np.asarray(x, np.float32)) for x in (c3, c4, c5)))
+        if self.runtime is not None:
+            lo, de = self.runtime.run(c3, c4, c5)
+            logits, deltas = torch.from_numpy(lo), torch.from_numpy(de)
+        else:
+            logits, deltas = self.forward(*(torch.from_numpy(np.asarray(x, np.float32)) for x in (c3, c4, c5)))
         best = logits.argmax(dim=1)
         rows = torch.arange(len(best))
         boxes = decode_boxes(deltas[rows, best], self.anchors[best])
@@ -1016,10 +1023,13 @@ def load_detection(
     encoder_id: str,
     input_size: tuple[int, int],
     control: Mapping[str, Any] | None = None,
+    runtime: bool = True,
 ) -> DetectionController:
     """A ready :class:`DetectionController` from a published detection model, after checking that it was
     trained in this project, on this encoder and input size, for a trajectory the project still has
     (``models.check_compatible``). ``control`` overrides settings of the published :class:`ControlConfig`.
+    The detector runs on onnxruntime (:func:`~tng_studio.learning.onnx_heads.compile_detector`)
+    unless ``runtime`` is False.
 
     Raises:
         ModelError: the record is not a detection model, does not match, or its file is missing or corrupt.
@@ -1039,4 +1049,6 @@ def load_detection(
     except RuntimeError as e:
         raise ModelError(f"model {record.id}: weights do not fit this code's detector ({e}); retrain it") from e
     detector.eval()
+    if runtime:
+        detector.runtime = compile_detector(detector, detector.map_shapes, f"detector {record.id}")
     return DetectionController(detector, ControlConfig.from_dict({**record.meta.get("control", {}), **(control or {})}))

@@ -37,13 +37,26 @@ _POSES_PER_ROUTE = 8
 _CALIBRATION_BATCH = 16
 
 
-class _QuietBiasWarnings(logging.Filter):
-    """The quantizer warns on the root logger for every convolution whose int32 bias it rescales
-    (the folded BatchNorm of channels whose running variance is 0); it handles them, so the
-    warnings say nothing a user can act on."""
+class QuietQuantizer(logging.Filter):
+    """Within ``with QuietQuantizer(...)``: drops the onnxruntime quantizer's root-logger warnings
+    that contain one of ``fragments`` (advice a user cannot act on: it rescales the int32 bias of
+    convolutions whose folded BatchNorm had a running variance of 0, and suggests a pre-processing
+    pass that a graph written from weights does not need)."""
+
+    def __init__(self, *fragments: str) -> None:
+        super().__init__()
+        self.fragments = fragments
 
     def filter(self, record: logging.LogRecord) -> bool:
-        return "exceeds the range of a int32" not in record.getMessage()
+        message = record.getMessage()
+        return not any(f in message for f in self.fragments)
+
+    def __enter__(self) -> QuietQuantizer:
+        logging.getLogger().addFilter(self)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        logging.getLogger().removeFilter(self)
 
 
 def int8_cache_path(fp32_path: Path) -> Path:
@@ -102,11 +115,9 @@ def build_int8(fp32_path: Path, out_path: Path, input_size: tuple[int, int]) -> 
             self.at += _CALIBRATION_BATCH
             return {"image": batch}
 
-    quiet = _QuietBiasWarnings()
-    logging.getLogger().addFilter(quiet)
     try:
         out_path.parent.mkdir(parents=True, exist_ok=True)
-        with tempfile.TemporaryDirectory(dir=out_path.parent, prefix=".int8-") as work:
+        with QuietQuantizer("exceeds the range of a int32"), tempfile.TemporaryDirectory(dir=out_path.parent, prefix=".int8-") as work:
             prepared = Path(work) / "prepared.onnx"
             quantized = Path(work) / "int8.onnx"
             # Shapes are static (H and W fixed), so the symbolic shape pass (sympy) is not needed.
@@ -127,6 +138,4 @@ def build_int8(fp32_path: Path, out_path: Path, input_size: tuple[int, int]) -> 
         raise EncoderError(
             f"cannot quantize the encoder {fp32_path.name} at {h}x{w} to {out_path} ({type(e).__name__}: {e}); use precision 'fp32'"
         ) from e
-    finally:
-        logging.getLogger().removeFilter(quiet)
     log.info("int8 encoder built at %s from %d calibration renders", out_path, len(x))

@@ -1,4 +1,4 @@
-"""The heads (regression controller, trajectory classifier) run by onnxruntime at control time.
+"""The heads (regression controller, trajectory classifier, detector) run by onnxruntime at control time.
 
 A head is an MLP of ``nn.Linear`` and ``nn.ReLU`` layers; its ONNX graph is written directly from
 the weights (``MatMul``, ``Add``, ``Relu``: no tracing, a few milliseconds) and run on a session
@@ -12,9 +12,14 @@ float32 onnxruntime (kept float32: its weights are 3 MB). What the int8 weights 
 on the held-out passes of five office trajectories: outputs within 0.01 of float32 (range ±1.5),
 held-out error the same to 0.001 (``tests/test_onnx_heads.py`` checks it on ``loops``).
 
-Training stays in torch (:mod:`tng_studio.learning.heads`); :func:`compile_head` is called when
-a saved head is loaded (:mod:`tng_studio.learning.models`). Without onnxruntime the heads run
-in torch, with the same float32 results.
+The detector (feature pyramid and subnets on the c3-c5 maps, :mod:`~tng_studio.learning.detection`)
+is exported by torch's ONNX exporter and kept float32: 1.7 ms against 9.9 ms in eager torch per
+frame, measured in one run (outputs equal to 6e-6 on logits up to 9.5).
+
+Training stays in torch (:mod:`tng_studio.learning.heads`); :func:`compile_head` and
+:func:`compile_detector` are called when a saved head is loaded (:mod:`tng_studio.learning.models`,
+``detection.load_detection``). Without onnxruntime the heads run in torch, with the same float32
+results.
 """
 
 from __future__ import annotations
@@ -22,12 +27,16 @@ from __future__ import annotations
 import importlib
 import logging
 import tempfile
+import warnings
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
+import torch
 from torch import nn
 
+from tng_studio.learning.encoder_int8 import QuietQuantizer
 from tng_studio.learning.heads import TrainingError
 
 log = logging.getLogger(__name__)
@@ -72,28 +81,34 @@ def mlp_graph(net: nn.Sequential, name: str) -> Any:
     return model
 
 
+def _session(data: bytes) -> Any:
+    ort = importlib.import_module("onnxruntime")
+    options = ort.SessionOptions()
+    options.intra_op_num_threads = HEAD_THREADS
+    options.inter_op_num_threads = 1
+    options.add_session_config_entry("session.intra_op.allow_spinning", "0")
+    options.add_session_config_entry("session.set_denormal_as_zero", "1")
+    return ort.InferenceSession(data, sess_options=options, providers=["CPUExecutionProvider"])
+
+
 class OnnxHead:
     """One head's MLP on an onnxruntime session: ``run(features (N, in)) -> (N, out)`` float32."""
 
     def __init__(self, net: nn.Sequential, name: str, precision: HeadPrecision = "fp32") -> None:
-        ort = importlib.import_module("onnxruntime")
+        importlib.import_module("onnxruntime")  # fail early, before building the graph
         model = mlp_graph(net, name)
         if precision == "int8":
             quantization = importlib.import_module("onnxruntime.quantization")
             with tempfile.TemporaryDirectory(prefix="tng-head-") as work:
                 out = Path(work) / "int8.onnx"
-                quantization.quantize_dynamic(model, out, weight_type=quantization.QuantType.QInt8)
+                with QuietQuantizer("consider to run pre-processing"):
+                    quantization.quantize_dynamic(model, out, weight_type=quantization.QuantType.QInt8)
                 data = out.read_bytes()
         elif precision == "fp32":
             data = model.SerializeToString()
         else:
             raise TrainingError(f"{name}: precision={precision!r}; expected 'fp32' or 'int8'")
-        options = ort.SessionOptions()
-        options.intra_op_num_threads = HEAD_THREADS
-        options.inter_op_num_threads = 1
-        options.add_session_config_entry("session.intra_op.allow_spinning", "0")
-        options.add_session_config_entry("session.set_denormal_as_zero", "1")
-        self.session = ort.InferenceSession(data, sess_options=options, providers=["CPUExecutionProvider"])
+        self.session = _session(data)
         self.precision = precision
         self.name = name
 
@@ -113,4 +128,51 @@ def compile_head(net: nn.Sequential, name: str, precision: HeadPrecision) -> Onn
         log.warning("%s runs in torch: onnxruntime is unavailable (%s)", name, e)
     except Exception as e:
         log.warning("%s runs in torch: onnxruntime cannot build it (%s: %s)", name, type(e).__name__, e)
+    return None
+
+
+class OnnxDetector:
+    """A detector's forward pass on onnxruntime: ``run(c3, c4, c5) -> (logits (N, K), deltas (N, K, 4))``."""
+
+    NAMES = ("c3", "c4", "c5")
+
+    def __init__(self, detector: nn.Module, map_shapes: Mapping[str, tuple[int, ...]]) -> None:
+        importlib.import_module("onnxruntime")
+        dummy = tuple(torch.zeros(1, *map_shapes[name]) for name in self.NAMES)
+        was_training = detector.training
+        detector.eval()
+        try:
+            with warnings.catch_warnings(), tempfile.TemporaryDirectory(prefix="tng-detector-") as work:
+                path = Path(work) / "detector.onnx"
+                # The tracer warns about shapes it takes as constants: they are fixed for this detector.
+                warnings.simplefilter("ignore")
+                torch.onnx.export(
+                    detector,
+                    dummy,
+                    str(path),
+                    input_names=list(self.NAMES),
+                    output_names=["logits", "deltas"],
+                    dynamic_axes={k: {0: "batch"} for k in (*self.NAMES, "logits", "deltas")},
+                    opset_version=17,
+                    dynamo=False,
+                )
+                data = path.read_bytes()
+        finally:
+            detector.train(was_training)
+        self.session = _session(data)
+
+    def run(self, c3: np.ndarray, c4: np.ndarray, c5: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        feed = {name: np.ascontiguousarray(x, dtype=np.float32) for name, x in zip(self.NAMES, (c3, c4, c5), strict=True)}
+        logits, deltas = self.session.run(["logits", "deltas"], feed)
+        return np.asarray(logits), np.asarray(deltas)
+
+
+def compile_detector(detector: nn.Module, map_shapes: Mapping[str, tuple[int, ...]], name: str) -> OnnxDetector | None:
+    """An :class:`OnnxDetector`, or None (the detector then runs in torch), the reason logged."""
+    try:
+        return OnnxDetector(detector, map_shapes)
+    except ImportError as e:
+        log.warning("%s runs in torch: onnxruntime is unavailable (%s)", name, e)
+    except Exception as e:
+        log.warning("%s runs in torch: it cannot be exported to onnxruntime (%s: %s)", name, type(e).__name__, e)
     return None
