@@ -16,6 +16,7 @@ import pytest
 from sim.geometry import Polyline
 from sim.sim import GroundTruth, Observation
 from sim.world import Pose2D, World
+from tng_studio.navigation.bundle import wrapped_gap
 from tng_studio.navigation.navigator import Navigator
 from tng_studio.navigation.planner import GraphEdge, Leg, Plan, PlanError, along, plan
 from tng_studio.navigation.safety import SafetyDriver, SafetySettings, percentage_autonomy
@@ -24,6 +25,13 @@ from tng_studio.navigation.safety import SafetyDriver, SafetySettings, percentag
 def test_distance_along_a_closed_trajectory_wraps() -> None:
     assert along(10.0, 30.0, 100.0) == 20.0
     assert along(90.0, 10.0, 100.0) == 20.0
+
+
+def test_gaps_along_a_closed_trajectory_fold_around_its_start() -> None:
+    # A goal 0.2 m after the start of a 60 m loop is 0.3 m after a frame recorded at 59.9 m.
+    assert wrapped_gap(0.2 - 59.9, 60.0) == pytest.approx(0.3)
+    assert wrapped_gap(59.9 - 0.2, 60.0) == pytest.approx(-0.3)
+    assert wrapped_gap(10.0, 60.0) == pytest.approx(10.0) and wrapped_gap(-29.0, 60.0) == pytest.approx(-29.0)
 
 
 def test_plan_takes_the_shorter_way_by_recorded_distances() -> None:

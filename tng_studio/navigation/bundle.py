@@ -31,7 +31,9 @@ ControllerKind = Literal["regression", "detection"]
 GOAL_MIN_PROBABILITY = 0.5  # g's best probability for a goal image below this: refuse, name the candidates
 GOAL_NEAR_M = (-0.8, 0.2)  # recorded frames this far before/after the goal's place show it (calibration positives)
 GOAL_AWAY_M = 4.0  # frames further than this from the goal's place are elsewhere (negatives)
-GOAL_CANDIDATES = 8  # recorded frames per pass verified by keypoints when placing a goal
+GOAL_CANDIDATES = 8  # recorded frames per pass most like the goal by features, verified by keypoints
+GOAL_SCAN_M = 1.0  # ...and, unless one is a clear match, a recorded frame every this many metres (look-alike corridors)
+GOAL_SURE_FACTOR = 3  # a clear match: this many times the recogniser's minimum inliers
 GOAL_CANDIDATE_PROBABILITY = 0.05  # trajectories this likely by g are searched for the goal too (shared corridors)
 APPROACH_REPLAY_M = 6.0  # how far before a place the recording is replayed to learn where its recogniser fires
 CONFIRM_FRAMES = 2  # consecutive fires that recognise a place (as the navigator and the offline metrics)
@@ -51,6 +53,16 @@ class Memory:
     pass_ids: np.ndarray  # (N,)
     images: tuple[str, ...]  # (N,) project-relative image paths
     length_m: float  # median pass length
+
+    def pass_length(self, pass_id: int) -> float:
+        """Odometry metres of one pass (its last frame's distance)."""
+        return float(self.at_m[self.pass_ids == pass_id].max())
+
+
+def wrapped_gap(d: float, length: float) -> float:
+    """``d`` folded into [-length/2, length/2): the signed gap along a closed trajectory (the
+    planner treats every trajectory as a loop, see ``planner.along``)."""
+    return (d + length / 2) % length - length / 2 if length > 0 else d
 
 
 @dataclass(frozen=True)
@@ -215,7 +227,7 @@ class NavigationModels:
         for k, (rel, at, pid) in enumerate(zip(m.images, m.at_m, m.pass_ids, strict=True)):
             if int(pid) not in places or k == extra[int(pid)]:
                 continue
-            gap = at - places[int(pid)]
+            gap = wrapped_gap(at - places[int(pid)], m.pass_length(int(pid)))
             if GOAL_NEAR_M[0] <= gap <= GOAL_NEAR_M[1]:
                 positives.append(self.store.load_image(rel))
             elif abs(gap) > GOAL_AWAY_M and k % 3 == 0:
@@ -228,7 +240,10 @@ class NavigationModels:
             raise NavigationError(f"goal image: {exc}") from exc
         approach = self._approach(recogniser, m, places)
         matched = {v: (len(f[0]), len(np.unique(self.memory[v].pass_ids)), max(f[2], default=0)) for v, f in found.items()}
-        return Goal(vertex, float(np.median(list(places.values()))), probs, recogniser, image, approach, matched)
+        # The place's median over passes, on a closed trajectory (0.2 m and 59.9 m are 0.3 m apart).
+        ref = next(iter(places.values()))
+        at_m = (ref + float(np.median([wrapped_gap(at - ref, m.length_m) for at in places.values()]))) % m.length_m
+        return Goal(vertex, at_m, probs, recogniser, image, approach, matched)
 
     def _place_goal(self, probe: Recogniser, vertex: str, q: np.ndarray) -> tuple[dict[int, float], dict[int, int], list[int]]:
         """Where on ``vertex`` the goal image was taken, per pass: the recorded frames most like it
@@ -239,11 +254,24 @@ class NavigationModels:
         places: dict[int, float] = {}
         extra: dict[int, int] = {}
         inliers_of: list[int] = []
+
+        def inliers_at(i: int) -> tuple[int, int]:
+            return probe.check(self.store.load_image(m.images[i])).inliers, int(i)
+
         for pid in np.unique(m.pass_ids):
             idx = np.flatnonzero(m.pass_ids == pid)
+            # Pooled features alone miss places in look-alike corridors (measured: a T5 goal whose
+            # eight most similar frames were all elsewhere), so the pass is also scanned by keypoints
+            # every GOAL_SCAN_M metres, then the best place is refined frame by frame.
             candidates = idx[np.argsort(-sim[idx])[:GOAL_CANDIDATES]]
-            scored = [(probe.check(self.store.load_image(m.images[i])).inliers, int(i)) for i in candidates]
-            inliers, i = max(scored)
+            inliers, i = max(inliers_at(int(k)) for k in candidates)
+            if inliers < GOAL_SURE_FACTOR * probe.settings.min_inliers:  # not a clear match: scan the pass
+                scan = idx[np.unique(np.searchsorted(m.at_m[idx], np.arange(m.at_m[idx][0], m.at_m[idx][-1], GOAL_SCAN_M)))]
+                scan = np.setdiff1d(scan, candidates)
+                inliers, i = max([(inliers, i), *(inliers_at(int(k)) for k in scan)])
+                candidates = np.union1d(candidates, scan)
+            near = idx[np.abs(m.at_m[idx] - m.at_m[i]) <= GOAL_SCAN_M]
+            inliers, i = max([(inliers, i), *(inliers_at(int(k)) for k in near if k not in candidates)])
             if inliers >= probe.settings.min_inliers:
                 places[int(pid)] = float(m.at_m[i])
                 extra[int(pid)] = i
@@ -255,10 +283,13 @@ class NavigationModels:
         offsets = []
         for pid, place in places.items():
             confirm = Confirmation(CONFIRM_FRAMES)
-            for k in np.flatnonzero((m.pass_ids == pid) & (m.at_m >= place - APPROACH_REPLAY_M) & (m.at_m <= place + 1.0)):
+            idx = np.flatnonzero(m.pass_ids == pid)
+            gaps = np.array([wrapped_gap(at - place, m.pass_length(pid)) for at in m.at_m[idx]])
+            window = (gaps >= -APPROACH_REPLAY_M) & (gaps <= 1.0)
+            for k, gap in sorted(zip(idx[window], gaps[window], strict=True), key=lambda kg: kg[1]):  # in driving order
                 image = self.store.load_image(m.images[k])
                 if confirm.update(recogniser.check_features(describe(image, recogniser.settings.features)).fired):
-                    offsets.append(place - float(m.at_m[k]))
+                    offsets.append(-float(gap))
                     break
         return max(float(np.median(offsets)), 0.0) if offsets else 0.0
 
