@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from tng_studio.studio import Studio, StudioConfig
+from tng_studio.studio.browser import PageControls
 
 ARTIFACTS = Path(__file__).resolve().parents[1] / "artifacts" / "studio"
 VIEWPORT = {"width": 1200, "height": 850}
@@ -30,7 +31,7 @@ def wait_for(predicate: Callable[[], bool], timeout: float, what: str, every: fl
     return time.monotonic() - start
 
 
-class StudioPage:
+class StudioPage(PageControls):
     """One browser page on the studio."""
 
     def __init__(self, page, studio: Studio) -> None:  # type: ignore[no-untyped-def]
@@ -58,12 +59,6 @@ class StudioPage:
     def tab(self, name: str) -> None:
         self.page.get_by_role("tab", name=name).click()
 
-    def button(self, name: str):  # type: ignore[no-untyped-def]
-        return self.page.get_by_role("button", name=name, exact=True)
-
-    def click(self, name: str) -> None:
-        self.button(name).click()
-
     def hold(self, name: str, seconds: float) -> float:
         """Hold the mouse on a button for ``seconds``; returns time.monotonic() right after release."""
         box = self.button(name).bounding_box()
@@ -73,15 +68,6 @@ class StudioPage:
         time.sleep(seconds)
         self.page.mouse.up()
         return time.monotonic()
-
-    def fill(self, label: str, text: str) -> None:
-        field = self.page.locator(f"xpath=//*[normalize-space(text())='{label}']/following::input[1]")
-        field.fill(text)
-        field.press("Tab")  # viser sends a text input's value on change
-
-    def choose(self, label: str, option: str) -> None:
-        self.page.get_by_role("combobox", name=label, exact=True).click()
-        self.page.get_by_role("option", name=option, exact=True).click()
 
     def notification(self, contains: str, timeout: float = 10.0) -> str:
         loc = self.page.locator(".mantine-Notification-root", has_text=contains).first

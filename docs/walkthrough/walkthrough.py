@@ -47,7 +47,7 @@ from typing import Any
 from PIL import Image
 
 from tng_studio.studio import Studio, StudioConfig
-from tng_studio.studio.browser import CHROMIUM, CHROMIUM_ARGS
+from tng_studio.studio.browser import CHROMIUM, CHROMIUM_ARGS, PageControls
 
 VIEWPORT = {"width": 1200, "height": 850}
 CANVAS_SPOT = (120, 760)  # a click here focuses the 3D view (drive keys are ignored while a field has focus)
@@ -69,7 +69,7 @@ def wrap(a: float) -> float:
     return math.remainder(a, 2 * math.pi)
 
 
-class Person:
+class Person(PageControls):
     """One operator at one browser page: hands (Playwright) and approximate eyes (the pose)."""
 
     def __init__(self, page: Any, studio: Studio, out: Path) -> None:
@@ -87,21 +87,6 @@ class Person:
 
     def tab(self, name: str) -> None:
         self.page.get_by_role("tab", name=name).click()
-
-    def button(self, name: str) -> Any:
-        return self.page.get_by_role("button", name=name, exact=True)
-
-    def click(self, name: str) -> None:
-        self.button(name).click()
-
-    def fill(self, label: str, text: str) -> None:
-        field = self.page.locator(f"xpath=//*[normalize-space(text())='{label}']/following::input[1]")
-        field.fill(text)
-        field.press("Tab")  # viser sends a text field's value on change
-
-    def choose(self, label: str, option: str) -> None:
-        self.page.get_by_role("combobox", name=label, exact=True).click()
-        self.page.get_by_role("option", name=option, exact=True).click()
 
     def open_folder(self, title: str) -> None:
         self.page.get_by_text(title, exact=True).first.click()

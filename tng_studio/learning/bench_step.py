@@ -41,6 +41,7 @@ def _median_ms(fn: Callable[[], object], n: int) -> float:
 
 
 def run(project: str, trajectory: str | None = None, n: int = 200) -> dict[str, Any]:
+    from tng_studio.learning.detection import load_detection
     from tng_studio.learning.encoder import load_encoder
     from tng_studio.learning.models import load_classifier, load_regression
     from tng_studio.learning.recogniser import Recogniser, describe
@@ -63,6 +64,8 @@ def run(project: str, trajectory: str | None = None, n: int = 200) -> dict[str, 
                 f"project {project!r} lacks a trained regression controller for {active}, a classifier or recognisers; train them first"
             )
         head = load_regression(store, regs[-1], encoder.id, size)  # type: ignore[arg-type]
+        dets = [m for m in store.models("detection") if m.trajectory_id == t.id]
+        detection = load_detection(store, dets[-1], encoder.id, size) if dets else None  # type: ignore[arg-type]
         classifier = load_classifier(store, clss[-1], encoder.id, size)  # type: ignore[arg-type]
         entries = torch.load(store.root / recs[-1].path, weights_only=True)["entries"] if recs else {}
         out = [
@@ -95,6 +98,20 @@ def run(project: str, trajectory: str | None = None, n: int = 200) -> dict[str, 
             r.check_features(keypoints)
             matched += 1
         return matched
+
+    def detection_step(image: np.ndarray) -> object:
+        """The same step with the vertex's detection controller: the encoder pass gives the maps too."""
+        assert detection is not None
+        encoded = encoder.encode(image[None])
+        detection.act(encoded)
+        classifier.probabilities(encoded.pooled)
+        keypoints = None
+        for r in out:
+            if r.screen(encoded.pooled[0]) is not None:
+                continue
+            keypoints = keypoints or describe(image)
+            r.check_features(keypoints)
+        return None
 
     def navigator_step(image: np.ndarray) -> object:
         # What the navigator does near an intersection: one encoder pass for the controller and g,
@@ -134,6 +151,12 @@ def run(project: str, trajectory: str | None = None, n: int = 200) -> dict[str, 
         "ungated_step_mean_ms": statistics.fmean(ungated_ms),
         "navigator_step_mean_ms": statistics.fmean(timed(navigator_step)),
     }
+    if detection is not None:
+        detection.reset()
+        parts["encoder_maps_ms"] = statistics.median(timed(lambda im: encoder.encode(im[None])))
+        det_ms = timed(detection_step)
+        parts["detection_step_mean_ms"] = statistics.fmean(det_ms)
+        parts["detection_step_p95_ms"] = float(np.percentile(det_ms, 95))
     return {
         "project": project,
         "active_vertex": active,
@@ -148,6 +171,14 @@ def run(project: str, trajectory: str | None = None, n: int = 200) -> dict[str, 
         "step_p95_over_encoder": round(parts["step_p95_ms"] / parts["encoder_ms"], 2),
         "ungated_step_over_encoder": round(parts["ungated_step_mean_ms"] / parts["encoder_ms"], 2),
         "navigator_step_over_encoder": round(parts["navigator_step_mean_ms"] / parts["encoder_ms"], 2),
+        **(
+            {
+                "detection_step_over_encoder": round(parts["detection_step_mean_ms"] / parts["encoder_ms"], 2),
+                "detection_step_p95_over_encoder": round(parts["detection_step_p95_ms"] / parts["encoder_ms"], 2),
+            }
+            if detection is not None
+            else {}
+        ),
         "target": "step_over_encoder <= 2.5",
         "vertices": list(names.values()),
     }
@@ -182,6 +213,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         )
         print(f"  without the gates (keypoints on every frame) / bare encoder: {result['ungated_step_over_encoder']:.2f}")
         print(f"  navigator step (next edge only) / bare encoder: {result['navigator_step_over_encoder']:.2f}")
+        if "detection_step_over_encoder" in result:
+            print(
+                f"  with the detection controller (encoder {result['encoder_maps_ms']:.2f} ms with maps): step / bare encoder: "
+                f"mean {result['detection_step_over_encoder']:.2f}, p95 {result['detection_step_p95_over_encoder']:.2f}"
+            )
     return 0
 
 
