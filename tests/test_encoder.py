@@ -5,6 +5,7 @@ and deterministic, clear errors, and a reusable, atomic ONNX cache."""
 from __future__ import annotations
 
 import logging
+import shutil
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -51,9 +52,16 @@ def torch_encoder() -> TorchEncoder:
     return TorchEncoder.load()
 
 
+def _with_float32_file(folder: Path, onnx_encoder: OnnxEncoder) -> Path:
+    """``folder`` holding a copy of the exported float32 file, so an int8 build there only quantizes."""
+    assert onnx_encoder.path is not None
+    shutil.copy(onnx_encoder.path, folder / onnx_encoder.path.name)
+    return folder
+
+
 @pytest.fixture(scope="module")
-def int8_cache_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return tmp_path_factory.mktemp("int8-cache")
+def int8_cache_dir(tmp_path_factory: pytest.TempPathFactory, onnx_encoder: OnnxEncoder) -> Path:
+    return _with_float32_file(tmp_path_factory.mktemp("int8-cache"), onnx_encoder)
 
 
 @pytest.fixture(scope="module")
@@ -136,13 +144,15 @@ def test_int8_network_still_classifies_imagenet_photos(
         assert len(set(top5["int8"][i]) & set(top5["fp32"][i])) >= 4, top5
 
 
-def test_int8_build_is_cached_and_reproducible(int8_encoder: OnnxEncoder, int8_cache_dir: Path, tmp_path: Path) -> None:
+def test_int8_build_is_cached_and_reproducible(
+    int8_encoder: OnnxEncoder, int8_cache_dir: Path, onnx_encoder: OnnxEncoder, tmp_path: Path
+) -> None:
     path = int8_encoder.path
     assert path is not None and path.parent == int8_cache_dir and path.name.endswith("-int8-q1.onnx")
     mtime = path.stat().st_mtime_ns
     assert OnnxEncoder.load(cache_dir=int8_cache_dir, precision="int8").path == path and path.stat().st_mtime_ns == mtime
     assert not [p for p in int8_cache_dir.iterdir() if p.suffix != ".onnx"], "a temporary file was left behind"
-    other = OnnxEncoder.load(cache_dir=tmp_path, precision="int8")  # built again from scratch elsewhere
+    other = OnnxEncoder.load(cache_dir=_with_float32_file(tmp_path, onnx_encoder), precision="int8")  # quantized again elsewhere
     assert other.path is not None and other.path.read_bytes() == path.read_bytes()
 
 

@@ -302,6 +302,17 @@ def decode_boxes(deltas: torch.Tensor, anchors: torch.Tensor) -> torch.Tensor:
     return torch.stack([cx - bw / 2, cy - bh / 2, cx + bw / 2, cy + bh / 2], dim=-1)
 
 
+def decode_boxes_np(deltas: np.ndarray, anchors: np.ndarray) -> np.ndarray:
+    """:func:`decode_boxes` in numpy (float32), for the control loop's one box per frame."""
+    aw, ah = anchors[..., 2] - anchors[..., 0], anchors[..., 3] - anchors[..., 1]
+    ax, ay = anchors[..., 0] + aw / 2, anchors[..., 1] + ah / 2
+    wx, wy, ww, wh = BOX_WEIGHTS
+    cx, cy = ax + deltas[..., 0] / wx * aw, ay + deltas[..., 1] / wy * ah
+    bw = aw * np.exp(np.minimum(deltas[..., 2] / ww, _MAX_LOG_SCALE))
+    bh = ah * np.exp(np.minimum(deltas[..., 3] / wh, _MAX_LOG_SCALE))
+    return np.stack([cx - bw / 2, cy - bh / 2, cx + bw / 2, cy + bh / 2], axis=-1).astype(np.float32)
+
+
 def focal_loss(logits: torch.Tensor, targets: torch.Tensor, alpha: float = 0.25, gamma: float = 2.0) -> torch.Tensor:
     """Element-wise sigmoid focal loss (Lin et al. 2017): ``−α_t (1 − p_t)^γ log p_t`` for targets in {0, 1};
     an easy example (p_t near 1) contributes almost nothing, so the many background anchors do not
@@ -447,16 +458,22 @@ class Detector(nn.Module):
                     f"(input {self.input_size[0]}x{self.input_size[1]}); encode at that size or retrain"
                 )
 
-    @torch.no_grad()
     def detect(self, c3: np.ndarray, c4: np.ndarray, c5: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The best box (N, 4) in pixels and its confidence (N,) in [0, 1] for N frames' maps (on
-        :attr:`runtime` when a loaded detector has one, else in torch)."""
-        self.eval()
+        :attr:`runtime` when a loaded detector has one, decoded in numpy: per frame, torch's
+        small-tensor calls cost more than the network; else in torch)."""
         if self.runtime is not None:
-            lo, de = self.runtime.run(c3, c4, c5)
-            logits, deltas = torch.from_numpy(lo), torch.from_numpy(de)
-        else:
-            logits, deltas = self.forward(*(torch.from_numpy(np.asarray(x, np.float32)) for x in (c3, c4, c5)))
+            logits_np, deltas_np = self.runtime.run(c3, c4, c5)
+            top = logits_np.argmax(axis=1)
+            picked = np.arange(len(top))
+            boxes_np = decode_boxes_np(deltas_np[picked, top], self.anchors.numpy()[top])
+            return boxes_np, (1.0 / (1.0 + np.exp(-logits_np[picked, top]))).astype(np.float32)
+        return self._detect_torch(c3, c4, c5)
+
+    @torch.no_grad()
+    def _detect_torch(self, c3: np.ndarray, c4: np.ndarray, c5: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        self.eval()
+        logits, deltas = self.forward(*(torch.from_numpy(np.asarray(x, np.float32)) for x in (c3, c4, c5)))
         best = logits.argmax(dim=1)
         rows = torch.arange(len(best))
         boxes = decode_boxes(deltas[rows, best], self.anchors[best])
