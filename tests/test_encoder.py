@@ -164,8 +164,13 @@ def test_precision_is_checked_and_named(monkeypatch: pytest.MonkeyPatch) -> None
         load_encoder()
     monkeypatch.setenv("TNG_ENCODER_PRECISION", "fp32")
     assert load_encoder("torch").id == "efficientnet-lite0-imagenet@120x160"
-    with pytest.raises(EncoderError, match=r"backend='torch' runs the float32 network only"):
+    with pytest.raises(EncoderError, match=r"backend='torch' runs the float32 network only, precision='int8'"):
         load_encoder("torch", precision="int8")
+    monkeypatch.setenv("TNG_ENCODER_PRECISION", "int8")
+    with pytest.raises(EncoderError, match=r"TNG_ENCODER_PRECISION='int8'; use precision 'fp32'"):
+        load_encoder("torch")
+    monkeypatch.delenv("TNG_ENCODER_PRECISION")
+    assert load_encoder("torch").id == "efficientnet-lite0-imagenet@120x160"  # the default: float32 there
 
 
 def test_shapes_at_camera_size(encoder: OnnxEncoder | TorchEncoder, frames: np.ndarray) -> None:
