@@ -291,19 +291,10 @@ def encode_boxes(boxes: torch.Tensor, anchors: torch.Tensor) -> torch.Tensor:
     return torch.stack([wx * (bx - ax) / aw, wy * (by - ay) / ah, ww * torch.log(bw / aw), wh * torch.log(bh / ah)], dim=-1)
 
 
-def decode_boxes(deltas: torch.Tensor, anchors: torch.Tensor) -> torch.Tensor:
-    """Boxes (…, 4) from weighted deltas relative to ``anchors``: the inverse of :func:`encode_boxes`."""
-    aw, ah = anchors[..., 2] - anchors[..., 0], anchors[..., 3] - anchors[..., 1]
-    ax, ay = anchors[..., 0] + aw / 2, anchors[..., 1] + ah / 2
-    wx, wy, ww, wh = BOX_WEIGHTS
-    cx, cy = ax + deltas[..., 0] / wx * aw, ay + deltas[..., 1] / wy * ah
-    bw = aw * torch.exp((deltas[..., 2] / ww).clamp(max=_MAX_LOG_SCALE))
-    bh = ah * torch.exp((deltas[..., 3] / wh).clamp(max=_MAX_LOG_SCALE))
-    return torch.stack([cx - bw / 2, cy - bh / 2, cx + bw / 2, cy + bh / 2], dim=-1)
-
-
-def decode_boxes_np(deltas: np.ndarray, anchors: np.ndarray) -> np.ndarray:
-    """:func:`decode_boxes` in numpy (float32), for the control loop's one box per frame."""
+def decode_boxes(deltas: np.ndarray, anchors: np.ndarray) -> np.ndarray:
+    """Boxes (…, 4) from weighted deltas relative to ``anchors``: the inverse of :func:`encode_boxes`,
+    in numpy (float32): the control loop decodes one box per frame, where torch's per-call cost on
+    small tensors exceeds the arithmetic."""
     aw, ah = anchors[..., 2] - anchors[..., 0], anchors[..., 3] - anchors[..., 1]
     ax, ay = anchors[..., 0] + aw / 2, anchors[..., 1] + ah / 2
     wx, wy, ww, wh = BOX_WEIGHTS
@@ -460,24 +451,21 @@ class Detector(nn.Module):
 
     def detect(self, c3: np.ndarray, c4: np.ndarray, c5: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The best box (N, 4) in pixels and its confidence (N,) in [0, 1] for N frames' maps (on
-        :attr:`runtime` when a loaded detector has one, decoded in numpy: per frame, torch's
-        small-tensor calls cost more than the network; else in torch)."""
+        :attr:`runtime` when a loaded detector has one, else in torch)."""
         if self.runtime is not None:
-            logits_np, deltas_np = self.runtime.run(c3, c4, c5)
-            top = logits_np.argmax(axis=1)
-            picked = np.arange(len(top))
-            boxes_np = decode_boxes_np(deltas_np[picked, top], self.anchors.numpy()[top])
-            return boxes_np, (1.0 / (1.0 + np.exp(-logits_np[picked, top]))).astype(np.float32)
-        return self._detect_torch(c3, c4, c5)
+            logits, deltas = self.runtime.run(c3, c4, c5)
+        else:
+            logits, deltas = self._forward_numpy(c3, c4, c5)
+        top = logits.argmax(axis=1)
+        picked = np.arange(len(top))
+        boxes = decode_boxes(deltas[picked, top], self.anchors.numpy()[top])
+        return boxes, (1.0 / (1.0 + np.exp(-logits[picked, top]))).astype(np.float32)
 
     @torch.no_grad()
-    def _detect_torch(self, c3: np.ndarray, c4: np.ndarray, c5: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _forward_numpy(self, c3: np.ndarray, c4: np.ndarray, c5: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         self.eval()
         logits, deltas = self.forward(*(torch.from_numpy(np.asarray(x, np.float32)) for x in (c3, c4, c5)))
-        best = logits.argmax(dim=1)
-        rows = torch.arange(len(best))
-        boxes = decode_boxes(deltas[rows, best], self.anchors[best])
-        return boxes.numpy(), torch.sigmoid(logits[rows, best]).numpy()
+        return logits.numpy(), deltas.numpy()
 
 
 # ---- training -------------------------------------------------------------------------------------
