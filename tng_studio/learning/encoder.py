@@ -538,13 +538,13 @@ class OnnxEncoder(Encoder):
             configure_torch()
             export_onnx(load_network(weights), path, input_size)
         try:
-            session = _ort_session(ort, path)
+            session = ort_session(ort, path)
         except Exception as e:  # a cache file damaged on disk: rebuild it once
             log.warning("ONNX cache %s unreadable (%s: %s); exporting it again", path, type(e).__name__, e)
             configure_torch()
             export_onnx(load_network(weights), path, input_size)
             try:
-                session = _ort_session(ort, path)
+                session = ort_session(ort, path)
             except Exception as e2:
                 raise EncoderError(f"onnxruntime cannot run {path} ({type(e2).__name__}: {e2}); use backend='torch'") from e2
         if precision == "fp32":
@@ -559,7 +559,7 @@ class OnnxEncoder(Encoder):
                 log.info("building the int8 encoder (once per machine, 10-20 s): %s", q_path)
                 int8.build_int8(path, q_path, input_size)
             try:
-                return cls(_ort_session(ort, q_path), input_size, batch_size, q_path, "int8")
+                return cls(ort_session(ort, q_path), input_size, batch_size, q_path, "int8")
             except Exception as e:  # a damaged file: rebuild it once
                 if attempt:
                     raise EncoderError(f"onnxruntime cannot run {q_path} ({type(e).__name__}: {e}); use precision 'fp32'") from e
@@ -571,7 +571,9 @@ class OnnxEncoder(Encoder):
         return tuple(self.session.run(names, {"image": x}))
 
 
-def _ort_session(ort: Any, path: Path) -> Any:
+def ort_session(ort: Any, path: Path | bytes) -> Any:
+    """An onnxruntime CPU session on a model file (or its bytes) with the studio's thread budget;
+    the heads (``onnx_heads``) use the same settings."""
     options = ort.SessionOptions()
     options.intra_op_num_threads = ENCODER_THREADS
     options.inter_op_num_threads = 1
@@ -582,7 +584,8 @@ def _ort_session(ort: Any, path: Path) -> Any:
     # No busy-waiting between runs: the simulator and UI share the two cores. Measured under load with a
     # 20 ms pause per control step: spinning burnt 34 ms of CPU per 13 ms encode; without, 8 ms per 8 ms.
     options.add_session_config_entry("session.intra_op.allow_spinning", "0")
-    return ort.InferenceSession(str(path), sess_options=options, providers=["CPUExecutionProvider"])
+    model = path if isinstance(path, bytes) else str(path)
+    return ort.InferenceSession(model, sess_options=options, providers=["CPUExecutionProvider"])
 
 
 def load_encoder(

@@ -36,13 +36,13 @@ import numpy as np
 import torch
 from torch import nn
 
+from tng_studio.learning.encoder import ort_session
 from tng_studio.learning.encoder_int8 import QuietQuantizer
 from tng_studio.learning.heads import TrainingError
 
 log = logging.getLogger(__name__)
 
 HeadPrecision = Literal["fp32", "int8"]
-HEAD_THREADS = 2
 
 
 def mlp_graph(net: nn.Sequential, name: str) -> Any:
@@ -82,13 +82,7 @@ def mlp_graph(net: nn.Sequential, name: str) -> Any:
 
 
 def _session(data: bytes) -> Any:
-    ort = importlib.import_module("onnxruntime")
-    options = ort.SessionOptions()
-    options.intra_op_num_threads = HEAD_THREADS
-    options.inter_op_num_threads = 1
-    options.add_session_config_entry("session.intra_op.allow_spinning", "0")
-    options.add_session_config_entry("session.set_denormal_as_zero", "1")
-    return ort.InferenceSession(data, sess_options=options, providers=["CPUExecutionProvider"])
+    return ort_session(importlib.import_module("onnxruntime"), data)
 
 
 class OnnxHead:
