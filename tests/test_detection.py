@@ -41,6 +41,7 @@ from tng_studio.learning.encoder import Encoder, load_encoder
 from tng_studio.learning.features import HFOV, SHIFT_GAIN, shift_label, split_passes
 from tng_studio.learning.heads import TrainingError
 from tng_studio.learning.models import ModelError
+from tng_studio.learning.onnx_detector import compile_detector
 from tng_studio.learning.train_detection import job_detection
 from tng_studio.store import ProjectStore
 
@@ -198,21 +199,44 @@ def test_the_detector_overfits_a_small_batch_of_real_frames(l1: Trained) -> None
     assert metrics["confidence_min"] > 0.5, metrics
 
 
-def test_a_loaded_detector_runs_on_onnxruntime_with_torch_results(l1: Trained) -> None:
+def test_a_loaded_detector_runs_its_published_int8_graph_close_to_torch(l1: Trained) -> None:
     with ProjectStore.open(l1.root) as store:
         record = store.model(l1.model_id)
         fast = load_detection(store, record, l1.encoder.id, SIZE)
         slow = load_detection(store, record, l1.encoder.id, SIZE, runtime=False)
-        assert fast.detector.runtime is not None and slow.detector.runtime is None
         held = split_passes(store).held_out[record.trajectory_id or 0]
         assert held is not None
         data = map_data(store, l1.encoder.id, [held], augment=False)
+    assert fast.detector.runtime is not None and fast.detector.runtime.precision == "int8"
+    assert slow.detector.runtime is None
+    boxes, conf = fast.detector.detect(data.c3, data.c4, data.c5)
+    want_boxes, want_conf = slow.detector.detect(data.c3, data.c4, data.c5)
+    # Measured on L1's held-out pass: box centres 0.3-0.5 px apart on average (of 160 px).
+    centre = np.abs((boxes[:, 0] + boxes[:, 2]) - (want_boxes[:, 0] + want_boxes[:, 2])) / 2
+    assert centre.mean() < 1.0 and np.percentile(centre, 95) < 3.0, (centre.mean(), np.percentile(centre, 95))
+    assert np.abs(conf - want_conf).max() < 0.05
+    # The job measured both; the int8 graph drives about as well offline.
+    m = record.metrics
+    assert m["runtime"] == "onnxruntime int8"
+    assert abs(m["held_out"]["w_mae_rad_s"] - m["held_out_float32"]["w_mae_rad_s"]) < 0.02, m
+    assert abs(m["held_out"]["iou_mean"] - m["held_out_float32"]["iou_mean"]) < 0.01, m
+
+
+def test_the_float32_inference_graph_equals_the_torch_detector(l1: Trained) -> None:
+    """Folded normalisation, merged subnets and one output: the same function (a detector published
+    without an int8 graph runs on it)."""
+    with ProjectStore.open(l1.root) as store:
+        record = store.model(l1.model_id)
+        detector = load_detection(store, record, l1.encoder.id, SIZE, runtime=False).detector
+        data = map_data(store, l1.encoder.id, [store.passes("L1")[0]], augment=False)
+    runtime = compile_detector(detector, "test detector")
+    assert runtime is not None and runtime.precision == "fp32"
     n = min(len(data), 64)
-    boxes, conf = fast.detector.detect(data.c3[:n], data.c4[:n], data.c5[:n])
-    want_boxes, want_conf = slow.detector.detect(data.c3[:n], data.c4[:n], data.c5[:n])
-    # Measured: logits equal to 6e-6, so the same anchor wins; boxes to a thousandth of a pixel.
-    np.testing.assert_allclose(boxes, want_boxes, rtol=0, atol=1e-3)
-    np.testing.assert_allclose(conf, want_conf, rtol=0, atol=1e-5)
+    logits, deltas = runtime.run(data.c3[:n], data.c4[:n], data.c5[:n])
+    with torch.no_grad():
+        want_logits, want_deltas = detector(*(torch.from_numpy(np.asarray(x[:n], np.float32)) for x in (data.c3, data.c4, data.c5)))
+    np.testing.assert_allclose(logits, want_logits.numpy(), rtol=0, atol=1e-4)
+    np.testing.assert_allclose(deltas, want_deltas.numpy(), rtol=0, atol=1e-4)
 
 
 def test_a_published_model_loads_only_where_it_fits(l1: Trained) -> None:

@@ -4,7 +4,9 @@ encoder + the active vertex's controller + the classifier + the recogniser check
 
     python -m tng_studio.learning.bench_step --project demo [--trajectory T5] [-n 200] [--json]
 
-Steps are timed on ``n`` real frames of the vertex's last pass, in driving order: a recogniser's
+Steps are timed on ``n`` real frames of the vertex's last pass, in driving order, each step followed
+by a bare encoder pass on the same frame (the ratio's denominator is their median), so that a change
+of load on the shared machine falls on both. A recogniser's
 feature gate (place_gate) lets only frames that look like its place go on to keypoint matching, so
 the cost varies along the route; the mean, median and 95th percentile are reported, beside the
 same steps with keypoints on every frame.
@@ -134,9 +136,23 @@ def run(project: str, trajectory: str | None = None, n: int = 200) -> dict[str, 
             times.append((time.perf_counter() - t0) * 1000)
         return times
 
-    encoder_ms = timed(encoder_only)
+    def interleaved(fn: Callable[[np.ndarray], object], bare: Callable[[np.ndarray], object]) -> tuple[list[float], list[float]]:
+        """Each frame timed through ``fn`` and then through the bare encoder pass, so that a change of
+        load on the shared machine falls on both; the bare pass comes second, warm from the step's
+        own encoder run (if anything, that flatters the denominator: the ratio errs high)."""
+        steps, bares = [], []
+        for image in images:
+            t0 = time.perf_counter()
+            fn(image)
+            t1 = time.perf_counter()
+            bare(image)
+            t2 = time.perf_counter()
+            steps.append((t1 - t0) * 1000)
+            bares.append((t2 - t1) * 1000)
+        return steps, bares
+
+    gated_ms, encoder_ms = interleaved(step, encoder_only)
     features = encoder.encode_pooled(images[0][None])
-    gated_ms = timed(step)
     ungated_ms = timed(lambda im: step(im, gated=False))
     through = [step(im) for im in images]
     parts = {
@@ -153,8 +169,9 @@ def run(project: str, trajectory: str | None = None, n: int = 200) -> dict[str, 
     }
     if detection is not None:
         detection.reset()
+        det_ms, det_encoder_ms = interleaved(detection_step, encoder_only)
+        parts["detection_encoder_ms"] = statistics.median(det_encoder_ms)
         parts["encoder_maps_ms"] = statistics.median(timed(lambda im: encoder.encode(im[None])))
-        det_ms = timed(detection_step)
         parts["detection_step_mean_ms"] = statistics.fmean(det_ms)
         parts["detection_step_p95_ms"] = float(np.percentile(det_ms, 95))
     return {
@@ -173,8 +190,9 @@ def run(project: str, trajectory: str | None = None, n: int = 200) -> dict[str, 
         "navigator_step_over_encoder": round(parts["navigator_step_mean_ms"] / parts["encoder_ms"], 2),
         **(
             {
-                "detection_step_over_encoder": round(parts["detection_step_mean_ms"] / parts["encoder_ms"], 2),
-                "detection_step_p95_over_encoder": round(parts["detection_step_p95_ms"] / parts["encoder_ms"], 2),
+                # Over the bare pooled pass timed beside these steps (the maps pass costs a little more).
+                "detection_step_over_encoder": round(parts["detection_step_mean_ms"] / parts["detection_encoder_ms"], 2),
+                "detection_step_p95_over_encoder": round(parts["detection_step_p95_ms"] / parts["detection_encoder_ms"], 2),
             }
             if detection is not None
             else {}
@@ -215,7 +233,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"  navigator step (next edge only) / bare encoder: {result['navigator_step_over_encoder']:.2f}")
         if "detection_step_over_encoder" in result:
             print(
-                f"  with the detection controller (encoder {result['encoder_maps_ms']:.2f} ms with maps): step / bare encoder: "
+                f"  with the detection controller (bare encoder {result['detection_encoder_ms']:.2f} ms beside it, "
+                f"{result['encoder_maps_ms']:.2f} ms with maps): step / bare encoder: "
                 f"mean {result['detection_step_over_encoder']:.2f}, p95 {result['detection_step_p95_over_encoder']:.2f}"
             )
     return 0

@@ -102,7 +102,7 @@ from tng_studio.learning.features import (
 )
 from tng_studio.learning.heads import CommandScale, History, Progress, ProgressCallback, TrainingError
 from tng_studio.learning.models import ModelError, check_compatible
-from tng_studio.learning.onnx_heads import OnnxDetector, compile_detector
+from tng_studio.learning.onnx_detector import OnnxDetector, compile_detector, graph_tensor, tensor_graph
 from tng_studio.learning.sim_views import render_views, stale_views
 from tng_studio.store import Frame, ModelRecord, Pass, ProjectStore
 
@@ -349,7 +349,7 @@ class Detector(nn.Module):
     def __init__(self, config: DetectionConfig, input_size: tuple[int, int]) -> None:
         super().__init__()
         self.config = config
-        self.runtime: OnnxDetector | None = None  # set when a published detector is loaded (onnx_heads)
+        self.runtime: OnnxDetector | None = None  # onnxruntime graph (onnx_detector): set by the job or on loading
         self.input_size = (int(input_size[0]), int(input_size[1]))
         self.map_shapes = {name: feature_shapes(self.input_size)[name] for name in LEVELS}
         c = config.channels
@@ -994,13 +994,18 @@ class DetectionController:
 
 
 def model_payload(detector: Detector) -> dict[str, Any]:
-    """What the model file holds besides its kind and metadata."""
-    return {
+    """What the model file holds besides its kind and metadata: the weights, and the int8 runtime
+    graph when the training job built one (``onnx_detector``)."""
+    payload: dict[str, Any] = {
         "format": FORMAT_VERSION,
         "state_dict": detector.state_dict(),
         "config": detector.config.to_dict(),
         "input_size": list(detector.input_size),
     }
+    if detector.runtime is not None and detector.runtime.precision == "int8":
+        payload["runtime_graph"] = graph_tensor(detector.runtime.graph)
+        payload["runtime_precision"] = "int8"
+    return payload
 
 
 def _read_model_file(store: ProjectStore, record: ModelRecord) -> dict[str, Any]:
@@ -1033,8 +1038,8 @@ def load_detection(
     """A ready :class:`DetectionController` from a published detection model, after checking that it was
     trained in this project, on this encoder and input size, for a trajectory the project still has
     (``models.check_compatible``). ``control`` overrides settings of the published :class:`ControlConfig`.
-    The detector runs on onnxruntime (:func:`~tng_studio.learning.onnx_heads.compile_detector`)
-    unless ``runtime`` is False.
+    The detector runs on onnxruntime (:func:`~tng_studio.learning.onnx_detector.compile_detector`: the
+    int8 graph the model file carries, else the float32 inference graph) unless ``runtime`` is False.
 
     Raises:
         ModelError: the record is not a detection model, does not match, or its file is missing or corrupt.
@@ -1055,5 +1060,9 @@ def load_detection(
         raise ModelError(f"model {record.id}: weights do not fit this code's detector ({e}); retrain it") from e
     detector.eval()
     if runtime:
-        detector.runtime = compile_detector(detector, detector.map_shapes, f"detector {record.id}")
+        graph = data.get("runtime_graph")
+        precision = data.get("runtime_precision", "int8")
+        if graph is not None and (not isinstance(graph, torch.Tensor) or precision != "int8"):
+            raise ModelError(f"model {record.id}: malformed runtime graph in the model file; retrain it")
+        detector.runtime = compile_detector(detector, f"detector {record.id}", tensor_graph(graph) if graph is not None else None)
     return DetectionController(detector, ControlConfig.from_dict({**record.meta.get("control", {}), **(control or {})}))

@@ -1,4 +1,4 @@
-"""The heads (regression controller, trajectory classifier, detector) run by onnxruntime at control time.
+"""The MLP heads (regression controller, trajectory classifier) run by onnxruntime at control time.
 
 A head is an MLP of ``nn.Linear`` and ``nn.ReLU`` layers; its ONNX graph is written directly from
 the weights (``MatMul``, ``Add``, ``Relu``: no tracing, a few milliseconds) and run on a session
@@ -12,14 +12,11 @@ float32 onnxruntime (kept float32: its weights are 3 MB). What the int8 weights 
 on the held-out passes of five office trajectories: outputs within 0.01 of float32 (range ±1.5),
 held-out error the same to 0.001 (``tests/test_onnx_heads.py`` checks it on ``loops``).
 
-The detector (feature pyramid and subnets on the c3-c5 maps, :mod:`~tng_studio.learning.detection`)
-is exported by torch's ONNX exporter and kept float32: 1.7 ms against 9.9 ms in eager torch per
-frame, measured in one run (outputs equal to 6e-6 on logits up to 9.5).
+The detector has a module of its own (:mod:`~tng_studio.learning.onnx_detector`).
 
-Training stays in torch (:mod:`tng_studio.learning.heads`); :func:`compile_head` and
-:func:`compile_detector` are called when a saved head is loaded (:mod:`tng_studio.learning.models`,
-``detection.load_detection``). Without onnxruntime the heads run in torch, with the same float32
-results.
+Training stays in torch (:mod:`tng_studio.learning.heads`); :func:`compile_head` is called when a
+saved head is loaded (:mod:`tng_studio.learning.models`). Without onnxruntime the heads run in
+torch, with the same float32 results.
 """
 
 from __future__ import annotations
@@ -27,13 +24,10 @@ from __future__ import annotations
 import importlib
 import logging
 import tempfile
-import warnings
-from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
-import torch
 from torch import nn
 
 from tng_studio.learning.encoder import ort_session
@@ -122,51 +116,4 @@ def compile_head(net: nn.Sequential, name: str, precision: HeadPrecision) -> Onn
         log.warning("%s runs in torch: onnxruntime is unavailable (%s)", name, e)
     except Exception as e:
         log.warning("%s runs in torch: onnxruntime cannot build it (%s: %s)", name, type(e).__name__, e)
-    return None
-
-
-class OnnxDetector:
-    """A detector's forward pass on onnxruntime: ``run(c3, c4, c5) -> (logits (N, K), deltas (N, K, 4))``."""
-
-    NAMES = ("c3", "c4", "c5")
-
-    def __init__(self, detector: nn.Module, map_shapes: Mapping[str, tuple[int, ...]]) -> None:
-        importlib.import_module("onnxruntime")
-        dummy = tuple(torch.zeros(1, *map_shapes[name]) for name in self.NAMES)
-        was_training = detector.training
-        detector.eval()
-        try:
-            with warnings.catch_warnings(), tempfile.TemporaryDirectory(prefix="tng-detector-") as work:
-                path = Path(work) / "detector.onnx"
-                # The tracer warns about shapes it takes as constants: they are fixed for this detector.
-                warnings.simplefilter("ignore")
-                torch.onnx.export(
-                    detector,
-                    dummy,
-                    str(path),
-                    input_names=list(self.NAMES),
-                    output_names=["logits", "deltas"],
-                    dynamic_axes={k: {0: "batch"} for k in (*self.NAMES, "logits", "deltas")},
-                    opset_version=17,
-                    dynamo=False,
-                )
-                data = path.read_bytes()
-        finally:
-            detector.train(was_training)
-        self.session = _session(data)
-
-    def run(self, c3: np.ndarray, c4: np.ndarray, c5: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        feed = {name: np.ascontiguousarray(x, dtype=np.float32) for name, x in zip(self.NAMES, (c3, c4, c5), strict=True)}
-        logits, deltas = self.session.run(["logits", "deltas"], feed)
-        return np.asarray(logits), np.asarray(deltas)
-
-
-def compile_detector(detector: nn.Module, map_shapes: Mapping[str, tuple[int, ...]], name: str) -> OnnxDetector | None:
-    """An :class:`OnnxDetector`, or None (the detector then runs in torch), the reason logged."""
-    try:
-        return OnnxDetector(detector, map_shapes)
-    except ImportError as e:
-        log.warning("%s runs in torch: onnxruntime is unavailable (%s)", name, e)
-    except Exception as e:
-        log.warning("%s runs in torch: it cannot be exported to onnxruntime (%s: %s)", name, type(e).__name__, e)
     return None

@@ -19,6 +19,7 @@ always straight 0.108). Print it with
 from __future__ import annotations
 
 import sys
+import time
 from collections.abc import Sequence
 from typing import Any, Literal
 
@@ -39,6 +40,7 @@ from tng_studio.learning.detection import (
 from tng_studio.learning.features import data_hash, split_passes
 from tng_studio.learning.heads import Progress, TrainingError
 from tng_studio.learning.models import ModelError, project_id, publish
+from tng_studio.learning.onnx_detector import compile_detector
 from tng_studio.store import ProjectStore, Trajectory
 
 _BACKENDS = ("auto", "onnx", "torch")
@@ -100,7 +102,11 @@ def job_detection(ctx: JobContext) -> int | None:
         ctx.progress(0.25 + 0.7 * p.fraction, p.epoch, p.loss)
 
     detector, history = train_detection(data, cfg, input_size, report)
+    started = time.perf_counter()
+    detector.runtime = compile_detector(detector, f"{t.name} detector", quantize_on={n: getattr(data, n) for n in ("c3", "c4", "c5")})
     del data  # hundreds of MB of maps
+    if detector.runtime is not None:
+        ctx.log(f"onnxruntime {detector.runtime.precision} graph built in {time.perf_counter() - started:.1f} s")
     frames = [f for p in train_passes for f in store.frames(p.id)]
     control = ControlConfig.from_dict({"speed": round(straight_speed(frames), 3), **control_overrides})
     metrics: dict[str, Any] = {
@@ -112,8 +118,15 @@ def job_detection(ctx: JobContext) -> int | None:
         "views_seconds": views_seconds,
     }
     if held:
-        metrics["held_out"] = detection_metrics(detector, map_data(store, encoder.id, [held], augment=False), control.min_confidence)
+        held_data = map_data(store, encoder.id, [held], augment=False)
+        # Measured on the graph that will drive (int8 when built), and on the float32 network beside it.
+        metrics["held_out"] = detection_metrics(detector, held_data, control.min_confidence)
         metrics["held_out_pass"] = held.number
+        if detector.runtime is not None:
+            metrics["runtime"] = f"onnxruntime {detector.runtime.precision}"
+            runtime, detector.runtime = detector.runtime, None
+            metrics["held_out_float32"] = detection_metrics(detector, held_data, control.min_confidence)
+            detector.runtime = runtime
     ctx.log(f"metrics {metrics}")
     meta = {
         "encoder": encoder.id,
