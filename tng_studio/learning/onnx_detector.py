@@ -33,7 +33,7 @@ import tempfile
 import warnings
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 import torch
@@ -43,6 +43,9 @@ from torch import nn
 from tng_studio.learning.encoder import ort_session
 from tng_studio.learning.encoder_int8 import QuietQuantizer
 
+if TYPE_CHECKING:  # detection imports this module
+    from tng_studio.learning.detection import Detector
+
 log = logging.getLogger(__name__)
 
 DetectorPrecision = Literal["fp32", "int8"]
@@ -50,10 +53,11 @@ NAMES = ("c3", "c4", "c5")
 CALIBRATION_FRAMES = 200  # training frames whose maps fix the int8 activation ranges
 
 
-def _conv(weight: torch.Tensor, bias: torch.Tensor) -> nn.Conv2d:
+def _conv(weight: torch.Tensor, bias: torch.Tensor | None) -> nn.Conv2d:
     out, c_in, k, _ = weight.shape
     conv = nn.Conv2d(c_in, out, k, padding=k // 2)
     conv.weight.data = weight.detach().clone()
+    assert bias is not None and conv.bias is not None  # every detector conv has a bias
     conv.bias.data = bias.detach().clone()
     return conv
 
@@ -62,8 +66,12 @@ class InferenceDetector(nn.Module):
     """``Detector.forward`` rearranged for inference (see the module notes): ``(c3, c4, c5) -> raw``
     of shape (N, A + 4A, positions), levels c3, c4, c5 one after another, rows then columns."""
 
-    def __init__(self, detector: nn.Module) -> None:
+    context_mean: torch.Tensor
+    context_projection: torch.Tensor
+
+    def __init__(self, trained: Detector) -> None:
         super().__init__()
+        detector: Any = trained  # its submodules are read as the layers they are
         cfg = detector.config
         self.coord_channels = bool(cfg.coord_channels)
         self.context = int(cfg.context_components)
@@ -122,7 +130,7 @@ class InferenceDetector(nn.Module):
         return torch.cat(outs, dim=2)
 
 
-def inference_graph(detector: nn.Module) -> bytes:
+def inference_graph(detector: Detector) -> bytes:
     """The float32 ONNX graph of :class:`InferenceDetector` (batch size free)."""
     net = InferenceDetector(detector).eval()
     dummy = tuple(torch.zeros(1, *detector.map_shapes[name]) for name in NAMES)
@@ -132,7 +140,7 @@ def inference_graph(detector: nn.Module) -> bytes:
         torch.onnx.export(
             net,
             dummy,
-            buffer,
+            buffer,  # type: ignore[arg-type]  # a file-like object is accepted
             input_names=list(NAMES),
             output_names=["raw"],
             dynamic_axes={k: {0: "batch"} for k in (*NAMES, "raw")},
@@ -163,7 +171,8 @@ def quantize_graph(graph: bytes, feeds: Sequence[Mapping[str, np.ndarray]]) -> b
             self.items = iter(feeds)
 
         def get_next(self) -> dict[str, np.ndarray] | None:
-            return next(self.items, None)  # type: ignore[arg-type]
+            item = next(self.items, None)
+            return None if item is None else dict(item)
 
     with tempfile.TemporaryDirectory(prefix="tng-detector-") as work:
         plain, prepared, quantized = (Path(work) / f"{n}.onnx" for n in ("plain", "prepared", "int8"))
@@ -206,7 +215,7 @@ class OnnxDetector:
         return logits, deltas
 
 
-def build_runtime(detector: nn.Module, calibration: Sequence[Mapping[str, np.ndarray]] | None = None) -> tuple[OnnxDetector, bytes]:
+def build_runtime(detector: Detector, calibration: Sequence[Mapping[str, np.ndarray]] | None = None) -> tuple[OnnxDetector, bytes]:
     """An :class:`OnnxDetector` of a trained detector and its graph's bytes: int8 calibrated on
     ``calibration`` feeds (:func:`calibration_sample`), or float32 without."""
     graph = inference_graph(detector)
@@ -217,7 +226,7 @@ def build_runtime(detector: nn.Module, calibration: Sequence[Mapping[str, np.nda
 
 
 def compile_detector(
-    detector: nn.Module,
+    detector: Detector,
     name: str,
     graph: bytes | None = None,
     quantize_on: Mapping[str, np.ndarray] | None = None,
