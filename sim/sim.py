@@ -128,6 +128,7 @@ class Sim:
         self.dt = 1.0 / self.config.control_hz
         self._static_obstacles = self._obstacle_corners()
         self._walkers: list[_Walker] = []
+        self._walker_poses: list[Pose2D] = []
         self._pose = Pose2D(0.0, 0.0, 0.0)
         self._started = False
 

@@ -13,6 +13,8 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
+import numpy as np
+
 from sim.geometry import Polyline, wrap_angle
 from sim.sim import Sim
 from sim.world import Pose2D
@@ -152,6 +154,28 @@ def run_episode(
     )
 
 
+LAP_START_LATERAL_M = 0.1  # a lap starts up to this far to either side of the route...
+LAP_START_YAW_DEG = 5.0  # ...turned up to this much from it (within the safety driver's hand-back limits)
+LAP_START_CLEARANCE_M = 0.3  # and at least this far from any obstacle
+
+
+def lap_start(sim: Sim, route: str, seed: int) -> tuple[float, Pose2D]:
+    """A lap's start from ``seed``: a uniformly random place along the loop (metres), the robot
+    shifted sideways and turned a little from the route there."""
+    rng = np.random.default_rng(seed)
+    r = sim.world.route(route)
+    line = Polyline.of(r.waypoints, r.closed)
+    for _ in range(20):
+        s = float(rng.uniform(0.0, line.length)) if r.closed else 0.0
+        on = line.pose_at(s)
+        d = float(rng.uniform(-LAP_START_LATERAL_M, LAP_START_LATERAL_M))
+        yaw = math.radians(float(rng.uniform(-LAP_START_YAW_DEG, LAP_START_YAW_DEG)))
+        pose = Pose2D(on.x - d * math.sin(on.theta), on.y + d * math.cos(on.theta), on.theta + yaw)
+        if sim.clearance(pose) >= LAP_START_CLEARANCE_M:
+            return s, pose
+    return 0.0, line.pose_at(0.0)
+
+
 @dataclass
 class LapResult:
     """One lap of a loop by a vertex controller with the safety driver (Table 1)."""
@@ -168,6 +192,7 @@ class LapResult:
     collisions: int
     wall_s: float
     trace: list[tuple[float, float, bool]] = field(default_factory=list)
+    start_m: float = 0.0  # where along the loop the lap started (lap_start)
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -183,14 +208,17 @@ def run_lap(
     safety: SafetySettings | None = None,
     trace_every: int = 5,
 ) -> LapResult:
-    """One lap of ``route`` from its start with ``controller`` driving and the safety driver watching."""
+    """One lap of ``route`` with ``controller`` driving and the safety driver watching, from a start
+    drawn from ``seed`` (:func:`lap_start`): laps of a deterministic simulator from one pose would
+    all be the same lap."""
     from tng_studio.navigation.planner import Leg, Plan
 
     started = time.perf_counter()
     r = sim.world.route(route)
     line = Polyline.of(r.waypoints, r.closed)
-    obs = sim.reset(seed, route)
-    lap = Plan((Leg(route, 0.0, line.length, line.length, None),))
+    start_m, start = lap_start(sim, route, seed)
+    obs = sim.reset(seed, start)
+    lap = Plan((Leg(route, start_m, start_m + line.length, line.length, None),))
     driver = SafetyDriver(sim.world, lap, sim.pose, safety, speed=r.speed)
     limit_s = 3.0 * line.length / max(r.speed, 0.1) + 30.0
     trace: list[tuple[float, float, bool]] = []
@@ -217,4 +245,5 @@ def run_lap(
         collisions=collisions,
         wall_s=time.perf_counter() - started,
         trace=trace,
+        start_m=round(start_m, 2),
     )
