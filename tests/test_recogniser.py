@@ -348,10 +348,6 @@ def test_the_feature_gate_keeps_every_fire_and_skips_keypoints_elsewhere(scene: 
     assert Recogniser.from_dict(json.loads(json.dumps(rec.to_dict())), lambda name: kept[0]).gate is None  # older files: no gate
     with pytest.raises(GateError, match="got 7 features, expected 1280"):
         gate.similarity(np.zeros(7, np.float32))
-    # Many frames at once (goal calibration screens a whole trajectory): the same similarities.
-    np.testing.assert_allclose(gate.similarities(away), [gate.similarity(f) for f in away], rtol=0, atol=1e-5)
-    with pytest.raises(GateError, match=r"shape \(3, 7\), expected \(N, 1280\)"):
-        gate.similarities(np.zeros((3, 7), np.float32))
     with pytest.raises(GateError, match="negatives must be a non-empty"):
         calibrate_gate(encoder.id, pooled(kept), near, near[:0])
     with pytest.raises(GateError, match="groups must name the pass of each of the"):

@@ -87,13 +87,6 @@ class FeatureGate:
         n = float(np.linalg.norm(v))
         return float((self.vectors @ v).max() / n) if n > 0 else -1.0
 
-    def similarities(self, pooled: np.ndarray) -> np.ndarray:
-        """:meth:`similarity` of every row of ``pooled`` (N, D) at once."""
-        x = np.asarray(pooled, np.float32)
-        if x.ndim != 2 or x.shape[1] != self.center.shape[0]:
-            raise GateError(f"feature gate: got features of shape {x.shape}, expected (N, {self.center.size}) (encoder {self.encoder})")
-        return (_unit_rows(x - self.center) @ self.vectors.T).max(axis=1)
-
     def passes(self, pooled: np.ndarray) -> tuple[bool, float]:
         s = self.similarity(pooled)
         return s >= self.threshold, s

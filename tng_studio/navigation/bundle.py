@@ -22,7 +22,6 @@ from tng_studio.learning.encoder import Encoder, EncoderOutput, load_encoder
 from tng_studio.learning.features import TrainingError, load_pass_features
 from tng_studio.learning.heads import ClassifierHead, CommandScale
 from tng_studio.learning.models import load_classifier, load_regression
-from tng_studio.learning.place_gate import calibrate_gate
 from tng_studio.learning.recogniser import Confirmation, Recogniser, RecogniserError, calibrate, describe
 from tng_studio.navigation.planner import GraphEdge
 from tng_studio.store import ProjectStore
@@ -36,7 +35,6 @@ GOAL_CANDIDATES = 8  # recorded frames per pass most like the goal by features, 
 GOAL_SCAN_M = 1.0  # ...and, unless one is a clear match, a recorded frame every this many metres (look-alike corridors)
 GOAL_SURE_FACTOR = 3  # a clear match: this many times the recogniser's minimum inliers
 GOAL_CANDIDATE_PROBABILITY = 0.05  # trajectories this likely by g are searched for the goal too (shared corridors)
-GOAL_HARD_NEGATIVES = 60  # frames elsewhere most like the goal by features, calibrated on even if the gate refuses them
 APPROACH_REPLAY_M = 6.0  # how far before a place the recording is replayed to learn where its recogniser fires
 CONFIRM_FRAMES = 2  # consecutive fires that recognise a place (as the navigator and the offline metrics)
 
@@ -51,7 +49,6 @@ class Memory:
     """The recorded frames of one trajectory: unit-length pooled features and where they were taken."""
 
     features: np.ndarray  # (N, D) float32, L2-normalised
-    pooled: np.ndarray  # (N, D) float32, the encoder's pooled features as they are (for feature gates)
     at_m: np.ndarray  # (N,) odometry metres along the trajectory
     pass_ids: np.ndarray  # (N,)
     images: tuple[str, ...]  # (N,) project-relative image paths
@@ -85,11 +82,9 @@ class Goal:
         k, n, _ = self.matched.get(self.vertex, (0, 0, 0))
         shown = f", seen on {k}/{n} passes" if n else ""
         also = f" (also searched {'; '.join(others)})" if others else ""
-        gate = self.recogniser.gate
-        screened = f"; {100 * gate.negatives_passed:.0f}% of the route elsewhere goes on to keypoints" if gate else ""
         return (
             f"goal on {self.vertex} at {self.at_m:.1f} m (g = {p:.2f}{shown}){also}; recogniser needs "
-            f"{self.recogniser.settings.min_inliers} inliers, fires {self.approach_m:.1f} m before the place{screened}"
+            f"{self.recogniser.settings.min_inliers} inliers, fires {self.approach_m:.1f} m before the place"
         )
 
 
@@ -228,36 +223,19 @@ class NavigationModels:
         m = self.memory[vertex]
         # One image is a narrow view of the place: the recorded frames that match it best (taken a
         # little to either side on other passes) join it as snapshots; calibration keeps the useful ones.
-        near, away = [], []
-        for k, (at, pid) in enumerate(zip(m.at_m, m.pass_ids, strict=True)):
+        positives, negatives = [], []
+        for k, (rel, at, pid) in enumerate(zip(m.images, m.at_m, m.pass_ids, strict=True)):
             if int(pid) not in places or k == extra[int(pid)]:
                 continue
             gap = wrapped_gap(at - places[int(pid)], m.pass_length(int(pid)))
             if GOAL_NEAR_M[0] <= gap <= GOAL_NEAR_M[1]:
-                near.append(k)
-            elif abs(gap) > GOAL_AWAY_M:
-                away.append(k)
-        if not near or not away:
-            raise NavigationError(
-                f"goal image: placed on {vertex} at {places}, but its passes have {len(near)} frames at the place and {len(away)} "
-                f"elsewhere; need both to calibrate the goal recogniser (record the trajectory again)"
-            )
-        # The feature gate first (place_gate), from every frame at the place: elsewhere, only the
-        # frames it lets through can reach keypoints while navigating, so they (and the most similar
-        # of the rest) are what the keypoint thresholds are calibrated on.
-        shots = list(extra.values())
-        gate = calibrate_gate(
-            self.encoder.id, np.concatenate([encoded.pooled, m.pooled[shots]]), m.pooled[near], m.pooled[away], groups=m.pass_ids[near]
-        )
-        similarity = gate.similarities(m.pooled[away])
-        hardest = np.argsort(-similarity)[:GOAL_HARD_NEGATIVES]
-        negatives_idx = np.union1d(np.flatnonzero(similarity >= gate.threshold), hardest)
-        positives = [self.store.load_image(m.images[k]) for k in near]
-        negatives = [self.store.load_image(m.images[away[int(k)]]) for k in negatives_idx]
-        snapshots = [image, *(self.store.load_image(m.images[i]) for i in shots)]
-        names = ["goal", *(m.images[i] for i in shots)]
+                positives.append(self.store.load_image(rel))
+            elif abs(gap) > GOAL_AWAY_M and k % 3 == 0:
+                negatives.append(self.store.load_image(rel))
+        snapshots = [image, *(self.store.load_image(m.images[i]) for i in extra.values())]
+        names = ["goal", *(m.images[i] for i in extra.values())]
         try:
-            recogniser = calibrate(snapshots, positives, negatives, names=names, keep=[0]).with_gate(gate)
+            recogniser = calibrate(snapshots, positives, negatives, names=names, keep=[0])
         except RecogniserError as exc:
             raise NavigationError(f"goal image: {exc}") from exc
         approach = self._approach(recogniser, m, places)
@@ -309,11 +287,8 @@ class NavigationModels:
             gaps = np.array([wrapped_gap(at - place, m.pass_length(pid)) for at in m.at_m[idx]])
             window = (gaps >= -APPROACH_REPLAY_M) & (gaps <= 1.0)
             for k, gap in sorted(zip(idx[window], gaps[window], strict=True), key=lambda kg: kg[1]):  # in driving order
-                # As the navigator checks it: the feature gate first, keypoints for what it lets through.
-                decision = recogniser.screen(m.pooled[k])
-                if decision is None:
-                    decision = recogniser.check_features(describe(self.store.load_image(m.images[k]), recogniser.settings.features))
-                if confirm.update(decision.fired):
+                image = self.store.load_image(m.images[k])
+                if confirm.update(recogniser.check_features(describe(image, recogniser.settings.features)).fired):
                     offsets.append(-float(gap))
                     break
         return max(float(np.median(offsets)), 0.0) if offsets else 0.0
@@ -348,6 +323,6 @@ def _memory(store: ProjectStore, encoder_id: str, trajectory_id: int, name: str)
         at.extend(frames[int(i)].odom_distance for i in pf.frame_ids)
         images.extend(frames[int(i)].image for i in pf.frame_ids)
         pids.extend([p.id] * len(pf.frame_ids))
-    pooled = np.concatenate(feats).astype(np.float32)
-    f = pooled / np.maximum(np.linalg.norm(pooled, axis=1, keepdims=True), 1e-9)
-    return Memory(f, pooled, np.asarray(at), np.asarray(pids), tuple(images), float(np.median([p.distance for p in passes])))
+    f = np.concatenate(feats).astype(np.float32)
+    f /= np.maximum(np.linalg.norm(f, axis=1, keepdims=True), 1e-9)
+    return Memory(f, np.asarray(at), np.asarray(pids), tuple(images), float(np.median([p.distance for p in passes])))
