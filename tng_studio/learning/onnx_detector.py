@@ -215,14 +215,13 @@ class OnnxDetector:
         return logits, deltas
 
 
-def build_runtime(detector: Detector, calibration: Sequence[Mapping[str, np.ndarray]] | None = None) -> tuple[OnnxDetector, bytes]:
-    """An :class:`OnnxDetector` of a trained detector and its graph's bytes: int8 calibrated on
-    ``calibration`` feeds (:func:`calibration_sample`), or float32 without."""
+def build_runtime(detector: Detector, calibration: Sequence[Mapping[str, np.ndarray]] | None = None) -> OnnxDetector:
+    """An :class:`OnnxDetector` of a trained detector: int8 calibrated on ``calibration`` feeds
+    (:func:`calibration_sample`), or float32 without. Its ``graph`` holds the ONNX bytes."""
     graph = inference_graph(detector)
-    precision: DetectorPrecision = "fp32"
     if calibration:
-        graph, precision = quantize_graph(graph, calibration), "int8"
-    return OnnxDetector(graph, detector.anchors_per_position, precision), graph
+        return OnnxDetector(quantize_graph(graph, calibration), detector.anchors_per_position, "int8")
+    return OnnxDetector(graph, detector.anchors_per_position, "fp32")
 
 
 def compile_detector(
@@ -238,7 +237,7 @@ def compile_detector(
     try:
         if graph is not None:
             return OnnxDetector(graph, detector.anchors_per_position, "int8")
-        return build_runtime(detector, calibration_sample(quantize_on) if quantize_on is not None else None)[0]
+        return build_runtime(detector, calibration_sample(quantize_on) if quantize_on is not None else None)
     except ImportError as e:
         log.warning("%s runs in torch: onnxruntime is unavailable (%s)", name, e)
     except Exception as e:
