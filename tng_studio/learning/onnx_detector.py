@@ -2,7 +2,7 @@
 int8 when its training job calibrated one.
 
 Training stays in torch (:class:`~tng_studio.learning.detection.Detector`). For inference the same
-function is rearranged (:class:`InferenceDetector`; equal outputs to 1e-5, checked by
+function is rearranged (:class:`InferenceDetector`; equal outputs to 1e-4, checked by
 ``tests/test_detection.py``):
 
 - the per-channel standardisation of the c3-c5 maps is folded into the lateral 1x1 convolutions;
@@ -41,7 +41,6 @@ import torch.nn.functional as F
 from torch import nn
 
 from tng_studio.learning.encoder import ort_session
-from tng_studio.learning.encoder_int8 import QuietQuantizer
 
 if TYPE_CHECKING:  # detection imports this module
     from tng_studio.learning.detection import Detector
@@ -182,17 +181,16 @@ def quantize_graph(graph: bytes, feeds: Sequence[Mapping[str, np.ndarray]]) -> b
         last = [n.name for n in onnx.load(str(prepared)).graph.node if n.op_type == "Conv" and n.name.startswith("/last")]
         if len(last) != len(NAMES):
             raise RuntimeError(f"quantize_graph: expected one last convolution per level, found {last}")
-        with QuietQuantizer("consider to run pre-processing"):
-            quantize_static(
-                str(prepared),
-                str(quantized),
-                _Reader(),
-                quant_format=QuantFormat.QDQ,
-                per_channel=True,
-                activation_type=QuantType.QUInt8,
-                weight_type=QuantType.QInt8,
-                nodes_to_exclude=last,
-            )
+        quantize_static(
+            str(prepared),
+            str(quantized),
+            _Reader(),
+            quant_format=QuantFormat.QDQ,
+            per_channel=True,
+            activation_type=QuantType.QUInt8,
+            weight_type=QuantType.QInt8,
+            nodes_to_exclude=last,
+        )
         return quantized.read_bytes()
 
 
