@@ -13,10 +13,11 @@ from typing import Any
 
 import pytest
 
-from sim.geometry import Polyline
-from sim.sim import GroundTruth, Observation
+from sim.geometry import Polyline, wrap_angle
+from sim.sim import GroundTruth, Observation, Sim, SimConfig
 from sim.world import Pose2D, World
 from tng_studio.navigation.bundle import wrapped_gap
+from tng_studio.navigation.episode import LAP_START_LATERAL_M, LAP_START_YAW_DEG, lap_start
 from tng_studio.navigation.navigator import Navigator
 from tng_studio.navigation.planner import GraphEdge, Leg, Plan, PlanError, along, plan
 from tng_studio.navigation.safety import SafetyDriver, SafetySettings, percentage_autonomy
@@ -71,6 +72,23 @@ def test_the_navigator_takes_camera_and_odometry_only() -> None:
 def test_percentage_autonomy() -> None:
     assert percentage_autonomy(0.0, 100.0) == 100.0
     assert percentage_autonomy(3.0, 100.0) == pytest.approx(97.0)
+
+
+def test_laps_start_at_seeded_places_on_straight_stretches(loops: World) -> None:
+    """Table 1's laps: each seed its own start, near the route, clear of obstacles, never at a corner
+    (where the route's heading is undefined and a start would count as a take-over)."""
+    with Sim(loops, SimConfig()) as sim:
+        for name in ("L1", "L2"):
+            line = Polyline.of(loops.route(name).waypoints, True)
+            starts = [lap_start(sim, name, seed) for seed in range(8)]
+            assert len({round(s, 2) for s, _ in starts}) == 8
+            for s, pose in starts:
+                on = line.pose_at(s)
+                assert math.dist(pose.xy, on.xy) <= LAP_START_LATERAL_M + 1e-9
+                assert abs(math.degrees(wrap_angle(pose.theta - on.theta))) <= LAP_START_YAW_DEG + 1e-9
+                assert sim.clearance(pose) >= 0.3
+                for k in (-1.0, 1.0):
+                    assert abs(wrap_angle(line.heading_at(s + k) - on.theta)) <= math.radians(10.0)
 
 
 def test_safety_driver_takes_over_off_the_path_and_hands_back_on_it(office: World) -> None:

@@ -156,18 +156,23 @@ def run_episode(
 
 LAP_START_LATERAL_M = 0.1  # a lap starts up to this far to either side of the route...
 LAP_START_YAW_DEG = 5.0  # ...turned up to this much from it (within the safety driver's hand-back limits)
-LAP_START_CLEARANCE_M = 0.3  # and at least this far from any obstacle
+LAP_START_CLEARANCE_M = 0.3  # and at least this far from any obstacle...
+LAP_START_STRAIGHT_M = 1.0  # ...on a straight stretch: the route turns less than 10° within this of the start
 
 
 def lap_start(sim: Sim, route: str, seed: int) -> tuple[float, Pose2D]:
-    """A lap's start from ``seed``: a uniformly random place along the loop (metres), the robot
-    shifted sideways and turned a little from the route there."""
+    """A lap's start from ``seed``: a uniformly random place along the loop (metres) away from its
+    corners, the robot shifted sideways and turned a little from the route there. (At a corner the
+    route's heading is undefined: a start there counted as a take-over before the robot moved.)"""
     rng = np.random.default_rng(seed)
     r = sim.world.route(route)
     line = Polyline.of(r.waypoints, r.closed)
-    for _ in range(20):
+    for _ in range(50):
         s = float(rng.uniform(0.0, line.length)) if r.closed else 0.0
         on = line.pose_at(s)
+        bend = max(abs(wrap_angle(line.heading_at(s + k) - on.theta)) for k in (-LAP_START_STRAIGHT_M, LAP_START_STRAIGHT_M))
+        if r.closed and bend > math.radians(10.0):
+            continue
         d = float(rng.uniform(-LAP_START_LATERAL_M, LAP_START_LATERAL_M))
         yaw = math.radians(float(rng.uniform(-LAP_START_YAW_DEG, LAP_START_YAW_DEG)))
         pose = Pose2D(on.x - d * math.sin(on.theta), on.y + d * math.cos(on.theta), on.theta + yaw)
