@@ -138,6 +138,41 @@ def test_a_job_left_running_by_a_runner_that_died_is_failed_saying_so(tmp_path: 
     assert job.error is not None and f"interrupted: its process (pid {gone.pid}) stopped" in job.error and "start it again" in job.error
 
 
+def test_two_runners_on_one_project_each_run_their_own_jobs(small_project: Path) -> None:
+    """Two programs on one project (two `tng-studio train`, or the studio and a command): neither starts
+    the other's queued job, so the first to quit cannot take the other's job down with it."""
+    first, second = JobRunner(small_project), JobRunner(small_project)
+    try:
+        running = first.submit("regression", {"trajectory": "empty"})
+        queued = first.submit("regression", {"trajectory": "empty"})  # waits: one job at a time
+        second.poll()
+        assert second.running() == []
+        assert second.status(queued).status in ("queued", "running", "failed")
+        for job_id in (running, queued):
+            job = first.wait(job_id, timeout=60)
+            assert job.status == "failed" and job.error is not None and "no complete pass" in job.error
+    finally:
+        first.close()
+        second.close()
+
+
+def test_a_job_queued_by_a_runner_that_died_is_failed_saying_so(tmp_path: Path) -> None:
+    import subprocess
+
+    gone = subprocess.Popen(["true"])
+    gone.wait()
+    with ProjectStore.create(tmp_path / "p", "office") as store:
+        job = store.add_job("features", {})
+        store.update_job(job.id, pid=gone.pid)
+    runner = JobRunner(tmp_path / "p")
+    try:
+        job = runner.status(job.id)
+    finally:
+        runner.close()
+    assert job.status == "failed"
+    assert job.error is not None and f"the program that queued it (pid {gone.pid}) stopped before it started" in job.error
+
+
 def test_a_job_stops_when_the_program_that_started_it_dies(small_project: Path) -> None:
     import os
     import signal

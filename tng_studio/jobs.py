@@ -129,12 +129,19 @@ def _alive(pid: int) -> bool:
 
 
 class JobRunner:
-    """Runs a project's jobs in background processes, ``max_parallel`` at a time."""
+    """Runs a project's jobs in background processes, ``max_parallel`` at a time.
+
+    A runner starts only the jobs submitted through it: two programs on one project (two
+    ``tng-studio train`` commands, or the studio and a command) each run their own. (When any
+    runner started any queued job, each ran the other's, and the first to quit killed the other's
+    job with it.) A queued job records its runner's pid; one whose runner is gone is failed, saying so.
+    """
 
     def __init__(self, project_root: Path | str, max_parallel: int = 1) -> None:
         self.root = Path(project_root)
         self.max_parallel = max_parallel
         self._procs: dict[int, BaseProcess] = {}
+        self._submitted: set[int] = set()
         self._cancel_at: dict[int, float] = {}
         self._ctx = mp.get_context("spawn")  # no forked copies of threads, sockets or pybullet
         self._open: ProjectStore | None = None
@@ -152,7 +159,16 @@ class JobRunner:
 
     @staticmethod
     def _fail_orphans(store: ProjectStore) -> None:
-        """Jobs left running by a runner that died (its job processes die with it): failed, saying so."""
+        """Jobs left running or queued by a runner that died (its job processes die with it): failed, saying so."""
+        for job in store.jobs("queued"):
+            if job.pid is not None and not _alive(job.pid):
+                store.set_job_status_if(
+                    job.id,
+                    ["queued"],
+                    "failed",
+                    ended=time.time(),
+                    error=f"interrupted: the program that queued it (pid {job.pid}) stopped before it started; start it again",
+                )
         for job in [*store.jobs("running"), *store.jobs("cancelling")]:
             if job.pid is not None and _alive(job.pid):
                 continue
@@ -174,6 +190,8 @@ class JobRunner:
             raise TngError(f"job kind {kind!r}: unknown; known kinds: {', '.join(sorted(_registry()))}")
         with self._store() as store:
             job = store.add_job(kind, params or {})
+            store.update_job(job.id, pid=os.getpid())  # the runner's, until the job's own process starts
+            self._submitted.add(job.id)
         self.poll()
         return job.id
 
@@ -219,7 +237,8 @@ class JobRunner:
                     del self._procs[job_id]
                     self._cancel_at.pop(job_id, None)
             free = self.max_parallel - len(self._procs)
-            for job in store.jobs("queued")[: max(free, 0)]:
+            mine = [job for job in store.jobs("queued") if job.id in self._submitted]
+            for job in mine[: max(free, 0)]:
                 proc = self._ctx.Process(target=run_job, args=(str(self.root), job.id), daemon=True)
                 proc.start()
                 self._procs[job.id] = proc

@@ -57,14 +57,16 @@ def collect(ctx: JobContext, trajectory: str, model_id: int, settings: DaggerSet
     route = world.route(t.route or t.name)
     encoder = load_encoder()
     controller = learner_controller(store, store.model(model_id), encoder.id, (int(encoder.input_size[0]), int(encoder.input_size[1])))
-    rng = np.random.default_rng(1000 + iteration)
+    # Seeded by how many DAgger passes the trajectory has, so a second DAgger job does not replay the first's.
+    seed = 100 + sum(p.driver == "dagger" for p in store.passes(t.name, include_discarded=True))
+    rng = np.random.default_rng(900 + seed)
     beta = settings.beta / (2**iteration)
     with Sim(world) as sim:
         service = TeachingService(store, sim)
-        service.last_observation = obs = sim.reset(100 + iteration, route.name)
+        service.last_observation = obs = sim.reset(seed, route.name)
         expert = Expert(route)
         expert.reset(sim.pose)
-        service.start_pass(t.name, driver="dagger", route=route.name, seed=100 + iteration)
+        service.start_pass(t.name, driver="dagger", route=route.name, seed=seed)
         goal = expert.line.length * settings.laps_per_iteration
         takeover, steps, limit = False, 0, int(4 * goal / route.speed * sim.config.control_hz)
         takeovers = 0

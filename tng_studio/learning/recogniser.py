@@ -674,8 +674,8 @@ def _choose_snapshots(pos: np.ndarray, neg: np.ndarray, floor: int, margin: int,
 
 def calibrate(
     snapshots: Sequence[np.ndarray],
-    positives: Sequence[np.ndarray],
-    negatives: Sequence[np.ndarray],
+    positives: Sequence[np.ndarray | Features],
+    negatives: Sequence[np.ndarray | Features],
     settings: RecogniserSettings | None = None,
     names: Sequence[str] | None = None,
     margin: int = 3,
@@ -694,7 +694,9 @@ def calibrate(
     ``margin`` inliers, never below ``settings.min_inliers``; the ratio with the best recall on the
     positives wins (ties: the smaller ratio). Snapshots listed in ``keep`` (indices) are always kept
     (a goal's own image, say). Matching cost grows with the snapshots kept: four of
-    six cost two thirds as much per frame. Raises :class:`RecogniserError` when no positive would fire.
+    six cost two thirds as much per frame. Positives and negatives are images, or their
+    :class:`Features` when the caller keeps them (they must have been described with
+    ``settings.features``). Raises :class:`RecogniserError` when no positive would fire.
     """
     base = settings or RecogniserSettings()
     if not positives or not negatives:
@@ -715,8 +717,16 @@ def calibrate(
     recogniser = Recogniser.from_images(snapshots, base, names)
     n = len(recogniser.snapshots)
     # Score with the floor threshold so every snapshot that could pass is tried.
-    pos = [recogniser.check_features(recogniser.describe(img), try_all=True) for img in positives]
-    neg = [recogniser.check_features(recogniser.describe(img), try_all=True) for img in negatives]
+
+    def features(frame: np.ndarray | Features) -> Features:
+        if not isinstance(frame, Features):
+            return recogniser.describe(frame)
+        if frame.settings != base.features:
+            raise RecogniserError(f"calibrate: a frame was described with {frame.settings}; these snapshots use {base.features}")
+        return frame
+
+    pos = [recogniser.check_features(features(img), try_all=True) for img in positives]
+    neg = [recogniser.check_features(features(img), try_all=True) for img in negatives]
     best: Calibration | None = None
     for r in ratios:
         pos_m = _evidence_matrix(pos, n, r, base.min_corner_angle_deg)

@@ -22,7 +22,7 @@ from tng_studio.learning.encoder import Encoder, EncoderOutput, load_encoder
 from tng_studio.learning.features import TrainingError, load_pass_features
 from tng_studio.learning.heads import ClassifierHead, CommandScale
 from tng_studio.learning.models import load_classifier, load_regression
-from tng_studio.learning.recogniser import Confirmation, Recogniser, RecogniserError, calibrate, describe
+from tng_studio.learning.recogniser import Confirmation, Features, FeatureSettings, Recogniser, RecogniserError, calibrate, describe
 from tng_studio.navigation.planner import GraphEdge
 from tng_studio.store import ProjectStore
 
@@ -37,6 +37,7 @@ GOAL_SURE_FACTOR = 3  # a clear match: this many times the recogniser's minimum 
 GOAL_CANDIDATE_PROBABILITY = 0.05  # trajectories this likely by g are searched for the goal too (shared corridors)
 APPROACH_REPLAY_M = 6.0  # how far before a place the recording is replayed to learn where its recogniser fires
 CONFIRM_FRAMES = 2  # consecutive fires that recognise a place (as the navigator and the offline metrics)
+FRAME_FEATURES_CACHED = 30_000  # recorded frames whose keypoints are kept between goals (about 8 KB each)
 
 
 class NavigationError(TngError):
@@ -99,6 +100,7 @@ class NavigationModels:
     recognisers: dict[tuple[str, str], Recogniser]
     edges: list[GraphEdge]
     memory: dict[str, Memory]
+    _frame_features: dict[tuple[str, FeatureSettings], Features] = field(default_factory=dict, repr=False)
 
     @property
     def lengths(self) -> dict[str, float]:
@@ -166,6 +168,18 @@ class NavigationModels:
 
     # ---- perception helpers -------------------------------------------------------------------
 
+    def frame_features(self, rel: str, settings: FeatureSettings) -> Features:
+        """Keypoints of the recorded frame at ``rel``, computed once: placing a goal reads hundreds of
+        recorded frames, and the next goal on the same trajectory reads the same ones again."""
+        key = (rel, settings)
+        found = self._frame_features.get(key)
+        if found is None:
+            found = describe(self.store.load_image(rel), settings)
+            if len(self._frame_features) >= FRAME_FEATURES_CACHED:
+                self._frame_features.pop(next(iter(self._frame_features)))  # the oldest
+            self._frame_features[key] = found
+        return found
+
     def probabilities(self, encoded: EncoderOutput) -> dict[str, float]:
         p = self.classifier.probabilities(encoded.pooled)[0]
         return {c: float(v) for c, v in zip(self.classes, p, strict=True)}
@@ -229,9 +243,9 @@ class NavigationModels:
                 continue
             gap = wrapped_gap(at - places[int(pid)], m.pass_length(int(pid)))
             if GOAL_NEAR_M[0] <= gap <= GOAL_NEAR_M[1]:
-                positives.append(self.store.load_image(rel))
+                positives.append(self.frame_features(rel, probe.settings.features))
             elif abs(gap) > GOAL_AWAY_M and k % 3 == 0:
-                negatives.append(self.store.load_image(rel))
+                negatives.append(self.frame_features(rel, probe.settings.features))
         snapshots = [image, *(self.store.load_image(m.images[i]) for i in extra.values())]
         names = ["goal", *(m.images[i] for i in extra.values())]
         try:
@@ -256,7 +270,7 @@ class NavigationModels:
         inliers_of: list[int] = []
 
         def inliers_at(i: int) -> tuple[int, int]:
-            return probe.check(self.store.load_image(m.images[i])).inliers, int(i)
+            return probe.check_features(self.frame_features(m.images[i], probe.settings.features)).inliers, int(i)
 
         for pid in np.unique(m.pass_ids):
             idx = np.flatnonzero(m.pass_ids == pid)
@@ -287,8 +301,8 @@ class NavigationModels:
             gaps = np.array([wrapped_gap(at - place, m.pass_length(pid)) for at in m.at_m[idx]])
             window = (gaps >= -APPROACH_REPLAY_M) & (gaps <= 1.0)
             for k, gap in sorted(zip(idx[window], gaps[window], strict=True), key=lambda kg: kg[1]):  # in driving order
-                image = self.store.load_image(m.images[k])
-                if confirm.update(recogniser.check_features(describe(image, recogniser.settings.features)).fired):
+                features = self.frame_features(m.images[k], recogniser.settings.features)
+                if confirm.update(recogniser.check_features(features).fired):
                     offsets.append(-float(gap))
                     break
         return max(float(np.median(offsets)), 0.0) if offsets else 0.0
