@@ -16,7 +16,7 @@ import pytest
 from sim.geometry import Polyline, wrap_angle
 from sim.sim import GroundTruth, Observation, Sim, SimConfig
 from sim.world import Pose2D, World
-from tng_studio.navigation.bundle import wrapped_gap
+from tng_studio.navigation.bundle import NavigationError, check_goal_image, wrapped_gap
 from tng_studio.navigation.episode import LAP_START_LATERAL_M, LAP_START_YAW_DEG, lap_start
 from tng_studio.navigation.navigator import Navigator
 from tng_studio.navigation.planner import GraphEdge, Leg, Plan, PlanError, along, plan
@@ -67,6 +67,21 @@ def test_the_navigator_takes_camera_and_odometry_only() -> None:
     nav = Navigator.__new__(Navigator)
     with pytest.raises(TypeError, match=r"takes a sim\.sim\.Observation"):
         nav.step(GroundTruth(Pose2D(0, 0, 0), 0.0, False, 1.0, 0.0))  # type: ignore[arg-type]
+
+
+def test_a_bad_goal_image_is_refused_saying_what_it_got() -> None:
+    import numpy as np
+
+    check_goal_image(np.zeros((120, 160, 3), np.uint8), (120, 160))  # the camera's size: fine
+    for image, says in (
+        ("goal.png", "got a str"),
+        (np.zeros((120, 160), np.uint8), "got shape (120, 160) of uint8"),
+        (np.zeros((120, 160, 3), np.float32), "of float32"),
+        (np.zeros((480, 640, 3), np.uint8), "640×480 pixels, but the robot's camera takes 160×120; crop it to 160:120"),
+    ):
+        with pytest.raises(NavigationError, match="goal image: ") as info:
+            check_goal_image(image, (120, 160))
+        assert says in str(info.value)
 
 
 def test_percentage_autonomy() -> None:

@@ -203,6 +203,7 @@ class NavigationModels:
             NavigationError: g is unsure (naming the best candidates), or the image cannot be placed
                 on any likely trajectory by keypoints.
         """
+        check_goal_image(image, self.encoder.input_size)
         encoded = self.encoder.encode(image[None])
         probs = self.probabilities(encoded)
         ranked = sorted(probs.items(), key=lambda kv: -kv[1])
@@ -306,6 +307,24 @@ class NavigationModels:
                     offsets.append(-float(gap))
                     break
         return max(float(np.median(offsets)), 0.0) if offsets else 0.0
+
+
+def check_goal_image(image: Any, input_size: tuple[int, int]) -> None:
+    """A goal image is an RGB uint8 array the size of the camera's frames, ``input_size`` (H, W) (the
+    studio's upload crops and resizes a picture to that). Raises NavigationError saying what it got."""
+    h, w = (int(v) for v in input_size)
+    if not isinstance(image, np.ndarray):
+        raise NavigationError(f"goal image: expected an RGB image array ({h}, {w}, 3) of uint8, got a {type(image).__name__}")
+    if image.dtype != np.uint8 or image.ndim != 3 or image.shape[2] != 3:
+        raise NavigationError(
+            f"goal image: expected an RGB image array ({h}, {w}, 3) of uint8, got shape {image.shape} of {image.dtype}; "
+            "load PNG or JPEG pictures as RGB"
+        )
+    if image.shape[:2] != (h, w):
+        raise NavigationError(
+            f"goal image: {image.shape[1]}×{image.shape[0]} pixels, but the robot's camera takes {w}×{h}; "
+            f"crop it to {w}:{h} and resize it to {w}×{h} first (the studio's upload does)"
+        )
 
 
 def _controller(store: ProjectStore, kind: str, record: Any, encoder_id: str, size: tuple[int, int]) -> Controller:
