@@ -160,6 +160,29 @@ LAP_START_CLEARANCE_M = 0.3  # and at least this far from any obstacle...
 LAP_START_STRAIGHT_M = 1.0  # ...on a straight stretch: the route turns less than 10° within this of the start
 
 
+def on_straight(line: Polyline, s: float) -> bool:
+    """The route turns less than 10° within ``LAP_START_STRAIGHT_M`` of ``s`` (closed routes; an open
+    route's every place counts): at a corner the route's heading is undefined."""
+    if not line.closed:
+        return True
+    here = line.heading_at(s)
+    return max(abs(wrap_angle(line.heading_at(s + k) - here)) for k in (-LAP_START_STRAIGHT_M, LAP_START_STRAIGHT_M)) <= math.radians(10.0)
+
+
+def draw_place(sim: Sim, route: str, rng: np.random.Generator, accept: Callable[[Pose2D], bool] | None = None, tries: int = 50) -> float:
+    """Metres along ``route`` of a random place on a straight stretch, at least ``LAP_START_CLEARANCE_M``
+    from any obstacle, that ``accept`` (if given) likes; the last one drawn if none is found in ``tries``."""
+    r = sim.world.route(route)
+    line = Polyline.of(r.waypoints, r.closed)
+    s = 0.0
+    for _ in range(tries):
+        s = float(rng.uniform(0.0, line.length))
+        on = line.pose_at(s)
+        if on_straight(line, s) and sim.clearance(on) >= LAP_START_CLEARANCE_M and (accept is None or accept(on)):
+            return s
+    return s
+
+
 def lap_start(sim: Sim, route: str, seed: int) -> tuple[float, Pose2D]:
     """A lap's start from ``seed``: a uniformly random place along the loop (metres) away from its
     corners, the robot shifted sideways and turned a little from the route there. (At a corner the
@@ -170,8 +193,7 @@ def lap_start(sim: Sim, route: str, seed: int) -> tuple[float, Pose2D]:
     for _ in range(50):
         s = float(rng.uniform(0.0, line.length)) if r.closed else 0.0
         on = line.pose_at(s)
-        bend = max(abs(wrap_angle(line.heading_at(s + k) - on.theta)) for k in (-LAP_START_STRAIGHT_M, LAP_START_STRAIGHT_M))
-        if r.closed and bend > math.radians(10.0):
+        if not on_straight(line, s):
             continue
         d = float(rng.uniform(-LAP_START_LATERAL_M, LAP_START_LATERAL_M))
         yaw = math.radians(float(rng.uniform(-LAP_START_YAW_DEG, LAP_START_YAW_DEG)))

@@ -5,7 +5,10 @@
   variation.
 * ``tng-studio experiment navigation`` — Table 2: every ordered pair of trajectories of ``office``,
   from a random pose on the source route to a goal image rendered fresh at a random pose on the
-  target route, under the "workday" variation (pedestrians).
+  target route, under the "workday" variation (pedestrians). Both poses are on straight stretches,
+  clear of furniture, and the goal's view has the keypoints a recogniser needs twice over, as an
+  operator's pick would (a start at a corner or against a chair was a take-over before the robot
+  moved; a goal facing a blank wall was refused).
 
 Each run writes ``<project>/runs/<experiment>-<seed>-<time>/``: ``results.json`` (every episode,
 every setting, the seed, the code version), ``report.md`` (tables beside the paper's numbers),
@@ -30,9 +33,10 @@ import numpy as np
 from sim.sim import Sim, SimConfig
 from sim.topdown import PathOverlay, render_map, save_png
 from sim.variations import apply_variation
-from sim.world import World
+from sim.world import Pose2D, World
+from tng_studio.learning.recogniser import RecogniserSettings, describe
 from tng_studio.navigation.bundle import NavigationError, NavigationModels
-from tng_studio.navigation.episode import EpisodeResult, EpisodeSettings, EpisodeSpec, run_episode
+from tng_studio.navigation.episode import EpisodeResult, EpisodeSettings, EpisodeSpec, draw_place, run_episode
 from tng_studio.navigation.navigator import NavigatorSettings
 from tng_studio.navigation.safety import SafetySettings
 from tng_studio.store import ProjectStore
@@ -98,12 +102,19 @@ def run_navigation(
     if unknown:
         raise NavigationError(f"pairs name {', '.join(unknown)}, not trajectories of {store.name!r} (known: {', '.join(sorted(known))})")
     episodes: list[EpisodeResult] = []
-    lengths = {r.name: _route_length(world, r.name) for r in world.routes}
+    # A goal view an operator could pick: twice the keypoints a recogniser needs (a blank wall is refused).
+    min_goal_keypoints = 2 * RecogniserSettings().min_inliers
+
     with Sim(world, SimConfig()) as sim:
+
+        def recognisable(pose: Pose2D) -> bool:
+            return describe(sim.render(pose)).count >= min_goal_keypoints
+
         for k, (src, dst) in enumerate(pairs):
-            spec = EpisodeSpec(
-                src, float(rng.uniform(0, lengths[src])), dst, float(rng.uniform(0, lengths[dst])), int(rng.integers(1 << 30))
-            )
+            # Starts and goals: random places on straight stretches, clear of furniture (draw_place).
+            start_m = draw_place(sim, src, rng)
+            goal_m = draw_place(sim, dst, rng, accept=recognisable)
+            spec = EpisodeSpec(src, start_m, dst, goal_m, int(rng.integers(1 << 30)))
             result = run_episode(sim, models, spec, settings, safety)
             episodes.append(result)
             progress(
@@ -137,13 +148,6 @@ def run_navigation(
     save_png(_episode_map(world, episodes, "navigation episodes: blue autonomous, red safety driver"), str(folder / "map.png"))
     (folder / "report.md").write_text(_navigation_report(data, names, episodes))
     return folder, summary
-
-
-def _route_length(world: World, name: str) -> float:
-    from sim.geometry import Polyline
-
-    r = world.route(name)
-    return Polyline.of(r.waypoints, r.closed).length
 
 
 def _navigation_summary(episodes: Sequence[EpisodeResult]) -> dict[str, Any]:
