@@ -336,7 +336,7 @@ def _controllers_report(data: dict[str, Any], experiment: ControllersExperiment)
         f"# Controllers experiment (Table 1) — project {data['project']}, seed {data['seed']}, code {data['code_version']}",
         "",
         f"{experiment.laps} lap(s) per loop, controller and condition, each from its own start (seeded): a random place "
-        "along the loop, up to 0.1 m to the side and 5 degrees off the route; "
+        "along the loop on a straight stretch, up to 0.1 m to the side and 5 degrees off the route; "
         f"safety driver {data['settings']['safety']}.",
         "",
         "| loop | controller | PA before | PA after (" + v1 + ") | difference | paper before → after |",
