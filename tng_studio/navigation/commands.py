@@ -54,7 +54,8 @@ def _navigate(args: argparse.Namespace) -> int:
     print(
         f"{verdict}: {result.reason}; PA {result.pa:.1f} ({result.human_s:.1f} s of {result.total_s:.1f} s by the safety driver, "
         f"{len(result.takeovers)} take-overs); goal error {result.goal_error_m:.2f} m, heading {result.heading_error_deg:.0f} deg; "
-        f"driven {result.driven_m:.1f} m for a {result.path_m:.1f} m path; real-time factor {result.real_time_factor:.1f}"
+        f"driven {result.driven_m:.1f} m for a {result.path_m:.1f} m path; real-time factor {result.real_time_factor:.1f} "
+        f"(control loop {result.loop_real_time_factor:.1f}; the goal image was placed in {result.goal_s:.1f} s)"
     )
     return 0 if result.success else 1
 
@@ -100,7 +101,8 @@ def _experiment(args: argparse.Namespace) -> int:
             print(
                 f"navigation: {summary['success']}/{summary['episodes']} pairs reached the goal; mean PA {summary['mean_pa']} "
                 f"(paper {summary['paper']['mean_pa']}), worst {summary['worst_pa']} (paper {summary['paper']['worst_pa']}); "
-                f"median goal error {summary['median_goal_error_m']} m; mean real-time factor {summary['mean_real_time_factor']}"
+                f"median goal error {summary['median_goal_error_m']} m; mean real-time factor {summary['mean_real_time_factor']} "
+                f"(control loop {summary['mean_loop_real_time_factor']})"
             )
         else:
             kinds = tuple(args.controllers.split(","))

@@ -60,14 +60,23 @@ class EpisodeResult:
     wall_s: float
     goal: str = ""
     trace: list[tuple[float, float, bool]] = field(default_factory=list)  # (x, y, human driving)
+    goal_s: float = 0.0  # wall seconds placing the goal image (in wall_s), before the robot moves
 
     @property
     def real_time_factor(self) -> float:
+        """Simulated seconds per wall second, the whole episode (goal placement included)."""
         return self.total_s / self.wall_s if self.wall_s > 0 else 0.0
+
+    @property
+    def loop_real_time_factor(self) -> float:
+        """The same for the control loop alone: render, physics, perception, decision, safety driver, logging."""
+        loop = self.wall_s - self.goal_s
+        return self.total_s / loop if loop > 0 else 0.0
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
         d["real_time_factor"] = round(self.real_time_factor, 2)
+        d["loop_real_time_factor"] = round(self.loop_real_time_factor, 2)
         return d
 
 
@@ -103,10 +112,12 @@ def run_episode(
     except PlanError as exc:
         return failed(f"the taught graph has no path for this pair: {exc}")
 
+    placing = time.perf_counter()
     try:
         goal = models.goal(goal_image)
     except NavigationError as exc:
         return failed(f"goal refused: {exc}", truth_plan.distance_m)
+    goal_s = time.perf_counter() - placing
     navigator = Navigator(models, goal, navigator_settings or NavigatorSettings())
     driver = SafetyDriver(sim.world, truth_plan, start_pose, safety, speed=sim.world.route(spec.start_route).speed)
     limit_s = cfg.time_factor * truth_plan.distance_m / max(sim.world.route(spec.start_route).speed, 0.1) + cfg.time_margin_s
@@ -151,6 +162,7 @@ def run_episode(
         wall_s=time.perf_counter() - started,
         goal=goal.describe(),
         trace=trace,
+        goal_s=goal_s,
     )
 
 

@@ -120,7 +120,9 @@ def run_navigation(
             progress(
                 f"[{k + 1}/{len(pairs)}] {src}->{dst}: {'ok' if result.success else 'FAILED'} PA {result.pa:.1f}, "
                 f"goal error {result.goal_error_m:.2f} m, {result.driven_m:.0f} m in {result.total_s:.0f} s "
-                f"(RTF {result.real_time_factor:.1f}); {result.reason}"
+                f"(RTF {result.real_time_factor:.1f}, control loop {result.loop_real_time_factor:.1f}, "
+                f"goal placed in {result.goal_s:.1f} s); "
+                f"{result.reason}"
             )
     folder = run_folder(store, "navigation", experiment.seed)
     summary = _navigation_summary(episodes)
@@ -153,6 +155,7 @@ def run_navigation(
 def _navigation_summary(episodes: Sequence[EpisodeResult]) -> dict[str, Any]:
     pas = [e.pa for e in episodes]
     errors = [e.goal_error_m for e in episodes if math.isfinite(e.goal_error_m)]
+    moved = [e for e in episodes if e.steps > 0]  # a refused goal has no control loop to time
     return {
         "episodes": len(episodes),
         "success": sum(e.success for e in episodes),
@@ -160,6 +163,8 @@ def _navigation_summary(episodes: Sequence[EpisodeResult]) -> dict[str, Any]:
         "worst_pa": round(min(pas), 2) if pas else None,
         "median_goal_error_m": round(statistics.median(errors), 3) if errors else None,
         "mean_real_time_factor": round(statistics.fmean(e.real_time_factor for e in episodes), 2) if episodes else None,
+        "mean_loop_real_time_factor": round(statistics.fmean(e.loop_real_time_factor for e in moved), 2) if moved else None,
+        "median_goal_s": round(statistics.median(e.goal_s for e in moved), 2) if moved else None,
         "paper": PAPER_TABLE_2,
     }
 
@@ -187,7 +192,9 @@ def _navigation_report(data: dict[str, Any], names: list[str], episodes: Sequenc
         f"| mean PA | {s['mean_pa']} | {PAPER_TABLE_2['mean_pa']} |",
         f"| worst pair PA | {s['worst_pa']} | {PAPER_TABLE_2['worst_pa']} |",
         f"| median goal error | {s['median_goal_error_m']} m | — |",
-        f"| mean real-time factor | {s['mean_real_time_factor']} | — |",
+        f"| mean real-time factor (whole episode) | {s['mean_real_time_factor']} | — |",
+        f"| mean real-time factor (control loop) | {s['mean_loop_real_time_factor']} | — |",
+        f"| median time to place the goal image | {s['median_goal_s']} s | — |",
         "",
         "## PA",
         "",
