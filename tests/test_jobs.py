@@ -141,16 +141,14 @@ def test_a_job_left_running_by_a_runner_that_died_is_failed_saying_so(tmp_path: 
 def test_two_runners_on_one_project_each_run_their_own_jobs(small_project: Path) -> None:
     """Two programs on one project (two `tng-studio train`, or the studio and a command): neither starts
     the other's queued job, so the first to quit cannot take the other's job down with it."""
-    first, second = JobRunner(small_project), JobRunner(small_project)
+    first, second = JobRunner(small_project, max_parallel=0), JobRunner(small_project)
     try:
-        running = first.submit("regression", {"trajectory": "empty"})
-        queued = first.submit("regression", {"trajectory": "empty"})  # waits: one job at a time
+        queued = first.submit("regression", {"trajectory": "empty"})  # stays queued: its runner runs none yet
         second.poll()
-        assert second.running() == []
-        assert second.status(queued).status in ("queued", "running", "failed")
-        for job_id in (running, queued):
-            job = first.wait(job_id, timeout=60)
-            assert job.status == "failed" and job.error is not None and "no complete pass" in job.error
+        assert second.running() == [] and second.status(queued).status == "queued"
+        first.max_parallel = 1
+        job = first.wait(queued, timeout=60)
+        assert job.status == "failed" and job.error is not None and "no complete pass" in job.error
     finally:
         first.close()
         second.close()
