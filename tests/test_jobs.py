@@ -121,21 +121,31 @@ def test_recogniser_job_calibrates_each_edge_and_scores_the_held_out_pass(small_
         assert "T1->T5" in log and "min_inliers" in log
 
 
-def test_a_job_left_running_by_a_runner_that_died_is_failed_saying_so(tmp_path: Path) -> None:
+@pytest.mark.parametrize(
+    ("left", "says"),
+    [
+        ("running", "interrupted: its process (pid {pid}) stopped"),
+        ("queued", "the program that queued it (pid {pid}) stopped before it started"),
+    ],
+)
+def test_a_job_left_by_a_runner_that_died_is_failed_saying_so(tmp_path: Path, left: str, says: str) -> None:
     import subprocess
 
     gone = subprocess.Popen(["true"])
     gone.wait()
     with ProjectStore.create(tmp_path / "p", "office") as store:
         job = store.add_job("features", {})
-        assert store.set_job_status_if(job.id, ["queued"], "running", started=time.time(), pid=gone.pid)
+        if left == "running":
+            assert store.set_job_status_if(job.id, ["queued"], "running", started=time.time(), pid=gone.pid)
+        else:
+            store.update_job(job.id, pid=gone.pid)  # queued by a runner, which then died
     runner = JobRunner(tmp_path / "p")
     try:
         job = runner.status(job.id)
     finally:
         runner.close()
     assert job.status == "failed"
-    assert job.error is not None and f"interrupted: its process (pid {gone.pid}) stopped" in job.error and "start it again" in job.error
+    assert job.error is not None and says.format(pid=gone.pid) in job.error and "start it again" in job.error
 
 
 def test_two_runners_on_one_project_each_run_their_own_jobs(small_project: Path) -> None:
@@ -152,23 +162,6 @@ def test_two_runners_on_one_project_each_run_their_own_jobs(small_project: Path)
     finally:
         first.close()
         second.close()
-
-
-def test_a_job_queued_by_a_runner_that_died_is_failed_saying_so(tmp_path: Path) -> None:
-    import subprocess
-
-    gone = subprocess.Popen(["true"])
-    gone.wait()
-    with ProjectStore.create(tmp_path / "p", "office") as store:
-        job = store.add_job("features", {})
-        store.update_job(job.id, pid=gone.pid)
-    runner = JobRunner(tmp_path / "p")
-    try:
-        job = runner.status(job.id)
-    finally:
-        runner.close()
-    assert job.status == "failed"
-    assert job.error is not None and f"the program that queued it (pid {gone.pid}) stopped before it started" in job.error
 
 
 def test_a_job_stops_when_the_program_that_started_it_dies(small_project: Path) -> None:
