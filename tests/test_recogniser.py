@@ -354,3 +354,18 @@ def test_the_feature_gate_keeps_every_fire_and_skips_keypoints_elsewhere(scene: 
         calibrate_gate(encoder.id, pooled(kept), positives, pooled(scene.calibration_elsewhere), fired, groups=np.zeros(2))
     with pytest.raises(GateError, match="missing or malformed field"):
         FeatureGate.from_dict({"encoder": encoder.id})
+
+
+def test_match_returns_the_inlier_pairs_that_show_how_the_view_moved(scene: Scene) -> None:
+    """``Recogniser.match``: the homography's inlier point pairs, here between a snapshot and the
+    same image shifted 12 px to the left (the camera turned right): every pair moved by 24 working
+    pixels (the 160 px camera is described at 320 px)."""
+    image = scene.snapshots[0]
+    shifted = np.zeros_like(image)
+    shifted[:, :-12] = image[:, 12:]
+    rec = Recogniser.from_images([image])
+    m = rec.match(rec.describe(shifted))
+    assert m.score.accepted and m.homography is not None, m.score.reason
+    assert len(m.frame_points) == m.score.inliers >= 20
+    dx = np.median(m.snapshot_points[:, 0] - m.frame_points[:, 0])
+    assert abs(dx - 24) <= 1.5, dx

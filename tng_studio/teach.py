@@ -223,30 +223,44 @@ def route_meetings(world: World, near: float = 1.2, max_turn_deg: float = 100.0,
     lines = {r.name: Polyline.of(r.waypoints, r.closed) for r in world.routes}
     out: list[Meeting] = []
     for src in world.routes:
-        a = lines[src.name]
-        samples = np.arange(0.0, a.length, step)
         for dst in world.routes:
-            if dst.name == src.name:
-                continue
-            b = lines[dst.name]
-            hits: list[tuple[float, float, float, float] | None] = []
-            for s in samples:
-                p = a.point_at(float(s))
-                h = a.heading_at(float(s))
-                sb, d = b.project(p)
-                if d > near:
-                    hits.append(None)
-                    continue
-                q = b.point_at(sb)
-                ahead = (q[0] - p[0]) * math.cos(h) + (q[1] - p[1]) * math.sin(h)
-                turn = wrap_angle(b.heading_at(sb) - h)
-                # The target must keep that direction for a while after the entry (not be about
-                # to turn back on itself at a corner).
-                later = wrap_angle(b.heading_at(sb + 1.0) - h)
-                ok = ahead >= -0.05 and max(abs(turn), abs(later)) <= math.radians(max_turn_deg)
-                hits.append((float(s), sb, turn, d) if ok else None)
-            out += _stretches(src.name, dst.name, hits, a.closed)
+            if dst.name != src.name:
+                out += meetings_between(src.name, lines[src.name], dst.name, lines[dst.name], near, max_turn_deg, step)
     return out
+
+
+def meetings_between(
+    src: str,
+    a: Polyline,
+    dst: str,
+    b: Polyline,
+    near: float = 1.2,
+    max_turn_deg: float = 100.0,
+    step: float = 0.1,
+    span: tuple[float, float] | None = None,
+) -> list[Meeting]:
+    """The meetings of :func:`route_meetings` between two lines in one frame: routes from a world
+    file, or (for :mod:`tng_studio.navigation.propose`) two recorded paths aligned by images.
+    ``span`` limits the search to that stretch of arc length along ``a``."""
+    lo, hi = span if span is not None else (0.0, a.length)
+    samples = np.arange(max(0.0, lo), min(a.length, hi), step)
+    hits: list[tuple[float, float, float, float] | None] = []
+    for s in samples:
+        p = a.point_at(float(s))
+        h = a.heading_at(float(s))
+        sb, d = b.project(p)
+        if d > near:
+            hits.append(None)
+            continue
+        q = b.point_at(sb)
+        ahead = (q[0] - p[0]) * math.cos(h) + (q[1] - p[1]) * math.sin(h)
+        turn = wrap_angle(b.heading_at(sb) - h)
+        # The target must keep that direction for a while after the entry (not be about
+        # to turn back on itself at a corner).
+        later = wrap_angle(b.heading_at(sb + 1.0) - h)
+        ok = ahead >= -0.05 and max(abs(turn), abs(later)) <= math.radians(max_turn_deg)
+        hits.append((float(s), sb, turn, d) if ok else None)
+    return _stretches(src, dst, hits, a.closed and span is None)
 
 
 def _stretches(src: str, dst: str, hits: list[tuple[float, float, float, float] | None], closed: bool) -> list[Meeting]:

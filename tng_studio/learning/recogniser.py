@@ -306,6 +306,17 @@ class SnapshotScore:
         return self.inliers / self.matches if self.matches else 0.0
 
 
+@dataclass(frozen=True, eq=False)
+class PairMatch:
+    """One frame against one snapshot image: the score, the homography (frame to snapshot pixels,
+    None when none was found) and the inlier point pairs at the working resolution."""
+
+    score: SnapshotScore
+    homography: np.ndarray | None
+    frame_points: np.ndarray  # (K, 2)
+    snapshot_points: np.ndarray  # (K, 2)
+
+
 @dataclass(frozen=True)
 class Decision:
     """Whether a frame shows the recogniser's place, with the numbers and the reason."""
@@ -528,7 +539,7 @@ class Recogniser:
                 # Inliers are a subset of the matches: this snapshot cannot beat the one that fired.
                 scores[i] = SnapshotScore(i, m, 0, 0.0, False, f"not tried: {m} matches cannot beat {best_fired.inliers} inliers")
             else:
-                scores[i] = self._geometry(i, src, dst, features.size)
+                scores[i] = self._geometry(i, src, dst, features.size)[0]
                 if scores[i].accepted and (best_fired is None or scores[i].inliers > best_fired.inliers):
                     best_fired = scores[i]
         ordered = tuple(scores[i] for i in range(len(self.snapshots)))
@@ -567,7 +578,11 @@ class Recogniser:
             out.append((query.points[keep], snap.points[idx[keep, 0]]))
         return out
 
-    def _geometry(self, i: int, src: np.ndarray, dst: np.ndarray, size: tuple[int, int]) -> SnapshotScore:
+    def _geometry(
+        self, i: int, src: np.ndarray, dst: np.ndarray, size: tuple[int, int]
+    ) -> tuple[SnapshotScore, np.ndarray | None, np.ndarray]:
+        """The snapshot's score, its homography (frame to snapshot pixels; None when none was found)
+        and the inlier mask over the ratio-test matches."""
         s = self.settings
         m = len(src)
         need = s.min_inliers
@@ -580,25 +595,35 @@ class Recogniser:
             confidence=s.ransac_confidence,
         )
         if homography is None or mask is None or not np.all(np.isfinite(homography)):
-            return SnapshotScore(i, m, 0, 0.0, False, f"0 inliers of {m} matches (snapshot {i}): no homography found, need {need}")
+            none = SnapshotScore(i, m, 0, 0.0, False, f"0 inliers of {m} matches (snapshot {i}): no homography found, need {need}")
+            return none, None, np.zeros(m, bool)
         n = int(np.count_nonzero(mask))
+        inl = mask.ravel().astype(bool)
         angle = _smallest_corner_angle(homography, size)
         head = f"{n} inliers of {m} matches (snapshot {i})"
         if n < need:
-            return SnapshotScore(i, m, n, angle, False, f"{head}, need {need}")
+            return SnapshotScore(i, m, n, angle, False, f"{head}, need {need}"), homography, inl
         if n / m < s.min_inlier_ratio:
-            return SnapshotScore(i, m, n, angle, False, f"{head} is a ratio of {n / m:.2f}, need {s.min_inlier_ratio:.2f}")
+            return SnapshotScore(i, m, n, angle, False, f"{head} is a ratio of {n / m:.2f}, need {s.min_inlier_ratio:.2f}"), homography, inl
         if angle < s.min_corner_angle_deg:
             shape = "folds the frame" if angle == 0.0 else f"has a {angle:.0f} degree corner"
-            return SnapshotScore(
-                i,
-                m,
-                n,
-                angle,
-                False,
-                f"{head} but the homography {shape}, need corners of at least {s.min_corner_angle_deg:g} degrees",
+            refused = SnapshotScore(
+                i, m, n, angle, False, f"{head} but the homography {shape}, need corners of at least {s.min_corner_angle_deg:g} degrees"
             )
-        return SnapshotScore(i, m, n, angle, True, f"fired: {head}")
+            return refused, homography, inl
+        return SnapshotScore(i, m, n, angle, True, f"fired: {head}"), homography, inl
+
+    def match(self, features: Features, snapshot: int = 0) -> PairMatch:
+        """How ``features`` match one snapshot image, with the homography and the inlier point
+        pairs (for pictures and for the relative heading of two views)."""
+        if features.settings != self.settings.features:
+            raise RecogniserError("match: the frame was described with other feature settings")
+        src, dst = self._all_ratio_matches(features)[snapshot]
+        if len(src) < MIN_HOMOGRAPHY_MATCHES:
+            score = SnapshotScore(snapshot, len(src), 0, 0.0, False, f"only {len(src)} ratio-test matches (snapshot {snapshot})")
+            return PairMatch(score, None, src[:0], dst[:0])
+        score, homography, inl = self._geometry(snapshot, src, dst, features.size)
+        return PairMatch(score, homography, src[inl], dst[inl])
 
     # ---- saving -----------------------------------------------------------------------------
 

@@ -7,6 +7,8 @@ import contextlib
 import json
 from typing import Any
 
+import numpy as np
+
 from tng_studio.errors import UsageError
 
 
@@ -72,6 +74,60 @@ def add_parsers(sub: Any) -> None:
     nv.add_argument("--verbose", action="store_true", help="print every step, not only state changes")
     nv.set_defaults(func=_navigate)
     add_experiment_parser(sub)
+    gr = sub.add_parser("graph", help="the graph: propose its edges from the recorded passes")
+    gsub = gr.add_subparsers(dest="graph_command", required=True)
+    gp = gsub.add_parser("propose", help="propose edges where trajectories meet, from images and odometry alone (experimental)")
+    gp.add_argument("--project", required=True)
+    gp.add_argument("--accept-all", action="store_true", help="add every proposed edge with its snapshots to the graph")
+    gp.add_argument("--score", action="store_true", help="simulator projects: score the proposals against the routes' geometry")
+    gp.add_argument("--json", action="store_true")
+    gp.set_defaults(func=_graph_propose)
+
+
+def _graph_propose(args: argparse.Namespace) -> int:
+    import math
+
+    from tng_studio.learning.encoder import load_encoder
+    from tng_studio.navigation.propose import accept, propose_graph, save_proposals, score
+    from tng_studio.projects import open_project
+
+    with open_project(args.project) as store:
+        encoder = load_encoder()
+        result = propose_graph(store, encoder.encode_pooled, encoder.id, progress=None if args.json else lambda f, m: print(f"  {m}"))
+        if args.accept_all:
+            for p in result.proposals:
+                accept(store, p)
+        path = save_proposals(store, result)
+        scored = score(store, result.proposals) if args.score else None
+        if args.json:
+            out: dict[str, Any] = result.to_dict()
+            if scored:
+                out["score"] = {"precision": scored.precision, "recall": scored.recall, "location_errors_m": scored.location_errors}
+            print(json.dumps(out))
+            return 0
+        for p in result.proposals:
+            print(
+                f"#{p.id} {p.src} -> {p.dst}: leave at {p.at_m:.1f} m, enter at {p.entry_m:.1f} m, turn {math.degrees(p.turn):.0f} deg "
+                f"({p.kind}); confidence {p.confidence:.2f} from {p.votes} alignments of {p.pairs} matched views, "
+                f"median {p.median_inliers:.0f} inliers{'; ACCEPTED' if p.status == 'accepted' else ''}"
+            )
+            for w in p.warnings:
+                print(f"    warning ({w.kind}): {w.text}" + (f" [{w.picture}]" if w.picture else ""))
+        t = result.timings
+        print(
+            f"{len(result.proposals)} proposals from {result.samples} sampled frames ({result.verified} of {result.candidates} "
+            f"candidate view pairs verified) in {result.seconds:.1f} s (sampling {t['samples']:.1f}, matching {t['verify']:.1f}, "
+            f"snapshots and warnings {t['snapshots']:.1f}); saved to {path}"
+        )
+        if scored:
+            for line in scored.lines:
+                print(f"  {line}")
+            med = float(np.median(scored.location_errors)) if scored.location_errors else float("nan")
+            print(
+                f"precision {100 * scored.precision:.0f}% ({scored.true_positives} of {scored.proposals}), recall "
+                f"{100 * scored.recall:.0f}% ({scored.found} of {scored.meetings} meetings), median location error {med:.2f} m"
+            )
+    return 0
 
 
 def _pairs(text: str) -> list[tuple[str, str]]:

@@ -1,0 +1,626 @@
+"""Automatic graph construction: where taught trajectories meet, found from images and odometry.
+
+The paper leaves "fully automatic environment graph construction" to future work; marking
+intersections is most of an operator's effort. :func:`propose_graph` proposes the edges from the
+recorded passes alone (never the simulator's ground truth):
+
+1. **Samples.** Every complete pass is sampled every :data:`SAMPLE_M` metres of odometry and
+   wherever it turned by :data:`SAMPLE_TURN` since the last sample (corners are where routes meet).
+2. **Retrieval.** Each sample's pooled encoder features (the training cache when it is current,
+   else encoded now), centred on the project's mean and normalised; for every pair of
+   trajectories the :data:`TOP_K` most similar samples of the other, both ways.
+3. **Verification.** ORB keypoints and a RANSAC homography between the two frames, as the
+   intersection recogniser does, with a stricter floor (:data:`MIN_INLIERS`). A verified pair
+   shows the same place, seen in nearly the same direction.
+4. **Alignment.** Per pair of passes and stretch of verified pairs: the rotation between the two
+   passes' odometry frames (their headings, corrected by the image shift of the homography) and the
+   translation (median over the pairs). Within a few metres odometry drifts little.
+5. **Meetings.** On the two aligned recorded paths, the same test as :func:`teach.route_meetings`
+   applies to routes: where ``i`` passes within 1.2 m of ``j``, ahead and heading within 100° of
+   it. Every (pass pair, stretch) votes; the votes of one directed pair ``i -> j`` are grouped
+   along ``i`` into proposals with the median mark, entry and turn.
+6. **Snapshots and warnings.** Each proposal takes three frames before its mark from the two
+   passes with the most evidence (as a hand mark does), and is checked for what the paper warns
+   about: its snapshots firing far from the mark on ``i`` (likely false fires), and ``i`` and ``j``
+   running together for metres (the classifier confuses them there). Each warning has a picture.
+
+Proposals are saved in ``<project>/proposals/`` (JSON and pictures) until the operator accepts or
+rejects them; accepting one adds its edge and snapshot like a hand mark (``marked_by="proposed"``).
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import math
+import time
+from collections import defaultdict
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from sim.geometry import Polyline, wrap_angle
+from tng_studio.errors import TngError
+from tng_studio.learning.features import cache_dir, cache_is_current, frames_signature
+from tng_studio.learning.recogniser import Features, FeatureSettings, Recogniser, RecogniserSettings, describe
+from tng_studio.store import Frame, ProjectStore
+from tng_studio.teach import SNAPSHOT_FRAMES, SNAPSHOT_SPACING, TURNING, meetings_between
+
+SAMPLE_M = 0.6  # metres of odometry between samples
+SAMPLE_TURN = math.radians(12)  # or this much turning since the last sample
+TOP_K = 4  # retrieval candidates per sample and other trajectory, both ways
+MIN_INLIERS = 14  # homography inliers for two frames to show the same place (the recogniser's floor is 10)
+# Views of one place from metres apart: more keypoints over more pyramid levels than the recogniser uses.
+MATCH_FEATURES = FeatureSettings(n_features=500, n_levels=6)
+WINDOW_M = 6.0  # metres of each path around a stretch of verified pairs used for the alignment
+GAP_M = 4.0  # verified pairs further apart than this along a pass start a new stretch
+GROUP_M = 3.0  # votes of one directed pair further apart than this along i are separate proposals
+MIN_VOTES = 2  # (pass pair, stretch) votes a proposal needs
+ALONGSIDE_WARN_M = 5.0  # running together at least this far is flagged
+FAR_M = 3.0  # a snapshot firing on i further than this from the mark is a likely false fire
+FOCAL_PX = 0.5 * 320 / math.tan(math.radians(70.58) / 2)  # camera focal length at the working width
+
+
+class ProposalError(TngError):
+    """Proposing the graph is impossible (e.g. fewer than two recorded trajectories)."""
+
+
+@dataclass(frozen=True)
+class Warning_:
+    kind: str  # "false-fire" or "alongside"
+    text: str
+    picture: str  # path relative to the project folder
+
+
+@dataclass
+class Proposal:
+    id: int
+    src: str
+    dst: str
+    at_m: float  # odometry metres along src where the robot leaves it
+    entry_m: float  # odometry metres along dst where it is entered
+    turn: float  # radians from src's heading at the mark to dst's at the entry
+    snapshot_frames: list[list[int]]  # frame ids: one list of images per snapshot (pass)
+    confidence: float  # 0-1
+    votes: int  # (pass pair, stretch) alignments that found this meeting
+    pairs: int  # verified frame pairs behind those votes
+    median_inliers: float
+    alongside_m: float  # how far src and dst run together after the mark (0 at a crossing)
+    warnings: list[Warning_] = field(default_factory=list)
+    status: str = "proposed"  # proposed, accepted, rejected
+
+    @property
+    def kind(self) -> str:
+        return "alongside" if abs(self.turn) <= TURNING else "crossing"
+
+
+@dataclass
+class ProposalSet:
+    project: str
+    created: float
+    seconds: float
+    samples: int
+    verified: int
+    candidates: int
+    proposals: list[Proposal]
+    timings: dict[str, float]
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> ProposalSet:
+        props = [Proposal(**{**p, "warnings": [Warning_(**w) for w in p["warnings"]]}) for p in d["proposals"]]
+        return cls(**{**d, "proposals": props})
+
+
+# ---- samples ----------------------------------------------------------------------------------
+
+
+@dataclass
+class _Samples:
+    """The sampled frames of one trajectory, over all its complete passes."""
+
+    name: str
+    frames: list[Frame]
+    pass_ids: np.ndarray
+    s: np.ndarray  # odometry distance along the pass
+    pooled: np.ndarray  # (N, D)
+    features: list[Features | None]
+
+
+def _sample(frames: Sequence[Frame]) -> list[int]:
+    keep, last = [], None
+    for k, f in enumerate(frames):
+        if (
+            last is None
+            or f.odom_distance - last.odom_distance >= SAMPLE_M
+            or abs(wrap_angle(f.odom_theta - last.odom_theta)) >= SAMPLE_TURN
+        ):
+            keep.append(k)
+            last = f
+    return keep
+
+
+def _pooled(
+    store: ProjectStore,
+    frames: Sequence[Frame],
+    picked: Sequence[int],
+    pass_id: int,
+    encode: Callable[[np.ndarray], np.ndarray],
+    encoder_id: str,
+) -> np.ndarray:
+    """Pooled features of the picked frames: from the training cache when it is current, else encoded now."""
+    path = cache_dir(store, encoder_id) / f"pass-{pass_id}.npz"
+    if cache_is_current(path, frames_signature(frames)):
+        with np.load(path) as d:
+            return np.asarray(d["pooled"][list(picked)], np.float32)
+    out = []
+    for i in range(0, len(picked), 64):
+        chunk = picked[i : i + 64]
+        out.append(encode(np.stack([store.load_image(frames[k].image) for k in chunk])))
+    return np.concatenate(out).astype(np.float32) if out else np.zeros((0, 1280), np.float32)
+
+
+def _collect(store: ProjectStore, encode: Callable[[np.ndarray], np.ndarray], encoder_id: str, only: set[int] | None) -> list[_Samples]:
+    out = []
+    for t in store.trajectories():
+        frames_all: list[Frame] = []
+        pass_ids, s, pooled = [], [], []
+        for p in store.passes(t.id):
+            if p.status != "complete" or (only is not None and p.id not in only):
+                continue
+            frames = store.frames(p.id)
+            picked = _sample(frames)
+            if not picked:
+                continue
+            pooled.append(_pooled(store, frames, picked, p.id, encode, encoder_id))
+            for k in picked:
+                frames_all.append(frames[k])
+                pass_ids.append(p.id)
+                s.append(frames[k].odom_distance)
+        if frames_all:
+            out.append(_Samples(t.name, frames_all, np.array(pass_ids), np.array(s), np.concatenate(pooled), [None] * len(frames_all)))
+    return out
+
+
+# ---- verification --------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class _Pair:
+    a: int  # sample index in trajectory A
+    b: int  # sample index in trajectory B
+    inliers: int
+    yaw: float  # radians: B's camera heading minus A's, from the homography's image shift
+
+
+def _features(store: ProjectStore, smp: _Samples, k: int, settings: FeatureSettings) -> Features:
+    f = smp.features[k]
+    if f is None:
+        f = describe(store.load_image(smp.frames[k].image), settings)
+        smp.features[k] = f
+    return f
+
+
+def _verify(store: ProjectStore, A: _Samples, B: _Samples, a: int, b: int, settings: RecogniserSettings) -> _Pair | None:
+    fa = _features(store, A, a, settings.features)
+    fb = _features(store, B, b, settings.features)
+    if fa.count < MIN_INLIERS or fb.count < MIN_INLIERS:
+        return None
+    m = Recogniser([fb], settings).match(fa)
+    if not m.score.accepted or m.score.inliers < MIN_INLIERS:
+        return None
+    # A scene point at image column x in A is at x' in B: B's camera is turned by about
+    # atan(x' / f) - atan(x / f) (columns from the centre; checked against ground truth: r = 0.98).
+    cx = fa.size[0] / 2
+    xa = np.arctan((m.frame_points[:, 0] - cx) / FOCAL_PX)
+    xb = np.arctan((m.snapshot_points[:, 0] - cx) / FOCAL_PX)
+    return _Pair(a, b, m.score.inliers, float(np.median(xb - xa)))
+
+
+def _candidates(A: _Samples, B: _Samples, top_k: int) -> set[tuple[int, int]]:
+    sim = A.pooled @ B.pooled.T
+    out: set[tuple[int, int]] = set()
+    k = min(top_k, sim.shape[1])
+    for a, row in enumerate(np.argpartition(-sim, k - 1, axis=1)[:, :k]):
+        out.update((a, int(b)) for b in row)
+    k = min(top_k, sim.shape[0])
+    for b, col in enumerate(np.argpartition(-sim.T, k - 1, axis=1)[:, :k]):
+        out.update((int(a), b) for a in col)
+    return out
+
+
+# ---- alignment and meetings -------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class _Vote:
+    src: str
+    dst: str
+    at_m: float
+    entry_m: float
+    turn: float
+    src_pass: int
+    pairs: int
+    inliers: float
+    alongside_m: float
+
+
+def _path(frames: Sequence[Frame], lo: float, hi: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(s, xy, theta) of a pass's frames with odometry distance in [lo, hi], about every 0.1 m."""
+    s, xy, th, last = [], [], [], -1e9
+    for f in frames:
+        if lo <= f.odom_distance <= hi and f.odom_distance - last >= 0.1:
+            s.append(f.odom_distance)
+            xy.append((f.odom_x, f.odom_y))
+            th.append(f.odom_theta)
+            last = f.odom_distance
+    return np.array(s), np.array(xy, float).reshape(-1, 2), np.array(th)
+
+
+def _stretches(values: np.ndarray, gap: float) -> list[np.ndarray]:
+    order = np.argsort(values)
+    groups, cur = [], [order[0]]
+    for i, j in itertools.pairwise(order):
+        if values[j] - values[i] > gap:
+            groups.append(np.array(cur))
+            cur = []
+        cur.append(j)
+    groups.append(np.array(cur))
+    return groups
+
+
+def _circular_median(angles: np.ndarray) -> float:
+    ref = math.atan2(float(np.sin(angles).mean()), float(np.cos(angles).mean()))
+    return wrap_angle(ref + float(np.median([wrap_angle(float(a) - ref) for a in angles])))
+
+
+def _votes(A: _Samples, B: _Samples, pairs: Sequence[_Pair], pass_frames: Callable[[int], list[Frame]]) -> list[_Vote]:
+    by_passes: dict[tuple[int, int], list[_Pair]] = defaultdict(list)
+    for pr in pairs:
+        by_passes[(int(A.pass_ids[pr.a]), int(B.pass_ids[pr.b]))].append(pr)
+    votes: list[_Vote] = []
+    for (pa, pb), group in by_passes.items():
+        sa = np.array([A.s[pr.a] for pr in group])
+        for idx in _stretches(sa, GAP_M):
+            stretch = [group[i] for i in idx]
+            fa = [A.frames[pr.a] for pr in stretch]
+            fb = [B.frames[pr.b] for pr in stretch]
+            # Rotation from A's odometry frame into B's: equal world headings of the two cameras,
+            # up to the turn the homography shows between them.
+            rot = _circular_median(
+                np.array([wrap_angle(b.odom_theta - a.odom_theta - pr.yaw) for a, b, pr in zip(fa, fb, stretch, strict=True)])
+            )
+            c, s_ = math.cos(rot), math.sin(rot)
+            R = np.array([[c, -s_], [s_, c]])
+            # Translation: from the pairs that match best, the nearest views (a pair of views metres
+            # apart along one corridor match too, but with fewer inliers).
+            inl_all = np.array([pr.inliers for pr in stretch])
+            best = inl_all >= 0.8 * inl_all.max()
+            pa_xy = np.array([(f.odom_x, f.odom_y) for f in fa]) @ R.T
+            pb_xy = np.array([(f.odom_x, f.odom_y) for f in fb])
+            t = np.median((pb_xy - pa_xy)[best], axis=0)
+            a_lo, a_hi = min(f.odom_distance for f in fa) - WINDOW_M, max(f.odom_distance for f in fa) + WINDOW_M
+            b_lo, b_hi = min(f.odom_distance for f in fb) - WINDOW_M, max(f.odom_distance for f in fb) + WINDOW_M
+            s_a, xy_a, _ = _path(pass_frames(pa), a_lo, a_hi)
+            s_b, xy_b, _ = _path(pass_frames(pb), b_lo, b_hi)
+            if len(s_a) < 3 or len(s_b) < 3:
+                continue
+            line_a = Polyline.of(xy_a @ R.T + t, closed=False)
+            line_b = Polyline.of(xy_b, closed=False)
+            inl = float(np.median([pr.inliers for pr in stretch]))
+            # Both directions: A -> B and B -> A, each along its own path (arc length from s0_own).
+            for src, dst, la, lb, s0_own, s0_other, own, src_pass in (
+                (A.name, B.name, line_a, line_b, s_a[0], s_b[0], fa, pa),
+                (B.name, A.name, line_b, line_a, s_b[0], s_a[0], fb, pb),
+            ):
+                lo = min(f.odom_distance for f in own) - s0_own - 3.0
+                hi = max(f.odom_distance for f in own) - s0_own + 3.0
+                for m in meetings_between(src, la, dst, lb, span=(lo, hi)):
+                    at, entry = s0_own + m.at, s0_other + m.entry
+                    votes.append(_Vote(src, dst, at, entry, m.turn, src_pass, len(stretch), inl, _alongside(la, lb, m.at)))
+    return votes
+
+
+def _alongside(a: Polyline, b: Polyline, at: float, near: float = 1.2) -> float:
+    """Metres of ``a`` after ``at`` that stay within ``near`` of ``b`` heading the same way."""
+    s = at
+    while s < a.length:
+        sb, d = b.project(a.point_at(s))
+        if d > near or abs(wrap_angle(b.heading_at(sb) - a.heading_at(s))) > TURNING:
+            break
+        s += 0.25
+    return s - at
+
+
+def _group(votes: Sequence[_Vote]) -> list[list[_Vote]]:
+    by_edge: dict[tuple[str, str], list[_Vote]] = defaultdict(list)
+    for v in votes:
+        by_edge[(v.src, v.dst)].append(v)
+    out = []
+    for key in sorted(by_edge):
+        vs = by_edge[key]
+        for idx in _stretches(np.array([v.at_m for v in vs]), GROUP_M):
+            out.append([vs[i] for i in idx])
+    return out
+
+
+# ---- the whole proposal -------------------------------------------------------------------------
+
+
+def propose_graph(
+    store: ProjectStore,
+    encode: Callable[[np.ndarray], np.ndarray],
+    encoder_id: str,
+    settings: RecogniserSettings | None = None,
+    progress: Callable[[float, str], None] | None = None,
+    pictures: bool = True,
+    passes: Sequence[int] | None = None,
+) -> ProposalSet:
+    """Propose the graph's edges from the project's complete passes (or the ``passes`` given, by
+    id), from images and odometry only."""
+    settings = settings or RecogniserSettings(features=MATCH_FEATURES)
+    started = time.perf_counter()
+    timings: dict[str, float] = {}
+    say = progress or (lambda f, m: None)
+    say(0.0, "sampling the passes")
+    samples = _collect(store, encode, encoder_id, set(passes) if passes is not None else None)
+    if len(samples) < 2:
+        raise ProposalError(
+            f"project {store.name!r}: {len(samples)} trajectory with recorded passes; record at least two trajectories that meet"
+        )
+    timings["samples"] = time.perf_counter() - started
+    mean = np.concatenate([s.pooled for s in samples]).mean(axis=0)
+    for smp in samples:
+        x = smp.pooled - mean
+        smp.pooled = x / np.maximum(np.linalg.norm(x, axis=1, keepdims=True), 1e-9)
+    frames_cache: dict[int, list[Frame]] = {}
+
+    def pass_frames(pid: int) -> list[Frame]:
+        if pid not in frames_cache:
+            frames_cache[pid] = store.frames(pid)
+        return frames_cache[pid]
+
+    votes: list[_Vote] = []
+    n_pairs = len(samples) * (len(samples) - 1) // 2
+    done = n_cand = n_ver = 0
+    t0 = time.perf_counter()
+    for i in range(len(samples)):
+        for j in range(i + 1, len(samples)):
+            A, B = samples[i], samples[j]
+            cands = _candidates(A, B, TOP_K)
+            n_cand += len(cands)
+            pairs = [pr for a, b in sorted(cands) if (pr := _verify(store, A, B, a, b, settings)) is not None]
+            n_ver += len(pairs)
+            if pairs:
+                votes += _votes(A, B, pairs, pass_frames)
+            done += 1
+            say(0.05 + 0.75 * done / n_pairs, f"compared {A.name} and {B.name}: {len(pairs)} of {len(cands)} candidate views verified")
+    timings["verify"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    by_name = {s.name: s for s in samples}
+    proposals: list[Proposal] = []
+    for group in _group(votes):
+        if len(group) < MIN_VOTES:
+            continue
+        proposals.append(_proposal(len(proposals) + 1, group, pass_frames))
+    say(0.85, f"{len(proposals)} proposals; checking their snapshots for false fires")
+    if pictures:
+        folder = store.root / "proposals"
+        folder.mkdir(exist_ok=True)
+        for old in folder.glob("*.png"):
+            old.unlink()
+    for p in proposals:
+        if pictures:
+            _check_false_fires(store, p, by_name[p.src], settings, pictures)
+        if pictures and p.alongside_m >= ALONGSIDE_WARN_M:
+            _warn_alongside(store, p, by_name[p.src], by_name[p.dst], settings)
+    timings["snapshots"] = time.perf_counter() - t0
+    say(1.0, f"{len(proposals)} proposals")
+    return ProposalSet(
+        store.name, time.time(), time.perf_counter() - started, sum(len(s.frames) for s in samples), n_ver, n_cand, proposals, timings
+    )
+
+
+def _proposal(pid: int, group: Sequence[_Vote], pass_frames: Callable[[int], list[Frame]]) -> Proposal:
+    at = float(np.median([v.at_m for v in group]))
+    entry = float(np.median([v.entry_m for v in group]))
+    turn = _circular_median(np.array([v.turn for v in group]))
+    weight: dict[int, int] = defaultdict(int)
+    for v in group:
+        weight[v.src_pass] += v.pairs
+    snaps = []
+    for pid_pass, _ in sorted(weight.items(), key=lambda kv: -kv[1])[:2]:
+        frames = pass_frames(pid_pass)
+        before = [k for k, f in enumerate(frames) if f.odom_distance <= at]
+        if not before:
+            continue
+        last = before[-1]
+        picked = [frames[k].id for k in range(last, max(-1, last - SNAPSHOT_SPACING * SNAPSHOT_FRAMES), -SNAPSHOT_SPACING)][::-1]
+        snaps.append(picked)
+    pairs = sum(v.pairs for v in group)
+    votes = len(group)
+    inl = float(np.median([v.inliers for v in group]))
+    confidence = (1 - math.exp(-votes / 3)) * min(1.0, inl / (2 * MIN_INLIERS))
+    alongside = float(np.median([v.alongside_m for v in group])) if abs(turn) <= TURNING else 0.0
+    return Proposal(pid, group[0].src, group[0].dst, at, entry, turn, snaps, round(confidence, 3), votes, pairs, inl, alongside)
+
+
+def _check_false_fires(store: ProjectStore, p: Proposal, own: _Samples, settings: RecogniserSettings, pictures: bool) -> None:
+    """Does a recogniser of the proposal's snapshots fire on ``src`` far from the mark?"""
+    settings = RecogniserSettings()  # the intersection recogniser's own settings: the one navigation will use
+    images, feats = [], []
+    for fid in [fid for snap in p.snapshot_frames for fid in snap]:
+        img = store.load_image(store.frame(fid).image)
+        feat = describe(img, settings.features)
+        if feat.count >= settings.min_inliers:
+            images.append(img)
+            feats.append(feat)
+    if not images:
+        p.warnings.append(Warning_("blank", "its snapshot images have too few keypoints to recognise the place; pick other frames", ""))
+        return
+    rec = Recogniser(feats, settings)
+    far = np.flatnonzero(np.abs(own.s - p.at_m) > FAR_M)
+    worst = None
+    fires = 0
+    for far_k in far:
+        d = rec.check_features(describe(store.load_image(own.frames[int(far_k)].image), settings.features))
+        if d.fired and d.inliers >= MIN_INLIERS:
+            fires += 1
+            if worst is None or d.inliers > worst[1]:
+                worst = (int(far_k), d.inliers, d.best_snapshot)
+    if worst is None:
+        return
+    k, inliers, best = worst
+    f = own.frames[k]
+    text = (
+        f"its snapshots also fire {fires} time(s) on {p.src} away from the mark, strongest {inliers} inliers at "
+        f"{f.odom_distance:.1f} m (mark at {p.at_m:.1f} m): the recogniser needs a threshold above that"
+    )
+    rel = ""
+    if pictures:
+        rel = f"proposals/{p.id:03d}-false-fire.png"
+        _match_picture(
+            store,
+            images[best or 0],
+            store.load_image(f.image),
+            settings,
+            store.root / rel,
+            "snapshot",
+            f"{p.src} at {f.odom_distance:.1f} m",
+        )
+    p.warnings.append(Warning_("false-fire", text, rel))
+
+
+def _warn_alongside(store: ProjectStore, p: Proposal, A: _Samples, B: _Samples, settings: RecogniserSettings) -> None:
+    ka = int(np.argmin(np.abs(A.s - (p.at_m + p.alongside_m / 2))))
+    kb = int(np.argmin(np.abs(B.s - (p.entry_m + p.alongside_m / 2))))
+    rel = f"proposals/{p.id:03d}-alongside.png"
+    _match_picture(
+        store, store.load_image(A.frames[ka].image), store.load_image(B.frames[kb].image), settings, store.root / rel, p.src, p.dst
+    )
+    p.warnings.append(
+        Warning_(
+            "alongside",
+            f"{p.src} and {p.dst} run together for {p.alongside_m:.1f} m after the mark: their views look alike there, so the "
+            f"classifier g may confuse them (teach more passes or keep one of them off that corridor)",
+            rel,
+        )
+    )
+
+
+def _match_picture(
+    store: ProjectStore, left: np.ndarray, right: np.ndarray, settings: RecogniserSettings, path: Path, lname: str, rname: str
+) -> None:
+    """The two images side by side, 2x, with the homography's inlier matches drawn between them."""
+    fl, fr = describe(left, settings.features), describe(right, settings.features)
+    m = Recogniser([fl], settings).match(fr)
+    scale = settings.features.working_width / left.shape[1]
+    big = [
+        cv2.resize(im, (round(im.shape[1] * scale), round(im.shape[0] * scale)), interpolation=cv2.INTER_NEAREST) for im in (left, right)
+    ]
+    w = big[0].shape[1]
+    canvas = np.concatenate([big[0], np.full((big[0].shape[0], 8, 3), 255, np.uint8), big[1]], axis=1).copy()
+    for (xr, yr), (xl, yl) in zip(m.frame_points, m.snapshot_points, strict=True):
+        cv2.line(canvas, (int(xl), int(yl)), (int(xr) + w + 8, int(yr)), (255, 220, 0), 1, cv2.LINE_AA)
+    for x, text in ((4, lname), (w + 12, rname)):
+        cv2.putText(canvas, text, (x, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 255), 1, cv2.LINE_AA)
+    cv2.putText(
+        canvas, f"{m.score.inliers} inliers", (4, canvas.shape[0] - 6), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 0), 1, cv2.LINE_AA
+    )
+    cv2.imwrite(str(path), cv2.cvtColor(canvas, cv2.COLOR_RGB2BGR))
+
+
+# ---- saving, accepting, scoring ------------------------------------------------------------------
+
+
+def proposals_path(store: ProjectStore) -> Path:
+    return store.root / "proposals" / "proposals.json"
+
+
+def save_proposals(store: ProjectStore, proposals: ProposalSet) -> Path:
+    path = proposals_path(store)
+    path.parent.mkdir(exist_ok=True)
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(proposals.to_dict(), indent=1))
+    tmp.replace(path)
+    return path
+
+
+def load_proposals(store: ProjectStore) -> ProposalSet:
+    path = proposals_path(store)
+    if not path.exists():
+        raise ProposalError(f"project {store.name!r}: no proposals yet; run `tng-studio graph propose --project {store.name}`")
+    return ProposalSet.from_dict(json.loads(path.read_text()))
+
+
+def accept(store: ProjectStore, proposal: Proposal) -> None:
+    """Add the proposal's edge with its snapshots, as a hand mark would (``marked_by="proposed"``)."""
+    for snap in proposal.snapshot_frames:
+        frames = [store.frame(fid) for fid in snap]
+        store.add_snapshot("intersection", proposal.src, frames=frames, edge_to=proposal.dst, marked_by="proposed", at_m=proposal.at_m)
+    store.add_edge(proposal.src, proposal.dst, at_m=proposal.at_m, entry_m=proposal.entry_m, turn=proposal.turn)
+    proposal.status = "accepted"
+
+
+@dataclass(frozen=True)
+class Score:
+    """Proposals against the world's route geometry (ground truth: scoring only, never an input)."""
+
+    proposals: int
+    true_positives: int
+    meetings: int
+    found: int
+    location_errors: list[float]  # metres, per true positive
+    lines: list[str]
+
+    @property
+    def precision(self) -> float:
+        return self.true_positives / self.proposals if self.proposals else 0.0
+
+    @property
+    def recall(self) -> float:
+        return self.found / self.meetings if self.meetings else 0.0
+
+
+def score(store: ProjectStore, proposals: Sequence[Proposal], radius: float = 1.5) -> Score:
+    """A proposal is right when its snapshots' true positions (median) lie within ``radius`` of a
+    true meeting of the same two routes (:func:`teach.route_meetings`); a meeting is found when a
+    right proposal is nearest to it. Trajectories must carry their simulator route."""
+    from sim.world import load_world
+    from tng_studio.teach import route_meetings
+
+    world = load_world(store.world)
+    lines = {r.name: Polyline.of(r.waypoints, r.closed) for r in world.routes}
+    route_of = {t.name: t.route for t in store.trajectories()}
+    truth = [m for m in route_meetings(world) if m.src in route_of.values() and m.dst in route_of.values()]
+    found: set[int] = set()
+    errors, out, tp = [], [], 0
+    for p in proposals:
+        pts = [(f.gt_x, f.gt_y) for snap in p.snapshot_frames for f in map(store.frame, snap) if f.gt_x is not None and f.gt_y is not None]
+        if not pts:
+            out.append(f"#{p.id} {p.src} -> {p.dst}: no true positions recorded (not a simulator pass)")
+            continue
+        c = np.median(np.array(pts), axis=0)
+        near = [
+            (float(np.linalg.norm(lines[m.src].point_at(m.at) - c)), k)
+            for k, m in enumerate(truth)
+            if (m.src, m.dst) == (route_of.get(p.src), route_of.get(p.dst))
+        ]
+        best = min(near) if near else None
+        ok = best is not None and best[0] <= radius
+        if ok and best is not None:
+            tp += 1
+            found.add(best[1])
+            errors.append(best[0])
+        where = f"{best[0]:.2f} m from the nearest true meeting" if best else "the routes never meet"
+        out.append(f"#{p.id} {p.src} -> {p.dst} at {p.at_m:.1f} m: {'right' if ok else 'WRONG'}, {where}")
+    for k, m in enumerate(truth):
+        if k not in found:
+            out.append(f"missed: {m.src} -> {m.dst} at {m.at:.1f} m (turn {math.degrees(m.turn):.0f} degrees)")
+    return Score(len(proposals), tp, len(truth), len(found), errors, out)
