@@ -92,7 +92,7 @@ def _record(args: argparse.Namespace) -> int:
         raise TngError("record: give either --route NAME or --all")
     world = apply_variation(load_world(args.world), args.variation, args.seed)
     routes = list(world.routes) if args.all else [world.route(args.route)]
-    meetings = route_meetings(world) if args.all else []
+    meetings = route_meetings(world) if args.all and not args.no_marks else []
     with open_or_create(args.project, args.world) as store, Sim(world) as sim:
         if store.world != args.world:
             raise TngError(f"project {store.name!r} was taught in world {store.world!r}, not {args.world!r}; use --world {store.world}")
@@ -374,6 +374,7 @@ def build_parser() -> argparse.ArgumentParser:
     rec.add_argument("--world", default="office")
     rec.add_argument("--route", help="one route to record")
     rec.add_argument("--all", action="store_true", help="every route, marking intersections and goals where routes meet")
+    rec.add_argument("--no-marks", action="store_true", help="with --all: no intersection or goal marks (e.g. for `graph propose`)")
     rec.add_argument("--passes", type=int, default=3)
     rec.add_argument("--seed", type=int, default=0)
     rec.add_argument("--variation", default="none")

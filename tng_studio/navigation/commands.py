@@ -113,9 +113,13 @@ def _graph_propose(args: argparse.Namespace) -> int:
             )
             for w in p.warnings:
                 print(f"    warning ({w.kind}): {w.text}" + (f" [{w.picture}]" if w.picture else ""))
+        for p in result.ambiguous:
+            for w in p.warnings:
+                print(f"  look-alike: {w.text}" + (f" [{w.picture}]" if w.picture else ""))
         t = result.timings
         print(
-            f"{len(result.proposals)} proposals from {result.samples} sampled frames ({result.verified} of {result.candidates} "
+            f"{len(result.proposals)} proposals ({len(result.ambiguous)} look-alike places set aside) from {result.samples} sampled frames "
+            f"({result.verified} of {result.candidates} "
             f"candidate view pairs verified) in {result.seconds:.1f} s (sampling {t['samples']:.1f}, matching {t['verify']:.1f}, "
             f"snapshots and warnings {t['snapshots']:.1f}); saved to {path}"
         )

@@ -58,10 +58,14 @@ MIN_INLIERS = 14  # homography inliers for two frames to show the same place (th
 MATCH_FEATURES = FeatureSettings(n_features=500, n_levels=6)
 WINDOW_M = 6.0  # metres of each path around a stretch of verified pairs used for the alignment
 GAP_M = 4.0  # verified pairs further apart than this along a pass start a new stretch
+CHAIN_M = 8.0  # two links into one pass this close (odometry metres along it) meet at one place
 GROUP_M = 3.0  # votes of one directed pair further apart than this along i are separate proposals
+MIN_LINK_PAIRS = 3  # verified view pairs a stretch needs before it aligns two passes
 MIN_VOTES = 2  # (pass pair, stretch) votes a proposal needs
-ALONGSIDE_WARN_M = 5.0  # running together at least this far is flagged
+ALONGSIDE_M = 5.0  # running together at least this far: not proposed, shown as look-alike places
+FALSE_FIRE_CHECKS = 60  # far frames of src most like the snapshots that are checked with keypoints
 FAR_M = 3.0  # a snapshot firing on i further than this from the mark is a likely false fire
+DEFAULT_DEPTH_M = 9.5  # forward metres per unit of spread when a project has too few pairs to calibrate it (office: 9-10)
 FOCAL_PX = 0.5 * 320 / math.tan(math.radians(70.58) / 2)  # camera focal length at the working width
 
 
@@ -108,14 +112,17 @@ class ProposalSet:
     candidates: int
     proposals: list[Proposal]
     timings: dict[str, float]
+    ambiguous: list[Proposal] = field(default_factory=list)  # look-alike places: not proposed, shown with a picture
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> ProposalSet:
-        props = [Proposal(**{**p, "warnings": [Warning_(**w) for w in p["warnings"]]}) for p in d["proposals"]]
-        return cls(**{**d, "proposals": props})
+        def load(p: dict[str, Any]) -> Proposal:
+            return Proposal(**{**p, "warnings": [Warning_(**w) for w in p["warnings"]]})
+
+        return cls(**{**d, "proposals": [load(p) for p in d["proposals"]], "ambiguous": [load(p) for p in d.get("ambiguous", [])]})
 
 
 # ---- samples ----------------------------------------------------------------------------------
@@ -197,6 +204,7 @@ class _Pair:
     b: int  # sample index in trajectory B
     inliers: int
     yaw: float  # radians: B's camera heading minus A's, from the homography's image shift
+    spread: float  # log of how much wider B's inliers spread than A's: > 0 when B is nearer the scene (ahead)
 
 
 def _features(store: ProjectStore, smp: _Samples, k: int, settings: FeatureSettings) -> Features:
@@ -207,20 +215,68 @@ def _features(store: ProjectStore, smp: _Samples, k: int, settings: FeatureSetti
     return f
 
 
-def _verify(store: ProjectStore, A: _Samples, B: _Samples, a: int, b: int, settings: RecogniserSettings) -> _Pair | None:
+def _verify(
+    store: ProjectStore, A: _Samples, B: _Samples, a: int, b: int, settings: RecogniserSettings, floor: int = MIN_INLIERS
+) -> _Pair | None:
     fa = _features(store, A, a, settings.features)
     fb = _features(store, B, b, settings.features)
-    if fa.count < MIN_INLIERS or fb.count < MIN_INLIERS:
+    if fa.count < floor or fb.count < floor:
         return None
     m = Recogniser([fb], settings).match(fa)
-    if not m.score.accepted or m.score.inliers < MIN_INLIERS:
+    if m.score.inliers < floor or (floor >= MIN_INLIERS and not m.score.accepted):
         return None
     # A scene point at image column x in A is at x' in B: B's camera is turned by about
     # atan(x' / f) - atan(x / f) (columns from the centre; checked against ground truth: r = 0.98).
     cx = fa.size[0] / 2
     xa = np.arctan((m.frame_points[:, 0] - cx) / FOCAL_PX)
     xb = np.arctan((m.snapshot_points[:, 0] - cx) / FOCAL_PX)
-    return _Pair(a, b, m.score.inliers, float(np.median(xb - xa)))
+    return _Pair(a, b, m.score.inliers, float(np.median(xb - xa)), _spread(m.frame_points, m.snapshot_points))
+
+
+def _spread(pa: np.ndarray, pb: np.ndarray) -> float:
+    ra = np.median(np.linalg.norm(pa - pa.mean(axis=0), axis=1))
+    rb = np.median(np.linalg.norm(pb - pb.mean(axis=0), axis=1))
+    return float(np.log(max(rb, 1e-3) / max(ra, 1e-3)))
+
+
+@dataclass(frozen=True)
+class ViewModel:
+    """How two views of one place match, calibrated on the project's own passes: pairs of samples
+    of one pass on a straight stretch, whose offset odometry gives."""
+
+    depth_m: float  # forward metres per unit of :attr:`_Pair.spread`
+    pairs: int  # calibration pairs that matched
+
+
+OFFSET_RANGE = (0.6, 3.0)  # metres between the calibration pairs' views
+
+
+def calibrate_views(store: ProjectStore, samples: Sequence[_Samples], settings: RecogniserSettings, limit: int = 240) -> ViewModel:
+    """The :class:`ViewModel` of a project: how far ahead a matched view is, in metres per unit of
+    spread (checked against ground truth on the office: r = 0.90 between the two; tried and left
+    out: telling look-alike places from one place by their inliers, which did not separate them)."""
+    got: list[tuple[float, float]] = []  # (metres ahead, spread)
+    per = max(1, limit // max(1, len(samples)))
+    for smp in samples:
+        mine = 0
+        for k in range(0, len(smp.frames), 2):
+            if mine >= per:
+                break
+            for j in range(k + 1, min(k + 6, len(smp.frames))):
+                if smp.pass_ids[j] != smp.pass_ids[k]:
+                    break
+                fa, fb = smp.frames[k], smp.frames[j]
+                ahead = fb.odom_distance - fa.odom_distance
+                if abs(wrap_angle(fb.odom_theta - fa.odom_theta)) > math.radians(5) or not OFFSET_RANGE[0] <= ahead <= OFFSET_RANGE[1]:
+                    continue
+                pr = _verify(store, smp, smp, k, j, settings)
+                if pr is not None:
+                    got.append((ahead, pr.spread))
+                    mine += 1
+    arr = np.array(got, float).reshape(-1, 2)
+    den = float(np.sum(arr[:, 1] ** 2))
+    depth = float(np.clip(np.sum(arr[:, 0] * arr[:, 1]) / den, 2.0, 30.0)) if len(arr) >= 10 and den > 0 else DEFAULT_DEPTH_M
+    return ViewModel(depth, len(arr))
 
 
 def _candidates(A: _Samples, B: _Samples, top_k: int) -> set[tuple[int, int]]:
@@ -249,6 +305,7 @@ class _Vote:
     pairs: int
     inliers: float
     alongside_m: float
+    chained: bool = False
 
 
 def _path(frames: Sequence[Frame], lo: float, hi: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -280,15 +337,48 @@ def _circular_median(angles: np.ndarray) -> float:
     return wrap_angle(ref + float(np.median([wrap_angle(float(a) - ref) for a in angles])))
 
 
-def _votes(A: _Samples, B: _Samples, pairs: Sequence[_Pair], pass_frames: Callable[[int], list[Frame]]) -> list[_Vote]:
+@dataclass(frozen=True)
+class _Link:
+    """A rigid map from pass ``pa``'s odometry frame into pass ``pb``'s, valid near the stretch of
+    verified views behind it (``a_range`` and ``b_range``: odometry metres along each pass)."""
+
+    name_a: str
+    name_b: str
+    pa: int
+    pb: int
+    R: np.ndarray  # (2, 2)
+    t: np.ndarray  # (2,)
+    a_range: tuple[float, float]
+    b_range: tuple[float, float]
+    pairs: int
+    inliers: float
+
+    def inverse(self) -> _Link:
+        return _Link(
+            self.name_b,
+            self.name_a,
+            self.pb,
+            self.pa,
+            self.R.T,
+            -self.R.T @ self.t,
+            self.b_range,
+            self.a_range,
+            self.pairs,
+            self.inliers,
+        )
+
+
+def _links(A: _Samples, B: _Samples, pairs: Sequence[_Pair], views: ViewModel) -> list[_Link]:
     by_passes: dict[tuple[int, int], list[_Pair]] = defaultdict(list)
     for pr in pairs:
         by_passes[(int(A.pass_ids[pr.a]), int(B.pass_ids[pr.b]))].append(pr)
-    votes: list[_Vote] = []
+    links = []
     for (pa, pb), group in by_passes.items():
         sa = np.array([A.s[pr.a] for pr in group])
         for idx in _stretches(sa, GAP_M):
             stretch = [group[i] for i in idx]
+            if len(stretch) < MIN_LINK_PAIRS:
+                continue  # one or two matched views: look-alike places match like that
             fa = [A.frames[pr.a] for pr in stretch]
             fb = [B.frames[pr.b] for pr in stretch]
             # Rotation from A's odometry frame into B's: equal world headings of the two cameras,
@@ -298,33 +388,117 @@ def _votes(A: _Samples, B: _Samples, pairs: Sequence[_Pair], pass_frames: Callab
             )
             c, s_ = math.cos(rot), math.sin(rot)
             R = np.array([[c, -s_], [s_, c]])
-            # Translation: from the pairs that match best, the nearest views (a pair of views metres
-            # apart along one corridor match too, but with fewer inliers).
+            # Translation: each pair puts B's camera ahead of A's (along A's heading) by the depth
+            # times the spread of the inliers (views metres apart along one corridor match too).
             inl_all = np.array([pr.inliers for pr in stretch])
-            best = inl_all >= 0.8 * inl_all.max()
-            pa_xy = np.array([(f.odom_x, f.odom_y) for f in fa]) @ R.T
+            ahead = np.array([views.depth_m * pr.spread for pr in stretch])
+            heading = np.array([a.odom_theta for a in fa])
+            pa_xy = np.array([(f.odom_x, f.odom_y) for f in fa]) + ahead[:, None] * np.stack([np.cos(heading), np.sin(heading)], axis=1)
             pb_xy = np.array([(f.odom_x, f.odom_y) for f in fb])
-            t = np.median((pb_xy - pa_xy)[best], axis=0)
-            a_lo, a_hi = min(f.odom_distance for f in fa) - WINDOW_M, max(f.odom_distance for f in fa) + WINDOW_M
-            b_lo, b_hi = min(f.odom_distance for f in fb) - WINDOW_M, max(f.odom_distance for f in fb) + WINDOW_M
-            s_a, xy_a, _ = _path(pass_frames(pa), a_lo, a_hi)
-            s_b, xy_b, _ = _path(pass_frames(pb), b_lo, b_hi)
-            if len(s_a) < 3 or len(s_b) < 3:
+            t = np.median(pb_xy - pa_xy @ R.T, axis=0)
+            a_range = (min(f.odom_distance for f in fa), max(f.odom_distance for f in fa))
+            b_range = (min(f.odom_distance for f in fb), max(f.odom_distance for f in fb))
+            links.append(_Link(A.name, B.name, pa, pb, R, t, a_range, b_range, len(stretch), float(np.median(inl_all))))
+    return links
+
+
+def _votes(links: Sequence[_Link], pass_frames: Callable[[int], list[Frame]]) -> list[_Vote]:
+    """Meetings on pairs of recorded paths brought into one pass's frame: a link's two passes
+    (direct), and two links into the same pass near the same place (through a third trajectory:
+    how a 90-degree crossing is found, where the two routes never look the same way)."""
+    into: dict[int, list[_Link]] = defaultdict(list)
+    for link in links:
+        into[link.pb].append(link)
+        into[link.pa].append(link.inverse())
+    votes: list[_Vote] = []
+    cache: dict[tuple[int, float, float], tuple[np.ndarray, np.ndarray]] = {}
+
+    def path(pid: int, rng: tuple[float, float]) -> tuple[np.ndarray, np.ndarray]:
+        key = (pid, round(rng[0] - WINDOW_M, 1), round(rng[1] + WINDOW_M, 1))
+        if key not in cache:
+            s_, xy, _ = _path(pass_frames(pid), key[1], key[2])
+            cache[key] = (s_, xy)
+        return cache[key]
+
+    for hub, ls in into.items():
+        for link in ls:  # direct: the link's source path in the hub's frame against the hub's own path
+            if link.pa == hub:
                 continue
-            line_a = Polyline.of(xy_a @ R.T + t, closed=False)
-            line_b = Polyline.of(xy_b, closed=False)
-            inl = float(np.median([pr.inliers for pr in stretch]))
-            # Both directions: A -> B and B -> A, each along its own path (arc length from s0_own).
-            for src, dst, la, lb, s0_own, s0_other, own, src_pass in (
-                (A.name, B.name, line_a, line_b, s_a[0], s_b[0], fa, pa),
-                (B.name, A.name, line_b, line_a, s_b[0], s_a[0], fb, pb),
-            ):
-                lo = min(f.odom_distance for f in own) - s0_own - 3.0
-                hi = max(f.odom_distance for f in own) - s0_own + 3.0
-                for m in meetings_between(src, la, dst, lb, span=(lo, hi)):
-                    at, entry = s0_own + m.at, s0_other + m.entry
-                    votes.append(_Vote(src, dst, at, entry, m.turn, src_pass, len(stretch), inl, _alongside(la, lb, m.at)))
+            votes += _meet(
+                link.name_a,
+                link.pa,
+                path(link.pa, link.a_range),
+                link.R,
+                link.t,
+                link.a_range,
+                link.name_b,
+                hub,
+                path(hub, link.b_range),
+                np.eye(2),
+                np.zeros(2),
+                link.b_range,
+                link.pairs,
+                link.inliers,
+            )
+        for x, y in itertools.combinations(ls, 2):  # chained: two other trajectories met near the same place of the hub
+            if x.name_a == y.name_a or x.pa == hub or y.pa == hub:
+                continue
+            if x.b_range[0] - CHAIN_M > y.b_range[1] or y.b_range[0] - CHAIN_M > x.b_range[1]:
+                continue
+            votes += _meet(
+                x.name_a,
+                x.pa,
+                path(x.pa, x.a_range),
+                x.R,
+                x.t,
+                x.a_range,
+                y.name_a,
+                y.pa,
+                path(y.pa, y.a_range),
+                y.R,
+                y.t,
+                y.a_range,
+                min(x.pairs, y.pairs),
+                min(x.inliers, y.inliers),
+                chained=True,
+            )
     return votes
+
+
+def _meet(
+    name_x: str,
+    px: int,
+    path_x: tuple[np.ndarray, np.ndarray],
+    Rx: np.ndarray,
+    tx: np.ndarray,
+    range_x: tuple[float, float],
+    name_y: str,
+    py: int,
+    path_y: tuple[np.ndarray, np.ndarray],
+    Ry: np.ndarray,
+    ty: np.ndarray,
+    range_y: tuple[float, float],
+    pairs: int,
+    inliers: float,
+    chained: bool = False,
+) -> list[_Vote]:
+    (s_x, xy_x), (s_y, xy_y) = path_x, path_y
+    if len(s_x) < 3 or len(s_y) < 3:
+        return []
+    line_x = Polyline.of(xy_x @ Rx.T + tx, closed=False)
+    line_y = Polyline.of(xy_y @ Ry.T + ty, closed=False)
+    out = []
+    # Both directions, each along its own path (arc length from its first point, s0).
+    for src, dst, la, lb, s0_own, s0_other, rng, src_pass in (
+        (name_x, name_y, line_x, line_y, s_x[0], s_y[0], range_x, px),
+        (name_y, name_x, line_y, line_x, s_y[0], s_x[0], range_y, py),
+    ):
+        span = (rng[0] - s0_own - 3.0, rng[1] - s0_own + 3.0)
+        for m in meetings_between(src, la, dst, lb, span=span):
+            out.append(
+                _Vote(src, dst, s0_own + m.at, s0_other + m.entry, m.turn, src_pass, pairs, inliers, _alongside(la, lb, m.at), chained)
+            )
+    return out
 
 
 def _alongside(a: Polyline, b: Polyline, at: float, near: float = 1.2) -> float:
@@ -386,7 +560,10 @@ def propose_graph(
             frames_cache[pid] = store.frames(pid)
         return frames_cache[pid]
 
-    votes: list[_Vote] = []
+    views = calibrate_views(store, samples, settings)
+    timings["calibrate"] = time.perf_counter() - started - timings["samples"]
+    timings["depth_m"] = views.depth_m
+    links: list[_Link] = []
     n_pairs = len(samples) * (len(samples) - 1) // 2
     done = n_cand = n_ver = 0
     t0 = time.perf_counter()
@@ -398,32 +575,49 @@ def propose_graph(
             pairs = [pr for a, b in sorted(cands) if (pr := _verify(store, A, B, a, b, settings)) is not None]
             n_ver += len(pairs)
             if pairs:
-                votes += _votes(A, B, pairs, pass_frames)
+                links += _links(A, B, pairs, views)
             done += 1
             say(0.05 + 0.75 * done / n_pairs, f"compared {A.name} and {B.name}: {len(pairs)} of {len(cands)} candidate views verified")
     timings["verify"] = time.perf_counter() - t0
     t0 = time.perf_counter()
+    votes = _votes(links, pass_frames)
     by_name = {s.name: s for s in samples}
     proposals: list[Proposal] = []
+    ambiguous: list[Proposal] = []
     for group in _group(votes):
         if len(group) < MIN_VOTES:
             continue
-        proposals.append(_proposal(len(proposals) + 1, group, pass_frames))
+        p = _proposal(len(proposals) + len(ambiguous) + 1, group, pass_frames)
+        if p.alongside_m >= ALONGSIDE_M:
+            # Two trajectories that look the same for metres: one corridor taught twice in the same
+            # direction, or look-alike places (the office's quadrant loops are copies of one
+            # another). Either way the classifier confuses them there; the operator decides.
+            p.status = "ambiguous"
+            ambiguous.append(p)
+        else:
+            proposals.append(p)
     say(0.85, f"{len(proposals)} proposals; checking their snapshots for false fires")
     if pictures:
         folder = store.root / "proposals"
         folder.mkdir(exist_ok=True)
         for old in folder.glob("*.png"):
             old.unlink()
-    for p in proposals:
-        if pictures:
+        for p in proposals:
             _check_false_fires(store, p, by_name[p.src], settings, pictures)
-        if pictures and p.alongside_m >= ALONGSIDE_WARN_M:
+        for p in ambiguous:
             _warn_alongside(store, p, by_name[p.src], by_name[p.dst], settings)
     timings["snapshots"] = time.perf_counter() - t0
     say(1.0, f"{len(proposals)} proposals")
     return ProposalSet(
-        store.name, time.time(), time.perf_counter() - started, sum(len(s.frames) for s in samples), n_ver, n_cand, proposals, timings
+        store.name,
+        time.time(),
+        time.perf_counter() - started,
+        sum(len(s.frames) for s in samples),
+        n_ver,
+        n_cand,
+        proposals,
+        timings,
+        ambiguous,
     )
 
 
@@ -446,7 +640,8 @@ def _proposal(pid: int, group: Sequence[_Vote], pass_frames: Callable[[int], lis
     pairs = sum(v.pairs for v in group)
     votes = len(group)
     inl = float(np.median([v.inliers for v in group]))
-    confidence = (1 - math.exp(-votes / 3)) * min(1.0, inl / (2 * MIN_INLIERS))
+    direct = sum(not v.chained for v in group)
+    confidence = (1 - math.exp(-votes / 3)) * min(1.0, inl / (2 * MIN_INLIERS)) * (1.0 if direct else 0.7)
     alongside = float(np.median([v.alongside_m for v in group])) if abs(turn) <= TURNING else 0.0
     return Proposal(pid, group[0].src, group[0].dst, at, entry, turn, snaps, round(confidence, 3), votes, pairs, inl, alongside)
 
@@ -465,7 +660,12 @@ def _check_false_fires(store: ProjectStore, p: Proposal, own: _Samples, settings
         p.warnings.append(Warning_("blank", "its snapshot images have too few keypoints to recognise the place; pick other frames", ""))
         return
     rec = Recogniser(feats, settings)
+    # Far frames of src that look most like the snapshots (pooled features), then keypoints on those.
+    mine = np.flatnonzero(np.abs(own.s - p.at_m) <= 1.0)
     far = np.flatnonzero(np.abs(own.s - p.at_m) > FAR_M)
+    if len(mine) and len(far):
+        likeness = (own.pooled[far] @ own.pooled[mine].T).max(axis=1)
+        far = far[np.argsort(-likeness)[:FALSE_FIRE_CHECKS]]
     worst = None
     fires = 0
     for far_k in far:
@@ -507,8 +707,8 @@ def _warn_alongside(store: ProjectStore, p: Proposal, A: _Samples, B: _Samples, 
     p.warnings.append(
         Warning_(
             "alongside",
-            f"{p.src} and {p.dst} run together for {p.alongside_m:.1f} m after the mark: their views look alike there, so the "
-            f"classifier g may confuse them (teach more passes or keep one of them off that corridor)",
+            f"{p.src} and {p.dst} look the same for {p.alongside_m:.1f} m from {p.at_m:.1f} m along {p.src}: either they share "
+            f"that corridor (then the classifier g confuses them there) or these are look-alike places; not proposed",
             rel,
         )
     )
