@@ -8,6 +8,7 @@ import sys
 from collections.abc import Sequence
 from dataclasses import asdict
 from pathlib import Path
+from typing import Any
 
 from sim.errors import SimError
 from tng_studio.errors import TngError
@@ -38,6 +39,44 @@ def _bench_store(args: argparse.Namespace) -> int:
 
     result = bench_store.run(args.frames)
     print(json.dumps(asdict(result), indent=2) if args.json else bench_store.format_report(result))
+    return 0
+
+
+def _bench_propose(args: argparse.Namespace) -> int:
+    import os
+
+    from tng_studio.learning.encoder import load_encoder
+    from tng_studio.navigation.propose import propose_graph
+    from tng_studio.projects import open_project
+
+    with open_project(args.project) as store:
+        passes = [p for p in store.passes() if p.status == "complete"]
+        encoder = load_encoder()
+        load_before = os.getloadavg()[0]
+        result = propose_graph(store, encoder.encode_pooled, encoder.id)
+        breakdown = {k: round(v, 2) for k, v in result.timings.items() if k != "depth_m"}
+        figures: dict[str, Any] = {
+            "project": store.name,
+            "trajectories": len({p.trajectory_id for p in passes}),
+            "passes": len(passes),
+            "frames": sum(p.frame_count for p in passes),
+            "sampled": result.samples,
+            "candidates": result.candidates,
+            "verified": result.verified,
+            "proposals": len(result.proposals),
+            "seconds": round(result.seconds, 2),
+            "breakdown_s": breakdown,
+            "cores": os.cpu_count(),
+            "load_1min": [round(load_before, 2), round(os.getloadavg()[0], 2)],
+        }
+    if args.json:
+        print(json.dumps(figures))
+    else:
+        print(
+            f"proposed {figures['proposals']} edges for {figures['trajectories']} trajectories x {figures['passes']} passes "
+            f"({figures['frames']} frames, {figures['sampled']} sampled) in {figures['seconds']:.1f} s on {figures['cores']} cores "
+            f"(load {figures['load_1min'][0]} -> {figures['load_1min'][1]}): " + ", ".join(f"{k} {v:.1f} s" for k, v in breakdown.items())
+        )
     return 0
 
 
@@ -346,6 +385,10 @@ def build_parser() -> argparse.ArgumentParser:
     bstore.add_argument("--frames", type=int, default=100_000)
     bstore.add_argument("--json", action="store_true")
     bstore.set_defaults(func=_bench_store)
+    bprop = bench_sub.add_parser("propose", help="graph proposal: seconds to propose a project's edges, with the breakdown")
+    bprop.add_argument("--project", required=True)
+    bprop.add_argument("--json", action="store_true")
+    bprop.set_defaults(func=_bench_propose)
     bstudio = bench_sub.add_parser("studio", help="the studio in headless Chromium: camera fps while recording, drive-to-motion latency")
     bstudio.add_argument("--seconds", type=float, default=20.0, help="camera measuring window (default 20)")
     bstudio.add_argument("--trials", type=int, default=10, help="latency trials per input, key and button (default 10)")

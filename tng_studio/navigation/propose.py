@@ -33,9 +33,11 @@ from __future__ import annotations
 import itertools
 import json
 import math
+import os
 import time
 from collections import defaultdict
 from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -567,20 +569,28 @@ def propose_graph(
     n_pairs = len(samples) * (len(samples) - 1) // 2
     done = n_cand = n_ver = 0
     t0 = time.perf_counter()
-    for i in range(len(samples)):
-        for j in range(i + 1, len(samples)):
+
+    def compare(ij: tuple[int, int]) -> tuple[int, list[_Pair]]:
+        A, B = samples[ij[0]], samples[ij[1]]
+        cands = _candidates(A, B, TOP_K)
+        return len(cands), [pr for a, b in sorted(cands) if (pr := _verify(store, A, B, a, b, settings)) is not None]
+
+    # OpenCV releases the GIL while it describes and matches: one thread per core.
+    todo = list(itertools.combinations(range(len(samples)), 2))
+    with ThreadPoolExecutor(max_workers=os.cpu_count() or 2) as pool:
+        for (i, j), (n, pairs) in zip(todo, pool.map(compare, todo), strict=True):
             A, B = samples[i], samples[j]
-            cands = _candidates(A, B, TOP_K)
-            n_cand += len(cands)
-            pairs = [pr for a, b in sorted(cands) if (pr := _verify(store, A, B, a, b, settings)) is not None]
+            n_cand += n
             n_ver += len(pairs)
             if pairs:
                 links += _links(A, B, pairs, views)
             done += 1
-            say(0.05 + 0.75 * done / n_pairs, f"compared {A.name} and {B.name}: {len(pairs)} of {len(cands)} candidate views verified")
+            say(0.05 + 0.75 * done / n_pairs, f"compared {A.name} and {B.name}: {len(pairs)} of {n} candidate views verified")
     timings["verify"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     votes = _votes(links, pass_frames)
+    timings["meetings"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
     by_name = {s.name: s for s in samples}
     proposals: list[Proposal] = []
     ambiguous: list[Proposal] = []
@@ -602,10 +612,11 @@ def propose_graph(
         folder.mkdir(exist_ok=True)
         for old in folder.glob("*.png"):
             old.unlink()
-        for p in proposals:
-            _check_false_fires(store, p, by_name[p.src], settings, pictures)
-        for p in ambiguous:
-            _warn_alongside(store, p, by_name[p.src], by_name[p.dst], settings)
+        with ThreadPoolExecutor(max_workers=os.cpu_count() or 2) as pool:
+            checks = [pool.submit(_check_false_fires, store, p, by_name[p.src], settings, pictures) for p in proposals]
+            checks += [pool.submit(_warn_alongside, store, p, by_name[p.src], by_name[p.dst], settings) for p in ambiguous]
+            for c in checks:
+                c.result()
     timings["snapshots"] = time.perf_counter() - t0
     say(1.0, f"{len(proposals)} proposals")
     return ProposalSet(

@@ -104,6 +104,9 @@ class SimLoop:
         self._state_lock = threading.Lock()
         self._state: LiveState | None = None
         self._stop = threading.Event()
+        # Set by a drive command that starts a standing robot: the control loop steps at once instead
+        # of at its next 10 Hz tick (up to 100 ms later), re-phasing its schedule to the press.
+        self._start_now = threading.Event()
         self._ready = threading.Event()
         self._failed: BaseException | None = None
         self._thread = threading.Thread(target=self._run, name="tng-sim-loop", daemon=True)
@@ -142,7 +145,11 @@ class SimLoop:
         """Drive with ``command`` until ``hold_s`` seconds from now unless renewed (the watchdog).
         While an autopilot is installed this takes over from it (until :meth:`hand_back`)."""
         with self._drive_lock:
-            self._drive = _Drive(command, time.monotonic() + hold_s, source)
+            now = time.monotonic()
+            was_idle = now > self._drive.deadline or self._drive.command == STOP
+            self._drive = _Drive(command, now + hold_s, source)
+            if was_idle and command != STOP and self._autopilot is None:
+                self._start_now.set()
             if self._autopilot is not None and not self._taken_over:
                 self._taken_over, self._taken_by = True, source
 
@@ -255,6 +262,7 @@ class SimLoop:
         next_step = time.monotonic()
         while not self._stop.is_set():
             self._run_calls()
+            self._start_now.clear()
             target, source = self._target(time.monotonic())
             try:
                 obs = service.step(target)
@@ -266,7 +274,9 @@ class SimLoop:
             self._publish(LiveFrame(obs.image, sim.pose, obs.t, True), target, source)
             moving = abs(sim.command.v) > 1e-3 or abs(sim.command.w) > 1e-3
             for k in range(1, subframes):
-                self._sleep_until(next_step + k * period / subframes)
+                if not moving and self._start_now.is_set():
+                    break
+                self._sleep_until(next_step + k * period / subframes, wake=not moving)
                 self._run_calls()
                 if self._stop.is_set():
                     return
@@ -277,15 +287,21 @@ class SimLoop:
             now = time.monotonic()
             if next_step < now - period:  # fell behind (a slow call or a busy machine): skip, do not race to catch up
                 next_step = now
-            self._sleep_until(next_step)
+            if not moving and self._start_now.is_set():
+                next_step = now  # a press while standing: step now (simulated time still advances 0.1 s a step)
+            self._sleep_until(next_step, wake=not moving)
 
-    def _sleep_until(self, when: float) -> None:
-        # Wake early for calls: a UI action waits at most a few milliseconds.
+    def _sleep_until(self, when: float, wake: bool = False) -> None:
+        # Wake early for calls: a UI action waits at most a few milliseconds. With ``wake``, a drive
+        # command that starts the standing robot ends the wait too.
         while not self._stop.is_set():
             left = when - time.monotonic()
-            if left <= 0:
+            if left <= 0 or (wake and self._start_now.is_set()):
                 return
-            time.sleep(min(left, 0.01))
+            if wake:
+                self._start_now.wait(min(left, 0.01))
+            else:
+                time.sleep(min(left, 0.01))
             if not self._calls.empty():
                 self._run_calls()
 
