@@ -6,8 +6,25 @@ the page until the page shows the robot moving.
 
 Targets: camera >= 20 fps and drive-to-motion latency <= 150 ms, in a real browser.
 
-Measured (headless Chromium 156, viser 1.1.1) on this shared 2-core machine, with other people's
-tests, trainings and browsers running: the load average (1 min) is given with each run.
+Measured now (2026-12-12, code after f440a44; headless Chromium 156, viser 1.1.1), nothing else of
+mine on the machine, load 2.0-2.5, three runs of ``tng-studio bench studio`` (one with a 15 s window
+and 8 trials per input, two with 20 s and 10): camera displayed **20.5, 19.8, 20.8 fps** mean (5th-
+percentile 1 s window 18 each; received 28-29, published 30); latency median key ``i`` **66, 90, 86
+ms**, button **61, 48, 55 ms** (p95 key 196-228 ms, button 104-243 ms). Median parts: press ->
+server 4-33 ms, server -> first moving frame 13-17 ms, that frame -> motion shown 29-40 ms. The page
+paints about 36 animation frames a second with 40% of its main thread in long tasks (the 3D view's
+redraws); with ``--hide-3d`` it displayed 24.6 fps at 57 animation frames a second and no long
+tasks.
+
+What changed since the runs below: (1) the 3D view's robot moves at most once a second while driving
+(``scene.MOVES_HZ``), with the live path in the same update, so the page redraws the 3D view in one
+quarter-second window a second instead of without pause (0.5 Hz measured no better: 19.9 fps); (2) a
+drive command that starts a standing robot makes the simulator thread step at once instead of at its
+next 10 Hz tick (server -> first moving frame went from 58-83 ms to 13-22 ms). The same benchmark
+just before both, same load: 3.9 fps and medians 292 / 269 ms.
+
+Earlier runs, kept for the record (other people's tests, trainings and browsers running; the load
+average, 1 min, with each run):
 -------------------------------------------------------------------------------------------------
 ``tng-studio bench studio`` (20 s camera window, 10 trials per input), load 2.7 -> 3.3:
 

@@ -24,6 +24,7 @@ log = logging.getLogger(__name__)
 
 # GUI order of the elements above the tabs (the tabs come after them).
 DISPLAY_SCALE = 2
+JUMP_M = 0.5  # a move this long between two control steps is a reset: shown in 3D at once
 ORDER_CAMERA, ORDER_STATUS, ORDER_YOU, ORDER_TAKE = 0.1, 0.2, 0.25, 0.3
 
 
@@ -67,15 +68,17 @@ class LivePanel:
                 self.overlay = None
         self.camera.image = image
         # The 3D view redraws on every change (viser renders on demand, in software WebGL without a
-        # GPU): move the robot there at the control rate, and only when it moved.
+        # GPU): the robot moves there only when it moved, at most once a second (scene.MOVES_HZ) while
+        # driving, at once when it jumped (a reset or a click on the map).
         last = self._shown_pose
         if frame.observed and (
             last is None
             or math.dist(last.xy, frame.pose.xy) > 0.002
             or abs(math.remainder(last.theta - frame.pose.theta, math.tau)) > 0.002
         ):
+            jumped = last is None or math.dist(last.xy, frame.pose.xy) > JUMP_M
             self._shown_pose = frame.pose
-            self.studio.scene.set_robot(frame.pose)
+            self.studio.scene.set_robot(frame.pose, now=jumped)
 
     def _take_over(self, event: viser.GuiEvent[viser.GuiButtonHandle]) -> None:
         cid = event.client_id
@@ -91,6 +94,7 @@ class LivePanel:
         self.tick()
 
     def tick(self) -> None:
+        self.studio.scene.flush()  # the robot's last pose, once its turn has come
         s = self.studio.loop.state
         holder = self.studio.lock.holder
         drive = (

@@ -8,7 +8,9 @@ adds a node again under the same name, which replaces it.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+import threading
+import time
+from collections.abc import Callable, Sequence
 
 import numpy as np
 import trimesh
@@ -22,6 +24,7 @@ from sim.world import Color, Pose2D, World
 # camera view shows them at their real height.
 CUTAWAY_WALL_M = 1.1
 PATH_Z = 0.04  # recorded paths float just above the floor
+MOVES_HZ = 1.0  # the 3D view's robot moves at most this often (with the live path; see WorldScene.set_robot)
 ROBOT_COLOR = (240, 190, 30)  # Husky yellow
 
 
@@ -65,6 +68,9 @@ class WorldScene:
         self.server, self.world = server, world
         self.camera = camera or CameraSpec()
         self._paths: set[str] = set()
+        self._moves = threading.Lock()
+        self._pending_robot: Pose2D | None = None
+        self._last_move = 0.0
         scene = server.scene
         scene.set_up_direction("+z")
         # Without a GPU, Chromium draws WebGL in software, and viser's default image-based lighting and
@@ -128,10 +134,36 @@ class WorldScene:
         if props:
             self.server.scene.add_mesh_trimesh("/world/props", _concat(props), cast_shadow=False, receive_shadow=False)
 
-    def set_robot(self, pose: Pose2D) -> None:
+    def set_robot(self, pose: Pose2D, now: bool = False) -> None:
+        """Move the robot in the 3D view: at once with ``now`` (a reset), else at most
+        :data:`MOVES_HZ` times a second (the rest waits for :meth:`flush`, which the UI ticker calls).
+        Each change makes the page redraw the 3D view for a quarter of a second, and without a GPU
+        Chromium's software WebGL then starves the camera stream and the drive keys."""
+        with self._moves:
+            self._pending_robot = pose
+        if now:
+            self.flush(force=True)
+        else:
+            self.flush()
+
+    def flush(self, force: bool = False, also: Callable[[], None] | None = None) -> None:
+        """Send the pending robot pose if its turn has come (or ``force``), with ``also`` (more scene
+        changes) in the same update."""
+        t = time.monotonic()
+        with self._moves:
+            due = force or also is not None or t - self._last_move >= 1.0 / MOVES_HZ
+            pose = self._pending_robot if due else None
+            if due:
+                self._pending_robot = None
+                self._last_move = t
+        if pose is None and also is None:
+            return
         with self.server.atomic():
-            self.robot.position = (pose.x, pose.y, 0.0)
-            self.robot.wxyz = yaw_wxyz(pose.theta)
+            if pose is not None:
+                self.robot.position = (pose.x, pose.y, 0.0)
+                self.robot.wxyz = yaw_wxyz(pose.theta)
+            if also is not None:
+                also()
 
     def set_path(self, key: str, points: Sequence[tuple[float, float]], color: str, thickness: float = 0.08) -> None:
         """Draw (or replace) the path ``key`` through ``points`` (metres) in ``color`` ("#rrggbb")."""

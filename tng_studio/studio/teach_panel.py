@@ -445,8 +445,8 @@ class TeachPanel:
         self._last_live_draw = now
         with self._lock:
             points, color = list(self._live_path), self._live_color
-        if len(points) >= 2:
-            self.studio.scene.set_path("live", points, color)
+        if len(points) >= 2:  # with the robot's pose, in one redraw of the 3D view
+            self.studio.scene.flush(also=lambda: self.studio.scene.set_path("live", points, color))
 
 
 def _fill_edge(store: ProjectStore, src: str, dst: str, at_m: float | None, turn: float) -> Edge:
