@@ -20,8 +20,8 @@ What changed since the runs below: (1) the 3D view's robot moves at most once a 
 (``scene.MOVES_HZ``), with the live path in the same update, so the page redraws the 3D view in one
 quarter-second window a second instead of without pause (0.5 Hz measured no better: 19.9 fps); (2) a
 drive command that starts a standing robot makes the simulator thread step at once instead of at its
-next 10 Hz tick (server -> first moving frame went from 58-83 ms to 13-22 ms). The same benchmark
-just before both, same load: 3.9 fps and medians 292 / 269 ms.
+next 10 Hz tick (server -> first moving frame went from 58-83 ms to 13-22 ms). With (2) alone, same
+load: 3.9 fps and medians 292 / 269 ms (the page took 217-258 ms to show the moving frame).
 
 Earlier runs, kept for the record (other people's tests, trainings and browsers running; the load
 average, 1 min, with each run):
