@@ -24,8 +24,8 @@ recorded passes alone (never the simulator's ground truth):
    about: its snapshots firing far from the mark on ``i`` (likely false fires), and ``i`` and ``j``
    running together for metres (the classifier confuses them there). Each warning has a picture.
 
-Proposals are saved in ``<project>/proposals/`` (JSON and pictures) until the operator accepts or
-rejects them; accepting one adds its edge and snapshot like a hand mark (``marked_by="proposed"``).
+Proposals are saved in ``<project>/proposals/`` (JSON and pictures); accepting one adds its edge and
+snapshots like a hand mark (``marked_by="proposed"``).
 """
 
 from __future__ import annotations
@@ -45,6 +45,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from sim.bullet import CameraSpec
 from sim.geometry import Polyline, wrap_angle
 from tng_studio.errors import TngError
 from tng_studio.learning.features import cache_dir, cache_is_current, frames_signature
@@ -67,8 +68,9 @@ MIN_VOTES = 2  # (pass pair, stretch) votes a proposal needs
 ALONGSIDE_M = 5.0  # running together at least this far: not proposed, shown as look-alike places
 FALSE_FIRE_CHECKS = 60  # far frames of src most like the snapshots that are checked with keypoints
 FAR_M = 3.0  # a snapshot firing on i further than this from the mark is a likely false fire
-DEFAULT_DEPTH_M = 9.5  # forward metres per unit of spread when a project has too few pairs to calibrate it (office: 9-10)
-FOCAL_PX = 0.5 * 320 / math.tan(math.radians(70.58) / 2)  # camera focal length at the working width
+DEFAULT_DEPTH_M = 6.5  # forward metres per unit of spread when a project has too few pairs to calibrate it (office: 5.6-7.1)
+# The robot camera's focal length at MATCH_FEATURES' working width (pixels).
+FOCAL_PX = 0.5 * MATCH_FEATURES.working_width / math.tan(math.radians(CameraSpec().hfov_deg) / 2)
 
 
 class ProposalError(TngError):
@@ -76,8 +78,8 @@ class ProposalError(TngError):
 
 
 @dataclass(frozen=True)
-class Warning_:
-    kind: str  # "false-fire" or "alongside"
+class ProposalWarning:
+    kind: str  # "false-fire", "alongside" (look-alike places) or "blank" (snapshots without keypoints)
     text: str
     picture: str  # path relative to the project folder
 
@@ -96,8 +98,8 @@ class Proposal:
     pairs: int  # verified frame pairs behind those votes
     median_inliers: float
     alongside_m: float  # how far src and dst run together after the mark (0 at a crossing)
-    warnings: list[Warning_] = field(default_factory=list)
-    status: str = "proposed"  # proposed, accepted, rejected
+    warnings: list[ProposalWarning] = field(default_factory=list)
+    status: str = "proposed"  # proposed, accepted, or ambiguous (look-alike places, not proposed)
 
     @property
     def kind(self) -> str:
@@ -118,13 +120,6 @@ class ProposalSet:
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> ProposalSet:
-        def load(p: dict[str, Any]) -> Proposal:
-            return Proposal(**{**p, "warnings": [Warning_(**w) for w in p["warnings"]]})
-
-        return cls(**{**d, "proposals": [load(p) for p in d["proposals"]], "ambiguous": [load(p) for p in d.get("ambiguous", [])]})
 
 
 # ---- samples ----------------------------------------------------------------------------------
@@ -310,16 +305,15 @@ class _Vote:
     chained: bool = False
 
 
-def _path(frames: Sequence[Frame], lo: float, hi: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(s, xy, theta) of a pass's frames with odometry distance in [lo, hi], about every 0.1 m."""
-    s, xy, th, last = [], [], [], -1e9
+def _path(frames: Sequence[Frame], lo: float, hi: float) -> tuple[np.ndarray, np.ndarray]:
+    """(s, xy) of a pass's frames with odometry distance in [lo, hi], about every 0.1 m."""
+    s, xy, last = [], [], -1e9
     for f in frames:
         if lo <= f.odom_distance <= hi and f.odom_distance - last >= 0.1:
             s.append(f.odom_distance)
             xy.append((f.odom_x, f.odom_y))
-            th.append(f.odom_theta)
             last = f.odom_distance
-    return np.array(s), np.array(xy, float).reshape(-1, 2), np.array(th)
+    return np.array(s), np.array(xy, float).reshape(-1, 2)
 
 
 def _stretches(values: np.ndarray, gap: float) -> list[np.ndarray]:
@@ -418,8 +412,7 @@ def _votes(links: Sequence[_Link], pass_frames: Callable[[int], list[Frame]]) ->
     def path(pid: int, rng: tuple[float, float]) -> tuple[np.ndarray, np.ndarray]:
         key = (pid, round(rng[0] - WINDOW_M, 1), round(rng[1] + WINDOW_M, 1))
         if key not in cache:
-            s_, xy, _ = _path(pass_frames(pid), key[1], key[2])
-            cache[key] = (s_, xy)
+            cache[key] = _path(pass_frames(pid), key[1], key[2])
         return cache[key]
 
     for hub, ls in into.items():
@@ -668,7 +661,9 @@ def _check_false_fires(store: ProjectStore, p: Proposal, own: _Samples, settings
             images.append(img)
             feats.append(feat)
     if not images:
-        p.warnings.append(Warning_("blank", "its snapshot images have too few keypoints to recognise the place; pick other frames", ""))
+        p.warnings.append(
+            ProposalWarning("blank", "its snapshot images have too few keypoints to recognise the place; pick other frames", "")
+        )
         return
     rec = Recogniser(feats, settings)
     # Far frames of src that look most like the snapshots (pooled features), then keypoints on those.
@@ -705,7 +700,7 @@ def _check_false_fires(store: ProjectStore, p: Proposal, own: _Samples, settings
             "snapshot",
             f"{p.src} at {f.odom_distance:.1f} m",
         )
-    p.warnings.append(Warning_("false-fire", text, rel))
+    p.warnings.append(ProposalWarning("false-fire", text, rel))
 
 
 def _warn_alongside(store: ProjectStore, p: Proposal, A: _Samples, B: _Samples, settings: RecogniserSettings) -> None:
@@ -716,7 +711,7 @@ def _warn_alongside(store: ProjectStore, p: Proposal, A: _Samples, B: _Samples, 
         store, store.load_image(A.frames[ka].image), store.load_image(B.frames[kb].image), settings, store.root / rel, p.src, p.dst
     )
     p.warnings.append(
-        Warning_(
+        ProposalWarning(
             "alongside",
             f"{p.src} and {p.dst} look the same for {p.alongside_m:.1f} m from {p.at_m:.1f} m along {p.src}: either they share "
             f"that corridor (then the classifier g confuses them there) or these are look-alike places; not proposed",
@@ -761,13 +756,6 @@ def save_proposals(store: ProjectStore, proposals: ProposalSet) -> Path:
     tmp.write_text(json.dumps(proposals.to_dict(), indent=1))
     tmp.replace(path)
     return path
-
-
-def load_proposals(store: ProjectStore) -> ProposalSet:
-    path = proposals_path(store)
-    if not path.exists():
-        raise ProposalError(f"project {store.name!r}: no proposals yet; run `tng-studio graph propose --project {store.name}`")
-    return ProposalSet.from_dict(json.loads(path.read_text()))
 
 
 def accept(store: ProjectStore, proposal: Proposal) -> None:
