@@ -245,7 +245,7 @@ def along(path: Sequence[Point], xy: Point) -> float:
     return ((xy[0] - ax) * (bx - ax) + (xy[1] - ay) * (by - ay)) / n
 
 
-def run(out: Path) -> dict[str, Any]:
+def run(out: Path, keep: Path | None = None) -> dict[str, Any]:
     from playwright.sync_api import sync_playwright
 
     out.mkdir(parents=True, exist_ok=True)
@@ -433,6 +433,9 @@ def run(out: Path) -> dict[str, Any]:
             browser.close()
     finally:
         studio.close()
+        if keep is not None:  # the project the walkthrough taught, to look at afterwards
+            shutil.rmtree(keep, ignore_errors=True)
+            shutil.copytree(tmp / "walkthrough", keep)
         shutil.rmtree(tmp, ignore_errors=True)
     return result
 
@@ -440,9 +443,10 @@ def run(out: Path) -> dict[str, Any]:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--out", type=Path, default=Path(__file__).resolve().parent)
+    parser.add_argument("--keep", type=Path, help="copy the taught project here when done (it is deleted otherwise)")
     args = parser.parse_args(argv)
     t0 = time.monotonic()
-    result = run(args.out)
+    result = run(args.out, args.keep)
     result["total_s"] = round(time.monotonic() - t0, 1)
     (args.out / "run.json").write_text(json.dumps(result, indent=2, ensure_ascii=False) + "\n")
     print(json.dumps(result, indent=2, ensure_ascii=False))
