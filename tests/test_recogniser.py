@@ -369,3 +369,7 @@ def test_match_returns_the_inlier_pairs_that_show_how_the_view_moved(scene: Scen
     assert len(m.frame_points) == m.score.inliers >= 20
     dx = np.median(m.snapshot_points[:, 0] - m.frame_points[:, 0])
     assert abs(dx - 24) <= 1.5, dx
+    # The frame's view moved left: its camera turned right, so the snapshot's is turned left of it,
+    # by about atan(12 / 113) = 6 degrees (the camera's focal length is 113 px at 160 px).
+    turn = m.turn(70.58)
+    assert turn is not None and 4.5 < math.degrees(turn) < 7.5, turn

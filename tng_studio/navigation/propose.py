@@ -69,8 +69,7 @@ ALONGSIDE_M = 5.0  # running together at least this far: not proposed, shown as 
 FALSE_FIRE_CHECKS = 60  # far frames of src most like the snapshots that are checked with keypoints
 FAR_M = 3.0  # a snapshot firing on i further than this from the mark is a likely false fire
 DEFAULT_DEPTH_M = 6.5  # forward metres per unit of spread when a project has too few pairs to calibrate it (office: 5.6-7.1)
-# The robot camera's focal length at MATCH_FEATURES' working width (pixels).
-FOCAL_PX = 0.5 * MATCH_FEATURES.working_width / math.tan(math.radians(CameraSpec().hfov_deg) / 2)
+HFOV_DEG = CameraSpec().hfov_deg  # the robot camera's horizontal field of view
 
 
 class ProposalError(TngError):
@@ -222,12 +221,7 @@ def _verify(
     m = Recogniser([fb], settings).match(fa)
     if m.score.inliers < floor or (floor >= MIN_INLIERS and not m.score.accepted):
         return None
-    # A scene point at image column x in A is at x' in B: B's camera is turned by about
-    # atan(x' / f) - atan(x / f) (columns from the centre; checked against ground truth: r = 0.98).
-    cx = fa.size[0] / 2
-    xa = np.arctan((m.frame_points[:, 0] - cx) / FOCAL_PX)
-    xb = np.arctan((m.snapshot_points[:, 0] - cx) / FOCAL_PX)
-    return _Pair(a, b, m.score.inliers, float(np.median(xb - xa)), _spread(m.frame_points, m.snapshot_points))
+    return _Pair(a, b, m.score.inliers, m.turn(HFOV_DEG) or 0.0, _spread(m.frame_points, m.snapshot_points))
 
 
 def _spread(pa: np.ndarray, pb: np.ndarray) -> float:
