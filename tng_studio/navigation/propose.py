@@ -343,6 +343,12 @@ class _Link:
     pairs: int
     inliers: float
 
+    def hub_itself(self) -> _Link:
+        """The identity map of the target pass into itself (its own path, as a link)."""
+        return _Link(
+            self.name_b, self.name_b, self.pb, self.pb, np.eye(2), np.zeros(2), self.b_range, self.b_range, self.pairs, self.inliers
+        )
+
     def inverse(self) -> _Link:
         return _Link(
             self.name_b,
@@ -411,76 +417,32 @@ def _votes(links: Sequence[_Link], pass_frames: Callable[[int], list[Frame]]) ->
 
     for hub, ls in into.items():
         for link in ls:  # direct: the link's source path in the hub's frame against the hub's own path
-            if link.pa == hub:
-                continue
-            votes += _meet(
-                link.name_a,
-                link.pa,
-                path(link.pa, link.a_range),
-                link.R,
-                link.t,
-                link.a_range,
-                link.name_b,
-                hub,
-                path(hub, link.b_range),
-                np.eye(2),
-                np.zeros(2),
-                link.b_range,
-                link.pairs,
-                link.inliers,
-            )
+            if link.pa != hub:
+                votes += _meet(link, link.hub_itself(), path)
         for x, y in itertools.combinations(ls, 2):  # chained: two other trajectories met near the same place of the hub
             if x.name_a == y.name_a or x.pa == hub or y.pa == hub:
                 continue
             if x.b_range[0] - CHAIN_M > y.b_range[1] or y.b_range[0] - CHAIN_M > x.b_range[1]:
                 continue
-            votes += _meet(
-                x.name_a,
-                x.pa,
-                path(x.pa, x.a_range),
-                x.R,
-                x.t,
-                x.a_range,
-                y.name_a,
-                y.pa,
-                path(y.pa, y.a_range),
-                y.R,
-                y.t,
-                y.a_range,
-                min(x.pairs, y.pairs),
-                min(x.inliers, y.inliers),
-                chained=True,
-            )
+            votes += _meet(x, y, path, chained=True)
     return votes
 
 
 def _meet(
-    name_x: str,
-    px: int,
-    path_x: tuple[np.ndarray, np.ndarray],
-    Rx: np.ndarray,
-    tx: np.ndarray,
-    range_x: tuple[float, float],
-    name_y: str,
-    py: int,
-    path_y: tuple[np.ndarray, np.ndarray],
-    Ry: np.ndarray,
-    ty: np.ndarray,
-    range_y: tuple[float, float],
-    pairs: int,
-    inliers: float,
-    chained: bool = False,
+    x: _Link, y: _Link, path: Callable[[int, tuple[float, float]], tuple[np.ndarray, np.ndarray]], chained: bool = False
 ) -> list[_Vote]:
-    (s_x, xy_x), (s_y, xy_y) = path_x, path_y
+    """Meetings of the source paths of two links into one pass, both mapped into its frame."""
+    (s_x, xy_x), (s_y, xy_y) = path(x.pa, x.a_range), path(y.pa, y.a_range)
     if len(s_x) < 3 or len(s_y) < 3:
         return []
-    line_x = Polyline.of(xy_x @ Rx.T + tx, closed=False)
-    line_y = Polyline.of(xy_y @ Ry.T + ty, closed=False)
+    line_x = Polyline.of(xy_x @ x.R.T + x.t, closed=False)
+    line_y = Polyline.of(xy_y @ y.R.T + y.t, closed=False)
+    pairs, inliers = min(x.pairs, y.pairs), min(x.inliers, y.inliers)
     out = []
     # Both directions, each along its own path (arc length from its first point, s0).
     for src, dst, la, lb, s0_own, s0_other, rng, src_pass in (
-        (name_x, name_y, line_x, line_y, s_x[0], s_y[0], range_x, px),
-        (name_y, name_x, line_y, line_x, s_y[0], s_x[0], range_y, py),
+        (x.name_a, y.name_a, line_x, line_y, s_x[0], s_y[0], x.a_range, x.pa),
+        (y.name_a, x.name_a, line_y, line_x, s_y[0], s_x[0], y.a_range, y.pa),
     ):
         span = (rng[0] - s0_own - 3.0, rng[1] - s0_own + 3.0)
         for m in meetings_between(src, la, dst, lb, span=span):
