@@ -46,7 +46,7 @@ def _bench_propose(args: argparse.Namespace) -> int:
     import os
 
     from tng_studio.learning.encoder import load_encoder
-    from tng_studio.navigation.propose import propose_graph
+    from tng_studio.navigation.propose import propose_graph, save_proposals
     from tng_studio.projects import open_project
 
     with open_project(args.project) as store:
@@ -54,6 +54,8 @@ def _bench_propose(args: argparse.Namespace) -> int:
         encoder = load_encoder()
         load_before = os.getloadavg()[0]
         result = propose_graph(store, encoder.encode_pooled, encoder.id)
+        # The run replaced the project's proposal pictures: keep the proposals they belong to.
+        save_proposals(store, result)
         breakdown = {k: round(v, 2) for k, v in result.timings.items() if k != "depth_m"}
         figures: dict[str, Any] = {
             "project": store.name,
@@ -385,7 +387,9 @@ def build_parser() -> argparse.ArgumentParser:
     bstore.add_argument("--frames", type=int, default=100_000)
     bstore.add_argument("--json", action="store_true")
     bstore.set_defaults(func=_bench_store)
-    bprop = bench_sub.add_parser("propose", help="graph proposal: seconds to propose a project's edges, with the breakdown")
+    bprop = bench_sub.add_parser(
+        "propose", help="graph proposal: seconds to propose a project's edges, with the breakdown (saves them as graph propose does)"
+    )
     bprop.add_argument("--project", required=True)
     bprop.add_argument("--json", action="store_true")
     bprop.set_defaults(func=_bench_propose)

@@ -166,7 +166,7 @@ def _pooled(
     for i in range(0, len(picked), 64):
         chunk = picked[i : i + 64]
         out.append(encode(np.stack([store.load_image(frames[k].image) for k in chunk])))
-    return np.concatenate(out).astype(np.float32) if out else np.zeros((0, 1280), np.float32)
+    return np.concatenate(out).astype(np.float32)
 
 
 def _collect(store: ProjectStore, encode: Callable[[np.ndarray], np.ndarray], encoder_id: str, only: set[int] | None) -> list[_Samples]:
@@ -211,15 +211,13 @@ def _features(store: ProjectStore, smp: _Samples, k: int, settings: FeatureSetti
     return f
 
 
-def _verify(
-    store: ProjectStore, A: _Samples, B: _Samples, a: int, b: int, settings: RecogniserSettings, floor: int = MIN_INLIERS
-) -> _Pair | None:
+def _verify(store: ProjectStore, A: _Samples, B: _Samples, a: int, b: int, settings: RecogniserSettings) -> _Pair | None:
     fa = _features(store, A, a, settings.features)
     fb = _features(store, B, b, settings.features)
-    if fa.count < floor or fb.count < floor:
+    if fa.count < MIN_INLIERS or fb.count < MIN_INLIERS:
         return None
     m = Recogniser([fb], settings).match(fa)
-    if m.score.inliers < floor or (floor >= MIN_INLIERS and not m.score.accepted):
+    if not m.score.accepted or m.score.inliers < MIN_INLIERS:
         return None
     return _Pair(a, b, m.score.inliers, m.turn(HFOV_DEG) or 0.0, _spread(m.frame_points, m.snapshot_points))
 
@@ -562,7 +560,7 @@ def propose_graph(
         for old in folder.glob("*.png"):
             old.unlink()
         with ThreadPoolExecutor(max_workers=os.cpu_count() or 2) as pool:
-            checks = [pool.submit(_check_false_fires, store, p, by_name[p.src], settings, pictures) for p in proposals]
+            checks = [pool.submit(_check_false_fires, store, p, by_name[p.src]) for p in proposals]
             checks += [pool.submit(_warn_alongside, store, p, by_name[p.src], by_name[p.dst], settings) for p in ambiguous]
             for c in checks:
                 c.result()
@@ -606,9 +604,10 @@ def _proposal(pid: int, group: Sequence[_Vote], pass_frames: Callable[[int], lis
     return Proposal(pid, group[0].src, group[0].dst, at, entry, turn, snaps, round(confidence, 3), votes, pairs, inl, alongside)
 
 
-def _check_false_fires(store: ProjectStore, p: Proposal, own: _Samples, settings: RecogniserSettings, pictures: bool) -> None:
-    """Does a recogniser of the proposal's snapshots fire on ``src`` far from the mark?"""
-    settings = RecogniserSettings()  # the intersection recogniser's own settings: the one navigation will use
+def _check_false_fires(store: ProjectStore, p: Proposal, own: _Samples) -> None:
+    """Does a recogniser of the proposal's snapshots fire on ``src`` far from the mark? With the
+    intersection recogniser's own settings: the one navigation will use."""
+    settings = RecogniserSettings()
     images, feats = [], []
     for fid in [fid for snap in p.snapshot_frames for fid in snap]:
         img = store.load_image(store.frame(fid).image)
@@ -644,18 +643,10 @@ def _check_false_fires(store: ProjectStore, p: Proposal, own: _Samples, settings
         f"its snapshots also fire {fires} time(s) on {p.src} away from the mark, strongest {inliers} inliers at "
         f"{f.odom_distance:.1f} m (mark at {p.at_m:.1f} m): the recogniser needs a threshold above that"
     )
-    rel = ""
-    if pictures:
-        rel = f"proposals/{p.id:03d}-false-fire.png"
-        _match_picture(
-            store,
-            images[best or 0],
-            store.load_image(f.image),
-            settings,
-            store.root / rel,
-            "snapshot",
-            f"{p.src} at {f.odom_distance:.1f} m",
-        )
+    rel = f"proposals/{p.id:03d}-false-fire.png"
+    _match_picture(
+        store, images[best or 0], store.load_image(f.image), settings, store.root / rel, "snapshot", f"{p.src} at {f.odom_distance:.1f} m"
+    )
     p.warnings.append(ProposalWarning("false-fire", text, rel))
 
 
