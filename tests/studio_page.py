@@ -4,6 +4,7 @@ a page, and act through the page as a person would (hold buttons, press keys, fi
 from __future__ import annotations
 
 import contextlib
+import math
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -34,15 +35,18 @@ def wait_for(predicate: Callable[[], bool], timeout: float, what: str, every: fl
 class StudioPage(PageControls):
     """One browser page on the studio."""
 
-    def __init__(self, page, studio: Studio) -> None:  # type: ignore[no-untyped-def]
-        self.page, self.studio = page, studio
+    def __init__(self, page, studio: Studio, client_id: int | None = None) -> None:  # type: ignore[no-untyped-def]
+        self.page, self.studio, self.client_id = page, studio, client_id
 
     @classmethod
     def open(cls, browser, studio: Studio) -> StudioPage:  # type: ignore[no-untyped-def]
         context = browser.new_context(viewport=VIEWPORT)
         page = context.new_page()
+        before = set(studio.server.get_clients())
         page.goto(studio.url)
         page.get_by_role("button", name="Forward i").wait_for(timeout=30_000)
+        wait_for(lambda: bool(set(studio.server.get_clients()) - before), 10, "the page to connect")
+        client_id = max(set(studio.server.get_clients()) - before)
         # The software-WebGL notice (top left) is closed if it shows; it covers none of the controls.
         notice = page.get_by_text("Software WebGL rendering detected")
         if notice.count():
@@ -51,7 +55,7 @@ class StudioPage(PageControls):
                 # A page busy rendering (software WebGL) may not take the click; the notice covers nothing.
                 with contextlib.suppress(Exception):
                     close.click(timeout=5000)
-        return cls(page, studio)
+        return cls(page, studio, client_id)
 
     def close(self) -> None:
         self.page.context.close()
@@ -101,6 +105,22 @@ class StudioPage(PageControls):
             seconds * 1000,
         )
         return float(n) / seconds
+
+    def click_floor(self, x: float, y: float) -> None:
+        """Click the floor of the 3D view at (x, y) metres, as a person clicks a spot on the map: the
+        view is first turned to look at that spot (server-side, as the studio does on connect), and
+        the click lands on the middle of the 3D canvas, where the camera looks."""
+        client = self.studio.server.get_clients()[self.client_id]
+        if math.dist(client.camera.look_at[:2], (x, y)) > 0.05:  # (else the browser reported it already looks there)
+            reported: list[tuple[float, float]] = []  # what the browser says its camera looks at
+            client.camera.on_update(lambda cam: reported.append((float(cam.look_at[0]), float(cam.look_at[1]))))
+            client.camera.position = (x, y - 8.0, 14.0)
+            client.camera.look_at = (x, y, 0.0)
+            wait_for(lambda: any(math.dist(r, (x, y)) < 0.05 for r in reported), 10, "the browser's 3D view to look at the spot")
+        canvas = max(self.page.locator("canvas").all(), key=lambda c: (lambda b: b["width"] * b["height"] if b else 0)(c.bounding_box()))
+        box = canvas.bounding_box()
+        assert box is not None, "the 3D view is not visible"
+        self.page.mouse.click(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
 
     def screenshot(self, name: str) -> Path:
         ARTIFACTS.mkdir(parents=True, exist_ok=True)

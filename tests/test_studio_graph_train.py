@@ -65,6 +65,35 @@ def test_adding_an_edge_with_a_camera_snapshot_and_removing_it(ui: StudioPage, s
     assert ui.page.locator("#tng-warnings", has_text="cannot reach").count() == 1  # validation warnings next to the graph
 
 
+def test_an_edge_with_a_picked_frame_and_an_edge_without_snapshots(ui: StudioPage, studio: Studio) -> None:
+    ui.tab("Graph")
+    ui.choose("From", "T5")
+    ui.choose("To", "T1")
+    ui.page.get_by_text("Frame of 'From'", exact=True).locator("xpath=following::*[@role='slider'][1]").focus()
+    for _ in range(10):
+        ui.page.keyboard.press("ArrowRight")
+    ui.page.locator("xpath=//*[starts-with(normalize-space(text()), 'Picked frame 10 of T5')]").wait_for(timeout=10_000)
+    ui.click("Add with the picked frame as snapshot")
+    ui.notification("Edge added")
+    frame_10 = studio.loop.call(lambda s: s.store.frames(s.store.passes("T5")[0].id))[10]
+    snaps = studio.loop.call(lambda s: s.store.snapshots(kind="intersection", edge=("T5", "T1")))
+    assert len(snaps) == 1 and [i.frame_id for i in snaps[0].images] == [frame_10.id]
+    ui.page.locator("#tng-graph-svg path.edge[data-src='T5'][data-dst='T1'][data-snapshots='1']").wait_for(timeout=5000)
+
+    ui.choose("From", "T1")
+    ui.choose("To", "T5")
+    ui.click("Add edge")  # no snapshot yet: drawn dashed, and the validation says so
+    ui.notification("Edge added")
+    ui.page.locator("#tng-graph-svg path.edge[data-src='T1'][data-dst='T5'][data-snapshots='0']").wait_for(timeout=5000)
+    ui.page.locator("#tng-warnings", has_text="edge T1 -> T5 has no intersection snapshot").wait_for(timeout=5000)
+    for label in ("T1 → T5", "T5 → T1"):
+        ui.choose("Edge", label)
+        ui.click("Remove edge…")
+        ui.click(f"Remove {label}")
+        ui.notification("Edge removed")
+    assert studio.loop.call(lambda s: s.store.edges()) == []
+
+
 def test_a_training_job_started_from_the_page_reaches_100_percent(ui: StudioPage, studio: Studio) -> None:
     ui.tab("Train")
     ui.choose("Model kind", "regression")
@@ -96,3 +125,36 @@ def test_a_failed_job_shows_its_error_and_log(ui: StudioPage, studio: Studio) ->
     error.wait_for(timeout=120_000)
     ui.page.locator("#tng-job-log", has_text="Traceback").wait_for(timeout=10_000)
     ui.screenshot("07-train-failed")
+
+
+def test_train_a_trajectory_and_everything_stale_queue_the_right_jobs(ui: StudioPage, studio: Studio) -> None:
+    ui.tab("Train")
+
+    def queued_after(job_id: int) -> list[tuple[str, str]]:
+        return [(j.kind, str(j.params.get("trajectory", ""))) for j in studio.loop.call(lambda s: s.store.jobs()) if j.id > job_id]
+
+    def cancel_after(job_id: int) -> None:  # cleanup: these tests check what is queued, not the training
+        for j in studio.loop.call(lambda s: s.store.jobs()):
+            if j.id > job_id and j.status in ("queued", "running"):
+                studio.runner.cancel(j.id)
+        wait_for(
+            lambda: all(studio.runner.status(j.id).status not in ("queued", "running") for j in studio.loop.call(lambda s: s.store.jobs())),
+            30,
+            "the jobs to be cancelled",
+        )
+
+    last = max(j.id for j in studio.loop.call(lambda s: s.store.jobs()))
+    ui.choose("Trajectory to train", "T5")
+    ui.click("Train this trajectory's controllers")
+    ui.notification("T5: jobs")
+    assert queued_after(last) == [("regression", "T5"), ("detection", "T5")]
+    cancel_after(last)
+
+    # T1's regression controller is up to date (the 100% test trained it); the rest is stale. The
+    # classifier waits for 'empty' to be recorded, and there are no snapshots for recognisers.
+    last = max(j.id for j in studio.loop.call(lambda s: s.store.jobs()))
+    ui.click("Train everything stale")
+    text = ui.notification("queued:")
+    assert sorted(queued_after(last)) == [("detection", "T1"), ("detection", "T5"), ("regression", "T5")], text
+    ui.page.locator(f"#tng-jobs tr[data-job='{last + 1}']").wait_for(timeout=10_000)  # the new jobs are listed
+    cancel_after(last)

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import math
+import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -147,4 +148,55 @@ def test_a_training_job_is_cancelled_from_the_page(ui: StudioPage, studio: Studi
     ui.notification("Cancel job")
     wait_for(lambda: studio.runner.status(job_id).status == "cancelled", 10, "the job to be cancelled")
     ui.page.get_by_text("cancelled").first.wait_for(timeout=10_000)
+    ui.tab("Teach")
+
+
+def test_the_robot_is_put_down_by_a_click_on_the_map(ui: StudioPage, studio: Studio) -> None:
+    spot = (studio.world.starts[0].pose.x + 1.0, studio.world.starts[0].pose.y)  # open floor next to a start pose
+    ui.page.get_by_text("Robot", exact=True).click()  # the folder is closed by default
+    before = studio.loop.state.pose.xy
+    ui.click_floor(*spot)  # without the checkbox, a click on the 3D view only moves the view
+    time.sleep(1.0)
+    assert math.dist(studio.loop.state.pose.xy, before) < 0.05
+    ui.page.get_by_text("Place robot by clicking the floor", exact=True).click()
+    ui.click_floor(*spot)
+    wait_for(lambda: math.dist(studio.loop.state.pose.xy, spot) < 0.3, 10, "the robot to stand where the map was clicked")
+    ui.click_floor(studio.world.size[0] + 5.0, spot[1])  # off the map: refused, saying where
+    assert "outside the world" in ui.notification("Place robot")
+    assert math.dist(studio.loop.state.pose.xy, spot) < 0.3
+    ui.page.get_by_text("Place robot by clicking the floor", exact=True).click()
+
+
+def test_a_vertex_marker_is_moved_by_a_click_on_the_map_and_the_diagram_follows(ui: StudioPage, studio: Studio) -> None:
+    _record(ui, studio, "Plaza")
+    ui.click("Stop pass")
+    wait_for(lambda: studio.loop.state.recording is None, 5, "the pass to stop")
+    ui.page.get_by_text("Robot", exact=True).click()
+    ui.page.get_by_text("Place robot by clicking the floor", exact=True).click()
+    wait_for(lambda: studio.floor.active == "Place robot", 5, "robot placement to be on")
+    ui.tab("Graph")
+    ui.choose("Vertex", "Plaza")
+    ui.page.get_by_text("Move its marker: click the map", exact=True).click()
+    wait_for(lambda: studio.floor.active == "Move marker", 5, "marker moving to be on")
+    assert studio.panels["Teach"].place.value is False  # type: ignore[attr-defined]  # one floor-click mode at a time
+
+    w, h = studio.world.size
+    spot = (0.25 * w, 0.75 * h)
+    robot = studio.loop.state.pose.xy
+    ui.click_floor(*spot)
+    ui.notification("Marker moved")
+    display = studio.loop.call(lambda s: s.store.trajectory("Plaza")).display
+    assert display is not None and math.dist((display[0] * w, display[1] * h), spot) < 0.3, display
+    assert math.dist(studio.loop.state.pose.xy, robot) < 0.05  # the robot stayed put
+    # The diagram is laid out like the map (north up): Plaza's circle moved to the same spot.
+    circle = ui.page.locator('#tng-graph-svg g.vertex[data-name="Plaza"] circle').last
+    wait_for(lambda: abs(float(circle.get_attribute("cx") or 0) - (40 + 0.25 * 360)) < 3, 10, "the diagram's circle to move")
+    assert abs(float(circle.get_attribute("cy") or 0) - (30 + 0.25 * 260)) < 3
+    ui.screenshot("11-graph-marker-moved")
+
+    ui.click_floor(-4.0, spot[1])  # off the map: refused, nothing changes
+    assert "outside the map" in ui.notification("Move marker")
+    assert studio.loop.call(lambda s: s.store.trajectory("Plaza")).display == display
+    ui.page.get_by_text("Move its marker: click the map", exact=True).click()
+    wait_for(lambda: studio.floor.active is None, 5, "floor clicks to be off")
     ui.tab("Teach")

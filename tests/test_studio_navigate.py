@@ -131,6 +131,32 @@ def test_click_a_frame_of_l1_and_the_robot_gets_there_with_a_take_over(ui: Studi
     assert studio.loop.autopilot is None and studio.loop.state.autopilot == ""
 
 
+def test_an_uploaded_goal_image_sends_the_robot_and_stop_navigating_stops_it(ui: StudioPage, studio: Studio) -> None:
+    # The operator's own picture of a place on L1 (here: a recorded frame's JPEG file, about 35 m along).
+    frames = studio.loop.call(lambda s: s.store.frames(s.store.passes("L1")[0].id))
+    goal = min(frames, key=lambda f: abs(f.odom_distance - 35.0))
+    picture = (studio.store.root / goal.image).read_bytes()
+    r = studio.world.route("L1")
+    studio.loop.call(lambda s: setattr(s, "last_observation", s.sim.teleport(Polyline.of(r.waypoints, r.closed).pose_at(5.0))))
+    upload = studio.panels["Navigate"].upload  # type: ignore[attr-defined]
+    field = ui.page.locator(f"#file_upload_{upload._impl.uuid}")
+    field.set_input_files(files=[{"name": "kitchen-door.jpg", "mimeType": "image/jpeg", "buffer": picture}])
+    ui.notification("sending the robot there")
+    wait_for(lambda: _nav(ui, "state") == "follow", 90, "the navigator to follow")
+    wait_for(lambda: studio.loop.state.command.v > 0.05, 10, "the robot to drive")
+    card = ui.page.locator("#tng-gallery button.tng-goal.current")  # the upload joined the gallery, marked as the current goal
+    assert card.count() == 1 and "kitchen-door.jpg" in card.inner_text()
+    ui.click("Stop navigating")
+    wait_for(lambda: _nav(ui, "state") == "stopped", 10, "the page to say stopped")
+    ui.page.locator("#tng-nav-say", has_text="stopped by client").wait_for(timeout=5000)
+    assert studio.loop.autopilot is None and studio.loop.state.autopilot == ""
+    wait_for(lambda: abs(studio.loop.state.command.v) < 0.01, 3, "the robot to stand still")
+    stood = studio.loop.state.pose.xy
+    time.sleep(1.0)
+    assert math.dist(studio.loop.state.pose.xy, stood) < 0.02, "the robot moved after Stop navigating"
+    assert ui.button("Stop navigating").is_disabled()
+
+
 def test_an_upload_that_is_not_an_image_is_refused(ui: StudioPage, studio: Studio) -> None:
     upload = studio.panels["Navigate"].upload  # type: ignore[attr-defined]
     field = ui.page.locator(f"#file_upload_{upload._impl.uuid}")

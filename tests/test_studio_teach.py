@@ -6,6 +6,7 @@ sharing the drive lock. The tests run in order on one studio, as one operator's 
 from __future__ import annotations
 
 import math
+import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -13,7 +14,8 @@ from pathlib import Path
 import pytest
 from studio_page import StudioPage, start_studio, wait_for
 
-from sim.sim import STOP
+from sim.sim import STOP, Command
+from sim.world import Pose2D
 from tng_studio.studio import Studio
 
 
@@ -76,6 +78,58 @@ def test_a_lost_release_stops_the_robot_within_the_button_watchdog(studio: Studi
     # slack for a simulator thread that a loaded machine stalls (without the watchdog it never stops).
     assert after <= BUTTON_HOLD_S + 0.5, f"stopped {after:.2f} s after the last renewal (waited {lapsed:.2f} s)"
     assert after >= BUTTON_HOLD_S - 0.05, f"stopped after {after:.2f} s, before its {BUTTON_HOLD_S} s deadline"
+
+
+def _hold_and_watch(ui: StudioPage, studio: Studio, button: str, seconds: float) -> tuple[list[Command], Pose2D, Pose2D]:
+    """Hold ``button``; returns the drive commands the server applied meanwhile, and the poses before and after."""
+    seen: list[Command] = []
+    holding = threading.Event()
+    holding.set()
+
+    def watch() -> None:
+        while holding.is_set():
+            if studio.loop.state.target != STOP:
+                seen.append(studio.loop.state.target)
+            time.sleep(0.02)
+
+    before = studio.loop.state.pose
+    watcher = threading.Thread(target=watch)
+    watcher.start()
+    ui.hold(button, seconds)
+    wait_for(lambda: studio.loop.state.target == STOP and abs(studio.loop.state.command.v) < 0.01, 3.0, f"{button} to stop")
+    holding.clear()
+    watcher.join()
+    return seen, before, studio.loop.state.pose
+
+
+def _set_number(ui: StudioPage, label: str, value: str) -> None:
+    """Type a value into a slider's number box (beside the slider) and leave it."""
+    box = ui.page.get_by_text(label, exact=True).locator("xpath=following::input[@inputmode='decimal'][1]")
+    box.fill(value)
+    box.press("Tab")
+
+
+def test_each_drive_button_moves_as_labelled_at_the_speed_set(ui: StudioPage, studio: Studio) -> None:
+    teach = studio.panels["Teach"]
+    _set_number(ui, "Speed (m/s)", "0.3")
+    _set_number(ui, "Turn rate (rad/s)", "0.6")
+    wait_for(lambda: abs(teach.speed.value - 0.3) < 1e-6 and abs(teach.turn.value - 0.6) < 1e-6, 5, "the sliders to reach the server")  # type: ignore[attr-defined]
+    expected = {"Back ,": (-0.3, 0.0), "Right l": (0.0, -0.6), "Arc left u": (0.3, 0.3), "Arc right o": (0.3, -0.3)}
+    for button, (v, w) in expected.items():
+        seen, before, after = _hold_and_watch(ui, studio, button, 1.0)
+        assert seen and all(abs(c.v - v) < 1e-6 and abs(c.w - w) < 1e-6 for c in seen), (button, set(seen))
+        ahead = (after.x - before.x) * math.cos(before.theta) + (after.y - before.y) * math.sin(before.theta)
+        turned = math.remainder(after.theta - before.theta, 2 * math.pi)
+        assert (ahead > 0.05) if v > 0 else (ahead < -0.05) if v < 0 else abs(ahead) < 0.05, (button, ahead)
+        assert (turned > 0.1) if w > 0 else (turned < -0.1) if w < 0 else abs(turned) < 0.05, (button, turned)
+    # Stop: a command that would go on for half a minute (a stuck key, say) ends at a click on Stop k.
+    studio.loop.drive(Command(0.2, 0.0), 30.0, "test: a command that does not lapse")
+    wait_for(lambda: studio.loop.state.target != STOP, 2.0, "the command to be applied")
+    ui.click("Stop k")
+    wait_for(lambda: studio.loop.state.target == STOP, 3.0, "Stop k to stop the robot")
+    _set_number(ui, "Speed (m/s)", "0.5")  # back to the defaults for the tests that follow
+    _set_number(ui, "Turn rate (rad/s)", "0.8")
+    wait_for(lambda: abs(teach.speed.value - 0.5) < 1e-6 and abs(teach.turn.value - 0.8) < 1e-6, 5, "the default speeds")  # type: ignore[attr-defined]
 
 
 def test_keys_drive_with_key_repeat_and_k_stops(ui: StudioPage, studio: Studio) -> None:

@@ -25,7 +25,11 @@ States (``NavEvent.state``)::
 * **approach**: a goal or crossing is usually recognised a little before it is reached. How far
   before was measured by replaying the recording through its recogniser (``approach_m``: the goal
   when it is set, each edge when its recogniser is trained); the robot drives on that far by
-  odometry, then turns (crossing) or stops.
+  odometry, then turns (crossing) or stops. Before a crossing it drives straight on, holding the
+  heading it had over the last ``hold_m`` metres of the corridor (the odometry's circular mean):
+  a controller taught on a few passes may veer in the open space of a crossing, where its
+  corridor is no longer in view, and a veer there would carry over into the turn. The turn is
+  then measured from that held heading, not from wherever the approach ended.
 * **arrived**: on the goal's vertex the goal recogniser replaces the edge's; once it is confirmed
   and approached the robot stops.
 
@@ -43,7 +47,7 @@ from typing import Any
 import numpy as np
 
 from sim.geometry import wrap_angle
-from sim.sim import STOP, Command, Observation
+from sim.sim import STOP, Command, Observation, Odometry
 from tng_studio.learning.recogniser import Confirmation, Decision, Recogniser, describe
 from tng_studio.navigation.bundle import Goal, NavigationModels
 from tng_studio.navigation.planner import Leg, Plan, PlanError, plan
@@ -66,6 +70,8 @@ class NavigatorSettings:
     turn_rate: float = 1.0  # rad/s while turning in place
     turn_tolerance_deg: float = 20.0
     turn_confident: float = 0.6  # g of the target vertex that ends a turn
+    hold_m: float = 1.5  # approaching a crossing, hold the mean odometry heading of this many metres before it
+    hold_gain: float = 2.0  # rad/s of turn per radian of heading error while holding
     max_relocalisations: int = 6
 
 
@@ -118,6 +124,9 @@ class Navigator:
         self._turn_from: float | None = None
         self._turn_target: float = 0.0
         self._approach_from = self._approach_m = 0.0
+        self._headings: deque[tuple[float, float]] = deque()  # (odometry distance, heading) over the last hold_m
+        self._hold: float | None = None  # the heading held while approaching a crossing
+        self._turn_last = self._turn_done = 0.0  # odometry heading last step; signed radians turned so far
 
     @property
     def vertex(self) -> str | None:
@@ -142,6 +151,9 @@ class Navigator:
             assert self.current is not None
             leg = self.current.leg
             command = self.models.controllers[leg.vertex].act(encoded)
+            if self._hold is not None:  # before a crossing: the controller's speed, the corridor's heading
+                w = self.settings.hold_gain * wrap_angle(self._hold - odo.theta)
+                command = Command(command.v, float(np.clip(w, -self.settings.turn_rate, self.settings.turn_rate)))
             if odo.distance - self._approach_from >= self._approach_m:
                 command = self._recognised(leg, observation)
         elif self.state in (FOLLOW, UNSURE):
@@ -155,6 +167,7 @@ class Navigator:
                 command = STOP
             else:
                 self.state = FOLLOW
+                self._remember_heading(odo)
                 travelled = odo.distance - self.current.start_m
                 window = max(self.settings.window_m, self.settings.window_fraction * leg.distance_m)
                 if travelled >= leg.distance_m - window:
@@ -166,6 +179,7 @@ class Navigator:
                             self.state = APPROACH
                             self._approach_from = odo.distance
                             self._approach_m = self.goal.approach_m if leg.edge is None else leg.edge.approach_m
+                            self._hold = None if leg.edge is None else self._held_heading(odo.theta)
                             self.message = f"{what} recognised ({decision.inliers} inliers); {self._approach_m:.1f} m to go"
                             if self._approach_m <= 0.05:
                                 command = self._recognised(leg, observation)
@@ -233,6 +247,8 @@ class Navigator:
         self._leg_started_t = obs.t
         self._disagree_since = None
         self._smoothed = None
+        self._headings.clear()
+        self._hold = None
 
     def _recogniser(self, leg: Leg) -> Recogniser:
         if leg.edge is None:
@@ -267,7 +283,10 @@ class Navigator:
         self.leg_index += 1
         if abs(math.degrees(e.turn)) > self.settings.turn_threshold_deg:
             self.state = TURN
-            self._turn_from = obs.odometry.theta
+            theta = obs.odometry.theta
+            self._turn_from = self._hold if self._hold is not None else theta
+            self._turn_last = theta
+            self._turn_done = math.copysign(1.0, e.turn) * wrap_angle(theta - self._turn_from)  # already turned (signed)
             self._turn_target = e.turn
             self.message = f"at {e.src}->{e.dst}: turning {math.degrees(e.turn):+.0f} degrees onto {e.dst}"
             return Command(0.0, math.copysign(self.settings.turn_rate, e.turn))
@@ -279,7 +298,10 @@ class Navigator:
         assert self.plan is not None and self._turn_from is not None
         s = self.settings
         target = self.plan.legs[self.leg_index].vertex
-        turned = abs(wrap_angle(obs.odometry.theta - self._turn_from))
+        theta = obs.odometry.theta
+        self._turn_done += math.copysign(1.0, self._turn_target) * wrap_angle(theta - self._turn_last)
+        self._turn_last = theta
+        turned = self._turn_done
         need = abs(self._turn_target)
         tol = math.radians(s.turn_tolerance_deg)
         if (turned >= need - tol and probs.get(target, 0.0) >= s.turn_confident) or turned >= need + tol:
@@ -288,6 +310,19 @@ class Navigator:
             return STOP
         self.message = f"turning onto {target}: {math.degrees(turned):.0f} of {math.degrees(need):.0f} degrees"
         return Command(0.0, math.copysign(s.turn_rate, self._turn_target))
+
+    def _remember_heading(self, odo: Odometry) -> None:
+        self._headings.append((odo.distance, odo.theta))
+        while len(self._headings) > 2 and odo.distance - self._headings[1][0] >= self.settings.hold_m:
+            self._headings.popleft()
+
+    def _held_heading(self, theta: float) -> float:
+        """The circular mean of the odometry heading over the last ``hold_m`` of the leg (``theta``
+        when the leg is younger than a step)."""
+        if not self._headings:
+            return theta
+        a = np.array([h for _, h in self._headings])
+        return float(math.atan2(np.sin(a).mean(), np.cos(a).mean()))
 
     def _relocalise(self, why: str) -> None:
         self.relocalisations += 1

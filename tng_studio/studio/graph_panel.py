@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 import viser
 
+from sim.world import World
 from tng_studio.errors import UsageError
 from tng_studio.store import ProjectStore
 from tng_studio.studio.scene import hex_rgb
@@ -36,9 +37,17 @@ class VertexView:
     id: int
     name: str
     color: str
-    display: tuple[float, float] | None
+    display: tuple[float, float] | None  # where the operator put its marker: 0..1 across the map, x east, y north
     anchor: tuple[float, float] | None  # a point on its recorded route (metres), if recorded
     passes: int
+    size: tuple[float, float] = (1.0, 1.0)  # the world's extent (metres)
+
+    @property
+    def marker(self) -> tuple[float, float] | None:
+        """Where its marker stands on the map (metres): where the operator put it, else on its route."""
+        if self.display is not None:
+            return (self.display[0] * self.size[0], self.display[1] * self.size[1])
+        return self.anchor
 
 
 @dataclass(frozen=True)
@@ -60,10 +69,27 @@ class GraphView:
     vertices: tuple[VertexView, ...]
     edges: tuple[EdgeView, ...]
     warnings: tuple[str, ...]
+    walls: tuple[tuple[tuple[float, float], tuple[float, float]], ...] = ()  # the world's solid wall spans (metres), drawn faintly
+    size: tuple[float, float] = (1.0, 1.0)  # the world's extent (metres)
 
 
-def read_graph(store: ProjectStore) -> GraphView:
-    """What the graph panel draws, read in one go from the store."""
+def map_walls(world: World) -> tuple[tuple[tuple[float, float], tuple[float, float]], ...]:
+    """The world's walls as segments (metres), openings left out: the diagram's backdrop."""
+    out = []
+    for wall in world.walls:
+        (x0, y0), (x1, y1) = wall.start, wall.end
+        length = wall.length or 1.0
+        for a, b in world.solid_spans(wall):
+            out.append(
+                ((x0 + (x1 - x0) * a / length, y0 + (y1 - y0) * a / length), (x0 + (x1 - x0) * b / length, y0 + (y1 - y0) * b / length))
+            )
+    return tuple(out)
+
+
+def read_graph(store: ProjectStore, world: World) -> GraphView:
+    """What the graph panel draws, read in one go from the store; the diagram is laid out on
+    ``world``'s map."""
+    size = (float(world.size[0]), float(world.size[1]))
     counts = store.counts()
     vertices = []
     for t in store.trajectories():
@@ -74,7 +100,7 @@ def read_graph(store: ProjectStore) -> GraphView:
             if frames:
                 f = frames[len(frames) // 4]
                 anchor = (f.gt_x, f.gt_y) if f.gt_x is not None and f.gt_y is not None else None
-        vertices.append(VertexView(t.id, t.name, t.color, t.display, anchor, counts[t.name]["passes"]))
+        vertices.append(VertexView(t.id, t.name, t.color, t.display, anchor, counts[t.name]["passes"], size))
     names = {v.id: v.name for v in vertices}
     edges = []
     for e in store.edges():
@@ -82,7 +108,7 @@ def read_graph(store: ProjectStore) -> GraphView:
         images = tuple(i.image for s in snaps for i in s.images)
         places = tuple((i.gt_x, i.gt_y) for s in snaps for i in s.images[-1:] if i.gt_x is not None and i.gt_y is not None)
         edges.append(EdgeView(names[e.src], names[e.dst], e.weight, len(snaps), images, places))
-    return GraphView(tuple(vertices), tuple(edges), tuple(store.validate().lines()))
+    return GraphView(tuple(vertices), tuple(edges), tuple(store.validate().lines()), map_walls(world), size)
 
 
 PLAN_COLOR = "#f08c00"  # the navigator's planned path and active vertex
@@ -96,16 +122,19 @@ def diagram_svg(
     active: str | None = None,
     plan: Sequence[str] = (),
 ) -> str:
-    """The graph as an SVG diagram: vertices at their display positions (0..1; a circle layout for
-    those without), directed edges as curved arrows (dashed orange when the edge has no snapshot).
+    """The graph as an SVG diagram laid out like the map: each vertex where its marker stands on the
+    3D map (north up; a circle layout for vertices with neither a marker position nor a recorded
+    pass), directed edges as curved arrows (dashed orange when the edge has no snapshot).
     While navigating, the planned path (``plan``: vertex names in order) is drawn thick in
     ``PLAN_COLOR`` and the ``active`` vertex gets a ring (``class="vertex active"``)."""
     planned_edges = set(itertools.pairwise(plan))
     n = len(view.vertices)
     pos: dict[str, tuple[float, float]] = {}
     for k, v in enumerate(view.vertices):
-        if v.display is not None:
-            x, y = v.display
+        at = v.marker
+        if at is not None:
+            x = min(max(at[0] / v.size[0], 0.0), 1.0)
+            y = 1.0 - min(max(at[1] / v.size[1], 0.0), 1.0)
         else:
             a = 2 * math.pi * k / max(n, 1) - math.pi / 2
             x, y = 0.5 + 0.36 * math.cos(a), 0.5 + 0.36 * math.sin(a)
@@ -122,6 +151,7 @@ def diagram_svg(
         '<marker id="tng-arrow-plan" viewBox="0 0 10 10" refX="9" refY="5" markerWidth="5" markerHeight="5" '
         f'orient="auto-start-reverse"><path d="M0,0 L10,5 L0,10 z" fill="{PLAN_COLOR}"/></marker>',
         "</defs>",
+        _backdrop(view, width, height),
     ]
     if n == 0:
         parts.append(f'<text x="{width / 2}" y="{height / 2}" text-anchor="middle" fill="#868e96" font-size="14">')
@@ -171,6 +201,19 @@ def diagram_svg(
     return "".join(parts)
 
 
+def _backdrop(view: GraphView, width: int, height: int) -> str:
+    """The map's walls, faint, under the graph (the same placement as the vertices)."""
+    if not view.walls:
+        return ""
+    w, h = view.size
+
+    def px(p: tuple[float, float]) -> str:
+        return f"{40 + p[0] / w * (width - 80):.1f},{30 + (1 - p[1] / h) * (height - 60):.1f}"
+
+    d = " ".join(f"M{px(a)} L{px(b)}" for a, b in view.walls)
+    return f'<path class="map" d="{d}" fill="none" stroke="#dee2e6" stroke-width="1.5" stroke-linecap="round"/>'
+
+
 def _toward(x: float, y: float, tx: float, ty: float, dist: float) -> tuple[float, float]:
     d = math.hypot(tx - x, ty - y) or 1.0
     return x + (tx - x) / d * dist, y + (ty - y) / d * dist
@@ -193,6 +236,9 @@ class GraphPanel:
             self.vertex = gui.add_dropdown("Vertex", (NONE,), initial_value=NONE)
             self.vertex_name = gui.add_text("Rename vertex to", initial_value="")
             self.rename_btn = gui.add_button("Rename vertex", icon=viser.Icon.PENCIL)
+            self.move_marker = gui.add_checkbox(
+                "Move its marker: click the map", initial_value=False, hint="Each click on the floor of the 3D view puts the marker there"
+            )
         with gui.add_folder("Edges"):
             self.edge = gui.add_dropdown("Edge", (NONE,), initial_value=NONE)
             self.edge_info = gui.add_html("")
@@ -211,6 +257,7 @@ class GraphPanel:
 
         self.vertex.on_update(lambda e: self._redraw_diagram())
         self.rename_btn.on_click(guarded("Rename vertex")(self._rename))
+        studio.floor.add_mode("Move marker", self.move_marker, self._move_marker)
         self.edge.on_update(guarded("Edge")(lambda e: self._show_edge()))
         self.remove_btn.on_click(guarded("Remove edge")(self._remove))
         self.add_btn.on_click(guarded("Add edge")(lambda e: self._add(e, None)))
@@ -225,7 +272,8 @@ class GraphPanel:
     # ---- reading and drawing ------------------------------------------------------------
 
     def refresh(self, select: str | None = None) -> None:
-        view = self.loop.call(lambda s: read_graph(s.store))
+        world = self.studio.world
+        view = self.loop.call(lambda s: read_graph(s.store, world))
         with self._lock:
             self._view = view
         names = [v.name for v in view.vertices]
@@ -272,11 +320,11 @@ class GraphPanel:
     def _draw_3d(self, view: GraphView) -> None:
         scene = self.studio.server.scene
         scene.remove_by_name("/graph")
-        anchors = {v.name: v.anchor for v in view.vertices}
+        anchors = {v.name: v.marker for v in view.vertices}
         for v in view.vertices:
-            if v.anchor is None:
+            if v.marker is None:
                 continue
-            x, y = v.anchor
+            x, y = v.marker
             marker = scene.add_icosphere(f"/graph/vertices/{v.id}", radius=0.45, color=hex_rgb(v.color), position=(x, y, MARKER_Z))
             scene.add_label(f"/graph/labels/{v.id}", v.name, position=(x, y, MARKER_Z + 0.7))
             marker.on_click(self._vertex_clicked(v.name))
@@ -301,9 +349,7 @@ class GraphPanel:
 
     def _vertex_clicked(self, name: str) -> Any:
         def clicked(event: Any) -> None:
-            teach = self.studio.panels.get("Teach")
-            if teach is not None and hasattr(teach, "note_node_click"):
-                teach.note_node_click()
+            self.studio.floor.node_clicked()
             set_value(self.vertex, name)
             notify(event.client, "Vertex", f"selected {name} (Graph tab)", "blue", 3)
 
@@ -366,6 +412,17 @@ class GraphPanel:
         self.loop.call(lambda s: s.store.rename_trajectory(old, new))
         set_value(self.vertex_name, "")
         self.studio.panels_changed(select=new)
+
+    def _move_marker(self, client: viser.ClientHandle, client_id: int, xy: tuple[float, float]) -> None:
+        name = self.vertex.value
+        if name == NONE:
+            raise UsageError("Move marker: no vertex yet; record a trajectory first")
+        w, h = self.studio.world.size
+        if not (0 <= xy[0] <= w and 0 <= xy[1] <= h):
+            raise UsageError(f"Move marker: ({xy[0]:.1f}, {xy[1]:.1f}) m is outside the map (0..{w:g} × 0..{h:g} m); click on the floor")
+        self.loop.call(lambda s: s.store.set_display(name, xy[0] / w, xy[1] / h))
+        self.studio.panels_changed(select=name)
+        notify(client, "Marker moved", f"{name} at ({xy[0]:.1f}, {xy[1]:.1f}) m", "gray", 3)
 
     def _remove(self, event: viser.GuiEvent[viser.GuiButtonHandle]) -> None:
         e = self._edge_view()

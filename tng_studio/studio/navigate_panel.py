@@ -586,7 +586,7 @@ class NavigatePanel:
                 complete = [p for p in store.passes(t.id) if p.status == "complete"]
                 if complete:
                     strips[t.name] = store.frames(complete[0].id)
-            view = read_graph(store)
+            view = read_graph(store, self.studio.world)
         choices = []
         for s in goals[-MAX_GOAL_CARDS:]:
             if not s.images:
@@ -916,7 +916,7 @@ class NavigatePanel:
         scene.remove_by_name("/nav")
         view = self._graph_view
         if active is not None and view is not None:
-            anchor = next((v.anchor for v in view.vertices if v.name == active), None)
+            anchor = next((v.marker for v in view.vertices if v.name == active), None)
             if anchor is not None:
                 scene.add_icosphere("/nav/active", radius=0.8, color=hex_rgb(PLAN_COLOR), opacity=0.45, position=(*anchor, MARKER_Z))
                 text = f"navigating on {active}" if legs else f"arrived on {active}"

@@ -15,7 +15,7 @@ import threading
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal, Protocol, TypeVar
+from typing import TYPE_CHECKING, Any, Literal, Protocol, TypeVar
 
 import viser
 
@@ -28,6 +28,9 @@ from tng_studio.store import ProjectStore
 from tng_studio.studio import assets
 from tng_studio.studio.scene import WorldScene
 from tng_studio.studio.sim_loop import SimLoop
+
+if TYPE_CHECKING:
+    from tng_studio.studio.floor_clicks import FloorClicks
 
 log = logging.getLogger(__name__)
 E = TypeVar("E")
@@ -175,6 +178,7 @@ class Studio:
     scene: WorldScene
     lock: DriveLock = field(default_factory=DriveLock)
     panels: dict[str, Panel] = field(default_factory=dict)
+    floor: FloorClicks = field(init=False)  # clicks on the 3D view's floor (built with the panels)
     _stop: threading.Event = field(default_factory=threading.Event)
     _ticker: threading.Thread | None = None
 
@@ -223,9 +227,11 @@ class Studio:
         return studio
 
     def _build(self, tabs: Sequence[TabSpec]) -> None:
+        from tng_studio.studio.floor_clicks import FloorClicks
         from tng_studio.studio.live_panel import LivePanel
 
         gui = self.server.gui
+        self.floor = FloorClicks(self.server)
         self.panels["live"] = LivePanel(self)
         if self.config.build_demo:
             from tng_studio.studio.demo_panel import DemoBuilder

@@ -18,7 +18,6 @@ from sim.sim import Command
 from sim.world import Pose2D
 from tng_studio.errors import UsageError
 from tng_studio.store import TRAJECTORY_NAME_RE, Edge, ProjectStore, Snapshot
-from tng_studio.studio.scene import floor_point
 from tng_studio.studio.server import Studio, guarded, notify, set_value
 from tng_studio.teach import TeachingService
 
@@ -76,7 +75,6 @@ class TeachPanel:
         self._live_color = "#333333"
         self._last_live_draw = 0.0
         self._names: list[str] = []
-        self._last_click = 0.0
 
         with gui.add_folder("Drive"):
             buttons = []
@@ -123,7 +121,7 @@ class TeachPanel:
         self.rename_btn.on_click(guarded("Rename trajectory")(self._rename))
         self.delete_btn.on_click(guarded("Delete trajectory")(self._delete))
         self.reset_btn.on_click(guarded("Put the robot there")(self._reset))
-        self.place.on_update(guarded("Place robot")(self._toggle_place))
+        studio.floor.add_mode("Place robot", self.place, self._floor_click)
         self.loop.add_listener(self._collect_live_path)
         self.refresh()
 
@@ -363,38 +361,17 @@ class TeachPanel:
         self.loop.stop_driving()
         self.loop.call(move)
 
-    def _toggle_place(self, event: viser.GuiEvent[viser.GuiCheckboxHandle]) -> None:
-        scene = self.studio.server.scene
-        if self.place.value:
-            scene.on_click()(self._floor_click)
-        else:
-            scene.remove_click_callback("all")
-
-    def note_node_click(self) -> None:
-        """A scene node handled a click: the scene-level click that follows it is not a floor click."""
-        self._last_click = time.monotonic()
-
-    def _floor_click(self, event: viser.SceneClickEvent) -> None:
-        if time.monotonic() - self._last_click < 0.3:
+    def _floor_click(self, client: viser.ClientHandle, client_id: int, xy: tuple[float, float]) -> None:
+        if not self.may_drive(client_id, client):
             return
-        client = event.client
-        try:
-            if not self.may_drive(event.client_id, client):
-                return
-            xy = floor_point(event.ray_origin, event.ray_direction)
-            if xy is None:
-                return
-            w = self.studio.world
-            if not (0 <= xy[0] <= w.size[0] and 0 <= xy[1] <= w.size[1]):
-                raise UsageError(f"Place robot: ({xy[0]:.1f}, {xy[1]:.1f}) m is outside the world; click on the floor")
-            s = self.loop.state
-            pose = Pose2D(xy[0], xy[1], s.pose.theta)
-            clearance = self.loop.call(lambda svc: svc.sim.clearance(pose))
-            if clearance < 0.05:
-                raise UsageError(f"Place robot: ({xy[0]:.1f}, {xy[1]:.1f}) m is inside a wall or furniture; click on open floor")
-            self._teleport(pose)
-        except UsageError as exc:
-            notify(client, "Place robot", str(exc))
+        w = self.studio.world
+        if not (0 <= xy[0] <= w.size[0] and 0 <= xy[1] <= w.size[1]):
+            raise UsageError(f"Place robot: ({xy[0]:.1f}, {xy[1]:.1f}) m is outside the world; click on the floor")
+        pose = Pose2D(xy[0], xy[1], self.loop.state.pose.theta)
+        clearance = self.loop.call(lambda svc: svc.sim.clearance(pose))
+        if clearance < 0.05:
+            raise UsageError(f"Place robot: ({xy[0]:.1f}, {xy[1]:.1f}) m is inside a wall or furniture; click on open floor")
+        self._teleport(pose)
 
     # ---- refresh ------------------------------------------------------------------------
 
