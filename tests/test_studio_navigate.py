@@ -177,7 +177,7 @@ def test_a_goal_the_classifier_cannot_place_is_refused_saying_why(ui: StudioPage
     print(f"refused: {text}")
     assert "goal image" in text, text
     assert studio.loop.autopilot is None
-    ui.page.locator("#tng-gallery button.tng-goal[data-goal^='upload:']").wait_for(timeout=5000)  # kept in the gallery
+    ui.page.locator("#tng-gallery button.tng-goal[data-goal^='upload:']", has_text="grey.png").wait_for(timeout=5000)  # kept in the gallery
 
 
 def test_evaluate_refuses_an_experiment_of_another_world_and_shows_a_report(
