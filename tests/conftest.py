@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import shutil
+from pathlib import Path
+
 import pytest
 
 from sim.world import World, load_world
@@ -67,6 +70,26 @@ def taught_loops(tmp_path_factory: pytest.TempPathFactory) -> tuple[object, str]
         done = run_cli("train", "--project", "lp", "--kind", kind, projects=projects)
         assert done.returncode == 0, done.stdout + done.stderr  # type: ignore[attr-defined]
     return projects, "lp"
+
+
+@pytest.fixture(scope="session")
+def detection_loops(taught_loops: tuple[object, str], tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, int]:
+    """A copy of ``taught_loops`` (feature cache included) with a detection controller per trajectory,
+    trained by the job function: L1's with the default settings, its third pass held out (the
+    subject of ``test_detection``), and L2's for one epoch only (the studio's detection test drives
+    on L1; the navigator wants a controller for every vertex). Returns (project folder, L1's model id)."""
+    from tng_studio.jobs import JobContext
+    from tng_studio.learning.train_detection import job_detection
+    from tng_studio.store import ProjectStore
+
+    projects, name = taught_loops
+    root = tmp_path_factory.mktemp("detection") / "l1"
+    shutil.copytree(Path(str(projects)) / name, root)
+    with ProjectStore.open(root) as store, open(root.parent / "job.log", "w") as log:
+        model_id = job_detection(JobContext(store, store.add_job("detection", {"trajectory": "L1"}), log))
+        job_detection(JobContext(store, store.add_job("detection", {"trajectory": "L2", "config": {"epochs": 1}}), log))
+    assert model_id is not None
+    return root, model_id
 
 
 # ---- what the page showed when a browser test failed --------------------------------------------

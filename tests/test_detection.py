@@ -131,17 +131,11 @@ class Trained:
 
 
 @pytest.fixture(scope="module")
-def l1(taught_loops: tuple[Path, str], tmp_path_factory: pytest.TempPathFactory) -> Iterator[Trained]:
+def l1(detection_loops: tuple[Path, int]) -> Iterator[Trained]:
     """Three expert passes of L1 in ``loops`` (the shared ``taught_loops`` project, recorded with the
     CLI's ``record``; copied, with its feature cache) and a detection controller trained on the first two
-    by the job function (the third is held out)."""
-    projects, name = taught_loops
-    root = tmp_path_factory.mktemp("detection") / "l1"
-    shutil.copytree(projects / name, root)
-    with ProjectStore.open(root) as store, open(root.parent / "job.log", "w") as log:
-        job = store.add_job("detection", {"trajectory": "L1"})
-        model_id = job_detection(JobContext(store, job, log))
-    assert model_id is not None
+    by the job function (the third is held out): the session's ``detection_loops``."""
+    root, model_id = detection_loops
     yield Trained(root, model_id, load_encoder())
 
 

@@ -12,6 +12,7 @@ A click on a scene node (a vertex marker) is followed by a scene-level click at 
 
 from __future__ import annotations
 
+import logging
 import threading
 import time
 from collections.abc import Callable
@@ -19,9 +20,12 @@ from dataclasses import dataclass
 
 import viser
 
-from tng_studio.errors import UsageError
+from sim.errors import SimError
+from tng_studio.errors import TngError
 from tng_studio.studio.scene import floor_point
 from tng_studio.studio.server import notify, set_value
+
+log = logging.getLogger(__name__)
 
 NODE_CLICK_S = 0.3  # a scene click this soon after a node's click belongs to the node
 
@@ -45,7 +49,7 @@ class FloorClicks:
 
     def add_mode(self, title: str, checkbox: viser.GuiCheckboxHandle, handler: FloorHandler) -> None:
         """While ``checkbox`` is ticked, a click on the floor calls ``handler(client, client_id, (x, y))``.
-        A :class:`UsageError` it raises is shown to that client under ``title``."""
+        An error it raises (its message names the value and the fix) is shown to that client under ``title``."""
         mode = _Mode(title, checkbox, handler)
         self._modes.append(mode)
         checkbox.on_update(lambda _event: self._toggled(mode))
@@ -87,5 +91,8 @@ class FloorClicks:
             return
         try:
             mode.handler(event.client, event.client_id, xy)
-        except UsageError as exc:
+        except (TngError, SimError) as exc:
             notify(event.client, mode.title, str(exc))
+        except Exception as exc:
+            log.exception("%s failed", mode.title)
+            notify(event.client, mode.title, f"internal error: {type(exc).__name__}: {exc} (see the server log)")

@@ -124,7 +124,8 @@ def diagram_svg(
 ) -> str:
     """The graph as an SVG diagram laid out like the map: each vertex where its marker stands on the
     3D map (north up; a circle layout for vertices with neither a marker position nor a recorded
-    pass), directed edges as curved arrows (dashed orange when the edge has no snapshot).
+    pass), pushed apart where markers are too close to read, over the map's walls; directed edges
+    as curved arrows (dashed orange when the edge has no snapshot).
     While navigating, the planned path (``plan``: vertex names in order) is drawn thick in
     ``PLAN_COLOR`` and the ``active`` vertex gets a ring (``class="vertex active"``)."""
     planned_edges = set(itertools.pairwise(plan))
@@ -140,6 +141,7 @@ def diagram_svg(
             x, y = 0.5 + 0.36 * math.cos(a), 0.5 + 0.36 * math.sin(a)
         pos[v.name] = (40 + x * (width - 80), 30 + y * (height - 60))
     r = 17
+    pos = spread(pos, 2 * r + 46, (40, 30, width - 40, height - 30))
     parts = [
         f'<svg xmlns="http://www.w3.org/2000/svg" viewBox="0 0 {width} {height}" id="tng-graph-svg" role="img" '
         f'aria-label="graph with {n} vertices and {len(view.edges)} edges">',
@@ -199,6 +201,34 @@ def diagram_svg(
         )
     parts.append("</svg>")
     return "".join(parts)
+
+
+def spread(
+    pos: dict[str, tuple[float, float]], gap: float, bounds: tuple[float, float, float, float], rounds: int = 80
+) -> dict[str, tuple[float, float]]:
+    """Push circles that stand closer than ``gap`` (centre to centre) apart, each by half of what is
+    missing, within ``bounds`` (x0, y0, x1, y1): vertices whose markers are close on the map stay
+    near their places and stay readable. Coincident ones part along a fixed direction per pair."""
+    names = list(pos)
+    xy = np.array([pos[n] for n in names], float).reshape(-1, 2)
+    for _ in range(rounds):
+        moved = False
+        for i, j in itertools.combinations(range(len(names)), 2):
+            d = xy[j] - xy[i]
+            dist = float(np.hypot(*d))
+            if dist >= gap:
+                continue
+            a = 2 * math.pi * (i * 7 + j * 3) / 17
+            u = d / dist if dist > 1e-6 else np.array([math.cos(a), math.sin(a)])
+            push = u * (gap - dist) / 2
+            xy[i] -= push
+            xy[j] += push
+            moved = True
+        xy[:, 0] = np.clip(xy[:, 0], bounds[0], bounds[2])
+        xy[:, 1] = np.clip(xy[:, 1], bounds[1], bounds[3])
+        if not moved:
+            break
+    return {n: (float(x), float(y)) for n, (x, y) in zip(names, xy, strict=True)}
 
 
 def _backdrop(view: GraphView, width: int, height: int) -> str:
