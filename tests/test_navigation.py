@@ -11,14 +11,12 @@ import typing
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import pytest
 
 from sim.geometry import Polyline, wrap_angle
-from sim.sim import Command, GroundTruth, Observation, Odometry, Sim, SimConfig
+from sim.sim import GroundTruth, Observation, Sim, SimConfig
 from sim.world import Pose2D, World
-from tng_studio.learning.recogniser import Decision
-from tng_studio.navigation.bundle import Goal, NavigationError, check_goal_image, wrapped_gap
+from tng_studio.navigation.bundle import NavigationError, check_goal_image, wrapped_gap
 from tng_studio.navigation.episode import LAP_START_LATERAL_M, LAP_START_YAW_DEG, lap_start
 from tng_studio.navigation.navigator import Navigator
 from tng_studio.navigation.planner import GraphEdge, Leg, Plan, PlanError, along, plan
@@ -159,70 +157,3 @@ def test_experiments_write_their_reports(taught_loops: tuple[Path, str], cli: An
     assert "| mean PA |" in (folder / "report.md").read_text()
     bad = cli("experiment", "navigation", "--project", name, "--pairs", "L1-X9", projects=projects)
     assert bad.returncode != 0 and "X9" in bad.stderr and "known: L1, L2" in bad.stderr
-
-
-class _Scripted:
-    """Stand-ins for the learned parts, so a test can say exactly where a crossing is recognised and
-    how the controller drives; the navigator, the planner and the odometry arithmetic are real."""
-
-    def __init__(self, recognised_at_m: float, veer_after_m: float, veer: float) -> None:
-        self.odometry_m = 0.0
-        self.recognised_at_m, self.veer_after_m, self.veer = recognised_at_m, veer_after_m, veer
-        outer = self
-
-        class Encoder:
-            def encode(self, images: Any) -> Any:
-                return type("Encoded", (), {"pooled": np.zeros((1, 4), np.float32)})()
-
-        class Controller:  # along the corridor; past veer_after_m it veers (open space it was not taught in)
-            def act(self, encoded: Any) -> Command:
-                return Command(0.5, outer.veer if outer.odometry_m >= outer.veer_after_m else 0.0)
-
-        class Recogniser:
-            settings = type("Settings", (), {"min_inliers": 15})()
-
-            def __init__(self, at_m: float) -> None:
-                self.at_m = at_m
-
-            def screen(self, pooled: Any) -> Decision:
-                fired = outer.odometry_m >= self.at_m
-                return Decision(fired, 30 if fired else 0, 40, 0, 0.75, "fired" if fired else "not yet")
-
-        self.encoder, self.classes = Encoder(), ["A", "B"]
-        self.controllers = {"A": Controller(), "B": Controller()}
-        self.edges = [GraphEdge("A", "B", at_m=10.0, entry_m=0.0, turn=math.pi / 2, approach_m=2.0)]
-        self.lengths = {"A": 30.0, "B": 30.0}
-        self.recognisers = {("A", "B"): Recogniser(recognised_at_m)}
-        self.goal = Goal("B", 20.0, {"A": 0.0, "B": 1.0}, Recogniser(1e9), np.zeros((1, 1, 3), np.uint8))  # type: ignore[arg-type]
-
-    def probabilities(self, encoded: Any) -> dict[str, float]:
-        return {"A": 1.0, "B": 0.0}
-
-    def locate(self, vertex: str, pooled: Any) -> float:
-        return 0.0
-
-
-def test_approaching_a_crossing_holds_the_corridors_heading_and_turns_from_it() -> None:
-    """The crossing A -> B (+90°) is recognised at 8 m, 2 m before it. A controller that veers right
-    once past 8.5 m (the open space of the crossing) does not take the robot off its heading, and
-    the turn ends 90° from the corridor's heading, not 90° from wherever the approach pointed."""
-    models = _Scripted(recognised_at_m=8.0, veer_after_m=8.5, veer=-0.6)
-    nav = Navigator(models, models.goal)  # type: ignore[arg-type]
-    x = y = theta = dist = 0.0
-    theta = math.radians(3.0)  # the corridor runs at 3° in the odometry frame
-    states, approach_headings = [], []
-    for step in range(400):
-        odo = Odometry(x, y, theta, dist, 0.0, 0.0)
-        command, event = nav.step(Observation(np.zeros((1, 1, 3), np.uint8), odo, step * 0.1, step))
-        states.append(event.state)
-        if event.state == "approach":
-            approach_headings.append(theta)
-        if event.state == "follow" and event.vertex == "B":
-            break
-        models.odometry_m = dist
-        x, y = x + command.v * 0.1 * math.cos(theta), y + command.v * 0.1 * math.sin(theta)
-        theta, dist = wrap_angle(theta + command.w * 0.1), dist + abs(command.v) * 0.1
-    assert "approach" in states and "turn" in states and event.vertex == "B", states[-5:]
-    assert max(abs(math.degrees(wrap_angle(h - math.radians(3.0)))) for h in approach_headings) < 1.0
-    # g never says B, so the turn ends at 90° + the tolerance, measured from the held 3°.
-    assert math.degrees(wrap_angle(theta - math.radians(3.0))) == pytest.approx(90.0 + 20.0, abs=6.0)

@@ -29,6 +29,7 @@ from tng_studio.learning.heads import CommandScale, TrainingError
 from tng_studio.store import Frame, Pass, ProjectStore
 
 HFOV = math.radians(70.58)
+PAUSE_EPS = 1e-3  # |v| (m/s) and |w| (rad/s) at most this: the operator paused; not a driving example
 SHIFT_PX = 12  # largest augmentation shift at 160 px width (5.3 degrees)
 SHIFT_GAIN = 1.5  # rad/s of corrective turn per radian of heading error
 
@@ -226,7 +227,8 @@ def regression_data(
     store: ProjectStore, encoder_id: str, passes: Sequence[Pass], scale: CommandScale, augment: bool = True
 ) -> tuple[np.ndarray, np.ndarray]:
     """(features, targets in [-1.5, 1.5]) for the given passes, with augmented copies (and, with
-    ``augment``, the simulator's offset views of :mod:`~tng_studio.learning.sim_views` when cached)."""
+    ``augment``, the simulator's offset views of :mod:`~tng_studio.learning.sim_views` when cached).
+    Frames where the operator's command was zero (``PAUSE_EPS``) are left out: pauses, not driving."""
     from tng_studio.learning.sim_views import load_views
 
     xs, ys = [], []
@@ -235,11 +237,15 @@ def regression_data(
         frames = {f.id: f for f in store.frames(p.id)}
         v = np.array([frames[int(i)].v for i in feats.frame_ids])
         w = np.array([frames[int(i)].w for i in feats.frame_ids])
-        xs.append(feats.pooled)
+        # Frames where the operator's command was zero are pauses (to mark a place, to look), not
+        # driving: learned, they teach the controller to stop where the operator stopped.
+        moving = (np.abs(v) > PAUSE_EPS) | (np.abs(w) > PAUSE_EPS)
+        v, w = v[moving], w[moving]
+        xs.append(feats.pooled[moving])
         ys.append(scale.to_output(v, w))
         if augment:
-            w_shift = np.array([shift_label(wi, int(dx), 160) for wi, dx in zip(w, feats.shift_dx, strict=True)])
-            xs += [feats.shifted, feats.photo]
+            w_shift = np.array([shift_label(wi, int(dx), 160) for wi, dx in zip(w, feats.shift_dx[moving], strict=True)])
+            xs += [feats.shifted[moving], feats.photo[moving]]
             ys += [scale.to_output(v, w_shift), scale.to_output(v, w)]
             views = load_views(store, encoder_id, p.id)
             if views is not None and len(views.frame_ids):

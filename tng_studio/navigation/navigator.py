@@ -19,17 +19,13 @@ States (``NavEvent.state``)::
   place is recognised on ``confirm_frames`` consecutive fires.
 * **turn** (crossings, ``|turn| > turn_threshold_deg``): the edge stores the turn from the
   source's heading to the target's, measured when it was taught. The robot turns in place,
-  measured by odometry, and stops turning once it has turned ``|turn| - tolerance`` *and* the
-  target vertex's classifier probability is at least ``turn_confident`` (or at ``|turn| +
+  measured by odometry, and stops turning once it has turned ``|turn| - turn_early_deg`` *and*
+  the target vertex's classifier probability is at least ``turn_confident`` (or at ``|turn| +
   tolerance`` regardless). Alongside meetings switch controllers without stopping.
 * **approach**: a goal or crossing is usually recognised a little before it is reached. How far
   before was measured by replaying the recording through its recogniser (``approach_m``: the goal
   when it is set, each edge when its recogniser is trained); the robot drives on that far by
-  odometry, then turns (crossing) or stops. Before a crossing it drives straight on, holding the
-  heading it had over the last ``hold_m`` metres of the corridor (the odometry's circular mean):
-  a controller taught on a few passes may veer in the open space of a crossing, where its
-  corridor is no longer in view, and a veer there would carry over into the turn. The turn is
-  then measured from that held heading, not from wherever the approach ended.
+  odometry, then turns (crossing) or stops.
 * **arrived**: on the goal's vertex the goal recogniser replaces the edge's; once it is confirmed
   and approached the robot stops.
 
@@ -47,7 +43,7 @@ from typing import Any
 import numpy as np
 
 from sim.geometry import wrap_angle
-from sim.sim import STOP, Command, Observation, Odometry
+from sim.sim import STOP, Command, Observation
 from tng_studio.learning.recogniser import Confirmation, Decision, Recogniser, describe
 from tng_studio.navigation.bundle import Goal, NavigationModels
 from tng_studio.navigation.planner import Leg, Plan, PlanError, plan
@@ -68,10 +64,12 @@ class NavigatorSettings:
     grace_s: float = 3.0  # after a switch, g is not checked against the plan for this long
     turn_threshold_deg: float = 30.0  # larger turns at an edge are made in place
     turn_rate: float = 1.0  # rad/s while turning in place
-    turn_tolerance_deg: float = 20.0
+    turn_tolerance_deg: float = 20.0  # without a confident g the turn goes on to |turn| + this
+    # A confident g may end the turn this much before |turn|. Wheel odometry over-counts a turn in
+    # place (the wheels slip: 10-18% in this simulator), so the full odometry turn is already short
+    # of it; a controller taught on few, clean passes does not correct the heading it is left with.
+    turn_early_deg: float = 0.0
     turn_confident: float = 0.6  # g of the target vertex that ends a turn
-    hold_m: float = 1.5  # approaching a crossing, hold the mean odometry heading of this many metres before it
-    hold_gain: float = 2.0  # rad/s of turn per radian of heading error while holding
     max_relocalisations: int = 6
 
 
@@ -124,9 +122,6 @@ class Navigator:
         self._turn_from: float | None = None
         self._turn_target: float = 0.0
         self._approach_from = self._approach_m = 0.0
-        self._headings: deque[tuple[float, float]] = deque()  # (odometry distance, heading) over the last hold_m
-        self._hold: float | None = None  # the heading held while approaching a crossing
-        self._turn_last = self._turn_done = 0.0  # odometry heading last step; signed radians turned so far
 
     @property
     def vertex(self) -> str | None:
@@ -151,9 +146,6 @@ class Navigator:
             assert self.current is not None
             leg = self.current.leg
             command = self.models.controllers[leg.vertex].act(encoded)
-            if self._hold is not None:  # before a crossing: the controller's speed, the corridor's heading
-                w = self.settings.hold_gain * wrap_angle(self._hold - odo.theta)
-                command = Command(command.v, float(np.clip(w, -self.settings.turn_rate, self.settings.turn_rate)))
             if odo.distance - self._approach_from >= self._approach_m:
                 command = self._recognised(leg, observation)
         elif self.state in (FOLLOW, UNSURE):
@@ -167,7 +159,6 @@ class Navigator:
                 command = STOP
             else:
                 self.state = FOLLOW
-                self._remember_heading(odo)
                 travelled = odo.distance - self.current.start_m
                 window = max(self.settings.window_m, self.settings.window_fraction * leg.distance_m)
                 if travelled >= leg.distance_m - window:
@@ -179,7 +170,6 @@ class Navigator:
                             self.state = APPROACH
                             self._approach_from = odo.distance
                             self._approach_m = self.goal.approach_m if leg.edge is None else leg.edge.approach_m
-                            self._hold = None if leg.edge is None else self._held_heading(odo.theta)
                             self.message = f"{what} recognised ({decision.inliers} inliers); {self._approach_m:.1f} m to go"
                             if self._approach_m <= 0.05:
                                 command = self._recognised(leg, observation)
@@ -247,8 +237,6 @@ class Navigator:
         self._leg_started_t = obs.t
         self._disagree_since = None
         self._smoothed = None
-        self._headings.clear()
-        self._hold = None
 
     def _recogniser(self, leg: Leg) -> Recogniser:
         if leg.edge is None:
@@ -283,10 +271,7 @@ class Navigator:
         self.leg_index += 1
         if abs(math.degrees(e.turn)) > self.settings.turn_threshold_deg:
             self.state = TURN
-            theta = obs.odometry.theta
-            self._turn_from = self._hold if self._hold is not None else theta
-            self._turn_last = theta
-            self._turn_done = math.copysign(1.0, e.turn) * wrap_angle(theta - self._turn_from)  # already turned (signed)
+            self._turn_from = obs.odometry.theta
             self._turn_target = e.turn
             self.message = f"at {e.src}->{e.dst}: turning {math.degrees(e.turn):+.0f} degrees onto {e.dst}"
             return Command(0.0, math.copysign(self.settings.turn_rate, e.turn))
@@ -298,31 +283,15 @@ class Navigator:
         assert self.plan is not None and self._turn_from is not None
         s = self.settings
         target = self.plan.legs[self.leg_index].vertex
-        theta = obs.odometry.theta
-        self._turn_done += math.copysign(1.0, self._turn_target) * wrap_angle(theta - self._turn_last)
-        self._turn_last = theta
-        turned = self._turn_done
+        turned = abs(wrap_angle(obs.odometry.theta - self._turn_from))
         need = abs(self._turn_target)
-        tol = math.radians(s.turn_tolerance_deg)
-        if (turned >= need - tol and probs.get(target, 0.0) >= s.turn_confident) or turned >= need + tol:
+        tol, early = math.radians(s.turn_tolerance_deg), math.radians(s.turn_early_deg)
+        if (turned >= need - early and probs.get(target, 0.0) >= s.turn_confident) or turned >= need + tol:
             self._start_leg(obs)
             self.message = f"turned {math.degrees(turned):.0f} degrees; following {target} (g {probs.get(target, 0.0):.2f})"
             return STOP
         self.message = f"turning onto {target}: {math.degrees(turned):.0f} of {math.degrees(need):.0f} degrees"
         return Command(0.0, math.copysign(s.turn_rate, self._turn_target))
-
-    def _remember_heading(self, odo: Odometry) -> None:
-        self._headings.append((odo.distance, odo.theta))
-        while len(self._headings) > 2 and odo.distance - self._headings[1][0] >= self.settings.hold_m:
-            self._headings.popleft()
-
-    def _held_heading(self, theta: float) -> float:
-        """The circular mean of the odometry heading over the last ``hold_m`` of the leg (``theta``
-        when the leg is younger than a step)."""
-        if not self._headings:
-            return theta
-        a = np.array([h for _, h in self._headings])
-        return float(math.atan2(np.sin(a).mean(), np.cos(a).mean()))
 
     def _relocalise(self, why: str) -> None:
         self.relocalisations += 1
