@@ -66,8 +66,8 @@ class NavigatorSettings:
     turn_rate: float = 1.0  # rad/s while turning in place
     turn_tolerance_deg: float = 20.0  # without a confident g the turn goes on to |turn| + this
     # A confident g may end the turn this much before |turn|. Wheel odometry over-counts a turn in
-    # place (the wheels slip: 10-18% in this simulator), so the full odometry turn is already short
-    # of it; a controller taught on few, clean passes does not correct the heading it is left with.
+    # place (the wheels slip: 79° counted for 72° turned, in the walkthrough), so the full count is
+    # already short; a controller taught on a few clean passes does not correct what is left.
     turn_early_deg: float = 0.0
     turn_confident: float = 0.6  # g of the target vertex that ends a turn
     max_relocalisations: int = 6

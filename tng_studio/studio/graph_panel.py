@@ -79,10 +79,9 @@ def map_walls(world: World) -> tuple[tuple[tuple[float, float], tuple[float, flo
     for wall in world.walls:
         (x0, y0), (x1, y1) = wall.start, wall.end
         length = wall.length or 1.0
+        ux, uy = (x1 - x0) / length, (y1 - y0) / length
         for a, b in world.solid_spans(wall):
-            out.append(
-                ((x0 + (x1 - x0) * a / length, y0 + (y1 - y0) * a / length), (x0 + (x1 - x0) * b / length, y0 + (y1 - y0) * b / length))
-            )
+            out.append(((x0 + ux * a, y0 + uy * a), (x0 + ux * b, y0 + uy * b)))
     return tuple(out)
 
 
