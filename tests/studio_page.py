@@ -106,17 +106,17 @@ class StudioPage(PageControls):
         )
         return float(n) / seconds
 
-    def click_floor(self, x: float, y: float) -> None:
-        """Click the floor of the 3D view at (x, y) metres, as a person clicks a spot on the map: the
-        view is first turned to look at that spot (server-side, as the studio does on connect), and
-        the click lands on the middle of the 3D canvas, where the camera looks."""
+    def click_floor(self, x: float, y: float, z: float = 0.0) -> None:
+        """Click the 3D view at (x, y, z) metres (z = 0: the floor), as a person clicks a spot on the
+        map: the view is first turned to look at that spot (server-side, as the studio does on
+        connect), and the click lands on the middle of the 3D canvas, where the camera looks."""
         client = self.studio.server.get_clients()[self.client_id]
-        if math.dist(client.camera.look_at[:2], (x, y)) > 0.05:  # (else the browser reported it already looks there)
-            reported: list[tuple[float, float]] = []  # what the browser says its camera looks at
-            client.camera.on_update(lambda cam: reported.append((float(cam.look_at[0]), float(cam.look_at[1]))))
-            client.camera.position = (x, y - 8.0, 14.0)
-            client.camera.look_at = (x, y, 0.0)
-            wait_for(lambda: any(math.dist(r, (x, y)) < 0.05 for r in reported), 10, "the browser's 3D view to look at the spot")
+        if math.dist(client.camera.look_at, (x, y, z)) > 0.05:  # (else the browser reported it already looks there)
+            reported: list[tuple[float, ...]] = []  # what the browser says its camera looks at
+            client.camera.on_update(lambda cam: reported.append(tuple(float(c) for c in cam.look_at)))
+            client.camera.position = (x, y - 8.0, z + 14.0)
+            client.camera.look_at = (x, y, z)
+            wait_for(lambda: any(math.dist(r, (x, y, z)) < 0.05 for r in reported), 10, "the browser's 3D view to look at the spot")
         canvas = max(self.page.locator("canvas").all(), key=lambda c: (lambda b: b["width"] * b["height"] if b else 0)(c.bounding_box()))
         box = canvas.bounding_box()
         assert box is not None, "the 3D view is not visible"

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 
+import numpy as np
 import pytest
 from studio_page import StudioPage, start_studio, wait_for
 
@@ -14,6 +15,7 @@ from sim.sim import Sim
 from sim.world import World
 from tng_studio.store import ProjectStore
 from tng_studio.studio import Studio
+from tng_studio.studio.graph_panel import MARKER_Z
 from tng_studio.teach import TeachingService
 
 
@@ -79,6 +81,13 @@ def test_an_edge_with_a_picked_frame_and_an_edge_without_snapshots(ui: StudioPag
     snaps = studio.loop.call(lambda s: s.store.snapshots(kind="intersection", edge=("T5", "T1")))
     assert len(snaps) == 1 and [i.frame_id for i in snaps[0].images] == [frame_10.id]
     ui.page.locator("#tng-graph-svg path.edge[data-src='T5'][data-dst='T1'][data-snapshots='1']").wait_for(timeout=5000)
+    # On the 3D map each vertex is a sphere on its route: a click on T5's selects it here.
+    t5 = next(v for v in studio.panels["Graph"].view.vertices if v.name == "T5")  # type: ignore[attr-defined]
+    assert t5.marker is not None
+    ui.choose("Vertex", "T1")
+    ui.click_floor(t5.marker[0], t5.marker[1], z=MARKER_Z)
+    ui.notification("selected T5")
+    wait_for(lambda: studio.panels["Graph"].vertex.value == "T5", 5, "the Vertex field to follow the click")  # type: ignore[attr-defined]
 
     ui.choose("From", "T1")
     ui.choose("To", "T5")
@@ -113,6 +122,10 @@ def test_a_training_job_started_from_the_page_reaches_100_percent(ui: StudioPage
     assert row.get_attribute("data-status") == "done", studio.runner.status(job_id).error
     assert row.get_attribute("data-progress") == "100"
     assert len(seen) >= 2, f"progress was not seen moving: {seen}"
+    # Its loss plot: one point per logged step, drawn by uPlot in the Job folder.
+    steps, losses = studio.panels["Train"].chart.data  # type: ignore[attr-defined]
+    assert len(steps) >= 3 and np.all(np.isfinite(losses)) and losses[-1] < losses[0], (steps, losses)
+    ui.page.get_by_text("Training loss").first.wait_for(timeout=5000)
     # The new model with its offline metrics (one pass only: no held-out pass, so its training loss).
     ui.page.locator("#tng-models tr", has_text="regression").filter(has_text="train loss").wait_for(timeout=10_000)
     ui.screenshot("06-train-done")

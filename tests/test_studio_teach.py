@@ -148,6 +148,14 @@ def test_keys_drive_with_key_repeat_and_k_stops(ui: StudioPage, studio: Studio) 
         time.sleep(0.08)
     wait_for(lambda: studio.loop.state.target == STOP, 1.5, "the key watchdog to stop the robot")
     assert math.dist(xy, _xy(studio)) > 0.15
+    # Every other key of the layout asks for its command (signs of v and w; speeds 0.5 m/s, 0.8 rad/s).
+    for key, (v, w) in {"u": (0.5, 0.4), "o": (0.5, -0.4), "l": (0.0, -0.8), ",": (-0.5, 0.0)}.items():
+        ui.page.keyboard.press(key)
+        wait_for(lambda: studio.loop.state.target != STOP, 1.5, f"key {key!r} to drive")
+        target = studio.loop.state.target
+        assert abs(target.v - v) < 1e-6 and abs(target.w - w) < 1e-6, (key, target)
+        ui.page.keyboard.press("k")
+        wait_for(lambda: studio.loop.state.target == STOP, 1.0, "k to stop the robot")
 
 
 def test_recording_a_pass_writes_frames_to_the_project(ui: StudioPage, studio: Studio) -> None:
