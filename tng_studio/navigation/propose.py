@@ -34,6 +34,7 @@ import itertools
 import json
 import math
 import os
+import threading
 import time
 from collections import defaultdict
 from collections.abc import Callable, Sequence
@@ -559,8 +560,9 @@ def propose_graph(
         folder.mkdir(exist_ok=True)
         for old in folder.glob("*.png"):
             old.unlink()
+        described = _Described(store, RecogniserSettings().features)  # proposals on one trajectory share far frames
         with ThreadPoolExecutor(max_workers=os.cpu_count() or 2) as pool:
-            checks = [pool.submit(_check_false_fires, store, p, by_name[p.src]) for p in proposals]
+            checks = [pool.submit(_check_false_fires, store, p, by_name[p.src], described) for p in proposals]
             checks += [pool.submit(_warn_alongside, store, p, by_name[p.src], by_name[p.dst], settings) for p in ambiguous]
             for c in checks:
                 c.result()
@@ -604,7 +606,27 @@ def _proposal(pid: int, group: Sequence[_Vote], pass_frames: Callable[[int], lis
     return Proposal(pid, group[0].src, group[0].dst, at, entry, turn, snaps, round(confidence, 3), votes, pairs, inl, alongside)
 
 
-def _check_false_fires(store: ProjectStore, p: Proposal, own: _Samples) -> None:
+class _Described:
+    """Keypoint descriptions of recorded frames, each computed once (threads may share it; two that
+    miss the same frame at once both compute it, and either result is kept)."""
+
+    def __init__(self, store: ProjectStore, settings: FeatureSettings) -> None:
+        self.store, self.settings = store, settings
+        self._done: dict[int, Features] = {}
+        self._lock = threading.Lock()
+
+    def frame(self, frame: Frame) -> Features:
+        with self._lock:
+            hit = self._done.get(frame.id)
+        if hit is not None:
+            return hit
+        feat = describe(self.store.load_image(frame.image), self.settings)
+        with self._lock:
+            self._done[frame.id] = feat
+        return feat
+
+
+def _check_false_fires(store: ProjectStore, p: Proposal, own: _Samples, described: _Described) -> None:
     """Does a recogniser of the proposal's snapshots fire on ``src`` far from the mark? With the
     intersection recogniser's own settings: the one navigation will use."""
     settings = RecogniserSettings()
@@ -630,7 +652,7 @@ def _check_false_fires(store: ProjectStore, p: Proposal, own: _Samples) -> None:
     worst = None
     fires = 0
     for far_k in far:
-        d = rec.check_features(describe(store.load_image(own.frames[int(far_k)].image), settings.features))
+        d = rec.check_features(described.frame(own.frames[int(far_k)]))
         if d.fired and d.inliers >= MIN_INLIERS:
             fires += 1
             if worst is None or d.inliers > worst[1]:
