@@ -110,7 +110,16 @@ def test_click_a_frame_of_l1_and_the_robot_gets_there_with_a_take_over(ui: Studi
     assert float(_nav(ui, "human")) == pytest.approx(human, abs=0.15), "τ_h kept growing after the hand-back"
     assert studio.loop.state.autopilot in ("driving", "")  # the navigator drives again (or has arrived already)
 
-    wait_for(lambda: _nav(ui, "state") in ("arrived", "stopped"), 150, "arrival", every=0.25)
+    inliers: set[str] = set()  # what the readout's recogniser row showed on the way (the goal's, on this leg)
+
+    def ended() -> bool:
+        row = page.locator("#tng-recogniser")
+        if row.count():
+            inliers.add(f"{row.get_attribute('data-inliers')}/{row.get_attribute('data-need')}")
+        return _nav(ui, "state") in ("arrived", "stopped")
+
+    wait_for(ended, 150, "arrival", every=0.25)
+    assert any(i.split("/")[0] not in ("", "0") for i in inliers), f"the recogniser's inliers never showed: {inliers}"
     took = time.monotonic() - t0
     assert _nav(ui, "state") == "arrived", page.locator("#tng-nav").inner_text()
     assert "arrived" in _nav(ui, "states").split(",")
