@@ -6,7 +6,7 @@ from __future__ import annotations
 import contextlib
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import numpy as np
@@ -20,6 +20,28 @@ VIEWPORT = {"width": 1200, "height": 850}
 
 def start_studio(root: Path) -> Studio:
     return Studio.start(StudioConfig(root=root, host="127.0.0.1", port=0))
+
+
+@contextlib.contextmanager
+def running_studio(root: Path) -> Iterator[Studio]:
+    """A studio on ``root`` (created if empty), on a free loopback port, closed on exit."""
+    studio = start_studio(root)
+    try:
+        yield studio
+    finally:
+        studio.close()
+
+
+@contextlib.contextmanager
+def open_page(browser, studio: Studio, tab: str | None = None) -> Iterator[StudioPage]:  # type: ignore[no-untyped-def]
+    """A fresh page (own browser context) on ``studio``, showing ``tab``; closed on exit."""
+    page = StudioPage.open(browser, studio)
+    try:
+        if tab:
+            page.tab(tab)
+        yield page
+    finally:
+        page.close()
 
 
 def wait_for(predicate: Callable[[], bool], timeout: float, what: str, every: float = 0.02) -> float:
@@ -77,6 +99,10 @@ class StudioPage(PageControls):
         loc = self.page.locator(".mantine-Notification-root", has_text=contains).first
         loc.wait_for(timeout=timeout * 1000)
         return str(loc.inner_text())
+
+    def nav(self, attr: str) -> str:
+        """One of the Navigate readout's data attributes (state, states, pa, human, total, taken)."""
+        return self.page.locator("#tng-nav").get_attribute(f"data-{attr}") or ""
 
     def status(self) -> dict[str, str]:
         el = self.page.locator("#tng-status")

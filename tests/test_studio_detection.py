@@ -12,7 +12,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-from studio_page import ARTIFACTS, StudioPage, start_studio, wait_for
+from studio_page import ARTIFACTS, StudioPage, open_page, running_studio, wait_for
 
 from sim.geometry import Polyline
 from tng_studio.studio import Studio
@@ -24,21 +24,14 @@ BOX_RGB = (60, 220, 90)  # navigate_panel.draw_overlay: a confident box is drawn
 def studio(detection_loops: tuple[Path, int], tmp_path_factory: pytest.TempPathFactory) -> Iterator[Studio]:
     root = tmp_path_factory.mktemp("studio-detection") / "det"
     shutil.copytree(detection_loops[0], root)
-    s = start_studio(root)
-    yield s
-    s.close()
+    with running_studio(root) as s:
+        yield s
 
 
 @pytest.fixture(scope="module")
 def ui(chromium, studio: Studio) -> Iterator[StudioPage]:  # type: ignore[no-untyped-def]
-    page = StudioPage.open(chromium, studio)
-    page.tab("Navigate")
-    yield page
-    page.close()
-
-
-def _nav(ui: StudioPage, attr: str) -> str:
-    return ui.page.locator("#tng-nav").get_attribute(f"data-{attr}") or ""
+    with open_page(chromium, studio, "Navigate") as page:
+        yield page
 
 
 def test_the_detection_controller_drives_with_its_box_and_pid_error_on_the_camera(ui: StudioPage, studio: Studio) -> None:
@@ -50,7 +43,7 @@ def test_the_detection_controller_drives_with_its_box_and_pid_error_on_the_camer
     start = Polyline.of(r.waypoints, r.closed).pose_at(3.0)
     studio.loop.call(lambda s: setattr(s, "last_observation", s.sim.teleport(start)))  # setup: on L1, the goal ahead
     strip.last.click()
-    wait_for(lambda: _nav(ui, "state") == "follow", 90, "the navigator to follow L1")
+    wait_for(lambda: ui.nav("state") == "follow", 90, "the navigator to follow L1")
     page.locator("#tng-nav", has_text="detection: confidence").wait_for(timeout=10_000)
     assert "PID error" in page.locator("#tng-nav").inner_text()
 
@@ -67,4 +60,4 @@ def test_the_detection_controller_drives_with_its_box_and_pid_error_on_the_camer
     assert ui.camera_pixels().std() > 12, "the camera image is blank"
     ui.screenshot("12-navigate-detection")
     ui.click("Stop navigating")
-    wait_for(lambda: _nav(ui, "state") == "stopped", 10, "the navigation to stop")
+    wait_for(lambda: ui.nav("state") == "stopped", 10, "the navigation to stop")

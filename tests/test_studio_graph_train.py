@@ -8,7 +8,7 @@ from collections.abc import Iterator
 
 import numpy as np
 import pytest
-from studio_page import StudioPage, start_studio, wait_for
+from studio_page import StudioPage, open_page, running_studio, wait_for
 
 from sim.expert import Expert
 from sim.sim import Sim
@@ -34,16 +34,14 @@ def studio(tmp_path_factory: pytest.TempPathFactory, office: World) -> Iterator[
                 service.step(expert.act(sim.pose, sim.dt), driver="expert")
             service.stop_pass()
         store.add_trajectory("empty")
-    s = start_studio(root)
-    yield s
-    s.close()
+    with running_studio(root) as s:
+        yield s
 
 
 @pytest.fixture(scope="module")
 def ui(chromium, studio: Studio) -> Iterator[StudioPage]:  # type: ignore[no-untyped-def]
-    page = StudioPage.open(chromium, studio)
-    yield page
-    page.close()
+    with open_page(chromium, studio) as page:
+        yield page
 
 
 def test_adding_an_edge_with_a_camera_snapshot_and_removing_it(ui: StudioPage, studio: Studio) -> None:

@@ -11,24 +11,22 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from studio_page import StudioPage, start_studio, wait_for
+from studio_page import StudioPage, open_page, running_studio, wait_for
 
 from tng_studio.studio import Studio
 
 
 @pytest.fixture(scope="module")
 def studio(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Studio]:
-    s = start_studio(tmp_path_factory.mktemp("studio-manage") / "manage")
-    yield s
-    s.close()
+    with running_studio(tmp_path_factory.mktemp("studio-manage") / "manage") as s:
+        yield s
 
 
 @pytest.fixture()
 def ui(chromium, studio: Studio) -> Iterator[StudioPage]:  # type: ignore[no-untyped-def]
     """A fresh page for each test (the studio, and what the tests recorded in it, stay)."""
-    page = StudioPage.open(chromium, studio)
-    yield page
-    page.close()
+    with open_page(chromium, studio) as page:
+        yield page
 
 
 def _record(ui: StudioPage, studio: Studio, name: str | None, seconds: float = 1.2) -> None:

@@ -16,7 +16,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-from studio_page import ARTIFACTS, StudioPage, start_studio, wait_for
+from studio_page import ARTIFACTS, StudioPage, open_page, running_studio, wait_for
 
 from sim.geometry import Polyline
 from tng_studio.studio import Studio
@@ -30,21 +30,14 @@ START_BEFORE_M = 12.0  # the robot starts this far before it (the sim runs in re
 @pytest.fixture(scope="module")
 def studio(taught_loops: tuple[Path, str]) -> Iterator[Studio]:
     projects, name = taught_loops  # the session-wide project: navigating reads it only
-    s = start_studio(Path(str(projects)) / name)
-    yield s
-    s.close()
+    with running_studio(Path(str(projects)) / name) as s:
+        yield s
 
 
 @pytest.fixture(scope="module")
 def ui(chromium, studio: Studio) -> Iterator[StudioPage]:  # type: ignore[no-untyped-def]
-    page = StudioPage.open(chromium, studio)
-    page.tab("Navigate")
-    yield page
-    page.close()
-
-
-def _nav(ui: StudioPage, attr: str) -> str:
-    return ui.page.locator("#tng-nav").get_attribute(f"data-{attr}") or ""
+    with open_page(chromium, studio, "Navigate") as page:
+        yield page
 
 
 def test_click_a_frame_of_l1_and_the_robot_gets_there_with_a_take_over(ui: StudioPage, studio: Studio) -> None:
@@ -68,9 +61,9 @@ def test_click_a_frame_of_l1_and_the_robot_gets_there_with_a_take_over(ui: Studi
 
     t0 = time.monotonic()
     strip.nth(k).click()
-    wait_for(lambda: "follow" in _nav(ui, "states").split(","), 90, "the navigator to localise and follow")
+    wait_for(lambda: "follow" in ui.nav("states").split(","), 90, "the navigator to localise and follow")
     print(f"[{time.monotonic() - t0:.1f} s] following")
-    states = _nav(ui, "states").split(",")
+    states = ui.nav("states").split(",")
     assert states[0] == "localise" and states.index("follow") > 0, states  # state text: localising, then following
     assert studio.loop.state.autopilot == "driving"
     # The streamed camera image carries the navigator's view: a banner in the state's colour and
@@ -78,7 +71,7 @@ def test_click_a_frame_of_l1_and_the_robot_gets_there_with_a_take_over(ui: Studi
     streamed = np.asarray(studio.panels["live"].camera.image)  # type: ignore[attr-defined]
     ARTIFACTS.mkdir(parents=True, exist_ok=True)
     cv2.imwrite(str(ARTIFACTS / "08-navigate-camera-following.png"), streamed[:, :, ::-1])
-    assert np.abs(streamed[4, 4].astype(int) - hex_rgb(STATE_COLORS[_nav(ui, "state") or "follow"])).max() < 40, streamed[4, 4]
+    assert np.abs(streamed[4, 4].astype(int) - hex_rgb(STATE_COLORS[ui.nav("state") or "follow"])).max() < 40, streamed[4, 4]
 
     # A drive key takes over: that time is human time, and PA drops below 100.
     page.mouse.click(300, 450)  # focus the 3D view (hotkeys are ignored while a field has focus)
@@ -86,12 +79,12 @@ def test_click_a_frame_of_l1_and_the_robot_gets_there_with_a_take_over(ui: Studi
         page.keyboard.press("i")
         time.sleep(0.08)
     print(f"[{time.monotonic() - t0:.1f} s] keys pressed")
-    wait_for(lambda: _nav(ui, "taken") == "1", 10, "the take-over to show")
+    wait_for(lambda: ui.nav("taken") == "1", 10, "the take-over to show")
     assert studio.loop.state.autopilot == "taken over"
     page.locator("#tng-nav", has_text="taken over").wait_for(timeout=5000)
-    h1 = float(_nav(ui, "human"))
-    wait_for(lambda: float(_nav(ui, "human")) >= h1 + 0.8, 15, "τ_h to grow while taken over")
-    assert float(_nav(ui, "pa")) < 100.0
+    h1 = float(ui.nav("human"))
+    wait_for(lambda: float(ui.nav("human")) >= h1 + 0.8, 15, "τ_h to grow while taken over")
+    assert float(ui.nav("pa")) < 100.0
     # While taken over the robot waits for the operator: the readout, the active vertex in both
     # diagrams, g's probabilities and the camera (with the take-over banner) can be looked at.
     page.locator("#tng-pa", has_text="PA").wait_for(timeout=5000)
@@ -103,11 +96,11 @@ def test_click_a_frame_of_l1_and_the_robot_gets_there_with_a_take_over(ui: Studi
     ui.screenshot("09-navigate-taken-over")
     print(f"[{time.monotonic() - t0:.1f} s] taken over")
     ui.click("Hand back to the navigator")
-    wait_for(lambda: _nav(ui, "taken") == "0", 10, "the hand-back")
-    human = float(_nav(ui, "human"))
+    wait_for(lambda: ui.nav("taken") == "0", 10, "the hand-back")
+    human = float(ui.nav("human"))
 
     print(f"[{time.monotonic() - t0:.1f} s] handed back")
-    assert float(_nav(ui, "human")) == pytest.approx(human, abs=0.15), "τ_h kept growing after the hand-back"
+    assert float(ui.nav("human")) == pytest.approx(human, abs=0.15), "τ_h kept growing after the hand-back"
     assert studio.loop.state.autopilot in ("driving", "")  # the navigator drives again (or has arrived already)
 
     inliers: set[str] = set()  # what the readout's recogniser row showed on the way (the goal's, on this leg)
@@ -116,18 +109,18 @@ def test_click_a_frame_of_l1_and_the_robot_gets_there_with_a_take_over(ui: Studi
         row = page.locator("#tng-recogniser")
         if row.count():
             inliers.add(f"{row.get_attribute('data-inliers')}/{row.get_attribute('data-need')}")
-        return _nav(ui, "state") in ("arrived", "stopped")
+        return ui.nav("state") in ("arrived", "stopped")
 
     wait_for(ended, 150, "arrival", every=0.25)
     assert any(i.split("/")[0] not in ("", "0") for i in inliers), f"the recogniser's inliers never showed: {inliers}"
     took = time.monotonic() - t0
-    assert _nav(ui, "state") == "arrived", page.locator("#tng-nav").inner_text()
-    assert "arrived" in _nav(ui, "states").split(",")
+    assert ui.nav("state") == "arrived", page.locator("#tng-nav").inner_text()
+    assert "arrived" in ui.nav("states").split(",")
     page.locator("#tng-nav-say", has_text="arrived").wait_for(timeout=5000)  # the state in words
     pose = studio.loop.state.pose
     assert goal.gt_x is not None and goal.gt_y is not None
     error = math.dist(pose.xy, (goal.gt_x, goal.gt_y))
-    pa, total = float(_nav(ui, "pa")), float(_nav(ui, "total"))
+    pa, total = float(ui.nav("pa")), float(ui.nav("total"))
     assert 0.0 < pa < 100.0 and total > 0
     ui.camera().scroll_into_view_if_needed()
     ui.screenshot("10-navigate-arrived")
@@ -151,12 +144,12 @@ def test_an_uploaded_goal_image_sends_the_robot_and_stop_navigating_stops_it(ui:
     field = ui.page.locator(f"#file_upload_{upload._impl.uuid}")
     field.set_input_files(files=[{"name": "kitchen-door.jpg", "mimeType": "image/jpeg", "buffer": picture}])
     ui.notification("sending the robot there")
-    wait_for(lambda: _nav(ui, "state") == "follow", 90, "the navigator to follow")
+    wait_for(lambda: ui.nav("state") == "follow", 90, "the navigator to follow")
     wait_for(lambda: studio.loop.state.command.v > 0.05, 10, "the robot to drive")
     card = ui.page.locator("#tng-gallery button.tng-goal.current")  # the upload joined the gallery, marked as the current goal
     assert card.count() == 1 and "kitchen-door.jpg" in card.inner_text()
     ui.click("Stop navigating")
-    wait_for(lambda: _nav(ui, "state") == "stopped", 10, "the page to say stopped")
+    wait_for(lambda: ui.nav("state") == "stopped", 10, "the page to say stopped")
     ui.page.locator("#tng-nav-say", has_text="stopped by client").wait_for(timeout=5000)
     assert studio.loop.autopilot is None and studio.loop.state.autopilot == ""
     wait_for(lambda: abs(studio.loop.state.command.v) < 0.01, 3, "the robot to stand still")

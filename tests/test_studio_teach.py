@@ -12,7 +12,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from studio_page import StudioPage, start_studio, wait_for
+from studio_page import StudioPage, open_page, running_studio, wait_for
 
 from sim.sim import STOP, Command
 from sim.world import Pose2D
@@ -21,16 +21,14 @@ from tng_studio.studio import Studio
 
 @pytest.fixture(scope="module")
 def studio(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Studio]:
-    s = start_studio(tmp_path_factory.mktemp("studio-teach") / "teach")
-    yield s
-    s.close()
+    with running_studio(tmp_path_factory.mktemp("studio-teach") / "teach") as s:
+        yield s
 
 
 @pytest.fixture(scope="module")
 def ui(chromium, studio: Studio) -> Iterator[StudioPage]:  # type: ignore[no-untyped-def]
-    page = StudioPage.open(chromium, studio)
-    yield page
-    page.close()
+    with open_page(chromium, studio) as page:
+        yield page
 
 
 def _xy(studio: Studio) -> tuple[float, float]:
