@@ -8,17 +8,20 @@ import json
 import math
 import re
 import typing
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
 from sim.geometry import Polyline, wrap_angle
-from sim.sim import GroundTruth, Observation, Sim, SimConfig
+from sim.sim import Command, GroundTruth, Observation, Odometry, Sim, SimConfig
 from sim.world import Pose2D, World
-from tng_studio.navigation.bundle import NavigationError, check_goal_image, wrapped_gap
+from tng_studio.learning.recogniser import Decision
+from tng_studio.navigation.bundle import Goal, NavigationError, check_goal_image, wrapped_gap
 from tng_studio.navigation.episode import LAP_START_LATERAL_M, LAP_START_YAW_DEG, lap_start
-from tng_studio.navigation.navigator import Navigator
+from tng_studio.navigation.navigator import Navigator, NavigatorSettings
 from tng_studio.navigation.planner import GraphEdge, Leg, Plan, PlanError, along, plan
 from tng_studio.navigation.safety import SafetyDriver, SafetySettings, percentage_autonomy
 
@@ -157,3 +160,87 @@ def test_experiments_write_their_reports(taught_loops: tuple[Path, str], cli: An
     assert "| mean PA |" in (folder / "report.md").read_text()
     bad = cli("experiment", "navigation", "--project", name, "--pairs", "L1-X9", projects=projects)
     assert bad.returncode != 0 and "X9" in bad.stderr and "known: L1, L2" in bad.stderr
+
+
+class _Scripted:
+    """Stand-ins for the learned parts, so a test can say exactly where a crossing is recognised and
+    what g says; the navigator, the planner and the odometry arithmetic are real. The crossing
+    A -> B (+90°) is recognised at 8 m on A; g says B once the robot faces more than 45° left."""
+
+    def __init__(self) -> None:
+        self.odometry = Odometry(0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+        outer = self
+
+        class Encoder:
+            def encode(self, images: Any) -> Any:
+                return type("Encoded", (), {"pooled": np.zeros((1, 4), np.float32)})()
+
+        class Controller:  # straight on along its corridor
+            def act(self, encoded: Any) -> Command:
+                return Command(0.5, 0.0)
+
+        class Recogniser:
+            settings = type("Settings", (), {"min_inliers": 15})()
+
+            def __init__(self, at_m: float) -> None:
+                self.at_m = at_m
+
+            def screen(self, pooled: Any) -> Decision:
+                fired = outer.odometry.distance >= self.at_m
+                return Decision(fired, 30 if fired else 0, 40, 0, 0.75, "fired" if fired else "not yet")
+
+        self.encoder, self.classes = Encoder(), ["A", "B"]
+        self.controllers = {"A": Controller(), "B": Controller()}
+        self.edges = [GraphEdge("A", "B", at_m=8.0, entry_m=0.0, turn=math.pi / 2, approach_m=0.0)]
+        self.lengths = {"A": 30.0, "B": 30.0}
+        self.recognisers = {("A", "B"): Recogniser(8.0)}
+        self.goal = Goal("B", 20.0, {"A": 0.0, "B": 1.0}, Recogniser(1e9), np.zeros((1, 1, 3), np.uint8))  # type: ignore[arg-type]
+
+    def probabilities(self, encoded: Any) -> dict[str, float]:
+        b = 1.0 if self.odometry.theta > math.radians(45) else 0.0
+        return {"A": 1.0 - b, "B": b}
+
+    def locate(self, vertex: str, pooled: Any) -> float:
+        return 0.0
+
+    def drive(self, nav: Navigator, until: Callable[[Any], bool], steps: int = 400) -> Any:
+        """Step the navigator with exact kinematics until ``until(event)``; returns that event."""
+        o = self.odometry
+        for step in range(steps):
+            command, event = nav.step(Observation(np.zeros((1, 1, 3), np.uint8), o, step * 0.1, step))
+            if until(event):
+                return event
+            theta = wrap_angle(o.theta + command.w * 0.1)
+            o = Odometry(
+                o.x + command.v * 0.1 * math.cos(o.theta),
+                o.y + command.v * 0.1 * math.sin(o.theta),
+                theta,
+                o.distance + abs(command.v) * 0.1,
+                command.v,
+                command.w,
+            )
+            self.odometry = o
+        raise AssertionError(f"not reached in {steps} steps: {event.state} {event.message}")
+
+
+def test_a_confident_g_ends_the_turn_at_its_full_size() -> None:
+    """g says B from 45° on, so with the old rule (20° early) the turn ended at 70°; odometry already
+    over-counts a turn in place, and a controller that never saw a heading error does not fix it."""
+    models = _Scripted()
+    nav = Navigator(models, models.goal)  # type: ignore[arg-type]
+    event = models.drive(nav, lambda e: e.state == "follow" and e.vertex == "B")
+    assert math.degrees(models.odometry.theta) == pytest.approx(90.0, abs=6.0), event.message  # one 0.1 s step at 1 rad/s
+    early = _Scripted()
+    nav = Navigator(early, early.goal, NavigatorSettings(turn_early_deg=20.0))  # type: ignore[arg-type]
+    early.drive(nav, lambda e: e.state == "follow" and e.vertex == "B")
+    assert math.degrees(early.odometry.theta) == pytest.approx(70.0, abs=6.0)
+
+
+def test_a_hand_back_during_a_turn_relocalises_instead_of_resuming_the_count() -> None:
+    models = _Scripted()
+    nav = Navigator(models, models.goal)  # type: ignore[arg-type]
+    models.drive(nav, lambda e: e.state == "turn" and models.odometry.theta > math.radians(20))
+    nav.hand_back()  # a person took over mid-turn (their driving would be in the odometry count) and hands back
+    assert nav.state == "localise" and nav.relocalisations == 1 and "handed back during the turn" in nav.message
+    nav.hand_back()  # outside a turn or an approach a hand-back changes nothing
+    assert nav.state == "localise" and nav.relocalisations == 1

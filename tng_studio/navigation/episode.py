@@ -124,10 +124,13 @@ def run_episode(
     trace: list[tuple[float, float, bool]] = []
     steps = 0
     reason = "time limit"
+    human: object = None
     while obs.t < limit_s:
         command, event = navigator.step(obs)
         truth = sim.truth
-        human = driver.update(truth, sim.dt)
+        was_human, human = human is not None, driver.update(truth, sim.dt)
+        if was_human and human is None:
+            navigator.hand_back()
         if on_event:
             on_event(event, human is not None)
         if event.state == ARRIVED and human is None:

@@ -21,7 +21,9 @@ States (``NavEvent.state``)::
   source's heading to the target's, measured when it was taught. The robot turns in place,
   measured by odometry, and stops turning once it has turned ``|turn| - turn_early_deg`` *and*
   the target vertex's classifier probability is at least ``turn_confident`` (or at ``|turn| +
-  tolerance`` regardless). Alongside meetings switch controllers without stopping.
+  tolerance`` regardless). Alongside meetings switch controllers without stopping. A person
+  who takes over during a turn or an approach and hands back (:meth:`Navigator.hand_back`) makes
+  the navigator relocalise: the odometry count holds their driving.
 * **approach**: a goal or crossing is usually recognised a little before it is reached. How far
   before was measured by replaying the recording through its recogniser (``approach_m``: the goal
   when it is set, each edge when its recogniser is trained); the robot drives on that far by
@@ -292,6 +294,13 @@ class Navigator:
             return STOP
         self.message = f"turning onto {target}: {math.degrees(turned):.0f} of {math.degrees(need):.0f} degrees"
         return Command(0.0, math.copysign(s.turn_rate, self._turn_target))
+
+    def hand_back(self) -> None:
+        """A person drove the robot for a while (a take-over) and hands it back. A turn in place or an
+        approach they interrupted is not resumed: its odometry count holds their driving, and where
+        they left the robot decides what comes next. So the navigator relocalises (and replans)."""
+        if self.state in (TURN, APPROACH):
+            self._relocalise(f"handed back during the {self.state}")
 
     def _relocalise(self, why: str) -> None:
         self.relocalisations += 1

@@ -274,7 +274,8 @@ class NavSession:
             with self._lock:
                 self._outcome = f"stopped: the navigator failed ({type(exc).__name__}: {exc})"
             return None
-        if self._taken and not human:  # handed back: the detection PID starts afresh
+        if self._taken and not human:  # handed back: an interrupted turn is not resumed, the detection PID starts afresh
+            self.navigator.hand_back()
             for controller in self.navigator.models.controllers.values():
                 reset = getattr(controller, "reset", None)
                 if callable(reset):
