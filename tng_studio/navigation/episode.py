@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from sim.geometry import Polyline, wrap_angle
-from sim.sim import Sim
+from sim.sim import Command, Sim
 from sim.world import Pose2D
 from tng_studio.navigation.bundle import NavigationError, NavigationModels
 from tng_studio.navigation.navigator import ARRIVED, NavEvent, Navigator, NavigatorSettings
@@ -124,7 +124,7 @@ def run_episode(
     trace: list[tuple[float, float, bool]] = []
     steps = 0
     reason = "time limit"
-    human: object = None
+    human: Command | None = None  # the safety driver's command while it drives
     while obs.t < limit_s:
         command, event = navigator.step(obs)
         truth = sim.truth
