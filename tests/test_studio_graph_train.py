@@ -80,10 +80,11 @@ def test_an_edge_with_a_picked_frame_and_an_edge_without_snapshots(ui: StudioPag
     assert len(snaps) == 1 and [i.frame_id for i in snaps[0].images] == [frame_10.id]
     ui.page.locator("#tng-graph-svg path.edge[data-src='T5'][data-dst='T1'][data-snapshots='1']").wait_for(timeout=5000)
     # On the 3D map each vertex is a sphere on its route: a click on T5's selects it here.
-    t5 = next(v for v in studio.panels["Graph"].view.vertices if v.name == "T5")  # type: ignore[attr-defined]
-    assert t5.marker is not None
+    view = studio.panels["Graph"].view  # type: ignore[attr-defined]
+    t5 = view.marker(next(v for v in view.vertices if v.name == "T5"))
+    assert t5 is not None
     ui.choose("Vertex", "T1")
-    ui.click_floor(t5.marker[0], t5.marker[1], z=MARKER_Z)
+    ui.click_floor(t5[0], t5[1], z=MARKER_Z)
     ui.notification("selected T5")
     wait_for(lambda: studio.panels["Graph"].vertex.value == "T5", 5, "the Vertex field to follow the click")  # type: ignore[attr-defined]
 

@@ -12,7 +12,6 @@ A click on a scene node (a vertex marker) is followed by a scene-level click at 
 
 from __future__ import annotations
 
-import logging
 import threading
 import time
 from collections.abc import Callable
@@ -20,12 +19,8 @@ from dataclasses import dataclass
 
 import viser
 
-from sim.errors import SimError
-from tng_studio.errors import TngError
 from tng_studio.studio.scene import floor_point
-from tng_studio.studio.server import notify, set_value
-
-log = logging.getLogger(__name__)
+from tng_studio.studio.server import guarded, set_value
 
 NODE_CLICK_S = 0.3  # a scene click this soon after a node's click belongs to the node
 
@@ -64,15 +59,12 @@ class FloorClicks:
 
     def _toggled(self, mode: _Mode) -> None:
         with self._lock:
+            had_callback = self._active is not None
+            others = [m for m in self._modes if m is not mode and m.checkbox.value] if mode.checkbox.value else []
             if mode.checkbox.value:
-                others = [m for m in self._modes if m is not mode and m.checkbox.value]
-                had_callback = self._active is not None
                 self._active = mode
-            else:
-                others = []
-                had_callback = self._active is not None
-                if self._active is mode:
-                    self._active = None
+            elif self._active is mode:
+                self._active = None
             wants_callback = self._active is not None
         for other in others:
             set_value(other.checkbox, False)
@@ -89,10 +81,9 @@ class FloorClicks:
         xy = floor_point(event.ray_origin, event.ray_direction)
         if mode is None or xy is None:
             return
-        try:
-            mode.handler(event.client, event.client_id, xy)
-        except (TngError, SimError) as exc:
-            notify(event.client, mode.title, str(exc))
-        except Exception as exc:
-            log.exception("%s failed", mode.title)
-            notify(event.client, mode.title, f"internal error: {type(exc).__name__}: {exc} (see the server log)")
+        handler = mode.handler
+
+        def handle(e: viser.SceneClickEvent) -> None:
+            handler(e.client, e.client_id, xy)
+
+        guarded(mode.title)(handle)(event)  # errors reach the client that clicked, as for any callback

@@ -40,14 +40,6 @@ class VertexView:
     display: tuple[float, float] | None  # where the operator put its marker: 0..1 across the map, x east, y north
     anchor: tuple[float, float] | None  # a point on its recorded route (metres), if recorded
     passes: int
-    size: tuple[float, float] = (1.0, 1.0)  # the world's extent (metres)
-
-    @property
-    def marker(self) -> tuple[float, float] | None:
-        """Where its marker stands on the map (metres): where the operator put it, else on its route."""
-        if self.display is not None:
-            return (self.display[0] * self.size[0], self.display[1] * self.size[1])
-        return self.anchor
 
 
 @dataclass(frozen=True)
@@ -71,6 +63,12 @@ class GraphView:
     warnings: tuple[str, ...]
     walls: tuple[tuple[tuple[float, float], tuple[float, float]], ...] = ()  # the world's solid wall spans (metres), drawn faintly
     size: tuple[float, float] = (1.0, 1.0)  # the world's extent (metres)
+
+    def marker(self, v: VertexView) -> tuple[float, float] | None:
+        """Where ``v``'s marker stands on the map (metres): where the operator put it, else on its route."""
+        if v.display is not None:
+            return (v.display[0] * self.size[0], v.display[1] * self.size[1])
+        return v.anchor
 
 
 def map_walls(world: World) -> tuple[tuple[tuple[float, float], tuple[float, float]], ...]:
@@ -99,7 +97,7 @@ def read_graph(store: ProjectStore, world: World) -> GraphView:
             if frames:
                 f = frames[len(frames) // 4]
                 anchor = (f.gt_x, f.gt_y) if f.gt_x is not None and f.gt_y is not None else None
-        vertices.append(VertexView(t.id, t.name, t.color, t.display, anchor, counts[t.name]["passes"], size))
+        vertices.append(VertexView(t.id, t.name, t.color, t.display, anchor, counts[t.name]["passes"]))
     names = {v.id: v.name for v in vertices}
     edges = []
     for e in store.edges():
@@ -131,10 +129,10 @@ def diagram_svg(
     n = len(view.vertices)
     pos: dict[str, tuple[float, float]] = {}
     for k, v in enumerate(view.vertices):
-        at = v.marker
+        at = view.marker(v)
         if at is not None:
-            x = min(max(at[0] / v.size[0], 0.0), 1.0)
-            y = 1.0 - min(max(at[1] / v.size[1], 0.0), 1.0)
+            x = min(max(at[0] / view.size[0], 0.0), 1.0)
+            y = 1.0 - min(max(at[1] / view.size[1], 0.0), 1.0)
         else:
             a = 2 * math.pi * k / max(n, 1) - math.pi / 2
             x, y = 0.5 + 0.36 * math.cos(a), 0.5 + 0.36 * math.sin(a)
@@ -349,11 +347,12 @@ class GraphPanel:
     def _draw_3d(self, view: GraphView) -> None:
         scene = self.studio.server.scene
         scene.remove_by_name("/graph")
-        anchors = {v.name: v.marker for v in view.vertices}
+        anchors = {v.name: view.marker(v) for v in view.vertices}
         for v in view.vertices:
-            if v.marker is None:
+            at = anchors[v.name]
+            if at is None:
                 continue
-            x, y = v.marker
+            x, y = at
             marker = scene.add_icosphere(f"/graph/vertices/{v.id}", radius=0.45, color=hex_rgb(v.color), position=(x, y, MARKER_Z))
             scene.add_label(f"/graph/labels/{v.id}", v.name, position=(x, y, MARKER_Z + 0.7))
             marker.on_click(self._vertex_clicked(v.name))

@@ -917,7 +917,7 @@ class NavigatePanel:
         scene.remove_by_name("/nav")
         view = self._graph_view
         if active is not None and view is not None:
-            anchor = next((v.marker for v in view.vertices if v.name == active), None)
+            anchor = next((view.marker(v) for v in view.vertices if v.name == active), None)
             if anchor is not None:
                 scene.add_icosphere("/nav/active", radius=0.8, color=hex_rgb(PLAN_COLOR), opacity=0.45, position=(*anchor, MARKER_Z))
                 text = f"navigating on {active}" if legs else f"arrived on {active}"
