@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 import time
+import uuid
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -131,6 +132,7 @@ class Sim:
         self._walker_poses: list[Pose2D] = []
         self._pose = Pose2D(0.0, 0.0, 0.0)
         self._started = False
+        self.odometry_frame = ""  # names the frame odometry counts in; new at every reset and teleport
 
     # ---- episode -----------------------------------------------------------------------------
 
@@ -150,6 +152,7 @@ class Sim:
         self._command = STOP
         self._wheels = self.scene.wheel_angles()
         self._odom = Odometry(0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+        self.odometry_frame = uuid.uuid4().hex[:16]
         self._pose = self.scene.robot_pose()
         self._distance = 0.0
         self._wall_start = time.perf_counter()
@@ -191,8 +194,10 @@ class Sim:
 
     def teleport(self, pose: Pose2D) -> Observation:
         """Put the robot at ``pose`` (standing still) without ending the episode; odometry keeps
-        counting from where it was, as a real robot's would if it were carried."""
+        counting from where it was, as a real robot's would if it were carried, so what it counted
+        before no longer relates to what it counts after: :attr:`odometry_frame` changes."""
         self.scene.reset_robot(pose)
+        self.odometry_frame = uuid.uuid4().hex[:16]
         self.scene.step_physics(self._substeps)
         self._pose = self.scene.robot_pose()
         self._command = STOP

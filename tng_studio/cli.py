@@ -157,7 +157,7 @@ def _record(args: argparse.Namespace) -> int:
                 + (f", {summary.collisions} collision steps" if summary.collisions else "")
             )
 
-        record_routes(store, sim, routes, args.passes, args.seed, args.variation, meetings, on_start, progress, on_pass)
+        record_routes(store, sim, routes, args.passes, args.seed, args.variation, meetings, on_start, progress, on_pass, args.continuous)
         _print_validation(store)
     return 0
 
@@ -422,6 +422,12 @@ def build_parser() -> argparse.ArgumentParser:
     rec.add_argument("--route", help="one route to record")
     rec.add_argument("--all", action="store_true", help="every route, marking intersections and goals where routes meet")
     rec.add_argument("--no-marks", action="store_true", help="with --all: no intersection or goal marks (e.g. for `graph propose`)")
+    rec.add_argument(
+        "--continuous",
+        action="store_true",
+        help="one session, as a person teaches: the robot drives from each route's start to the next's and odometry is never reset "
+        "(what `graph propose` maps the passes with)",
+    )
     rec.add_argument("--passes", type=int, default=3)
     rec.add_argument("--seed", type=int, default=0)
     rec.add_argument("--variation", default="none")

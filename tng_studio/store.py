@@ -13,6 +13,7 @@ image, even if the process is killed mid-write.
 from __future__ import annotations
 
 import json
+import math
 import os
 import re
 import sqlite3
@@ -29,7 +30,7 @@ import sqlite_utils
 
 from tng_studio.errors import StoreError
 
-SCHEMA_VERSION = 3
+SCHEMA_VERSION = 4
 DB_NAME = "project.db"
 JPEG_QUALITY = 90
 RECOMMENDED_PASSES = 3
@@ -71,6 +72,24 @@ class Pass:
     ended: float | None
     frame_count: int
     distance: float  # odometry metres
+    # Where the pass started in the robot's continuing odometry (x, y, theta, distance), and the
+    # name of that odometry's frame: passes driven one after another, without the robot being
+    # reset or carried, share it. None for passes recorded before schema version 4.
+    odom_frame: str | None = None
+    odom0: tuple[float, float, float, float] | None = None
+
+
+@dataclass(frozen=True)
+class TrackPoint:
+    """The robot's continuing odometry between passes (see :meth:`ProjectStore.add_track_point`)."""
+
+    id: int
+    x: float
+    y: float
+    theta: float
+    distance: float
+    image: str | None  # a camera frame kept with the point (every few of them), relative to the project folder
+    gt: tuple[float, float, float] | None = None  # the simulator's true pose: metrics only
 
 
 @dataclass(frozen=True)
@@ -364,7 +383,38 @@ def _migrate_to_3(db: sqlite_utils.Database) -> None:
     db.table("jobs").add_column("pid", int)
 
 
-MIGRATIONS: dict[int, Callable[[sqlite_utils.Database], None]] = {1: _migrate_to_1, 2: _migrate_to_2, 3: _migrate_to_3}
+def _migrate_to_4(db: sqlite_utils.Database) -> None:
+    """Version 4: where each pass started in the robot's continuing odometry, and that odometry's
+    track between passes (so passes driven one after another share one frame of reference)."""
+    for col in ("odom_frame",):
+        db.table("passes").add_column(col, str)
+    for col in ("odom0_x", "odom0_y", "odom0_theta", "odom0_distance"):
+        db.table("passes").add_column(col, float)
+    db.table("odometry_track").create(
+        {
+            "id": int,
+            "odom_frame": str,
+            "x": float,
+            "y": float,
+            "theta": float,
+            "distance": float,
+            "image": str,
+            "gt_x": float,
+            "gt_y": float,
+            "gt_theta": float,
+        },
+        pk="id",
+        not_null=["odom_frame", "x", "y", "theta", "distance"],
+    )
+    db.table("odometry_track").create_index(["odom_frame", "distance"])
+
+
+MIGRATIONS: dict[int, Callable[[sqlite_utils.Database], None]] = {
+    1: _migrate_to_1,
+    2: _migrate_to_2,
+    3: _migrate_to_3,
+    4: _migrate_to_4,
+}
 
 
 # ---- the store -----------------------------------------------------------------------------
@@ -592,8 +642,18 @@ class ProjectStore:
             raise StoreError(f"pass {pass_id}: not in project {self.name!r}")
         return _pass(_row(self.db, "passes", row))
 
-    def start_pass(self, trajectory: int | str, driver: Driver, seed: int | None = None, variation: str = "none") -> Pass:
+    def start_pass(
+        self,
+        trajectory: int | str,
+        driver: Driver,
+        seed: int | None = None,
+        variation: str = "none",
+        odometry: tuple[str, float, float, float, float] | None = None,
+    ) -> Pass:
+        """A new pass, recording. ``odometry`` is (frame name, x, y, theta, distance): where the pass
+        starts in the robot's continuing odometry."""
         t = self.trajectory(trajectory)
+        where = dict(zip(("odom_frame", "odom0_x", "odom0_y", "odom0_theta", "odom0_distance"), odometry, strict=True)) if odometry else {}
         number = 1 + int(self.db.execute("SELECT COALESCE(MAX(number), 0) FROM passes WHERE trajectory_id = ?", [t.id]).fetchone()[0])
         with self._writing(f"a new pass of {t.name!r}"):
             pid = (
@@ -609,6 +669,7 @@ class ProjectStore:
                         "started": time.time(),
                         "frame_count": 0,
                         "distance": 0.0,
+                        **where,
                     }
                 )
                 .last_pk
@@ -655,6 +716,35 @@ class ProjectStore:
             )
             self.db.execute("UPDATE passes SET frame_count = frame_count + 1, distance = ? WHERE id = ?", [odom[3], pass_id])
         return _frame({"id": int(cur.lastrowid or 0), **row})
+
+    def add_track_point(
+        self,
+        odom_frame: str,
+        odom: tuple[float, float, float, float],
+        image: np.ndarray | None = None,
+        gt: tuple[float, float, float] | None = None,
+    ) -> None:
+        """Keep where the robot's odometry (x, y, theta, distance) was while no pass was recording
+        (the drive from one pass to the next, which relates their starts), with the camera's view
+        when ``image`` is given; ``gt`` the simulator's true pose, for metrics only."""
+        with self._writing("a point of the odometry track"):
+            cur = self.db.execute(
+                "INSERT INTO odometry_track (odom_frame, x, y, theta, distance, gt_x, gt_y, gt_theta) VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
+                [odom_frame, *odom, *(gt or (None, None, None))],
+            )
+            if image is not None:
+                rel = f"images/track/{validate_project_name(odom_frame)}/{int(cur.lastrowid or 0):07d}.jpg"
+                self._write_jpeg(rel, image)
+                self.db.execute("UPDATE odometry_track SET image = ? WHERE id = ?", [rel, cur.lastrowid])
+
+    def track(self, odom_frame: str, lo: float = -math.inf, hi: float = math.inf) -> list[TrackPoint]:
+        """The odometry track of ``odom_frame`` with distance in [lo, hi], in order."""
+        rows = self.db.execute(
+            "SELECT id, x, y, theta, distance, image, gt_x, gt_y, gt_theta FROM odometry_track "
+            "WHERE odom_frame = ? AND distance BETWEEN ? AND ? ORDER BY distance, id",
+            [odom_frame, lo if math.isfinite(lo) else -1e300, hi if math.isfinite(hi) else 1e300],
+        ).fetchall()
+        return [TrackPoint(r[0], r[1], r[2], r[3], r[4], r[5], None if r[6] is None else (r[6], r[7], r[8])) for r in rows]
 
     def finish_pass(self, pass_id: int) -> Pass:
         with self._writing(f"the end of pass {pass_id}"):
@@ -1281,6 +1371,8 @@ def _pass(d: dict[str, Any]) -> Pass:
         d["ended"],
         d["frame_count"] or 0,
         d["distance"] or 0.0,
+        d.get("odom_frame"),
+        (d["odom0_x"], d["odom0_y"], d["odom0_theta"], d["odom0_distance"]) if d.get("odom_frame") else None,
     )
 
 

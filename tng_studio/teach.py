@@ -25,6 +25,9 @@ from tng_studio.store import Driver, Frame, Pass, ProjectStore, Snapshot
 
 SNAPSHOT_FRAMES = 3  # images per mark
 SNAPSHOT_SPACING = 3  # frames between them (0.2 m apart at 0.7 m/s, 10 Hz)
+TRACK_M = 0.1  # odometry kept between passes: a point every this many metres
+TRACK_TURN = math.radians(2)  # or this much turning
+TRACK_IMAGE_M = 0.5  # and the camera's view every this many metres (it ties the drive to the passes it follows)
 AUTO_MARKED = "auto (simulator route geometry)"
 
 
@@ -49,6 +52,8 @@ class TeachingService:
         self._recent: deque[Frame] = deque(maxlen=SNAPSHOT_FRAMES * SNAPSHOT_SPACING)
         self._marks: list[int] = []  # snapshot ids made in this session, for undo
         self.last_observation: Observation | None = None
+        self._tracked: tuple[str, float, float] | None = None  # the last odometry track point: (frame, distance, theta)
+        self._track_seen: tuple[str, float] | None = None  # the last one kept with its image: (frame, distance)
 
     # ---- passes ----------------------------------------------------------------------------
 
@@ -70,9 +75,10 @@ class TeachingService:
         names = {t.name for t in self.store.trajectories()}
         if trajectory not in names:
             self.store.add_trajectory(trajectory, world=self.sim.world.name, route=route)
-        p = self.store.start_pass(trajectory, driver, seed=seed, variation=variation)
         obs = self.last_observation
         o = obs.odometry if obs else None
+        where = (self.sim.odometry_frame, o.x, o.y, o.theta, o.distance) if o and self.sim.odometry_frame else None
+        p = self.store.start_pass(trajectory, driver, seed=seed, variation=variation, odometry=where)
         self._recording = _Recording(p, (o.x, o.y, o.theta, o.distance) if o else (0.0, 0.0, 0.0, 0.0), obs.t if obs else 0.0)
         self._recent.clear()
         return p
@@ -129,7 +135,24 @@ class TeachingService:
             self._record(self.last_observation, label or command, driver)
         obs = self.sim.step(command)
         self.last_observation = obs
+        if not self._recording:
+            self._track(obs)
         return obs
+
+    def _track(self, obs: Observation) -> None:
+        """Keep the odometry between passes, every :data:`TRACK_M` or :data:`TRACK_TURN`: it relates
+        where one pass ended to where the next began (``graph propose`` maps the passes with it)."""
+        o, frame = obs.odometry, self.sim.odometry_frame
+        last = self._tracked
+        if last is not None and last[0] == frame and o.distance - last[1] < TRACK_M and abs(wrap_angle(o.theta - last[2])) < TRACK_TURN:
+            return
+        seen = self._track_seen
+        keep = obs.image.size > 0 and (seen is None or seen[0] != frame or o.distance - seen[1] >= TRACK_IMAGE_M)
+        truth = self.sim.pose
+        self.store.add_track_point(frame, (o.x, o.y, o.theta, o.distance), obs.image if keep else None, (truth.x, truth.y, truth.theta))
+        self._tracked = (frame, o.distance, o.theta)
+        if keep:
+            self._track_seen = (frame, o.distance)
 
     def _record(self, obs: Observation, command: Command, driver: Driver) -> Frame:
         """Write ``obs`` (the robot's current view; the simulator is still at its pose)."""
@@ -260,10 +283,12 @@ def meetings_between(
         later = wrap_angle(b.heading_at(sb + 1.0) - h)
         ok = ahead >= -0.05 and max(abs(turn), abs(later)) <= math.radians(max_turn_deg)
         hits.append((float(s), sb, turn, d) if ok else None)
-    return _stretches(src, dst, hits, a.closed and span is None)
+    return meetings_from_hits(src, dst, hits, a.closed and span is None)
 
 
-def _stretches(src: str, dst: str, hits: list[tuple[float, float, float, float] | None], closed: bool) -> list[Meeting]:
+def meetings_from_hits(src: str, dst: str, hits: list[tuple[float, float, float, float] | None], closed: bool) -> list[Meeting]:
+    """One meeting per stretch of consecutive hits ``(s along src, s along dst, turn, distance)``
+    (None where ``dst`` is not reachable), as :func:`route_meetings` marks them."""
     n = len(hits)
     if n == 0 or all(h is None for h in hits):
         return []
@@ -342,6 +367,84 @@ def record_expert_pass(
     return PassSummary(route.name, done.number, done.frame_count, done.distance, time.perf_counter() - started, marks, collisions)
 
 
+def _record_continuous(
+    service: TeachingService,
+    routes: Sequence[Route],
+    passes: int,
+    seed: int = 0,
+    variation: str = "none",
+    meetings: Sequence[Meeting] = (),
+    on_start: Callable[[Route, int], None] | None = None,
+    progress: Callable[[Route, int, float], None] | None = None,
+    on_pass: Callable[[PassSummary], None] | None = None,
+) -> list[PassSummary]:
+    """:func:`record_routes` as one person teaching in one session would record: the
+    robot is placed once, drives ``passes`` laps of each route one after another, and is driven
+    (unrecorded, along the routes: :func:`sim.lanes.lane_path`) from each route's start to the
+    next's. Odometry is never reset, so every pass shares one frame of reference with the drive
+    between them kept as the odometry track: what ``graph propose`` maps the passes with."""
+    from sim.lanes import lane_graph, lane_path
+
+    sim = service.sim
+    world = sim.world
+    noise = HumanNoise()
+    service.last_observation = sim.reset(seed * 1000 + 17, routes[0].name)
+    lanes = lane_graph(world)
+    summaries = []
+    for r, route in enumerate(routes):
+        if r > 0:
+            _drive_to_start(service, route, lane_path(world, sim.pose, route, lanes), noise, seed * 1000 + 900 + r)
+        expert = Expert(route, noise=noise, seed=seed * 1000 + 17 * (r + 1))
+        expert.reset(sim.pose)
+        length = expert.line.length
+        mine = [m for m in meetings if m.src == route.name]
+        for k in range(passes):
+            started = time.perf_counter()
+            if on_start:
+                on_start(route, k)
+            service.start_pass(route.name, driver="expert", route=route.name, seed=seed, variation=variation)
+            lap0 = expert.progress
+            pending = sorted(mine if k < passes - 1 or passes == 1 else [], key=lambda m: m.at)
+            goal_pending = bool(meetings) and k == 0
+            marks = collisions = 0
+            while (s := expert.progress - lap0) < length:
+                service.step(expert.act(sim.pose, sim.dt), driver="expert")
+                collisions += sim.collision
+                s = expert.progress - lap0
+                while pending and s >= pending[0].at:
+                    m = pending.pop(0)
+                    service.mark_intersection(m.dst, marked_by=AUTO_MARKED)
+                    service.store.add_edge(m.src, m.dst, entry_m=m.entry, turn=m.turn)
+                    marks += 1
+                if goal_pending and s >= length * 0.5:
+                    service.mark_goal(label=f"{route.name} goal", marked_by=AUTO_MARKED)
+                    goal_pending = False
+                    marks += 1
+                if progress:
+                    progress(route, k, min(s, length) / length)
+            done = service.stop_pass()
+            seconds = time.perf_counter() - started
+            summary = PassSummary(route.name, done.number, done.frame_count, done.distance, seconds, marks, collisions)
+            summaries.append(summary)
+            if on_pass:
+                on_pass(summary)
+    return summaries
+
+
+def _drive_to_start(service: TeachingService, route: Route, path: Sequence[tuple[float, float]], noise: HumanNoise, seed: int) -> None:
+    """Drive (not recording) along ``path`` to the start of ``route``."""
+    sim = service.sim
+    transit = Route(f"to {route.name}", False, route.speed, tuple(path), route.color, f"the drive to the start of {route.name}")
+    expert = Expert(transit, noise=noise, seed=seed)
+    expert.reset(sim.pose)
+    limit = int(3 * expert.line.length / (route.speed * sim.dt)) + 200
+    for _ in range(limit):
+        if expert.done:
+            return
+        service.step(expert.act(sim.pose, sim.dt), driver="expert")
+    raise TeachError(f"the drive to the start of {route.name} did not get there in {limit} steps (stuck at {sim.pose})")
+
+
 def _hex(color: tuple[float, float, float]) -> str:
     return "#" + "".join(f"{round(c * 255):02x}" for c in color)
 
@@ -357,9 +460,11 @@ def record_routes(
     on_start: Callable[[Route, int], None] | None = None,
     progress: Callable[[Route, int, float], None] | None = None,
     on_pass: Callable[[PassSummary], None] | None = None,
+    continuous: bool = False,
 ) -> list[PassSummary]:
     """``passes`` expert-driven passes of each route into trajectories of the same names (created when
-    missing, in the route's colour). ``meetings`` (from :func:`route_meetings`) are marked as
+    missing, in the route's colour), each from a fresh start; or, ``continuous``, all in one session
+    without resetting odometry (:func:`_record_continuous`). ``meetings`` (from :func:`route_meetings`) are marked as
     intersections on every pass but the last, which stays clean for held-out evaluation (on the only
     pass when there is one), and a goal is marked half-way round on the first pass when meetings are
     given. ``progress(route, pass index, fraction of the lap)``."""
@@ -368,6 +473,8 @@ def record_routes(
     for route in routes:  # every vertex exists before intersections toward it are marked
         if route.name not in existing:
             store.add_trajectory(route.name, world=store.world, route=route.name, color=_hex(route.color))
+    if continuous:
+        return _record_continuous(service, routes, passes, seed, variation, meetings, on_start, progress, on_pass)
     summaries = []
     for r, route in enumerate(routes):
         mine = [m for m in meetings if m.src == route.name]

@@ -52,7 +52,7 @@ from tng_studio.errors import TngError
 from tng_studio.learning.features import cache_dir, cache_is_current, frames_signature
 from tng_studio.learning.recogniser import Features, FeatureSettings, Recogniser, RecogniserSettings, describe
 from tng_studio.store import Frame, ProjectStore
-from tng_studio.teach import SNAPSHOT_FRAMES, SNAPSHOT_SPACING, TURNING, meetings_between
+from tng_studio.teach import SNAPSHOT_FRAMES, SNAPSHOT_SPACING, TURNING, Meeting, meetings_between, meetings_from_hits
 
 SAMPLE_M = 0.6  # metres of odometry between samples
 SAMPLE_TURN = math.radians(12)  # or this much turning since the last sample
@@ -148,6 +148,12 @@ def _sample(frames: Sequence[Frame]) -> list[int]:
             keep.append(k)
             last = f
     return keep
+
+
+def _normalised(pooled: np.ndarray, mean: np.ndarray) -> np.ndarray:
+    """Pooled features centred on the project's mean and of unit length (cosine similarity)."""
+    x = pooled - mean
+    return np.asarray(x / np.maximum(np.linalg.norm(x, axis=1, keepdims=True), 1e-9), np.float32)
 
 
 def _pooled(
@@ -451,6 +457,47 @@ def _meet(
     return out
 
 
+PATH_NEAR = 2.2  # metres: a recorded path this near another can be left for it
+PATH_AFTER = 1.5  # metres along the other path after the nearest point, where its heading is read
+PATH_BACK = 0.6  # metres the other path's nearest point may lie behind the robot
+PATH_TURN = math.radians(100)  # the other path, once entered, heads at most this far from the robot
+
+
+def _headings(line: Polyline, s: np.ndarray, half: float = 0.5) -> np.ndarray:
+    """Directions of a line around arc lengths ``s`` (over +-``half`` metres: recorded paths wiggle)."""
+    ahead = np.array([line.point_at(float(x + half)) for x in s])
+    behind = np.array([line.point_at(float(x - half)) for x in s])
+    d = ahead - behind
+    return np.arctan2(d[:, 1], d[:, 0])
+
+
+def path_meetings(src: str, a: Polyline, dst: str, b: Polyline, step: float = 0.2) -> list[Meeting]:
+    """Where recorded path ``a`` can be left for recorded path ``b`` (both in one map): ``b`` passes
+    within :data:`PATH_NEAR` of it, not behind the robot, and heads within :data:`PATH_TURN` of it
+    once entered. :func:`teach.meetings_between` asks the same of a world's route lines, whose
+    corners are sharp and lanes exact; a driven path cuts corners and wanders, so the test reads
+    the headings over a metre and the target's heading after its corner."""
+    s = np.arange(0.0, a.length, step)
+    if len(s) == 0 or b.length <= 0:
+        return []
+    pts = np.array([a.point_at(float(x)) for x in s])
+    h = _headings(a, s)
+    seg_a, seg_b = b.points[:-1], b.points[1:]
+    ab = seg_b - seg_a
+    t = np.clip(np.einsum("pij,ij->pi", pts[:, None, :] - seg_a[None], ab) / np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-12), 0, 1)
+    closest = seg_a[None] + t[..., None] * ab[None]
+    dist = np.linalg.norm(closest - pts[:, None, :], axis=2)
+    k = np.argmin(dist, axis=1)
+    d = dist[np.arange(len(s)), k]
+    sb = b.cumulative[k] + t[np.arange(len(s)), k] * b.seg_lengths[k]
+    q = closest[np.arange(len(s)), k]
+    ahead = np.einsum("pi,pi->p", q - pts, np.stack([np.cos(h), np.sin(h)], axis=1))
+    turn = (_headings(b, sb + PATH_AFTER) - h + np.pi) % (2 * np.pi) - np.pi
+    ok = (d <= PATH_NEAR) & (ahead >= -PATH_BACK) & (np.abs(turn) <= PATH_TURN)
+    hits = [(float(s[i]), float(sb[i]), float(turn[i]), float(d[i])) if ok[i] else None for i in range(len(s))]
+    return meetings_from_hits(src, dst, hits, a.closed)
+
+
 def _alongside(a: Polyline, b: Polyline, at: float, near: float = 1.2) -> float:
     """Metres of ``a`` after ``at`` that stay within ``near`` of ``b`` heading the same way."""
     s = at
@@ -472,6 +519,172 @@ def _group(votes: Sequence[_Vote]) -> list[list[_Vote]]:
         for idx in _stretches(np.array([v.at_m for v in vs]), GROUP_M):
             out.append([vs[i] for i in idx])
     return out
+
+
+# ---- passes mapped by their shared odometry -------------------------------------------------------
+
+MAP_WINDOW_M = 10.0  # view pairs are looked for this near each other on the odometry-only map
+MAP_TURN = math.radians(35)  # and heading within this of each other
+MAP_EVERY = 2  # every this many samples of a trajectory looks for its view pairs
+LINKED_PAIRS = 3  # view pairs across two trajectories that tie them together in the map
+
+
+DRIVE = "(the drive between passes)"  # the views kept while no pass was recording, as one more set of samples
+
+
+def _drive_samples(
+    store: ProjectStore, frames: Sequence[str], within: set[int] | dict[int, Any], encode: Callable[[np.ndarray], np.ndarray]
+) -> _Samples | None:
+    """The views kept on the odometry track of each shared odometry frame (the drive from one pass
+    to the next; those ``within`` the map, by minus their track id), as samples: they tie together
+    the passes whose lines the drive follows."""
+    got: list[Frame] = []
+    pids: list[int] = []
+    for k, name in enumerate(frames):
+        for t in store.track(name):
+            if t.image and -t.id in within:
+                gt = t.gt or (None, None, None)
+                view = Frame(-t.id, -(k + 1), len(got), 0.0, t.image, 0.0, 0.0, t.x, t.y, t.theta, t.distance, "operator", *gt)
+                got.append(view)
+                pids.append(-(k + 1))
+    if not got:
+        return None
+    pooled = np.concatenate([encode(np.stack([store.load_image(f.image) for f in got[i : i + 64]])) for i in range(0, len(got), 64)])
+    return _Samples(DRIVE, got, np.array(pids), np.array([f.odom_distance for f in got]), pooled.astype(np.float32), [None] * len(got))
+
+
+def _closed(store: ProjectStore, smp: _Samples, settings: RecogniserSettings) -> set[int]:
+    """The passes of ``smp`` that end where they began (their last metres look like their first)."""
+    out = set()
+    for pid in np.unique(smp.pass_ids):
+        idx = np.flatnonzero(smp.pass_ids == pid)
+        first, end = idx[0], smp.s[idx[-1]]
+        tail = [k for k in idx if end - smp.s[k] <= 3.0 and smp.s[k] - smp.s[first] > 6.0]
+        if any(_verify(store, smp, smp, int(first), int(k), settings) is not None for k in tail):
+            out.add(int(pid))
+    return out
+
+
+def _map_candidates(samples: Sequence[_Samples], prior: dict[int, np.ndarray]) -> list[tuple[int, int, int, int]]:
+    """(trajectory i, sample a, trajectory j, sample b): views near each other on the odometry-only
+    map, facing the same way, on different passes; the most similar (pooled features) of each other
+    pass of the same trajectory, and the two most similar of each other trajectory."""
+    pose = [np.array([prior[f.id] for f in smp.frames]) for smp in samples]
+    out = []
+    for i, A in enumerate(samples):
+        for j, B in enumerate(samples):
+            if j < i:
+                continue
+            mine = np.arange(0, len(A.frames), MAP_EVERY)
+            d = np.linalg.norm(pose[i][mine, None, :2] - pose[j][None, :, :2], axis=2)
+            turn = np.abs((pose[i][mine, None, 2] - pose[j][None, :, 2] + np.pi) % (2 * np.pi) - np.pi)
+            ok = (d <= MAP_WINDOW_M) & (turn <= MAP_TURN) & (A.pass_ids[mine, None] != B.pass_ids[None, :])
+            sim = A.pooled[mine] @ B.pooled.T
+            for row, a in enumerate(mine):
+                cols = np.flatnonzero(ok[row])
+                if not len(cols):
+                    continue
+                if i == j:
+                    for pid in np.unique(B.pass_ids[cols]):
+                        c = cols[B.pass_ids[cols] == pid]
+                        out.append((i, int(a), j, int(c[np.argmax(sim[row, c])])))
+                else:
+                    for b in cols[np.argsort(-sim[row, cols])[:2]]:
+                        out.append((i, int(a), j, int(b)))
+    return out
+
+
+@dataclass
+class _MapResult:
+    votes: list[_Vote]
+    candidates: int
+    verified: int
+    maps: list[Any]  # odomap.SessionMap
+    linked: dict[tuple[str, str], int]  # view pairs used between two trajectories (sorted names)
+    trajectory: dict[int, str]  # pass id -> trajectory name
+
+
+def _map_votes(
+    store: ProjectStore,
+    samples: Sequence[_Samples],
+    encode: Callable[[np.ndarray], np.ndarray],
+    mean: np.ndarray,
+    settings: RecogniserSettings,
+    views: ViewModel,
+    pass_frames: Callable[[int], list[Frame]],
+    pool: ThreadPoolExecutor,
+) -> _MapResult | None:
+    """Votes from one map of the passes that share the robot's odometry (``record --continuous``, or
+    an operator who drives from one pass to the next), or None when no passes share it."""
+    from tng_studio.navigation import odomap
+
+    ids = {int(p) for smp in samples for p in np.unique(smp.pass_ids)}
+    groups = odomap.shared_frames([p for p in store.passes() if p.id in ids])
+    if not groups:
+        return None
+    closed: set[int] = set()
+    for got in pool.map(lambda smp: _closed(store, smp, settings), samples):
+        closed |= got
+    prior: dict[int, np.ndarray] = {}
+    for passes in groups.values():
+        frames = {p.id: pass_frames(p.id) for p in passes}
+        prior.update(odomap.odometry_map(store, passes, frames, closed).poses)
+    drive = _drive_samples(store, list(groups), prior, encode)
+    if drive is not None:
+        drive.pooled = _normalised(drive.pooled, mean)
+        samples = [*samples, drive]
+    name_of = {int(p): smp.name for smp in samples for p in np.unique(smp.pass_ids)}
+    mapped = [s for s in samples if all(f.id in prior for f in s.frames)]
+    cands = _map_candidates(mapped, prior)
+
+    def check(c: tuple[int, int, int, int]) -> odomap.ViewLink | None:
+        i, a, j, b = c
+        A, B = mapped[i], mapped[j]
+        pr = _verify(store, A, B, a, b, settings)
+        if pr is None:
+            return None
+        again = i == j or DRIVE in (A.name, B.name)  # one line driven again, by a pass or by the drive between passes
+        return odomap.ViewLink(A.frames[a].id, B.frames[b].id, views.depth_m * pr.spread, pr.yaw, pr.inliers, again)
+
+    links = [lk for lk in pool.map(check, cands) if lk is not None]
+    votes: list[_Vote] = []
+    maps = []
+    linked: dict[tuple[str, str], int] = defaultdict(int)
+    frame_pass = {f.id: int(pid) for smp in mapped for f, pid in zip(smp.frames, smp.pass_ids, strict=True)}
+    for passes in groups.values():
+        frames = {p.id: pass_frames(p.id) for p in passes}
+        m = odomap.solve(store, passes, frames, links, closed)
+        maps.append(m)
+        for lk in m.links_used:
+            na, nb = name_of[frame_pass[lk.a]], name_of[frame_pass[lk.b]]
+            if na != nb:
+                linked[(min(na, nb), max(na, nb))] += 1
+        lines = {}
+        for p in passes:
+            if p.id not in name_of or name_of[p.id] == DRIVE:
+                continue
+            s_, xy, _ = m.path(p.id)
+            keep, last = [], -1e9
+            for k, sk in enumerate(s_):
+                if sk - last >= 0.1:
+                    keep.append(k)
+                    last = sk
+            if len(keep) < 3:
+                continue
+            line = Polyline.of(xy[keep], closed=p.id in closed)
+            arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(xy[keep], axis=0), axis=1))])
+            lines[p.id] = (line, arc, s_[keep])
+        for pa, pb in itertools.permutations(lines, 2):
+            na, nb = name_of[pa], name_of[pb]
+            if na == nb:
+                continue
+            (la, arc_a, s_a), (lb, arc_b, s_b) = lines[pa], lines[pb]
+            n_links = linked.get((min(na, nb), max(na, nb)), 0)
+            for mt in path_meetings(na, la, nb, lb):
+                at = float(np.interp(mt.at, arc_a, s_a))
+                entry = float(np.interp(mt.entry, arc_b, s_b))
+                votes.append(_Vote(na, nb, at, entry, mt.turn, pa, n_links, 0.0, _alongside(la, lb, mt.at)))
+    return _MapResult(votes, len(cands), len(links), maps, dict(linked), name_of)
 
 
 # ---- the whole proposal -------------------------------------------------------------------------
@@ -501,8 +714,7 @@ def propose_graph(
     timings["samples"] = time.perf_counter() - started
     mean = np.concatenate([s.pooled for s in samples]).mean(axis=0)
     for smp in samples:
-        x = smp.pooled - mean
-        smp.pooled = x / np.maximum(np.linalg.norm(x, axis=1, keepdims=True), 1e-9)
+        smp.pooled = _normalised(smp.pooled, mean)
     frames_cache: dict[int, list[Frame]] = {}
 
     def pass_frames(pid: int) -> list[Frame]:
@@ -517,6 +729,15 @@ def propose_graph(
     n_pairs = len(samples) * (len(samples) - 1) // 2
     done = n_cand = n_ver = 0
     t0 = time.perf_counter()
+    say(0.05, "mapping the passes that share the robot's odometry")
+    with ThreadPoolExecutor(max_workers=os.cpu_count() or 2) as pool:
+        mapped = _map_votes(store, samples, encode, mean, settings, views, pass_frames, pool)
+    if mapped is not None:
+        timings["verify"] = time.perf_counter() - t0
+        timings["rotation_scale"] = float(np.mean([m.rotation_scale for m in mapped.maps]))
+        say(0.8, f"mapped the passes: {mapped.verified} of {mapped.candidates} candidate views verified")
+        n_cand, n_ver = mapped.candidates, mapped.verified
+        return _finish(store, samples, mapped.votes, pass_frames, settings, pictures, say, started, timings, n_cand, n_ver, mapped)
 
     def compare(ij: tuple[int, int]) -> tuple[int, list[_Pair]]:
         A, B = samples[ij[0]], samples[ij[1]]
@@ -538,6 +759,24 @@ def propose_graph(
     t0 = time.perf_counter()
     votes = _votes(links, pass_frames)
     timings["meetings"] = time.perf_counter() - t0
+    return _finish(store, samples, votes, pass_frames, settings, pictures, say, started, timings, n_cand, n_ver, None)
+
+
+def _finish(
+    store: ProjectStore,
+    samples: Sequence[_Samples],
+    votes: Sequence[_Vote],
+    pass_frames: Callable[[int], list[Frame]],
+    settings: RecogniserSettings,
+    pictures: bool,
+    say: Callable[[float, str], None],
+    started: float,
+    timings: dict[str, float],
+    n_cand: int,
+    n_ver: int,
+    mapped: _MapResult | None,
+) -> ProposalSet:
+    """Votes into proposals, their snapshots checked and pictured."""
     t0 = time.perf_counter()
     by_name = {s.name: s for s in samples}
     proposals: list[Proposal] = []
@@ -546,6 +785,8 @@ def propose_graph(
         if len(group) < MIN_VOTES:
             continue
         p = _proposal(len(proposals) + len(ambiguous) + 1, group, pass_frames)
+        if mapped is not None:
+            _map_confidence(p, group, mapped, {s.name: len(np.unique(s.pass_ids)) for s in samples})
         if p.alongside_m >= ALONGSIDE_M:
             # Two trajectories that look the same for metres: one corridor taught twice in the same
             # direction, or look-alike places (the office's quadrant loops are copies of one
@@ -564,6 +805,9 @@ def propose_graph(
         with ThreadPoolExecutor(max_workers=os.cpu_count() or 2) as pool:
             checks = [pool.submit(_check_false_fires, store, p, by_name[p.src], described) for p in proposals]
             checks += [pool.submit(_warn_alongside, store, p, by_name[p.src], by_name[p.dst], settings) for p in ambiguous]
+            if mapped is not None:
+                loose = [p for p in proposals if _support(p.src, p.dst, mapped.linked) < 1.0]
+                checks += [pool.submit(_warn_odometry_only, store, p, mapped) for p in loose]
             for c in checks:
                 c.result()
     timings["snapshots"] = time.perf_counter() - t0
@@ -604,6 +848,70 @@ def _proposal(pid: int, group: Sequence[_Vote], pass_frames: Callable[[int], lis
     confidence = (1 - math.exp(-votes / 3)) * min(1.0, inl / (2 * MIN_INLIERS)) * (1.0 if direct else 0.7)
     alongside = float(np.median([v.alongside_m for v in group])) if abs(turn) <= TURNING else 0.0
     return Proposal(pid, group[0].src, group[0].dst, at, entry, turn, snaps, round(confidence, 3), votes, pairs, inl, alongside)
+
+
+def _support(a: str, b: str, linked: dict[tuple[str, str], int]) -> float:
+    """How well views tie two trajectories together in the map: 1.0 directly (view pairs between
+    them), 0.85 through others, 0.6 not at all (placed by odometry alone)."""
+    edges = [k for k, n in linked.items() if n >= LINKED_PAIRS]
+    if (min(a, b), max(a, b)) in edges:
+        return 1.0
+    import networkx as nx
+
+    g = nx.Graph(edges)
+    return 0.85 if a in g and b in g and nx.has_path(g, a, b) else 0.6
+
+
+def _map_confidence(p: Proposal, group: Sequence[_Vote], mapped: _MapResult, passes: dict[str, int]) -> None:
+    """Confidence of a proposal from the map: the share of pass pairs that found the meeting, how
+    well they agree where, and how well views tie the two trajectories together."""
+    expected = max(1, passes.get(p.src, 1) * passes.get(p.dst, 1))
+    agreement = min(1.0, len({(v.src_pass, v.entry_m) for v in group}) / expected)
+    spread = float(np.std([v.at_m for v in group]))
+    p.confidence = round(agreement * _support(p.src, p.dst, mapped.linked) * math.exp(-spread / 2.0), 3)
+
+
+def _warn_odometry_only(store: ProjectStore, p: Proposal, mapped: _MapResult) -> None:
+    """A proposal between trajectories that no view ties together: say so, with the map around it."""
+    rel = f"proposals/{p.id:03d}-map.png"
+    src_pass = store.frame(p.snapshot_frames[0][0]).pass_id if p.snapshot_frames and p.snapshot_frames[0] else None
+    _map_picture(mapped, p, src_pass, store.root / rel)
+    how = "through other trajectories" if _support(p.src, p.dst, mapped.linked) > 0.6 else "by odometry alone"
+    p.warnings.append(
+        ProposalWarning(
+            "odometry-only",
+            f"no view of {p.src} matches a view of {p.dst}: they are placed on the map {how}; check the meeting on the map",
+            rel,
+        )
+    )
+
+
+def _map_picture(mapped: _MapResult, p: Proposal, src_pass: int | None, path: Path, half: float = 10.0, ppm: float = 16.0) -> None:
+    """The mapped passes within ``half`` metres of the proposal's mark: the source's red, the
+    target's blue, the others grey; the mark a white ring."""
+    size = int(2 * half * ppm)
+    canvas = np.full((size, size, 3), 32, np.uint8)
+    m = next((m for m in mapped.maps if src_pass in m.pass_frames), None)
+    if m is None or src_pass is None:
+        cv2.imwrite(str(path), canvas)
+        return
+    s_, xy, _ = m.path(src_pass)
+    centre = xy[int(np.argmin(np.abs(s_ - p.at_m)))]
+
+    def px(q: np.ndarray) -> np.ndarray:
+        return np.stack([(q[:, 0] - centre[0] + half) * ppm, (half - (q[:, 1] - centre[1])) * ppm], axis=1).astype(np.int32)
+
+    order = sorted(m.pass_frames, key=lambda q: (q == src_pass, mapped.trajectory.get(q) == p.dst))
+    for pid in order:
+        name = mapped.trajectory.get(pid)
+        colour, width = ((230, 25, 75), 2) if name == p.src else ((67, 99, 216), 2) if name == p.dst else ((90, 90, 90), 1)
+        cv2.polylines(canvas, [px(m.path(pid)[1])], False, colour, width, cv2.LINE_AA)
+    c = px(centre[None, :])[0]
+    cv2.circle(canvas, (int(c[0]), int(c[1])), 6, (255, 255, 255), 2, cv2.LINE_AA)
+    cv2.putText(canvas, f"{p.src} (red) -> {p.dst} (blue)", (6, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1, cv2.LINE_AA)
+    label = f"{int(2 * half)} m across, north up"
+    cv2.putText(canvas, label, (6, size - 8), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (200, 200, 200), 1, cv2.LINE_AA)
+    cv2.imwrite(str(path), cv2.cvtColor(canvas, cv2.COLOR_RGB2BGR))
 
 
 class _Described:
