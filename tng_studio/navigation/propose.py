@@ -459,7 +459,7 @@ def _meet(
 
 PATH_NEAR = 2.2  # metres: a recorded path this near another can be left for it
 PATH_AFTER = 1.5  # metres along the other path after the nearest point, where its heading is read
-PATH_BACK = 0.6  # metres the other path's nearest point may lie behind the robot
+PATH_BACK = 0.3  # metres the other path's nearest point may lie behind the robot
 PATH_TURN = math.radians(100)  # the other path, once entered, heads at most this far from the robot
 
 
