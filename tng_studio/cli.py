@@ -132,7 +132,7 @@ def _record(args: argparse.Namespace) -> int:
     if bool(args.route) == bool(args.all):
         raise TngError("record: give either --route NAME or --all")
     world = apply_variation(load_world(args.world), args.variation, args.seed)
-    routes = list(world.routes) if args.all else [world.route(args.route)]
+    routes = list(world.routes) if args.all else [world.route(name) for name in args.route]
     meetings = route_meetings(world) if args.all and not args.no_marks else []
     with open_or_create(args.project, args.world) as store, Sim(world) as sim:
         if store.world != args.world:
@@ -419,7 +419,7 @@ def build_parser() -> argparse.ArgumentParser:
     rec = sub.add_parser("record", help="record expert-driven passes into a project")
     rec.add_argument("--project", required=True, help="project name (a folder under projects/ or $TNG_PROJECTS)")
     rec.add_argument("--world", default="office")
-    rec.add_argument("--route", help="one route to record")
+    rec.add_argument("--route", action="append", help="a route to record (repeat for several: --route T1 --route T4)")
     rec.add_argument("--all", action="store_true", help="every route, marking intersections and goals where routes meet")
     rec.add_argument("--no-marks", action="store_true", help="with --all: no intersection or goal marks (e.g. for `graph propose`)")
     rec.add_argument(

@@ -81,9 +81,10 @@ JobFunction = Callable[[JobContext], int | None]  # returns the published model 
 
 def _registry() -> dict[str, JobFunction]:
     from tng_studio.learning import train
+    from tng_studio.navigation.propose import job_propose
     from tng_studio.teach import job_record
 
-    return {**train.JOBS, "record": job_record}
+    return {**train.JOBS, "record": job_record, "propose": job_propose}
 
 
 def run_job(project_root: str, job_id: int) -> None:

@@ -108,8 +108,7 @@ def _graph_propose(args: argparse.Namespace) -> int:
         for p in result.proposals:
             print(
                 f"#{p.id} {p.src} -> {p.dst}: leave at {p.at_m:.1f} m, enter at {p.entry_m:.1f} m, turn {math.degrees(p.turn):.0f} deg "
-                f"({p.kind}); confidence {p.confidence:.2f} from {p.votes} alignments of {p.pairs} matched views, "
-                f"median {p.median_inliers:.0f} inliers{'; ACCEPTED' if p.status == 'accepted' else ''}"
+                f"({p.kind}); confidence {p.confidence:.2f} from {p.evidence}{'; ACCEPTED' if p.status == 'accepted' else ''}"
             )
             for w in p.warnings:
                 print(f"    warning ({w.kind}): {w.text}" + (f" [{w.picture}]" if w.picture else ""))

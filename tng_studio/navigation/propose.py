@@ -101,9 +101,17 @@ class Proposal:
     warnings: list[ProposalWarning] = field(default_factory=list)
     status: str = "proposed"  # proposed, accepted, or ambiguous (look-alike places, not proposed)
 
+    mapped: bool = False  # found on the map of passes sharing odometry (else by aligning matched views)
+
     @property
     def kind(self) -> str:
         return "alongside" if abs(self.turn) <= TURNING else "crossing"
+
+    @property
+    def evidence(self) -> str:
+        if self.mapped:
+            return f"{self.votes} pass pair(s) on the odometry map; {self.pairs} view pair(s) tie {self.src} and {self.dst} together"
+        return f"{self.votes} alignments of {self.pairs} matched views, median {self.median_inliers:.0f} inliers"
 
 
 @dataclass
@@ -457,6 +465,7 @@ def _meet(
     return out
 
 
+ROUTE_NEAR = 1.2  # metres: how near route lines pass at a meeting (teach.route_meetings)
 PATH_NEAR = 2.2  # metres: a recorded path this near another can be left for it
 PATH_AFTER = 1.5  # metres along the other path after the nearest point, where its heading is read
 PATH_BACK = 0.3  # metres the other path's nearest point may lie behind the robot
@@ -495,7 +504,20 @@ def path_meetings(src: str, a: Polyline, dst: str, b: Polyline, step: float = 0.
     turn = (_headings(b, sb + PATH_AFTER) - h + np.pi) % (2 * np.pi) - np.pi
     ok = (d <= PATH_NEAR) & (ahead >= -PATH_BACK) & (np.abs(turn) <= PATH_TURN)
     hits = [(float(s[i]), float(sb[i]), float(turn[i]), float(d[i])) if ok[i] else None for i in range(len(s))]
-    return meetings_from_hits(src, dst, hits, a.closed)
+    out = []
+    for m in meetings_from_hits(src, dst, hits, a.closed):
+        if abs(m.turn) <= TURNING:
+            # Where one path continues into the other the stretch begins where they come within
+            # PATH_NEAR; the robot leaves where they are as close as route lines are at a meeting.
+            i = round(m.at / step) % len(s)
+            for _ in range(len(s)):
+                if not ok[i] or d[i] <= ROUTE_NEAR:
+                    break
+                i = (i + 1) % len(s)
+            if ok[i]:
+                m = Meeting(m.src, m.dst, float(s[i]), m.entry, m.turn)
+        out.append(m)
+    return out
 
 
 def _alongside(a: Polyline, b: Polyline, at: float, near: float = 1.2) -> float:
@@ -553,6 +575,16 @@ def _drive_samples(
     return _Samples(DRIVE, got, np.array(pids), np.array([f.odom_distance for f in got]), pooled.astype(np.float32), [None] * len(got))
 
 
+def _subset(smp: _Samples, passes: set[int]) -> _Samples | None:
+    """The samples of ``smp`` on the given passes (None if there are none)."""
+    keep = np.flatnonzero(np.isin(smp.pass_ids, list(passes)))
+    if not len(keep):
+        return None
+    return _Samples(
+        smp.name, [smp.frames[k] for k in keep], smp.pass_ids[keep], smp.s[keep], smp.pooled[keep], [smp.features[k] for k in keep]
+    )
+
+
 def _closed(store: ProjectStore, smp: _Samples, settings: RecogniserSettings) -> set[int]:
     """The passes of ``smp`` that end where they began (their last metres look like their first)."""
     out = set()
@@ -602,6 +634,7 @@ class _MapResult:
     maps: list[Any]  # odomap.SessionMap
     linked: dict[tuple[str, str], int]  # view pairs used between two trajectories (sorted names)
     trajectory: dict[int, str]  # pass id -> trajectory name
+    passes: dict[str, int]  # trajectory -> its passes on the map
 
 
 def _map_votes(
@@ -622,6 +655,8 @@ def _map_votes(
     groups = odomap.shared_frames([p for p in store.passes() if p.id in ids])
     if not groups:
         return None
+    in_map = {p.id for ps in groups.values() for p in ps}
+    samples = [sub for smp in samples if (sub := _subset(smp, in_map)) is not None]  # not e.g. DAgger passes, each its own start
     closed: set[int] = set()
     for got in pool.map(lambda smp: _closed(store, smp, settings), samples):
         closed |= got
@@ -684,7 +719,8 @@ def _map_votes(
                 at = float(np.interp(mt.at, arc_a, s_a))
                 entry = float(np.interp(mt.entry, arc_b, s_b))
                 votes.append(_Vote(na, nb, at, entry, mt.turn, pa, n_links, 0.0, _alongside(la, lb, mt.at)))
-    return _MapResult(votes, len(cands), len(links), maps, dict(linked), name_of)
+    passes_of = {smp.name: len(np.unique(smp.pass_ids)) for smp in samples}
+    return _MapResult(votes, len(cands), len(links), maps, dict(linked), name_of, passes_of)
 
 
 # ---- the whole proposal -------------------------------------------------------------------------
@@ -782,11 +818,11 @@ def _finish(
     proposals: list[Proposal] = []
     ambiguous: list[Proposal] = []
     for group in _group(votes):
-        if len(group) < MIN_VOTES:
+        if len(group) < (_map_quorum(group[0], mapped) if mapped is not None else MIN_VOTES):
             continue
         p = _proposal(len(proposals) + len(ambiguous) + 1, group, pass_frames)
         if mapped is not None:
-            _map_confidence(p, group, mapped, {s.name: len(np.unique(s.pass_ids)) for s in samples})
+            _map_confidence(p, group, mapped)
         if p.alongside_m >= ALONGSIDE_M:
             # Two trajectories that look the same for metres: one corridor taught twice in the same
             # direction, or look-alike places (the office's quadrant loops are copies of one
@@ -834,13 +870,9 @@ def _proposal(pid: int, group: Sequence[_Vote], pass_frames: Callable[[int], lis
         weight[v.src_pass] += v.pairs
     snaps = []
     for pid_pass, _ in sorted(weight.items(), key=lambda kv: -kv[1])[:2]:
-        frames = pass_frames(pid_pass)
-        before = [k for k, f in enumerate(frames) if f.odom_distance <= at]
-        if not before:
-            continue
-        last = before[-1]
-        picked = [frames[k].id for k in range(last, max(-1, last - SNAPSHOT_SPACING * SNAPSHOT_FRAMES), -SNAPSHOT_SPACING)][::-1]
-        snaps.append(picked)
+        picked = _snapshot_before(pass_frames(pid_pass), at)
+        if picked:
+            snaps.append(picked)
     pairs = sum(v.pairs for v in group)
     votes = len(group)
     inl = float(np.median([v.inliers for v in group]))
@@ -862,13 +894,21 @@ def _support(a: str, b: str, linked: dict[tuple[str, str], int]) -> float:
     return 0.85 if a in g and b in g and nx.has_path(g, a, b) else 0.6
 
 
-def _map_confidence(p: Proposal, group: Sequence[_Vote], mapped: _MapResult, passes: dict[str, int]) -> None:
+def _map_quorum(v: _Vote, mapped: _MapResult) -> int:
+    """Votes a meeting on the map needs: a third of the pass pairs of its two trajectories (one,
+    when each has one pass); a meeting fewer of them see is map noise."""
+    return max(1, math.ceil(mapped.passes.get(v.src, 1) * mapped.passes.get(v.dst, 1) / 3))
+
+
+def _map_confidence(p: Proposal, group: Sequence[_Vote], mapped: _MapResult) -> None:
     """Confidence of a proposal from the map: the share of pass pairs that found the meeting, how
     well they agree where, and how well views tie the two trajectories together."""
-    expected = max(1, passes.get(p.src, 1) * passes.get(p.dst, 1))
+    expected = max(1, mapped.passes.get(p.src, 1) * mapped.passes.get(p.dst, 1))
     agreement = min(1.0, len({(v.src_pass, v.entry_m) for v in group}) / expected)
     spread = float(np.std([v.at_m for v in group]))
     p.confidence = round(agreement * _support(p.src, p.dst, mapped.linked) * math.exp(-spread / 2.0), 3)
+    p.mapped = True
+    p.pairs = mapped.linked.get((min(p.src, p.dst), max(p.src, p.dst)), 0)
 
 
 def _warn_odometry_only(store: ProjectStore, p: Proposal, mapped: _MapResult) -> None:
@@ -912,6 +952,15 @@ def _map_picture(mapped: _MapResult, p: Proposal, src_pass: int | None, path: Pa
     label = f"{int(2 * half)} m across, north up"
     cv2.putText(canvas, label, (6, size - 8), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (200, 200, 200), 1, cv2.LINE_AA)
     cv2.imwrite(str(path), cv2.cvtColor(canvas, cv2.COLOR_RGB2BGR))
+
+
+def _snapshot_before(frames: Sequence[Frame], at: float) -> list[int]:
+    """Frame ids of a snapshot taken as a hand mark at ``at`` takes it: the last frames before it."""
+    before = [k for k, f in enumerate(frames) if f.odom_distance <= at]
+    if not before:
+        return []
+    last = before[-1]
+    return [frames[k].id for k in range(last, max(-1, last - SNAPSHOT_SPACING * SNAPSHOT_FRAMES), -SNAPSHOT_SPACING)][::-1]
 
 
 class _Described:
@@ -1035,6 +1084,51 @@ def save_proposals(store: ProjectStore, proposals: ProposalSet) -> Path:
     return path
 
 
+def load_proposals(store: ProjectStore) -> ProposalSet | None:
+    """The project's last saved proposals (None before the first ``graph propose``)."""
+    path = proposals_path(store)
+    if not path.is_file():
+        return None
+    try:
+        d = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise ProposalError(f"{path}: unreadable ({exc}); propose the graph again") from exc
+
+    def proposal(p: dict[str, Any]) -> Proposal:
+        warnings = [ProposalWarning(**w) for w in p.pop("warnings", [])]
+        return Proposal(**p, warnings=warnings)
+
+    return ProposalSet(
+        d["project"],
+        d["created"],
+        d["seconds"],
+        d["samples"],
+        d["verified"],
+        d["candidates"],
+        [proposal(p) for p in d["proposals"]],
+        d["timings"],
+        [proposal(p) for p in d.get("ambiguous", [])],
+    )
+
+
+def move_mark(store: ProjectStore, proposal: Proposal, at_m: float) -> None:
+    """Edit a proposal: leave ``src`` at ``at_m`` (odometry metres along it) instead; its
+    snapshots are taken again from the same passes, before the new mark."""
+    if not math.isfinite(at_m) or at_m < 0:
+        raise ProposalError(f"leave at {at_m} m: give a distance along {proposal.src} of 0 m or more")
+    snaps = []
+    for snap in proposal.snapshot_frames:
+        frames = store.frames(store.frame(snap[0]).pass_id)
+        if at_m > frames[-1].odom_distance:
+            raise ProposalError(
+                f"leave at {at_m:.1f} m: the pass of {proposal.src} its snapshots come from is {frames[-1].odom_distance:.1f} m long; "
+                "give a distance within it"
+            )
+        snaps.append(_snapshot_before(frames, at_m))
+    proposal.snapshot_frames = [s for s in snaps if s]
+    proposal.at_m = at_m
+
+
 def accept(store: ProjectStore, proposal: Proposal) -> None:
     """Add the proposal's edge with its snapshots, as a hand mark would (``marked_by="proposed"``)."""
     for snap in proposal.snapshot_frames:
@@ -1042,6 +1136,18 @@ def accept(store: ProjectStore, proposal: Proposal) -> None:
         store.add_snapshot("intersection", proposal.src, frames=frames, edge_to=proposal.dst, marked_by="proposed", at_m=proposal.at_m)
     store.add_edge(proposal.src, proposal.dst, at_m=proposal.at_m, entry_m=proposal.entry_m, turn=proposal.turn)
     proposal.status = "accepted"
+
+
+def job_propose(ctx: Any) -> int | None:
+    """A job (kind ``propose``) that proposes the project's graph and saves the proposals, as
+    ``tng-studio graph propose`` does (the studio's *Propose graph*)."""
+    from tng_studio.learning.encoder import load_encoder
+
+    encoder = load_encoder()
+    result = propose_graph(ctx.store, encoder.encode_pooled, encoder.id, progress=lambda f, m: ctx.progress(f, message=m, force=True))
+    save_proposals(ctx.store, result)
+    ctx.log(f"{len(result.proposals)} proposals in {result.seconds:.1f} s; saved to {proposals_path(ctx.store)}")
+    return None
 
 
 @dataclass(frozen=True)

@@ -22,6 +22,7 @@ import viser
 from sim.world import World
 from tng_studio.errors import UsageError
 from tng_studio.store import ProjectStore
+from tng_studio.studio.proposals_panel import ProposalsPanel
 from tng_studio.studio.scene import hex_rgb
 from tng_studio.studio.server import Studio, guarded, notify, set_value
 from tng_studio.teach import TeachingService
@@ -30,6 +31,7 @@ NONE = "(none)"
 MARKER_Z = 1.6  # vertex markers float above the cut-away walls (metres)
 ARROW_Z = 1.3
 MAX_IMPORT_BYTES = 2_000_000
+PROPOSED_COLOR = "#9c36b5"  # proposed edges still to review (Propose graph)
 
 
 @dataclass(frozen=True)
@@ -118,13 +120,16 @@ def diagram_svg(
     height: int = 320,
     active: str | None = None,
     plan: Sequence[str] = (),
+    proposed: Sequence[tuple[str, str, float]] = (),
 ) -> str:
     """The graph as an SVG diagram laid out like the map: each vertex where its marker stands on the
     3D map (north up; a circle layout for vertices with neither a marker position nor a recorded
     pass), pushed apart where markers are too close to read, over the map's walls; directed edges
     as curved arrows (dashed orange when the edge has no snapshot).
     While navigating, the planned path (``plan``: vertex names in order) is drawn thick in
-    ``PLAN_COLOR`` and the ``active`` vertex gets a ring (``class="vertex active"``)."""
+    ``PLAN_COLOR`` and the ``active`` vertex gets a ring (``class="vertex active"``). Proposed edges
+    still to review (``proposed``: source, target, confidence) are dotted purple arcs bent the other
+    way, labelled with their confidence (``class="edge proposed"``)."""
     planned_edges = set(itertools.pairwise(plan))
     n = len(view.vertices)
     pos: dict[str, tuple[float, float]] = {}
@@ -149,6 +154,8 @@ def diagram_svg(
         'orient="auto-start-reverse"><path d="M0,0 L10,5 L0,10 z" fill="#e8590c"/></marker>',
         '<marker id="tng-arrow-plan" viewBox="0 0 10 10" refX="9" refY="5" markerWidth="5" markerHeight="5" '
         f'orient="auto-start-reverse"><path d="M0,0 L10,5 L0,10 z" fill="{PLAN_COLOR}"/></marker>',
+        '<marker id="tng-arrow-proposed" viewBox="0 0 10 10" refX="9" refY="5" markerWidth="6" markerHeight="6" '
+        f'orient="auto-start-reverse"><path d="M0,0 L10,5 L0,10 z" fill="{PROPOSED_COLOR}"/></marker>',
         "</defs>",
         _backdrop(view, width, height),
     ]
@@ -177,6 +184,21 @@ def diagram_svg(
         )
         lx, ly = 0.5 * mx + 0.25 * (x1 + x2), 0.5 * my + 0.25 * (y1 + y2)
         parts.append(f'<text x="{lx:.1f}" y="{ly:.1f}" font-size="10" fill="{stroke}" text-anchor="middle">{e.snapshots}</text>')
+    for src, dst, confidence in proposed:
+        if src not in pos or dst not in pos:
+            continue
+        (x1, y1), (x2, y2) = pos[src], pos[dst]
+        d = math.hypot(x2 - x1, y2 - y1) or 1.0
+        ux, uy = (x2 - x1) / d, (y2 - y1) / d
+        mx, my = (x1 + x2) / 2 + uy * 0.3 * d, (y1 + y2) / 2 - ux * 0.3 * d  # bent right: apart from the marked edges
+        sx, sy = _toward(x1, y1, mx, my, r + 2)
+        ex, ey = _toward(x2, y2, mx, my, r + 4)
+        parts.append(
+            f'<path class="edge proposed" data-src="{html.escape(src)}" data-dst="{html.escape(dst)}" '
+            f'd="M{sx:.1f},{sy:.1f} Q{mx:.1f},{my:.1f} {ex:.1f},{ey:.1f}" fill="none" stroke="{PROPOSED_COLOR}" stroke-width="2" '
+            f'stroke-dasharray="2 3" marker-end="url(#tng-arrow-proposed)"><title>proposed {html.escape(src)} → {html.escape(dst)}: '
+            f"confidence {confidence:.2f}</title></path>"
+        )
     for v in view.vertices:
         x, y = pos[v.name]
         ring = ' stroke="#212529" stroke-width="3"' if v.name == selected else ' stroke="white" stroke-width="2"'
@@ -281,6 +303,8 @@ class GraphPanel:
         with gui.add_folder("Import / export", expand_by_default=False):
             self.export_btn = gui.add_button("Export graph JSON", icon=viser.Icon.DOWNLOAD)
             self.import_btn = gui.add_upload_button("Import graph JSON", icon=viser.Icon.UPLOAD, mime_type="application/json")
+        self.proposals: ProposalsPanel | None = None
+        self.proposals = ProposalsPanel(studio, self)
 
         self.vertex.on_update(lambda e: self._redraw_diagram())
         self.rename_btn.on_click(guarded("Rename vertex")(self._rename))
@@ -323,13 +347,20 @@ class GraphPanel:
         self._draw_3d(view)
         self._show_edge()
         self._load_frames()
+        if self.proposals is not None:
+            self.proposals.reload()
+
+    def redraw_diagram(self) -> None:
+        self._redraw_diagram()
 
     def _redraw_diagram(self) -> None:
         with self._lock:
             view = self._view
             active, plan = self._navigation
         selected = self.vertex.value if self.vertex.value != NONE else None
-        self.diagram.content = f'<div class="tng-graph">{diagram_svg(view, selected, active=active, plan=plan)}</div>'
+        proposed = self.proposals.pending() if self.proposals is not None else []
+        svg = diagram_svg(view, selected, active=active, plan=plan, proposed=proposed)
+        self.diagram.content = f'<div class="tng-graph">{svg}</div>'
 
     def set_navigation(self, active: str | None, plan: Sequence[str]) -> None:
         """Highlight the navigator's active vertex and planned path (None, (): none) in the diagram."""
@@ -427,7 +458,8 @@ class GraphPanel:
         self.frame_preview.label = f"Picked frame {k} of {self.src.value} ({f.odom_distance:.1f} m along its pass)"
 
     def tick(self) -> None:
-        pass
+        if self.proposals is not None:
+            self.proposals.tick()
 
     # ---- editing ------------------------------------------------------------------------
 
