@@ -79,7 +79,9 @@ class ProposalError(TngError):
 
 @dataclass(frozen=True)
 class ProposalWarning:
-    kind: str  # "false-fire", "alongside" (look-alike places) or "blank" (snapshots without keypoints)
+    # "false-fire", "alongside" (look-alike places), "blank" (snapshots without keypoints), and for
+    # the placement on the map "indirect" (tied by views through others) or "odometry-only"
+    kind: str
     text: str
     picture: str  # path relative to the project folder
 
@@ -882,16 +884,22 @@ def _proposal(pid: int, group: Sequence[_Vote], pass_frames: Callable[[int], lis
     return Proposal(pid, group[0].src, group[0].dst, at, entry, turn, snaps, round(confidence, 3), votes, pairs, inl, alongside)
 
 
+def _tie(a: str, b: str, linked: dict[tuple[str, str], int]) -> list[str]:
+    """The shortest chain of trajectories (or the drive between passes) whose views tie ``a`` to
+    ``b`` on the map: [a, b] directly, [a, ..., b] through others, [] not at all."""
+    import networkx as nx
+
+    g = nx.Graph([k for k, n in linked.items() if n >= LINKED_PAIRS])
+    if a not in g or b not in g or not nx.has_path(g, a, b):
+        return []
+    return list(nx.shortest_path(g, a, b))
+
+
 def _support(a: str, b: str, linked: dict[tuple[str, str], int]) -> float:
     """How well views tie two trajectories together in the map: 1.0 directly (view pairs between
     them), 0.85 through others, 0.6 not at all (placed by odometry alone)."""
-    edges = [k for k, n in linked.items() if n >= LINKED_PAIRS]
-    if (min(a, b), max(a, b)) in edges:
-        return 1.0
-    import networkx as nx
-
-    g = nx.Graph(edges)
-    return 0.85 if a in g and b in g and nx.has_path(g, a, b) else 0.6
+    chain = _tie(a, b, linked)
+    return 1.0 if len(chain) == 2 else 0.85 if chain else 0.6
 
 
 def _map_quorum(v: _Vote, mapped: _MapResult) -> int:
@@ -916,19 +924,20 @@ def _warn_odometry_only(store: ProjectStore, p: Proposal, mapped: _MapResult) ->
     rel = f"proposals/{p.id:03d}-map.png"
     src_pass = store.frame(p.snapshot_frames[0][0]).pass_id if p.snapshot_frames and p.snapshot_frames[0] else None
     _map_picture(mapped, p, src_pass, store.root / rel)
-    how = "through other trajectories" if _support(p.src, p.dst, mapped.linked) > 0.6 else "by odometry alone"
+    chain = _tie(p.src, p.dst, mapped.linked)
+    if chain:
+        kind, how = "indirect", "views tie them on the map only through " + ", ".join(chain[1:-1])
+    else:
+        kind, how = "odometry-only", "they are placed on the map by odometry alone"
     p.warnings.append(
-        ProposalWarning(
-            "odometry-only",
-            f"no view of {p.src} matches a view of {p.dst}: they are placed on the map {how}; check the meeting on the map",
-            rel,
-        )
+        ProposalWarning(kind, f"no view of {p.src} matches a view of {p.dst}: {how}; check the meeting on the map picture", rel)
     )
 
 
 def _map_picture(mapped: _MapResult, p: Proposal, src_pass: int | None, path: Path, half: float = 10.0, ppm: float = 16.0) -> None:
     """The mapped passes within ``half`` metres of the proposal's mark: the source's red, the
-    target's blue, the others grey; the mark a white ring."""
+    target's blue, the others grey; the mark a white ring. The map has no north: up is the way
+    the robot faced when the session's first pass began."""
     size = int(2 * half * ppm)
     canvas = np.full((size, size, 3), 32, np.uint8)
     m = next((m for m in mapped.maps if src_pass in m.pass_frames), None)
@@ -937,9 +946,14 @@ def _map_picture(mapped: _MapResult, p: Proposal, src_pass: int | None, path: Pa
         return
     s_, xy, _ = m.path(src_pass)
     centre = xy[int(np.argmin(np.abs(s_ - p.at_m)))]
+    first = min(m.pass_frames, key=lambda q: (m.pass_frames[q][0].pass_id, q))
+    up = float(m.poses[m.pass_frames[first][0].id][2])  # the way the robot faced when the session began points up
+    c, s = math.cos(math.pi / 2 - up), math.sin(math.pi / 2 - up)
 
     def px(q: np.ndarray) -> np.ndarray:
-        return np.stack([(q[:, 0] - centre[0] + half) * ppm, (half - (q[:, 1] - centre[1])) * ppm], axis=1).astype(np.int32)
+        d = q[:, :2] - centre
+        x, y = c * d[:, 0] - s * d[:, 1], s * d[:, 0] + c * d[:, 1]
+        return np.stack([(x + half) * ppm, (half - y) * ppm], axis=1).astype(np.int32)
 
     order = sorted(m.pass_frames, key=lambda q: (q == src_pass, mapped.trajectory.get(q) == p.dst))
     for pid in order:
@@ -949,7 +963,7 @@ def _map_picture(mapped: _MapResult, p: Proposal, src_pass: int | None, path: Pa
     c = px(centre[None, :])[0]
     cv2.circle(canvas, (int(c[0]), int(c[1])), 6, (255, 255, 255), 2, cv2.LINE_AA)
     cv2.putText(canvas, f"{p.src} (red) -> {p.dst} (blue)", (6, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1, cv2.LINE_AA)
-    label = f"{int(2 * half)} m across, north up"
+    label = f"{int(2 * half)} m across; up: where the robot faced at the start"
     cv2.putText(canvas, label, (6, size - 8), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (200, 200, 200), 1, cv2.LINE_AA)
     cv2.imwrite(str(path), cv2.cvtColor(canvas, cv2.COLOR_RGB2BGR))
 

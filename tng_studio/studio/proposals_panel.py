@@ -1,4 +1,4 @@
-"""Graph tab → *Propose graph*: the graph proposed from the recorded passes, reviewed one proposal at
+"""Graph tab → *Graph proposals*: the graph proposed from the recorded passes, reviewed one proposal at
 a time.
 
 *Propose graph* runs the proposer (:mod:`tng_studio.navigation.propose`) as a job, like training
@@ -40,7 +40,7 @@ class ProposalsPanel:
         self._job: int | None = None
         self._shown: tuple[int, str, float] | None = None
         gui = studio.server.gui
-        with gui.add_folder("Propose graph", expand_by_default=False):
+        with gui.add_folder("Graph proposals", expand_by_default=False):
             self.run_btn = gui.add_button(
                 "Propose graph", icon=viser.Icon.WAND, hint="Find where the recorded trajectories meet, from their images and odometry"
             )
