@@ -472,6 +472,7 @@ PATH_NEAR = 2.2  # metres: a recorded path this near another can be left for it
 PATH_AFTER = 1.5  # metres along the other path after the nearest point, where its heading is read
 PATH_BACK = 0.3  # metres the other path's nearest point may lie behind the robot
 PATH_TURN = math.radians(100)  # the other path, once entered, heads at most this far from the robot
+PATH_ENTERING = math.radians(150)  # and right where it is entered not back the way the robot came (a driven corner is cut)
 
 
 def _headings(line: Polyline, s: np.ndarray, half: float = 0.5) -> np.ndarray:
@@ -485,7 +486,7 @@ def _headings(line: Polyline, s: np.ndarray, half: float = 0.5) -> np.ndarray:
 def path_meetings(src: str, a: Polyline, dst: str, b: Polyline, step: float = 0.2) -> list[Meeting]:
     """Where recorded path ``a`` can be left for recorded path ``b`` (both in one map): ``b`` passes
     within :data:`PATH_NEAR` of it, not behind the robot, and heads within :data:`PATH_TURN` of it
-    once entered. :func:`teach.meetings_between` asks the same of a world's route lines, whose
+    from where it is entered on. :func:`teach.meetings_between` asks the same of a world's route lines, whose
     corners are sharp and lanes exact; a driven path cuts corners and wanders, so the test reads
     the headings over a metre and the target's heading after its corner."""
     s = np.arange(0.0, a.length, step)
@@ -504,7 +505,8 @@ def path_meetings(src: str, a: Polyline, dst: str, b: Polyline, step: float = 0.
     q = closest[np.arange(len(s)), k]
     ahead = np.einsum("pi,pi->p", q - pts, np.stack([np.cos(h), np.sin(h)], axis=1))
     turn = (_headings(b, sb + PATH_AFTER) - h + np.pi) % (2 * np.pi) - np.pi
-    ok = (d <= PATH_NEAR) & (ahead >= -PATH_BACK) & (np.abs(turn) <= PATH_TURN)
+    entering = (_headings(b, sb + 0.6) - h + np.pi) % (2 * np.pi) - np.pi  # not first the other way, then round a corner
+    ok = (d <= PATH_NEAR) & (ahead >= -PATH_BACK) & (np.abs(turn) <= PATH_TURN) & (np.abs(entering) <= PATH_ENTERING)
     hits = [(float(s[i]), float(sb[i]), float(turn[i]), float(d[i])) if ok[i] else None for i in range(len(s))]
     out = []
     for m in meetings_from_hits(src, dst, hits, a.closed):
