@@ -59,6 +59,16 @@ def cli() -> object:
 
 
 @pytest.fixture(scope="session")
+def office_session(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """Project ``meet``: office trajectories T1 and T4 (they meet twice, straight on) taught in one
+    session, one pass each (``record --continuous``). Returns the project folder; copy it to change it."""
+    projects = tmp_path_factory.mktemp("session")
+    done = run_cli("record", "--project", "meet", "--route", "T1", "--route", "T4", "--continuous", "--passes", "1", projects=projects)
+    assert done.returncode == 0, done.stderr  # type: ignore[attr-defined]
+    return Path(projects) / "meet"
+
+
+@pytest.fixture(scope="session")
 def taught_loops(tmp_path_factory: pytest.TempPathFactory) -> tuple[object, str]:
     """Project ``lp`` of the loops world: L1 taught three times, L2 twice, with regression
     controllers and the trajectory classifier trained. Returns (projects folder, project name)."""

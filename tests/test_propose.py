@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 
 from tng_studio.navigation import propose as P
 from tng_studio.store import Frame
@@ -80,3 +81,61 @@ def test_two_passes_are_aligned_from_matched_views_and_their_junction_found() ->
     assert 9.0 <= v.at_m <= 10.1 and v.entry_m < 0.5 and abs(v.turn) < 0.05, v
     # B never has A ahead of it heading its way: no edge back.
     assert not [w for w in votes if (w.src, w.dst) == ("B", "A")], votes
+
+
+# ---- a teaching session mapped by its odometry ----------------------------------------------------
+
+
+def test_path_meetings_on_the_office_route_lines_are_route_meetings(office) -> None:  # type: ignore[no-untyped-def]
+    from sim.geometry import Polyline
+    from tng_studio.teach import route_meetings
+
+    lines = {r.name: Polyline.of(r.waypoints, r.closed) for r in office.routes}
+    truth = route_meetings(office)
+    got = [m for a in lines for b in lines if a != b for m in P.path_meetings(a, lines[a], b, lines[b])]
+    assert len(got) == len(truth) == 24
+    for m in got:
+        here = lines[m.src].point_at(m.at)
+        near = min(float(np.linalg.norm(lines[m.src].point_at(t.at) - here)) for t in truth if (t.src, t.dst) == (m.src, m.dst))
+        assert near < 0.5, f"{m.src} -> {m.dst} at {m.at:.1f} m is {near:.2f} m from route_meetings'"
+
+
+def test_the_rotation_scale_makes_closed_passes_whole_turns() -> None:
+    from tng_studio.navigation.odomap import rotation_scale
+
+    assert rotation_scale([math.radians(-335.0), math.radians(336.0), math.radians(-334.0)]) == pytest.approx(360 / 335, rel=2e-3)
+    assert rotation_scale([math.radians(700.0)]) == pytest.approx(720 / 700)
+    assert rotation_scale([]) == 1.0
+    assert rotation_scale([math.radians(250.0)]) == 1.0  # 1.44: not odometry, a pass that did not close
+
+
+def test_a_session_shares_one_odometry_frame_and_keeps_the_drive_between_passes(office_session) -> None:  # type: ignore[no-untyped-def]
+    from tng_studio.store import ProjectStore
+
+    with ProjectStore.open(office_session) as store:
+        p1, p4 = store.passes()
+        assert p1.odom_frame and p1.odom_frame == p4.odom_frame and p1.odom0 == (0.0, 0.0, 0.0, 0.0)
+        assert p4.odom0 is not None and p4.odom0[3] > p1.distance + 10  # driven from T1's start to T4's
+        track = store.track(p1.odom_frame, p1.distance, p4.odom0[3])
+        views = [t for t in track if t.image]
+        assert len(track) > 100 and 20 < len(views) < len(track) and all(t.gt is not None for t in track)
+        gaps = np.diff([t.distance for t in views])
+        assert gaps.min() >= 0.49 and np.median(gaps) < 0.6  # a view every half metre
+        assert store.load_image(views[0].image).shape == (120, 160, 3)
+
+
+def test_graph_propose_maps_a_session_and_finds_where_its_trajectories_meet(office_session, tmp_path) -> None:  # type: ignore[no-untyped-def]
+    import json
+    import shutil
+
+    from conftest import run_cli
+
+    shutil.copytree(office_session, tmp_path / "meet")
+    done = run_cli("graph", "propose", "--project", "meet", "--score", "--json", projects=tmp_path)
+    assert done.returncode == 0, done.stderr  # type: ignore[attr-defined]
+    got = json.loads(done.stdout.strip().splitlines()[-1])  # type: ignore[attr-defined]
+    assert {(p["src"], p["dst"]) for p in got["proposals"]} == {("T1", "T4"), ("T4", "T1")}
+    assert all(p["mapped"] and p["snapshot_frames"] for p in got["proposals"])
+    assert got["score"]["precision"] == 1.0 and got["score"]["recall"] == 1.0
+    assert max(got["score"]["location_errors_m"]) < 0.75
+    assert 1.05 < got["timings"]["rotation_scale"] < 1.10  # closed laps calibrate the skid-steer's turns

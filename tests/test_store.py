@@ -226,3 +226,33 @@ def test_a_version_1_project_is_migrated_forward_keeping_its_data(tmp_path: Path
         job = store.add_job("classifier", {})
         store.add_job_event(job.id, 0.5, 1, 0.25)
         assert store.job(job.id).progress == 0.5 and store.job_events(job.id)[0].loss == 0.25
+
+
+def test_a_version_3_project_gains_pass_odometry_origins_and_the_track(tmp_path: Path) -> None:
+    import sqlite_utils
+
+    from tng_studio.store import MIGRATIONS
+
+    root = tmp_path / "v3"
+    (root / "images").mkdir(parents=True)
+    db = sqlite_utils.Database(root / "project.db")
+    for version in (1, 2, 3):
+        MIGRATIONS[version](db)
+    db.execute("PRAGMA user_version = 3")
+    db.table("meta").insert_all([{"key": "name", "value": "v3"}, {"key": "world", "value": "office"}])
+    tid = db.table("trajectories").insert({"name": "T1", "color": "#ff0000", "world": "office"}).last_pk
+    db.table("passes").insert({"trajectory_id": tid, "number": 1, "status": "complete", "driver": "expert", "frame_count": 0, "distance": 5.0})
+    db.conn.commit()
+    db.conn.close()
+    with ProjectStore.open(root) as store:
+        old = store.passes()[0]
+        assert old.odom_frame is None and old.odom0 is None  # recorded before: its own frame of reference
+        new = store.start_pass("T1", "operator", odometry=("0123abcd0123abcd", 1.0, 2.0, 0.5, 7.0))
+        assert new.odom_frame == "0123abcd0123abcd" and new.odom0 == (1.0, 2.0, 0.5, 7.0)
+        image = np.zeros((120, 160, 3), np.uint8)
+        store.add_track_point("0123abcd0123abcd", (0.0, 0.0, 0.0, 1.0), image, (3.0, 4.0, 0.1))
+        store.add_track_point("0123abcd0123abcd", (0.1, 0.0, 0.0, 1.1))
+        track = store.track("0123abcd0123abcd")
+        assert [t.distance for t in track] == [1.0, 1.1] and track[0].gt == (3.0, 4.0, 0.1) and track[1].image is None
+        assert track[0].image and store.load_image(track[0].image).shape == (120, 160, 3)
+        assert store.track("0123abcd0123abcd", lo=1.05) == track[1:]

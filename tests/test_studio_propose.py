@@ -5,11 +5,11 @@ before the new mark), rejects the other; the diagram draws them accordingly."""
 
 from __future__ import annotations
 
+import shutil
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from conftest import run_cli
 from studio_page import StudioPage, open_page, running_studio, wait_for
 
 from tng_studio.navigation.propose import load_proposals
@@ -18,11 +18,10 @@ from tng_studio.studio import Studio
 
 
 @pytest.fixture(scope="module")
-def studio(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Studio]:
-    projects = tmp_path_factory.mktemp("studio-propose")
-    done = run_cli("record", "--project", "meet", "--route", "T1", "--route", "T4", "--continuous", "--passes", "1", projects=projects)
-    assert done.returncode == 0, done.stderr  # type: ignore[attr-defined]
-    with running_studio(Path(projects) / "meet") as s:
+def studio(tmp_path_factory: pytest.TempPathFactory, office_session: Path) -> Iterator[Studio]:
+    root = tmp_path_factory.mktemp("studio-propose") / "meet"
+    shutil.copytree(office_session, root)
+    with running_studio(root) as s:
         yield s
 
 
