@@ -241,7 +241,8 @@ def test_a_version_3_project_gains_pass_odometry_origins_and_the_track(tmp_path:
     db.execute("PRAGMA user_version = 3")
     db.table("meta").insert_all([{"key": "name", "value": "v3"}, {"key": "world", "value": "office"}])
     tid = db.table("trajectories").insert({"name": "T1", "color": "#ff0000", "world": "office"}).last_pk
-    db.table("passes").insert({"trajectory_id": tid, "number": 1, "status": "complete", "driver": "expert", "frame_count": 0, "distance": 5.0})
+    row = {"trajectory_id": tid, "number": 1, "status": "complete", "driver": "expert", "frame_count": 0, "distance": 5.0}
+    db.table("passes").insert(row)
     db.conn.commit()
     db.conn.close()
     with ProjectStore.open(root) as store:
