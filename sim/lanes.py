@@ -60,9 +60,10 @@ def lane_graph(world: World) -> nx.DiGraph:
     return g
 
 
-def lane_path(world: World, pose: Pose2D, route: Route, graph: nx.DiGraph | None = None) -> tuple[Vec2, ...]:
+def lane_path(world: World, pose: Pose2D, route: Route, graph: nx.DiGraph | None = None, lead_in: float = 0.0) -> tuple[Vec2, ...]:
     """Waypoints from ``pose`` to the start of ``route``, arriving along it (so the robot faces
-    the way the route goes)."""
+    the way the route goes), the last ``lead_in`` metres on the route itself (a closed route's end:
+    what the robot sees there, its passes see too)."""
     g = graph if graph is not None else lane_graph(world)
     here = np.array([pose.x, pose.y])
     starts = [
@@ -71,7 +72,10 @@ def lane_path(world: World, pose: Pose2D, route: Route, graph: nx.DiGraph | None
     if not starts:
         raise SimError(f"no route passes within 2 m of ({pose.x:.2f}, {pose.y:.2f}) heading {math.degrees(pose.theta):.0f} degrees")
     first = min(starts, key=lambda n: float(np.linalg.norm(g.nodes[n]["xy"] - here)))
-    goal = (route.name, 0)
+    ring = sum(1 for n in g.nodes if n[0] == route.name)
+    back = min(round(lead_in / STEP_M), ring - 1) if route.closed else 0
+    goal = (route.name, (ring - back) % ring)
+    tail = [(route.name, (ring - back + k) % ring) for k in range(1, back + 1)]
     g = g.copy()
     for _ in range(20):
         try:
@@ -83,7 +87,7 @@ def lane_path(world: World, pose: Pose2D, route: Route, graph: nx.DiGraph | None
             break
         g.remove_edges_from(sharp)  # two changes in a row that turn the robot round: find another way
     # The path begins a lookahead ahead of the robot and ends where the route starts.
-    pts = [(pose.x, pose.y)] + [tuple(float(c) for c in g.nodes[n]["xy"]) for n in nodes]
+    pts = [(pose.x, pose.y)] + [tuple(float(c) for c in g.nodes[n]["xy"]) for n in [*nodes, *tail]]
     return tuple((float(x), float(y)) for x, y in _simplify(pts))
 
 

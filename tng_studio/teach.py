@@ -27,6 +27,7 @@ SNAPSHOT_FRAMES = 3  # images per mark
 SNAPSHOT_SPACING = 3  # frames between them (0.2 m apart at 0.7 m/s, 10 Hz)
 TRACK_M = 0.1  # odometry kept between passes: a point every this many metres
 TRACK_TURN = math.radians(2)  # or this much turning
+LEAD_IN_M = 40.0  # record --continuous: the drive to a route's start follows the route for its last metres
 TRACK_IMAGE_M = 0.5  # and the camera's view every this many metres (it ties the drive to the passes it follows)
 AUTO_MARKED = "auto (simulator route geometry)"
 
@@ -393,7 +394,8 @@ def _record_continuous(
     summaries = []
     for r, route in enumerate(routes):
         if r > 0:
-            _drive_to_start(service, route, lane_path(world, sim.pose, route, lanes), noise, seed * 1000 + 900 + r)
+            path = lane_path(world, sim.pose, route, lanes, lead_in=LEAD_IN_M)
+            _drive_to_start(service, route, path, noise, seed * 1000 + 900 + r)
         expert = Expert(route, noise=noise, seed=seed * 1000 + 17 * (r + 1))
         expert.reset(sim.pose)
         length = expert.line.length

@@ -51,6 +51,7 @@ class ViewLink:
     yaw: float
     inliers: int
     same: bool  # both frames on one trajectory (a loop closed by driving it again)
+    depth: float = 0.0  # metres: how far the matched scene is; the image shift counts b's sideways offset / depth as turn
 
 
 @dataclass
@@ -202,7 +203,9 @@ def _pieces(ses: _Session, poses: np.ndarray, scale: float) -> _Graph:
     return _Graph(piece, anchors, local, meas, sigma, slope)
 
 
-def _residuals(x: np.ndarray, g: _Graph, la: np.ndarray, lb: np.ndarray, ahead: np.ndarray, yaw: np.ndarray) -> np.ndarray:
+def _residuals(
+    x: np.ndarray, g: _Graph, la: np.ndarray, lb: np.ndarray, ahead: np.ndarray, yaw: np.ndarray, depth: np.ndarray
+) -> np.ndarray:
     anchors, dk = x[:-1].reshape(-1, 3), x[-1]  # the pieces' poses, and the change of the rotation scale
     rel = _relative(anchors[:-1], anchors[1:]) if len(anchors) > 1 else np.zeros((0, 3))
     meas = g.odom_meas + dk * g.odom_slope
@@ -215,8 +218,15 @@ def _residuals(x: np.ndarray, g: _Graph, la: np.ndarray, lb: np.ndarray, ahead: 
         pb = _compose(anchors[g.piece[lb]], g.local[lb])
         want = pa[:, :2] + ahead[:, None] * np.stack([np.cos(pa[:, 2]), np.sin(pa[:, 2])], axis=1)
         out.append(((pb[:, :2] - want) / VIEW_POS).ravel())
-        out.append(_wrap(pb[:, 2] - pa[:, 2] - yaw) / VIEW_TURN)
+        out.append(_wrap(pb[:, 2] - pa[:, 2] + _parallax(pa, pb, depth) - yaw) / VIEW_TURN)
     return np.concatenate(out)
+
+
+def _parallax(pa: np.ndarray, pb: np.ndarray, depth: np.ndarray) -> np.ndarray:
+    """The image shift (radians) that ``b``'s camera standing to the side of ``a``'s adds to the
+    turn a matched view measures: sideways offset over the scene's depth (0 where depth is 0)."""
+    side = -np.sin(pa[:, 2]) * (pb[:, 0] - pa[:, 0]) + np.cos(pa[:, 2]) * (pb[:, 1] - pa[:, 1])
+    return np.where(depth > 0, side / np.maximum(depth, 1e-6), 0.0)
 
 
 def _sparsity(g: _Graph, la: np.ndarray, lb: np.ndarray) -> lil_matrix:
@@ -236,7 +246,7 @@ def _sparsity(g: _Graph, la: np.ndarray, lb: np.ndarray) -> lil_matrix:
     return m
 
 
-def _solve(g: _Graph, la: np.ndarray, lb: np.ndarray, ahead: np.ndarray, yaw: np.ndarray, x0: np.ndarray) -> np.ndarray:
+def _solve(g: _Graph, la: np.ndarray, lb: np.ndarray, ahead: np.ndarray, yaw: np.ndarray, depth: np.ndarray, x0: np.ndarray) -> np.ndarray:
     """The pieces' poses and the change of the rotation scale (the last element)."""
     res = least_squares(
         _residuals,
@@ -244,7 +254,7 @@ def _solve(g: _Graph, la: np.ndarray, lb: np.ndarray, ahead: np.ndarray, yaw: np
         jac_sparsity=_sparsity(g, la, lb),
         loss="soft_l1",
         f_scale=2.0,
-        args=(g, la, lb, ahead, yaw),
+        args=(g, la, lb, ahead, yaw, depth),
         max_nfev=60,
         x_scale="jac",
     )
@@ -281,6 +291,7 @@ def solve(
     ib = np.array([ses.frame_at[lk.b] for lk in known], int)
     ahead = np.array([lk.ahead for lk in known], float)
     yaw = np.array([lk.yaw for lk in known], float)
+    depth = np.array([lk.depth for lk in known], float)
     x = np.concatenate([g.anchors0.ravel(), [0.0]])
     same = np.array([lk.same for lk in known], bool)
     keep = np.zeros(len(known), bool)
@@ -292,9 +303,9 @@ def solve(
         if len(ia):
             want = pa[:, :2] + ahead[:, None] * np.stack([np.cos(pa[:, 2]), np.sin(pa[:, 2])], axis=1)
             err = np.linalg.norm(pb[:, :2] - want, axis=1)
-            turn = np.abs(_wrap(pb[:, 2] - pa[:, 2] - yaw))
+            turn = np.abs(_wrap(pb[:, 2] - pa[:, 2] + _parallax(pa, pb, depth) - yaw))
             keep = (err <= gate_m) & (turn <= gate_turn) & (same | cross)
-        x = _solve(g, ia[keep], ib[keep], ahead[keep], yaw[keep], x)
+        x = _solve(g, ia[keep], ib[keep], ahead[keep], yaw[keep], depth[keep], x)
     anchors = x[:-1].reshape(-1, 3)
     final = _compose(anchors[g.piece], g.local)
     out = {fid: final[k] for fid, k in ses.frame_at.items()}

@@ -683,7 +683,7 @@ def _map_votes(
         if pr is None:
             return None
         again = i == j or DRIVE in (A.name, B.name)  # one line driven again, by a pass or by the drive between passes
-        return odomap.ViewLink(A.frames[a].id, B.frames[b].id, views.depth_m * pr.spread, pr.yaw, pr.inliers, again)
+        return odomap.ViewLink(A.frames[a].id, B.frames[b].id, views.depth_m * pr.spread, pr.yaw, pr.inliers, again, views.depth_m)
 
     links = [lk for lk in pool.map(check, cands) if lk is not None]
     votes: list[_Vote] = []
