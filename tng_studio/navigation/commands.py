@@ -79,6 +79,9 @@ def add_parsers(sub: Any) -> None:
     gp = gsub.add_parser("propose", help="propose edges where trajectories meet, from images and odometry alone (experimental)")
     gp.add_argument("--project", required=True)
     gp.add_argument("--accept-all", action="store_true", help="add every proposed edge with its snapshots to the graph")
+    gp.add_argument(
+        "--replace", action="store_true", help="with --accept-all: remove the graph's edges (and their intersection snapshots) first"
+    )
     gp.add_argument("--score", action="store_true", help="simulator projects: score the proposals against the routes' geometry")
     gp.add_argument("--json", action="store_true")
     gp.set_defaults(func=_graph_propose)
@@ -91,10 +94,16 @@ def _graph_propose(args: argparse.Namespace) -> int:
     from tng_studio.navigation.propose import accept, propose_graph, save_proposals, score
     from tng_studio.projects import open_project
 
+    if args.replace and not args.accept_all:
+        raise UsageError("graph propose: --replace removes the graph's edges to put the proposed ones instead; give it with --accept-all")
     with open_project(args.project) as store:
         encoder = load_encoder()
         result = propose_graph(store, encoder.encode_pooled, encoder.id, progress=None if args.json else lambda f, m: print(f"  {m}"))
         if args.accept_all:
+            if args.replace:
+                names = {t.id: t.name for t in store.trajectories()}
+                for e in store.edges():
+                    store.remove_edge(names[e.src], names[e.dst])
             for p in result.proposals:
                 accept(store, p)
         path = save_proposals(store, result)
