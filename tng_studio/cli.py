@@ -56,7 +56,7 @@ def _bench_propose(args: argparse.Namespace) -> int:
         result = propose_graph(store, encoder.encode_pooled, encoder.id)
         # The run replaced the project's proposal pictures: keep the proposals they belong to.
         save_proposals(store, result)
-        breakdown = {k: round(v, 2) for k, v in result.timings.items() if k != "depth_m"}
+        breakdown = {k: round(v, 2) for k, v in result.timings.items() if k not in ("depth_m", "rotation_scale")}
         figures: dict[str, Any] = {
             "project": store.name,
             "trajectories": len({p.trajectory_id for p in passes}),

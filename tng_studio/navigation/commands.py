@@ -129,7 +129,8 @@ def _graph_propose(args: argparse.Namespace) -> int:
             f"{len(result.proposals)} proposals ({len(result.ambiguous)} look-alike places set aside) from {result.samples} sampled frames "
             f"({result.verified} of {result.candidates} "
             f"candidate view pairs verified) in {result.seconds:.1f} s (sampling {t['samples']:.1f}, matching {t['verify']:.1f}, "
-            f"snapshots and warnings {t['snapshots']:.1f}); saved to {path}"
+            + (f"map {t['map']:.1f}, meetings {t['meetings']:.1f}, " if "map" in t else "")
+            + f"snapshots and warnings {t['snapshots']:.1f}); saved to {path}"
         )
         if scored:
             for line in scored.lines:

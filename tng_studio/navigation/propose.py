@@ -639,6 +639,7 @@ class _MapResult:
     linked: dict[tuple[str, str], int]  # view pairs used between two trajectories (sorted names)
     trajectory: dict[int, str]  # pass id -> trajectory name
     passes: dict[str, int]  # trajectory -> its passes on the map
+    timings: dict[str, float]  # seconds: verify (closures and view pairs), map (the pose graph), meetings
 
 
 def _map_votes(
@@ -659,6 +660,7 @@ def _map_votes(
     groups = odomap.shared_frames([p for p in store.passes() if p.id in ids])
     if not groups:
         return None
+    t0 = time.perf_counter()
     in_map = {p.id for ps in groups.values() for p in ps}
     samples = [sub for smp in samples if (sub := _subset(smp, in_map)) is not None]  # not e.g. DAgger passes, each its own start
     closed: set[int] = set()
@@ -686,13 +688,17 @@ def _map_votes(
         return odomap.ViewLink(A.frames[a].id, B.frames[b].id, views.depth_m * pr.spread, pr.yaw, pr.inliers, again, views.depth_m)
 
     links = [lk for lk in pool.map(check, cands) if lk is not None]
+    timings = {"verify": time.perf_counter() - t0}
+    t0 = time.perf_counter()
     votes: list[_Vote] = []
     maps = []
     linked: dict[tuple[str, str], int] = defaultdict(int)
     frame_pass = {f.id: int(pid) for smp in mapped for f, pid in zip(smp.frames, smp.pass_ids, strict=True)}
     for passes in groups.values():
         frames = {p.id: pass_frames(p.id) for p in passes}
+        t1 = time.perf_counter()
         m = odomap.solve(store, passes, frames, links, closed)
+        timings["map"] = timings.get("map", 0.0) + time.perf_counter() - t1
         maps.append(m)
         for lk in m.links_used:
             na, nb = name_of[frame_pass[lk.a]], name_of[frame_pass[lk.b]]
@@ -724,7 +730,8 @@ def _map_votes(
                 entry = float(np.interp(mt.entry, arc_b, s_b))
                 votes.append(_Vote(na, nb, at, entry, mt.turn, pa, n_links, 0.0, _alongside(la, lb, mt.at)))
     passes_of = {smp.name: len(np.unique(smp.pass_ids)) for smp in samples}
-    return _MapResult(votes, len(cands), len(links), maps, dict(linked), name_of, passes_of)
+    timings["meetings"] = time.perf_counter() - t0 - timings["map"]
+    return _MapResult(votes, len(cands), len(links), maps, dict(linked), name_of, passes_of, timings)
 
 
 # ---- the whole proposal -------------------------------------------------------------------------
@@ -773,7 +780,7 @@ def propose_graph(
     with ThreadPoolExecutor(max_workers=os.cpu_count() or 2) as pool:
         mapped = _map_votes(store, samples, encode, mean, settings, views, pass_frames, pool)
     if mapped is not None:
-        timings["verify"] = time.perf_counter() - t0
+        timings.update(mapped.timings)
         timings["rotation_scale"] = float(np.mean([m.rotation_scale for m in mapped.maps]))
         say(0.8, f"mapped the passes: {mapped.verified} of {mapped.candidates} candidate views verified")
         n_cand, n_ver = mapped.candidates, mapped.verified
