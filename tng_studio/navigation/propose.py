@@ -2,7 +2,18 @@
 
 The paper leaves "fully automatic environment graph construction" to future work; marking
 intersections is most of an operator's effort. :func:`propose_graph` proposes the edges from the
-recorded passes alone (never the simulator's ground truth):
+recorded passes alone (never the simulator's ground truth).
+
+**Passes taught in one session** (the robot never reset or carried between them, so they share
+its odometry: ``record --continuous``, or an operator driving from one pass to the next) are put
+on one map by :mod:`tng_studio.navigation.odomap`: the odometry, with its rotation scale from the
+passes that close, corrected by view pairs found near each other on the odometry-only map (between
+laps, between trajectories, and between the drive between passes and the passes it follows).
+:func:`path_meetings` then finds where each mapped pass can be left for another, and a meeting
+that a third of the two trajectories' pass pairs see becomes a proposal (``_map_votes``).
+
+**Passes that share no odometry** (each from a fresh start, as before schema 4) can only be aligned
+by matched views, in pairs; that finds few of the office's meetings (see the README):
 
 1. **Samples.** Every complete pass is sampled every :data:`SAMPLE_M` metres of odometry and
    wherever it turned by :data:`SAMPLE_TURN` since the last sample (corners are where routes meet).
