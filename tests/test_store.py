@@ -95,6 +95,20 @@ def test_intersection_snapshot_creates_its_edge_and_goal_belongs_to_trajectory(s
     assert [s.id for s in store.snapshots(kind="intersection")] == [snap.id]
 
 
+def test_removing_an_edge_or_a_trajectory_keeps_the_recorded_frames_its_snapshots_picked(store: ProjectStore) -> None:
+    pid = record(store, "T1")
+    record(store, "T2")
+    frames = store.frames(pid)[-3:]
+    store.add_snapshot("intersection", "T1", frames=frames, edge_to="T2")
+    live = store.add_snapshot("intersection", "T1", images=[(image(7), None)], edge_to="T2")
+    store.remove_edge("T1", "T2")
+    assert all((store.root / f.image).is_file() for f in frames)  # still T1's pass: it trains T1's models
+    assert not (store.root / live.images[0].image).exists()  # captured for the snapshot: gone with it
+    store.add_snapshot("intersection", "T1", frames=frames, edge_to="T2")
+    store.delete_trajectory("T2")
+    assert all((store.root / f.image).is_file() for f in frames) and store.edges() == []
+
+
 def test_validation_names_unreachable_pairs_missing_snapshots_and_few_passes(store: ProjectStore) -> None:
     record(store, "A")
     record(store, "B")

@@ -605,7 +605,7 @@ class ProjectStore:
                 ).fetchall()
             ]
             for sid in snaps:
-                files += [r[0] for r in self.db.execute("SELECT image FROM snapshot_images WHERE snapshot_id = ?", [sid])]
+                files += self._own_images(sid)
                 self.db.execute("DELETE FROM snapshot_images WHERE snapshot_id = ?", [sid])
                 self.db.execute("DELETE FROM snapshots WHERE id = ?", [sid])
             self.db.execute("DELETE FROM edges WHERE src_id = ? OR dst_id = ?", [t.id, t.id])
@@ -760,7 +760,7 @@ class ProjectStore:
         files = [r[0] for r in self.db.execute("SELECT image FROM frames WHERE pass_id = ?", [pass_id])]
         with self._writing(f"the discarding of pass {pass_id}"):
             for (sid,) in self.db.execute("SELECT id FROM snapshots WHERE pass_id = ?", [pass_id]).fetchall():
-                files += [r[0] for r in self.db.execute("SELECT image FROM snapshot_images WHERE snapshot_id = ?", [sid])]
+                files += self._own_images(sid)
                 self.db.execute("DELETE FROM snapshot_images WHERE snapshot_id = ?", [sid])
                 self.db.execute("DELETE FROM snapshots WHERE id = ?", [sid])
             self.db.execute(
@@ -838,6 +838,12 @@ class ProjectStore:
         # Decoded straight to RGB where OpenCV can (4.10+): a BGR flip copy cost 0.09 ms of 0.2 ms a frame.
         return data if _IMREAD_RGB is not None else cv2.cvtColor(data, cv2.COLOR_BGR2RGB)
 
+    def _own_images(self, snapshot_id: int) -> list[str]:
+        """The image files a snapshot owns: those captured for it. A picked recorded frame is
+        referenced, not copied, and stays with its pass."""
+        rows = self.db.execute("SELECT image FROM snapshot_images WHERE snapshot_id = ? AND frame_id IS NULL", [snapshot_id])
+        return [r[0] for r in rows]
+
     def _remove_files(self, rels: Sequence[str]) -> None:
         for rel in rels:
             (self.root / rel).unlink(missing_ok=True)
@@ -896,7 +902,7 @@ class ProjectStore:
         files: list[str] = []
         with self._writing("the edge removal"):
             for (sid,) in self.db.execute("SELECT id FROM snapshots WHERE edge_id = ?", [e.id]).fetchall():
-                files += [r[0] for r in self.db.execute("SELECT image FROM snapshot_images WHERE snapshot_id = ?", [sid])]
+                files += self._own_images(sid)
                 self.db.execute("DELETE FROM snapshot_images WHERE snapshot_id = ?", [sid])
                 self.db.execute("DELETE FROM snapshots WHERE id = ?", [sid])
             self.db.execute("DELETE FROM edges WHERE id = ?", [e.id])
