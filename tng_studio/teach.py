@@ -345,27 +345,39 @@ def record_expert_pass(
     expert = Expert(route, noise=noise or HumanNoise(), seed=seed)
     expert.reset(sim.pose)
     service.start_pass(route.name, driver="expert", route=route.name, seed=seed, variation=variation)
-    pending = sorted(meetings, key=lambda m: m.at)
-    goal_pending = goal_at is not None
-    marks = collisions = 0
+    marks = _LapMarks(service, route.name, meetings, goal_at)
+    collisions = 0
     length = expert.line.length
     while expert.progress < length and not expert.done:
         service.step(expert.act(sim.pose, sim.dt), driver="expert")
         collisions += sim.collision
-        s = expert.progress
-        while pending and s >= pending[0].at:
-            m = pending.pop(0)
-            service.mark_intersection(m.dst, marked_by=AUTO_MARKED)
-            service.store.add_edge(m.src, m.dst, entry_m=m.entry, turn=m.turn)
-            marks += 1
-        if goal_pending and goal_at is not None and s >= goal_at:
-            service.mark_goal(label=f"{route.name} goal", marked_by=AUTO_MARKED)
-            goal_pending = False
-            marks += 1
+        marks.reached(expert.progress)
         if progress:
-            progress(min(s, length))
+            progress(min(expert.progress, length))
     done = service.stop_pass()
-    return PassSummary(route.name, done.number, done.frame_count, done.distance, time.perf_counter() - started, marks, collisions)
+    return PassSummary(route.name, done.number, done.frame_count, done.distance, time.perf_counter() - started, marks.made, collisions)
+
+
+class _LapMarks:
+    """The marks a scripted lap makes as it goes: an intersection at each meeting, a goal at
+    ``goal_at`` (metres along the lap)."""
+
+    def __init__(self, service: TeachingService, route: str, meetings: Sequence[Meeting], goal_at: float | None) -> None:
+        self.service, self.route = service, route
+        self.pending = sorted(meetings, key=lambda m: m.at)
+        self.goal_at = goal_at
+        self.made = 0
+
+    def reached(self, s: float) -> None:
+        while self.pending and s >= self.pending[0].at:
+            m = self.pending.pop(0)
+            self.service.mark_intersection(m.dst, marked_by=AUTO_MARKED)
+            self.service.store.add_edge(m.src, m.dst, entry_m=m.entry, turn=m.turn)
+            self.made += 1
+        if self.goal_at is not None and s >= self.goal_at:
+            self.service.mark_goal(label=f"{self.route} goal", marked_by=AUTO_MARKED)
+            self.goal_at = None
+            self.made += 1
 
 
 def _record_continuous(
@@ -406,27 +418,18 @@ def _record_continuous(
                 on_start(route, k)
             service.start_pass(route.name, driver="expert", route=route.name, seed=seed, variation=variation)
             lap0 = expert.progress
-            pending = sorted(mine if k < passes - 1 or passes == 1 else [], key=lambda m: m.at)
-            goal_pending = bool(meetings) and k == 0
-            marks = collisions = 0
-            while (s := expert.progress - lap0) < length:
+            goal_at = length * 0.5 if meetings and k == 0 else None
+            marks = _LapMarks(service, route.name, mine if k < passes - 1 or passes == 1 else [], goal_at)
+            collisions = 0
+            while expert.progress - lap0 < length:
                 service.step(expert.act(sim.pose, sim.dt), driver="expert")
                 collisions += sim.collision
-                s = expert.progress - lap0
-                while pending and s >= pending[0].at:
-                    m = pending.pop(0)
-                    service.mark_intersection(m.dst, marked_by=AUTO_MARKED)
-                    service.store.add_edge(m.src, m.dst, entry_m=m.entry, turn=m.turn)
-                    marks += 1
-                if goal_pending and s >= length * 0.5:
-                    service.mark_goal(label=f"{route.name} goal", marked_by=AUTO_MARKED)
-                    goal_pending = False
-                    marks += 1
+                marks.reached(expert.progress - lap0)
                 if progress:
-                    progress(route, k, min(s, length) / length)
+                    progress(route, k, min(expert.progress - lap0, length) / length)
             done = service.stop_pass()
             seconds = time.perf_counter() - started
-            summary = PassSummary(route.name, done.number, done.frame_count, done.distance, seconds, marks, collisions)
+            summary = PassSummary(route.name, done.number, done.frame_count, done.distance, seconds, marks.made, collisions)
             summaries.append(summary)
             if on_pass:
                 on_pass(summary)
