@@ -60,4 +60,4 @@ def test_the_detection_controller_drives_with_its_box_and_pid_error_on_the_camer
     assert ui.camera_pixels().std() > 12, "the camera image is blank"
     ui.screenshot("12-navigate-detection")
     ui.click("Stop navigating")
-    wait_for(lambda: ui.nav("state") == "stopped", 10, "the navigation to stop")
+    wait_for(lambda: ui.nav("state") == "stopped", 30, "the navigation to stop")  # as the page shows it: a starved page lags

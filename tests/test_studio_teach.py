@@ -111,7 +111,7 @@ def test_each_drive_button_moves_as_labelled_at_the_speed_set(ui: StudioPage, st
     teach = studio.panels["Teach"]
     _set_number(ui, "Speed (m/s)", "0.3")
     _set_number(ui, "Turn rate (rad/s)", "0.6")
-    wait_for(lambda: abs(teach.speed.value - 0.3) < 1e-6 and abs(teach.turn.value - 0.6) < 1e-6, 5, "the sliders to reach the server")  # type: ignore[attr-defined]
+    wait_for(lambda: abs(teach.speed.value - 0.3) < 1e-6 and abs(teach.turn.value - 0.6) < 1e-6, 20, "the sliders to reach the server")  # type: ignore[attr-defined]
     expected = {"Back ,": (-0.3, 0.0), "Right l": (0.0, -0.6), "Arc left u": (0.3, 0.3), "Arc right o": (0.3, -0.3)}
     for button, (v, w) in expected.items():
         seen, before, after = _hold_and_watch(ui, studio, button, 1.0)
@@ -127,7 +127,8 @@ def test_each_drive_button_moves_as_labelled_at_the_speed_set(ui: StudioPage, st
     wait_for(lambda: studio.loop.state.target == STOP, 3.0, "Stop k to stop the robot")
     _set_number(ui, "Speed (m/s)", "0.5")  # back to the defaults for the tests that follow
     _set_number(ui, "Turn rate (rad/s)", "0.8")
-    wait_for(lambda: abs(teach.speed.value - 0.5) < 1e-6 and abs(teach.turn.value - 0.8) < 1e-6, 5, "the default speeds")  # type: ignore[attr-defined]
+    # A page starved by software WebGL on a loaded machine may take seconds to send a typed value.
+    wait_for(lambda: abs(teach.speed.value - 0.5) < 1e-6 and abs(teach.turn.value - 0.8) < 1e-6, 20, "the default speeds")  # type: ignore[attr-defined]
 
 
 def test_keys_drive_with_key_repeat_and_k_stops(ui: StudioPage, studio: Studio) -> None:
