@@ -100,17 +100,27 @@ def _hold_and_watch(ui: StudioPage, studio: Studio, button: str, seconds: float)
     return seen, before, studio.loop.state.pose
 
 
-def _set_number(ui: StudioPage, label: str, value: str) -> None:
-    """Type a value into a slider's number box (beside the slider) and leave it."""
+def _set_number(ui: StudioPage, label: str, value: str, handle: object | None = None) -> None:
+    """Type a value into a slider's number box (beside the slider) and leave it; with the server's
+    ``handle``, until the server has it (as a person types it again when a busy page lost it)."""
     box = ui.page.get_by_text(label, exact=True).locator("xpath=following::input[@inputmode='decimal'][1]")
-    box.fill(value)
-    box.press("Tab")
+    for _ in range(3):
+        box.fill(value)
+        box.press("Tab")
+        if handle is None:
+            return
+        try:
+            wait_for(lambda: abs(handle.value - float(value)) < 1e-6, 8, f"{label} = {value} on the server")  # type: ignore[attr-defined]
+            return
+        except AssertionError:
+            continue
+    raise AssertionError(f"{label}: {value} typed three times never reached the server")
 
 
 def test_each_drive_button_moves_as_labelled_at_the_speed_set(ui: StudioPage, studio: Studio) -> None:
     teach = studio.panels["Teach"]
-    _set_number(ui, "Speed (m/s)", "0.3")
-    _set_number(ui, "Turn rate (rad/s)", "0.6")
+    _set_number(ui, "Speed (m/s)", "0.3", teach.speed)
+    _set_number(ui, "Turn rate (rad/s)", "0.6", teach.turn)
     wait_for(lambda: abs(teach.speed.value - 0.3) < 1e-6 and abs(teach.turn.value - 0.6) < 1e-6, 20, "the sliders to reach the server")  # type: ignore[attr-defined]
     expected = {"Back ,": (-0.3, 0.0), "Right l": (0.0, -0.6), "Arc left u": (0.3, 0.3), "Arc right o": (0.3, -0.3)}
     for button, (v, w) in expected.items():
@@ -125,8 +135,8 @@ def test_each_drive_button_moves_as_labelled_at_the_speed_set(ui: StudioPage, st
     wait_for(lambda: studio.loop.state.target != STOP, 2.0, "the command to be applied")
     ui.click("Stop k")
     wait_for(lambda: studio.loop.state.target == STOP, 3.0, "Stop k to stop the robot")
-    _set_number(ui, "Speed (m/s)", "0.5")  # back to the defaults for the tests that follow
-    _set_number(ui, "Turn rate (rad/s)", "0.8")
+    _set_number(ui, "Speed (m/s)", "0.5", teach.speed)  # back to the defaults for the tests that follow
+    _set_number(ui, "Turn rate (rad/s)", "0.8", teach.turn)
     # A page starved by software WebGL on a loaded machine may take seconds to send a typed value.
     wait_for(lambda: abs(teach.speed.value - 0.5) < 1e-6 and abs(teach.turn.value - 0.8) < 1e-6, 20, "the default speeds")  # type: ignore[attr-defined]
 
