@@ -100,6 +100,47 @@ def test_path_meetings_on_the_office_route_lines_are_route_meetings(office) -> N
         assert near < 0.5, f"{m.src} -> {m.dst} at {m.at:.1f} m is {near:.2f} m from route_meetings'"
 
 
+def _cut_corners(points: list[tuple[float, float]], radius: float, n: int = 12) -> list[np.ndarray]:
+    """A closed route's corners replaced by arcs of ``radius``, as a driver cuts them."""
+    pts = [np.asarray(p, float) for p in points]
+    out = []
+    for i, v in enumerate(pts):
+        d1 = (pts[i - 1] - v) / np.linalg.norm(pts[i - 1] - v)
+        d2 = (pts[(i + 1) % len(pts)] - v) / np.linalg.norm(pts[(i + 1) % len(pts)] - v)
+        angle = math.acos(float(np.clip(d1 @ d2, -1.0, 1.0)))
+        if angle > math.radians(175):  # no corner here
+            out.append(v)
+            continue
+        centre = v + (d1 + d2) / np.linalg.norm(d1 + d2) * radius / math.sin(angle / 2)
+        p1, p2 = v + d1 * radius / math.tan(angle / 2), v + d2 * radius / math.tan(angle / 2)
+        a1, a2 = math.atan2(*(p1 - centre)[::-1]), math.atan2(*(p2 - centre)[::-1])
+        da = (a2 - a1 + math.pi) % (2 * math.pi) - math.pi
+        out += [centre + radius * np.array([math.cos(a1 + da * k / n), math.sin(a1 + da * k / n)]) for k in range(n + 1)]
+    return out
+
+
+def test_path_meetings_round_the_outside_of_a_cut_corner(office) -> None:  # type: ignore[no-untyped-def]
+    """T5 runs round the outside of the other four loops, the other way: at each of its corners it
+    may turn into the inner loop after that loop's corner (route_meetings enters the corner's
+    vertex). Driven paths cut corners, the outer one wider, so their arcs cross and, where the
+    paths are nearest, the inner one still heads back the way T5 came."""
+    from sim.geometry import Polyline
+    from tng_studio.teach import route_meetings
+
+    exact = {r.name: Polyline.of(r.waypoints, r.closed) for r in office.routes}
+    driven = {r.name: Polyline.of(_cut_corners(r.waypoints, 1.4 if r.name == "T5" else 0.4), True) for r in office.routes}
+    truth = route_meetings(office)
+    got = [m for a in driven for b in driven if a != b for m in P.path_meetings(a, driven[a], b, driven[b])]
+    assert len(got) == len(truth) == 24
+    for m in got:
+        here = driven[m.src].point_at(m.at)
+        near = min(float(np.linalg.norm(exact[m.src].point_at(t.at) - here)) for t in truth if (t.src, t.dst) == (m.src, m.dst))
+        assert near < 1.0, f"{m.src} -> {m.dst} at {m.at:.1f} m is {near:.2f} m from route_meetings'"
+    # Not the other way: from the inside of a corner the outer loop, nearest, heads back.
+    into_t5 = sorted(m.src for m in got if m.dst == "T5")
+    assert into_t5 == ["T1", "T2", "T3", "T4"], into_t5
+
+
 def test_the_rotation_scale_makes_closed_passes_whole_turns() -> None:
     from tng_studio.navigation.odomap import rotation_scale
 

@@ -484,6 +484,9 @@ PATH_AFTER = 1.5  # metres along the other path after the nearest point, where i
 PATH_BACK = 0.3  # metres the other path's nearest point may lie behind the robot
 PATH_TURN = math.radians(100)  # the other path, once entered, heads at most this far from the robot
 PATH_ENTERING = math.radians(150)  # and right where it is entered not back the way the robot came (a driven corner is cut)
+CORNER_BEFORE, CORNER_AFTER = 1.0, 3.0  # metres of the other path before and after its nearest point where its corner is read
+CORNER_TURN = math.radians(60)  # the other path turns at least this much there: a corner
+CORNER_A = 1.5  # metres before and after where the robot's own turn there is read
 
 
 def _headings(line: Polyline, s: np.ndarray, half: float = 0.5) -> np.ndarray:
@@ -518,6 +521,20 @@ def path_meetings(src: str, a: Polyline, dst: str, b: Polyline, step: float = 0.
     turn = (_headings(b, sb + PATH_AFTER) - h + np.pi) % (2 * np.pi) - np.pi
     entering = (_headings(b, sb + 0.6) - h + np.pi) % (2 * np.pi) - np.pi  # not first the other way, then round a corner
     ok = (d <= PATH_NEAR) & (ahead >= -PATH_BACK) & (np.abs(turn) <= PATH_TURN) & (np.abs(entering) <= PATH_ENTERING)
+    # Round the outside of the other path's corner, the robot may enter it after that corner: the
+    # route lines' meeting test enters a corner's vertex from outside it. A driven path cuts its
+    # corner, so where it is nearest it still heads back the way the robot came; read it after.
+    before, after = _headings(b, sb - CORNER_BEFORE), _headings(b, sb + CORNER_AFTER)
+    b_turn = (after - before + np.pi) % (2 * np.pi) - np.pi
+    turn_after = (after - h + np.pi) % (2 * np.pi) - np.pi
+    a_turn = (_headings(a, s + CORNER_A) - _headings(a, s - CORNER_A) + np.pi) % (2 * np.pi) - np.pi
+    # Both at a corner, turning opposite ways (they run against each other round it).
+    both = (np.abs(b_turn) >= CORNER_TURN) & (np.abs(a_turn) >= CORNER_TURN) & (np.sign(a_turn) == -np.sign(b_turn))
+    corner = ~ok & (d <= PATH_NEAR) & (ahead >= -PATH_BACK) & both & (np.abs(turn_after) <= PATH_TURN)
+    for c in np.flatnonzero(corner):
+        corner[c] = _outside(a, float(s[c]), b, float(b_turn[c]))
+    turn = np.where(corner, turn_after, turn)
+    ok = ok | corner
     hits = [(float(s[i]), float(sb[i]), float(turn[i]), float(d[i])) if ok[i] else None for i in range(len(s))]
     out = []
     for m in meetings_from_hits(src, dst, hits, a.closed):
@@ -533,6 +550,22 @@ def path_meetings(src: str, a: Polyline, dst: str, b: Polyline, step: float = 0.
                 m = Meeting(m.src, m.dst, float(s[i]), m.entry, m.turn)
         out.append(m)
     return out
+
+
+CORNER_LEGS = (-5.0, -4.0, -3.0, -2.0, 2.0, 3.0, 4.0, 5.0)  # metres of the robot's path around its corner read for its side
+
+
+def _outside(a: Polyline, at: float, b: Polyline, b_turn: float) -> bool:
+    """Whether path ``a`` goes round the outside of the corner of ``b`` near ``a``'s point ``at``
+    (``b`` turning by ``b_turn`` there). Read on the two legs either side of the corner, which the
+    map places better than the corners' cut arcs, which may cross."""
+    side = 0.0
+    for o in CORNER_LEGS:
+        p = a.point_at(at + o)
+        sb, _ = b.project(p)
+        q, hb = b.point_at(sb), b.heading_at(sb)
+        side += math.cos(hb) * (p[1] - q[1]) - math.sin(hb) * (p[0] - q[0])  # > 0: left of b
+    return side * math.copysign(1.0, b_turn) < 0  # outside a right turn is to its left
 
 
 def _alongside(a: Polyline, b: Polyline, at: float, near: float = 1.2) -> float:
