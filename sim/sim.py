@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 import time
 import uuid
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -98,24 +99,68 @@ def _clamp(x: float, limit: float) -> float:
     return max(-limit, min(limit, float(x)))
 
 
+WALKER_PATIENCE_S = 2.0  # a person the robot stands in front of waits this long, then walks round it
+WALKER_PASS_M = 1.0  # ...keeping this far to the side of the robot's centre
+WALKER_SIDESTEP_MPS = 0.6  # how fast a person steps aside (and back once past)
+
+
 class _Walker:
-    """A pedestrian walking its path, pausing when the robot is right in front of it."""
+    """A pedestrian walking its path. When the robot is right in front of it, it stops; if the robot
+    stays there it steps aside, as a person would, and passes it (on the side away from the robot,
+    or the other side if a wall is there), then steps back onto its path."""
 
     def __init__(self, path: Polyline, speed: float, phase: float) -> None:
         self.path, self.speed, self.s = path, speed, phase
         self.direction = 1.0
+        self.waited = 0.0
+        self.offset = 0.0  # metres to the left of the path (while passing the robot)
+        self.target = 0.0
 
-    def advance(self, dt: float, robot_xy: tuple[float, float]) -> Pose2D:
-        here = self.path.pose_at(self.s)
-        heading = here.theta if self.direction > 0 else here.theta + math.pi
-        ahead = (robot_xy[0] - here.x) * math.cos(heading) + (robot_xy[1] - here.y) * math.sin(heading)
-        if not (0 < ahead < 1.3 and math.dist(robot_xy, here.xy) < 1.3):
+    def advance(self, dt: float, robot_xy: tuple[float, float], free: Callable[[Pose2D], bool] | None = None) -> Pose2D:
+        here = self.pose()
+        heading = here.theta
+        dx, dy = robot_xy[0] - here.x, robot_xy[1] - here.y
+        ahead = dx * math.cos(heading) + dy * math.sin(heading)
+        blocked = 0 < ahead < 1.3 and math.hypot(dx, dy) < 1.3
+        if blocked and self.target == 0.0:
+            self.waited += dt
+            if self.waited >= WALKER_PATIENCE_S and free is not None:
+                self.target = self._sidestep(robot_xy, free)
+        elif not blocked and ahead < -0.5:
+            self.waited, self.target = 0.0, 0.0  # past the robot (or it moved on): back onto the path
+        step = WALKER_SIDESTEP_MPS * dt
+        self.offset += max(-step, min(step, self.target - self.offset))
+        passing = self.target != 0.0 and abs(self.offset - self.target) < 0.05
+        if not blocked or passing:
             self.s += self.direction * self.speed * dt
             if not self.path.closed and not 0 <= self.s <= self.path.length:
                 self.direction = -self.direction  # open paths are walked back and forth
                 self.s = min(max(self.s, 0.0), self.path.length)
+        return self.pose()
+
+    def pose(self) -> Pose2D:
         p = self.path.pose_at(self.s)
-        return Pose2D(p.x, p.y, p.theta if self.direction > 0 else p.theta + math.pi)
+        theta = p.theta if self.direction > 0 else p.theta + math.pi
+        # Left of the walking direction; the path's own left when walked forwards.
+        side = self.offset * self.direction
+        return Pose2D(p.x - side * math.sin(p.theta), p.y + side * math.cos(p.theta), theta)
+
+    def _sidestep(self, robot_xy: tuple[float, float], free: Callable[[Pose2D], bool]) -> float:
+        """The offset (metres, + left of the walking direction) that passes the robot at
+        :data:`WALKER_PASS_M`, away from it first; 0 (keep waiting) when walls allow neither."""
+        here = self.pose()
+        c, s = math.cos(here.theta), math.sin(here.theta)
+        lateral = -(robot_xy[0] - here.x) * s + (robot_xy[1] - here.y) * c + self.offset  # robot, left of the path
+        away = -1.0 if lateral > 0 else 1.0
+        for target in (lateral + away * WALKER_PASS_M, lateral - away * WALKER_PASS_M):
+            d = target * self.direction
+            ok = True
+            for k in (0.0, 0.6, 1.2, 1.8):  # free beside the robot and a little on
+                q = self.path.pose_at(self.s + self.direction * k)
+                ok = ok and free(Pose2D(q.x - d * math.sin(q.theta), q.y + d * math.cos(q.theta), here.theta))
+            if ok:
+                return target
+        return 0.0
 
 
 class Sim:
@@ -287,9 +332,15 @@ class Sim:
         return corners
 
     def _move_walkers(self, dt: float, robot: Pose2D) -> None:
-        self._walker_poses = [w.advance(dt, robot.xy) for w in self._walkers]
+        self._walker_poses = [w.advance(dt, robot.xy, self._walker_free) for w in self._walkers]
         for i, p in enumerate(self._walker_poses):
             self.scene.place_pedestrian(i, p.x, p.y, p.theta)
+
+    def _walker_free(self, pose: Pose2D) -> bool:
+        """Whether a person standing at ``pose`` touches no wall or prop."""
+        body = rectangle_corners(pose.x, pose.y, pose.theta, PEDESTRIAN_SIZE[0], PEDESTRIAN_SIZE[1])
+        near = np.linalg.norm(self._obstacle_centres - np.array(pose.xy), axis=1) - self._obstacle_radii < 2.0
+        return not near.any() or rectangles_clearance(body, self._static_obstacles[near]) > 0.05
 
     def _integrate_odometry(self) -> None:
         wheels = self.scene.wheel_angles()

@@ -171,6 +171,31 @@ def test_pedestrians_walk_and_are_obstacles(office: World) -> None:
         assert sim.truth.clearance < 0.6
 
 
+def test_a_person_the_robot_stands_in_front_of_waits_then_walks_round_it(office: World) -> None:
+    """A robot parked in a person's way does not hold them up for ever (nor they it): they stop,
+    wait, step aside and pass it without touching it, then carry on along their path."""
+    from sim.sim import WALKER_PATIENCE_S
+
+    world = apply_variation(office, "workday", seed=2)
+    with Sim(world, SimConfig(render=False)) as sim:
+        sim.reset(0, "T1")
+        walker = sim._walkers[0]
+        p = sim._walker_poses[0]
+        robot = Pose2D(p.x + 1.2 * math.cos(p.theta), p.y + 1.2 * math.sin(p.theta), p.theta + math.pi)
+        sim.teleport(robot)
+        start_s = walker.s
+        waited, clearances = 0.0, []
+        for _ in range(int(12.0 / sim.dt)):
+            s_before = walker.s
+            sim.step(Command(0.0, 0.0))
+            waited += sim.dt if walker.s == s_before else 0.0
+            clearances.append(sim.truth.clearance)
+        assert WALKER_PATIENCE_S <= waited <= WALKER_PATIENCE_S + 2.0, waited
+        assert abs(walker.s - start_s) > 6.0 and math.dist(sim._walker_poses[0].xy, robot.xy) > 3.0
+        assert min(clearances) > 0.1 and not sim.collision, min(clearances)
+        assert walker.offset == pytest.approx(0.0, abs=0.05)  # back on its path
+
+
 def test_step_before_reset_is_a_clear_error(office: World) -> None:
     with Sim(office, SimConfig(render=False)) as sim, pytest.raises(Exception, match="call reset"):
         sim.step(Command())
