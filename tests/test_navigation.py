@@ -3,6 +3,7 @@ accounting, and an end-to-end episode on a taught loop (record, train, navigate 
 
 from __future__ import annotations
 
+import dataclasses
 import inspect
 import json
 import math
@@ -234,6 +235,34 @@ def test_a_confident_g_ends_the_turn_at_its_full_size() -> None:
     nav = Navigator(early, early.goal, NavigatorSettings(turn_early_deg=20.0))  # type: ignore[arg-type]
     early.drive(nav, lambda e: e.state == "follow" and e.vertex == "B")
     assert math.degrees(early.odometry.theta) == pytest.approx(70.0, abs=6.0)
+
+
+def test_an_approach_a_person_interrupted_goes_on_counting_the_way_the_robot_was_going() -> None:
+    """The crossing is recognised 2 m before it; a person backs the robot 0.4 m out of someone's way
+    and hands back: the approach goes on, and the turn begins 2 m along from where it was
+    recognised (counting driven metres, 0.8 m early). Left far past the place, it relocalises."""
+    models = _Scripted()
+    models.edges = [dataclasses.replace(models.edges[0], approach_m=2.0)]
+    nav = Navigator(models, models.goal)  # type: ignore[arg-type]
+    models.drive(nav, lambda e: e.state == "approach")
+    x0 = models.odometry.x
+    o = models.odometry
+    models.odometry = Odometry(o.x - 0.4, o.y, o.theta, o.distance + 0.4, -0.3, 0.0)  # the person's reversing
+    nav.step(Observation(np.zeros((1, 1, 3), np.uint8), models.odometry, 99.0, 990))
+    nav.hand_back()
+    assert nav.state == "approach" and nav.relocalisations == 0 and "2.4 m to go" in nav.message
+    models.drive(nav, lambda e: e.state == "turn")
+    assert models.odometry.x - x0 == pytest.approx(2.0, abs=0.1)
+
+    models = _Scripted()
+    models.edges = [dataclasses.replace(models.edges[0], approach_m=2.0)]
+    nav = Navigator(models, models.goal)  # type: ignore[arg-type]
+    models.drive(nav, lambda e: e.state == "approach")
+    o = models.odometry
+    models.odometry = Odometry(o.x + 1.0, o.y, math.radians(60), o.distance + 1.5, 0.3, 0.0)  # they drove it round the corner
+    nav.step(Observation(np.zeros((1, 1, 3), np.uint8), models.odometry, 99.0, 990))
+    nav.hand_back()
+    assert nav.state == "localise" and nav.relocalisations == 1 and "handed back during the approach" in nav.message
 
 
 def test_a_hand_back_during_a_turn_relocalises_instead_of_resuming_the_count() -> None:

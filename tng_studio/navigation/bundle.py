@@ -30,7 +30,12 @@ ControllerKind = Literal["regression", "detection"]
 
 GOAL_MIN_PROBABILITY = 0.5  # g's best probability for a goal image below this: refuse, name the candidates
 GOAL_NEAR_M = (-0.8, 0.2)  # recorded frames this far before/after the goal's place show it (calibration positives)
-GOAL_AWAY_M = 4.0  # frames further than this from the goal's place are elsewhere (negatives)
+GOAL_AWAY_M = 4.0  # frames further than this from the goal's place are elsewhere (negatives)...
+# ...but only those the navigator could see while it looks for the goal: it consults a place's
+# recogniser within this window of where the plan expects it (NavigatorSettings' defaults).
+WINDOW_M = 4.0  # metres either side of the expected place...
+WINDOW_FRACTION = 0.15  # ...or this fraction of the leg, whichever is larger (a leg is at most its vertex's length)
+GOAL_NEGATIVE_MARGIN_M = 2.0  # negatives reach this much beyond the largest window (odometry drifts)
 GOAL_CANDIDATES = 8  # recorded frames per pass most like the goal by features, verified by keypoints
 GOAL_SCAN_M = 1.0  # ...and, unless one is a clear match, a recorded frame every this many metres (look-alike corridors)
 GOAL_SURE_FACTOR = 3  # a clear match: this many times the recogniser's minimum inliers
@@ -239,13 +244,17 @@ class NavigationModels:
         # One image is a narrow view of the place: the recorded frames that match it best (taken a
         # little to either side on other passes) join it as snapshots; calibration keeps the useful ones.
         positives, negatives = [], []
+        # A look-alike further away than the navigator ever looks for the goal cannot stop it there
+        # (measured: a blank wall's goal whose threshold a corner 18 m before it set kept 15% of its
+        # positive frames), so it does not set the threshold.
+        seen_within = max(WINDOW_M, WINDOW_FRACTION * m.length_m) + GOAL_NEGATIVE_MARGIN_M
         for k, (rel, at, pid) in enumerate(zip(m.images, m.at_m, m.pass_ids, strict=True)):
             if int(pid) not in places or k == extra[int(pid)]:
                 continue
             gap = wrapped_gap(at - places[int(pid)], m.pass_length(int(pid)))
             if GOAL_NEAR_M[0] <= gap <= GOAL_NEAR_M[1]:
                 positives.append(self.frame_features(rel, probe.settings.features))
-            elif abs(gap) > GOAL_AWAY_M and k % 3 == 0:
+            elif GOAL_AWAY_M < abs(gap) <= seen_within and k % 3 == 0:
                 negatives.append(self.frame_features(rel, probe.settings.features))
         snapshots = [image, *(self.store.load_image(m.images[i]) for i in extra.values())]
         names = ["goal", *(m.images[i] for i in extra.values())]

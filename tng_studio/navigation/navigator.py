@@ -22,8 +22,8 @@ States (``NavEvent.state``)::
   measured by odometry, and stops turning once it has turned ``|turn| - turn_early_deg`` *and*
   the target vertex's classifier probability is at least ``turn_confident`` (or at ``|turn| +
   tolerance`` regardless). Alongside meetings switch controllers without stopping. A person
-  who takes over during a turn or an approach and hands back (:meth:`Navigator.hand_back`) makes
-  the navigator relocalise: the odometry count holds their driving.
+  who takes over during a turn and hands back (:meth:`Navigator.hand_back`) makes the navigator
+  relocalise; an approach they interrupted goes on if they left the robot on its way.
 * **approach**: a goal or crossing is usually recognised a little before it is reached. How far
   before was measured by replaying the recording through its recogniser (``approach_m``: the goal
   when it is set, each edge when its recogniser is trained); the robot drives on that far by
@@ -45,10 +45,13 @@ from typing import Any
 import numpy as np
 
 from sim.geometry import wrap_angle
-from sim.sim import STOP, Command, Observation
+from sim.sim import STOP, Command, Observation, Odometry
 from tng_studio.learning.recogniser import Confirmation, Decision, Recogniser, describe
-from tng_studio.navigation.bundle import Goal, NavigationModels
+from tng_studio.navigation.bundle import WINDOW_FRACTION, WINDOW_M, Goal, NavigationModels
 from tng_studio.navigation.planner import Leg, Plan, PlanError, plan
+
+APPROACH_RESUME_DEG = 20.0  # an approach a person interrupted goes on if they left the robot turned less than this...
+APPROACH_RESUME_M = 1.0  # ...and no further than this past where it was to stop or turn
 
 LOCALISE, FOLLOW, APPROACH, TURN, ARRIVED, UNSURE, LOST = "localise", "follow", "approach", "turn", "arrived", "unsure", "lost"
 
@@ -57,8 +60,8 @@ LOCALISE, FOLLOW, APPROACH, TURN, ARRIVED, UNSURE, LOST = "localise", "follow", 
 class NavigatorSettings:
     localise_frames: int = 5  # frames averaged while standing still to localise
     min_localise_probability: float = 0.6  # below: lost, the event names the candidates
-    window_m: float = 4.0  # recognisers are consulted this many metres either side of the expected place...
-    window_fraction: float = 0.15  # ...or this fraction of the leg, whichever is larger
+    window_m: float = WINDOW_M  # recognisers are consulted this many metres either side of the expected place...
+    window_fraction: float = WINDOW_FRACTION  # ...or this fraction of the leg, whichever is larger (goals are calibrated for these)
     confirm_frames: int = 2  # consecutive recogniser fires that recognise a place
     disagree_s: float = 4.0  # g prefers another vertex for this long: relocalise and replan
     disagree_probability: float = 0.85  # ...with at least this smoothed probability
@@ -123,7 +126,9 @@ class Navigator:
         self._confirm = Confirmation(self.settings.confirm_frames)
         self._turn_from: float | None = None
         self._turn_target: float = 0.0
-        self._approach_from = self._approach_m = 0.0
+        self._approach_from: tuple[float, float, float] = (0.0, 0.0, 0.0)  # odometry x, y, heading where the approach began
+        self._approach_m = 0.0
+        self._odometry: Odometry | None = None  # the last step's
 
     @property
     def vertex(self) -> str | None:
@@ -139,7 +144,7 @@ class Navigator:
         rec_info: dict[str, Any] | None = None
         det_info: dict[str, Any] | None = None
         command = STOP
-        odo = observation.odometry
+        odo = self._odometry = observation.odometry
         if self.state in (LOCALISE, LOST):
             command = self._localise(encoded.pooled[0], probs, observation)
         elif self.state == TURN:
@@ -148,7 +153,7 @@ class Navigator:
             assert self.current is not None
             leg = self.current.leg
             command = self.models.controllers[leg.vertex].act(encoded)
-            if odo.distance - self._approach_from >= self._approach_m:
+            if self._approached(odo) >= self._approach_m:
                 command = self._recognised(leg, observation)
         elif self.state in (FOLLOW, UNSURE):
             assert self.current is not None
@@ -170,7 +175,7 @@ class Navigator:
                         if leg.edge is None or abs(math.degrees(leg.edge.turn)) > self.settings.turn_threshold_deg:
                             # The goal, or a crossing: go on until the view matches best, then stop or turn.
                             self.state = APPROACH
-                            self._approach_from = odo.distance
+                            self._approach_from = (odo.x, odo.y, odo.theta)
                             self._approach_m = self.goal.approach_m if leg.edge is None else leg.edge.approach_m
                             self.message = f"{what} recognised ({decision.inliers} inliers); {self._approach_m:.1f} m to go"
                             if self._approach_m <= 0.05:
@@ -295,10 +300,25 @@ class Navigator:
         self.message = f"turning onto {target}: {math.degrees(turned):.0f} of {math.degrees(need):.0f} degrees"
         return Command(0.0, math.copysign(s.turn_rate, self._turn_target))
 
+    def _approached(self, odo: Odometry) -> float:
+        """Metres driven since the approach began, along the heading it began with (a person who
+        backed the robot out of a collision took those metres back)."""
+        x0, y0, theta0 = self._approach_from
+        return (odo.x - x0) * math.cos(theta0) + (odo.y - y0) * math.sin(theta0)
+
     def hand_back(self) -> None:
-        """A person drove the robot for a while (a take-over) and hands it back. A turn in place or an
-        approach they interrupted is not resumed: its odometry count holds their driving, and where
-        they left the robot decides what comes next. So the navigator relocalises (and replans)."""
+        """A person drove the robot for a while (a take-over) and hands it back. An approach they
+        interrupted goes on if they left the robot heading as it was and not past the place
+        (they drove it along its path: a person in the way, a wobble); its odometry count holds
+        their driving. Otherwise, and after a turn in place, where they left the robot decides
+        what comes next: the navigator relocalises (and replans)."""
+        odo = self._odometry
+        if self.state == APPROACH and odo is not None:
+            turned = abs(wrap_angle(odo.theta - self._approach_from[2]))
+            done = self._approached(odo)
+            if turned <= math.radians(APPROACH_RESUME_DEG) and done <= self._approach_m + APPROACH_RESUME_M:
+                self.message = f"handed back during the approach: {max(self._approach_m - done, 0.0):.1f} m to go"
+                return
         if self.state in (TURN, APPROACH):
             self._relocalise(f"handed back during the {self.state}")
 
