@@ -265,6 +265,33 @@ def test_an_approach_a_person_interrupted_goes_on_counting_the_way_the_robot_was
     assert nav.state == "localise" and nav.relocalisations == 1 and "handed back during the approach" in nav.message
 
 
+class _GoalMatch:
+    """A goal recogniser whose match peaks where the goal is (odometry x = ``at``), with a frame
+    that drops out now and then, as real matching does."""
+
+    settings = type("Settings", (), {"min_inliers": 15})()
+
+    def __init__(self, models: _Scripted, at: float) -> None:
+        self.models, self.at, self.calls = models, at, 0
+
+    def screen(self, pooled: Any) -> Decision:
+        self.calls += 1
+        inliers = 0 if self.calls % 4 == 0 else max(0, round(30 - 8 * abs(self.models.odometry.x - self.at)))
+        return Decision(inliers >= 15, inliers, 40, 0, 0.75, f"{inliers} inliers")
+
+
+@pytest.mark.parametrize("replayed", [0.3, 1.2, 2.5])
+def test_the_robot_stops_at_the_goal_where_its_match_is_best(replayed: float) -> None:
+    """The goal's match first fires 1.9 m before it; where the recording said it fires (``approach_m``)
+    is 0.3, 1.2 or 2.5 m. The robot drives on while the match improves and stops just past the goal."""
+    models = _Scripted()
+    match = _GoalMatch(models, at=10.0)
+    models.goal = Goal("A", 10.0, {"A": 1.0, "B": 0.0}, match, np.zeros((1, 1, 3), np.uint8), approach_m=replayed)  # type: ignore[arg-type]
+    nav = Navigator(models, models.goal)  # type: ignore[arg-type]
+    event = models.drive(nav, lambda e: e.state == "arrived")
+    assert 10.0 <= models.odometry.x <= 10.5, (models.odometry.x, event.message)
+
+
 def test_a_hand_back_during_a_turn_relocalises_instead_of_resuming_the_count() -> None:
     models = _Scripted()
     nav = Navigator(models, models.goal)  # type: ignore[arg-type]

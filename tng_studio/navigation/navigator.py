@@ -27,7 +27,8 @@ States (``NavEvent.state``)::
 * **approach**: a goal or crossing is usually recognised a little before it is reached. How far
   before was measured by replaying the recording through its recogniser (``approach_m``: the goal
   when it is set, each edge when its recogniser is trained); the robot drives on that far by
-  odometry, then turns (crossing) or stops.
+  odometry, then turns (crossing). At the goal it drives on while the goal's match improves
+  and stops just past its best (:meth:`Navigator._goal_reached`).
 * **arrived**: on the goal's vertex the goal recogniser replaces the edge's; once it is confirmed
   and approached the robot stops.
 
@@ -50,6 +51,9 @@ from tng_studio.learning.recogniser import Confirmation, Decision, Recogniser, d
 from tng_studio.navigation.bundle import WINDOW_FRACTION, WINDOW_M, Goal, NavigationModels
 from tng_studio.navigation.planner import Leg, Plan, PlanError, plan
 
+GOAL_ZONE_M = 0.7  # on the goal's approach, from this far before where the recording says it is reached (approach_m)...
+GOAL_PAST_PEAK_M = 0.35  # ...the robot stops once the match has not improved for this far...
+GOAL_EXTEND_M = 2.0  # ...or this far beyond where the recording says it should be (approach_m), whichever is first
 APPROACH_RESUME_DEG = 20.0  # an approach a person interrupted goes on if they left the robot turned less than this...
 APPROACH_RESUME_M = 1.0  # ...and no further than this past where it was to stop or turn
 
@@ -128,6 +132,8 @@ class Navigator:
         self._turn_target: float = 0.0
         self._approach_from: tuple[float, float, float] = (0.0, 0.0, 0.0)  # odometry x, y, heading where the approach began
         self._approach_m = 0.0
+        self._goal_inliers: deque[int] = deque(maxlen=3)  # the goal's last matches on its approach
+        self._goal_best, self._goal_best_at = -1.0, 0.0  # their best median, and metres approached there
         self._odometry: Odometry | None = None  # the last step's
 
     @property
@@ -153,7 +159,12 @@ class Navigator:
             assert self.current is not None
             leg = self.current.leg
             command = self.models.controllers[leg.vertex].act(encoded)
-            if self._approached(odo) >= self._approach_m:
+            if leg.edge is None:
+                decision, what = self._check(observation.image, encoded.pooled[0], leg)
+                rec_info = self._rec_info(decision, what, leg)
+                if self._goal_reached(decision.inliers, self._approached(odo)):
+                    command = self._recognised(leg, observation)
+            elif self._approached(odo) >= self._approach_m:
                 command = self._recognised(leg, observation)
         elif self.state in (FOLLOW, UNSURE):
             assert self.current is not None
@@ -178,7 +189,11 @@ class Navigator:
                             self._approach_from = (odo.x, odo.y, odo.theta)
                             self._approach_m = self.goal.approach_m if leg.edge is None else leg.edge.approach_m
                             self.message = f"{what} recognised ({decision.inliers} inliers); {self._approach_m:.1f} m to go"
-                            if self._approach_m <= 0.05:
+                            self._goal_inliers.clear()
+                            self._goal_best = -1.0
+                            if leg.edge is None:
+                                self._goal_reached(decision.inliers, 0.0)
+                            elif self._approach_m <= 0.05:
                                 command = self._recognised(leg, observation)
                         else:
                             self._recognised(leg, observation)  # alongside: the next controller takes over next step, no stop
@@ -299,6 +314,24 @@ class Navigator:
             return STOP
         self.message = f"turning onto {target}: {math.degrees(turned):.0f} of {math.degrees(need):.0f} degrees"
         return Command(0.0, math.copysign(s.turn_rate, self._turn_target))
+
+    def _goal_reached(self, inliers: int, approached: float) -> bool:
+        """The goal is recognised a little before it is reached, how far varies (the robot is not
+        where the recording was: measured 0.1 and 2.0 m against 0.6 and 1.2 replayed). The match
+        is best where the goal image was taken, so from :data:`GOAL_ZONE_M` before the replayed
+        distance the robot drives on while the match improves (the median of the last three
+        frames: single frames drop out) and stops once it has not for :data:`GOAL_PAST_PEAK_M`,
+        or :data:`GOAL_EXTEND_M` past the replayed distance."""
+        self._goal_inliers.append(int(inliers))
+        score = float(np.median(self._goal_inliers))
+        if approached < self._approach_m - GOAL_ZONE_M:
+            self.message = f"goal recognised; {self._approach_m - approached:.1f} m to go"
+            return False
+        if score >= self._goal_best:
+            self._goal_best, self._goal_best_at = score, approached
+        since = approached - self._goal_best_at
+        self.message = f"goal recognised; match {score:.0f} inliers, best {self._goal_best:.0f} {since:.2f} m ago"
+        return since >= GOAL_PAST_PEAK_M or approached >= self._approach_m + GOAL_EXTEND_M
 
     def _approached(self, odo: Odometry) -> float:
         """Metres driven since the approach began, along the heading it began with (a person who
