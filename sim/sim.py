@@ -101,7 +101,9 @@ def _clamp(x: float, limit: float) -> float:
 
 WALKER_PATIENCE_S = 2.0  # a person the robot stands in front of waits this long, then walks round it
 WALKER_PASS_M = 1.0  # ...keeping this far to the side of the robot's centre
-WALKER_SIDESTEP_MPS = 0.6  # how fast a person steps aside (and back once past)
+WALKER_IN_WAY_M = 0.9  # the robot is in a person's way when its centre is this near their line, ahead of them
+WALKER_SIDESTEP_MPS = 0.6  # how fast a person steps aside (and back once past)...
+WALKER_CLEAR_M = 1.5  # ...once the robot's centre is this far behind them (not across its bumper)
 
 
 class _Walker:
@@ -118,20 +120,20 @@ class _Walker:
 
     def advance(self, dt: float, robot_xy: tuple[float, float], free: Callable[[Pose2D], bool] | None = None) -> Pose2D:
         here = self.pose()
-        heading = here.theta
+        c, s = math.cos(here.theta), math.sin(here.theta)
         dx, dy = robot_xy[0] - here.x, robot_xy[1] - here.y
-        ahead = dx * math.cos(heading) + dy * math.sin(heading)
-        blocked = 0 < ahead < 1.3 and math.hypot(dx, dy) < 1.3
-        if blocked and self.target == 0.0:
+        ahead, lateral = dx * c + dy * s, -dx * s + dy * c
+        in_way = 0 < ahead < 1.3 and abs(lateral) < WALKER_IN_WAY_M  # the robot right in front, on their line
+        if in_way:
             self.waited += dt
-            if self.waited >= WALKER_PATIENCE_S and free is not None:
+            if self.waited >= WALKER_PATIENCE_S and free is not None and abs(self.offset - self.target) < 0.05:
                 self.target = self._sidestep(robot_xy, free)
-        elif not blocked and ahead < -0.5:
-            self.waited, self.target = 0.0, 0.0  # past the robot (or it moved on): back onto the path
+                self.waited = 0.0 if self.target != 0.0 else self.waited
+        elif ahead < -WALKER_CLEAR_M or math.hypot(dx, dy) > 3.0:
+            self.waited, self.target = 0.0, 0.0  # well past the robot (or it moved on): back onto the path
         step = WALKER_SIDESTEP_MPS * dt
         self.offset += max(-step, min(step, self.target - self.offset))
-        passing = self.target != 0.0 and abs(self.offset - self.target) < 0.05
-        if not blocked or passing:
+        if not in_way:
             self.s += self.direction * self.speed * dt
             if not self.path.closed and not 0 <= self.s <= self.path.length:
                 self.direction = -self.direction  # open paths are walked back and forth

@@ -110,11 +110,17 @@ def run_navigation(
         def recognisable(pose: Pose2D) -> bool:
             return describe(sim.render(pose)).count >= min_goal_keypoints
 
-        for k, (src, dst) in enumerate(pairs):
-            # Starts and goals: random places on straight stretches, clear of furniture (draw_place).
+        # Starts and goals: random places on straight stretches, clear of furniture (draw_place),
+        # all drawn first with the people where a reset puts them, so every run of the experiment
+        # (another graph, other models, other code) drives the same episodes.
+        sim.reset(experiment.seed)
+        specs = []
+        for src, dst in pairs:
             start_m = draw_place(sim, src, rng)
             goal_m = draw_place(sim, dst, rng, accept=recognisable)
-            spec = EpisodeSpec(src, start_m, dst, goal_m, int(rng.integers(1 << 30)))
+            specs.append(EpisodeSpec(src, start_m, dst, goal_m, int(rng.integers(1 << 30))))
+        for k, spec in enumerate(specs):
+            src, dst = spec.start_route, spec.goal_route
             result = run_episode(sim, models, spec, settings, safety)
             episodes.append(result)
             progress(
