@@ -19,7 +19,7 @@ import pytest
 from sim.geometry import Polyline, wrap_angle
 from sim.sim import Command, GroundTruth, Observation, Odometry, Sim, SimConfig
 from sim.world import Pose2D, World
-from tng_studio.learning.recogniser import Decision
+from tng_studio.learning.recogniser import Decision, FeatureSettings
 from tng_studio.navigation.bundle import Goal, NavigationError, check_goal_image, wrapped_gap
 from tng_studio.navigation.episode import LAP_START_LATERAL_M, LAP_START_YAW_DEG, lap_start
 from tng_studio.navigation.navigator import Navigator, NavigatorSettings
@@ -208,7 +208,7 @@ class _Scripted:
         """Step the navigator with exact kinematics until ``until(event)``; returns that event."""
         o = self.odometry
         for step in range(steps):
-            command, event = nav.step(Observation(np.zeros((1, 1, 3), np.uint8), o, step * 0.1, step))
+            command, event = nav.step(Observation(np.zeros((32, 32, 3), np.uint8), o, step * 0.1, step))
             if until(event):
                 return event
             theta = wrap_angle(o.theta + command.w * 0.1)
@@ -267,29 +267,44 @@ def test_an_approach_a_person_interrupted_goes_on_counting_the_way_the_robot_was
 
 class _GoalMatch:
     """A goal recogniser whose match peaks where the goal is (odometry x = ``at``), with a frame
-    that drops out now and then, as real matching does."""
+    that drops out now and then, as real matching does; with ``spread`` its goal image also says
+    how far the goal still is (PairMatch.spread: about 0.1 a metre, noisy)."""
 
-    settings = type("Settings", (), {"min_inliers": 15})()
+    settings = type("Settings", (), {"min_inliers": 15, "features": FeatureSettings()})()
 
-    def __init__(self, models: _Scripted, at: float) -> None:
-        self.models, self.at, self.calls = models, at, 0
+    def __init__(self, models: _Scripted, at: float, spread: bool) -> None:
+        self.models, self.at, self.spread, self.calls = models, at, spread, 0
+
+    def _inliers(self) -> int:
+        return 0 if self.calls % 4 == 0 else max(0, round(30 - 8 * abs(self.models.odometry.x - self.at)))
 
     def screen(self, pooled: Any) -> Decision:
         self.calls += 1
-        inliers = 0 if self.calls % 4 == 0 else max(0, round(30 - 8 * abs(self.models.odometry.x - self.at)))
-        return Decision(inliers >= 15, inliers, 40, 0, 0.75, f"{inliers} inliers")
+        n = self._inliers()
+        return Decision(n >= 15, n, 40, 0, 0.75, f"{n} inliers")
+
+    def check_features(self, features: Any) -> Decision:
+        return self.screen(None)
+
+    def match(self, features: Any, snapshot: int = 0) -> Any:
+        togo = self.at - self.models.odometry.x
+        value = 0.1 * togo + (0.02 if self.calls % 2 else -0.02) if self.spread and self._inliers() >= 12 else None
+        return type("Match", (), {"spread_if": lambda _self, n: value})()
 
 
+@pytest.mark.parametrize("spread", [True, False], ids=["goal image spread", "plain wall"])
 @pytest.mark.parametrize("replayed", [0.3, 1.2, 2.5])
-def test_the_robot_stops_at_the_goal_where_its_match_is_best(replayed: float) -> None:
+def test_the_robot_stops_at_the_goal_by_its_image(replayed: float, spread: bool) -> None:
     """The goal's match first fires 1.9 m before it; where the recording said it fires (``approach_m``)
-    is 0.3, 1.2 or 2.5 m. The robot drives on while the match improves and stops just past the goal."""
+    is 0.3, 1.2 or 2.5 m. Where the goal image's inliers say how far it is, the robot stops a little
+    before it; where they do not, it drives on while the match improves and stops just past it."""
     models = _Scripted()
-    match = _GoalMatch(models, at=10.0)
+    match = _GoalMatch(models, at=10.0, spread=spread)
     models.goal = Goal("A", 10.0, {"A": 1.0, "B": 0.0}, match, np.zeros((1, 1, 3), np.uint8), approach_m=replayed)  # type: ignore[arg-type]
     nav = Navigator(models, models.goal)  # type: ignore[arg-type]
     event = models.drive(nav, lambda e: e.state == "arrived")
-    assert 10.0 <= models.odometry.x <= 10.5, (models.odometry.x, event.message)
+    lo, hi = (9.5, 10.1) if spread else (10.0, 10.5)
+    assert lo <= models.odometry.x <= hi, (models.odometry.x, event.message)
 
 
 def test_a_hand_back_during_a_turn_relocalises_instead_of_resuming_the_count() -> None:

@@ -317,6 +317,21 @@ class PairMatch:
     snapshot_points: np.ndarray  # (K, 2)
     width: int = 0  # of the working-resolution image, pixels
 
+    def spread(self) -> float | None:
+        """How much larger the inliers spread in the snapshot than in the frame (log of the ratio
+        of their median distances from their centroid): above 0 when the frame's camera stands
+        further back from what both see than the snapshot's, about 0 where the snapshot was taken.
+        None without inliers."""
+        if len(self.frame_points) == 0:
+            return None
+        ra = np.median(np.linalg.norm(self.frame_points - self.frame_points.mean(axis=0), axis=1))
+        rb = np.median(np.linalg.norm(self.snapshot_points - self.snapshot_points.mean(axis=0), axis=1))
+        return float(np.log(max(rb, 1e-3) / max(ra, 1e-3)))
+
+    def spread_if(self, min_inliers: int) -> float | None:
+        """:meth:`spread`, or None with fewer than ``min_inliers`` inliers (too few to measure it)."""
+        return self.spread() if len(self.frame_points) >= min_inliers else None
+
     def turn(self, hfov_deg: float) -> float | None:
         """Radians the snapshot's camera is turned left of the frame's (counter-clockwise, as a
         heading), from where the inliers sit in each image; None without inliers. A camera of

@@ -133,7 +133,9 @@ def run_episode(
             navigator.hand_back()
         if on_event:
             on_event(event, human is not None)
-        if event.state == ARRIVED and human is None:
+        if event.state == ARRIVED:
+            # The robot stops where its goal matcher says, even if a person is driving it just then
+            # (they would hand back a stopped robot; their time counts against PA either way).
             reason = event.message
             break
         obs = sim.step(human if human is not None else command)

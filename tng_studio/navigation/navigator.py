@@ -51,6 +51,9 @@ from tng_studio.learning.recogniser import Confirmation, Decision, Recogniser, d
 from tng_studio.navigation.bundle import WINDOW_FRACTION, WINDOW_M, Goal, NavigationModels
 from tng_studio.navigation.planner import Leg, Plan, PlanError, plan
 
+GOAL_SPREAD_INLIERS = 12  # inliers with the goal image that measure how far it still is (PairMatch.spread)...
+GOAL_SPREAD_STOP = 0.03  # ...the robot stops once they spread this little more in the goal image (about 0.3 m before it)
+GOAL_SPREAD_STALE = 4  # frames without a spread after which the match's peak decides instead
 GOAL_ZONE_M = 0.7  # on the goal's approach, from this far before where the recording says it is reached (approach_m)...
 GOAL_PAST_PEAK_M = 0.35  # ...the robot stops once the match has not improved for this far...
 GOAL_EXTEND_M = 2.0  # ...or this far beyond where the recording says it should be (approach_m), whichever is first
@@ -133,6 +136,8 @@ class Navigator:
         self._approach_from: tuple[float, float, float] = (0.0, 0.0, 0.0)  # odometry x, y, heading where the approach began
         self._approach_m = 0.0
         self._goal_inliers: deque[int] = deque(maxlen=3)  # the goal's last matches on its approach
+        self._goal_spreads: deque[float] = deque(maxlen=3)  # and the goal image's last spreads (PairMatch.spread)
+        self._goal_unmeasured = 0  # frames since the last spread
         self._goal_best, self._goal_best_at = -1.0, 0.0  # their best median, and metres approached there
         self._odometry: Odometry | None = None  # the last step's
 
@@ -160,9 +165,11 @@ class Navigator:
             leg = self.current.leg
             command = self.models.controllers[leg.vertex].act(encoded)
             if leg.edge is None:
-                decision, what = self._check(observation.image, encoded.pooled[0], leg)
-                rec_info = self._rec_info(decision, what, leg)
-                if self._goal_reached(decision.inliers, self._approached(odo)):
+                rec = self.goal.recogniser
+                features = describe(observation.image, rec.settings.features)
+                decision = rec.check_features(features)
+                rec_info = self._rec_info(decision, "goal", leg)
+                if self._goal_reached(decision.inliers, rec.match(features, 0).spread_if(GOAL_SPREAD_INLIERS), self._approached(odo)):
                     command = self._recognised(leg, observation)
             elif self._approached(odo) >= self._approach_m:
                 command = self._recognised(leg, observation)
@@ -190,9 +197,11 @@ class Navigator:
                             self._approach_m = self.goal.approach_m if leg.edge is None else leg.edge.approach_m
                             self.message = f"{what} recognised ({decision.inliers} inliers); {self._approach_m:.1f} m to go"
                             self._goal_inliers.clear()
+                            self._goal_spreads.clear()
+                            self._goal_unmeasured = 0
                             self._goal_best = -1.0
                             if leg.edge is None:
-                                self._goal_reached(decision.inliers, 0.0)
+                                self._goal_reached(decision.inliers, None, 0.0)
                             elif self._approach_m <= 0.05:
                                 command = self._recognised(leg, observation)
                         else:
@@ -315,14 +324,28 @@ class Navigator:
         self.message = f"turning onto {target}: {math.degrees(turned):.0f} of {math.degrees(need):.0f} degrees"
         return Command(0.0, math.copysign(s.turn_rate, self._turn_target))
 
-    def _goal_reached(self, inliers: int, approached: float) -> bool:
-        """The goal is recognised a little before it is reached, how far varies (the robot is not
-        where the recording was: measured 0.1 and 2.0 m against 0.6 and 1.2 replayed). The match
-        is best where the goal image was taken, so from :data:`GOAL_ZONE_M` before the replayed
-        distance the robot drives on while the match improves (the median of the last three
-        frames: single frames drop out) and stops once it has not for :data:`GOAL_PAST_PEAK_M`,
-        or :data:`GOAL_EXTEND_M` past the replayed distance."""
+    def _goal_reached(self, inliers: int, spread: float | None, approached: float) -> bool:
+        """Whether to stop on the goal's approach. The goal is recognised a little before it is
+        reached, how far varies (the robot is not where the recording was: measured 0.1 and 2.0 m
+        against 0.6 and 1.2 replayed). Where the goal image matches well the match says how far
+        it still is: its inliers spread less in this frame than in the goal image while the
+        goal is ahead (``spread``, None below :data:`GOAL_SPREAD_INLIERS`); the robot stops once
+        the median of the last three is down to :data:`GOAL_SPREAD_STOP`. Where it does not (a
+        plain wall; or not for :data:`GOAL_SPREAD_STALE` frames), from :data:`GOAL_ZONE_M` before
+        the replayed distance it drives on while the match improves (the median of the last three
+        frames: single frames drop out) and stops once it has not for :data:`GOAL_PAST_PEAK_M`. At the latest :data:`GOAL_EXTEND_M` past
+        the replayed distance."""
         self._goal_inliers.append(int(inliers))
+        self._goal_unmeasured += 1
+        if spread is not None:
+            self._goal_spreads.append(spread)
+            self._goal_unmeasured = 0
+        if approached >= self._approach_m + GOAL_EXTEND_M:
+            return True
+        if len(self._goal_spreads) == self._goal_spreads.maxlen and self._goal_unmeasured < GOAL_SPREAD_STALE:
+            ahead = float(np.median(self._goal_spreads))
+            self.message = f"goal recognised; its image matches {ahead:+.2f} larger (stop at {GOAL_SPREAD_STOP:+.2f})"
+            return ahead <= GOAL_SPREAD_STOP
         score = float(np.median(self._goal_inliers))
         if approached < self._approach_m - GOAL_ZONE_M:
             self.message = f"goal recognised; {self._approach_m - approached:.1f} m to go"
@@ -331,7 +354,7 @@ class Navigator:
             self._goal_best, self._goal_best_at = score, approached
         since = approached - self._goal_best_at
         self.message = f"goal recognised; match {score:.0f} inliers, best {self._goal_best:.0f} {since:.2f} m ago"
-        return since >= GOAL_PAST_PEAK_M or approached >= self._approach_m + GOAL_EXTEND_M
+        return since >= GOAL_PAST_PEAK_M
 
     def _approached(self, odo: Odometry) -> float:
         """Metres driven since the approach began, along the heading it began with (a person who

@@ -247,13 +247,7 @@ def _verify(store: ProjectStore, A: _Samples, B: _Samples, a: int, b: int, setti
     m = Recogniser([fb], settings).match(fa)
     if not m.score.accepted or m.score.inliers < MIN_INLIERS:
         return None
-    return _Pair(a, b, m.score.inliers, m.turn(HFOV_DEG) or 0.0, _spread(m.frame_points, m.snapshot_points))
-
-
-def _spread(pa: np.ndarray, pb: np.ndarray) -> float:
-    ra = np.median(np.linalg.norm(pa - pa.mean(axis=0), axis=1))
-    rb = np.median(np.linalg.norm(pb - pb.mean(axis=0), axis=1))
-    return float(np.log(max(rb, 1e-3) / max(ra, 1e-3)))
+    return _Pair(a, b, m.score.inliers, m.turn(HFOV_DEG) or 0.0, m.spread() or 0.0)
 
 
 @dataclass(frozen=True)

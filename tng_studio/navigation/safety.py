@@ -26,9 +26,7 @@ from tng_studio.navigation.planner import GraphEdge, Plan, plan
 from tng_studio.teach import route_meetings
 
 REVERSE_MPS = -0.3  # the safety driver backs out of a collision at this speed
-BEYOND_GOAL_M = 8.0  # the safety driver's path runs on past the goal (an overshoot is the navigator's failure, not a stop)...
-# ...and on a closed goal route a whole lap on, so a robot that missed its goal may come round to
-# it again; at the end of its path the safety driver would stand still until the time limit.
+BEYOND_GOAL_M = 8.0  # the safety driver's path runs on past the goal (an overshoot is the navigator's failure, not a stop)
 
 
 @dataclass(frozen=True)
@@ -91,9 +89,7 @@ class SafetyDriver:
     def __init__(self, world: World, path: Plan, start: Pose2D, settings: SafetySettings | None = None, speed: float | None = None) -> None:
         self.settings = settings or SafetySettings()
         self.plan = path
-        goal_route = world.route(path.legs[-1].vertex)
-        beyond = Polyline.of(goal_route.waypoints, True).length if goal_route.closed else BEYOND_GOAL_M
-        self.line = path_polyline(world, path, beyond_m=beyond)
+        self.line = path_polyline(world, path, beyond_m=BEYOND_GOAL_M)
         first = world.route(path.legs[0].vertex)
         route = Route("plan", False, speed or first.speed, tuple((float(x), float(y)) for x, y in self.line.points), first.color, "")
         self.expert = Expert(route)
