@@ -110,6 +110,30 @@ def test_laps_start_at_seeded_places_on_straight_stretches(loops: World) -> None
                     assert abs(wrap_angle(line.heading_at(s + k) - on.theta)) <= math.radians(10.0)
 
 
+def test_a_robot_that_went_past_its_goal_is_driven_round_again_not_left_standing(office: World) -> None:
+    """The path ends 8 m past the goal. A robot there (it missed its goal) and off the path: the
+    safety driver drives it on along the path back round to the goal, instead of stopping."""
+    route = office.route("T1")
+    line = Polyline.of(route.waypoints, route.closed)
+    goal = line.pose_at(20.0)
+    plans = []
+
+    def back_to_goal(pose: Pose2D) -> Plan:
+        plans.append(pose)
+        s0, _ = line.project(pose.xy)
+        return Plan((Leg("T1", s0, 20.0 + line.length, 20.0 + line.length - s0, None),))
+
+    driver = SafetyDriver(office, Plan((Leg("T1", 10.0, 20.0, 10.0, None),)), line.pose_at(10.0), SafetySettings(), replan=back_to_goal)
+    for k in range(int(18.5 / 0.1)):  # the expert's place runs along to the path's end, 8 m past the goal
+        driver.update(GroundTruth(line.pose_at(10.0 + 0.1 * k), 0.0, False, 1.0, 0.1 * k), 0.1)
+    p = line.pose_at(28.4)
+    off = Pose2D(p.x - 0.6 * math.sin(p.theta), p.y + 0.6 * math.cos(p.theta), p.theta)
+    command = driver.update(GroundTruth(off, 0.0, False, 1.0, 19.0), 0.1)
+    assert command is not None and command.v > 0.1, command  # driving, not standing
+    assert len(plans) == 1 and driver.plan.legs[0].to_m == pytest.approx(20.0 + line.length)
+    assert math.dist(goal.xy, line.pose_at(driver.plan.legs[0].to_m).xy) < 1e-6
+
+
 def test_safety_driver_takes_over_off_the_path_and_hands_back_on_it(office: World) -> None:
     route = office.route("T1")
     line = Polyline.of(route.waypoints, route.closed)

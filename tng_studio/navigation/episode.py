@@ -20,7 +20,7 @@ from sim.sim import Command, Sim
 from sim.world import Pose2D
 from tng_studio.navigation.bundle import NavigationError, NavigationModels
 from tng_studio.navigation.navigator import ARRIVED, NavEvent, Navigator, NavigatorSettings
-from tng_studio.navigation.planner import PlanError
+from tng_studio.navigation.planner import Plan, PlanError
 from tng_studio.navigation.safety import SafetyDriver, SafetySettings, percentage_autonomy, plan_truth
 
 
@@ -119,7 +119,11 @@ def run_episode(
         return failed(f"goal refused: {exc}", truth_plan.distance_m)
     goal_s = time.perf_counter() - placing
     navigator = Navigator(models, goal, navigator_settings or NavigatorSettings())
-    driver = SafetyDriver(sim.world, truth_plan, start_pose, safety, speed=sim.world.route(spec.start_route).speed)
+
+    def back_to_goal(pose: Pose2D) -> Plan:
+        return plan_truth(sim.world, models.edges, pose, goal_pose, spec.goal_route, spec.goal_route)
+
+    driver = SafetyDriver(sim.world, truth_plan, start_pose, safety, speed=sim.world.route(spec.start_route).speed, replan=back_to_goal)
     limit_s = cfg.time_factor * truth_plan.distance_m / max(sim.world.route(spec.start_route).speed, 0.1) + cfg.time_margin_s
     trace: list[tuple[float, float, bool]] = []
     steps = 0

@@ -13,7 +13,7 @@ Simulator only: this is the one navigation module that reads ground truth.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -22,7 +22,7 @@ from sim.expert import Expert
 from sim.geometry import Polyline, wrap_angle
 from sim.sim import Command, GroundTruth
 from sim.world import Pose2D, Route, World
-from tng_studio.navigation.planner import GraphEdge, Plan, plan
+from tng_studio.navigation.planner import GraphEdge, Plan, PlanError, plan
 from tng_studio.teach import route_meetings
 
 REVERSE_MPS = -0.3  # the safety driver backs out of a collision at this speed
@@ -86,19 +86,34 @@ class SafetyDriver:
     """Call :meth:`update` with the ground truth every control step: it returns the expert's
     command while the safety driver is driving, else None."""
 
-    def __init__(self, world: World, path: Plan, start: Pose2D, settings: SafetySettings | None = None, speed: float | None = None) -> None:
+    def __init__(
+        self,
+        world: World,
+        path: Plan,
+        start: Pose2D,
+        settings: SafetySettings | None = None,
+        speed: float | None = None,
+        replan: Callable[[Pose2D], Plan] | None = None,
+    ) -> None:
+        """``replan(pose)``: the path from a robot that has driven past the end of this one (missed
+        its goal) back to the goal; without it the safety driver stops there."""
         self.settings = settings or SafetySettings()
-        self.plan = path
-        self.line = path_polyline(world, path, beyond_m=BEYOND_GOAL_M)
-        first = world.route(path.legs[0].vertex)
-        route = Route("plan", False, speed or first.speed, tuple((float(x), float(y)) for x, y in self.line.points), first.color, "")
-        self.expert = Expert(route)
-        self.expert.reset(start)
+        self.world, self.speed, self.replan = world, speed, replan
+        self._follow(path, start)
         self.driving = False
+        self.replans = 0
         self.human_s = 0.0
         self.takeovers: list[Takeover] = []
         self.offset_m = 0.0
         self.heading_deg = 0.0
+
+    def _follow(self, path: Plan, pose: Pose2D) -> None:
+        self.plan = path
+        self.line = path_polyline(self.world, path, beyond_m=BEYOND_GOAL_M)
+        first = self.world.route(path.legs[0].vertex)
+        points = tuple((float(x), float(y)) for x, y in self.line.points)
+        self.expert = Expert(Route("plan", False, self.speed or first.speed, points, first.color, ""))
+        self.expert.reset(pose)
 
     @property
     def progress_m(self) -> float:
@@ -113,6 +128,14 @@ class SafetyDriver:
 
     def update(self, truth: GroundTruth, dt: float) -> Command | None:
         s = self.settings
+        if self.expert.done and self.replan is not None:
+            # The robot went on past the goal (it missed it) to the end of the path: a person who
+            # knows the way lets it go round again, on the path from here to the goal.
+            try:
+                self._follow(self.replan(truth.pose), truth.pose)
+                self.replans += 1
+            except PlanError:
+                self.replan = None
         command = self.expert.act(truth.pose, dt)  # keeps its place on the path every step
         self.offset_m, self.heading_deg = self.errors(truth.pose)
         if not self.driving:
