@@ -327,7 +327,7 @@ def test_the_robot_stops_at_the_goal_by_its_image(replayed: float, spread: bool)
     models.goal = Goal("A", 10.0, {"A": 1.0, "B": 0.0}, match, np.zeros((1, 1, 3), np.uint8), approach_m=replayed)  # type: ignore[arg-type]
     nav = Navigator(models, models.goal)  # type: ignore[arg-type]
     event = models.drive(nav, lambda e: e.state == "arrived")
-    lo, hi = (9.5, 10.1) if spread else (10.0, 10.5)
+    lo, hi = (9.6, 10.3) if spread else (10.0, 10.5)
     assert lo <= models.odometry.x <= hi, (models.odometry.x, event.message)
 
 

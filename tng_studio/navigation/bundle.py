@@ -226,6 +226,13 @@ class NavigationModels:
         q = encoded.pooled[0] / max(float(np.linalg.norm(encoded.pooled[0])), 1e-9)
         candidates = [v for k, (v, pv) in enumerate(ranked) if k == 0 or pv >= GOAL_CANDIDATE_PROBABILITY]
         found = {v: self._place_goal(probe, v, q) for v in candidates}
+        # g can be sure and wrong where two corridors look alike (measured: a view on T4 that g gave
+        # T1 at 0.99, and T1's look-alike corridor matched it). The other trajectories are checked
+        # too, on the frames most like the goal by features only (no scan): the place itself is
+        # among them when it was recorded there.
+        for v, _ in ranked:
+            if v not in found:
+                found[v] = self._place_goal(probe, v, q, full=False)
         placed = {v: f for v, f in found.items() if f[0]}
         if not placed:
             raise NavigationError(
@@ -263,13 +270,19 @@ class NavigationModels:
         except RecogniserError as exc:
             raise NavigationError(f"goal image: {exc}") from exc
         approach = self._approach(recogniser, m, places)
-        matched = {v: (len(f[0]), len(np.unique(self.memory[v].pass_ids)), max(f[2], default=0)) for v, f in found.items()}
+        matched = {
+            v: (len(f[0]), len(np.unique(self.memory[v].pass_ids)), max(f[2], default=0))
+            for v, f in found.items()
+            if v in candidates or f[0]
+        }
         # The place's median over passes, on a closed trajectory (0.2 m and 59.9 m are 0.3 m apart).
         ref = next(iter(places.values()))
         at_m = (ref + float(np.median([wrapped_gap(at - ref, m.length_m) for at in places.values()]))) % m.length_m
         return Goal(vertex, at_m, probs, recogniser, image, approach, matched)
 
-    def _place_goal(self, probe: Recogniser, vertex: str, q: np.ndarray) -> tuple[dict[int, float], dict[int, int], list[int]]:
+    def _place_goal(
+        self, probe: Recogniser, vertex: str, q: np.ndarray, full: bool = True
+    ) -> tuple[dict[int, float], dict[int, int], list[int]]:
         """Where on ``vertex`` the goal image was taken, per pass: the recorded frames most like it
         by features, verified by keypoints. Returns (pass id -> metres along, pass id -> frame
         index in the vertex's memory, best inliers of each matched pass)."""
@@ -289,7 +302,7 @@ class NavigationModels:
             # every GOAL_SCAN_M metres, then the best place is refined frame by frame.
             candidates = idx[np.argsort(-sim[idx])[:GOAL_CANDIDATES]]
             inliers, i = max(inliers_at(int(k)) for k in candidates)
-            if inliers < GOAL_SURE_FACTOR * probe.settings.min_inliers:  # not a clear match: scan the pass
+            if full and inliers < GOAL_SURE_FACTOR * probe.settings.min_inliers:  # not a clear match: scan the pass
                 scan = idx[np.unique(np.searchsorted(m.at_m[idx], np.arange(m.at_m[idx][0], m.at_m[idx][-1], GOAL_SCAN_M)))]
                 scan = np.setdiff1d(scan, candidates)
                 inliers, i = max([(inliers, i), *(inliers_at(int(k)) for k in scan)])

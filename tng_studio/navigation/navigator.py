@@ -52,8 +52,8 @@ from tng_studio.navigation.bundle import WINDOW_FRACTION, WINDOW_M, Goal, Naviga
 from tng_studio.navigation.planner import Leg, Plan, PlanError, plan
 
 GOAL_SPREAD_INLIERS = 12  # inliers with the goal image that measure how far it still is (PairMatch.spread)...
-GOAL_SPREAD_STOP = 0.03  # ...the robot stops once they spread this little more in the goal image (about 0.3 m before it)
-GOAL_SPREAD_STALE = 4  # frames without a spread after which the match's peak decides instead
+GOAL_SPREAD_READINGS = 6  # ...this many of them, over at least GOAL_SPREAD_SPAN_M of the approach, place the goal
+GOAL_SPREAD_SPAN_M = 0.5
 GOAL_ZONE_M = 0.7  # on the goal's approach, from this far before where the recording says it is reached (approach_m)...
 GOAL_PAST_PEAK_M = 0.35  # ...the robot stops once the match has not improved for this far...
 GOAL_EXTEND_M = 2.0  # ...or this far beyond where the recording says it should be (approach_m), whichever is first
@@ -136,8 +136,7 @@ class Navigator:
         self._approach_from: tuple[float, float, float] = (0.0, 0.0, 0.0)  # odometry x, y, heading where the approach began
         self._approach_m = 0.0
         self._goal_inliers: deque[int] = deque(maxlen=3)  # the goal's last matches on its approach
-        self._goal_spreads: deque[float] = deque(maxlen=3)  # and the goal image's last spreads (PairMatch.spread)
-        self._goal_unmeasured = 0  # frames since the last spread
+        self._goal_spreads: list[tuple[float, float]] = []  # (metres approached, the goal image's spread) on its approach
         self._goal_best, self._goal_best_at = -1.0, 0.0  # their best median, and metres approached there
         self._odometry: Odometry | None = None  # the last step's
 
@@ -198,7 +197,6 @@ class Navigator:
                             self.message = f"{what} recognised ({decision.inliers} inliers); {self._approach_m:.1f} m to go"
                             self._goal_inliers.clear()
                             self._goal_spreads.clear()
-                            self._goal_unmeasured = 0
                             self._goal_best = -1.0
                             if leg.edge is None:
                                 self._goal_reached(decision.inliers, None, 0.0)
@@ -328,24 +326,23 @@ class Navigator:
         """Whether to stop on the goal's approach. The goal is recognised a little before it is
         reached, how far varies (the robot is not where the recording was: measured 0.1 and 2.0 m
         against 0.6 and 1.2 replayed). Where the goal image matches well the match says how far
-        it still is: its inliers spread less in this frame than in the goal image while the
-        goal is ahead (``spread``, None below :data:`GOAL_SPREAD_INLIERS`); the robot stops once
-        the median of the last three is down to :data:`GOAL_SPREAD_STOP`. Where it does not (a
-        plain wall; or not for :data:`GOAL_SPREAD_STALE` frames), from :data:`GOAL_ZONE_M` before
-        the replayed distance it drives on while the match improves (the median of the last three
-        frames: single frames drop out) and stops once it has not for :data:`GOAL_PAST_PEAK_M`. At the latest :data:`GOAL_EXTEND_M` past
-        the replayed distance."""
+        it still is: its inliers spread less in this frame than in the goal image while the goal
+        is ahead, in proportion to the metres left (``spread``, None below
+        :data:`GOAL_SPREAD_INLIERS`). A robust line through the spreads so far against the metres
+        approached (Theil-Sen: single frames are off by 0.1) says where they reach 0; the robot
+        stops there. Without enough of them (a plain wall), from :data:`GOAL_ZONE_M` before the
+        replayed distance it drives on while the match's inliers improve (the median of the last
+        three frames: single frames drop out) and stops once they have not for
+        :data:`GOAL_PAST_PEAK_M`. At the latest :data:`GOAL_EXTEND_M` past the replayed distance."""
         self._goal_inliers.append(int(inliers))
-        self._goal_unmeasured += 1
         if spread is not None:
-            self._goal_spreads.append(spread)
-            self._goal_unmeasured = 0
+            self._goal_spreads.append((approached, spread))
         if approached >= self._approach_m + GOAL_EXTEND_M:
             return True
-        if len(self._goal_spreads) == self._goal_spreads.maxlen and self._goal_unmeasured < GOAL_SPREAD_STALE:
-            ahead = float(np.median(self._goal_spreads))
-            self.message = f"goal recognised; its image matches {ahead:+.2f} larger (stop at {GOAL_SPREAD_STOP:+.2f})"
-            return ahead <= GOAL_SPREAD_STOP
+        at = _zero_crossing(self._goal_spreads)
+        if at is not None:
+            self.message = f"goal recognised; its image says it is {at - approached:.1f} m ahead"
+            return approached >= at
         score = float(np.median(self._goal_inliers))
         if approached < self._approach_m - GOAL_ZONE_M:
             self.message = f"goal recognised; {self._approach_m - approached:.1f} m to go"
@@ -411,6 +408,25 @@ class Navigator:
                 )
         else:
             self._disagree_since = None
+
+
+def _zero_crossing(readings: list[tuple[float, float]]) -> float | None:
+    """Where a robust line (Theil-Sen) through ``(x, y)`` readings crosses y = 0, if it falls with
+    x; None with fewer than :data:`GOAL_SPREAD_READINGS` readings or under :data:`GOAL_SPREAD_SPAN_M` of x."""
+    if len(readings) < GOAL_SPREAD_READINGS:
+        return None
+    x, y = np.array(readings).T
+    if x.max() - x.min() < GOAL_SPREAD_SPAN_M:
+        return None
+    i, j = np.triu_indices(len(x), 1)
+    far = x[j] - x[i] > 0.2
+    if not far.any():
+        return None
+    slope = float(np.median((y[j] - y[i])[far] / (x[j] - x[i])[far]))
+    if slope >= -1e-3:
+        return None
+    intercept = float(np.median(y - slope * x))
+    return -intercept / slope
 
 
 def _detection_info(controller: object) -> dict[str, Any] | None:
