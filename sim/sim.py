@@ -107,8 +107,8 @@ WALKER_CLEAR_M = 1.5  # ...once the robot's centre is this far behind them (not 
 
 
 class _Walker:
-    """A pedestrian walking its path. When the robot is right in front of it, it stops; if the robot
-    stays there it steps aside, as a person would, and passes it (on the side away from the robot,
+    """A pedestrian walking its path. When the robot is right in front of it, on its line, it stops;
+    if the robot stays there it steps aside, as a person would, and passes it (on the side away from the robot,
     or the other side if a wall is there), then steps back onto its path."""
 
     def __init__(self, path: Polyline, speed: float, phase: float) -> None:

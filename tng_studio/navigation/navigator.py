@@ -27,8 +27,8 @@ States (``NavEvent.state``)::
 * **approach**: a goal or crossing is usually recognised a little before it is reached. How far
   before was measured by replaying the recording through its recogniser (``approach_m``: the goal
   when it is set, each edge when its recogniser is trained); the robot drives on that far by
-  odometry, then turns (crossing). At the goal it drives on while the goal's match improves
-  and stops just past its best (:meth:`Navigator._goal_reached`).
+  odometry, then turns (crossing). At the goal it stops where the goal image's keypoints say
+  the image was taken, or just past the match's best (:meth:`Navigator._goal_reached`).
 * **arrived**: on the goal's vertex the goal recogniser replaces the edge's; once it is confirmed
   and approached the robot stops.
 
@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -54,6 +55,7 @@ from tng_studio.navigation.planner import Leg, Plan, PlanError, plan
 GOAL_SPREAD_INLIERS = 12  # inliers with the goal image that measure how far it still is (PairMatch.spread)...
 GOAL_SPREAD_READINGS = 6  # ...this many of them, over at least GOAL_SPREAD_SPAN_M of the approach, place the goal
 GOAL_SPREAD_SPAN_M = 0.5
+GOAL_SPREAD_KEPT = 40  # the line is fitted to the last this many (a robot held still by a person adds one a frame)
 GOAL_ZONE_M = 0.7  # on the goal's approach, from this far before where the recording says it is reached (approach_m)...
 GOAL_PAST_PEAK_M = 0.35  # ...the robot stops once the match has not improved for this far...
 GOAL_EXTEND_M = 2.0  # ...or this far beyond where the recording says it should be (approach_m), whichever is first
@@ -136,7 +138,8 @@ class Navigator:
         self._approach_from: tuple[float, float, float] = (0.0, 0.0, 0.0)  # odometry x, y, heading where the approach began
         self._approach_m = 0.0
         self._goal_inliers: deque[int] = deque(maxlen=3)  # the goal's last matches on its approach
-        self._goal_spreads: list[tuple[float, float]] = []  # (metres approached, the goal image's spread) on its approach
+        # (metres approached, the goal image's spread) on its approach, the last GOAL_SPREAD_KEPT
+        self._goal_spreads: deque[tuple[float, float]] = deque(maxlen=GOAL_SPREAD_KEPT)
         self._goal_best, self._goal_best_at = -1.0, 0.0  # their best median, and metres approached there
         self._odometry: Odometry | None = None  # the last step's
 
@@ -410,7 +413,7 @@ class Navigator:
             self._disagree_since = None
 
 
-def _zero_crossing(readings: list[tuple[float, float]]) -> float | None:
+def _zero_crossing(readings: Sequence[tuple[float, float]]) -> float | None:
     """Where a robust line (Theil-Sen) through ``(x, y)`` readings crosses y = 0, if it falls with
     x; None with fewer than :data:`GOAL_SPREAD_READINGS` readings or under :data:`GOAL_SPREAD_SPAN_M` of x."""
     if len(readings) < GOAL_SPREAD_READINGS:
