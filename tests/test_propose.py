@@ -86,18 +86,27 @@ def test_two_passes_are_aligned_from_matched_views_and_their_junction_found() ->
 # ---- a teaching session mapped by its odometry ----------------------------------------------------
 
 
-def test_path_meetings_on_the_office_route_lines_are_route_meetings(office) -> None:  # type: ignore[no-untyped-def]
+def _meetings_match_route_meetings(office, paths: dict, within: float) -> list:  # type: ignore[no-untyped-def]
+    """``path_meetings`` between every two of ``paths`` (one per office route): the 24 meetings of
+    ``route_meetings``, each within ``within`` metres of its route-line place. Returns them."""
     from sim.geometry import Polyline
     from tng_studio.teach import route_meetings
 
-    lines = {r.name: Polyline.of(r.waypoints, r.closed) for r in office.routes}
+    exact = {r.name: Polyline.of(r.waypoints, r.closed) for r in office.routes}
     truth = route_meetings(office)
-    got = [m for a in lines for b in lines if a != b for m in P.path_meetings(a, lines[a], b, lines[b])]
+    got = [m for a in paths for b in paths if a != b for m in P.path_meetings(a, paths[a], b, paths[b])]
     assert len(got) == len(truth) == 24
     for m in got:
-        here = lines[m.src].point_at(m.at)
-        near = min(float(np.linalg.norm(lines[m.src].point_at(t.at) - here)) for t in truth if (t.src, t.dst) == (m.src, m.dst))
-        assert near < 0.5, f"{m.src} -> {m.dst} at {m.at:.1f} m is {near:.2f} m from route_meetings'"
+        here = paths[m.src].point_at(m.at)
+        near = min(float(np.linalg.norm(exact[m.src].point_at(t.at) - here)) for t in truth if (t.src, t.dst) == (m.src, m.dst))
+        assert near < within, f"{m.src} -> {m.dst} at {m.at:.1f} m is {near:.2f} m from route_meetings'"
+    return got
+
+
+def test_path_meetings_on_the_office_route_lines_are_route_meetings(office) -> None:  # type: ignore[no-untyped-def]
+    from sim.geometry import Polyline
+
+    _meetings_match_route_meetings(office, {r.name: Polyline.of(r.waypoints, r.closed) for r in office.routes}, within=0.5)
 
 
 def _cut_corners(points: list[tuple[float, float]], radius: float, n: int = 12) -> list[np.ndarray]:
@@ -125,17 +134,9 @@ def test_path_meetings_round_the_outside_of_a_cut_corner(office) -> None:  # typ
     vertex). Driven paths cut corners, the outer one wider, so their arcs cross and, where the
     paths are nearest, the inner one still heads back the way T5 came."""
     from sim.geometry import Polyline
-    from tng_studio.teach import route_meetings
 
-    exact = {r.name: Polyline.of(r.waypoints, r.closed) for r in office.routes}
-    driven = {r.name: Polyline.of(_cut_corners(r.waypoints, 1.4 if r.name == "T5" else 0.4), True) for r in office.routes}
-    truth = route_meetings(office)
-    got = [m for a in driven for b in driven if a != b for m in P.path_meetings(a, driven[a], b, driven[b])]
-    assert len(got) == len(truth) == 24
-    for m in got:
-        here = driven[m.src].point_at(m.at)
-        near = min(float(np.linalg.norm(exact[m.src].point_at(t.at) - here)) for t in truth if (t.src, t.dst) == (m.src, m.dst))
-        assert near < 1.0, f"{m.src} -> {m.dst} at {m.at:.1f} m is {near:.2f} m from route_meetings'"
+    driven = {r.name: Polyline.of(np.array(_cut_corners(r.waypoints, 1.4 if r.name == "T5" else 0.4)), True) for r in office.routes}
+    got = _meetings_match_route_meetings(office, driven, within=1.0)
     # Not the other way: from the inside of a corner the outer loop, nearest, heads back.
     into_t5 = sorted(m.src for m in got if m.dst == "T5")
     assert into_t5 == ["T1", "T2", "T3", "T4"], into_t5
