@@ -101,7 +101,6 @@ class SafetyDriver:
         self.world, self.speed, self.replan = world, speed, replan
         self._follow(path, start)
         self.driving = False
-        self.replans = 0
         self.human_s = 0.0
         self.takeovers: list[Takeover] = []
         self.offset_m = 0.0
@@ -133,7 +132,6 @@ class SafetyDriver:
             # knows the way lets it go round again, on the path from here to the goal.
             try:
                 self._follow(self.replan(truth.pose), truth.pose)
-                self.replans += 1
             except PlanError:
                 self.replan = None
         command = self.expert.act(truth.pose, dt)  # keeps its place on the path every step
