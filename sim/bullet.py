@@ -511,9 +511,9 @@ class BulletScene:
         p, cid = pybullet, self.client
         return any(p.getContactPoints(self.robot, body, physicsClientId=cid) for body in [*self.static_bodies, *self.pedestrians])
 
-    def place_pedestrian(self, i: int, x: float, y: float, heading: float) -> None:
+    def place_pedestrian(self, i: int, x: float, y: float, heading: float, z: float = 0.0) -> None:
         quat = pybullet.getQuaternionFromEuler([0, 0, heading])
-        pybullet.resetBasePositionAndOrientation(self.pedestrians[i], [x, y, 0], quat, physicsClientId=self.client)
+        pybullet.resetBasePositionAndOrientation(self.pedestrians[i], [x, y, z], quat, physicsClientId=self.client)
 
     def render(self, pose: Pose2D) -> np.ndarray:
         """The onboard camera image (height, width, 3) uint8 for a robot at ``pose``."""

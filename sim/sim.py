@@ -32,6 +32,7 @@ class Command:
 
 
 STOP = Command(0.0, 0.0)
+PEDESTRIAN_HIDDEN_Z = -50.0  # where render(people=False) puts the pedestrians for one image: under the floor, out of view
 _NO_IMAGE = np.zeros((0, 0, 3), np.uint8)
 
 
@@ -277,9 +278,19 @@ class Sim:
         """The command actually applied after acceleration limits."""
         return self._command
 
-    def render(self, pose: Pose2D | None = None) -> np.ndarray:
-        """The camera image from the robot's pose (or any other pose, e.g. a goal)."""
-        return self.scene.render(pose or self._pose)
+    def render(self, pose: Pose2D | None = None, people: bool = True) -> np.ndarray:
+        """The camera image from the robot's pose (or any other pose, e.g. a goal); with
+        ``people=False`` the pedestrians are left out of this one image (a picture taken when the
+        corridor was clear). The simulation itself is not changed."""
+        if people or not self._walker_poses:
+            return self.scene.render(pose or self._pose)
+        for i in range(len(self._walker_poses)):
+            self.scene.place_pedestrian(i, 0.0, 0.0, 0.0, z=PEDESTRIAN_HIDDEN_Z)
+        try:
+            return self.scene.render(pose or self._pose)
+        finally:
+            for i, p in enumerate(self._walker_poses):
+                self.scene.place_pedestrian(i, p.x, p.y, p.theta)
 
     def clearance(self, pose: Pose2D) -> float:
         """Metres from the robot's footprint at ``pose`` to the nearest wall, prop or pedestrian."""

@@ -171,6 +171,21 @@ def test_pedestrians_walk_and_are_obstacles(office: World) -> None:
         assert sim.truth.clearance < 0.6
 
 
+def test_a_picture_without_people_leaves_them_out_of_that_image_only(office: World) -> None:
+    """A goal picture is taken when the corridor is clear: render(people=False) shows the place
+    without the person standing in it, and the person is back for the next frame."""
+    world = apply_variation(office, "workday", seed=2)
+    with Sim(world) as sim:
+        sim.reset(0, "T1")
+        p = sim._walker_poses[0]
+        camera = Pose2D(p.x - 2.0 * math.cos(p.theta), p.y - 2.0 * math.sin(p.theta), p.theta)  # 2 m behind them
+        with_them = sim.render(camera)
+        clear = sim.render(camera, people=False)
+        assert np.abs(with_them.astype(int) - clear.astype(int)).max(axis=2).astype(bool).mean() > 0.05
+        assert np.array_equal(sim.render(camera), with_them)
+        assert sim._walker_poses[0] == p
+
+
 def test_a_person_the_robot_stands_in_front_of_waits_then_walks_round_it(office: World) -> None:
     """A robot parked in a person's way does not hold them up for ever (nor they it): they stop,
     wait, step aside and pass it without touching it, then carry on along their path."""

@@ -100,7 +100,7 @@ def run_episode(
     goal_pose = route_pose(sim, spec.goal_route, spec.goal_m)
     start_pose = route_pose(sim, spec.start_route, spec.start_m)
     obs = sim.reset(spec.seed, start_pose)
-    goal_image = sim.render(goal_pose)
+    goal_image = sim.render(goal_pose, people=False)
 
     def failed(reason: str, path_m: float = 0.0) -> EpisodeResult:
         return EpisodeResult(

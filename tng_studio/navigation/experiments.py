@@ -108,11 +108,12 @@ def run_navigation(
     with Sim(world, SimConfig()) as sim:
 
         def recognisable(pose: Pose2D) -> bool:
-            return describe(sim.render(pose)).count >= min_goal_keypoints
+            return describe(sim.render(pose, people=False)).count >= min_goal_keypoints
 
-        # Starts and goals: random places on straight stretches, clear of furniture (draw_place),
-        # all drawn first with the people where a reset puts them, so every run of the experiment
-        # (another graph, other models, other code) drives the same episodes.
+        # Starts and goals: random places on straight stretches, clear of furniture (draw_place);
+        # goal pictures are taken with nobody in them, as an operator would pick one (episode.py).
+        # All are drawn first, after one reset, so every run of the experiment (another graph,
+        # other models, other code) drives the same episodes.
         sim.reset(experiment.seed)
         specs = []
         for src, dst in pairs:
