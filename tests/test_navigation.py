@@ -331,6 +331,26 @@ def test_the_robot_stops_at_the_goal_by_its_image(replayed: float, spread: bool)
     assert lo <= models.odometry.x <= hi, (models.odometry.x, event.message)
 
 
+def test_a_meeting_recognised_before_its_place_switches_controllers_at_the_place() -> None:
+    """Alongside (no turn), recognised 2 m before the place (the replay's approach_m): the robot
+    drives on with the source's controller and the target's takes over ALONGSIDE_LEAD_M before
+    the place, without stopping (measured: switched where recognised, 3.6 m early in T3's
+    corridor, g said T3, and the robot relocalised)."""
+    from tng_studio.navigation.navigator import ALONGSIDE_LEAD_M
+
+    models = _Scripted()
+    models.edges = [dataclasses.replace(models.edges[0], turn=0.0, approach_m=2.0)]
+    models.probabilities = lambda encoded: {"A": 0.0, "B": 1.0} if models.odometry.distance > 9.0 else {"A": 1.0, "B": 0.0}  # type: ignore[method-assign]
+    nav = Navigator(models, models.goal)  # type: ignore[arg-type]
+    commands = []
+    event = models.drive(nav, lambda e: commands.append((e.state, e.command[0])) or e.vertex == "B")
+    assert models.odometry.distance == pytest.approx(10.0 - ALONGSIDE_LEAD_M, abs=0.15), (models.odometry.distance, event.message)
+    states = [state for state, _ in commands]
+    assert "approach" in states
+    assert all(v > 0 for _, v in commands[states.index("approach") :]), "it stops"
+    assert nav.relocalisations == 0
+
+
 def test_a_hand_back_during_a_turn_relocalises_instead_of_resuming_the_count() -> None:
     models = _Scripted()
     nav = Navigator(models, models.goal)  # type: ignore[arg-type]

@@ -88,9 +88,10 @@ def test_two_passes_are_aligned_from_matched_views_and_their_junction_found() ->
 
 def _meetings_match_route_meetings(office, paths: dict, within: float) -> list:  # type: ignore[no-untyped-def]
     """``path_meetings`` between every two of ``paths`` (one per office route): the 24 meetings of
-    ``route_meetings``, each within ``within`` metres of its route-line place. Returns them."""
+    ``route_meetings``, each within ``within`` metres of its route-line place (an alongside one
+    up to 1 m more: it is left before the source's own corner). Returns them."""
     from sim.geometry import Polyline
-    from tng_studio.teach import route_meetings
+    from tng_studio.teach import TURNING, route_meetings
 
     exact = {r.name: Polyline.of(r.waypoints, r.closed) for r in office.routes}
     truth = route_meetings(office)
@@ -99,7 +100,8 @@ def _meetings_match_route_meetings(office, paths: dict, within: float) -> list: 
     for m in got:
         here = paths[m.src].point_at(m.at)
         near = min(float(np.linalg.norm(exact[m.src].point_at(t.at) - here)) for t in truth if (t.src, t.dst) == (m.src, m.dst))
-        assert near < within, f"{m.src} -> {m.dst} at {m.at:.1f} m is {near:.2f} m from route_meetings'"
+        allowed = within + (1.0 if abs(m.turn) <= TURNING else 0.0)
+        assert near < allowed, f"{m.src} -> {m.dst} at {m.at:.1f} m is {near:.2f} m from route_meetings'"
     return got
 
 
@@ -142,6 +144,27 @@ def test_path_meetings_round_the_outside_of_a_cut_corner(office) -> None:  # typ
     assert into_t5 == ["T1", "T2", "T3", "T4"], into_t5
 
 
+def test_an_alongside_meeting_is_left_before_the_sources_own_corner(office) -> None:  # type: ignore[no-untyped-def]
+    """Where the source turns away and the robot goes straight on into the other (T2 -> T1: T2
+    turns north where T1 comes down and turns west), a mark in the source's corner hands the robot
+    to the other's controller already turning (measured: 40° turned, a take-over). On driven
+    paths (corners cut) every alongside mark is at least 1 m before the source's corner, where
+    route_meetings marks them 0.5 m before it."""
+    from sim.geometry import Polyline
+    from tng_studio.teach import TURNING
+
+    exact = {r.name: Polyline.of(r.waypoints, r.closed) for r in office.routes}
+    driven = {r.name: Polyline.of(np.array(_cut_corners(r.waypoints, 1.4 if r.name == "T5" else 0.4)), True) for r in office.routes}
+    got = _meetings_match_route_meetings(office, driven, within=1.0)
+    alongside = [m for m in got if abs(m.turn) <= TURNING]
+    assert len(alongside) == 8
+    for m in alongside:
+        line = exact[m.src]
+        at, _ = line.project(driven[m.src].point_at(m.at))
+        corner = min(float(c) for c in line.cumulative[1:] if c > at)  # the source's next corner
+        assert corner - at >= 1.0, (m.src, m.dst, round(corner - at, 2))
+
+
 def test_the_rotation_scale_makes_closed_passes_whole_turns() -> None:
     from tng_studio.navigation.odomap import rotation_scale
 
@@ -179,5 +202,7 @@ def test_graph_propose_maps_a_session_and_finds_where_its_trajectories_meet(offi
     assert {(p["src"], p["dst"]) for p in got["proposals"]} == {("T1", "T4"), ("T4", "T1")}
     assert all(p["mapped"] and p["snapshot_frames"] for p in got["proposals"])
     assert got["score"]["precision"] == 1.0 and got["score"]["recall"] == 1.0
-    assert max(got["score"]["location_errors_m"]) < 0.75
+    # Both meetings run alongside: each is left before the source's own corner, up to 1 m before
+    # route_meetings' place (test_an_alongside_meeting_is_left_before_the_sources_own_corner).
+    assert max(got["score"]["location_errors_m"]) < 1.0
     assert 1.05 < got["timings"]["rotation_scale"] < 1.10  # closed laps calibrate the skid-steer's turns

@@ -21,14 +21,16 @@ States (``NavEvent.state``)::
   source's heading to the target's, measured when it was taught. The robot turns in place,
   measured by odometry, and stops turning once it has turned ``|turn| - turn_early_deg`` *and*
   the target vertex's classifier probability is at least ``turn_confident`` (or at ``|turn| +
-  tolerance`` regardless). Alongside meetings switch controllers without stopping. A person
-  who takes over during a turn and hands back (:meth:`Navigator.hand_back`) makes the navigator
-  relocalise; an approach they interrupted goes on if they left the robot on its way.
+  tolerance`` regardless). Alongside meetings switch controllers without stopping, at the place
+  (after their approach, below). A person who takes over during a turn and hands back
+  (:meth:`Navigator.hand_back`) makes the navigator relocalise; an approach they interrupted
+  goes on if they left the robot on its way.
 * **approach**: a goal or crossing is usually recognised a little before it is reached. How far
   before was measured by replaying the recording through its recogniser (``approach_m``: the goal
   when it is set, each edge when its recogniser is trained); the robot drives on that far by
-  odometry, then turns (crossing). At the goal it stops where the goal image's keypoints say
-  the image was taken, or just past the match's best (:meth:`Navigator._goal_reached`).
+  odometry, then turns (crossing) or switches controllers (alongside). At the goal it stops
+  where the goal image's keypoints say the image was taken, or just past the match's best
+  (:meth:`Navigator._goal_reached`).
 * **arrived**: on the goal's vertex the goal recogniser replaces the edge's; once it is confirmed
   and approached the robot stops.
 
@@ -52,6 +54,8 @@ from tng_studio.learning.recogniser import Confirmation, Decision, Recogniser, d
 from tng_studio.navigation.bundle import WINDOW_FRACTION, WINDOW_M, Goal, NavigationModels
 from tng_studio.navigation.planner import Leg, Plan, PlanError, plan
 
+APPROACH_MIN_M = 0.05  # a place recognised less than this before it is reached is acted on at once
+ALONGSIDE_LEAD_M = 0.7  # controllers are switched this far before an alongside meeting's place (Navigator._ahead)
 GOAL_SPREAD_INLIERS = 12  # inliers with the goal image that measure how far it still is (PairMatch.spread)...
 GOAL_SPREAD_READINGS = 6  # ...this many of them, over at least GOAL_SPREAD_SPAN_M of the approach, place the goal
 GOAL_SPREAD_SPAN_M = 0.5
@@ -174,7 +178,10 @@ class Navigator:
                 if self._goal_reached(decision.inliers, rec.match(features, 0).spread_if(GOAL_SPREAD_INLIERS), self._approached(odo)):
                     command = self._recognised(leg, observation)
             elif self._approached(odo) >= self._approach_m:
-                command = self._recognised(leg, observation)
+                if abs(math.degrees(leg.edge.turn)) > self.settings.turn_threshold_deg:
+                    command = self._recognised(leg, observation)
+                else:
+                    self._recognised(leg, observation)  # alongside: the next controller takes over next step, no stop
         elif self.state in (FOLLOW, UNSURE):
             assert self.current is not None
             leg = self.current.leg
@@ -192,18 +199,21 @@ class Navigator:
                     decision, what = self._check(observation.image, encoded.pooled[0], leg)
                     rec_info = self._rec_info(decision, what, leg)
                     if self._confirm.update(decision.fired):
-                        if leg.edge is None or abs(math.degrees(leg.edge.turn)) > self.settings.turn_threshold_deg:
-                            # The goal, or a crossing: go on until the view matches best, then stop or turn.
+                        ahead = self._ahead(leg)
+                        alongside = leg.edge is not None and abs(math.degrees(leg.edge.turn)) <= self.settings.turn_threshold_deg
+                        if not alongside or ahead > APPROACH_MIN_M:
+                            # The goal, a crossing, or a meeting recognised well before its place: go
+                            # on to the place, then stop, turn or switch controllers.
                             self.state = APPROACH
                             self._approach_from = (odo.x, odo.y, odo.theta)
-                            self._approach_m = self.goal.approach_m if leg.edge is None else leg.edge.approach_m
+                            self._approach_m = ahead
                             self.message = f"{what} recognised ({decision.inliers} inliers); {self._approach_m:.1f} m to go"
                             self._goal_inliers.clear()
                             self._goal_spreads.clear()
                             self._goal_best = -1.0
                             if leg.edge is None:
                                 self._goal_reached(decision.inliers, None, 0.0)
-                            elif self._approach_m <= 0.05:
+                            elif self._approach_m <= APPROACH_MIN_M:
                                 command = self._recognised(leg, observation)
                         else:
                             self._recognised(leg, observation)  # alongside: the next controller takes over next step, no stop
@@ -355,6 +365,19 @@ class Navigator:
         since = approached - self._goal_best_at
         self.message = f"goal recognised; match {score:.0f} inliers, best {self._goal_best:.0f} {since:.2f} m ago"
         return since >= GOAL_PAST_PEAK_M
+
+    def _ahead(self, leg: Leg) -> float:
+        """Metres from where ``leg``'s place is recognised to where the robot acts on it: the replayed
+        ``approach_m``; for a meeting it runs on into (alongside) up to :data:`ALONGSIDE_LEAD_M`
+        less. Switched where recognised, T4's controller took over 3.6 m before T4 began, in T3's
+        corridor, g said T3 and the robot relocalised; switched at the place, a source already
+        turning away in a driven corner (it begins about 0.7 m before the line's) hands over a
+        robot that turns on."""
+        if leg.edge is None:
+            return self.goal.approach_m
+        if abs(math.degrees(leg.edge.turn)) > self.settings.turn_threshold_deg:
+            return leg.edge.approach_m
+        return max(leg.edge.approach_m - ALONGSIDE_LEAD_M, 0.0)
 
     def _approached(self, odo: Odometry) -> float:
         """Metres driven since the approach began, along the heading it began with (a person who

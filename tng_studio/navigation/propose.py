@@ -481,6 +481,8 @@ PATH_ENTERING = math.radians(150)  # and right where it is entered not back the 
 CORNER_BEFORE, CORNER_AFTER = 1.0, 3.0  # metres of the other path before and after its nearest point where its corner is read
 CORNER_TURN = math.radians(60)  # the other path turns at least this much there: a corner
 CORNER_A = 1.5  # metres before and after where the robot's own turn there is read
+ALONGSIDE_AHEAD = 0.8  # an alongside mark is not moved to where the robot's path this far on...
+ALONGSIDE_OWN_TURN = math.radians(25)  # ...heads this much away from its heading there (its own corner)
 
 
 def _headings(line: Polyline, s: np.ndarray, half: float = 0.5) -> np.ndarray:
@@ -531,15 +533,21 @@ def path_meetings(src: str, a: Polyline, dst: str, b: Polyline, step: float = 0.
     ok = ok | corner
     hits = [(float(s[i]), float(sb[i]), float(turn[i]), float(d[i])) if ok[i] else None for i in range(len(s))]
     out = []
+    own_turn = np.abs((_headings(a, s + ALONGSIDE_AHEAD) - h + np.pi) % (2 * np.pi) - np.pi)
     for m in meetings_from_hits(src, dst, hits, a.closed):
         if abs(m.turn) <= TURNING:
             # Where one path continues into the other the stretch begins where they come within
-            # PATH_NEAR; the robot leaves where they are as close as route lines are at a meeting.
+            # PATH_NEAR; the robot leaves where they are as close as route lines are at a meeting,
+            # but before its own path turns away (measured: a T2 -> T1 mark in T2's corner handed
+            # the robot to T1's controller already turning, and it turned on into a take-over).
             i = round(m.at / step) % len(s)
             for _ in range(len(s)):
                 if not ok[i] or d[i] <= ROUTE_NEAR:
                     break
-                i = (i + 1) % len(s)
+                j = (i + 1) % len(s)
+                if own_turn[j] > ALONGSIDE_OWN_TURN:
+                    break
+                i = j
             if ok[i]:
                 m = Meeting(m.src, m.dst, float(s[i]), m.entry, m.turn)
         out.append(m)
