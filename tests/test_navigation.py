@@ -134,6 +134,31 @@ def test_a_robot_that_went_past_its_goal_is_driven_round_again_not_left_standing
     assert math.dist(goal.xy, line.pose_at(driver.plan.legs[0].to_m).xy) < 1e-6
 
 
+def test_a_robot_that_backing_out_does_not_free_is_steered_back_to_the_path(office: World) -> None:
+    """Pressed against a wall the safety driver backs out; a robot still touching it after
+    BACK_OUT_S (backing along the wall it touches) is steered back towards the path for a while,
+    then backed out again (measured: a robot backed along a wall for 100 s, to the time limit)."""
+    from tng_studio.navigation.safety import BACK_OUT_S, REVERSE_MPS, STEER_OUT_S
+
+    route = office.route("T1")
+    line = Polyline.of(route.waypoints, route.closed)
+    driver = SafetyDriver(office, Plan((Leg("T1", 0.0, 20.0, 20.0, None),)), line.pose_at(2.0), SafetySettings())
+    p = line.pose_at(3.0)
+    against = Pose2D(p.x - 0.6 * math.sin(p.theta), p.y + 0.6 * math.cos(p.theta), p.theta + 0.3)  # off the path, turned away
+    dt = 0.1
+    commands = [driver.update(GroundTruth(against, 0.0, True, 0.0, k * dt), dt) for k in range(int(2 * (BACK_OUT_S + STEER_OUT_S) / dt))]
+    assert all(c is not None for c in commands)
+    backing = [c.v == REVERSE_MPS and c.w == 0.0 for c in commands if c is not None]
+    n_back, n_steer = round(BACK_OUT_S / dt), round(STEER_OUT_S / dt)
+    assert backing == ([True] * n_back + [False] * n_steer) * 2, backing
+    steering = [c for c in commands[n_back : n_back + n_steer] if c is not None]
+    assert all(c.w < 0 for c in steering), steering  # turning back towards the path, on its right
+    # Free of the wall, the count starts again: the next touch backs out first.
+    driver.update(GroundTruth(against, 0.0, False, 0.3, 10.0), dt)
+    again = driver.update(GroundTruth(against, 0.0, True, 0.0, 10.1), dt)
+    assert again is not None and again.v == REVERSE_MPS
+
+
 def test_safety_driver_takes_over_off_the_path_and_hands_back_on_it(office: World) -> None:
     route = office.route("T1")
     line = Polyline.of(route.waypoints, route.closed)

@@ -25,7 +25,9 @@ from sim.world import Pose2D, Route, World
 from tng_studio.navigation.planner import GraphEdge, Plan, PlanError, plan
 from tng_studio.teach import route_meetings
 
-REVERSE_MPS = -0.3  # the safety driver backs out of a collision at this speed
+REVERSE_MPS = -0.3  # the safety driver backs out of a collision at this speed...
+BACK_OUT_S = 1.5  # ...for this long, then steers back to the path for STEER_OUT_S, and so on while it touches
+STEER_OUT_S = 1.5
 BEYOND_GOAL_M = 8.0  # the safety driver's path runs on past the goal (an overshoot is the navigator's failure, not a stop)
 
 
@@ -105,6 +107,7 @@ class SafetyDriver:
         self.takeovers: list[Takeover] = []
         self.offset_m = 0.0
         self.heading_deg = 0.0
+        self._touching_s = 0.0  # seconds in collision, in a row
 
     def _follow(self, path: Plan, pose: Pose2D) -> None:
         self.plan = path
@@ -152,10 +155,15 @@ class SafetyDriver:
             self.driving = False
             return None
         self.human_s += dt
-        if truth.collision:
-            # Pressed against something (a wall, a moved prop, a pedestrian): back out first, as a person would.
-            return Command(REVERSE_MPS, 0.0)
-        return command
+        if not truth.collision:
+            self._touching_s = 0.0
+            return command
+        # Pressed against something (a wall, a moved prop, a pedestrian): back out first, as a
+        # person would; if that does not free it, steer back towards the path, then back out
+        # again (measured: backing on along a wall it touched kept one robot touching it for 100 s).
+        phase = self._touching_s % (BACK_OUT_S + STEER_OUT_S)
+        self._touching_s += dt
+        return Command(REVERSE_MPS, 0.0) if phase < BACK_OUT_S else command
 
 
 def plan_truth(world: World, taught: Sequence[GraphEdge], start: Pose2D, goal: Pose2D, start_route: str, goal_route: str) -> Plan:
