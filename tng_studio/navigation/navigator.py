@@ -21,8 +21,8 @@ States (``NavEvent.state``)::
   source's heading to the target's, measured when it was taught. The robot turns in place,
   measured by odometry, and stops turning once it has turned ``|turn| - turn_early_deg`` *and*
   the target vertex's classifier probability is at least ``turn_confident`` (or at ``|turn| +
-  tolerance`` regardless). Alongside meetings switch controllers without stopping, at the place
-  (after their approach, below). A person who takes over during a turn and hands back
+  tolerance`` regardless). Alongside meetings switch controllers without stopping, just before
+  the place (after their approach, below). A person who takes over during a turn and hands back
   (:meth:`Navigator.hand_back`) makes the navigator relocalise; an approach they interrupted
   goes on if they left the robot on its way.
 * **approach**: a goal or crossing is usually recognised a little before it is reached. How far
@@ -52,7 +52,7 @@ from sim.geometry import wrap_angle
 from sim.sim import STOP, Command, Observation, Odometry
 from tng_studio.learning.recogniser import Confirmation, Decision, Recogniser, describe
 from tng_studio.navigation.bundle import WINDOW_FRACTION, WINDOW_M, Goal, NavigationModels
-from tng_studio.navigation.planner import Leg, Plan, PlanError, plan
+from tng_studio.navigation.planner import GraphEdge, Leg, Plan, PlanError, plan
 
 APPROACH_MIN_M = 0.05  # a place recognised less than this before it is reached is acted on at once
 ALONGSIDE_LEAD_M = 0.7  # controllers are switched this far before an alongside meeting's place (Navigator._ahead)
@@ -178,7 +178,7 @@ class Navigator:
                 if self._goal_reached(decision.inliers, rec.match(features, 0).spread_if(GOAL_SPREAD_INLIERS), self._approached(odo)):
                     command = self._recognised(leg, observation)
             elif self._approached(odo) >= self._approach_m:
-                if abs(math.degrees(leg.edge.turn)) > self.settings.turn_threshold_deg:
+                if self._turns(leg.edge):
                     command = self._recognised(leg, observation)
                 else:
                     self._recognised(leg, observation)  # alongside: the next controller takes over next step, no stop
@@ -200,8 +200,7 @@ class Navigator:
                     rec_info = self._rec_info(decision, what, leg)
                     if self._confirm.update(decision.fired):
                         ahead = self._ahead(leg)
-                        alongside = leg.edge is not None and abs(math.degrees(leg.edge.turn)) <= self.settings.turn_threshold_deg
-                        if not alongside or ahead > APPROACH_MIN_M:
+                        if leg.edge is None or self._turns(leg.edge) or ahead > APPROACH_MIN_M:
                             # The goal, a crossing, or a meeting recognised well before its place: go
                             # on to the place, then stop, turn or switch controllers.
                             self.state = APPROACH
@@ -311,7 +310,7 @@ class Navigator:
             return STOP
         e = leg.edge
         self.leg_index += 1
-        if abs(math.degrees(e.turn)) > self.settings.turn_threshold_deg:
+        if self._turns(e):
             self.state = TURN
             self._turn_from = obs.odometry.theta
             self._turn_target = e.turn
@@ -375,9 +374,14 @@ class Navigator:
         robot that turns on."""
         if leg.edge is None:
             return self.goal.approach_m
-        if abs(math.degrees(leg.edge.turn)) > self.settings.turn_threshold_deg:
+        if self._turns(leg.edge):
             return leg.edge.approach_m
         return max(leg.edge.approach_m - ALONGSIDE_LEAD_M, 0.0)
+
+    def _turns(self, edge: GraphEdge) -> bool:
+        """Whether the robot turns in place at ``edge`` (a crossing), rather than running on into
+        the next trajectory (alongside)."""
+        return abs(math.degrees(edge.turn)) > self.settings.turn_threshold_deg
 
     def _approached(self, odo: Odometry) -> float:
         """Metres driven since the approach began, along the heading it began with (a person who
