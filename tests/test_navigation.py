@@ -356,7 +356,7 @@ def test_the_robot_stops_at_the_goal_by_its_image(replayed: float, spread: bool)
     assert lo <= models.odometry.x <= hi, (models.odometry.x, event.message)
 
 
-def test_a_meeting_recognised_before_its_place_switches_controllers_at_the_place() -> None:
+def test_a_meeting_recognised_before_its_place_switches_controllers_just_before_it() -> None:
     """Alongside (no turn), recognised 2 m before the place (the replay's approach_m): the robot
     drives on with the source's controller and the target's takes over ALONGSIDE_LEAD_M before
     the place, without stopping (measured: switched where recognised, 3.6 m early in T3's

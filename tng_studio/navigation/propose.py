@@ -533,7 +533,6 @@ def path_meetings(src: str, a: Polyline, dst: str, b: Polyline, step: float = 0.
     ok = ok | corner
     hits = [(float(s[i]), float(sb[i]), float(turn[i]), float(d[i])) if ok[i] else None for i in range(len(s))]
     out = []
-    own_turn = np.abs((_headings(a, s + ALONGSIDE_AHEAD) - h + np.pi) % (2 * np.pi) - np.pi)
     for m in meetings_from_hits(src, dst, hits, a.closed):
         if abs(m.turn) <= TURNING:
             # Where one path continues into the other the stretch begins where they come within
@@ -545,7 +544,7 @@ def path_meetings(src: str, a: Polyline, dst: str, b: Polyline, step: float = 0.
                 if not ok[i] or d[i] <= ROUTE_NEAR:
                     break
                 j = (i + 1) % len(s)
-                if own_turn[j] > ALONGSIDE_OWN_TURN:
+                if abs(wrap_angle(float(_headings(a, s[j : j + 1] + ALONGSIDE_AHEAD)[0] - h[j]))) > ALONGSIDE_OWN_TURN:
                     break
                 i = j
             if ok[i]:
