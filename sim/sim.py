@@ -144,9 +144,16 @@ class _Walker:
     def pose(self) -> Pose2D:
         p = self.path.pose_at(self.s)
         theta = p.theta if self.direction > 0 else p.theta + math.pi
-        # Left of the walking direction; the path's own left when walked forwards.
+        if self.offset == 0.0:
+            return Pose2D(p.x, p.y, theta)
+        # Left of the walking direction; the path's own left when walked forwards. "Left" is read
+        # across the path's chord from |offset| behind to |offset| ahead, so a person stepped
+        # aside walks round the path's corners; read at the point, it turns with the corner at
+        # once (measured: 1.8 m in one step, into a robot, which it knocked over).
+        a, b = self.path.point_at(self.s - abs(self.offset)), self.path.point_at(self.s + abs(self.offset))
+        along = math.atan2(float(b[1] - a[1]), float(b[0] - a[0])) if np.linalg.norm(b - a) > 1e-6 else p.theta
         side = self.offset * self.direction
-        return Pose2D(p.x - side * math.sin(p.theta), p.y + side * math.cos(p.theta), theta)
+        return Pose2D(p.x - side * math.sin(along), p.y + side * math.cos(along), theta)
 
     def _sidestep(self, robot_xy: tuple[float, float], free: Callable[[Pose2D], bool]) -> float:
         """The offset (metres, + left of the walking direction) that passes the robot at

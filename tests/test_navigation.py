@@ -356,6 +356,55 @@ def test_the_robot_stops_at_the_goal_by_its_image(replayed: float, spread: bool)
     assert lo <= models.odometry.x <= hi, (models.odometry.x, event.message)
 
 
+def test_a_goal_just_past_a_corner_is_approached_round_it() -> None:
+    """The goal lies 0.4 m past a corner of its trajectory and is recognised 2 m before it: the
+    metres approached follow the robot round the corner (counted along its heading they stopped
+    growing there, and the robot drove on past the goal)."""
+
+    class Cornering:  # straight on, a quarter circle of 1 m radius from 9 m on, then straight again
+        def act(self, encoded: Any) -> Command:
+            d = models.odometry.distance
+            return Command(0.5, 0.5 if 9.0 <= d < 9.0 + math.pi / 2 else 0.0)
+
+    class GoalAlong(_GoalMatch):  # the match peaks where the goal is along the path driven
+        def _inliers(self) -> int:
+            return 0 if self.calls % 4 == 0 else max(0, round(30 - 8 * abs(self.models.odometry.distance - self.at)))
+
+    models = _Scripted()
+    models.controllers = {"A": Cornering(), "B": Cornering()}  # type: ignore[dict-item]
+    at = 9.0 + math.pi / 2 + 0.4
+    models.goal = Goal("A", at, {"A": 1.0, "B": 0.0}, GoalAlong(models, at=at, spread=False), np.zeros((1, 1, 3), np.uint8), approach_m=1.2)  # type: ignore[arg-type]
+    nav = Navigator(models, models.goal)  # type: ignore[arg-type]
+    event = models.drive(nav, lambda e: e.state == "arrived")
+    assert at <= models.odometry.distance <= at + 0.7, (models.odometry.distance, event.message)  # plain wall: stops past the peak
+
+
+def test_a_robot_localised_just_past_its_goal_with_the_goal_in_view_has_arrived() -> None:
+    """A person drove the robot a little past the goal, or its approach ran on: localised on the
+    goal's trajectory up to GOAL_BEHIND_M past it, with the goal in view, it has arrived (a plan
+    from there is a lap of the building). Without the goal in view it plans as before."""
+    from tng_studio.navigation.navigator import GOAL_BEHIND_M
+
+    class InView:
+        settings = type("Settings", (), {"min_inliers": 15, "features": FeatureSettings()})()
+
+        def __init__(self, seen: bool) -> None:
+            self.seen = seen
+
+        def check(self, image: Any) -> Decision:
+            return Decision(self.seen, 30 if self.seen else 3, 40, 0, 0.75, "in view" if self.seen else "not in view")
+
+    for past, seen, arrived in ((0.3, True, True), (0.3, False, False), (GOAL_BEHIND_M + 0.5, True, False)):
+        models = _Scripted()
+        models.goal = Goal("A", 20.0, {"A": 1.0, "B": 0.0}, InView(seen), np.zeros((1, 1, 3), np.uint8))  # type: ignore[arg-type]
+        models.locate = lambda vertex, pooled, at=20.0 + past: at  # type: ignore[method-assign]
+        nav = Navigator(models, models.goal)  # type: ignore[arg-type]
+        event = models.drive(nav, lambda e: e.state != "localise")
+        assert (event.state == "arrived") == arrived, (past, seen, event.state, event.message)
+        if arrived:
+            assert "past the goal" in event.message and event.command == (0.0, 0.0)
+
+
 def test_a_meeting_recognised_before_its_place_switches_controllers_just_before_it() -> None:
     """Alongside (no turn), recognised 2 m before the place (the replay's approach_m): the robot
     drives on with the source's controller and the target's takes over ALONGSIDE_LEAD_M before

@@ -211,6 +211,26 @@ def test_a_person_the_robot_stands_in_front_of_waits_then_walks_round_it(office:
         assert walker.offset == pytest.approx(0.0, abs=0.05)  # back on its path
 
 
+def test_a_person_stepped_aside_walks_round_a_corner_of_their_path() -> None:
+    """Stepped aside (passing the robot) a person goes on along their path; where it turns a
+    corner they walk round it, not jump (read at the point, the 1.3 m step aside turned with the
+    corner at once: 1.8 m in one step)."""
+    from sim.geometry import Polyline
+    from sim.sim import _Walker
+
+    corner = Polyline.of(np.array([[0.0, 0.0], [0.0, 10.0], [-10.0, 10.0]]), closed=False)  # north, then west
+    walker = _Walker(corner, speed=1.2, phase=7.0)
+    for offset in (1.3, -1.3):  # inside and outside the corner
+        walker.offset = offset
+        poses = []
+        for k in range(61):  # 6 m along the path, at 1.2 m/s in 0.1 s steps
+            walker.s = 7.0 + 0.12 * k
+            poses.append(walker.pose())
+        steps = [math.dist(a.xy, b.xy) for a, b in zip(poses, poses[1:])]
+        assert max(steps) < 3.0 * 0.12, (offset, max(steps))
+        assert math.dist(poses[0].xy, (-offset, 7.0)) < 1e-6 and math.dist(poses[-1].xy, (-4.2, 10.0 - offset)) < 1e-6  # aside, on either leg
+
+
 def test_step_before_reset_is_a_clear_error(office: World) -> None:
     with Sim(office, SimConfig(render=False)) as sim, pytest.raises(Exception, match="call reset"):
         sim.step(Command())

@@ -63,6 +63,7 @@ GOAL_SPREAD_KEPT = 40  # the line is fitted to the last this many (a robot held 
 GOAL_ZONE_M = 0.7  # on the goal's approach, from this far before where the recording says it is reached (approach_m)...
 GOAL_PAST_PEAK_M = 0.35  # ...the robot stops once the match has not improved for this far...
 GOAL_EXTEND_M = 2.0  # ...or this far beyond where the recording says it should be (approach_m), whichever is first
+GOAL_BEHIND_M = 1.0  # localised on the goal's vertex at most this far past it, with the goal in view: arrived
 APPROACH_RESUME_DEG = 20.0  # an approach a person interrupted goes on if they left the robot turned less than this...
 APPROACH_RESUME_M = 1.0  # ...and no further than this past where it was to stop or turn
 
@@ -140,6 +141,9 @@ class Navigator:
         self._turn_from: float | None = None
         self._turn_target: float = 0.0
         self._approach_from: tuple[float, float, float] = (0.0, 0.0, 0.0)  # odometry x, y, heading where the approach began
+        # Metres driven forward since, step by step along the robot's heading (_advance): round a
+        # corner too (a goal just past one); a person who backed the robot out took those back.
+        self._approach_done = 0.0
         self._approach_m = 0.0
         self._goal_inliers: deque[int] = deque(maxlen=3)  # the goal's last matches on its approach
         # (metres approached, the goal image's spread) on its approach, the last GOAL_SPREAD_KEPT
@@ -161,7 +165,10 @@ class Navigator:
         rec_info: dict[str, Any] | None = None
         det_info: dict[str, Any] | None = None
         command = STOP
-        odo = self._odometry = observation.odometry
+        odo = observation.odometry
+        if self.state == APPROACH and self._odometry is not None:
+            self._approach_done += _advance(self._odometry, odo)
+        self._odometry = odo
         if self.state in (LOCALISE, LOST):
             command = self._localise(encoded.pooled[0], probs, observation)
         elif self.state == TURN:
@@ -175,9 +182,9 @@ class Navigator:
                 features = describe(observation.image, rec.settings.features)
                 decision = rec.check_features(features)
                 rec_info = self._rec_info(decision, "goal", leg)
-                if self._goal_reached(decision.inliers, rec.match(features, 0).spread_if(GOAL_SPREAD_INLIERS), self._approached(odo)):
+                if self._goal_reached(decision.inliers, rec.match(features, 0).spread_if(GOAL_SPREAD_INLIERS), self._approach_done):
                     command = self._recognised(leg, observation)
-            elif self._approached(odo) >= self._approach_m:
+            elif self._approach_done >= self._approach_m:
                 if self._turns(leg.edge):
                     command = self._recognised(leg, observation)
                 else:
@@ -205,6 +212,7 @@ class Navigator:
                             # on to the place, then stop, turn or switch controllers.
                             self.state = APPROACH
                             self._approach_from = (odo.x, odo.y, odo.theta)
+                            self._approach_done = 0.0
                             self._approach_m = ahead
                             self.message = f"{what} recognised ({decision.inliers} inliers); {self._approach_m:.1f} m to go"
                             self._goal_inliers.clear()
@@ -260,6 +268,12 @@ class Navigator:
             self.state, self.message = LOST, f"lost: cannot tell the trajectory (g: {top}); drive me onto a taught route"
             return STOP
         at = self.models.locate(vertex, mean_f)
+        past = at - self.goal.at_m
+        if vertex == self.goal.vertex and 0.0 <= past <= GOAL_BEHIND_M and self.goal.recogniser.check(obs.image).fired:
+            # Just past the goal (a person drove it there, or the approach overran), and it is in
+            # view: here is where it was to stop; a plan from here would be a lap of the building.
+            self.state, self.message = ARRIVED, f"arrived: localised {past:.1f} m past the goal on {vertex}, and the goal is recognised"
+            return STOP
         try:
             self.plan = plan(self.models.edges, self.models.lengths, (vertex, at), (self.goal.vertex, self.goal.at_m))
         except PlanError as exc:
@@ -383,12 +397,6 @@ class Navigator:
         the next trajectory (alongside)."""
         return abs(math.degrees(edge.turn)) > self.settings.turn_threshold_deg
 
-    def _approached(self, odo: Odometry) -> float:
-        """Metres driven since the approach began, along the heading it began with (a person who
-        backed the robot out of a collision took those metres back)."""
-        x0, y0, theta0 = self._approach_from
-        return (odo.x - x0) * math.cos(theta0) + (odo.y - y0) * math.sin(theta0)
-
     def hand_back(self) -> None:
         """A person drove the robot for a while (a take-over) and hands it back. An approach they
         interrupted goes on if they left the robot heading as it was and not past the place
@@ -398,7 +406,7 @@ class Navigator:
         odo = self._odometry
         if self.state == APPROACH and odo is not None:
             turned = abs(wrap_angle(odo.theta - self._approach_from[2]))
-            done = self._approached(odo)
+            done = self._approach_done
             if turned <= math.radians(APPROACH_RESUME_DEG) and done <= self._approach_m + APPROACH_RESUME_M:
                 self.message = f"handed back during the approach: {max(self._approach_m - done, 0.0):.1f} m to go"
                 return
@@ -438,6 +446,13 @@ class Navigator:
                 )
         else:
             self._disagree_since = None
+
+
+def _advance(before: Odometry, after: Odometry) -> float:
+    """Metres driven forward (negative: backward) from one odometry reading to the next, along
+    the heading between them."""
+    theta = before.theta + wrap_angle(after.theta - before.theta) / 2.0
+    return (after.x - before.x) * math.cos(theta) + (after.y - before.y) * math.sin(theta)
 
 
 def _zero_crossing(readings: Sequence[tuple[float, float]]) -> float | None:
