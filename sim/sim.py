@@ -105,6 +105,7 @@ WALKER_PASS_M = 1.0  # ...keeping this far to the side of the robot's centre
 WALKER_IN_WAY_M = 0.9  # the robot is in a person's way when its centre is this near their line, ahead of them
 WALKER_SIDESTEP_MPS = 0.6  # how fast a person steps aside (and back once past)...
 WALKER_CLEAR_M = 1.5  # ...once the robot's centre is this far behind them (not across its bumper)
+WALKER_GAP_M = 0.05  # a person takes no step that brings them nearer the robot than this
 
 
 class _Walker:
@@ -118,13 +119,37 @@ class _Walker:
         self.waited = 0.0
         self.offset = 0.0  # metres to the left of the path (while passing the robot)
         self.target = 0.0
+        self.blocked = False  # the last step would have brought them against the robot
 
-    def advance(self, dt: float, robot_xy: tuple[float, float], free: Callable[[Pose2D], bool] | None = None) -> Pose2D:
+    def advance(
+        self,
+        dt: float,
+        robot_xy: tuple[float, float],
+        free: Callable[[Pose2D], bool] | None = None,
+        gap: Callable[[Pose2D], float] | None = None,
+    ) -> Pose2D:
+        """One step along the path. ``gap(pose)``: metres from a person standing at ``pose`` to
+        the robot; they take no step that brings them nearer it than :data:`WALKER_GAP_M` (a
+        person does not walk into a robot; a pedestrian is moved, not pushed, so it would shove it
+        with no limit: measured, two robots knocked over, one stood on end)."""
+        before = (self.s, self.direction, self.offset)
+        here = self._step(dt, robot_xy, free)
+        if gap is not None:
+            after = self.pose()
+            self.blocked = gap(after) < WALKER_GAP_M and gap(after) < gap(here)
+            if self.blocked:  # stand, and after a while walk round it (as if it stood in the way)
+                self.s, self.direction, self.offset = before
+                return here
+            return after
+        return self.pose()
+
+    def _step(self, dt: float, robot_xy: tuple[float, float], free: Callable[[Pose2D], bool] | None) -> Pose2D:
+        """Move along the path (or aside); returns where the person was."""
         here = self.pose()
         c, s = math.cos(here.theta), math.sin(here.theta)
         dx, dy = robot_xy[0] - here.x, robot_xy[1] - here.y
         ahead, lateral = dx * c + dy * s, -dx * s + dy * c
-        in_way = 0 < ahead < 1.3 and abs(lateral) < WALKER_IN_WAY_M  # the robot right in front, on their line
+        in_way = (0 < ahead < 1.3 and abs(lateral) < WALKER_IN_WAY_M) or self.blocked  # the robot right in front, on their line
         if in_way:
             self.waited += dt
             if self.waited >= WALKER_PATIENCE_S and free is not None and abs(self.offset - self.target) < 0.05:
@@ -139,7 +164,7 @@ class _Walker:
             if not self.path.closed and not 0 <= self.s <= self.path.length:
                 self.direction = -self.direction  # open paths are walked back and forth
                 self.s = min(max(self.s, 0.0), self.path.length)
-        return self.pose()
+        return here
 
     def pose(self) -> Pose2D:
         p = self.path.pose_at(self.s)
@@ -352,7 +377,14 @@ class Sim:
         return corners
 
     def _move_walkers(self, dt: float, robot: Pose2D) -> None:
-        self._walker_poses = [w.advance(dt, robot.xy, self._walker_free) for w in self._walkers]
+        body = rectangle_corners(robot.x, robot.y, robot.theta, *ROBOT_FOOTPRINT)
+
+        def gap(pose: Pose2D) -> float:
+            if math.dist(pose.xy, robot.xy) > 2.0:
+                return math.inf
+            return rectangles_clearance(body, rectangle_corners(pose.x, pose.y, pose.theta, PEDESTRIAN_SIZE[0], PEDESTRIAN_SIZE[1])[None])
+
+        self._walker_poses = [w.advance(dt, robot.xy, self._walker_free, gap) for w in self._walkers]
         for i, p in enumerate(self._walker_poses):
             self.scene.place_pedestrian(i, p.x, p.y, p.theta)
 

@@ -211,6 +211,25 @@ def test_a_person_the_robot_stands_in_front_of_waits_then_walks_round_it(office:
         assert walker.offset == pytest.approx(0.0, abs=0.05)  # back on its path
 
 
+def test_a_person_stepping_back_onto_their_path_does_not_walk_into_the_robot(office: World) -> None:
+    """A person who stepped aside steps back onto their path where the robot now stands: they stop
+    short of it. (Measured in Table 2: a pedestrian is moved, not pushed, so stepping back they
+    pressed a robot into the wall behind it with 300 kN, and it flew 4 m up and landed on end.)"""
+    world = apply_variation(office, "workday", seed=2)
+    with Sim(world, SimConfig(render=False)) as sim:
+        sim.reset(0, "T1")
+        walker = sim._walkers[0]  # where that one was, 1.5 m aside and stepping back
+        walker.s, walker.direction, walker.offset, walker.target, walker.waited = 160.617, 1.0, 1.533, -0.168, 0.2
+        robot = Pose2D(21.959, 2.894, -1.164)  # just by their path, its bumper near the wall
+        sim.teleport(robot)
+        touched = 0
+        for _ in range(int(3.0 / sim.dt)):
+            sim.step(Command(0.0, 0.0))
+            touched += sim.collision
+        assert touched == 0
+        assert math.dist(sim.pose.xy, robot.xy) < 0.05  # nobody shoved it
+
+
 def test_a_person_stepped_aside_walks_round_a_corner_of_their_path() -> None:
     """Stepped aside (passing the robot) a person goes on along their path; where it turns a
     corner they walk round it, not jump (read at the point, the 1.3 m step aside turned with the
