@@ -159,6 +159,30 @@ def test_a_robot_that_backing_out_does_not_free_is_steered_back_to_the_path(offi
     assert again is not None and again.v == REVERSE_MPS
 
 
+def test_a_robot_that_steering_moves_along_a_wall_goes_on_steering(office: World) -> None:
+    """Touching a wall side-on, the expert's steering slides the robot along it: the safety driver
+    goes on steering rather than backing out again, which undid it (measured: a robot crept along
+    a wall for 160 s, to the time limit). A robot that steering does not move is backed out."""
+    from tng_studio.navigation.safety import BACK_OUT_S, REVERSE_MPS, STEER_OUT_S
+
+    route = office.route("T1")
+    line = Polyline.of(route.waypoints, route.closed)
+    dt = 0.1
+    for slides, backs_again in ((0.2, False), (0.0, True)):  # metres a second while steering
+        driver = SafetyDriver(office, Plan((Leg("T1", 0.0, 20.0, 20.0, None),)), line.pose_at(2.0), SafetySettings())
+        p = line.pose_at(3.0)
+        x, y = p.x - 0.6 * math.sin(p.theta), p.y + 0.6 * math.cos(p.theta)
+        commands = []
+        for k in range(int((BACK_OUT_S + 3 * STEER_OUT_S) / dt)):
+            c = driver.update(GroundTruth(Pose2D(x, y, p.theta), 0.0, True, 0.0, k * dt), dt)
+            assert c is not None
+            commands.append(c)
+            if c.v > 0:  # steering: it slides along the wall, at this speed
+                x, y = x + slides * dt * math.cos(p.theta), y + slides * dt * math.sin(p.theta)
+        after_first_steer = commands[round((BACK_OUT_S + STEER_OUT_S) / dt) :]
+        assert any(c.v == REVERSE_MPS for c in after_first_steer) == backs_again, (slides, commands)
+
+
 def test_safety_driver_takes_over_off_the_path_and_hands_back_on_it(office: World) -> None:
     route = office.route("T1")
     line = Polyline.of(route.waypoints, route.closed)

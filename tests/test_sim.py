@@ -4,6 +4,7 @@ apart from what the robot senses."""
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 import subprocess
 import sys
@@ -245,9 +246,10 @@ def test_a_person_stepped_aside_walks_round_a_corner_of_their_path() -> None:
         for k in range(61):  # 6 m along the path, at 1.2 m/s in 0.1 s steps
             walker.s = 7.0 + 0.12 * k
             poses.append(walker.pose())
-        steps = [math.dist(a.xy, b.xy) for a, b in zip(poses, poses[1:])]
+        steps = [math.dist(a.xy, b.xy) for a, b in itertools.pairwise(poses)]
         assert max(steps) < 3.0 * 0.12, (offset, max(steps))
-        assert math.dist(poses[0].xy, (-offset, 7.0)) < 1e-6 and math.dist(poses[-1].xy, (-4.2, 10.0 - offset)) < 1e-6  # aside, on either leg
+        assert math.dist(poses[0].xy, (-offset, 7.0)) < 1e-6  # aside, on the first leg...
+        assert math.dist(poses[-1].xy, (-4.2, 10.0 - offset)) < 1e-6  # ...and on the second
 
 
 def test_step_before_reset_is_a_clear_error(office: World) -> None:

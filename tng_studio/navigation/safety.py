@@ -26,8 +26,9 @@ from tng_studio.navigation.planner import GraphEdge, Plan, PlanError, plan
 from tng_studio.teach import route_meetings
 
 REVERSE_MPS = -0.3  # the safety driver backs out of a collision at this speed...
-BACK_OUT_S = 1.5  # ...for this long, then steers back to the path for STEER_OUT_S, and so on while it touches
+BACK_OUT_S = 1.5  # ...for this long, then steers back to the path for STEER_OUT_S, and so on while it touches...
 STEER_OUT_S = 1.5
+STEER_PROGRESS_M = 0.15  # ...but goes on steering while that moves the robot this far each STEER_OUT_S (it slides along)
 BEYOND_GOAL_M = 8.0  # the safety driver's path runs on past the goal (an overshoot is the navigator's failure, not a stop)
 
 
@@ -107,7 +108,9 @@ class SafetyDriver:
         self.takeovers: list[Takeover] = []
         self.offset_m = 0.0
         self.heading_deg = 0.0
-        self._touching_s = 0.0  # seconds in collision, in a row
+        self._backing = True  # while touching: backing out (else steering with the expert)...
+        self._phase_s = 0.0  # ...for this long...
+        self._phase_from: tuple[float, float] = (0.0, 0.0)  # ...from here
 
     def _follow(self, path: Plan, pose: Pose2D) -> None:
         self.plan = path
@@ -156,14 +159,20 @@ class SafetyDriver:
             return None
         self.human_s += dt
         if not truth.collision:
-            self._touching_s = 0.0
+            self._backing, self._phase_s = True, 0.0
             return command
         # Pressed against something (a wall, a moved prop, a pedestrian): back out first, as a
         # person would; if that does not free it, steer back towards the path, then back out
         # again (measured: backing on along a wall it touched kept one robot touching it for 100 s).
-        phase = self._touching_s % (BACK_OUT_S + STEER_OUT_S)
-        self._touching_s += dt
-        return Command(REVERSE_MPS, 0.0) if phase < BACK_OUT_S else command
+        # Steering that moves the robot (it slides along a wall it touches side-on) goes on:
+        # backing out after it undid it (measured: a robot crept along a wall for 160 s).
+        if self._phase_s >= (BACK_OUT_S if self._backing else STEER_OUT_S) - 1e-6:
+            self._backing = False if self._backing else math.dist(truth.pose.xy, self._phase_from) < STEER_PROGRESS_M
+            self._phase_s = 0.0
+        if self._phase_s == 0.0:
+            self._phase_from = truth.pose.xy
+        self._phase_s += dt
+        return Command(REVERSE_MPS, 0.0) if self._backing else command
 
 
 def plan_truth(world: World, taught: Sequence[GraphEdge], start: Pose2D, goal: Pose2D, start_route: str, goal_route: str) -> Plan:
