@@ -131,17 +131,18 @@ class _Walker:
         """One step along the path. ``gap(pose)``: metres from a person standing at ``pose`` to
         the robot; they take no step that brings them nearer it than :data:`WALKER_GAP_M` (a
         person does not walk into a robot; a pedestrian is moved, not pushed, so it would shove it
-        with no limit: measured, two robots knocked over, one stood on end)."""
+        with no limit: measured, stepping back onto their path one pressed a robot into a wall,
+        and the robot flew 4 m up and landed on end)."""
         before = (self.s, self.direction, self.offset)
         here = self._step(dt, robot_xy, free)
+        after = self.pose()
         if gap is not None:
-            after = self.pose()
-            self.blocked = gap(after) < WALKER_GAP_M and gap(after) < gap(here)
+            nearer = gap(after)
+            self.blocked = nearer < WALKER_GAP_M and nearer < gap(here)
             if self.blocked:  # stand, and after a while walk round it (as if it stood in the way)
                 self.s, self.direction, self.offset = before
                 return here
-            return after
-        return self.pose()
+        return after
 
     def _step(self, dt: float, robot_xy: tuple[float, float], free: Callable[[Pose2D], bool] | None) -> Pose2D:
         """Move along the path (or aside); returns where the person was."""
