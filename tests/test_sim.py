@@ -243,7 +243,7 @@ def test_a_person_stepped_aside_walks_round_a_corner_of_their_path() -> None:
     for offset in (1.3, -1.3):  # inside and outside the corner
         walker.offset = offset
         poses = []
-        for k in range(61):  # 6 m along the path, at 1.2 m/s in 0.1 s steps
+        for k in range(61):  # 7.2 m along the path, at 1.2 m/s in 0.1 s steps
             walker.s = 7.0 + 0.12 * k
             poses.append(walker.pose())
         steps = [math.dist(a.xy, b.xy) for a, b in itertools.pairwise(poses)]

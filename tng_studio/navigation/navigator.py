@@ -140,7 +140,7 @@ class Navigator:
         self._confirm = Confirmation(self.settings.confirm_frames)
         self._turn_from: float | None = None
         self._turn_target: float = 0.0
-        self._approach_from: tuple[float, float, float] = (0.0, 0.0, 0.0)  # odometry x, y, heading where the approach began
+        self._approach_heading = 0.0  # odometry heading where the approach began
         # Metres driven forward since, step by step along the robot's heading (_advance): round a
         # corner too (a goal just past one); a person who backed the robot out took those back.
         self._approach_done = 0.0
@@ -211,7 +211,7 @@ class Navigator:
                             # The goal, a crossing, or a meeting recognised well before its place: go
                             # on to the place, then stop, turn or switch controllers.
                             self.state = APPROACH
-                            self._approach_from = (odo.x, odo.y, odo.theta)
+                            self._approach_heading = odo.theta
                             self._approach_done = 0.0
                             self._approach_m = ahead
                             self.message = f"{what} recognised ({decision.inliers} inliers); {self._approach_m:.1f} m to go"
@@ -405,7 +405,7 @@ class Navigator:
         what comes next: the navigator relocalises (and replans)."""
         odo = self._odometry
         if self.state == APPROACH and odo is not None:
-            turned = abs(wrap_angle(odo.theta - self._approach_from[2]))
+            turned = abs(wrap_angle(odo.theta - self._approach_heading))
             done = self._approach_done
             if turned <= math.radians(APPROACH_RESUME_DEG) and done <= self._approach_m + APPROACH_RESUME_M:
                 self.message = f"handed back during the approach: {max(self._approach_m - done, 0.0):.1f} m to go"
