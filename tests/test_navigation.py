@@ -449,6 +449,72 @@ def test_a_meeting_recognised_before_its_place_switches_controllers_just_before_
     assert nav.relocalisations == 0
 
 
+def _person_drives(models: _Scripted, nav: Navigator, moves: list[tuple[float, float]], t0: float = 50.0) -> None:
+    """A person drives: each ``(metres, degrees)`` is one 0.1 s step forward by that much, then
+    turned by that much; the navigator sees every step (its commands are not used)."""
+    o = models.odometry
+    for k, (metres, degrees) in enumerate(moves):
+        theta = wrap_angle(o.theta + math.radians(degrees))
+        o = Odometry(o.x + metres * math.cos(o.theta), o.y + metres * math.sin(o.theta), theta, o.distance + abs(metres), metres / 0.1, 0.0)
+        models.odometry = o
+        nav.step(Observation(np.zeros((32, 32, 3), np.uint8), o, t0 + 0.1 * k, 500 + k))
+
+
+def test_a_person_who_drives_the_robot_through_the_next_turn_makes_it_relocalise_when_they_hand_back() -> None:
+    """Seen in Table 2 (seed 2, T3 to T2): a person took over before a crossing, drove the robot
+    round it into the next corridor and past the place, and the navigator, still on the old leg,
+    relocalised while they drove (its frames placed the robot 1.1 m behind where it was) and then
+    handed its controller a corridor it had not been taught. Now, while a person drives, the leg
+    neither runs out nor is argued with by g; handed back turned 90 degrees, the robot stands,
+    localises on the new trajectory and plans from there."""
+    models = _Scripted()
+    cross = models.recognisers[("A", "B")]
+
+    class FacingA:  # the crossing is seen only looking down A: a robot already round it never sees it
+        settings = cross.settings
+
+        def screen(self, pooled: Any) -> Decision:
+            return cross.screen(pooled) if abs(models.odometry.theta) < math.radians(30) else Decision(False, 0, 40, 0, 0.0, "not seen")
+
+    models.recognisers[("A", "B")] = FacingA()  # type: ignore[assignment]
+    models.locate = lambda vertex, pooled: 3.0 if vertex == "B" else 0.0  # type: ignore[method-assign]
+    nav = Navigator(models, models.goal)  # type: ignore[arg-type]
+    models.drive(nav, lambda e: e.state == "follow" and models.odometry.distance > 5.0)
+    nav.take_over()
+    _person_drives(models, nav, [(0.05, 0.0)] * 50 + [(0.0, 9.0)] * 10 + [(0.05, 0.0)] * 150)  # 2.5 m, round the corner, 7.5 m on
+    assert models.odometry.distance > 8.0 + 4.0, "past the end of the window (8 m, 4 m either side)"
+    assert nav.state == "follow" and nav.vertex == "A" and nav.relocalisations == 0, nav.message
+    nav.hand_back()
+    assert nav.state == "localise" and nav.relocalisations == 1 and "turned 90 degrees" in nav.message, nav.message
+    event = models.drive(nav, lambda e: e.state == "follow")
+    assert event.vertex == "B" and event.plan == ("B",) and event.leg_expected_m == pytest.approx(17.0), event.message
+
+
+def test_a_person_who_only_steers_round_something_hands_back_the_leg_and_localising_waits_for_them() -> None:
+    """A take-over that leaves the robot heading as it was (round a person, back onto its path)
+    keeps the leg and its metres; a localisation a person interrupts starts again once they hand
+    back, from frames of a standing robot."""
+    models = _Scripted()
+    nav = Navigator(models, models.goal)  # type: ignore[arg-type]
+    models.drive(nav, lambda e: e.state == "follow" and models.odometry.distance > 3.0)
+    nav.take_over()
+    _person_drives(models, nav, [(0.05, 5.0)] * 6 + [(0.05, 0.0)] * 10 + [(0.05, -5.0)] * 6)
+    nav.hand_back()
+    assert nav.state == "follow" and nav.vertex == "A" and nav.relocalisations == 0, nav.message
+    event = models.drive(nav, lambda e: e.state == "turn")
+    assert models.odometry.distance == pytest.approx(8.0, abs=0.3), event.message
+
+    models = _Scripted()
+    nav = Navigator(models, models.goal)  # type: ignore[arg-type]
+    nav.take_over()
+    _person_drives(models, nav, [(0.05, 0.0)] * 20)
+    assert nav.state == "localise" and nav.plan is None and "once the person hands back" in nav.message, nav.message
+    nav.hand_back()
+    frames = []
+    models.drive(nav, lambda e: frames.append(e.state) or e.state == "follow")
+    assert frames.count("localise") == NavigatorSettings().localise_frames - 1
+
+
 def test_a_hand_back_during_a_turn_relocalises_instead_of_resuming_the_count() -> None:
     models = _Scripted()
     nav = Navigator(models, models.goal)  # type: ignore[arg-type]

@@ -133,7 +133,9 @@ def run_episode(
         command, event = navigator.step(obs)
         truth = sim.truth
         was_human, human = human is not None, driver.update(truth, sim.dt)
-        if was_human and human is None:
+        if not was_human and human is not None:
+            navigator.take_over()
+        elif was_human and human is None:
             navigator.hand_back()
         if on_event:
             on_event(event, human is not None)

@@ -24,7 +24,9 @@ States (``NavEvent.state``)::
   tolerance`` regardless). Alongside meetings switch controllers without stopping, just before
   the place (after their approach, below). A person who takes over during a turn and hands back
   (:meth:`Navigator.hand_back`) makes the navigator relocalise; an approach they interrupted
-  goes on if they left the robot on its way.
+  goes on if they left the robot on its way, a leg it was following if they left it heading
+  about as they found it. While a person drives (:meth:`Navigator.take_over`) the navigator
+  watches but does not relocalise: that waits for the hand-back and a standing robot.
 * **approach**: a goal or crossing is usually recognised a little before it is reached. How far
   before was measured by replaying the recording through its recogniser (``approach_m``: the goal
   when it is set, each edge when its recogniser is trained); the robot drives on that far by
@@ -66,6 +68,7 @@ GOAL_EXTEND_M = 2.0  # ...or this far beyond where the recording says it should 
 GOAL_BEHIND_M = 1.0  # localised on the goal's vertex at most this far past it, with the goal in view: arrived
 APPROACH_RESUME_DEG = 20.0  # an approach a person interrupted goes on if they left the robot turned less than this...
 APPROACH_RESUME_M = 1.0  # ...and no further than this past where it was to stop or turn
+PERSON_TURNED_DEG = 60.0  # a person who hands back the robot turned more than this from where they took it drove it through a turn
 
 LOCALISE, FOLLOW, APPROACH, TURN, ARRIVED, UNSURE, LOST = "localise", "follow", "approach", "turn", "arrived", "unsure", "lost"
 
@@ -150,6 +153,8 @@ class Navigator:
         self._goal_spreads: deque[tuple[float, float]] = deque(maxlen=GOAL_SPREAD_KEPT)
         self._goal_best, self._goal_best_at = -1.0, 0.0  # their best median, and metres approached there
         self._odometry: Odometry | None = None  # the last step's
+        self.person_driving = False  # between take_over and hand_back
+        self._taken_theta: float | None = None  # odometry heading when the person took over
 
     @property
     def vertex(self) -> str | None:
@@ -169,7 +174,12 @@ class Navigator:
         if self.state == APPROACH and self._odometry is not None:
             self._approach_done += _advance(self._odometry, odo)
         self._odometry = odo
-        if self.state in (LOCALISE, LOST):
+        if self.state in (LOCALISE, LOST) and self.person_driving:
+            # Frames of a robot a person is driving place it where it was, not where it is
+            # (measured: 0.5 m short, and a goal passed): localise once they hand it back.
+            self._seen.clear()
+            self.message = f"{self.message.split(';')[0]}; localising once the person hands back"
+        elif self.state in (LOCALISE, LOST):
             command = self._localise(encoded.pooled[0], probs, observation)
         elif self.state == TURN:
             command = self._turn(probs, observation)
@@ -224,11 +234,13 @@ class Navigator:
                                 command = self._recognised(leg, observation)
                         else:
                             self._recognised(leg, observation)  # alongside: the next controller takes over next step, no stop
-                    elif travelled > leg.distance_m + window:
+                    elif travelled > leg.distance_m + window and not self.person_driving:
                         where = f"{window:.1f} m of where the plan expects it ({leg.distance_m:.1f} m)"
                         self._relocalise(f"{what} not recognised within {where}")
                         command = STOP
-                if self.state == FOLLOW:
+                if self.state == FOLLOW and self.person_driving:
+                    self._disagree_since = None  # where they drive it is theirs to choose
+                elif self.state == FOLLOW:
                     self._check_agreement(leg.vertex, observation.t)
                     if self.state != FOLLOW:
                         command = STOP
@@ -397,13 +409,30 @@ class Navigator:
         the next trajectory (alongside)."""
         return abs(math.degrees(edge.turn)) > self.settings.turn_threshold_deg
 
+    def take_over(self) -> None:
+        """A person starts driving the robot; its commands are not used until :meth:`hand_back`.
+        The navigator goes on watching: odometry counts their driving, a place recognised is
+        acted on (an approach, a turn counted). It starts no relocalisation while they drive: not
+        when a place was not seen where expected (they may have driven through it), not when ``g``
+        disagrees with the plan, and a localisation waits for the hand-back."""
+        self.person_driving = True
+        self._taken_theta = self._odometry.theta if self._odometry is not None else None
+
     def hand_back(self) -> None:
         """A person drove the robot for a while (a take-over) and hands it back. An approach they
         interrupted goes on if they left the robot heading as it was and not past the place
         (they drove it along its path: a person in the way, a wobble); its odometry count holds
         their driving. Otherwise, and after a turn in place, where they left the robot decides
-        what comes next: the navigator relocalises (and replans)."""
+        what comes next: the navigator relocalises (and replans). So it does on a leg it was
+        following if they hand it back turned more than :data:`PERSON_TURNED_DEG` from where they
+        took it (a turn the plan had further on: its controller would drive the new corridor)."""
         odo = self._odometry
+        taken, self._taken_theta, self.person_driving = self._taken_theta, None, False
+        if self.state == FOLLOW and odo is not None and taken is not None:
+            turned = abs(wrap_angle(odo.theta - taken))
+            if turned > math.radians(PERSON_TURNED_DEG):
+                self._relocalise(f"handed back turned {math.degrees(turned):.0f} degrees from where the person took over")
+                return
         if self.state == APPROACH and odo is not None:
             turned = abs(wrap_angle(odo.theta - self._approach_heading))
             done = self._approach_done

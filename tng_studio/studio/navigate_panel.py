@@ -267,6 +267,8 @@ class NavSession:
                 self._outcome = self._stop_reason
             return None
         started = time.perf_counter()
+        if human and not self._taken:
+            self.navigator.take_over()
         try:
             command, event = self.navigator.step(observation)
         except Exception as exc:
