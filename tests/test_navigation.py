@@ -463,7 +463,7 @@ def _person_drives(models: _Scripted, nav: Navigator, moves: list[tuple[float, f
 def test_a_person_who_drives_the_robot_through_the_next_turn_makes_it_relocalise_when_they_hand_back() -> None:
     """Seen in Table 2 (seed 2, T3 to T2): a person took over before a crossing, drove the robot
     round it into the next corridor and past the place, and the navigator, still on the old leg,
-    relocalised while they drove (its frames placed the robot 1.1 m behind where it was) and then
+    relocalised while they drove (its frames placed the robot 2.1 m behind where it was) and then
     handed its controller a corridor it had not been taught. Now, while a person drives, the leg
     neither runs out nor is argued with by g; handed back turned 90 degrees, the robot stands,
     localises on the new trajectory and plans from there."""
