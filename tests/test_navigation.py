@@ -22,7 +22,7 @@ from sim.world import Pose2D, World
 from tng_studio.learning.recogniser import Decision, FeatureSettings
 from tng_studio.navigation.bundle import Goal, NavigationError, check_goal_image, wrapped_gap
 from tng_studio.navigation.episode import LAP_START_LATERAL_M, LAP_START_YAW_DEG, lap_start
-from tng_studio.navigation.navigator import Navigator, NavigatorSettings
+from tng_studio.navigation.navigator import GOAL_SPREAD_DEPTH_M, Navigator, NavigatorSettings, _zero_crossing
 from tng_studio.navigation.planner import GraphEdge, Leg, Plan, PlanError, along, plan
 from tng_studio.navigation.safety import SafetyDriver, SafetySettings, percentage_autonomy
 
@@ -363,6 +363,25 @@ class _GoalMatch:
         togo = self.at - self.models.odometry.x
         value = 0.1 * togo + (0.02 if self.calls % 2 else -0.02) if self.spread and self._inliers() >= 12 else None
         return type("Match", (), {"spread_if": lambda _self, n: value})()
+
+
+def test_the_goal_images_line_is_held_to_the_metres_a_spread_can_mean() -> None:
+    """Readings of a real approach (Table 2 seed 1, T1 to T4, proposed graph: metres approached,
+    spread) taken while the robot still turned into the goal's corridor fall three times faster
+    than the office's calibration: the free line put the goal 0.6 m on, where it was 1.77 m on, and
+    the robot stopped 1.1 m short. Held to GOAL_SPREAD_DEPTH_M, the same readings say 0.87 m. A
+    goal first seen behind the robot (a person drove it past; the readings rise) is behind it."""
+    readings = [(0.06, 0.209), (0.11, 0.128), (0.17, 0.176), (0.24, 0.192), (0.30, 0.176), (0.36, 0.117)]
+    readings += [(0.42, 0.156), (0.47, 0.092), (0.53, -0.006), (0.59, -0.026), (0.65, -0.007)]
+    x, y = np.array(readings).T
+    i, j = np.triu_indices(len(x), 1)
+    far = x[j] - x[i] > 0.2
+    free = float(np.median((y[j] - y[i])[far] / (x[j] - x[i])[far]))
+    assert -1.0 / free < GOAL_SPREAD_DEPTH_M[0], "the free line is steeper than the calibration allows"
+    at = _zero_crossing(readings)
+    assert at is not None and 0.8 < at < 1.0, at
+    behind = _zero_crossing([(0.1, -0.32), (0.3, -0.13), (0.7, -0.25), (1.1, -0.21), (1.2, -0.2), (1.3, -0.22)])
+    assert behind is not None and behind < 0.1, behind
 
 
 @pytest.mark.parametrize("spread", [True, False], ids=["goal image spread", "plain wall"])

@@ -62,6 +62,11 @@ GOAL_SPREAD_INLIERS = 12  # inliers with the goal image that measure how far it 
 GOAL_SPREAD_READINGS = 6  # ...this many of them, over at least GOAL_SPREAD_SPAN_M of the approach, place the goal
 GOAL_SPREAD_SPAN_M = 0.5
 GOAL_SPREAD_KEPT = 40  # the line is fitted to the last this many (a robot held still by a person adds one a frame)
+# The line's slope is held to 4.3-9.8 metres a unit of spread: 6.5 (the office's calibration in
+# propose.calibrate_views gives 5.6-7.1) over or times 1.5. Readings taken while the robot still
+# turns into a corridor fall faster than the metres (measured, Table 2 seed 1 T1->T4: 3 m a unit,
+# and the robot stopped 1.1 m short).
+GOAL_SPREAD_DEPTH_M = (4.3, 9.8)
 GOAL_ZONE_M = 0.7  # on the goal's approach, from this far before where the recording says it is reached (approach_m)...
 GOAL_PAST_PEAK_M = 0.35  # ...the robot stops once the match has not improved for this far...
 GOAL_EXTEND_M = 2.0  # ...or this far beyond where the recording says it should be (approach_m), whichever is first
@@ -485,8 +490,9 @@ def _advance(before: Odometry, after: Odometry) -> float:
 
 
 def _zero_crossing(readings: Sequence[tuple[float, float]]) -> float | None:
-    """Where a robust line (Theil-Sen) through ``(x, y)`` readings crosses y = 0, if it falls with
-    x; None with fewer than :data:`GOAL_SPREAD_READINGS` readings or under :data:`GOAL_SPREAD_SPAN_M` of x."""
+    """Where a robust line (Theil-Sen) through ``(x, y)`` readings crosses y = 0, its slope held
+    to falling by one unit of y over :data:`GOAL_SPREAD_DEPTH_M` of x; None with fewer than
+    :data:`GOAL_SPREAD_READINGS` readings or under :data:`GOAL_SPREAD_SPAN_M` of x."""
     if len(readings) < GOAL_SPREAD_READINGS:
         return None
     x, y = np.array(readings).T
@@ -497,8 +503,9 @@ def _zero_crossing(readings: Sequence[tuple[float, float]]) -> float | None:
     if not far.any():
         return None
     slope = float(np.median((y[j] - y[i])[far] / (x[j] - x[i])[far]))
-    if slope >= -1e-3:
-        return None
+    # Held even when it does not fall (a person across the view): the readings' level still says
+    # where the goal is (measured: a goal first seen 0.5 m behind the robot, the line rising).
+    slope = min(max(slope, -1.0 / GOAL_SPREAD_DEPTH_M[0]), -1.0 / GOAL_SPREAD_DEPTH_M[1])
     intercept = float(np.median(y - slope * x))
     return -intercept / slope
 
