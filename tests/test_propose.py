@@ -83,6 +83,21 @@ def test_two_passes_are_aligned_from_matched_views_and_their_junction_found() ->
     assert not [w for w in votes if (w.src, w.dst) == ("B", "A")], votes
 
 
+def test_a_proposals_snapshots_come_from_the_passes_its_recogniser_calibrates_on() -> None:
+    # A's pass 3 is held out (features.split_passes) and its views made most of the votes; the
+    # snapshots are taken on passes 2 (it voted) and 1 (it did not), before the place, as a hand mark.
+    east = np.arange(0.0, 20.0, 0.05)
+    line = np.stack([east, np.zeros_like(east)], 1)
+    passes = {pid: _frames(pid, line, np.zeros_like(east), to_odom=False) for pid in (1, 2, 3)}
+    votes = [P._Vote("A", "B", 10.0, 2.0, 0.0, 3, 8, 30.0, 0.0), P._Vote("A", "B", 10.1, 2.0, 0.0, 2, 3, 30.0, 0.0)]
+    p = P._proposal(1, votes, lambda pid: passes[pid], trained=[1, 2])
+    assert [{f // 1000 for f in snap} for snap in p.snapshot_frames] == [{2}, {1}]
+    assert all(passes[2][0].odom_distance <= passes[2][f % 1000].odom_distance <= p.at_m for f in p.snapshot_frames[0])
+    # Only when no pass it calibrates on was sampled do the voting passes give the snapshots.
+    alone = P._proposal(2, votes, lambda pid: passes[pid], trained=[])
+    assert [{f // 1000 for f in snap} for snap in alone.snapshot_frames] == [{3}, {2}]
+
+
 # ---- a teaching session mapped by its odometry ----------------------------------------------------
 
 

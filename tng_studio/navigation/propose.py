@@ -60,7 +60,7 @@ import numpy as np
 from sim.bullet import CameraSpec
 from sim.geometry import Polyline, wrap_angle
 from tng_studio.errors import TngError
-from tng_studio.learning.features import cache_dir, cache_is_current, frames_signature
+from tng_studio.learning.features import cache_dir, cache_is_current, frames_signature, split_passes
 from tng_studio.learning.recogniser import Features, FeatureSettings, Recogniser, RecogniserSettings, describe
 from tng_studio.store import Frame, ProjectStore
 from tng_studio.teach import SNAPSHOT_FRAMES, SNAPSHOT_SPACING, TURNING, Meeting, meetings_between, meetings_from_hits
@@ -873,10 +873,11 @@ def _finish(
     by_name = {s.name: s for s in samples}
     proposals: list[Proposal] = []
     ambiguous: list[Proposal] = []
+    trained = _snapshot_passes(store, samples)
     for group in _group(votes):
         if len(group) < (_map_quorum(group[0], mapped) if mapped is not None else MIN_VOTES):
             continue
-        p = _proposal(len(proposals) + len(ambiguous) + 1, group, pass_frames)
+        p = _proposal(len(proposals) + len(ambiguous) + 1, group, pass_frames, trained.get(group[0].src, []))
         if mapped is not None:
             _map_confidence(p, group, mapped)
         if p.alongside_m >= ALONGSIDE_M:
@@ -917,15 +918,34 @@ def _finish(
     )
 
 
-def _proposal(pid: int, group: Sequence[_Vote], pass_frames: Callable[[int], list[Frame]]) -> Proposal:
+def _snapshot_passes(store: ProjectStore, samples: Sequence[_Samples]) -> dict[str, list[int]]:
+    """Per trajectory, the sampled passes its recognisers are calibrated on (``split_passes``: the
+    last taught pass is held out to evaluate them), taught passes first, in recording order."""
+    names = {t.id: t.name for t in store.trajectories()}
+    sampled = {s.name: {int(q) for q in s.pass_ids} for s in samples}
+    return {
+        names[tid]: [p.id for p in sorted(ps, key=lambda p: (p.driver == "dagger", p.number)) if p.id in sampled.get(names[tid], set())]
+        for tid, ps in split_passes(store).train.items()
+    }
+
+
+def _proposal(pid: int, group: Sequence[_Vote], pass_frames: Callable[[int], list[Frame]], trained: Sequence[int]) -> Proposal:
+    """The edge a group of votes makes. Its snapshots are taken on two of the passes the edge's
+    recogniser is calibrated on (``trained``), those whose views made the most votes first, as a
+    hand mark at the same metres would take them. A snapshot on the held-out pass would leave the
+    recogniser one pass to calibrate on, and its held-out evaluation would see its own images (on
+    the office, 17 of 20 proposed edges took one when the votes alone chose). Only when no pass
+    the recogniser calibrates on was sampled are the voting passes used."""
     at = float(np.median([v.at_m for v in group]))
     entry = float(np.median([v.entry_m for v in group]))
     turn = _circular_median(np.array([v.turn for v in group]))
     weight: dict[int, int] = defaultdict(int)
     for v in group:
         weight[v.src_pass] += v.pairs
+    ranked = sorted(weight, key=lambda q: -weight[q])
+    usable = [q for q in ranked if q in trained] + [q for q in trained if q not in weight]
     snaps = []
-    for pid_pass, _ in sorted(weight.items(), key=lambda kv: -kv[1])[:2]:
+    for pid_pass in (usable or ranked)[:2]:
         picked = _snapshot_before(pass_frames(pid_pass), at)
         if picked:
             snaps.append(picked)
