@@ -274,7 +274,7 @@ class _Scripted:
         b = 1.0 if self.odometry.theta > math.radians(45) else 0.0
         return {"A": 1.0 - b, "B": b}
 
-    def locate(self, vertex: str, pooled: Any) -> float:
+    def locate(self, vertex: str, pooled: Any, near: float | None = None, window: float = 0.0) -> float:
         return 0.0
 
     def drive(self, nav: Navigator, until: Callable[[Any], bool], steps: int = 400) -> Any:
@@ -440,7 +440,7 @@ def test_a_robot_localised_just_past_its_goal_with_the_goal_in_view_has_arrived(
     for past, seen, arrived in ((0.3, True, True), (0.3, False, False), (GOAL_BEHIND_M + 0.5, True, False)):
         models = _Scripted()
         models.goal = Goal("A", 20.0, {"A": 1.0, "B": 0.0}, InView(seen), np.zeros((1, 1, 3), np.uint8))  # type: ignore[arg-type]
-        models.locate = lambda vertex, pooled, at=20.0 + past: at  # type: ignore[method-assign]
+        models.locate = lambda vertex, pooled, at=20.0 + past, **near: at  # type: ignore[method-assign]
         nav = Navigator(models, models.goal)  # type: ignore[arg-type]
         event = models.drive(nav, lambda e: e.state != "localise")
         assert (event.state == "arrived") == arrived, (past, seen, event.state, event.message)
@@ -496,7 +496,7 @@ def test_a_person_who_drives_the_robot_through_the_next_turn_makes_it_relocalise
             return cross.screen(pooled) if abs(models.odometry.theta) < math.radians(30) else Decision(False, 0, 40, 0, 0.0, "not seen")
 
     models.recognisers[("A", "B")] = FacingA()  # type: ignore[assignment]
-    models.locate = lambda vertex, pooled: 3.0 if vertex == "B" else 0.0  # type: ignore[method-assign]
+    models.locate = lambda vertex, pooled, **near: 3.0 if vertex == "B" else 0.0  # type: ignore[method-assign]
     nav = Navigator(models, models.goal)  # type: ignore[arg-type]
     models.drive(nav, lambda e: e.state == "follow" and models.odometry.distance > 5.0)
     nav.take_over()
@@ -507,6 +507,50 @@ def test_a_person_who_drives_the_robot_through_the_next_turn_makes_it_relocalise
     assert nav.state == "localise" and nav.relocalisations == 1 and "turned 90 degrees" in nav.message, nav.message
     event = models.drive(nav, lambda e: e.state == "follow")
     assert event.vertex == "B" and event.plan == ("B",) and event.leg_expected_m == pytest.approx(17.0), event.message
+
+
+def test_after_a_hand_back_the_robot_is_looked_for_near_where_odometry_puts_it() -> None:
+    """Seen in Table 2 (seed 4, T4 to T5, proposed graph): handed back mid-turn onto T5, the robot
+    relocalised on T5 at 79.4 m, in a corridor that looks like the one it was in, 110 m along. Now
+    the localisation after a hand-back takes the best recorded frame within
+    HANDED_BACK_WINDOW_M of where odometry puts the robot: on the leg's vertex, or on the
+    trajectory its edge leads to, the metres driven past the place on."""
+    from tng_studio.navigation.bundle import Memory, NavigationModels
+    from tng_studio.navigation.navigator import HANDED_BACK_WINDOW_M
+
+    models = _Scripted()
+    asked: list[tuple[str, float | None]] = []
+
+    def locate(vertex: str, pooled: Any, near: float | None = None, window: float = 0.0) -> float:
+        asked.append((vertex, near))
+        return 0.0 if near is None else near
+
+    models.locate = locate  # type: ignore[method-assign]
+    nav = Navigator(models, models.goal)  # type: ignore[arg-type]
+    models.drive(nav, lambda e: e.state == "follow" and models.odometry.distance > 5.0)
+    assert asked == [("A", None)]  # the first localisation looks everywhere
+    nav.take_over()
+    _person_drives(models, nav, [(0.05, 0.0)] * 50 + [(0.0, 9.0)] * 10 + [(0.05, 0.0)] * 150)  # 2.5 m, the corner, 7.5 m on
+    travelled = models.odometry.distance
+    nav.hand_back()
+    event = models.drive(nav, lambda e: e.state == "follow")
+    (vertex, near) = asked[-1]
+    assert vertex == "B" and near == pytest.approx(travelled - 8.0, abs=0.05), asked  # B entered at 0 m where A's place is, 8 m
+    assert "where odometry puts it" in event.message and event.leg_expected_m == pytest.approx(20.0 - near), event.message
+
+    # The window itself: the frame most like the view is the look-alike 30 m away; near 111 m the
+    # best frame there is taken, and with no frame in the window, the best anywhere.
+    at = np.arange(0.0, 140.0, 0.5)
+    features = np.zeros((len(at), 2), np.float32)
+    features[:, 0] = 1.0
+    features[at == 80.0] = (0.0, 1.0)
+    features[at == 109.5] = (0.6, 0.8)
+    memory = Memory(features, at, np.ones(len(at), int), ("",) * len(at), 140.0)
+    view = np.array([0.0, 1.0], np.float32)
+    m = type("Models", (), {"memory": {"T5": memory}})()
+    assert NavigationModels.locate(m, "T5", view) == 80.0  # type: ignore[arg-type]
+    assert NavigationModels.locate(m, "T5", view, near=111.0, window=HANDED_BACK_WINDOW_M) == 109.5  # type: ignore[arg-type]
+    assert NavigationModels.locate(m, "T5", view, near=110.25, window=0.1) == 80.0  # type: ignore[arg-type]  # frames every 0.5 m
 
 
 def test_a_person_who_only_steers_round_something_hands_back_the_leg_and_localising_waits_for_them() -> None:

@@ -74,6 +74,9 @@ GOAL_BEHIND_M = 1.0  # localised on the goal's vertex at most this far past it, 
 APPROACH_RESUME_DEG = 20.0  # an approach a person interrupted goes on if they left the robot turned less than this...
 APPROACH_RESUME_M = 1.0  # ...and no further than this past where it was to stop or turn
 PERSON_TURNED_DEG = 60.0  # a person who hands back the robot turned more than this from where they took it drove it through a turn
+# Localising after a hand-back, the robot is looked for this far either side of where odometry puts
+# it (the leg it was on, or the trajectory its edge leads to, plus the metres driven since).
+HANDED_BACK_WINDOW_M = 5.0
 
 LOCALISE, FOLLOW, APPROACH, TURN, ARRIVED, UNSURE, LOST = "localise", "follow", "approach", "turn", "arrived", "unsure", "lost"
 
@@ -160,6 +163,10 @@ class Navigator:
         self._odometry: Odometry | None = None  # the last step's
         self.person_driving = False  # between take_over and hand_back
         self._taken_theta: float | None = None  # odometry heading when the person took over
+        # vertex -> metres along it where odometry put the robot when it was handed back, and the
+        # odometry distance then: the next localisation looks near there (_odometry_places)
+        self._expected: dict[str, float] = {}
+        self._expected_at = 0.0
 
     @property
     def vertex(self) -> str | None:
@@ -278,13 +285,18 @@ class Navigator:
         mean_p = np.mean([p for _, p in self._seen], axis=0)
         mean_f = np.mean([f for f, _ in self._seen], axis=0)
         self._seen.clear()
+        expected, self._expected = self._expected, {}  # for this localisation only
+        driven = obs.odometry.distance - self._expected_at  # by a person while localising waited
         order = np.argsort(-mean_p)
         vertex = self.models.classes[int(order[0])]
         if mean_p[order[0]] < s.min_localise_probability:
             top = ", ".join(f"{self.models.classes[int(i)]} {mean_p[i]:.2f}" for i in order[:3])
             self.state, self.message = LOST, f"lost: cannot tell the trajectory (g: {top}); drive me onto a taught route"
             return STOP
-        at = self.models.locate(vertex, mean_f)
+        if vertex in expected:
+            at = self.models.locate(vertex, mean_f, near=expected[vertex] + driven, window=HANDED_BACK_WINDOW_M)
+        else:
+            at = self.models.locate(vertex, mean_f)
         past = at - self.goal.at_m
         if vertex == self.goal.vertex and 0.0 <= past <= GOAL_BEHIND_M and self.goal.recogniser.check(obs.image).fired:
             # Just past the goal (a person drove it there, or the approach overran), and it is in
@@ -298,7 +310,8 @@ class Navigator:
             return STOP
         self.leg_index = 0
         self._start_leg(obs)
-        self.message = f"on {vertex} at {at:.1f} m (g {mean_p[order[0]]:.2f}); plan {self.plan.describe()}"
+        near = f", within {HANDED_BACK_WINDOW_M:.0f} m of where odometry puts it" if vertex in expected else ""
+        self.message = f"on {vertex} at {at:.1f} m (g {mean_p[order[0]]:.2f}{near}); plan {self.plan.describe()}"
         return STOP
 
     def _start_leg(self, obs: Observation) -> None:
@@ -436,6 +449,7 @@ class Navigator:
         if self.state == FOLLOW and odo is not None and taken is not None:
             turned = abs(wrap_angle(odo.theta - taken))
             if turned > math.radians(PERSON_TURNED_DEG):
+                self._expect_here()
                 self._relocalise(f"handed back turned {math.degrees(turned):.0f} degrees from where the person took over")
                 return
         if self.state == APPROACH and odo is not None:
@@ -445,7 +459,28 @@ class Navigator:
                 self.message = f"handed back during the approach: {max(self._approach_m - done, 0.0):.1f} m to go"
                 return
         if self.state in (TURN, APPROACH):
+            self._expect_here()
             self._relocalise(f"handed back during the {self.state}")
+
+    def _expect_here(self) -> None:
+        self._expected = self._odometry_places()
+        self._expected_at = self._odometry.distance if self._odometry is not None else 0.0
+
+    def _odometry_places(self) -> dict[str, float]:
+        """Where odometry puts the robot: metres along the leg's vertex, and along the trajectory its
+        edge leads to (entered at the edge's entry, the metres driven past its place on). A hand-back
+        is no evidence that the leg was wrong (a leg that ran out, or g disagreeing, would be): the
+        localisation that follows looks only near these places (measured: relocalised after a
+        hand-back on T5, the recorded frame most like the view was 30 m from the robot, in a
+        look-alike corridor, and the robot lapped the building)."""
+        if self.current is None or self._odometry is None:
+            return {}
+        leg = self.current.leg
+        travelled = self._odometry.distance - self.current.start_m
+        places = {leg.vertex: leg.from_m + travelled}
+        if leg.edge is not None:
+            places[leg.edge.dst] = leg.edge.entry_m + travelled - leg.distance_m
+        return places
 
     def _relocalise(self, why: str) -> None:
         self.relocalisations += 1
