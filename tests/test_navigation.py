@@ -384,6 +384,20 @@ def test_the_goal_images_line_is_held_to_the_metres_a_spread_can_mean() -> None:
     assert behind is not None and behind < 0.1, behind
 
 
+def test_the_goal_images_line_places_the_goal_only_when_its_readings_agree_with_it() -> None:
+    """A real approach (Table 2 seed 0, T2 to T5, snapshots on the training passes): looking down a
+    long corridor, the first six readings scatter 0.1-0.15 about their line, which put the goal
+    0.5 m behind the robot where it was 1.67 m ahead; the robot stopped there. Now the line waits
+    for readings that agree with it; with the next ones it puts the goal within 0.3 m of where it is."""
+    readings = [(0.14, -0.88), (0.21, 0.158), (0.29, -0.03), (1.21, -0.147), (1.29, 0.156), (1.36, 0.119)]
+    assert _zero_crossing(readings) is None
+    truth = 1.36 + 1.67
+    readings += [(1.43, 0.278), (1.57, -0.037), (1.64, 0.154), (1.71, -0.016), (1.78, 0.178), (1.85, 0.178), (1.93, 0.195)]
+    readings += [(2.01, 0.181), (2.08, 0.166), (2.15, 0.153), (2.22, 0.111), (2.30, 0.126)]
+    at = _zero_crossing(readings)
+    assert at is not None and abs(at - truth) < 0.3, (at, truth)
+
+
 @pytest.mark.parametrize("spread", [True, False], ids=["goal image spread", "plain wall"])
 @pytest.mark.parametrize("replayed", [0.3, 1.2, 2.5])
 def test_the_robot_stops_at_the_goal_by_its_image(replayed: float, spread: bool) -> None:

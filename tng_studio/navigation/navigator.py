@@ -67,6 +67,10 @@ GOAL_SPREAD_KEPT = 40  # the line is fitted to the last this many (a robot held 
 # turns into a corridor fall faster than the metres (measured, Table 2 seed 1 T1->T4: 3 m a unit,
 # and the robot stopped 1.1 m short).
 GOAL_SPREAD_DEPTH_M = (4.3, 9.8)
+# The line places the goal only while its readings agree with it: their median distance from it at
+# most this (measured over 137 approaches of Table 2 runs: at most 0.048 where the line stopped the
+# robot; on seed 0 T2->T5 readings scattered 0.1-0.15 about it put a goal 3 m on behind the robot).
+GOAL_SPREAD_AGREE = 0.08
 GOAL_ZONE_M = 0.7  # on the goal's approach, from this far before where the recording says it is reached (approach_m)...
 GOAL_PAST_PEAK_M = 0.35  # ...the robot stops once the match has not improved for this far...
 GOAL_EXTEND_M = 2.0  # ...or this far beyond where the recording says it should be (approach_m), whichever is first
@@ -527,7 +531,8 @@ def _advance(before: Odometry, after: Odometry) -> float:
 def _zero_crossing(readings: Sequence[tuple[float, float]]) -> float | None:
     """Where a robust line (Theil-Sen) through ``(x, y)`` readings crosses y = 0, its slope held
     to falling by one unit of y over :data:`GOAL_SPREAD_DEPTH_M` of x; None with fewer than
-    :data:`GOAL_SPREAD_READINGS` readings or under :data:`GOAL_SPREAD_SPAN_M` of x."""
+    :data:`GOAL_SPREAD_READINGS` readings, under :data:`GOAL_SPREAD_SPAN_M` of x, or readings
+    further from the line than :data:`GOAL_SPREAD_AGREE` (median)."""
     if len(readings) < GOAL_SPREAD_READINGS:
         return None
     x, y = np.array(readings).T
@@ -542,6 +547,8 @@ def _zero_crossing(readings: Sequence[tuple[float, float]]) -> float | None:
     # where the goal is (measured: a goal first seen 0.5 m behind the robot, the line rising).
     slope = min(max(slope, -1.0 / GOAL_SPREAD_DEPTH_M[0]), -1.0 / GOAL_SPREAD_DEPTH_M[1])
     intercept = float(np.median(y - slope * x))
+    if float(np.median(np.abs(y - slope * x - intercept))) > GOAL_SPREAD_AGREE:
+        return None  # scattered readings (a look down a long corridor): wait for more
     return -intercept / slope
 
 
