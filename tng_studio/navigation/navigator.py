@@ -68,8 +68,9 @@ GOAL_SPREAD_KEPT = 40  # the line is fitted to the last this many (a robot held 
 # and the robot stopped 1.1 m short).
 GOAL_SPREAD_DEPTH_M = (4.3, 9.8)
 # The line places the goal only while its readings agree with it: their median distance from it at
-# most this (measured over 137 approaches of Table 2 runs: at most 0.048 where the line stopped the
-# robot; on seed 0 T2->T5 readings scattered 0.1-0.15 about it put a goal 3 m on behind the robot).
+# most this (measured on Table 2 goal approaches: at most 0.048 where the line stopped the robot,
+# on 133 of them; on seed 0 T2->T5, readings scattered 0.1-0.15 about their line put the goal 0.5 m
+# behind the robot when it was 1.67 m ahead).
 GOAL_SPREAD_AGREE = 0.08
 GOAL_ZONE_M = 0.7  # on the goal's approach, from this far before where the recording says it is reached (approach_m)...
 GOAL_PAST_PEAK_M = 0.35  # ...the robot stops once the match has not improved for this far...
