@@ -11,7 +11,7 @@ goal recogniser ``r`` calibrated on the recording around that place.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import Any, Literal, TypeVar
 
 import numpy as np
 import torch
@@ -65,9 +65,12 @@ class Memory:
         return float(self.at_m[self.pass_ids == pass_id].max())
 
 
-def wrapped_gap(d: float, length: float) -> float:
-    """``d`` folded into [-length/2, length/2): the signed gap along a closed trajectory (the
-    planner treats every trajectory as a loop, see ``planner.along``)."""
+_Gap = TypeVar("_Gap", float, np.ndarray)
+
+
+def wrapped_gap(d: _Gap, length: float) -> _Gap:
+    """``d`` (metres, or an array of them) folded into [-length/2, length/2): the signed gap along
+    a closed trajectory (the planner treats every trajectory as a loop, see ``planner.along``)."""
     return (d + length / 2) % length - length / 2 if length > 0 else d
 
 
@@ -196,7 +199,7 @@ class NavigationModels:
         q = pooled.reshape(-1) / max(float(np.linalg.norm(pooled)), 1e-9)
         score = m.features @ q
         if near is not None:
-            gap = np.abs((m.at_m - near + m.length_m / 2) % m.length_m - m.length_m / 2) if m.length_m > 0 else np.abs(m.at_m - near)
+            gap = np.abs(wrapped_gap(m.at_m - near, m.length_m))
             if (gap <= window).any():
                 score = np.where(gap <= window, score, -np.inf)
         return float(m.at_m[int(np.argmax(score))])
