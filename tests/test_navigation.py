@@ -362,7 +362,7 @@ class _GoalMatch:
     def match(self, features: Any, snapshot: int = 0) -> Any:
         togo = self.at - self.models.odometry.x
         value = 0.1 * togo + (0.02 if self.calls % 2 else -0.02) if self.spread and self._inliers() >= 12 else None
-        return type("Match", (), {"spread_if": lambda _self, n: value})()
+        return type("Match", (), {"spread_if": lambda _self, n, hfov_deg=None: value})()
 
 
 def test_the_goal_images_line_is_held_to_the_metres_a_spread_can_mean() -> None:

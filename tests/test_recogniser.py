@@ -24,9 +24,11 @@ from tng_studio.learning.recogniser import (
     Confirmation,
     Decision,
     FeatureSettings,
+    PairMatch,
     Recogniser,
     RecogniserError,
     RecogniserSettings,
+    SnapshotScore,
     calibrate,
     describe,
 )
@@ -373,3 +375,45 @@ def test_match_returns_the_inlier_pairs_that_show_how_the_view_moved(scene: Scen
     # by about atan(12 / 113) = 6 degrees (the camera's focal length is 113 px at 160 px).
     turn = m.turn(70.58)
     assert turn is not None and 4.5 < math.degrees(turn) < 7.5, turn
+
+
+def _seen(points: np.ndarray, back_m: float, turned_deg: float, size: tuple[int, int], hfov_deg: float) -> tuple[np.ndarray, np.ndarray]:
+    """Pixels of 3D ``points`` (x right, y down, z ahead, metres) for a camera ``back_m`` behind
+    the origin, turned ``turned_deg`` to its left; and which of them it sees."""
+    w, h = size
+    f = 0.5 * w / math.tan(math.radians(hfov_deg) / 2)
+    q = points - np.array([0.0, 0.0, -back_m])
+    a = math.radians(turned_deg)
+    x, z = q[:, 0] * math.cos(a) + q[:, 2] * math.sin(a), -q[:, 0] * math.sin(a) + q[:, 2] * math.cos(a)
+    uv = np.stack([w / 2 + f * x / z, h / 2 + f * q[:, 1] / z], axis=1)
+    return uv, (z > 0) & (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)
+
+
+def test_a_turned_frame_spreads_its_inliers_as_if_it_faced_the_snapshot() -> None:
+    """``PairMatch.spread`` on exact projections of one scene (4-9 m deep): a frame 1 m behind the
+    snapshot reads 0.15; turned 15-25 degrees it reads up to 0.09 less (points towards one side
+    of the image spread wider), as if nearer. Given the field of view, the frame's points are
+    turned to the snapshot's heading first and it reads within 0.01 of the facing frame; at the
+    snapshot's own place, turned, exactly 0."""
+    hfov, size = 70.58, (320, 240)
+    rng = np.random.default_rng(0)
+    scene = np.stack([rng.uniform(-3, 3, 400), rng.uniform(-1, 1, 400), rng.uniform(4, 9, 400)], axis=1)
+    snapshot, in_snapshot = _seen(scene, 0.0, 0.0, size, hfov)
+
+    def match(back_m: float, turned_deg: float) -> PairMatch:
+        frame, in_frame = _seen(scene, back_m, turned_deg, size, hfov)
+        both = in_frame & in_snapshot
+        n = int(both.sum())
+        return PairMatch(SnapshotScore(0, n, n, 90.0, True, "exact"), None, frame[both], snapshot[both], *size)
+
+    facing = match(1.0, 0.0).spread(hfov)
+    assert facing is not None and 0.12 < facing < 0.18, facing
+    for turned in (-15.0, 15.0, 25.0):
+        m = match(1.0, turned)
+        plain, turned_back = m.spread(), m.spread(hfov)
+        assert plain is not None and turned_back is not None
+        assert facing - plain > 0.04, (turned, plain, facing)
+        assert abs(turned_back - facing) < 0.01, (turned, turned_back, facing)
+        at_place = match(0.0, turned).spread_if(12, hfov)
+        assert at_place is not None and abs(at_place) < 1e-6, (turned, at_place)
+    assert match(0.0, 15.0).spread_if(1000, hfov) is None  # too few inliers to say

@@ -316,21 +316,42 @@ class PairMatch:
     frame_points: np.ndarray  # (K, 2)
     snapshot_points: np.ndarray  # (K, 2)
     width: int = 0  # of the working-resolution image, pixels
+    height: int = 0
 
-    def spread(self) -> float | None:
+    def spread(self, hfov_deg: float | None = None) -> float | None:
         """How much larger the inliers spread in the snapshot than in the frame (log of the ratio
         of their median distances from their centroid): above 0 when the frame's camera stands
         further back from what both see than the snapshot's, about 0 where the snapshot was taken.
-        None without inliers."""
+        None without inliers. Given the camera's horizontal field of view, the frame's inliers are
+        first turned to the snapshot camera's heading (:meth:`turn`): a frame turned from it
+        spreads its points wider towards one side, which read as nearer (measured on goal
+        approaches: 0.005 lower a degree of turn, about 0.7 m nearer at 17 degrees)."""
         if len(self.frame_points) == 0:
             return None
-        ra = np.median(np.linalg.norm(self.frame_points - self.frame_points.mean(axis=0), axis=1))
+        frame = self.frame_points if hfov_deg is None else self._turned_to_snapshot(hfov_deg)
+        ra = np.median(np.linalg.norm(frame - frame.mean(axis=0), axis=1))
         rb = np.median(np.linalg.norm(self.snapshot_points - self.snapshot_points.mean(axis=0), axis=1))
         return float(np.log(max(rb, 1e-3) / max(ra, 1e-3)))
 
-    def spread_if(self, min_inliers: int) -> float | None:
+    def spread_if(self, min_inliers: int, hfov_deg: float | None = None) -> float | None:
         """:meth:`spread`, or None with fewer than ``min_inliers`` inliers (too few to measure it)."""
-        return self.spread() if len(self.frame_points) >= min_inliers else None
+        return self.spread(hfov_deg) if len(self.frame_points) >= min_inliers else None
+
+    def _turned_to_snapshot(self, hfov_deg: float) -> np.ndarray:
+        """The frame's inlier points as a camera at the frame's place, turned to the snapshot's
+        heading, would see them: each point's bearing turned by :meth:`turn`, its height scaled
+        by how much nearer or further it then lies along the camera's axis. Without the image's
+        size, the points as they are."""
+        turn = self.turn(hfov_deg)
+        if turn is None or self.height <= 0:
+            return self.frame_points
+        f = 0.5 * self.width / np.tan(np.radians(hfov_deg) / 2)
+        cx, cy = self.width / 2, self.height / 2
+        bearing = np.arctan((self.frame_points[:, 0] - cx) / f)
+        turned = np.clip(bearing + turn, -1.5, 1.5)
+        x = cx + f * np.tan(turned)
+        y = cy + (self.frame_points[:, 1] - cy) * np.cos(bearing) / np.cos(turned)
+        return np.stack([x, y], axis=1)
 
     def turn(self, hfov_deg: float) -> float | None:
         """Radians the snapshot's camera is turned left of the frame's (counter-clockwise, as a
@@ -649,9 +670,9 @@ class Recogniser:
         src, dst = self._all_ratio_matches(features)[snapshot]
         if len(src) < MIN_HOMOGRAPHY_MATCHES:
             score = SnapshotScore(snapshot, len(src), 0, 0.0, False, f"only {len(src)} ratio-test matches (snapshot {snapshot})")
-            return PairMatch(score, None, src[:0], dst[:0], features.size[0])
+            return PairMatch(score, None, src[:0], dst[:0], *features.size)
         score, homography, inl = self._geometry(snapshot, src, dst, features.size)
-        return PairMatch(score, homography, src[inl], dst[inl], features.size[0])
+        return PairMatch(score, homography, src[inl], dst[inl], *features.size)
 
     # ---- saving -----------------------------------------------------------------------------
 

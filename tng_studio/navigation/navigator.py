@@ -50,6 +50,7 @@ from typing import Any
 
 import numpy as np
 
+from sim.bullet import CameraSpec
 from sim.geometry import wrap_angle
 from sim.sim import STOP, Command, Observation, Odometry
 from tng_studio.learning.recogniser import Confirmation, Decision, Recogniser, describe
@@ -59,6 +60,7 @@ from tng_studio.navigation.planner import GraphEdge, Leg, Plan, PlanError, plan
 APPROACH_MIN_M = 0.05  # a place recognised less than this before it is reached is acted on at once
 ALONGSIDE_LEAD_M = 0.7  # controllers are switched this far before an alongside meeting's place (Navigator._ahead)
 GOAL_SPREAD_INLIERS = 12  # inliers with the goal image that measure how far it still is (PairMatch.spread)...
+CAMERA_HFOV_DEG = CameraSpec().hfov_deg  # ...turned first to the goal image's heading (a turned view reads nearer)
 GOAL_SPREAD_READINGS = 6  # ...this many of them, over at least GOAL_SPREAD_SPAN_M of the approach, place the goal
 GOAL_SPREAD_SPAN_M = 0.5
 GOAL_SPREAD_KEPT = 40  # the line is fitted to the last this many (a robot held still by a person adds one a frame)
@@ -209,7 +211,8 @@ class Navigator:
                 features = describe(observation.image, rec.settings.features)
                 decision = rec.check_features(features)
                 rec_info = self._rec_info(decision, "goal", leg)
-                if self._goal_reached(decision.inliers, rec.match(features, 0).spread_if(GOAL_SPREAD_INLIERS), self._approach_done):
+                spread = rec.match(features, 0).spread_if(GOAL_SPREAD_INLIERS, CAMERA_HFOV_DEG)
+                if self._goal_reached(decision.inliers, spread, self._approach_done):
                     command = self._recognised(leg, observation)
             elif self._approach_done >= self._approach_m:
                 if self._turns(leg.edge):
@@ -388,8 +391,8 @@ class Navigator:
         reached, how far varies (the robot is not where the recording was: measured 0.1 and 2.0 m
         against 0.6 and 1.2 replayed). Where the goal image matches well the match says how far
         it still is: its inliers spread less in this frame than in the goal image while the goal
-        is ahead, in proportion to the metres left (``spread``, None below
-        :data:`GOAL_SPREAD_INLIERS`). A robust line through the spreads so far against the metres
+        is ahead, in proportion to the metres left (``spread``, measured with the frame turned to
+        the goal image's heading; None below :data:`GOAL_SPREAD_INLIERS`). A robust line through the spreads so far against the metres
         approached (Theil-Sen: single frames are off by 0.1) says where they reach 0; the robot
         stops there. Without enough of them (a plain wall), from :data:`GOAL_ZONE_M` before the
         replayed distance it drives on while the match's inliers improve (the median of the last
