@@ -436,6 +436,40 @@ def test_a_goal_just_past_a_corner_is_approached_round_it() -> None:
     assert at <= models.odometry.distance <= at + 0.7, (models.odometry.distance, event.message)  # plain wall: stops past the peak
 
 
+@pytest.mark.parametrize("recorded_turn_deg", [-80.0, 0.0, 80.0], ids=["right", "straight on", "left"])
+def test_a_goal_just_before_a_corner_stops_the_robot_once_it_turns_into_the_corner(recorded_turn_deg: float) -> None:
+    """As on Table 2 seed 2 T3->T1 (proposed graph): the goal is recognised only at its place, and
+    its match goes on improving as the robot turns left into a corner that begins 0.4 m past it.
+    Where the recording turns left past the goal (``Goal.turn_after``), the robot stops once it
+    has turned GOAL_TURNED_DEG into the corner, within 0.75 m of the goal; where the recording
+    runs straight on or turns the other way, the turn is not the corner past the goal and the
+    robot drives on (it stopped 0.96 m past the goal)."""
+
+    class Cornering:  # straight on, a left quarter circle of 0.5 m radius from 0.4 m past the goal
+        def act(self, encoded: Any) -> Command:
+            d = models.odometry.distance - at
+            return Command(0.5, 1.0 if 0.4 <= d < 0.4 + math.pi / 4 else 0.0)
+
+    class SeenFromItsPlace(_GoalMatch):  # recognised from the goal on, better and better into the corner
+        def _inliers(self) -> int:
+            d = self.models.odometry.distance - self.at
+            return 0 if d < 0 or self.calls % 4 == 0 else min(15 + round(8 * d), 40)
+
+    at = 10.0
+    models = _Scripted()
+    models.controllers = {"A": Cornering(), "B": Cornering()}  # type: ignore[dict-item]
+    match = SeenFromItsPlace(models, at=at, spread=False)
+    image = np.zeros((1, 1, 3), np.uint8)
+    models.goal = Goal("A", at, {"A": 1.0, "B": 0.0}, match, image, approach_m=0.5, turn_after=math.radians(recorded_turn_deg))  # type: ignore[arg-type]
+    nav = Navigator(models, models.goal)  # type: ignore[arg-type]
+    event = models.drive(nav, lambda e: e.state == "arrived")
+    off = math.hypot(models.odometry.x - at, models.odometry.y)
+    if recorded_turn_deg > 0:
+        assert off < 0.75, (off, event.message)
+    else:
+        assert off > 0.9, (off, event.message)
+
+
 def test_a_robot_localised_just_past_its_goal_with_the_goal_in_view_has_arrived() -> None:
     """A person drove the robot a little past the goal, or its approach ran on: localised on the
     goal's trajectory up to GOAL_BEHIND_M past it, with the goal in view, it has arrived (a plan

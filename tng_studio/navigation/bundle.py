@@ -40,6 +40,7 @@ GOAL_CANDIDATES = 8  # recorded frames per pass most like the goal by features, 
 GOAL_SCAN_M = 1.0  # ...and, unless one is a clear match, a recorded frame every this many metres (look-alike corridors)
 GOAL_SURE_FACTOR = 3  # a clear match: this many times the recogniser's minimum inliers
 GOAL_CANDIDATE_PROBABILITY = 0.05  # trajectories this likely by g are searched for the goal too (shared corridors)
+GOAL_CORNER_M = 2.0  # how far past the goal's place the recording's turn is measured (Goal.turn_after)
 APPROACH_REPLAY_M = 6.0  # how far before a place the recording is replayed to learn where its recogniser fires
 CONFIRM_FRAMES = 2  # consecutive fires that recognise a place (as the navigator and the offline metrics)
 FRAME_FEATURES_CACHED = 30_000  # recorded frames whose keypoints are kept between goals (about 8 KB each)
@@ -59,6 +60,7 @@ class Memory:
     pass_ids: np.ndarray  # (N,)
     images: tuple[str, ...]  # (N,) project-relative image paths
     length_m: float  # median pass length
+    theta: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (N,) odometry heading, radians; empty: not kept
 
     def pass_length(self, pass_id: int) -> float:
         """Odometry metres of one pass (its last frame's distance)."""
@@ -84,6 +86,9 @@ class Goal:
     approach_m: float = 0.0  # the recogniser is confirmed this many metres before the place (median over the recording)
     # Each likely trajectory searched for the goal: (passes that show it, passes, best inliers).
     matched: dict[str, tuple[int, int, int]] = field(default_factory=dict)
+    # Radians the recording turns in the GOAL_CORNER_M past the place (median over passes, + left):
+    # large for a goal just before a corner.
+    turn_after: float = 0.0
 
     def describe(self) -> str:
         p = self.probabilities[self.vertex]
@@ -287,7 +292,7 @@ class NavigationModels:
         # The place's median over passes, on a closed trajectory (0.2 m and 59.9 m are 0.3 m apart).
         ref = next(iter(places.values()))
         at_m = (ref + float(np.median([wrapped_gap(at - ref, m.length_m) for at in places.values()]))) % m.length_m
-        return Goal(vertex, at_m, probs, recogniser, image, approach, matched)
+        return Goal(vertex, at_m, probs, recogniser, image, approach, matched, _turn_after(m, places))
 
     def _place_goal(
         self, probe: Recogniser, vertex: str, q: np.ndarray, full: bool = True
@@ -340,6 +345,24 @@ class NavigationModels:
         return max(float(np.median(offsets)), 0.0) if offsets else 0.0
 
 
+def _turn_after(m: Memory, places: dict[int, float]) -> float:
+    """Radians the recorded passes turn over the :data:`GOAL_CORNER_M` past the goal's place, by
+    odometry (per pass the largest heading change from the frame at the place; the median over
+    passes; + left). 0 without headings."""
+    turns = []
+    for pid, place in places.items():
+        idx = np.flatnonzero(m.pass_ids == pid)
+        if len(m.theta) != len(m.at_m) or not len(idx):
+            return 0.0
+        gaps = wrapped_gap(m.at_m[idx] - place, m.pass_length(pid))
+        at = m.theta[idx[np.argmin(np.abs(gaps))]]
+        after = m.theta[idx[(gaps > 0) & (gaps <= GOAL_CORNER_M)]]
+        if len(after):
+            change = np.angle(np.exp(1j * (after - at)))
+            turns.append(float(change[np.argmax(np.abs(change))]))
+    return float(np.median(turns)) if turns else 0.0
+
+
 def check_goal_image(image: Any, input_size: tuple[int, int]) -> None:
     """A goal image is an RGB uint8 array the size of the camera's frames, ``input_size`` (H, W) (the
     studio's upload crops and resizes a picture to that). Raises NavigationError saying what it got."""
@@ -375,6 +398,7 @@ def _memory(store: ProjectStore, encoder_id: str, trajectory_id: int, name: str)
         raise NavigationError(f"trajectory {name} has no complete pass; record one")
     feats: list[np.ndarray] = []
     at: list[float] = []
+    theta: list[float] = []
     pids: list[int] = []
     images: list[str] = []
     for p in passes:
@@ -385,8 +409,10 @@ def _memory(store: ProjectStore, encoder_id: str, trajectory_id: int, name: str)
         frames = {f.id: f for f in store.frames(p.id)}
         feats.append(pf.pooled)
         at.extend(frames[int(i)].odom_distance for i in pf.frame_ids)
+        theta.extend(frames[int(i)].odom_theta for i in pf.frame_ids)
         images.extend(frames[int(i)].image for i in pf.frame_ids)
         pids.extend([p.id] * len(pf.frame_ids))
     f = np.concatenate(feats).astype(np.float32)
     f /= np.maximum(np.linalg.norm(f, axis=1, keepdims=True), 1e-9)
-    return Memory(f, np.asarray(at), np.asarray(pids), tuple(images), float(np.median([p.distance for p in passes])))
+    length = float(np.median([p.distance for p in passes]))
+    return Memory(f, np.asarray(at), np.asarray(pids), tuple(images), length, np.asarray(theta))

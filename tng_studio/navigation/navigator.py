@@ -77,6 +77,13 @@ GOAL_SPREAD_AGREE = 0.08
 GOAL_ZONE_M = 0.7  # on the goal's approach, from this far before where the recording says it is reached (approach_m)...
 GOAL_PAST_PEAK_M = 0.35  # ...the robot stops once the match has not improved for this far...
 GOAL_EXTEND_M = 2.0  # ...or this far beyond where the recording says it should be (approach_m), whichever is first
+# A goal just before a corner (the recording turns GOAL_CORNER_DEG within bundle.GOAL_CORNER_M past
+# it): once the robot has turned GOAL_TURNED_DEG that way since its approach began it is in the
+# corner, past the goal, and stops (measured, Table 2 seed 2 T3->T1 on the proposed graph: the goal
+# recognised at its place, the match went on improving into the corner, and the robot stopped 0.96
+# m past it; stopped at 20 degrees, 0.67 m past).
+GOAL_CORNER_DEG = 45.0
+GOAL_TURNED_DEG = 20.0
 GOAL_BEHIND_M = 1.0  # localised on the goal's vertex at most this far past it, with the goal in view: arrived
 APPROACH_RESUME_DEG = 20.0  # an approach a person interrupted goes on if they left the robot turned less than this...
 APPROACH_RESUME_M = 1.0  # ...and no further than this past where it was to stop or turn
@@ -397,7 +404,8 @@ class Navigator:
         stops there. Without enough of them (a plain wall), from :data:`GOAL_ZONE_M` before the
         replayed distance it drives on while the match's inliers improve (the median of the last
         three frames: single frames drop out) and stops once they have not for
-        :data:`GOAL_PAST_PEAK_M`. At the latest :data:`GOAL_EXTEND_M` past the replayed distance."""
+        :data:`GOAL_PAST_PEAK_M`. A goal just before a corner: once the robot has turned into it
+        (:data:`GOAL_TURNED_DEG`). At the latest :data:`GOAL_EXTEND_M` past the replayed distance."""
         self._goal_inliers.append(int(inliers))
         if spread is not None:
             self._goal_spreads.append((approached, spread))
@@ -407,6 +415,11 @@ class Navigator:
         if at is not None:
             self.message = f"goal recognised; its image says it is {at - approached:.1f} m ahead"
             return approached >= at
+        turned = wrap_angle(self._odometry.theta - self._approach_heading) if self._odometry is not None else 0.0
+        corner = self.goal.turn_after
+        if abs(corner) >= math.radians(GOAL_CORNER_DEG) and turned * corner > 0 and abs(turned) >= math.radians(GOAL_TURNED_DEG):
+            self.message = f"goal recognised; turned {math.degrees(abs(turned)):.0f} degrees into the corner past it"
+            return True
         score = float(np.median(self._goal_inliers))
         if approached < self._approach_m - GOAL_ZONE_M:
             self.message = f"goal recognised; {self._approach_m - approached:.1f} m to go"
