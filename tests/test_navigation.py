@@ -634,3 +634,26 @@ def test_a_hand_back_during_a_turn_relocalises_instead_of_resuming_the_count() -
     assert nav.state == "localise" and nav.relocalisations == 1 and "handed back during the turn" in nav.message
     nav.hand_back()  # outside a turn or an approach a hand-back changes nothing
     assert nav.state == "localise" and nav.relocalisations == 1
+
+
+def test_the_goal_knows_how_its_recording_turns_just_past_it() -> None:
+    """``Goal.turn_after``: per pass, the largest heading change (odometry) within
+    GOAL_CORNER_M past the goal's place, the median over passes. Two passes turn right a quarter
+    turn 0.6 m past the place (one across the +-180 degree seam), a third a little later; a goal
+    on a straight reads about 0; a recording without headings reads 0."""
+    from tng_studio.navigation.bundle import GOAL_CORNER_M, Memory, _turn_after
+
+    at = np.arange(0.0, 20.0, 0.1)
+
+    def heading(start: float, corner_m: float) -> np.ndarray:
+        return np.array([wrap_angle(start - (math.pi / 2) * min(max((d - corner_m) / 0.8, 0.0), 1.0)) for d in at])
+
+    theta = np.concatenate([heading(0.0, 10.6), heading(-3.0, 10.6), heading(1.0, 10.9)])
+    pass_ids = np.repeat([1, 2, 3], len(at))
+    memory = Memory(np.zeros((3 * len(at), 4), np.float32), np.tile(at, 3), pass_ids, ("",) * (3 * len(at)), 20.0, theta)
+    before_corner = _turn_after(memory, {1: 10.0, 2: 10.0, 3: 10.0})
+    assert math.degrees(before_corner) == pytest.approx(-90.0, abs=1.0), math.degrees(before_corner)
+    assert abs(_turn_after(memory, {1: 3.0, 2: 3.0, 3: 3.0})) < 1e-9  # a straight stretch
+    assert abs(math.degrees(_turn_after(memory, {1: 10.6 - GOAL_CORNER_M - 0.3, 2: 4.0}))) < 1.0  # the corner is further on
+    bare = Memory(memory.features, memory.at_m, pass_ids, memory.images, 20.0)
+    assert _turn_after(bare, {1: 10.0}) == 0.0

@@ -325,7 +325,7 @@ class PairMatch:
         None without inliers. Given the camera's horizontal field of view, the frame's inliers are
         first turned to the snapshot camera's heading (:meth:`turn`): a frame turned from it
         spreads its points wider towards one side, which read as nearer (measured on goal
-        approaches: 0.005 lower a degree of turn, about 0.7 m nearer at 17 degrees)."""
+        approaches: 0.0045 lower a degree of turn, about 0.7 m nearer at 17 degrees)."""
         if len(self.frame_points) == 0:
             return None
         frame = self.frame_points if hfov_deg is None else self._turned_to_snapshot(hfov_deg)

@@ -53,7 +53,8 @@ class NavigationError(TngError):
 
 @dataclass(frozen=True)
 class Memory:
-    """The recorded frames of one trajectory: unit-length pooled features and where they were taken."""
+    """The recorded frames of one trajectory: unit-length pooled features, and where they were taken
+    and heading which way (odometry)."""
 
     features: np.ndarray  # (N, D) float32, L2-normalised
     at_m: np.ndarray  # (N,) odometry metres along the trajectory
@@ -349,11 +350,11 @@ def _turn_after(m: Memory, places: dict[int, float]) -> float:
     """Radians the recorded passes turn over the :data:`GOAL_CORNER_M` past the goal's place, by
     odometry (per pass the largest heading change from the frame at the place; the median over
     passes; + left). 0 without headings."""
+    if len(m.theta) != len(m.at_m):
+        return 0.0
     turns = []
     for pid, place in places.items():
         idx = np.flatnonzero(m.pass_ids == pid)
-        if len(m.theta) != len(m.at_m) or not len(idx):
-            return 0.0
         gaps = wrapped_gap(m.at_m[idx] - place, m.pass_length(pid))
         at = m.theta[idx[np.argmin(np.abs(gaps))]]
         after = m.theta[idx[(gaps > 0) & (gaps <= GOAL_CORNER_M)]]
