@@ -95,6 +95,18 @@ class StudioPage(PageControls):
         self.page.mouse.up()
         return time.monotonic()
 
+    def tick(self, label: str, checked: bool = True, timeout: float = 10.0) -> None:
+        """Click the checkbox ``label`` until the page shows it ``checked``. A click on it can be
+        lost: seen in a CI run and in one of three reruns, right after its folder was opened."""
+        box = self.page.get_by_role("checkbox", name=label, exact=True)
+        start = time.monotonic()
+        while box.is_checked() != checked:
+            if time.monotonic() - start > timeout:
+                raise AssertionError(f"checkbox {label!r} is still {'un' if checked else ''}checked after {timeout} s of clicking")
+            self.page.get_by_text(label, exact=True).click()
+            with contextlib.suppress(AssertionError):
+                wait_for(lambda: box.is_checked() == checked, 1.0, f"checkbox {label!r}")
+
     def notification(self, contains: str, timeout: float = 10.0) -> str:
         loc = self.page.locator(".mantine-Notification-root", has_text=contains).first
         loc.wait_for(timeout=timeout * 1000)

@@ -170,11 +170,11 @@ def test_a_vertex_marker_is_moved_by_a_click_on_the_map_and_the_diagram_follows(
     ui.click("Stop pass")
     wait_for(lambda: studio.loop.state.recording is None, 5, "the pass to stop")
     ui.page.get_by_text("Robot", exact=True).click()
-    ui.page.get_by_text("Place robot by clicking the floor", exact=True).click()
+    ui.tick("Place robot by clicking the floor")
     wait_for(lambda: studio.floor.active == "Place robot", 5, "robot placement to be on")
     ui.tab("Graph")
     ui.choose("Vertex", "Plaza")
-    ui.page.get_by_text("Move its marker: click the map", exact=True).click()
+    ui.tick("Move its marker: click the map")
     wait_for(lambda: studio.floor.active == "Move marker", 5, "marker moving to be on")
     assert studio.panels["Teach"].place.value is False  # type: ignore[attr-defined]  # one floor-click mode at a time
 
@@ -195,6 +195,6 @@ def test_a_vertex_marker_is_moved_by_a_click_on_the_map_and_the_diagram_follows(
     ui.click_floor(-4.0, spot[1])  # off the map: refused, nothing changes
     assert "outside the map" in ui.notification("Move marker")
     assert studio.loop.call(lambda s: s.store.trajectory("Plaza")).display == display
-    ui.page.get_by_text("Move its marker: click the map", exact=True).click()
+    ui.tick("Move its marker: click the map", checked=False)
     wait_for(lambda: studio.floor.active is None, 5, "floor clicks to be off")
     ui.tab("Teach")
