@@ -401,9 +401,10 @@ class Navigator:
         is ahead, in proportion to the metres left (``spread``, measured with the frame turned to
         the goal image's heading; None below :data:`GOAL_SPREAD_INLIERS`). A robust line through
         the spreads so far against the metres approached (Theil-Sen: single frames are off by
-        0.1) says where they reach 0; the robot stops there. Without enough of them (a plain wall), from :data:`GOAL_ZONE_M` before the
-        replayed distance it drives on while the match's inliers improve (the median of the last
-        three frames: single frames drop out) and stops once they have not for
+        0.1) says where they reach 0; the robot stops there. Without enough of them (a plain
+        wall), from :data:`GOAL_ZONE_M` before the replayed distance it drives on while the
+        match's inliers improve (the median of the last three frames: single frames drop out)
+        and stops once they have not for
         :data:`GOAL_PAST_PEAK_M`. A goal just before a corner: once the robot has turned into it
         (:data:`GOAL_TURNED_DEG`). At the latest :data:`GOAL_EXTEND_M` past the replayed distance."""
         self._goal_inliers.append(int(inliers))
