@@ -102,6 +102,22 @@ def detection_loops(taught_loops: tuple[object, str], tmp_path_factory: pytest.T
     return root, model_id
 
 
+# ---- markers: `make check` runs the tests that are neither `browser` nor `slow` --------------
+
+# A test that asks for one of these fixtures is slow by construction: they record and train projects.
+SLOW_FIXTURES = {"office_session", "taught_loops", "detection_loops"}
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """Tests that drive Chromium are ``browser``; tests on the recorded-and-trained fixtures are ``slow``."""
+    for item in items:
+        names = set(getattr(item, "fixturenames", ()))
+        if "chromium" in names:
+            item.add_marker(pytest.mark.browser)
+        if names & SLOW_FIXTURES:
+            item.add_marker(pytest.mark.slow)
+
+
 # ---- what the page showed when a browser test failed --------------------------------------------
 
 

@@ -12,6 +12,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from tng_studio.learning.encoder import load_encoder
 from tng_studio.store import ProjectStore
 
 
@@ -33,7 +34,8 @@ def test_bench_cache_encodes_every_frame_three_times_with_both_encoders(taught_l
         first = next(p for p in store.passes() if p.status == "complete")
         frames = len(store.frames(first.id))
     assert result["passes"] == [first.id] and result["frames"] == frames
-    assert result["int8"]["encoder"] == "efficientnet-lite0-imagenet-int8@120x160"
+    int8 = load_encoder("onnx", precision="int8")  # int8 where its graph follows float32 on this CPU
+    assert result["int8"]["encoder"] == int8.id and result["int8"]["int8_refusal"] == int8.int8_refusal
     assert result["fp32"]["encoder"] == "efficientnet-lite0-imagenet@120x160"
     for precision in ("int8", "fp32"):
         r = result[precision]
@@ -47,7 +49,7 @@ def test_bench_step_times_a_vertex_on_its_recorded_frames(taught_loops: tuple[Pa
     projects, name = taught_loops
     result = bench("bench_step", "--project", name, "--trajectory", "L1", "-n", "60", projects=projects)
     assert result["active_vertex"] == "L1" and result["out_edges"] == 0 and result["frames"] == 60
-    assert result["encoder"] == "efficientnet-lite0-imagenet-int8@120x160"
+    assert result["encoder"] == load_encoder().id  # the default: int8 where its graph follows float32 on this CPU
     assert 0 < result["encoder_ms"] <= result["step_p50_ms"] <= result["step_p95_ms"]
     assert result["controller_ms"] > 0 and result["classifier_ms"] > 0
     assert result["keypoint_frames"] == 0.0  # no out-edge: no recogniser to check

@@ -4,6 +4,7 @@ and deterministic, clear errors, and a reusable, atomic ONNX cache."""
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import shutil
 from collections.abc import Iterator
@@ -11,6 +12,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+import onnxruntime
 import pytest
 import torch
 from skimage import data
@@ -30,7 +32,10 @@ from tng_studio.learning.encoder import (
     load_encoder,
     load_network,
     onnx_cache_path,
+    ort_session,
 )
+from tng_studio.learning.encoder_int8 import BOUND_MEAN, BOUND_WORST, check_path, int8_cache_path
+from tng_studio.learning.int8_check import Agreement, cosines, cpu_kind
 
 FIELDS = ("pooled", "c3", "c4", "c5")
 IMAGENET_CATS = range(281, 286)  # tabby, tiger cat, Persian, Siamese, Egyptian cat
@@ -113,47 +118,80 @@ def test_onnx_equals_eager_torch_on_rendered_frames(onnx_encoder: OnnxEncoder, t
     assert onnx_encoder.id == torch_encoder.id == "efficientnet-lite0-imagenet@120x160"
 
 
-def test_int8_features_stay_close_to_float32(int8_encoder: OnnxEncoder, onnx_encoder: OnnxEncoder, frames: np.ndarray) -> None:
-    a, b = int8_encoder.encode(frames), onnx_encoder.encode(frames)
-    # Measured on 400 recorded office frames: pooled cosine 0.986 on average, 0.949 at worst; every
-    # map within 17% of its mean magnitude on average.
-    cos = (a.pooled * b.pooled).sum(1) / np.linalg.norm(a.pooled, axis=1) / np.linalg.norm(b.pooled, axis=1)
-    assert cos.min() >= 0.94, f"pooled cosine int8 vs float32: {cos.round(3)}"
-    for name in FIELDS:
-        x, y = getattr(a, name), getattr(b, name)
-        assert x.shape == y.shape and x.dtype == np.float32
-        rel = float(np.abs(x - y).mean() / np.abs(y).mean())
-        assert rel <= 0.3, f"{name}: int8 differs from float32 by {rel:.0%} of the mean magnitude"
-    assert int8_encoder.id == "efficientnet-lite0-imagenet-int8@120x160" != onnx_encoder.id
-    assert int8_encoder.precision == "int8" and onnx_encoder.precision == "fp32"
+def _int8_file(int8_cache_dir: Path, onnx_encoder: OnnxEncoder) -> OnnxEncoder:
+    """The int8 graph itself on this CPU, whatever the check decided (the encoder's load made it)."""
+    assert onnx_encoder.path is not None
+    path = int8_cache_path(int8_cache_dir / onnx_encoder.path.name)
+    return OnnxEncoder(ort_session(onnxruntime, path), onnx_encoder.input_size, onnx_encoder.batch_size, path, "int8")
+
+
+def test_int8_runs_only_where_it_follows_float32(
+    int8_encoder: OnnxEncoder, int8_cache_dir: Path, onnx_encoder: OnnxEncoder, frames: np.ndarray
+) -> None:
+    """The int8 graph is measured on this CPU; it runs only within the bound, else float32 runs and says why."""
+    graph = _int8_file(int8_cache_dir, onnx_encoder)
+    verdict = Agreement.load(check_path(graph.path))  # type: ignore[arg-type]
+    assert verdict is not None and verdict.here() and verdict.n >= 100
+    a, b = graph.encode(frames), onnx_encoder.encode(frames)
+    cos = cosines(a.pooled, b.pooled)
+    if verdict.ok:
+        assert int8_encoder.precision == "int8" and int8_encoder.int8_refusal is None
+        assert int8_encoder.id == "efficientnet-lite0-imagenet-int8@120x160" != onnx_encoder.id
+        assert cos.min() >= BOUND_WORST, f"pooled cosine int8 vs float32: {cos.round(3)}"
+        for name in FIELDS:
+            x, y = getattr(a, name), getattr(b, name)
+            assert x.shape == y.shape and x.dtype == np.float32
+            rel = float(np.abs(x - y).mean() / np.abs(y).mean())
+            assert rel <= 0.3, f"{name}: int8 differs from float32 by {rel:.0%} of the mean magnitude"
+    else:
+        # Refused: the encoder is the float32 one, and says which CPU and which figures refused it.
+        assert int8_encoder.precision == "fp32" and int8_encoder.id == onnx_encoder.id
+        assert int8_encoder.int8_refusal is not None and cpu_kind() in int8_encoder.int8_refusal
+        assert f"mean {verdict.mean:.3f}" in int8_encoder.int8_refusal
+        np.testing.assert_array_equal(int8_encoder.encode(frames).pooled, b.pooled)
+        assert verdict.mean < BOUND_MEAN or verdict.worst < BOUND_WORST
+
+
+def test_a_verdict_from_another_kind_of_cpu_is_measured_again(int8_cache_dir: Path, onnx_encoder: OnnxEncoder) -> None:
+    graph = _int8_file(int8_cache_dir, onnx_encoder)
+    assert graph.path is not None
+    here = Agreement.load(check_path(graph.path))
+    assert here is not None
+    elsewhere = dataclasses.replace(here, cpu="Some CPU; VNNI" if "no VNNI" in here.cpu else "Some CPU; no VNNI", mean=0.5, worst=0.1)
+    elsewhere.save(check_path(graph.path))
+    again = OnnxEncoder.load(cache_dir=int8_cache_dir, precision="int8")
+    measured = Agreement.load(check_path(graph.path))
+    assert measured is not None and measured.here() and measured.mean == pytest.approx(here.mean, abs=1e-6)
+    assert again.precision == ("int8" if measured.ok else "fp32")
 
 
 def test_int8_network_still_classifies_imagenet_photos(
-    int8_encoder: OnnxEncoder, onnx_encoder: OnnxEncoder, torch_encoder: TorchEncoder
+    int8_cache_dir: Path, int8_encoder: OnnxEncoder, onnx_encoder: OnnxEncoder, torch_encoder: TorchEncoder
 ) -> None:
     photos = np.stack([cv2.resize(p, (160, 120), interpolation=cv2.INTER_AREA) for p in (data.chelsea(), data.coffee())])
     fc = torch_encoder.network._fc
     top5 = {}
-    for name, enc in (("int8", int8_encoder), ("fp32", onnx_encoder)):
+    for name, enc in (("int8", _int8_file(int8_cache_dir, onnx_encoder)), ("fp32", onnx_encoder)):
         with torch.inference_mode():
             probs = torch.softmax(fc(torch.from_numpy(enc.encode_pooled(photos))), dim=1).numpy()
         top5[name] = np.argsort(-probs, axis=1)[:, :5]
-    # Measured: the same five classes in the same order for both photos.
+    # Even where saturating kernels refuse it, the int8 graph still names a cat and the espresso.
     assert top5["int8"][0][0] in IMAGENET_CATS and top5["int8"][1][0] == ESPRESSO, top5
-    for i in range(2):
-        assert len(set(top5["int8"][i]) & set(top5["fp32"][i])) >= 4, top5
+    if int8_encoder.precision == "int8":
+        for i in range(2):
+            assert len(set(top5["int8"][i]) & set(top5["fp32"][i])) >= 4, top5
 
 
-def test_int8_build_is_cached_and_reproducible(
-    int8_encoder: OnnxEncoder, int8_cache_dir: Path, onnx_encoder: OnnxEncoder, tmp_path: Path
-) -> None:
-    path = int8_encoder.path
-    assert path is not None and path.parent == int8_cache_dir and path.name.endswith("-int8-q1.onnx")
+def test_int8_build_is_cached_and_reproducible(int8_cache_dir: Path, onnx_encoder: OnnxEncoder, tmp_path: Path) -> None:
+    path = _int8_file(int8_cache_dir, onnx_encoder).path
+    assert path is not None and path.is_file() and path.name.endswith("-int8-q1.onnx")
     mtime = path.stat().st_mtime_ns
-    assert OnnxEncoder.load(cache_dir=int8_cache_dir, precision="int8").path == path and path.stat().st_mtime_ns == mtime
-    assert not [p for p in int8_cache_dir.iterdir() if p.suffix != ".onnx"], "a temporary file was left behind"
+    OnnxEncoder.load(cache_dir=int8_cache_dir, precision="int8")
+    assert path.stat().st_mtime_ns == mtime
+    assert not [p for p in int8_cache_dir.iterdir() if p.name.startswith(".")], "a temporary file was left behind"
     other = OnnxEncoder.load(cache_dir=_with_float32_file(tmp_path, onnx_encoder), precision="int8")  # quantized again elsewhere
-    assert other.path is not None and other.path.read_bytes() == path.read_bytes()
+    assert other.path is not None
+    assert int8_cache_path(tmp_path / path.name.replace("-int8-q1", "")).read_bytes() == path.read_bytes()
 
 
 def test_precision_is_checked_and_named(monkeypatch: pytest.MonkeyPatch) -> None:

@@ -121,11 +121,10 @@ def _world_map(args: argparse.Namespace) -> int:
 
 
 def _record(args: argparse.Namespace) -> int:
-    from tqdm import tqdm
-
     from sim.sim import Sim
     from sim.variations import apply_variation
     from sim.world import Route, load_world
+    from tng_studio.progress import Progress, progress_bar
     from tng_studio.projects import open_or_create
     from tng_studio.teach import PassSummary, record_routes, route_meetings
 
@@ -137,11 +136,11 @@ def _record(args: argparse.Namespace) -> int:
     with open_or_create(args.project, args.world) as store, Sim(world) as sim:
         if store.world != args.world:
             raise TngError(f"project {store.name!r} was taught in world {store.world!r}, not {args.world!r}; use --world {store.world}")
-        bars: dict[tuple[str, int], tqdm] = {}
+        bars: dict[tuple[str, int], Progress] = {}
 
         def on_start(route: Route, k: int) -> None:
             desc = f"{route.name} pass {k + 1}/{args.passes}"
-            bars[(route.name, k)] = tqdm(total=1.0, desc=desc, leave=True, bar_format="{desc}: {percentage:3.0f}%|{bar}| {elapsed}")
+            bars[(route.name, k)] = progress_bar(1.0, desc, bar_format="{desc}: {percentage:3.0f}%|{bar}| {elapsed}", leave=True)
 
         def progress(route: Route, k: int, fraction: float) -> None:
             bar = bars[(route.name, k)]
@@ -236,9 +235,8 @@ TRAIN_KINDS = ("regression", "detection", "classifier", "recogniser")
 
 
 def _train(args: argparse.Namespace) -> int:
-    from tqdm import tqdm
-
     from tng_studio.jobs import JobRunner
+    from tng_studio.progress import progress_bar
     from tng_studio.projects import open_project, project_path
 
     kinds = list(TRAIN_KINDS) if args.kind == "all" else [args.kind]
@@ -262,7 +260,7 @@ def _train(args: argparse.Namespace) -> int:
         for kind, params in plan:
             job_id = runner.submit(kind, params)
             label = f"{kind} {params.get('trajectory', '')}".strip()
-            with tqdm(total=100, desc=f"job {job_id} {label}", bar_format="{desc}: {percentage:3.0f}%|{bar}| {elapsed} {postfix}") as bar:
+            with progress_bar(100, f"job {job_id} {label}", bar_format="{desc}: {percentage:3.0f}%|{bar}| {elapsed} {postfix}") as bar:
 
                 def show(job, bar=bar) -> None:  # type: ignore[no-untyped-def]
                     bar.update(round(job.progress * 100) - bar.n)

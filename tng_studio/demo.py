@@ -9,13 +9,13 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-from tqdm import tqdm
 
 from sim.expert import Expert, HumanNoise
 from sim.sim import Sim
 from sim.topdown import PathOverlay, render_map, save_png
 from sim.variations import apply_variation
 from sim.world import load_world
+from tng_studio.progress import progress_bar
 
 
 @dataclass(frozen=True)
@@ -44,7 +44,7 @@ def run_demo(world_name: str, route_name: str, out: Path, variation: str = "none
         frames, path = [], [sim.pose.xy]
         min_clear, collisions, steps = math.inf, 0, 0
         goal = expert.line.length * laps
-        with tqdm(total=round(goal, 1), unit="m", desc=f"{world_name}/{route_name}") as bar:
+        with progress_bar(round(goal, 1), f"{world_name}/{route_name}", unit="m") as bar:
             while expert.progress < goal and not expert.done and steps < 20_000:
                 obs = sim.step(expert.act(sim.pose, sim.dt))
                 steps += 1

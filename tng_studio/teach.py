@@ -505,7 +505,7 @@ def job_record(ctx: JobContext) -> int | None:
 
     store = ctx.store
     world = load_world(store.world)
-    names = ctx.params.get("routes") or list(world.routes)
+    names = ctx.params.get("routes") or [r.name for r in world.routes]
     passes = int(ctx.params.get("passes", 3))
     if passes < 1:
         raise TeachError(f"record job: params.passes={passes}; record at least one pass")

@@ -54,6 +54,7 @@ def run(project: str, passes: int = 3, precisions: Sequence[str] = ("int8", "fp3
                 "images_per_s": round(stats.images_per_s, 1),
                 "bare_encoder_images_per_s": round(bare, 1),
                 "caching_over_bare": round(stats.images_per_s / bare, 3),
+                "int8_refusal": getattr(encoder, "int8_refusal", None),
             }
     if "int8" in result and "fp32" in result:
         result["int8_over_fp32"] = round(result["int8"]["images_per_s"] / result["fp32"]["images_per_s"], 2)
@@ -84,6 +85,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             f"  {precision:>4}: {r['images_per_s']:6.0f} images/s caching ({r['seconds']:.1f} s), bare encoder "
             f"{r['bare_encoder_images_per_s']:6.0f} images/s, caching / bare {r['caching_over_bare']:.2f}   [{r['encoder']}]"
         )
+    for precision in precisions:
+        if result[precision]["int8_refusal"]:
+            print(f"  note: {result[precision]['int8_refusal']}")
     if "int8_over_fp32" in result:
         print(f"  int8 / fp32 caching: {result['int8_over_fp32']:.2f}x   (target >= {result['target_images_per_s']} images/s)")
     return 0

@@ -45,7 +45,8 @@ photos alone do not decide it (chelsea slightly prefers 1e-5, coffee 1e-3), the 
 fallback) give the same outputs to 1e-4 of each output's largest value (measured on rendered frames:
 3e-6 relative, 1.4e-4 absolute on c3 values up to 44); :func:`load_encoder` picks one. By default
 it runs the network quantized to int8 (:mod:`tng_studio.learning.encoder_int8`, onnxruntime only),
-2.5x the float32 throughput; ``TNG_ENCODER_PRECISION=fp32`` picks float32. Timing:
+2.5x the float32 throughput, on CPUs where the int8 graph follows float32 closely (checked once
+per machine; elsewhere float32 runs and says why); ``TNG_ENCODER_PRECISION=fp32`` picks float32. Timing:
 
     python -m tng_studio.learning.encoder --bench [--json]
 """
@@ -77,6 +78,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from tng_studio.errors import TngError
+from tng_studio.learning import int8_check
 
 log = logging.getLogger(__name__)
 
@@ -504,6 +506,7 @@ class OnnxEncoder(Encoder):
         self.session = session  # onnxruntime.InferenceSession (the package ships no type information)
         self.path = path
         self.precision = precision
+        self.int8_refusal: str | None = None  # why int8 was asked for and float32 runs (int8_check)
 
     @classmethod
     def load(
@@ -551,7 +554,6 @@ class OnnxEncoder(Encoder):
             return cls(session, input_size, batch_size, path)
         if precision != "int8":
             raise EncoderError(f"precision={precision!r}: expected one of {', '.join(PRECISIONS)}")
-        del session
         int8 = importlib.import_module("tng_studio.learning.encoder_int8")
         q_path = int8.int8_cache_path(path)
         for attempt in range(2):
@@ -559,11 +561,21 @@ class OnnxEncoder(Encoder):
                 log.info("building the int8 encoder (once per machine, 10-20 s): %s", q_path)
                 int8.build_int8(path, q_path, input_size)
             try:
-                return cls(ort_session(ort, q_path), input_size, batch_size, q_path, "int8")
+                q_session = ort_session(ort, q_path)
+                agreement = int8.verdict(path, q_path, input_size)
+            except EncoderError:
+                raise
             except Exception as e:  # a damaged file: rebuild it once
                 if attempt:
                     raise EncoderError(f"onnxruntime cannot run {q_path} ({type(e).__name__}: {e}); use precision 'fp32'") from e
                 log.warning("int8 encoder %s unreadable (%s: %s); building it again", q_path, type(e).__name__, e)
+                continue
+            if not agreement.ok:
+                encoder = cls(session, input_size, batch_size, path)
+                encoder.int8_refusal = int8_check.say_refused("the int8 encoder", agreement)
+                return encoder
+            del session
+            return cls(q_session, input_size, batch_size, q_path, "int8")
         raise AssertionError("unreachable")
 
     def _run(self, x: np.ndarray, maps: bool) -> tuple[np.ndarray, ...]:

@@ -7,11 +7,13 @@ quantization: weights int8 per output channel, activations uint8 per tensor with
 :data:`calibration_images` (min/max), onnxruntime's operator format (``QLinearConv``), which ran
 faster here than the quantize-dequantize format (2.6 ms against 3.7 ms per image at batch 1).
 
-Measured here against the float32 network in one run (400 recorded office frames, 2 threads):
-batch 16 628 against 254 images/s, batch 1 2.56 ms; pooled features agree to a cosine of 0.986 on
-average (0.949 at worst), every map to 17% of its mean magnitude. Features of the two are not
-interchangeable: the encoder's id names its precision, so a model or a feature cache made with
-one is never used with the other.
+The int8 graph is checked against the float32 network on the CPU that runs it
+(:mod:`tng_studio.learning.int8_check`): on CPUs without VNNI onnxruntime's integer convolution
+kernels sum pairs of products in a saturating 16-bit integer, and there the pooled features follow
+float32 less closely than :data:`BOUND_MEAN` / :data:`BOUND_WORST` allow; the encoder is then
+float32 (``OnnxEncoder.int8_refusal`` says why; ``tng-studio models`` and the encoder benchmark
+print it). Features of the two are not interchangeable: the encoder's id names its precision, so a
+model or a feature cache made with one is never used with the other.
 
 The build is deterministic (the same renders, the same ranges) and takes about 10 s once per
 machine; the result is cached beside the float32 file (see :func:`int8_cache_path`).
@@ -27,11 +29,17 @@ from pathlib import Path
 import numpy as np
 
 from tng_studio.learning.encoder import EncoderError, preprocess
+from tng_studio.learning.int8_check import Agreement, cosines, measure
 
 log = logging.getLogger(__name__)
 
 # Bump when the calibration set or the quantization settings change, so stale files are not reused.
 INT8_VERSION = 1
+# The pooled-feature cosine int8 vs float32 on the calibration renders that the int8 encoder must
+# reach, on average and on every image, to be used: with 32-bit accumulation it follows float32 far
+# closer than this; a saturating kernel falls below it.
+BOUND_MEAN = 0.97
+BOUND_WORST = 0.90
 _WORLDS = (("office", "none"), ("loops", "none"), ("office", "workday"), ("loops", "four-weeks-later"), ("office", "evening"))
 _POSES_PER_ROUTE = 8
 _CALIBRATION_BATCH = 16
@@ -62,6 +70,51 @@ class QuietQuantizer(logging.Filter):
 def int8_cache_path(fp32_path: Path) -> Path:
     """The int8 file built from the float32 file at ``fp32_path`` (same directory, same name stem)."""
     return fp32_path.with_name(f"{fp32_path.stem}-int8-q{INT8_VERSION}.onnx")
+
+
+def check_path(int8_path: Path) -> Path:
+    """Where the verdict of :func:`check_int8` on the int8 file at ``int8_path`` is kept."""
+    return int8_path.with_suffix(".check.json")
+
+
+def calibration_features_path(fp32_path: Path) -> Path:
+    """The float32 encoder's pooled features of :func:`calibration_images` (the heads' check inputs)."""
+    return fp32_path.with_name(f"{fp32_path.stem}-calibration-pooled.npy")
+
+
+def check_int8(fp32_path: Path, int8_path: Path, input_size: tuple[int, int], x: np.ndarray | None = None) -> Agreement:
+    """Measure the int8 file against the float32 one on this CPU (on ``x``, preprocessed calibration
+    images; rendered when None), save the verdict beside it (:func:`check_path`) and the float32
+    pooled features beside the float32 file (:func:`calibration_features_path`)."""
+    import onnxruntime as ort
+
+    from tng_studio.learning.encoder import ort_session
+
+    if x is None:
+        x = preprocess(calibration_images(), input_size)
+
+    def pooled(path: Path) -> np.ndarray:
+        session = ort_session(ort, path)
+        batches = range(0, len(x), _CALIBRATION_BATCH)
+        return np.concatenate([session.run(["pooled"], {"image": x[i : i + _CALIBRATION_BATCH]})[0] for i in batches])
+
+    reference = pooled(fp32_path)
+    agreement = measure("encoder pooled-feature cosine", cosines(pooled(int8_path), reference), BOUND_MEAN, BOUND_WORST)
+    agreement.save(check_path(int8_path))
+    features = calibration_features_path(fp32_path)
+    tmp = features.with_name(f".{features.stem}.tmp.npy")
+    np.save(tmp, reference.astype(np.float32))
+    tmp.replace(features)
+    log.info("int8 encoder check: %s", agreement.describe())
+    return agreement
+
+
+def verdict(fp32_path: Path, int8_path: Path, input_size: tuple[int, int]) -> Agreement:
+    """The saved verdict on ``int8_path`` when it was reached on this kind of CPU, else a new one."""
+    saved = Agreement.load(check_path(int8_path))
+    if saved is not None and saved.here():
+        return saved
+    return check_int8(fp32_path, int8_path, input_size)
 
 
 def calibration_images(width: int = 160, height: int = 120) -> np.ndarray:
@@ -132,6 +185,7 @@ def build_int8(fp32_path: Path, out_path: Path, input_size: tuple[int, int]) -> 
                 weight_type=QuantType.QUInt8,
             )
             os.replace(quantized, out_path)
+        check_int8(fp32_path, out_path, input_size, x)
     except EncoderError:
         raise
     except Exception as e:
