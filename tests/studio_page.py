@@ -16,6 +16,7 @@ from tng_studio.studio.browser import PageControls
 
 ARTIFACTS = Path(__file__).resolve().parents[1] / "artifacts" / "studio"
 VIEWPORT = {"width": 1200, "height": 850}
+ACTION_TIMEOUT_MS = 120_000
 
 
 def start_studio(root: Path) -> Studio:
@@ -44,12 +45,20 @@ def open_page(browser, studio: Studio, tab: str | None = None) -> Iterator[Studi
         page.close()
 
 
+# Every cap on waiting is stretched by this factor: a cap only delays a failure, never a success, and
+# on a busy machine (two cores shared with other work) the page and the simulator lag several-fold.
+# No test here measures speed; the benchmarks do.
+PATIENCE = 4.0
+
+
 def wait_for(predicate: Callable[[], bool], timeout: float, what: str, every: float = 0.02) -> float:
-    """Poll until ``predicate()``; returns the seconds waited or fails naming ``what``."""
+    """Poll until ``predicate()``; returns the seconds waited or fails naming ``what`` once
+    ``timeout`` × :data:`PATIENCE` seconds have passed."""
     start = time.monotonic()
+    cap = timeout * PATIENCE
     while not predicate():
-        if time.monotonic() - start > timeout:
-            raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+        if time.monotonic() - start > cap:
+            raise AssertionError(f"timed out after {cap:.0f} s waiting for {what}")
         time.sleep(every)
     return time.monotonic() - start
 
@@ -63,10 +72,13 @@ class StudioPage(PageControls):
     @classmethod
     def open(cls, browser, studio: Studio) -> StudioPage:  # type: ignore[no-untyped-def]
         context = browser.new_context(viewport=VIEWPORT)
+        # Actions wait for their element to be ready; on a busy machine the page can lag by tens of
+        # seconds, so the cap is wide (a cap on waiting for a state, never a pause).
+        context.set_default_timeout(ACTION_TIMEOUT_MS)
         page = context.new_page()
         before = set(studio.server.get_clients())
         page.goto(studio.url)
-        page.get_by_role("button", name="Forward i").wait_for(timeout=30_000)
+        page.get_by_role("button", name="Forward i").wait_for()
         wait_for(lambda: bool(set(studio.server.get_clients()) - before), 10, "the page to connect")
         client_id = max(set(studio.server.get_clients()) - before)
         # The software-WebGL notice (top left) is closed if it shows; it covers none of the controls.
@@ -76,7 +88,7 @@ class StudioPage(PageControls):
             if close.count():
                 # A page busy rendering (software WebGL) may not take the click; the notice covers nothing.
                 with contextlib.suppress(Exception):
-                    close.click(timeout=5000)
+                    close.click()
         return cls(page, studio, client_id)
 
     def close(self) -> None:
@@ -109,7 +121,7 @@ class StudioPage(PageControls):
 
     def notification(self, contains: str, timeout: float = 10.0) -> str:
         loc = self.page.locator(".mantine-Notification-root", has_text=contains).first
-        loc.wait_for(timeout=timeout * 1000)
+        loc.wait_for(timeout=timeout * PATIENCE * 1000)
         return str(loc.inner_text())
 
     def nav(self, attr: str) -> str:

@@ -20,11 +20,11 @@ def test_an_empty_demo_project_is_recorded_and_trained_by_itself(chromium, tmp_p
     )
     try:
         ui = StudioPage.open(chromium, studio)
-        ui.page.get_by_text("Preparing the demo").first.wait_for(timeout=60_000)
+        ui.page.get_by_text("Preparing the demo").first.wait_for()
         ui.screenshot("demo-preparing")
         with ProjectStore.open(root) as store:
             wait_for(lambda: any(p.status == "complete" for p in store.passes()), 240, "the expert's pass of L1")
-            ui.page.get_by_text("training").first.wait_for(timeout=30_000)
+            ui.page.get_by_text("training").first.wait_for()
             ui.page.get_by_text("The demo is ready").first.wait_for(timeout=600_000)
             ui.screenshot("demo-ready")
             kinds = {m.kind for m in store.models()}
@@ -33,7 +33,7 @@ def test_an_empty_demo_project_is_recorded_and_trained_by_itself(chromium, tmp_p
         assert jobs["record"] == "done" and jobs["regression"] == "done", jobs
         # The recorded pass is in the Teach tab's lists without a restart.
         ui.tab("Teach")
-        ui.page.get_by_text("L1").first.wait_for(timeout=10_000)
+        ui.page.get_by_text("L1").first.wait_for()
         ui.close()
     finally:
         studio.close()

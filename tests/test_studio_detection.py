@@ -38,13 +38,13 @@ def test_the_detection_controller_drives_with_its_box_and_pid_error_on_the_camer
     page = ui.page
     ui.choose("Controller", "detection")
     strip = page.locator("[data-trajectory='L1'] button.tng-goal")
-    strip.nth(2).wait_for(timeout=20_000)
+    strip.nth(2).wait_for()
     r = studio.world.route("L1")
     start = Polyline.of(r.waypoints, r.closed).pose_at(3.0)
     studio.loop.call(lambda s: setattr(s, "last_observation", s.sim.teleport(start)))  # setup: on L1, the goal ahead
     strip.last.click()
     wait_for(lambda: ui.nav("state") == "follow", 90, "the navigator to follow L1")
-    page.locator("#tng-nav", has_text="detection: confidence").wait_for(timeout=10_000)
+    page.locator("#tng-nav", has_text="detection: confidence").wait_for()
     assert "PID error" in page.locator("#tng-nav").inner_text()
 
     def boxed() -> bool:
@@ -59,5 +59,9 @@ def test_the_detection_controller_drives_with_its_box_and_pid_error_on_the_camer
     ui.camera().scroll_into_view_if_needed()
     assert ui.camera_pixels().std() > 12, "the camera image is blank"
     ui.screenshot("12-navigate-detection")
-    ui.click("Stop navigating")
-    wait_for(lambda: ui.nav("state") == "stopped", 30, "the navigation to stop")  # as the page shows it: a starved page lags
+    # On a busy machine the robot may have reached the goal by now: then there is nothing to stop.
+    stop = ui.button("Stop navigating")
+    wait_for(lambda: stop.is_enabled() or ui.nav("state") == "arrived", 120, "Stop navigating to be enabled, or the arrival")
+    if ui.nav("state") != "arrived":
+        stop.click()
+    wait_for(lambda: ui.nav("state") in ("stopped", "arrived"), 120, "the navigation to end")  # as the page shows it: a starved page lags

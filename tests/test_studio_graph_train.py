@@ -46,7 +46,7 @@ def ui(chromium, studio: Studio) -> Iterator[StudioPage]:  # type: ignore[no-unt
 
 def test_adding_an_edge_with_a_camera_snapshot_and_removing_it(ui: StudioPage, studio: Studio) -> None:
     ui.tab("Graph")
-    ui.page.locator("#tng-graph-svg g.vertex").nth(2).wait_for(timeout=10_000)
+    ui.page.locator("#tng-graph-svg g.vertex").nth(2).wait_for()
     ui.page.get_by_text("Add edge", exact=True).first.click()  # open the folder
     ui.choose("From", "T1")
     ui.choose("To", "T5")
@@ -54,14 +54,14 @@ def test_adding_an_edge_with_a_camera_snapshot_and_removing_it(ui: StudioPage, s
     ui.notification("Edge added")
     snaps = studio.loop.call(lambda s: s.store.snapshots(kind="intersection", edge=("T1", "T5")))
     assert len(snaps) == 1 and len(snaps[0].images) == 1
-    ui.page.locator("#tng-graph-svg path.edge[data-src='T1'][data-dst='T5'][data-snapshots='1']").wait_for(timeout=5000)
-    ui.page.locator("#tng-edge-info img").first.wait_for(timeout=5000)
+    ui.page.locator("#tng-graph-svg path.edge[data-src='T1'][data-dst='T5'][data-snapshots='1']").wait_for()
+    ui.page.locator("#tng-edge-info img").first.wait_for()
     ui.screenshot("05-graph-edge-added")
     ui.click("Remove edge…")
     ui.click("Remove T1 → T5")
     ui.notification("Edge removed")
     assert studio.loop.call(lambda s: s.store.edges()) == []
-    ui.page.locator("#tng-graph-svg path.edge").first.wait_for(state="detached", timeout=5000)
+    ui.page.locator("#tng-graph-svg path.edge").first.wait_for(state="detached")
     assert ui.page.locator("#tng-warnings", has_text="cannot reach").count() == 1  # validation warnings next to the graph
 
 
@@ -72,13 +72,13 @@ def test_an_edge_with_a_picked_frame_and_an_edge_without_snapshots(ui: StudioPag
     ui.page.get_by_text("Frame of 'From'", exact=True).locator("xpath=following::*[@role='slider'][1]").focus()
     for _ in range(10):
         ui.page.keyboard.press("ArrowRight")
-    ui.page.locator("xpath=//*[starts-with(normalize-space(text()), 'Picked frame 10 of T5')]").wait_for(timeout=10_000)
+    ui.page.locator("xpath=//*[starts-with(normalize-space(text()), 'Picked frame 10 of T5')]").wait_for()
     ui.click("Add with the picked frame as snapshot")
     ui.notification("Edge added")
     frame_10 = studio.loop.call(lambda s: s.store.frames(s.store.passes("T5")[0].id))[10]
     snaps = studio.loop.call(lambda s: s.store.snapshots(kind="intersection", edge=("T5", "T1")))
     assert len(snaps) == 1 and [i.frame_id for i in snaps[0].images] == [frame_10.id]
-    ui.page.locator("#tng-graph-svg path.edge[data-src='T5'][data-dst='T1'][data-snapshots='1']").wait_for(timeout=5000)
+    ui.page.locator("#tng-graph-svg path.edge[data-src='T5'][data-dst='T1'][data-snapshots='1']").wait_for()
     # On the 3D map each vertex is a sphere on its route: a click on T5's selects it here.
     view = studio.panels["Graph"].view  # type: ignore[attr-defined]
     t5 = view.marker(next(v for v in view.vertices if v.name == "T5"))
@@ -92,8 +92,8 @@ def test_an_edge_with_a_picked_frame_and_an_edge_without_snapshots(ui: StudioPag
     ui.choose("To", "T5")
     ui.click("Add edge")  # no snapshot yet: drawn dashed, and the validation says so
     ui.notification("Edge added")
-    ui.page.locator("#tng-graph-svg path.edge[data-src='T1'][data-dst='T5'][data-snapshots='0']").wait_for(timeout=5000)
-    ui.page.locator("#tng-warnings", has_text="edge T1 -> T5 has no intersection snapshot").wait_for(timeout=5000)
+    ui.page.locator("#tng-graph-svg path.edge[data-src='T1'][data-dst='T5'][data-snapshots='0']").wait_for()
+    ui.page.locator("#tng-warnings", has_text="edge T1 -> T5 has no intersection snapshot").wait_for()
     for label in ("T1 → T5", "T5 → T1"):
         ui.choose("Edge", label)
         ui.click("Remove edge…")
@@ -108,7 +108,7 @@ def test_a_training_job_started_from_the_page_reaches_100_percent(ui: StudioPage
     ui.choose("Trajectory to train", "T1")
     ui.click("Train this model")
     row = ui.page.locator("#tng-jobs tr[data-job]").first
-    row.wait_for(timeout=10_000)
+    row.wait_for()
     job_id = int(row.get_attribute("data-job") or 0)
     wait_for(lambda: studio.runner.status(job_id).status in ("running", "done"), 60, "the job to run", every=0.2)
     seen = set()
@@ -124,9 +124,9 @@ def test_a_training_job_started_from_the_page_reaches_100_percent(ui: StudioPage
     # Its loss plot: one point per logged step, drawn by uPlot in the Job folder.
     steps, losses = studio.panels["Train"].chart.data  # type: ignore[attr-defined]
     assert len(steps) >= 3 and np.all(np.isfinite(losses)) and losses[-1] < losses[0], (steps, losses)
-    ui.page.get_by_text("Training loss").first.wait_for(timeout=5000)
+    ui.page.get_by_text("Training loss").first.wait_for()
     # The new model with its offline metrics (one pass only: no held-out pass, so its training loss).
-    ui.page.locator("#tng-models tr", has_text="regression").filter(has_text="train loss").wait_for(timeout=10_000)
+    ui.page.locator("#tng-models tr", has_text="regression").filter(has_text="train loss").wait_for()
     ui.screenshot("06-train-done")
 
 
@@ -135,7 +135,7 @@ def test_a_failed_job_shows_its_error_and_log(ui: StudioPage, studio: Studio) ->
     ui.click("Train this model")
     error = ui.page.locator("#tng-job-error", has_text="has no complete pass")
     error.wait_for(timeout=120_000)
-    ui.page.locator("#tng-job-log", has_text="Traceback").wait_for(timeout=10_000)
+    ui.page.locator("#tng-job-log", has_text="Traceback").wait_for()
     ui.screenshot("07-train-failed")
 
 
@@ -168,5 +168,5 @@ def test_train_a_trajectory_and_everything_stale_queue_the_right_jobs(ui: Studio
     ui.click("Train everything stale")
     text = ui.notification("queued:")
     assert sorted(queued_after(last)) == [("detection", "T1"), ("detection", "T5"), ("regression", "T5")], text
-    ui.page.locator(f"#tng-jobs tr[data-job='{last + 1}']").wait_for(timeout=10_000)  # the new jobs are listed
+    ui.page.locator(f"#tng-jobs tr[data-job='{last + 1}']").wait_for()  # the new jobs are listed
     cancel_after(last)

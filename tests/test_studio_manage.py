@@ -79,16 +79,16 @@ def test_a_trajectory_is_renamed_and_deleted_only_when_confirmed(ui: StudioPage,
     ui.choose("Trajectory to edit", "Alpha")
     ui.fill("Rename to", "Lobby")
     ui.click("Rename")
-    ui.page.locator("#tng-counts", has_text="Lobby").wait_for(timeout=5000)
+    ui.page.locator("#tng-counts", has_text="Lobby").wait_for()
     names = [t.name for t in studio.loop.call(lambda s: s.store.trajectories())]
     assert names == ["Lobby"]
 
     ui.choose("Trajectory to edit", "Lobby")
     ui.click("Delete…")
     dialog = ui.page.get_by_role("dialog")
-    dialog.get_by_text("This cannot be undone").wait_for(timeout=5000)
+    dialog.get_by_text("This cannot be undone").wait_for()
     _modal_button(ui, "Cancel").click()
-    dialog.wait_for(state="hidden", timeout=5000)
+    dialog.wait_for(state="hidden")
     assert [t.name for t in studio.loop.call(lambda s: s.store.trajectories())] == ["Lobby"]
 
     ui.click("Delete…")
@@ -115,10 +115,10 @@ def test_a_vertex_is_renamed_and_the_graph_exported_and_imported(ui: StudioPage,
     ui.choose("Vertex", "North")
     ui.fill("Rename vertex to", "Atrium")
     ui.click("Rename vertex")
-    ui.page.locator("#tng-graph-svg g.vertex", has_text="Atrium").wait_for(timeout=5000)
+    ui.page.locator("#tng-graph-svg g.vertex", has_text="Atrium").wait_for()
 
     ui.page.get_by_text("Import / export", exact=True).click()
-    with ui.page.expect_download(timeout=30_000) as download:
+    with ui.page.expect_download() as download:
         ui.click("Export graph JSON")
     exported = tmp_path / "graph.json"
     download.value.save_as(exported)
@@ -127,7 +127,7 @@ def test_a_vertex_is_renamed_and_the_graph_exported_and_imported(ui: StudioPage,
 
     data["nodes"][0]["display"] = [3.0, 4.0]  # the marker moved outside the studio, imported back
     exported.write_text(json.dumps(data))
-    with ui.page.expect_file_chooser(timeout=30_000) as chooser:
+    with ui.page.expect_file_chooser() as chooser:
         ui.click("Import graph JSON")
     chooser.value.set_files(str(exported))
     ui.notification("Graph imported")
@@ -145,7 +145,7 @@ def test_a_training_job_is_cancelled_from_the_page(ui: StudioPage, studio: Studi
     ui.click("Cancel job")  # the job just queued is the one shown
     ui.notification("Cancel job")
     wait_for(lambda: studio.runner.status(job_id).status == "cancelled", 10, "the job to be cancelled")
-    ui.page.get_by_text("cancelled").first.wait_for(timeout=10_000)
+    ui.page.get_by_text("cancelled").first.wait_for()
     ui.tab("Teach")
 
 

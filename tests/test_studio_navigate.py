@@ -43,7 +43,7 @@ def ui(chromium, studio: Studio) -> Iterator[StudioPage]:  # type: ignore[no-unt
 def test_click_a_frame_of_l1_and_the_robot_gets_there_with_a_take_over(ui: StudioPage, studio: Studio) -> None:
     page = ui.page
     strip = page.locator("[data-trajectory='L1'] button.tng-goal")
-    strip.nth(2).wait_for(timeout=20_000)
+    strip.nth(2).wait_for()
     # The slider picks the place: two steps of 0.5 m to the right move the strip's centre by 1 m.
     before = float(strip.nth(2).inner_text().split()[1])
     page.get_by_role("slider").first.focus()
@@ -81,14 +81,14 @@ def test_click_a_frame_of_l1_and_the_robot_gets_there_with_a_take_over(ui: Studi
     print(f"[{time.monotonic() - t0:.1f} s] keys pressed")
     wait_for(lambda: ui.nav("taken") == "1", 10, "the take-over to show")
     assert studio.loop.state.autopilot == "taken over"
-    page.locator("#tng-nav", has_text="taken over").wait_for(timeout=5000)
+    page.locator("#tng-nav", has_text="taken over").wait_for()
     h1 = float(ui.nav("human"))
     wait_for(lambda: float(ui.nav("human")) >= h1 + 0.8, 15, "τ_h to grow while taken over")
     assert float(ui.nav("pa")) < 100.0
     # While taken over the robot waits for the operator: the readout, the active vertex in both
     # diagrams, g's probabilities and the camera (with the take-over banner) can be looked at.
-    page.locator("#tng-pa", has_text="PA").wait_for(timeout=5000)
-    page.locator("#tng-nav-graph g.vertex.active[data-name='L1']").wait_for(timeout=5000)
+    page.locator("#tng-pa", has_text="PA").wait_for()
+    page.locator("#tng-nav-graph g.vertex.active[data-name='L1']").wait_for()
     assert page.locator("#tng-graph-svg g.vertex.active[data-name='L1']").count() == 1  # the Graph tab's diagram too
     assert page.locator(".tng-prob[data-name='L1']").count() == 1
     ui.camera().scroll_into_view_if_needed()
@@ -116,7 +116,7 @@ def test_click_a_frame_of_l1_and_the_robot_gets_there_with_a_take_over(ui: Studi
     took = time.monotonic() - t0
     assert ui.nav("state") == "arrived", page.locator("#tng-nav").inner_text()
     assert "arrived" in ui.nav("states").split(",")
-    page.locator("#tng-nav-say", has_text="arrived").wait_for(timeout=5000)  # the state in words
+    page.locator("#tng-nav-say", has_text="arrived").wait_for()  # the state in words
     pose = studio.loop.state.pose
     assert goal.gt_x is not None and goal.gt_y is not None
     error = math.dist(pose.xy, (goal.gt_x, goal.gt_y))
@@ -150,7 +150,7 @@ def test_an_uploaded_goal_image_sends_the_robot_and_stop_navigating_stops_it(ui:
     assert card.count() == 1 and "kitchen-door.jpg" in card.inner_text()
     ui.click("Stop navigating")
     wait_for(lambda: ui.nav("state") == "stopped", 10, "the page to say stopped")
-    ui.page.locator("#tng-nav-say", has_text="stopped by client").wait_for(timeout=5000)
+    ui.page.locator("#tng-nav-say", has_text="stopped by client").wait_for()
     assert studio.loop.autopilot is None and studio.loop.state.autopilot == ""
     wait_for(lambda: abs(studio.loop.state.command.v) < 0.01, 3, "the robot to stand still")
     stood = studio.loop.state.pose.xy
@@ -175,11 +175,11 @@ def test_a_goal_the_classifier_cannot_place_is_refused_saying_why(ui: StudioPage
     ui.page.locator(f"#file_upload_{upload._impl.uuid}").set_input_files(
         files=[{"name": "grey.png", "mimeType": "image/png", "buffer": png.tobytes()}]
     )
-    text = ui.notification("goal refused", timeout=60)
+    text = ui.notification("goal refused")
     print(f"refused: {text}")
     assert "goal image" in text, text
     assert studio.loop.autopilot is None
-    ui.page.locator("#tng-gallery button.tng-goal[data-goal^='upload:']", has_text="grey.png").wait_for(timeout=5000)  # kept in the gallery
+    ui.page.locator("#tng-gallery button.tng-goal[data-goal^='upload:']", has_text="grey.png").wait_for()  # kept in the gallery
 
 
 def test_evaluate_refuses_an_experiment_of_another_world_and_shows_a_report(
@@ -194,10 +194,10 @@ def test_evaluate_refuses_an_experiment_of_another_world_and_shows_a_report(
     ui.choose("Experiment", "controllers — Table 1 (loops world)")
     ui.click("Run experiment")
     progress = ui.page.locator("#tng-eval[data-state='running']")
-    progress.filter(has_text="tng-studio experiment controllers --quick").wait_for(timeout=10_000)
+    progress.filter(has_text="tng-studio experiment controllers --quick").wait_for()
     assert "--controllers regression" in " ".join(studio.panels["Evaluate"]._proc.args)  # type: ignore[attr-defined]
     ui.click("Cancel experiment")
-    ui.page.locator("#tng-eval[data-state='cancelled']").wait_for(timeout=10_000)
+    ui.page.locator("#tng-eval[data-state='cancelled']").wait_for()
     wait_for(lambda: studio.panels["Evaluate"]._proc.poll() is not None, 10, "the experiment process to end")  # type: ignore[attr-defined]
     # A finished run of the project (as `tng-studio experiment` writes it) is shown: tables and images.
     run = studio.store.root / "runs" / "controllers-seed0-20260101-000000"
@@ -209,8 +209,8 @@ def test_evaluate_refuses_an_experiment_of_another_world_and_shows_a_report(
     )
     for name, color in (("pa.png", (40, 170, 60)), ("map.png", (60, 60, 200))):
         cv2.imwrite(str(run / name), np.full((90, 180, 3), color, np.uint8))
-    ui.page.locator("table", has_text="regression").filter(has_text="98.7").wait_for(timeout=10_000)
-    ui.page.get_by_text("PA heatmap").wait_for(timeout=10_000)
+    ui.page.locator("table", has_text="regression").filter(has_text="98.7").wait_for()
+    ui.page.get_by_text("PA heatmap").wait_for()
     ui.page.locator("table", has_text="98.7").scroll_into_view_if_needed()
     ui.screenshot("11-evaluate-report")
 

@@ -35,18 +35,18 @@ def test_propose_the_graph_then_move_accept_and_reject_proposals_in_the_page(ui:
     ui.tab("Graph")
     ui.page.get_by_text("Graph proposals", exact=True).first.click()  # open the folder
     status = ui.page.locator("#tng-proposals-status")
-    status.filter(has_text="no proposals yet").wait_for(timeout=10_000)
+    status.filter(has_text="no proposals yet").wait_for()
     ui.click("Propose graph")
     ui.notification("Propose graph")
     status.filter(has_text="to review").wait_for(timeout=180_000)  # the job ran and its proposals were loaded
     got = studio.loop.call(lambda s: load_proposals(s.store))
     assert got is not None and {(p.src, p.dst) for p in got.proposals} == {("T1", "T4"), ("T4", "T1")}
     assert all(p.mapped and p.status == "proposed" and p.snapshot_frames for p in got.proposals)
-    ui.page.locator("#tng-graph-svg path.edge.proposed").nth(1).wait_for(timeout=5000)  # both drawn dotted
+    ui.page.locator("#tng-graph-svg path.edge.proposed").nth(1).wait_for()  # both drawn dotted
 
     first = next(p for p in got.proposals if (p.src, p.dst) == ("T1", "T4"))
     ui.choose("Proposal", f"#{first.id} T1 → T4 · {first.confidence:.2f} ?")
-    ui.page.locator("#tng-proposal-info", has_text="T1 → T4").wait_for(timeout=5000)
+    ui.page.locator("#tng-proposal-info", has_text="T1 → T4").wait_for()
     assert ui.page.locator("#tng-proposal-info img").count() >= 1  # its snapshots, shown
     moved = round(first.at_m - 1.0, 1)
     ui.fill("Leave source at (m)", f"{moved}")
@@ -59,14 +59,14 @@ def test_propose_the_graph_then_move_accept_and_reject_proposals_in_the_page(ui:
     assert snaps and all(s.marked_by == "proposed" for s in snaps)
     frames = studio.loop.call(lambda s: [s.store.frame(i.frame_id) for snap in snaps for i in snap.images if i.frame_id])
     assert frames and max(f.odom_distance for f in frames) <= moved + 1e-6  # taken again before the moved mark
-    ui.page.locator("#tng-graph-svg path.edge:not(.proposed)[data-src='T1'][data-dst='T4']").wait_for(timeout=5000)
+    ui.page.locator("#tng-graph-svg path.edge:not(.proposed)[data-src='T1'][data-dst='T4']").wait_for()
 
     other = next(p for p in got.proposals if (p.src, p.dst) == ("T4", "T1"))
     ui.choose("Proposal", f"#{other.id} T4 → T1 · {other.confidence:.2f} ?")
     ui.click("Reject proposal")
     ui.notification("Proposal rejected")
-    status.filter(has_text="0 to review").wait_for(timeout=5000)
-    ui.page.locator("#tng-graph-svg path.edge.proposed").first.wait_for(state="detached", timeout=5000)
+    status.filter(has_text="0 to review").wait_for()
+    ui.page.locator("#tng-graph-svg path.edge.proposed").first.wait_for(state="detached")
     saved = studio.loop.call(lambda s: load_proposals(s.store))
     assert saved is not None and sorted(p.status for p in saved.proposals) == ["accepted", "rejected"]
     wait_for(lambda: len(studio.loop.call(lambda s: s.store.edges())) == 1, 5, "one edge")

@@ -182,7 +182,7 @@ def test_recording_a_pass_writes_frames_to_the_project(ui: StudioPage, studio: S
     frames = studio.loop.call(lambda s: s.store.frames(passes[0].id))
     assert all((studio.store.root / f.image).is_file() for f in frames)
     assert max(f.v for f in frames) > 0.2  # the operator's command is recorded with each frame
-    ui.page.locator("#tng-counts", has_text="Corridor").wait_for(timeout=5000)
+    ui.page.locator("#tng-counts", has_text="Corridor").wait_for()
 
 
 def test_a_bad_trajectory_name_is_explained_and_nothing_is_lost(ui: StudioPage, studio: Studio) -> None:
@@ -217,10 +217,10 @@ def test_marking_an_intersection_creates_an_edge_with_a_snapshot_shown_in_the_gr
     assert edge.at_m is not None and len(snaps) == 1 and len(snaps[0].images) >= 1
     ui.tab("Graph")
     arrow = ui.page.locator("#tng-graph-svg path.edge[data-src='Hall'][data-dst='Corridor']")
-    arrow.wait_for(timeout=5000)
+    arrow.wait_for()
     assert arrow.get_attribute("data-snapshots") == "1"
     assert ui.page.locator("#tng-graph-svg g.vertex").count() == 2
-    ui.page.locator("#tng-edge-info img").first.wait_for(timeout=5000)  # the edge's snapshot images are shown
+    ui.page.locator("#tng-edge-info img").first.wait_for()  # the edge's snapshot images are shown
     ui.screenshot("03-graph-after-intersection")
     ui.tab("Teach")
 
@@ -233,7 +233,7 @@ def test_two_browsers_share_the_robot_and_one_drives_at_a_time(chromium, ui: Stu
             wait_for(lambda: studio.lock.holder is not None, 10, "the first browser to hold the lock")
         holder = ui.status()["holder"] or str(studio.lock.holder)
         assert holder != ""
-        other.page.locator(f"#tng-status[data-holder='{holder}']").wait_for(timeout=20_000)  # the second browser sees who drives
+        other.page.locator(f"#tng-status[data-holder='{holder}']").wait_for()  # the second browser sees who drives
         before = _xy(studio)
         other.hold("Forward i", 0.8)
         assert "is driving" in other.notification("is driving")
@@ -242,13 +242,14 @@ def test_two_browsers_share_the_robot_and_one_drives_at_a_time(chromium, ui: Stu
         other.click("Take over driving")
         wait_for(lambda: studio.lock.holder is not None and str(studio.lock.holder) != holder, 5, "the take-over")
         new_holder = str(studio.lock.holder)
-        ui.page.locator(f"#tng-status[data-holder='{new_holder}']").wait_for(timeout=20_000)  # the first browser sees it too
+        ui.page.locator(f"#tng-status[data-holder='{new_holder}']").wait_for()  # the first browser sees it too
         ui.notification("took over driving")
-        for _ in range(3):  # a starved browser may deliver press and release almost together: hold again
-            other.hold("Forward i", 2.0)
-            if math.dist(before, _xy(studio)) > 0.1:
-                break
-        wait_for(lambda: math.dist(before, _xy(studio)) > 0.1, 15, "the new driver to move the robot")
+
+        def held_and_moved() -> bool:  # a starved browser may deliver press and release almost together: hold again
+            other.hold("Forward i", 1.0)
+            return math.dist(before, _xy(studio)) > 0.1
+
+        wait_for(held_and_moved, 120, "the new driver to move the robot", every=0.0)
         other.screenshot("04-second-client-driving")
     finally:
         other.close()

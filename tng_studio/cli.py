@@ -282,6 +282,7 @@ def _train(args: argparse.Namespace) -> int:
 
 
 def _models_table(project: str) -> None:
+    from tng_studio.learning.encoder_int8 import describe_here
     from tng_studio.learning.models import metrics_summary
     from tng_studio.projects import open_project
 
@@ -295,6 +296,7 @@ def _models_table(project: str) -> None:
             print(f"{m.id:>4} {m.kind:11} {names.get(m.trajectory_id, '-') if m.trajectory_id else 'all':11} {when:19} {summary}")
         if not models:
             print("  (no models yet: tng-studio train --project " + project + ")")
+        print(describe_here())
 
 
 def _drive(args: argparse.Namespace) -> int:
@@ -391,6 +393,12 @@ def build_parser() -> argparse.ArgumentParser:
     bprop.add_argument("--project", required=True)
     bprop.add_argument("--json", action="store_true")
     bprop.set_defaults(func=_bench_propose)
+    bint8 = bench_sub.add_parser(
+        "int8", help="int8 against float32 on this CPU: encoder cosine, regression output error, detector box IoU; what runs here"
+    )
+    bint8.add_argument("--project", default=None, help="also the project's regression and detection controllers")
+    bint8.add_argument("--json", action="store_true")
+    bint8.set_defaults(func=lambda a: __import__("tng_studio.learning.bench_int8", fromlist=["main"]).main(a))
     bstudio = bench_sub.add_parser("studio", help="the studio in headless Chromium: camera fps while recording, drive-to-motion latency")
     bstudio.add_argument("--seconds", type=float, default=20.0, help="camera measuring window (default 20)")
     bstudio.add_argument("--trials", type=int, default=10, help="latency trials per input, key and button (default 10)")

@@ -101,8 +101,9 @@ from tng_studio.learning.features import (
     shift_label,
 )
 from tng_studio.learning.heads import CommandScale, History, Progress, ProgressCallback, TrainingError
+from tng_studio.learning.int8_check import Agreement
 from tng_studio.learning.models import ModelError, check_compatible
-from tng_studio.learning.onnx_detector import OnnxDetector, compile_detector, graph_tensor, tensor_graph
+from tng_studio.learning.onnx_detector import NAMES, OnnxDetector, compile_detector, graph_tensor, tensor_graph
 from tng_studio.learning.sim_views import render_views, stale_views
 from tng_studio.store import Frame, ModelRecord, Pass, ProjectStore
 
@@ -1002,9 +1003,15 @@ def model_payload(detector: Detector) -> dict[str, Any]:
         "config": detector.config.to_dict(),
         "input_size": list(detector.input_size),
     }
-    if detector.runtime is not None and detector.runtime.precision == "int8":
-        payload["runtime_graph"] = graph_tensor(detector.runtime.graph)
+    runtime = detector.runtime
+    if runtime is not None and runtime.precision == "int8":
+        payload["runtime_graph"] = graph_tensor(runtime.graph)
         payload["runtime_precision"] = "int8"
+    if runtime is not None and runtime.agreement is not None:
+        # The int8 check and its frames (float16: inputs of a comparison), so that another CPU can repeat it.
+        payload["runtime_check"] = asdict(runtime.agreement)
+        feeds = runtime.check_feeds
+        payload["runtime_check_maps"] = {n: torch.from_numpy(np.concatenate([f[n] for f in feeds]).astype(np.float16)) for n in NAMES}
     return payload
 
 
@@ -1064,5 +1071,12 @@ def load_detection(
         precision = data.get("runtime_precision", "int8")
         if graph is not None and (not isinstance(graph, torch.Tensor) or precision != "int8"):
             raise ModelError(f"model {record.id}: malformed runtime graph in the model file; retrain it")
-        detector.runtime = compile_detector(detector, f"detector {record.id}", tensor_graph(graph) if graph is not None else None)
+        check = None
+        if isinstance(data.get("runtime_check"), dict) and isinstance(data.get("runtime_check_maps"), dict):
+            maps = data["runtime_check_maps"]
+            frames = len(maps["c3"])
+            feeds = [{n: maps[n][i : i + 1].float().numpy() for n in NAMES} for i in range(frames)]
+            check = (Agreement(**data["runtime_check"]), feeds)
+        published = tensor_graph(graph) if graph is not None else None
+        detector.runtime = compile_detector(detector, f"detector {record.id}", published, check=check)
     return DetectionController(detector, ControlConfig.from_dict({**record.meta.get("control", {}), **(control or {})}))

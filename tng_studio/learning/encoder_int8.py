@@ -117,6 +117,43 @@ def verdict(fp32_path: Path, int8_path: Path, input_size: tuple[int, int]) -> Ag
     return check_int8(fp32_path, int8_path, input_size)
 
 
+def describe_here(cache_dir: Path | None = None) -> str:
+    """One line on which encoder precision runs on this machine, from the saved verdict (nothing is
+    built or measured): for ``tng-studio models``."""
+    from tng_studio.learning.encoder import DEFAULT_INPUT_SIZE, default_cache_dir, default_weights_path, onnx_cache_path
+
+    try:
+        fp32 = onnx_cache_path(cache_dir if cache_dir is not None else default_cache_dir(), default_weights_path(), DEFAULT_INPUT_SIZE)
+    except EncoderError as e:
+        return f"encoder: {e}"
+    saved = Agreement.load(check_path(int8_cache_path(fp32)))
+    if saved is None or not saved.here():
+        return "encoder: int8 not yet checked on this CPU (it is, once, when the encoder first loads)"
+    if saved.ok:
+        return f"encoder: int8 on this CPU ({saved.describe()})"
+    return f"encoder: float32 on this CPU, int8 refused ({saved.describe()})"
+
+
+def calibration_features(cache_dir: Path | None = None) -> np.ndarray:
+    """(N, 1280) float32 pooled features of :func:`calibration_images` by the float32 encoder: real
+    inputs for checking the heads' int8 graphs. Cached beside the float32 file (computed once per
+    machine, with the float32 encoder, when the int8 encoder's check has not left them there)."""
+    from tng_studio.learning.encoder import DEFAULT_INPUT_SIZE, OnnxEncoder, default_cache_dir, default_weights_path, onnx_cache_path
+
+    folder = cache_dir if cache_dir is not None else default_cache_dir()
+    path = calibration_features_path(onnx_cache_path(folder, default_weights_path(), DEFAULT_INPUT_SIZE))
+    try:
+        return np.asarray(np.load(path), np.float32)
+    except (OSError, ValueError):
+        pass
+    encoder = OnnxEncoder.load(cache_dir=folder, precision="fp32")
+    features = encoder.encode_pooled(calibration_images()).astype(np.float32)
+    tmp = path.with_name(f".{path.stem}.tmp.npy")
+    np.save(tmp, features)
+    tmp.replace(path)
+    return features
+
+
 def calibration_images(width: int = 160, height: int = 120) -> np.ndarray:
     """(N, height, width, 3) uint8 camera images from evenly spaced poses on every route of the
     built-in worlds, plain and under the lighting and furniture variations the experiments use

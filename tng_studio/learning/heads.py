@@ -75,7 +75,14 @@ ProgressCallback = Callable[[Progress], None]
 
 
 class HeadRuntime(Protocol):
-    """What runs a trained head's MLP outside torch (:class:`~tng_studio.learning.onnx_heads.OnnxHead`)."""
+    """What runs a trained head's MLP outside torch (:class:`~tng_studio.learning.onnx_heads.OnnxHead`):
+    ``precision`` is what runs; ``int8_refusal`` says why float32 runs where int8 was asked for."""
+
+    @property
+    def precision(self) -> str: ...
+
+    @property
+    def int8_refusal(self) -> str | None: ...
 
     def run(self, features: np.ndarray) -> np.ndarray: ...
 

@@ -21,6 +21,13 @@ drives. Measured on the office project's T1 (one run, batch 1, 2 threads): 0.44-
 of a held-out pass, the best box's centre moves 0.47 px on average from float32 (95th
 percentile 1.1 px; of a 160 px image).
 
+**Checked on the CPU that runs it** (:mod:`tng_studio.learning.int8_check`): the job compares the
+best box of the int8 graph with the float32 graph's on its calibration frames and publishes the
+int8 graph only when they agree (IoU at least :data:`BOUND_IOU_MEAN` on average and
+:data:`BOUND_IOU_WORST` on every frame). The model file keeps :data:`CHECK_FRAMES` of those frames
+and the CPU kind of the verdict; loaded on another kind of CPU, the graph is checked again on them,
+and the float32 inference graph runs when it falls short.
+
 A detector published before the int8 graph existed runs on the float32 inference graph.
 """
 
@@ -41,6 +48,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from tng_studio.learning.encoder import ort_session
+from tng_studio.learning.int8_check import Agreement, measure, say_refused
 
 if TYPE_CHECKING:  # detection imports this module
     from tng_studio.learning.detection import Detector
@@ -50,6 +58,9 @@ log = logging.getLogger(__name__)
 DetectorPrecision = Literal["fp32", "int8"]
 NAMES = ("c3", "c4", "c5")
 CALIBRATION_FRAMES = 200  # training frames whose maps fix the int8 activation ranges
+CHECK_FRAMES = 24  # of those, kept in the model file to check the int8 graph on another CPU
+BOUND_IOU_MEAN = 0.9
+BOUND_IOU_WORST = 0.5
 
 
 def _conv(weight: torch.Tensor, bias: torch.Tensor | None) -> nn.Conv2d:
@@ -203,6 +214,9 @@ class OnnxDetector:
         self.graph = graph
         self.anchors_per_position = anchors_per_position
         self.precision = precision
+        self.agreement: Agreement | None = None  # the int8 graph's check (int8_check), when one was made
+        self.check_feeds: list[dict[str, np.ndarray]] = []  # the frames it was made on (kept in the model file)
+        self.int8_refusal: str | None = None  # why float32 runs though an int8 graph was built
 
     def run(self, c3: np.ndarray, c4: np.ndarray, c5: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         feed = {name: np.ascontiguousarray(x, dtype=np.float32) for name, x in zip(NAMES, (c3, c4, c5), strict=True)}
@@ -213,12 +227,51 @@ class OnnxDetector:
         return logits, deltas
 
 
-def build_runtime(detector: Detector, calibration: Sequence[Mapping[str, np.ndarray]] | None = None) -> OnnxDetector:
+def best_box_ious(fp32: OnnxDetector, int8: OnnxDetector, anchors: np.ndarray, feeds: Sequence[Mapping[str, np.ndarray]]) -> np.ndarray:
+    """Per frame, the IoU of the best-scoring box of ``int8`` with that of ``fp32`` (what steers)."""
+    from tng_studio.learning.detection import decode_boxes
+
+    ious = []
+    for feed in feeds:
+        boxes = []
+        for runtime in (fp32, int8):
+            logits, deltas = runtime.run(*(feed[n] for n in NAMES))
+            k = int(np.argmax(logits[0]))
+            boxes.append(decode_boxes(deltas[0, k], anchors[k]))
+        a, b = boxes
+        inter = max(0.0, min(a[2], b[2]) - max(a[0], b[0])) * max(0.0, min(a[3], b[3]) - max(a[1], b[1]))
+        union = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter
+        ious.append(inter / union if union > 0 else 0.0)
+    return np.asarray(ious)
+
+
+def check_int8(detector: Detector, fp32: OnnxDetector, int8: OnnxDetector, feeds: Sequence[Mapping[str, np.ndarray]]) -> Agreement:
+    anchors = detector.anchors.detach().cpu().numpy()
+    return measure("detector best-box IoU", best_box_ious(fp32, int8, anchors, feeds), BOUND_IOU_MEAN, BOUND_IOU_WORST)
+
+
+def _checked(detector: Detector, name: str, int8_graph: bytes, feeds: Sequence[Mapping[str, np.ndarray]]) -> OnnxDetector:
+    """The int8 graph when it follows the float32 graph on ``feeds`` on this CPU, else the float32 graph."""
+    fp32 = OnnxDetector(inference_graph(detector), detector.anchors_per_position, "fp32")
+    int8 = OnnxDetector(int8_graph, detector.anchors_per_position, "int8")
+    agreement = check_int8(detector, fp32, int8, feeds)
+    chosen = int8 if agreement.ok else fp32
+    chosen.agreement, chosen.check_feeds = agreement, [dict(f) for f in feeds]
+    if not agreement.ok:
+        fp32.int8_refusal = say_refused(name, agreement)
+    return chosen
+
+
+def build_runtime(
+    detector: Detector, calibration: Sequence[Mapping[str, np.ndarray]] | None = None, name: str = "detector"
+) -> OnnxDetector:
     """An :class:`OnnxDetector` of a trained detector: int8 calibrated on ``calibration`` feeds
-    (:func:`calibration_sample`), or float32 without. Its ``graph`` holds the ONNX bytes."""
+    (:func:`calibration_sample`) when it follows float32 on them on this CPU, else float32. Its
+    ``graph`` holds the ONNX bytes."""
     graph = inference_graph(detector)
     if calibration:
-        return OnnxDetector(quantize_graph(graph, calibration), detector.anchors_per_position, "int8")
+        step = max(1, len(calibration) // CHECK_FRAMES)
+        return _checked(detector, name, quantize_graph(graph, calibration), list(calibration)[::step][:CHECK_FRAMES])
     return OnnxDetector(graph, detector.anchors_per_position, "fp32")
 
 
@@ -227,15 +280,22 @@ def compile_detector(
     name: str,
     graph: bytes | None = None,
     quantize_on: Mapping[str, np.ndarray] | None = None,
+    check: tuple[Agreement | None, Sequence[Mapping[str, np.ndarray]]] | None = None,
 ) -> OnnxDetector | None:
-    """The onnxruntime form of a detector: its published int8 ``graph`` when the model file has one;
-    else int8 calibrated on the training maps ``quantize_on`` (``c3``, ``c4``, ``c5``) when given; else
-    the float32 inference graph. None (the detector then runs in torch) when onnxruntime is missing or
-    cannot build it, the reason logged."""
+    """The onnxruntime form of a detector: its published int8 ``graph`` when the model file has one
+    (``check``: the verdict it was published with and the frames it was checked on; on another kind
+    of CPU, or without a verdict, it is checked again there); else int8 calibrated on the training
+    maps ``quantize_on`` (``c3``, ``c4``, ``c5``) when given; else the float32 inference graph. None
+    (the detector then runs in torch) when onnxruntime is missing or cannot build it, the reason logged."""
     try:
         if graph is not None:
-            return OnnxDetector(graph, detector.anchors_per_position, "int8")
-        return build_runtime(detector, calibration_sample(quantize_on) if quantize_on is not None else None)
+            agreement, feeds = check if check is not None else (None, [])
+            if (agreement is not None and agreement.here()) or not feeds:
+                runtime = OnnxDetector(graph, detector.anchors_per_position, "int8")
+                runtime.agreement, runtime.check_feeds = agreement, [dict(f) for f in feeds]
+                return runtime
+            return _checked(detector, name, graph, feeds)
+        return build_runtime(detector, calibration_sample(quantize_on) if quantize_on is not None else None, name)
     except ImportError as e:
         log.warning("%s runs in torch: onnxruntime is unavailable (%s)", name, e)
     except Exception as e:

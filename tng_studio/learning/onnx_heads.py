@@ -12,6 +12,12 @@ float32 onnxruntime (kept float32: its weights are 3 MB). What the int8 weights 
 on the held-out passes of five office trajectories: outputs within 0.01 of float32 (range ±1.5),
 held-out error the same to 0.001 (``tests/test_onnx_heads.py`` checks it on ``loops``).
 
+The int8 graph is checked on the CPU that runs it (:mod:`tng_studio.learning.int8_check`): its
+outputs against the float32 graph's on the pooled features of the encoder's calibration renders;
+where they differ by more than :data:`BOUND_ERROR_MEAN` on average or :data:`BOUND_ERROR_WORST` on
+any input (the saturating integer kernels of CPUs without VNNI), the float32 graph runs instead,
+and ``OnnxHead.int8_refusal`` says why.
+
 The detector has a module of its own (:mod:`~tng_studio.learning.onnx_detector`).
 
 Training stays in torch (:mod:`tng_studio.learning.heads`); :func:`compile_head` is called when a
@@ -31,12 +37,17 @@ import numpy as np
 from torch import nn
 
 from tng_studio.learning.encoder import ort_session
-from tng_studio.learning.encoder_int8 import QuietQuantizer
+from tng_studio.learning.encoder_int8 import QuietQuantizer, calibration_features
 from tng_studio.learning.heads import TrainingError
+from tng_studio.learning.int8_check import Agreement, measure, say_refused
 
 log = logging.getLogger(__name__)
 
 HeadPrecision = Literal["fp32", "int8"]
+# Largest output difference int8 vs float32 (outputs span [-1.5, 1.5]) accepted on average and on any
+# calibration input: int8 weights with 32-bit accumulation stay far inside these.
+BOUND_ERROR_MEAN = 0.03
+BOUND_ERROR_WORST = 0.15
 
 
 def mlp_graph(net: nn.Sequential, name: str) -> Any:
@@ -97,8 +108,22 @@ class OnnxHead:
         else:
             raise TrainingError(f"{name}: precision={precision!r}; expected 'fp32' or 'int8'")
         self.session = _session(data)
-        self.precision = precision
+        self.precision: HeadPrecision = precision
         self.name = name
+        self.agreement: Agreement | None = None
+        self.int8_refusal: str | None = None
+        if precision == "int8":
+            fp32 = _session(model.SerializeToString())
+            x = calibration_features()
+            error = np.abs(self._run(self.session, x) - self._run(fp32, x)).max(axis=1)
+            self.agreement = measure(f"{name} output error", error, BOUND_ERROR_MEAN, BOUND_ERROR_WORST, higher_is_better=False)
+            if not self.agreement.ok:
+                self.int8_refusal = say_refused(name, self.agreement)
+                self.session, self.precision = fp32, "fp32"
+
+    @staticmethod
+    def _run(session: Any, x: np.ndarray) -> np.ndarray:
+        return np.asarray(session.run(["out"], {"features": np.ascontiguousarray(x, dtype=np.float32)})[0])
 
     def run(self, features: np.ndarray) -> np.ndarray:
         x = np.ascontiguousarray(features, dtype=np.float32)

@@ -21,6 +21,7 @@ from __future__ import annotations
 import sys
 import time
 from collections.abc import Sequence
+from dataclasses import asdict
 from typing import Any, Literal
 
 from tng_studio.errors import TngError
@@ -107,6 +108,10 @@ def job_detection(ctx: JobContext) -> int | None:
     del data  # hundreds of MB of maps
     if detector.runtime is not None:
         ctx.log(f"onnxruntime {detector.runtime.precision} graph built in {time.perf_counter() - started:.1f} s")
+        if detector.runtime.agreement is not None:
+            ctx.log(f"int8 check: {detector.runtime.agreement.describe()}")
+        if detector.runtime.int8_refusal:
+            ctx.log(detector.runtime.int8_refusal)
     frames = [f for p in train_passes for f in store.frames(p.id)]
     control = ControlConfig.from_dict({"speed": round(straight_speed(frames), 3), **control_overrides})
     metrics: dict[str, Any] = {
@@ -124,6 +129,8 @@ def job_detection(ctx: JobContext) -> int | None:
         metrics["held_out_pass"] = held.number
         if detector.runtime is not None:
             metrics["runtime"] = f"onnxruntime {detector.runtime.precision}"
+            if detector.runtime.agreement is not None:
+                metrics["int8_check"] = asdict(detector.runtime.agreement)
             runtime, detector.runtime = detector.runtime, None
             metrics["held_out_float32"] = detection_metrics(detector, held_data, control.min_confidence)
             detector.runtime = runtime
