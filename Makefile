@@ -1,12 +1,13 @@
 # Two commands for a fresh machine (see README.md):
 #   make studio   set up the virtual environment and open the studio in the browser (http://127.0.0.1:8080)
 #   make test     set up the virtual environment and run lint, type checks and the whole test suite
+#   make check    lint, type checks and the quick tests (not marked slow or browser): the loop while coding
 PYTHON ?= python3
 VENV   ?= .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: studio test lint typecheck chromium bench maps clean
+.PHONY: studio test check lint typecheck chromium bench maps clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -35,6 +36,10 @@ chromium:
 
 test: lint typecheck chromium
 	$(BIN)/pytest
+
+# The quick loop while changing code (under 3 minutes on 2 cores): no `slow` or `browser` tests.
+check: lint typecheck
+	$(BIN)/pytest -q -m "not slow and not browser"
 
 bench: $(STAMP)
 	$(BIN)/tng-studio bench sim

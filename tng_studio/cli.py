@@ -397,6 +397,7 @@ def build_parser() -> argparse.ArgumentParser:
         "int8", help="int8 against float32 on this CPU: encoder cosine, regression output error, detector box IoU; what runs here"
     )
     bint8.add_argument("--project", default=None, help="also the project's regression and detection controllers")
+    bint8.add_argument("--levers", action="store_true", help="build the encoder with each quantization lever and measure it (minutes)")
     bint8.add_argument("--json", action="store_true")
     bint8.set_defaults(func=lambda a: __import__("tng_studio.learning.bench_int8", fromlist=["main"]).main(a))
     bstudio = bench_sub.add_parser("studio", help="the studio in headless Chromium: camera fps while recording, drive-to-motion latency")

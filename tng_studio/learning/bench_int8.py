@@ -71,6 +71,112 @@ def run(project: str | None = None) -> dict[str, Any]:
     return result
 
 
+# The quantizer's levers for saturating kernels (onnxruntime's quantization guide), each built and
+# measured on this CPU by ``--levers``: format, weight type, 7-bit weights, per-channel weights, and
+# the first convolution (the image, spread over the whole 8-bit range) left in float32.
+LEVERS: dict[str, dict[str, Any]] = {
+    "QOperator u8s8 per-channel (the build)": {"format": "QOperator", "weight": "QInt8"},
+    "QOperator u8u8 per-channel": {"format": "QOperator", "weight": "QUInt8"},
+    "QDQ u8s8 per-channel": {"format": "QDQ", "weight": "QInt8"},
+    "QDQ u8u8 per-channel (not fused: float kernels)": {"format": "QDQ", "weight": "QUInt8"},
+    "QOperator u8s8 per-channel, reduce_range": {"format": "QOperator", "weight": "QInt8", "reduce_range": True},
+    "QOperator u8s8 per-tensor": {"format": "QOperator", "weight": "QInt8", "per_channel": False},
+    "QOperator s8s8 per-channel": {"format": "QOperator", "weight": "QInt8", "activation": "QInt8"},
+    "QOperator u8s8 per-channel, stem conv float": {"format": "QOperator", "weight": "QInt8", "skip_stem": True},
+    "QOperator u8s8 per-channel, reduce_range, stem conv float": {
+        "format": "QOperator",
+        "weight": "QInt8",
+        "reduce_range": True,
+        "skip_stem": True,
+    },
+}
+
+
+def levers() -> dict[str, Any]:
+    """Build the encoder with each of :data:`LEVERS` and measure it against float32 on this CPU, on
+    140 renders the calibration never saw (other places along every route, plain and varied)."""
+    import tempfile
+    from pathlib import Path
+
+    import numpy as np
+    import onnx
+    import onnxruntime as ort
+    from onnxruntime.quantization import CalibrationDataReader, QuantFormat, QuantType, quantize_static
+    from onnxruntime.quantization.shape_inference import quant_pre_process
+
+    from sim.bullet import BulletScene, CameraSpec
+    from sim.geometry import Polyline
+    from sim.variations import apply_variation
+    from sim.world import load_world
+    from tng_studio.learning import encoder_int8
+    from tng_studio.learning.encoder import OnnxEncoder, ort_session, preprocess
+    from tng_studio.learning.int8_check import cosines
+
+    fp32 = OnnxEncoder.load(precision="fp32")
+    assert fp32.path is not None
+    images = []
+    for name, variation in (("office", "none"), ("office", "evening"), ("loops", "four-weeks-later")):
+        world = apply_variation(load_world(name), variation, seed=3)
+        scene = BulletScene(world, CameraSpec(width=160, height=120), tile=2.0)
+        try:
+            for route in world.routes:
+                line = Polyline.of(route.waypoints, route.closed)
+                images += [scene.render(line.pose_at(float(s))) for s in np.linspace(0.37, line.length, 10, endpoint=False)]
+        finally:
+            scene.close()
+    x_eval = np.stack(images)
+    reference = fp32.encode(x_eval)
+    calibration = preprocess(encoder_int8.calibration_images(), fp32.input_size)
+
+    class Reader(CalibrationDataReader):
+        def __init__(self) -> None:
+            self.at = 0
+
+        def get_next(self) -> dict[str, np.ndarray] | None:
+            if self.at >= len(calibration):
+                return None
+            self.at += 16
+            return {"image": calibration[self.at - 16 : self.at]}
+
+    rows: dict[str, Any] = {}
+    with tempfile.TemporaryDirectory(prefix="tng-levers-") as work, encoder_int8.QuietQuantizer("exceeds the range of a int32"):
+        prepared = Path(work) / "prepared.onnx"
+        quant_pre_process(str(fp32.path), str(prepared), skip_symbolic_shape=True)
+        stem = [n.name for n in onnx.load(str(prepared)).graph.node if n.op_type == "Conv"][:1]
+        for i, (label, lever) in enumerate(LEVERS.items()):
+            out = Path(work) / f"{i}.onnx"
+            quantize_static(
+                str(prepared),
+                str(out),
+                Reader(),
+                quant_format=getattr(QuantFormat, lever["format"]),
+                per_channel=lever.get("per_channel", True),
+                reduce_range=lever.get("reduce_range", False),
+                activation_type=getattr(QuantType, lever.get("activation", "QUInt8")),
+                weight_type=getattr(QuantType, lever["weight"]),
+                nodes_to_exclude=stem if lever.get("skip_stem") else None,
+            )
+            enc = OnnxEncoder(ort_session(ort, out), fp32.input_size, 16, out, "int8")
+            got = enc.encode(x_eval)
+            cos = cosines(got.pooled, reference.pooled)
+            c4 = float(np.abs(got.c4 - reference.c4).mean() / np.abs(reference.c4).mean())
+            one = x_eval[:1]
+            enc.encode(one)
+            t = time.perf_counter()
+            for _ in range(20):
+                enc.encode(one)
+            rows[label] = {"mean": float(cos.mean()), "worst": float(cos.min()), "c4_rel": c4, "ms": (time.perf_counter() - t) / 20 * 1e3}
+    return {"cpu": cpu_kind(), "onnxruntime": onnxruntime_version(), "images": len(x_eval), "levers": rows}
+
+
+def format_levers(result: dict[str, Any]) -> str:
+    lines = [f"encoder int8 levers against float32 on {result['cpu']} (onnxruntime {result['onnxruntime']}), {result['images']} renders"]
+    lines.append(f"  {'build':60} {'cos mean':>8} {'worst':>6} {'c4 err':>7} {'ms/img':>7}")
+    for label, r in result["levers"].items():
+        lines.append(f"  {label:60} {r['mean']:8.4f} {r['worst']:6.3f} {r['c4_rel']:7.1%} {r['ms']:7.2f}")
+    return "\n".join(lines)
+
+
 def _line(name: str, row: dict[str, Any]) -> str:
     if "mean" not in row:
         return f"  {name:34} runs {row['runs']:4}  (no int8 check on record: trained before checks existed)"
@@ -96,6 +202,10 @@ def format_report(result: dict[str, Any]) -> str:
 
 
 def main(args: Any) -> int:
+    if args.levers:
+        lev = levers()
+        print(json.dumps(lev, indent=2) if args.json else format_levers(lev))
+        return 0
     result = run(args.project)
     print(json.dumps(result, indent=2) if args.json else format_report(result))
     return 0
