@@ -10,8 +10,13 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from sim.errors import WorldError
 from sim.geometry import Polyline, rectangle_corners
 from sim.world import Color, World
+
+# A map is one RGB array in memory: 100 Mpx is 300 MB, more than a map of any building needs.
+MAX_MAP_PIXELS = 100_000_000
+MAX_PX_PER_M = 1000.0
 
 
 @dataclass(frozen=True)
@@ -28,8 +33,15 @@ class MapCanvas:
 
     def __init__(self, world: World, px_per_m: float = 20.0, margin_px: int = 30) -> None:
         self.world, self.scale, self.margin = world, px_per_m, margin_px
+        if not (isinstance(px_per_m, int | float) and math.isfinite(px_per_m) and 0 < px_per_m <= MAX_PX_PER_M):
+            raise WorldError(f"map scale {px_per_m!r} pixels per metre: expected a number above 0 and at most {MAX_PX_PER_M:g}")
         w = int(world.size[0] * px_per_m) + 2 * margin_px
         h = int(world.size[1] * px_per_m) + 2 * margin_px + 40
+        if w * h > MAX_MAP_PIXELS:
+            raise WorldError(
+                f"map of {world.name!r}: {w}×{h} pixels at {px_per_m:g} px/m is over {MAX_MAP_PIXELS / 1e6:g} Mpx; "
+                f"lower the scale (at most {math.sqrt(MAX_MAP_PIXELS / (world.size[0] * world.size[1])):.1f} px/m for this world)"
+            )
         self.image = np.full((h, w, 3), 250, np.uint8)
 
     def px(self, x: float, y: float) -> tuple[int, int]:

@@ -21,6 +21,9 @@ from sim.errors import WorldError
 WORLDS_DIR = Path(__file__).parent / "worlds"
 FORMAT = "tng-world"
 VERSION = 1
+# The largest world side: the simulator and the top-down map rasterise the whole floor, and no
+# indoor building is a kilometre across; larger sizes are typos that would exhaust memory.
+MAX_SIZE_M = 1000.0
 
 Vec2 = tuple[float, float]
 Color = tuple[float, float, float]
@@ -247,6 +250,8 @@ def load_world(name_or_path: str | Path) -> World:
         data = json.loads(text)
     except json.JSONDecodeError as exc:
         raise WorldError(f"{path}: not valid JSON at line {exc.lineno} column {exc.colno}: {exc.msg}") from exc
+    except RecursionError:
+        raise WorldError(f"{path}: JSON nested too deeply to be a world file; see sim/worlds/README.md for the schema") from None
     return parse_world(data, source=str(path))
 
 
@@ -256,14 +261,34 @@ def parse_world(data: Any, source: str = "<world>") -> World:
         return _Parser().world(data)
     except WorldError as exc:
         raise WorldError(f"{source}: {exc}") from None
+    except RecursionError:  # every field is checked by type before use; this is the last guard
+        raise WorldError(f"{source}: nested too deeply to be a world; see sim/worlds/README.md for the schema") from None
 
 
 T = TypeVar("T")
 
 
 def _show(value: Any) -> str:
-    text = json.dumps(value) if not isinstance(value, float | int) or isinstance(value, bool) else repr(value)
+    """A short rendering of a bad value for an error message; a deeply nested one is named by its
+    type, since rendering it would itself exhaust the stack."""
+    if isinstance(value, float | int) and not isinstance(value, bool):
+        text = repr(value) if not isinstance(value, int) or abs(value) < 10**30 else f"an integer of {len(str(abs(value)))} digits"
+    else:
+        try:
+            text = json.dumps(value, default=lambda v: f"<{type(v).__name__}>")
+        except (RecursionError, ValueError, TypeError):
+            text = f"a deeply nested {type(value).__name__}"
     return text if len(text) <= 60 else text[:57] + "..."
+
+
+def _finite(value: Any) -> bool:
+    """A finite JSON number (bool excluded); an int too large for a float is not finite."""
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        return False
+    try:
+        return math.isfinite(value)
+    except OverflowError:
+        return False
 
 
 class _Parser:
@@ -295,25 +320,31 @@ class _Parser:
             what += f" between {lo:g} and {hi:g}"
         elif lo is not None:
             what += f" of at least {lo:g}"
-        if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+        if not _finite(value):
             return self._raise(path, what, value)
         if (lo is not None and value < lo) or (hi is not None and value > hi):
             return self._raise(path, what, value)
         return float(value)
 
-    def positive(self, value: Any, path: str, unit: str = "metres") -> float:
-        if isinstance(value, int | float) and not isinstance(value, bool) and value > 0 and math.isfinite(value):
+    def positive(self, value: Any, path: str, unit: str = "metres", hi: float = MAX_SIZE_M) -> float:
+        if _finite(value) and 0 < value <= hi:
             return float(value)
-        return self._raise(path, f"a positive number in {unit}", value)
+        return self._raise(path, f"a positive number in {unit}, at most {hi:g}", value)
 
     def integer(self, value: Any, path: str) -> int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            return self._raise(path, "an integer", value)
+        # Seeds feed numpy's generators, which take unsigned 32-bit integers.
+        if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value < 2**32:
+            return self._raise(path, "an integer from 0 to 4294967295", value)
         return value
 
     def string(self, value: Any, path: str) -> str:
         if not isinstance(value, str) or not value.strip():
             return self._raise(path, "a non-empty string", value)
+        return value
+
+    def text(self, value: Any, path: str) -> str:
+        if not isinstance(value, str):
+            return self._raise(path, "a string", value)
         return value
 
     def boolean(self, value: Any, path: str) -> bool:
@@ -327,21 +358,13 @@ class _Parser:
         return str(value)
 
     def point(self, value: Any, path: str) -> Vec2:
-        ok = (
-            isinstance(value, list)
-            and len(value) == 2
-            and all(isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) for v in value)
-        )
+        ok = isinstance(value, list) and len(value) == 2 and all(_finite(v) and abs(v) <= MAX_SIZE_M for v in value)
         if not ok:
             return self._raise(path, "[x, y] in metres", value)
         return (float(value[0]), float(value[1]))
 
     def pose(self, value: Any, path: str) -> Pose2D:
-        ok = (
-            isinstance(value, list)
-            and len(value) == 3
-            and all(isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) for v in value)
-        )
+        ok = isinstance(value, list) and len(value) == 3 and all(_finite(v) and abs(v) <= MAX_SIZE_M for v in value)
         if not ok:
             return self._raise(path, "[x, y, yaw] in metres and degrees", value)
         return Pose2D(float(value[0]), float(value[1]), math.radians(float(value[2])))
@@ -398,9 +421,11 @@ class _Parser:
             raise WorldError(
                 f"version: this simulator reads world version {VERSION}, the file says {version}; update TNG Studio or convert the file"
             )
-        size = self.point(doc["size"], "size")
-        if size[0] <= 0 or size[1] <= 0:
-            raise self.fail("size", "[width, depth] in metres, both positive", doc["size"])
+        size_raw = doc["size"]
+        size_ok = isinstance(size_raw, list) and len(size_raw) == 2 and all(_finite(v) and 0 < v <= MAX_SIZE_M for v in size_raw)
+        if not size_ok:
+            raise self.fail("size", f"[width, depth] in metres, both positive and at most {MAX_SIZE_M:g}", size_raw)
+        size = (float(size_raw[0]), float(size_raw[1]))
         self.size = size
         defaults = self.obj(doc.get("wall_defaults", {}), "wall_defaults", (), ("height", "thickness", "texture", "color"))
         self.wall_height = self.positive(defaults.get("height", 2.6), "wall_defaults.height")
@@ -418,7 +443,7 @@ class _Parser:
         pedestrians = self.items(doc.get("pedestrians", []), "pedestrians", self.pedestrian_)
         return World(
             name=self.string(doc["name"], "name"),
-            description=str(doc.get("description", "")),
+            description=self.text(doc.get("description", ""), "description"),
             seed=self.integer(doc.get("seed", 0), "seed"),
             size=size,
             floors=self.items(doc.get("floors", []), "floors", self.floor_),
@@ -446,7 +471,7 @@ class _Parser:
         if hi[0] <= lo[0] or hi[1] <= lo[1]:
             raise self.fail(f"{path}.max", f"a corner above and right of min {list(lo)}", d["max"])
         return Floor(
-            name=str(d.get("name", path)),
+            name=self.string(d.get("name", path), f"{path}.name"),
             min=lo,
             max=hi,
             texture=self.choice(d["texture"], f"{path}.texture", FLOOR_TEXTURES),
@@ -478,7 +503,7 @@ class _Parser:
 
     def on_wall(self, d: dict[str, Any], path: str, width: float = 0.0) -> tuple[str, float]:
         name = d["wall"]
-        if name not in self.walls:
+        if not isinstance(name, str) or name not in self.walls:
             raise self.fail(f"{path}.wall", "the name of a wall in 'walls'", name)
         wall = self.walls[name]
         at = self.num(d["at"], f"{path}.at", width / 2, wall.length - width / 2, "metres along the wall")
@@ -542,13 +567,9 @@ class _Parser:
         pose = self.pose(d["pose"], f"{path}.pose")
         self.inside(pose.xy, f"{path}.pose", d["pose"])
         size = d["size"]
-        ok = (
-            isinstance(size, list)
-            and len(size) == 3
-            and all(isinstance(v, int | float) and not isinstance(v, bool) and v > 0 for v in size)
-        )
+        ok = isinstance(size, list) and len(size) == 3 and all(_finite(v) and 0 < v <= MAX_SIZE_M for v in size)
         if not ok:
-            raise self.fail(f"{path}.size", "[length, width, height] in metres, all positive", size)
+            raise self.fail(f"{path}.size", f"[length, width, height] in metres, all positive and at most {MAX_SIZE_M:g}", size)
         return Prop(
             kind=self.choice(d["kind"], f"{path}.kind", PROP_KINDS),
             pose=pose,
@@ -559,11 +580,7 @@ class _Parser:
     def lighting_(self, value: Any, path: str) -> Lighting:
         d = self.obj(value, path, ("direction",), ("color", "ambient", "diffuse", "specular"))
         direction = d["direction"]
-        ok = (
-            isinstance(direction, list)
-            and len(direction) == 3
-            and all(isinstance(v, int | float) and not isinstance(v, bool) for v in direction)
-        )
+        ok = isinstance(direction, list) and len(direction) == 3 and all(_finite(v) and abs(v) <= 1e6 for v in direction)
         if not ok or not any(direction):
             raise self.fail(f"{path}.direction", "[x, y, z], not all zero", direction)
         color = self.color(d.get("color", "#ffffff"), f"{path}.color")
@@ -588,7 +605,7 @@ class _Parser:
             speed=self.num(d.get("speed", 0.6), f"{path}.speed", 0.05, 2.0, "m/s"),
             waypoints=pts,
             color=self.color(d.get("color", "#e6194b"), f"{path}.color"),
-            description=str(d.get("description", "")),
+            description=self.text(d.get("description", ""), f"{path}.description"),
         )
 
     def spaced(self, pts: tuple[Vec2, ...], closed: bool, path: str, raw: list[Any]) -> None:
@@ -613,7 +630,7 @@ class _Parser:
         closed = self.boolean(d.get("closed", False), f"{path}.closed")
         self.spaced(pts, closed, f"{path}.path", d["path"])
         return Pedestrian(
-            name=str(d.get("name", path)),
+            name=self.string(d.get("name", path), f"{path}.name"),
             path=pts,
             speed=self.num(d.get("speed", 1.0), f"{path}.speed", 0.05, 3.0, "m/s"),
             closed=closed,

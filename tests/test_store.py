@@ -11,6 +11,7 @@ import networkx as nx
 import numpy as np
 import pytest
 
+from tng_studio import graph_file
 from tng_studio.errors import StoreError
 from tng_studio.projects import open_or_create
 from tng_studio.store import SCHEMA_VERSION, ProjectStore
@@ -134,7 +135,7 @@ def test_graph_json_round_trip_gives_the_same_graph(store: ProjectStore, tmp_pat
     for name in ("A", "B", "C"):
         record(other, name)
     other.add_edge("B", "A")  # to be replaced
-    changes = other.import_graph(json.loads(text))
+    changes = graph_file.import_graph(other, json.loads(text))
     assert "removed B -> A" in changes and "added A -> B" in changes
     g1 = nx.node_link_graph(exported, edges="edges")
     g2 = nx.node_link_graph(other.export_graph(), edges="edges")
@@ -223,7 +224,7 @@ def test_manifest_describes_the_data_for_other_tools(store: ProjectStore) -> Non
 def test_a_version_1_project_is_migrated_forward_keeping_its_data(tmp_path: Path) -> None:
     import sqlite_utils
 
-    from tng_studio.store import _migrate_to_1
+    from tng_studio.schema import _migrate_to_1
 
     root = tmp_path / "old"
     (root / "images").mkdir(parents=True)
@@ -245,7 +246,7 @@ def test_a_version_1_project_is_migrated_forward_keeping_its_data(tmp_path: Path
 def test_a_version_3_project_gains_pass_odometry_origins_and_the_track(tmp_path: Path) -> None:
     import sqlite_utils
 
-    from tng_studio.store import MIGRATIONS
+    from tng_studio.schema import MIGRATIONS
 
     root = tmp_path / "v3"
     (root / "images").mkdir(parents=True)

@@ -83,7 +83,7 @@ BROKEN = [
     ("walls.1.to", "a", 'walls[1].to: expected [x, y] in metres, got "a"'),
     ("walls.0.from", [1, 2, 3], "walls[0].from: expected [x, y] in metres, got [1, 2, 3]"),
     ("walls.0.to", [50, 1], "walls[0].to: expected [x, y] inside the world's size [10.0, 8.0], got [50, 1]"),
-    ("walls.0.thickness", -0.1, "walls[0].thickness: expected a positive number in metres, got -0.1"),
+    ("walls.0.thickness", -0.1, "walls[0].thickness: expected a positive number in metres, at most 1000, got -0.1"),
     (
         "walls.0.texture",
         "marble",
@@ -99,7 +99,7 @@ BROKEN = [
     (
         "props.0.size",
         [1, 0, 1],
-        "props[0].size: expected [length, width, height] in metres, all positive, got [1, 0, 1]",
+        "props[0].size: expected [length, width, height] in metres, all positive and at most 1000, got [1, 0, 1]",
     ),
     ("props.0.pose", [5, 4], "props[0].pose: expected [x, y, yaw] in metres and degrees, got [5, 4]"),
     ("routes.0.waypoints", [[2, 2]], "routes[0].waypoints: expected a list of at least 2 items, got [[2, 2]]"),

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sqlite3
 import sys
 from collections.abc import Sequence
 from dataclasses import asdict
@@ -11,7 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from sim.errors import SimError
-from tng_studio.errors import TngError
+from tng_studio.errors import TngError, UsageError
 
 
 def _demo(args: argparse.Namespace) -> int:
@@ -200,34 +201,67 @@ def _project_show(args: argparse.Namespace) -> int:
             print(f"  {names[e.src]} -> {names[e.dst]}: {n} snapshot(s), weight {e.weight:.1f} m")
         goals = store.snapshots(kind="goal")
         print(f"goal snapshots: {len(goals)}")
+        interrupted = store.interrupted_passes()
+        if interrupted:
+            frames = sum(p.frame_count for p in interrupted)
+            print(
+                f"interrupted passes: {len(interrupted)} ({frames} frames), cut off by a recorder that stopped: "
+                + ", ".join(f"{names[p.trajectory_id]} pass {p.number}" for p in interrupted)
+                + f"; resume or discard them in the studio (`tng-studio project check {store.name} --repair` marks them)"
+            )
         _print_validation(store)
     return 0
+
+
+def _project_check(args: argparse.Namespace) -> int:
+    from tng_studio.project_check import check_project, repair
+    from tng_studio.projects import project_path
+    from tng_studio.store import ProjectStore
+
+    with ProjectStore.open(project_path(args.project), verify=False) as store:
+        report = check_project(store)
+        for line in report.lines():
+            print(f"  - {line}")
+        if args.repair:
+            for line in repair(store, report):
+                print(f"repaired: {line}")
+            report = check_project(store)
+        print(f"project {store.name}: " + ("no problems" if report.ok else f"{len(report.lines())} problem(s)"))
+    return 0 if report.ok else 1
 
 
 def _project_export(args: argparse.Namespace) -> int:
     from tng_studio.projects import open_project
 
+    if not args.graph and not args.manifest:
+        raise UsageError("project export: give --graph FILE and/or --manifest FILE")
     with open_project(args.project) as store:
-        if args.graph:
-            Path(args.graph).write_text(json.dumps(store.export_graph(), indent=2))
-            print(f"graph written to {args.graph}")
-        if args.manifest:
-            Path(args.manifest).write_text(json.dumps(store.manifest(), indent=2))
-            print(f"manifest written to {args.manifest}")
-        if not args.graph and not args.manifest:
-            raise TngError("project export: give --graph FILE and/or --manifest FILE")
+        for what, path, data in (("graph", args.graph, store.export_graph), ("manifest", args.manifest, store.manifest)):
+            if path:
+                _write_json(path, data(), what)
     return 0
 
 
+def _write_json(path: str, data: Any, what: str) -> None:
+    """Write ``data`` as JSON to ``path`` through a temporary file, so a failed write leaves no partial file."""
+    target = Path(path)
+    tmp = target.with_name(f".{target.name}.tmp")
+    try:
+        tmp.write_text(json.dumps(data, indent=2))
+        tmp.replace(target)
+    except OSError as exc:
+        tmp.unlink(missing_ok=True)
+        raise UsageError(f"{path}: cannot write the {what} ({exc.strerror or exc}); give a path in an existing, writable folder") from None
+    print(f"{what} written to {path}")
+
+
 def _project_import(args: argparse.Namespace) -> int:
+    from tng_studio import graph_file
     from tng_studio.projects import open_project
 
-    try:
-        data = json.loads(Path(args.graph).read_text())
-    except (OSError, json.JSONDecodeError) as exc:
-        raise TngError(f"{args.graph}: cannot read graph JSON ({exc})") from exc
+    data = graph_file.read(args.graph)
     with open_project(args.project) as store:
-        changes = store.import_graph(data)
+        changes = graph_file.import_graph(store, data)
         print("\n".join(changes) if changes else "graph unchanged")
     return 0
 
@@ -283,20 +317,25 @@ def _train(args: argparse.Namespace) -> int:
     return 1 if failed else 0
 
 
-def _models_table(project: str) -> None:
-    from tng_studio.learning.models import metrics_summary
+def _models_table(project: str) -> int:
+    """Print the project's current models; returns how many have a missing or corrupt file."""
+    from tng_studio.learning.models import file_problem, metrics_summary
     from tng_studio.projects import open_project
 
+    bad = 0
     with open_project(project) as store:
         names = {t.id: t.name for t in store.trajectories()}
         models = store.models()
         print(f"{'id':>4} {'kind':11} {'trajectory':11} {'trained':19} metrics (held-out pass)")
         for m in models:
-            summary = metrics_summary(m.kind, m.metrics)
+            problem = file_problem(store, m)
+            bad += problem is not None
+            summary = f"FILE {problem.upper()} ({m.path}): retrain it" if problem else metrics_summary(m.kind, m.metrics)
             when = __import__("time").strftime("%Y-%m-%d %H:%M:%S", __import__("time").localtime(m.created))
             print(f"{m.id:>4} {m.kind:11} {names.get(m.trajectory_id, '-') if m.trajectory_id else 'all':11} {when:19} {summary}")
         if not models:
             print("  (no models yet: tng-studio train --project " + project + ")")
+    return bad
 
 
 def _drive(args: argparse.Namespace) -> int:
@@ -358,8 +397,17 @@ def _serve(args: argparse.Namespace) -> int:
 
 
 def _models(args: argparse.Namespace) -> int:
-    _models_table(args.project)
-    return 0
+    return 1 if _models_table(args.project) else 0
+
+
+def _at_least_one(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number; give 1 or more") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{value} passes records nothing; give 1 or more")
+    return value
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -428,7 +476,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="one session, as a person teaches: the robot drives from each route's start to the next's and odometry is never reset "
         "(what `graph propose` maps the passes with)",
     )
-    rec.add_argument("--passes", type=int, default=3)
+    rec.add_argument("--passes", type=_at_least_one, default=3, help="passes of each route (at least 1; default 3)")
     rec.add_argument("--seed", type=int, default=0)
     rec.add_argument("--variation", default="none")
     rec.set_defaults(func=_record)
@@ -483,6 +531,12 @@ def build_parser() -> argparse.ArgumentParser:
     pi.add_argument("project")
     pi.add_argument("--graph", required=True)
     pi.set_defaults(func=_project_import)
+    pc = proj_sub.add_parser(
+        "check", help="find damage: database integrity, missing or orphaned images, interrupted passes, temp files, model files"
+    )
+    pc.add_argument("project")
+    pc.add_argument("--repair", action="store_true", help="make the safe fixes: mark interrupted passes, remove stale temp files")
+    pc.set_defaults(func=_project_check)
     return parser
 
 
@@ -492,6 +546,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         return int(args.func(args))
     except (TngError, SimError) as exc:
         print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except sqlite3.DatabaseError as exc:  # damage the check at opening did not see (it reads every page, not every row)
+        print(f"error: a project database is damaged ({exc}); run `tng-studio project check PROJECT` to see what", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)

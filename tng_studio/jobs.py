@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import Any, TextIO
 
 from tng_studio.errors import TngError
+from tng_studio.project_check import remove_stale_temps
 from tng_studio.store import Job, JobEvent, ProjectStore
 
 CANCEL_GRACE_S = 1.5
@@ -156,6 +157,9 @@ class JobRunner:
             if self._open is None:
                 self._open = ProjectStore.open(self.root)
                 self._fail_orphans(self._open)
+                # A job killed while publishing leaves its model's temporary file (tens of MB);
+                # only files whose writer pid is gone are removed, so a running job's stay.
+                remove_stale_temps(self.root, ("models",))
             yield self._open
 
     @staticmethod

@@ -15,31 +15,36 @@ from __future__ import annotations
 import json
 import math
 import os
-import re
 import sqlite3
 import time
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import cv2
 import numpy as np
 import sqlite_utils
 
+from tng_studio import checks
 from tng_studio.errors import StoreError
+from tng_studio.schema import MIGRATIONS, SCHEMA_VERSION
 
-SCHEMA_VERSION = 4
+if TYPE_CHECKING:
+    from tng_studio.graph_file import EdgeSpec
+
 DB_NAME = "project.db"
 JPEG_QUALITY = 90
 RECOMMENDED_PASSES = 3
-NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_-]{0,63}$")
-TRAJECTORY_NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9 _.-]{0,39}$")
+MIN_PASS_FRAMES = 2  # a pass completes with at least two frames: one frame shows no motion to learn
+NAME_RE = checks.PROJECT_NAME_RE  # match with fullmatch
+TRAJECTORY_NAME_RE = checks.TRAJECTORY_NAME_RE  # match with fullmatch
 PALETTE = ("#e6194b", "#3cb44b", "#4363d8", "#f58231", "#911eb4", "#42d4f4", "#f032e6", "#bfef45", "#469990", "#9a6324")
 
 Driver = Literal["operator", "expert", "dagger"]
-PassStatus = Literal["recording", "complete", "discarded"]
+# "interrupted": left recording by a recorder that was killed (`project check --repair` marks it).
+PassStatus = Literal["recording", "complete", "discarded", "interrupted"]
 SnapshotKind = Literal["intersection", "goal"]
 _IMREAD_RGB: int | None = getattr(cv2, "IMREAD_COLOR_RGB", None)  # OpenCV 4.10+ decodes to RGB itself
 
@@ -216,217 +221,11 @@ class ValidationReport:
         return out
 
 
-# ---- migrations ----------------------------------------------------------------------------
-
-
-def _migrate_to_1(db: sqlite_utils.Database) -> None:
-    db.table("meta").create({"key": str, "value": str}, pk="key")
-    db.table("trajectories").create(
-        {
-            "id": int,
-            "name": str,
-            "color": str,
-            "world": str,
-            "route": str,
-            "notes": str,
-            "display_x": float,
-            "display_y": float,
-            "created": float,
-        },
-        pk="id",
-        not_null=["name", "color", "world"],
-    )
-    db.table("trajectories").create_index(["name"], unique=True)
-    db.table("passes").create(
-        {
-            "id": int,
-            "trajectory_id": int,
-            "number": int,
-            "status": str,
-            "driver": str,
-            "seed": int,
-            "variation": str,
-            "started": float,
-            "ended": float,
-            "frame_count": int,
-            "distance": float,
-        },
-        pk="id",
-        foreign_keys=[("trajectory_id", "trajectories", "id")],
-        not_null=["trajectory_id", "number", "status", "driver"],
-    )
-    db.table("passes").create_index(["trajectory_id", "number"], unique=True)
-    db.table("frames").create(
-        {
-            "id": int,
-            "pass_id": int,
-            "seq": int,
-            "t": float,
-            "image": str,
-            "v": float,
-            "w": float,
-            "odom_x": float,
-            "odom_y": float,
-            "odom_theta": float,
-            "odom_distance": float,
-            "driver": str,
-            "gt_x": float,
-            "gt_y": float,
-            "gt_theta": float,
-        },
-        pk="id",
-        foreign_keys=[("pass_id", "passes", "id")],
-        not_null=["pass_id", "seq", "image"],
-    )
-    db.table("frames").create_index(["pass_id", "seq"], unique=True)
-    db.table("edges").create(
-        {
-            "id": int,
-            "src_id": int,
-            "dst_id": int,
-            "weight": float,
-            "at_m": float,
-            "entry_m": float,
-            "turn": float,
-            "display": str,
-            "created": float,
-        },
-        pk="id",
-        foreign_keys=[("src_id", "trajectories", "id"), ("dst_id", "trajectories", "id")],
-        not_null=["src_id", "dst_id"],
-    )
-    db.table("edges").create_index(["src_id", "dst_id"], unique=True)
-    db.table("snapshots").create(
-        {
-            "id": int,
-            "kind": str,
-            "edge_id": int,
-            "trajectory_id": int,
-            "pass_id": int,
-            "at_m": float,
-            "marked_by": str,
-            "label": str,
-            "created": float,
-        },
-        pk="id",
-        foreign_keys=[("edge_id", "edges", "id"), ("trajectory_id", "trajectories", "id"), ("pass_id", "passes", "id")],
-        not_null=["kind", "trajectory_id"],
-    )
-    db.table("snapshot_images").create(
-        {"id": int, "snapshot_id": int, "image": str, "frame_id": int, "gt_x": float, "gt_y": float, "gt_theta": float},
-        pk="id",
-        foreign_keys=[("snapshot_id", "snapshots", "id"), ("frame_id", "frames", "id")],
-        not_null=["snapshot_id", "image"],
-    )
-    db.table("snapshot_images").create_index(["snapshot_id"])
-    # Filled by later parts of the studio (training, navigation); created now so that the schema
-    # is complete from version 1.
-    db.table("models").create(
-        {
-            "id": int,
-            "kind": str,
-            "trajectory_id": int,
-            "path": str,
-            "created": float,
-            "encoder": str,
-            "input_size": str,
-            "classes": str,
-            "data_hash": str,
-            "metrics": str,
-            "meta": str,
-        },
-        pk="id",
-        foreign_keys=[("trajectory_id", "trajectories", "id")],
-        not_null=["kind", "path"],
-    )
-    db.table("jobs").create(
-        {
-            "id": int,
-            "kind": str,
-            "params": str,
-            "status": str,
-            "progress": float,
-            "epoch": int,
-            "loss": float,
-            "created": float,
-            "started": float,
-            "ended": float,
-            "log": str,
-            "error": str,
-            "model_id": int,
-        },
-        pk="id",
-        not_null=["kind", "status"],
-    )
-    db.table("runs").create(
-        {"id": int, "kind": str, "created": float, "path": str, "settings": str, "summary": str},
-        pk="id",
-        not_null=["kind"],
-    )
-
-
-def _migrate_to_2(db: sqlite_utils.Database) -> None:
-    """Version 2: progress events of training jobs (for live loss plots) and model status."""
-    db.table("job_events").create(
-        {"id": int, "job_id": int, "t": float, "progress": float, "epoch": int, "loss": float, "message": str},
-        pk="id",
-        foreign_keys=[("job_id", "jobs", "id")],
-        not_null=["job_id", "t"],
-    )
-    db.table("job_events").create_index(["job_id", "id"])
-    db.table("models").add_column("status", str)
-    db.table("models").add_column("job_id", int)
-
-
-def _migrate_to_3(db: sqlite_utils.Database) -> None:
-    """Version 3: the process id that runs a job (to tell a running job from one whose runner died)."""
-    db.table("jobs").add_column("pid", int)
-
-
-def _migrate_to_4(db: sqlite_utils.Database) -> None:
-    """Version 4: where each pass started in the robot's continuing odometry, and that odometry's
-    track between passes (so passes driven one after another share one frame of reference)."""
-    for col in ("odom_frame",):
-        db.table("passes").add_column(col, str)
-    for col in ("odom0_x", "odom0_y", "odom0_theta", "odom0_distance"):
-        db.table("passes").add_column(col, float)
-    db.table("odometry_track").create(
-        {
-            "id": int,
-            "odom_frame": str,
-            "x": float,
-            "y": float,
-            "theta": float,
-            "distance": float,
-            "image": str,
-            "gt_x": float,
-            "gt_y": float,
-            "gt_theta": float,
-        },
-        pk="id",
-        not_null=["odom_frame", "x", "y", "theta", "distance"],
-    )
-    db.table("odometry_track").create_index(["odom_frame", "distance"])
-
-
-MIGRATIONS: dict[int, Callable[[sqlite_utils.Database], None]] = {
-    1: _migrate_to_1,
-    2: _migrate_to_2,
-    3: _migrate_to_3,
-    4: _migrate_to_4,
-}
-
-
 # ---- the store -----------------------------------------------------------------------------
 
 
 def validate_project_name(name: str) -> str:
-    if not isinstance(name, str) or not NAME_RE.match(name):
-        raise StoreError(
-            f"project name {name!r}: use 1-64 letters, digits, '-' or '_', starting with a letter or digit "
-            "(no path separators, no '..', no hidden names)"
-        )
-    return name
+    return checks.project_name(name)
 
 
 class ProjectStore:
@@ -465,38 +264,62 @@ class ProjectStore:
         return store
 
     @classmethod
-    def open(cls, root: Path | str) -> ProjectStore:
+    def open(cls, root: Path | str, verify: bool = True) -> ProjectStore:
+        """Open an existing project, migrating its schema forward. An existing file is never
+        re-initialised: an empty, damaged or unknown-version database is a StoreError naming the
+        file and the fix. ``verify`` runs SQLite's quick_check (about 0.3 ms per 1000 frames);
+        ``project check`` opens without it to report the damage itself."""
         root = Path(root)
         path = root / DB_NAME
         if not root.is_dir():
             raise StoreError(f"{root}: no such project folder; create it with `tng-studio record --project ...`")
         if not path.is_file():
             raise StoreError(f"{root}: not a TNG Studio project (no {DB_NAME}); point at a project folder")
+        restore = f"restore {DB_NAME} from a backup (the images and models in {root} are kept)"
+        if path.stat().st_size == 0 and not _nonempty(path.with_name(DB_NAME + "-wal")):
+            raise StoreError(f"{path}: the project database is empty (0 bytes); {restore}")
         db = cls._connect(path)
-        version = int(db.execute("PRAGMA user_version").fetchone()[0])
-        if version > SCHEMA_VERSION:
-            db.conn.close()
-            raise StoreError(
-                f"{path}: schema version {version} is newer than this TNG Studio understands ({SCHEMA_VERSION}); "
-                "upgrade TNG Studio to open it"
-            )
-        store = cls(root, db)
         try:
+            version = int(db.execute("PRAGMA user_version").fetchone()[0])
+            if version > SCHEMA_VERSION:
+                raise StoreError(
+                    f"{path}: schema version {version} is newer than this TNG Studio understands ({SCHEMA_VERSION}); "
+                    "upgrade TNG Studio to open it"
+                )
+            if version < 1:
+                raise StoreError(
+                    f"{path}: schema version {version} is not one TNG Studio writes (1 to {SCHEMA_VERSION}): "
+                    f"the file is not an initialised project database or was altered; {restore}"
+                )
+            if verify and (result := db.execute("PRAGMA quick_check(1)").fetchone()[0]) != "ok":
+                raise StoreError(
+                    f"{path}: the project database is damaged ({' '.join(str(result).split())}); "
+                    f"run `tng-studio project check` on it, or {restore}"
+                )
+            store = cls(root, db)
             store._migrate()
         except sqlite3.DatabaseError as exc:
             db.conn.close()
-            raise StoreError(f"{path}: not a readable project database ({exc})") from exc
+            raise StoreError(f"{path}: the project database is damaged or not SQLite ({exc}); {restore}") from exc
+        except StoreError:
+            db.conn.close()
+            raise
         return store
 
     @staticmethod
     def _connect(path: Path) -> sqlite_utils.Database:
+        conn: sqlite3.Connection | None = None
         try:
             conn = sqlite3.connect(str(path), timeout=10.0, check_same_thread=False)
             conn.execute("PRAGMA journal_mode=WAL")
             conn.execute("PRAGMA synchronous=NORMAL")
             conn.execute("PRAGMA foreign_keys=ON")
         except sqlite3.DatabaseError as exc:
-            raise StoreError(f"{path}: not a readable project database ({exc})") from exc
+            if conn is not None:
+                conn.close()
+            raise StoreError(
+                f"{path}: not a readable project database ({exc}); restore {DB_NAME} from a backup, or point at a project folder"
+            ) from exc
         return sqlite_utils.Database(conn)
 
     def _migrate(self) -> None:
@@ -552,12 +375,12 @@ class ProjectStore:
     def add_trajectory(
         self, name: str, world: str | None = None, color: str | None = None, route: str | None = None, notes: str = ""
     ) -> Trajectory:
-        if not isinstance(name, str) or not TRAJECTORY_NAME_RE.match(name):
-            raise StoreError(f"trajectory name {name!r}: use 1-40 letters, digits, spaces, '.', '-' or '_'")
+        checks.trajectory_name(name)
         if any(t.name == name for t in self.trajectories()):
             raise StoreError(f"trajectory name {name!r}: already used in project {self.name!r}; pick another name")
-        if color is not None and not re.match(r"^#[0-9a-fA-F]{6}$", color):
-            raise StoreError(f'colour {color!r}: expected "#rrggbb"')
+        if color is not None:
+            checks.color(color)
+        checks.text(notes, "notes", 10_000)
         n = len(self.trajectories())
         with self._writing(f"trajectory {name!r}"):
             tid = (
@@ -578,8 +401,7 @@ class ProjectStore:
 
     def rename_trajectory(self, key: int | str, new_name: str) -> Trajectory:
         t = self.trajectory(key)
-        if not TRAJECTORY_NAME_RE.match(new_name):
-            raise StoreError(f"trajectory name {new_name!r}: use 1-40 letters, digits, spaces, '.', '-' or '_'")
+        checks.trajectory_name(new_name)
         if new_name != t.name and any(o.name == new_name for o in self.trajectories()):
             raise StoreError(f"trajectory name {new_name!r}: already used in project {self.name!r}")
         with self._writing("the new name"):
@@ -588,6 +410,7 @@ class ProjectStore:
 
     def set_display(self, key: int | str, x: float, y: float) -> None:
         t = self.trajectory(key)
+        x, y = checks.fraction(x, "marker x"), checks.fraction(y, "marker y")
         with self._writing("the marker position"):
             self.db.execute("UPDATE trajectories SET display_x = ?, display_y = ? WHERE id = ?", [x, y, t.id])
 
@@ -669,6 +492,7 @@ class ProjectStore:
                         "started": time.time(),
                         "frame_count": 0,
                         "distance": 0.0,
+                        "pid": os.getpid(),
                         **where,
                     }
                 )
@@ -747,10 +571,44 @@ class ProjectStore:
         return [TrackPoint(r[0], r[1], r[2], r[3], r[4], r[5], None if r[6] is None else (r[6], r[7], r[8])) for r in rows]
 
     def finish_pass(self, pass_id: int) -> Pass:
+        """Mark a recording pass complete. A pass that did not move is refused (it stays
+        recording): a controller learns nothing from it and its length of 0 m would set edge weights."""
+        p = self.get_pass(pass_id)
+        if p.status == "recording" and (p.frame_count < MIN_PASS_FRAMES or not p.distance > 0):
+            raise StoreError(
+                f"pass {p.number} of {self.trajectory(p.trajectory_id).name}: {p.frame_count} frame(s) over {p.distance:.1f} m; "
+                f"a complete pass has at least {MIN_PASS_FRAMES} frames and moves — drive the route before stopping, or discard the pass"
+            )
         with self._writing(f"the end of pass {pass_id}"):
             self.db.execute(
                 "UPDATE passes SET status = 'complete', ended = ? WHERE id = ? AND status = 'recording'",
                 [time.time(), pass_id],
+            )
+        return self.get_pass(pass_id)
+
+    def interrupted_passes(self) -> list[Pass]:
+        """Passes cut off by a killed recorder: marked interrupted, or still 'recording' although
+        the process recording them is gone (or unknown: recorded before schema version 5)."""
+        rows = self.db.execute("SELECT * FROM passes WHERE status IN ('recording', 'interrupted') ORDER BY id").fetchall()
+        out = []
+        for r in rows:
+            d = _row(self.db, "passes", r)
+            if d["status"] == "interrupted" or d.get("pid") is None or not pid_alive(int(d["pid"])):
+                out.append(_pass(d))
+        return out
+
+    def mark_interrupted(self, pass_ids: Sequence[int]) -> None:
+        """Mark passes left 'recording' by a dead recorder as interrupted (they can still be resumed)."""
+        with self._writing("the interrupted passes"):
+            for pid in pass_ids:
+                self.db.execute("UPDATE passes SET status = 'interrupted' WHERE id = ? AND status = 'recording'", [pid])
+
+    def claim_pass(self, pass_id: int) -> Pass:
+        """Resume an interrupted pass in this process: it is recording again, by this process."""
+        with self._writing(f"the resumption of pass {pass_id}"):
+            self.db.execute(
+                "UPDATE passes SET status = 'recording', pid = ? WHERE id = ? AND status IN ('recording', 'interrupted')",
+                [os.getpid(), pass_id],
             )
         return self.get_pass(pass_id)
 
@@ -810,13 +668,12 @@ class ProjectStore:
     # ---- images ----------------------------------------------------------------------------
 
     def _write_jpeg(self, rel: str, image: np.ndarray) -> None:
-        if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
-            raise StoreError(f"image for {rel}: expected an RGB uint8 array (H, W, 3), got {image.dtype} {image.shape}")
+        _check_rgb(image, f"image for {rel}")
         ok, data = cv2.imencode(".jpg", image[:, :, ::-1], [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
         if not ok:
             raise StoreError(f"image for {rel}: JPEG encoding failed")
         path = self.root / rel
-        tmp = path.with_name(f".{path.name}.tmp")
+        tmp = path.with_name(temp_name(path.name))
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
             with open(tmp, "wb") as f:
@@ -837,6 +694,14 @@ class ProjectStore:
             raise StoreError(f"{path}: image missing or unreadable; restore it from a backup or discard its pass")
         # Decoded straight to RGB where OpenCV can (4.10+): a BGR flip copy cost 0.09 ms of 0.2 ms a frame.
         return data if _IMREAD_RGB is not None else cv2.cvtColor(data, cv2.COLOR_BGR2RGB)
+
+    def image_paths(self) -> set[str]:
+        """Every image file the database refers to (frames, snapshots, odometry track), relative to the project."""
+        sql = (
+            "SELECT image FROM frames UNION SELECT image FROM snapshot_images "
+            "UNION SELECT image FROM odometry_track WHERE image IS NOT NULL"
+        )
+        return {r[0] for r in self.db.execute(sql)}
 
     def _own_images(self, snapshot_id: int) -> list[str]:
         """The image files a snapshot owns: those captured for it. A picked recorded frame is
@@ -875,38 +740,48 @@ class ProjectStore:
         s, d = self.trajectory(src), self.trajectory(dst)
         if s.id == d.id:
             raise StoreError(f"edge {s.name} -> {d.name}: an edge joins two different trajectories")
-        existing = self.db.execute("SELECT id FROM edges WHERE src_id = ? AND dst_id = ?", [s.id, d.id]).fetchone()
-        with self._writing(f"edge {s.name} -> {d.name}"):
-            if existing:
-                self.db.execute(
-                    "UPDATE edges SET at_m = COALESCE(at_m, ?), entry_m = COALESCE(entry_m, ?), turn = COALESCE(turn, ?) WHERE id = ?",
-                    [at_m, entry_m, turn, existing[0]],
-                )
-            else:
-                self.db.table("edges").insert(
-                    {
-                        "src_id": s.id,
-                        "dst_id": d.id,
-                        "weight": weight,
-                        "at_m": at_m,
-                        "entry_m": entry_m,
-                        "turn": turn,
-                        "display": "{}",
-                        "created": time.time(),
-                    }
-                )
+        where = f"edge {s.name} -> {d.name}"
+        values = (
+            checks.metres(at_m, f"{where}: at_m"),
+            checks.metres(entry_m, f"{where}: entry_m"),
+            checks.radians(turn, f"{where}: turn"),
+            checks.metres(weight, f"{where}: weight", positive=True),
+        )
+        with self._writing(where):
+            self._upsert_edge(s.id, d.id, *values)
         return self.edge(s.id, d.id)
+
+    def _upsert_edge(self, src: int, dst: int, at_m: float | None, entry_m: float | None, turn: float | None, weight: float | None) -> bool:
+        """Insert the edge, or fill in what the existing one lacks; True if it is new. Checked values only."""
+        existing = self.db.execute("SELECT id FROM edges WHERE src_id = ? AND dst_id = ?", [src, dst]).fetchone()
+        if existing:
+            self.db.execute(
+                "UPDATE edges SET at_m = COALESCE(at_m, ?), entry_m = COALESCE(entry_m, ?), turn = COALESCE(turn, ?) WHERE id = ?",
+                [at_m, entry_m, turn, existing[0]],
+            )
+            return False
+        self.db.execute(
+            "INSERT INTO edges (src_id, dst_id, weight, at_m, entry_m, turn, display, created) VALUES (?, ?, ?, ?, ?, ?, '{}', ?)",
+            [src, dst, weight, at_m, entry_m, turn, time.time()],
+        )
+        return True
 
     def remove_edge(self, src: int | str, dst: int | str) -> None:
         e = self.edge(src, dst)
-        files: list[str] = []
         with self._writing("the edge removal"):
-            for (sid,) in self.db.execute("SELECT id FROM snapshots WHERE edge_id = ?", [e.id]).fetchall():
-                files += self._own_images(sid)
-                self.db.execute("DELETE FROM snapshot_images WHERE snapshot_id = ?", [sid])
-                self.db.execute("DELETE FROM snapshots WHERE id = ?", [sid])
-            self.db.execute("DELETE FROM edges WHERE id = ?", [e.id])
+            files = self._delete_edge(e.id)
         self._remove_files(files)
+
+    def _delete_edge(self, edge_id: int) -> list[str]:
+        """Delete an edge with its snapshots, inside the caller's transaction; returns the image
+        files to delete once it commits."""
+        files: list[str] = []
+        for (sid,) in self.db.execute("SELECT id FROM snapshots WHERE edge_id = ?", [edge_id]).fetchall():
+            files += self._own_images(sid)
+            self.db.execute("DELETE FROM snapshot_images WHERE snapshot_id = ?", [sid])
+            self.db.execute("DELETE FROM snapshots WHERE id = ?", [sid])
+        self.db.execute("DELETE FROM edges WHERE id = ?", [edge_id])
+        return files
 
     def _travel(self) -> dict[int, float]:
         """Per trajectory id: mean odometry length of its complete passes (metres)."""
@@ -958,40 +833,27 @@ class ProjectStore:
         data["version"] = 1
         return data
 
-    def import_graph(self, data: dict[str, Any]) -> list[str]:
-        """Replace the edges (and vertex display positions/colours) from node-link JSON. Vertices must
-        name trajectories of this project. Returns a list of what changed."""
-        if not isinstance(data, dict) or data.get("format") != "tng-graph":
-            raise StoreError('graph JSON: expected an object with "format": "tng-graph" (from `tng-studio project export`)')
-        known = {t.name: t for t in self.trajectories()}
-        nodes = data.get("nodes")
-        links = data.get("edges", data.get("links"))
-        if not isinstance(nodes, list) or not isinstance(links, list):
-            raise StoreError('graph JSON: expected "nodes" and "edges" lists (networkx node-link form)')
-        for i, n in enumerate(nodes):
-            if not isinstance(n, dict) or n.get("id") not in known:
-                raise StoreError(
-                    f"graph JSON nodes[{i}].id: {n.get('id') if isinstance(n, dict) else n!r} is not a trajectory of "
-                    f"project {self.name!r} ({', '.join(known) or 'none'})"
-                )
-        for i, link in enumerate(links):
-            if not isinstance(link, dict) or link.get("source") not in known or link.get("target") not in known:
-                raise StoreError(f"graph JSON edges[{i}]: source and target must be trajectories of project {self.name!r}")
-        wanted = {(link["source"], link["target"]): link for link in links}
-        changes = []
-        for e in self.edges():
-            key = (self.trajectory(e.src).name, self.trajectory(e.dst).name)
-            if key not in wanted:
-                self.remove_edge(*key)
-                changes.append(f"removed {key[0]} -> {key[1]}")
-        for (src, dst), link in wanted.items():
-            before = self.db.execute("SELECT 1 FROM edges WHERE src_id = ? AND dst_id = ?", [known[src].id, known[dst].id]).fetchone()
-            self.add_edge(src, dst, link.get("at_m"), link.get("entry_m"), link.get("turn"), link.get("weight"))
-            if not before:
-                changes.append(f"added {src} -> {dst}")
-        for n in nodes:
-            if isinstance(n.get("display"), list) and len(n["display"]) == 2:
-                self.set_display(n["id"], float(n["display"][0]), float(n["display"][1]))
+    def replace_graph(self, edges: Sequence[EdgeSpec], displays: Sequence[tuple[str, tuple[float, float]]] = ()) -> list[str]:
+        """Make the graph's edges ``edges`` (checked by :mod:`tng_studio.graph_file`) and set vertex
+        marker positions, in one transaction: an edge not listed is removed with its snapshots, a
+        new one added, an existing one keeps what it has and gains what it lacked. Image files of
+        removed snapshots are deleted after the commit. Returns what changed."""
+        ids = {t.name: t.id for t in self.trajectories()}
+        names = {v: k for k, v in ids.items()}
+        wanted = {(e.src, e.dst) for e in edges}
+        changes: list[str] = []
+        with self._writing("the imported graph"):
+            files: list[str] = []
+            for eid, src, dst in self.db.execute("SELECT id, src_id, dst_id FROM edges ORDER BY id").fetchall():
+                if (names[src], names[dst]) not in wanted:
+                    files += self._delete_edge(eid)
+                    changes.append(f"removed {names[src]} -> {names[dst]}")
+            for e in edges:
+                if self._upsert_edge(ids[e.src], ids[e.dst], e.at_m, e.entry_m, e.turn, e.weight):
+                    changes.append(f"added {e.src} -> {e.dst}")
+            for name, (x, y) in displays:
+                self.db.execute("UPDATE trajectories SET display_x = ?, display_y = ? WHERE id = ?", [x, y, ids[name]])
+        self._remove_files(files)
         return changes
 
     # ---- snapshots -------------------------------------------------------------------------
@@ -1018,55 +880,43 @@ class ProjectStore:
         pass_id = frames[0].pass_id if frames else None
         if at_m is None and frames:
             at_m = float(np.median([f.odom_distance for f in frames]))
-        edge_id = None
-        if kind == "intersection":
-            if edge_to is None:
-                raise StoreError("intersection snapshot: name the trajectory it leads to (edge_to)")
-            edge_id = self.add_edge(t.id, edge_to, at_m=at_m).id
-        with self._writing("the snapshot"):
-            sid = _pk(
-                self.db.table("snapshots")
-                .insert(
-                    {
-                        "kind": kind,
-                        "edge_id": edge_id,
-                        "trajectory_id": t.id,
-                        "pass_id": pass_id,
-                        "at_m": at_m,
-                        "marked_by": marked_by,
-                        "label": label,
-                        "created": time.time(),
-                    }
+        at_m = checks.metres(at_m, "snapshot at_m")
+        checks.text(label, "snapshot label")
+        checks.text(marked_by, "snapshot marked_by")
+        for k, (img, _) in enumerate(images):
+            _check_rgb(img, f"snapshot image {k}")
+        if kind == "intersection" and edge_to is None:
+            raise StoreError("intersection snapshot: name the trajectory it leads to (edge_to)")
+        target = self.trajectory(edge_to) if kind == "intersection" and edge_to is not None else None
+        if target is not None and target.id == t.id:
+            raise StoreError(f"edge {t.name} -> {target.name}: an edge joins two different trajectories")
+        written: list[str] = []
+        # One transaction: the edge, the snapshot, its image rows; the JPEGs are written inside it
+        # and deleted again if it rolls back, so a failed snapshot leaves nothing behind.
+        try:
+            with self._writing("the snapshot"):
+                edge_id = None
+                if target is not None:
+                    self._upsert_edge(t.id, target.id, at_m, None, None, None)
+                    edge_id = int(self.db.execute("SELECT id FROM edges WHERE src_id = ? AND dst_id = ?", [t.id, target.id]).fetchone()[0])
+                cur = self.db.execute(
+                    "INSERT INTO snapshots (kind, edge_id, trajectory_id, pass_id, at_m, marked_by, label, created) "
+                    "VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
+                    [kind, edge_id, t.id, pass_id, at_m, marked_by, label, time.time()],
                 )
-                .last_pk
-            )
-        rows = []
-        for f in frames:
-            rows.append(
-                {
-                    "snapshot_id": sid,
-                    "image": f.image,
-                    "frame_id": f.id,
-                    "gt_x": f.gt_x,
-                    "gt_y": f.gt_y,
-                    "gt_theta": f.gt_theta,
-                }
-            )
-        for k, (img, gt) in enumerate(images):
-            rel = f"snapshots/{sid:06d}-{k}.jpg"
-            self._write_jpeg(rel, img)
-            rows.append(
-                {
-                    "snapshot_id": sid,
-                    "image": rel,
-                    "frame_id": None,
-                    "gt_x": gt[0] if gt else None,
-                    "gt_y": gt[1] if gt else None,
-                    "gt_theta": gt[2] if gt else None,
-                }
-            )
-        with self._writing("the snapshot images"):
-            self.db.table("snapshot_images").insert_all(rows)
+                sid = _pk(cur.lastrowid)
+                rows: list[tuple[Any, ...]] = [(sid, f.image, f.id, f.gt_x, f.gt_y, f.gt_theta) for f in frames]
+                for k, (img, gt) in enumerate(images):
+                    rel = f"snapshots/{sid:06d}-{k}.jpg"
+                    self._write_jpeg(rel, img)
+                    written.append(rel)
+                    rows.append((sid, rel, None, *(gt if gt else (None, None, None))))
+                self.db.conn.executemany(
+                    "INSERT INTO snapshot_images (snapshot_id, image, frame_id, gt_x, gt_y, gt_theta) VALUES (?, ?, ?, ?, ?, ?)", rows
+                )
+        except BaseException:
+            self._remove_files(written)
+            raise
         return self.snapshot(sid)
 
     def snapshot(self, snapshot_id: int) -> Snapshot:
@@ -1302,10 +1152,46 @@ class ProjectStore:
         return [self.trajectory(row[0]).name, self.trajectory(row[1]).name]
 
     def integrity_check(self) -> str:
-        return str(self.db.execute("PRAGMA integrity_check").fetchone()[0])
+        """SQLite's full integrity check: "ok", or the first problems it found, one a line."""
+        return "\n".join(str(r[0]) for r in self.db.execute("PRAGMA integrity_check(20)").fetchall())
 
 
 # ---- row conversion ------------------------------------------------------------------------
+
+
+def _check_rgb(image: Any, what: str) -> None:
+    if not isinstance(image, np.ndarray) or image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8 or 0 in image.shape:
+        got = f"{image.dtype} {image.shape}" if isinstance(image, np.ndarray) else type(image).__name__
+        raise StoreError(f"{what}: expected an RGB uint8 array (H, W, 3), got {got}")
+
+
+def temp_name(name: str) -> str:
+    """The temporary name a file is written under before it is renamed into place. It carries the
+    writer's pid, so a temporary file of a killed writer can be told from one being written."""
+    return f".{name}.{os.getpid()}.tmp"
+
+
+def pid_alive(pid: int) -> bool:
+    """Whether a process ``pid`` runs on this machine (a process of another user counts)."""
+    if pid <= 0:  # 0 and negative numbers address process groups, not a process
+        return False
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    except (OverflowError, ValueError):
+        return False
+    return True
+
+
+def _nonempty(path: Path) -> bool:
+    try:
+        return path.stat().st_size > 0
+    except OSError:
+        return False
+
 
 _COLUMNS: dict[str, list[str]] = {}
 FRAME_COLUMNS = (

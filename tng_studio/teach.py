@@ -85,15 +85,16 @@ class TeachingService:
         return p
 
     def resume_pass(self, pass_id: int) -> Pass:
-        """Continue an interrupted pass (one left 'recording' by a crash): frames are appended after
-        its last one, odometry distance continuing from there."""
+        """Continue an interrupted pass (one left 'recording' by a crash, or marked interrupted):
+        frames are appended after its last one, odometry distance continuing from there."""
         if self._recording:
             raise TeachError("already recording; stop the current pass first")
         p = self.store.get_pass(pass_id)
-        if p.status != "recording":
+        if p.status not in ("recording", "interrupted"):
             raise TeachError(
                 f"pass {p.number} of {self.store.trajectory(p.trajectory_id).name} is {p.status}; only an interrupted pass can be resumed"
             )
+        p = self.store.claim_pass(pass_id)
         frames = self.store.frames(pass_id)
         last_t = frames[-1].t if frames else 0.0
         obs = self.last_observation
@@ -109,8 +110,13 @@ class TeachingService:
 
     def stop_pass(self) -> Pass:
         rec = self._require_recording("stop a pass")
+        done = self.store.finish_pass(rec.pass_.id)  # a refused pass stays recording: drive on, or discard it
         self._recording = None
-        return self.store.finish_pass(rec.pass_.id)
+        return done
+
+    def abandon_pass(self) -> None:
+        """Stop recording without finishing: the pass stays as recorded, to resume or discard later."""
+        self._recording = None
 
     def discard_pass(self) -> Pass:
         """Throw away the pass being recorded (or, if none, the last complete one)."""

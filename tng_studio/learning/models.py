@@ -22,7 +22,7 @@ import torch
 from tng_studio.errors import TngError
 from tng_studio.learning.heads import ClassifierConfig, ClassifierHead, RegressionConfig, RegressionHead
 from tng_studio.learning.onnx_heads import compile_head
-from tng_studio.store import ModelRecord, ProjectStore
+from tng_studio.store import ModelRecord, ProjectStore, temp_name
 
 
 class ModelError(TngError):
@@ -51,7 +51,7 @@ def publish(
     tname = store.trajectory(trajectory_id).name.replace(" ", "_") if trajectory_id is not None else "all"
     name = f"{kind}-{tname}-{time.strftime('%Y%m%d-%H%M%S')}-{os.getpid()}.pt"
     final = folder / name
-    tmp = folder / f".{name}.tmp"
+    tmp = folder / temp_name(name)
     buffer = io.BytesIO()
     torch.save({"kind": kind, "meta": meta, **payload}, buffer)
     tmp.write_bytes(buffer.getvalue())
@@ -78,6 +78,17 @@ def _load_file(store: ProjectStore, record: ModelRecord) -> dict[str, Any]:
     except Exception as exc:
         raise ModelError(f"{path}: model file is corrupt or not a TNG Studio model ({type(exc).__name__}); retrain it") from exc
     return data
+
+
+def file_problem(store: ProjectStore, record: ModelRecord) -> str | None:
+    """Why a registered model file cannot be loaded ("missing" or "corrupt"), or None if it can."""
+    if not (store.root / record.path).is_file():
+        return "missing"
+    try:
+        _load_file(store, record)
+    except ModelError:
+        return "corrupt"
+    return None
 
 
 def check_compatible(store: ProjectStore, record: ModelRecord, encoder_id: str, input_size: tuple[int, int]) -> None:

@@ -20,6 +20,7 @@ import numpy as np
 import viser
 
 from sim.world import World
+from tng_studio import graph_file
 from tng_studio.errors import UsageError
 from tng_studio.store import ProjectStore
 from tng_studio.studio.proposals_panel import ProposalsPanel
@@ -30,7 +31,6 @@ from tng_studio.teach import TeachingService
 NONE = "(none)"
 MARKER_Z = 1.6  # vertex markers float above the cut-away walls (metres)
 ARROW_Z = 1.3
-MAX_IMPORT_BYTES = 2_000_000
 PROPOSED_COLOR = "#9c36b5"  # proposed edges still to review (Propose graph)
 
 
@@ -549,13 +549,8 @@ class GraphPanel:
 
     def _import(self, event: viser.GuiEvent[viser.GuiUploadButtonHandle]) -> None:
         f = event.target.value
-        if len(f.content) > MAX_IMPORT_BYTES:
-            raise UsageError(f"Import graph JSON: {f.name} is {len(f.content)} bytes; a graph file is at most {MAX_IMPORT_BYTES} bytes")
-        try:
-            data = json.loads(f.content.decode("utf-8"))
-        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-            raise UsageError(f"Import graph JSON: {f.name} is not JSON ({exc}); export a graph with 'Export graph JSON'") from exc
-        changes = self.loop.call(lambda s: s.store.import_graph(data))
+        data = graph_file.decode(f.content, f"Import graph JSON: {f.name}")
+        changes = self.loop.call(lambda s: graph_file.import_graph(s.store, data))
         self.studio.panels_changed()
         notify(event.client, "Graph imported", ", ".join(changes) if changes else "graph unchanged", "green", 8)
 

@@ -326,6 +326,7 @@ class SimLoop:
                 self.service.stop_pass()
             except Exception:
                 log.exception("could not close the pass after a recording error")
+                self.service.abandon_pass()  # kept as recorded: the operator resumes or discards it
         for fn in self._error_listeners:
             fn(f"recording stopped: {exc}")
 

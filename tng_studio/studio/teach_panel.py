@@ -193,7 +193,7 @@ class TeachPanel:
                     "New trajectory name: is empty; type a name (1-40 letters, digits, spaces, '.', '-' or '_'), "
                     "or pick an existing trajectory under 'Trajectory'"
                 )
-            if not TRAJECTORY_NAME_RE.match(name):
+            if not TRAJECTORY_NAME_RE.fullmatch(name):
                 raise UsageError(f"New trajectory name: {name!r} is not allowed; use 1-40 letters, digits, spaces, '.', '-' or '_'")
             if name in self._names:
                 raise UsageError(

@@ -1,0 +1,138 @@
+"""``tng-studio project check``: what is wrong with a project, and the fixes that lose nothing.
+
+A check reads the database (SQLite's integrity check), the image files it refers to, the passes
+a killed recorder left open, temporary files a killed writer left behind and the model files.
+A repair makes only the safe fixes: it marks interrupted passes as interrupted (their frames are
+kept and they can be resumed) and deletes stale temporary files (never referenced by the
+database). Missing or orphaned images and bad model files are reported, never deleted: the fix
+for those (restore from a backup, discard a pass, retrain) is a person's decision.
+"""
+
+from __future__ import annotations
+
+import re
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+from tng_studio.store import Pass, ProjectStore, pid_alive
+
+IMAGE_FOLDERS = ("images", "snapshots")
+# A temporary file is written and renamed within seconds; one without its writer's pid in its
+# name (written before names carried it) counts as stale once it is this old.
+STALE_TEMP_AGE_S = 3600.0
+_PID_IN_TEMP = (re.compile(r"\..*\.(\d+)\.tmp"), re.compile(r"\..*-(\d+)\.pt\.tmp"))  # .NAME.PID.tmp, or a model name's pid
+
+
+@dataclass(frozen=True)
+class ModelProblem:
+    id: int
+    kind: str
+    path: str
+    problem: str  # "missing" or "corrupt"
+
+
+@dataclass(frozen=True)
+class CheckReport:
+    project: str
+    database: str  # "ok", or SQLite's findings one a line
+    missing_images: tuple[str, ...]
+    orphaned_images: tuple[str, ...]
+    interrupted: tuple[Pass, ...]
+    stale_temps: tuple[str, ...]
+    models: tuple[ModelProblem, ...]
+
+    @property
+    def ok(self) -> bool:
+        return self.database == "ok" and not (
+            self.missing_images or self.orphaned_images or self.interrupted or self.stale_temps or self.models
+        )
+
+    def lines(self) -> list[str]:
+        out = [] if self.database == "ok" else [f"database: {line}" for line in self.database.splitlines()]
+        if self.missing_images:
+            out.append(f"{len(self.missing_images)} image(s) the database refers to are missing, e.g. {self.missing_images[0]}")
+        if self.orphaned_images:
+            out.append(f"{len(self.orphaned_images)} image file(s) no row refers to, e.g. {self.orphaned_images[0]} (kept)")
+        for p in self.interrupted:
+            out.append(
+                f"pass {p.id} (number {p.number} of trajectory id {p.trajectory_id}) was interrupted: "
+                f"{p.frame_count} frames, {p.distance:.1f} m, status {p.status}"
+            )
+        out += [f"stale temporary file {t}" for t in self.stale_temps]
+        out += [f"model {m.id} ({m.kind}) {m.path}: {m.problem}; retrain it" for m in self.models]
+        return out
+
+
+def check_project(store: ProjectStore) -> CheckReport:
+    from tng_studio.learning.models import file_problem
+
+    database = store.integrity_check()
+    referenced = store.image_paths()
+    on_disk = set(_image_files(store.root))
+    models = tuple(
+        ModelProblem(m.id, m.kind, m.path, problem)
+        for m in store.models(current_only=False)
+        if (problem := file_problem(store, m)) is not None
+    )
+    return CheckReport(
+        project=store.name,
+        database=database,
+        missing_images=tuple(sorted(r for r in referenced if r not in on_disk and not (store.root / r).is_file())),
+        orphaned_images=tuple(sorted(on_disk - referenced)),
+        interrupted=tuple(store.interrupted_passes()),
+        stale_temps=tuple(str(p.relative_to(store.root)) for p in stale_temp_files(store.root)),
+        models=models,
+    )
+
+
+def repair(store: ProjectStore, report: CheckReport) -> list[str]:
+    """The safe fixes of ``report``; returns what was done, one line each."""
+    done = []
+    open_passes = [p.id for p in report.interrupted if p.status == "recording"]
+    if open_passes:
+        store.mark_interrupted(open_passes)
+        done.append(f"marked {len(open_passes)} pass(es) interrupted (frames kept; resume or discard them in the studio)")
+    for rel in report.stale_temps:
+        (store.root / rel).unlink(missing_ok=True)
+        done.append(f"removed {rel}")
+    return done
+
+
+def stale_temp_files(root: Path, folders: tuple[str, ...] | None = None) -> list[Path]:
+    """Temporary files (``.NAME.tmp`` and ``.NAME.PID.tmp``) under ``root`` (or only its ``folders``)
+    whose writer is gone: its pid names no running process, or, with no pid, it is older than
+    :data:`STALE_TEMP_AGE_S`."""
+    now = time.time()
+    out = []
+    for path in _temp_files(root, folders):
+        pid = next((int(m.group(1)) for rx in _PID_IN_TEMP if (m := rx.fullmatch(path.name))), None)
+        try:
+            old = now - path.stat().st_mtime > STALE_TEMP_AGE_S
+        except OSError:
+            continue
+        if (pid is not None and not pid_alive(pid)) or (pid is None and old):
+            out.append(path)
+    return sorted(out)
+
+
+def remove_stale_temps(root: Path, folders: tuple[str, ...] = ("models",)) -> list[Path]:
+    """Delete the stale temporary files in ``folders`` of ``root`` (see :func:`stale_temp_files`)."""
+    stale = stale_temp_files(root, folders)
+    for path in stale:
+        path.unlink(missing_ok=True)
+    return stale
+
+
+def _temp_files(root: Path, folders: tuple[str, ...] | None) -> Iterator[Path]:
+    for top in [root / f for f in folders] if folders else [root]:
+        if top.is_dir():
+            yield from (p for p in top.rglob(".*.tmp") if p.is_file())
+
+
+def _image_files(root: Path) -> Iterator[str]:
+    for folder in IMAGE_FOLDERS:
+        for p in (root / folder).rglob("*.jpg"):
+            if p.is_file() and not p.name.startswith("."):
+                yield p.relative_to(root).as_posix()
