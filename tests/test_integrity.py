@@ -243,7 +243,11 @@ def test_check_finds_interrupted_passes_temp_files_and_missing_images_and_repair
     assert store.get_pass(p.id).status == "interrupted" and store.get_pass(live.id).status == "recording"
     assert not stale.exists() and running.exists() and orphan.exists()
     again = check_project(store)
-    assert again.stale_temps == () and [x.id for x in again.interrupted] == [p.id]  # reported until resumed or discarded
+    assert again.stale_temps == () and again.interrupted == () and [x.id for x in again.marked] == [p.id]
+    assert again.lines() == [
+        "1 image(s) the database refers to are missing, e.g. images/000001/000000.jpg",
+        "1 image file(s) no row refers to, e.g. images/000001/000099.jpg (kept)",
+    ]
 
 
 def test_a_killed_publishers_temp_model_is_removed_when_a_job_runner_starts(store: ProjectStore) -> None:

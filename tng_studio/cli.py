@@ -222,6 +222,8 @@ def _project_check(args: argparse.Namespace) -> int:
         report = check_project(store)
         for line in report.lines():
             print(f"  - {line}")
+        for line in report.notes():
+            print(f"  note: {line}")
         if args.repair:
             for line in repair(store, report):
                 print(f"repaired: {line}")

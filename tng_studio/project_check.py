@@ -39,7 +39,8 @@ class CheckReport:
     database: str  # "ok", or SQLite's findings one a line
     missing_images: tuple[str, ...]
     orphaned_images: tuple[str, ...]
-    interrupted: tuple[Pass, ...]
+    interrupted: tuple[Pass, ...]  # left 'recording' by a recorder that is gone
+    marked: tuple[Pass, ...]  # already marked interrupted: kept, to resume or discard (not a problem)
     stale_temps: tuple[str, ...]
     models: tuple[ModelProblem, ...]
 
@@ -51,6 +52,7 @@ class CheckReport:
 
     def lines(self) -> list[str]:
         out = [] if self.database == "ok" else [f"database: {line}" for line in self.database.splitlines()]
+        out += [f"model {m.id} ({m.kind}) {m.path}: {m.problem}; retrain it" for m in self.models]
         if self.missing_images:
             out.append(f"{len(self.missing_images)} image(s) the database refers to are missing, e.g. {self.missing_images[0]}")
         if self.orphaned_images:
@@ -61,14 +63,22 @@ class CheckReport:
                 f"{p.frame_count} frames, {p.distance:.1f} m, status {p.status}"
             )
         out += [f"stale temporary file {t}" for t in self.stale_temps]
-        out += [f"model {m.id} ({m.kind}) {m.path}: {m.problem}; retrain it" for m in self.models]
         return out
+
+    def notes(self) -> list[str]:
+        """What is worth knowing but needs no repair."""
+        return [
+            f"pass {p.id} (number {p.number} of trajectory id {p.trajectory_id}) is marked interrupted: "
+            f"{p.frame_count} frames kept; resume or discard it in the studio"
+            for p in self.marked
+        ]
 
 
 def check_project(store: ProjectStore) -> CheckReport:
     from tng_studio.learning.models import file_problem
 
     database = store.integrity_check()
+    interrupted = store.interrupted_passes()
     referenced = store.image_paths()
     on_disk = set(_image_files(store.root))
     models = tuple(
@@ -81,7 +91,8 @@ def check_project(store: ProjectStore) -> CheckReport:
         database=database,
         missing_images=tuple(sorted(r for r in referenced if r not in on_disk and not (store.root / r).is_file())),
         orphaned_images=tuple(sorted(on_disk - referenced)),
-        interrupted=tuple(store.interrupted_passes()),
+        interrupted=tuple(p for p in interrupted if p.status == "recording"),
+        marked=tuple(p for p in interrupted if p.status == "interrupted"),
         stale_temps=tuple(str(p.relative_to(store.root)) for p in stale_temp_files(store.root)),
         models=models,
     )
@@ -90,7 +101,7 @@ def check_project(store: ProjectStore) -> CheckReport:
 def repair(store: ProjectStore, report: CheckReport) -> list[str]:
     """The safe fixes of ``report``; returns what was done, one line each."""
     done = []
-    open_passes = [p.id for p in report.interrupted if p.status == "recording"]
+    open_passes = [p.id for p in report.interrupted]
     if open_passes:
         store.mark_interrupted(open_passes)
         done.append(f"marked {len(open_passes)} pass(es) interrupted (frames kept; resume or discard them in the studio)")
