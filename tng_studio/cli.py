@@ -43,6 +43,14 @@ def _bench_store(args: argparse.Namespace) -> int:
     return 0
 
 
+def _bench_fuzz(args: argparse.Namespace) -> int:
+    from tng_studio import bench_fuzz
+
+    result = bench_fuzz.run(args.n, args.seed)
+    print(json.dumps(asdict(result), indent=2) if args.json else bench_fuzz.format_report(result))
+    return 0 if result.tracebacks == 0 and result.changed_on_refusal == 0 else 1
+
+
 def _bench_propose(args: argparse.Namespace) -> int:
     import os
 
@@ -437,6 +445,13 @@ def build_parser() -> argparse.ArgumentParser:
     bstore.add_argument("--frames", type=int, default=100_000)
     bstore.add_argument("--json", action="store_true")
     bstore.set_defaults(func=_bench_store)
+    bfuzz = bench_sub.add_parser(
+        "fuzz", help="mutated graph files, world files and uploads: each loads or is refused with an error, changing nothing"
+    )
+    bfuzz.add_argument("--n", type=_at_least_one, default=10_000, help="inputs to try (default 10000)")
+    bfuzz.add_argument("--seed", type=int, default=0)
+    bfuzz.add_argument("--json", action="store_true")
+    bfuzz.set_defaults(func=_bench_fuzz)
     bprop = bench_sub.add_parser(
         "propose", help="graph proposal: seconds to propose a project's edges, with the breakdown (saves them as graph propose does)"
     )
