@@ -145,11 +145,11 @@ def test_every_edit_path_checks_its_values(store: ProjectStore) -> None:
         store.add_edge("T1", "T3", turn=7.0)
     with pytest.raises(StoreError, match=r"marker x: expected a number between 0 and 1"):
         store.set_display("T1", float("inf"), 0.5)
-    with pytest.raises(StoreError, match=r"trajectory name \"nl\\n\": use 1-40 letters"):
+    with pytest.raises(StoreError, match=r"trajectory name 'nl\\n': use 1-40 letters"):
         store.rename_trajectory("T1", "nl\n")
-    with pytest.raises(StoreError, match=r"trajectory name \"T4\\n\""):
+    with pytest.raises(StoreError, match=r"trajectory name 'T4\\n'"):
         store.add_trajectory("T4\n")
-    with pytest.raises(StoreError, match=r'colour "#aabbcc\\n": expected "#rrggbb"'):
+    with pytest.raises(StoreError, match=r'colour \'#aabbcc\\n\': expected "#rrggbb"'):
         store.add_trajectory("T4", color="#aabbcc\n")
     with pytest.raises(StoreError, match=r"snapshot at_m: expected a finite number of metres ≥ 0 .*, got -1"):
         store.add_snapshot("intersection", "T1", images=[(image(1), None)], edge_to="T3", at_m=-1)

@@ -94,7 +94,7 @@ def text(value: Any, path: str, max_len: int = 200) -> str:
 def project_name(name: Any) -> str:
     if not isinstance(name, str) or not PROJECT_NAME_RE.fullmatch(name):
         raise StoreError(
-            f"project name {show(name)}: use 1-64 letters, digits, '-' or '_', starting with a letter or digit "
+            f"project name {_name(name)}: use 1-64 letters, digits, '-' or '_', starting with a letter or digit "
             "(no path separators, no '..', no hidden names, no line breaks)"
         )
     return name
@@ -102,14 +102,19 @@ def project_name(name: Any) -> str:
 
 def trajectory_name(name: Any, path: str = "trajectory name") -> str:
     if not isinstance(name, str) or not TRAJECTORY_NAME_RE.fullmatch(name):
-        raise StoreError(f"{path} {show(name)}: use 1-40 letters, digits, spaces, '.', '-' or '_', starting with a letter or digit")
+        raise StoreError(f"{path} {_name(name)}: use 1-40 letters, digits, spaces, '.', '-' or '_', starting with a letter or digit")
     return name
 
 
 def color(value: Any, path: str = "colour") -> str:
     if not isinstance(value, str) or not COLOR_RE.fullmatch(value):
-        raise StoreError(f'{path} {show(value)}: expected "#rrggbb"')
+        raise StoreError(f'{path} {_name(value)}: expected "#rrggbb"')
     return value
+
+
+def _name(value: Any) -> str:
+    """A name as Python writes it (quotes, and escapes such as \\n that show a line break), or :func:`show` of a non-string."""
+    return repr(value) if isinstance(value, str) and len(value) <= SHOW_CHARS else show(value)
 
 
 def _finite(value: Any) -> bool:
