@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 import networkx as nx
+import pytest
 
 from tng_studio.store import ProjectStore
 
@@ -57,6 +58,7 @@ def test_bench_sim_quick_prints_json_figures() -> None:
     assert set(figures["render_ms"]) == {"160x120", "320x240"}
 
 
+@pytest.mark.slow
 def test_record_all_marks_every_edge_of_a_strongly_connected_graph(tmp_path: Path) -> None:
     out = run("record", "--project", "demo", "--world", "office", "--all", "--passes", "1", projects=tmp_path, timeout=900)
     assert out.returncode == 0, out.stderr

@@ -68,8 +68,11 @@ def test_bfloat16_training_fits_as_well_as_float32_and_is_recorded() -> None:
     y = np.clip(x @ w, -1.4, 1.4)
     held = rng.normal(0, 1, size=(500, 1280)).astype(np.float32)
     errors = {}
+    # Without native bfloat16 (AVX2-only CPUs) torch emulates it some fifty times slower: the same
+    # arithmetic is checked on a narrower network there (``auto`` never picks bf16 on such a CPU).
+    hidden = RegressionConfig().hidden if native_bf16() else (256, 32)
     for precision in ("fp32", "bf16"):
-        model, history = train_regression(x, y, RegressionConfig(epochs=8, samples_per_epoch=2000, precision=precision))
+        model, history = train_regression(x, y, RegressionConfig(hidden=hidden, epochs=8, samples_per_epoch=2000, precision=precision))
         assert history.precision == precision
         assert next(model.parameters()).dtype == torch.float32  # weights and inference stay float32
         errors[precision] = float(np.abs(model.predict(held) - np.clip(held @ w, -1.4, 1.4)).mean())

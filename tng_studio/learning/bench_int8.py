@@ -12,6 +12,7 @@ files keep. Each line says int8 or float32: what drives on this machine.
 from __future__ import annotations
 
 import json
+import os
 import time
 from dataclasses import asdict
 from typing import Any
@@ -138,7 +139,15 @@ def levers() -> dict[str, Any]:
             self.at += 16
             return {"image": calibration[self.at - 16 : self.at]}
 
-    rows: dict[str, Any] = {}
+    def ms_per_image(enc: OnnxEncoder) -> float:
+        one = x_eval[:1]
+        enc.encode(one)
+        t = time.perf_counter()
+        for _ in range(20):
+            enc.encode(one)
+        return (time.perf_counter() - t) / 20 * 1e3
+
+    rows: dict[str, Any] = {"float32 (the reference)": {"mean": 1.0, "worst": 1.0, "c4_rel": 0.0, "ms": ms_per_image(fp32)}}
     with tempfile.TemporaryDirectory(prefix="tng-levers-") as work, encoder_int8.QuietQuantizer("exceeds the range of a int32"):
         prepared = Path(work) / "prepared.onnx"
         quant_pre_process(str(fp32.path), str(prepared), skip_symbolic_shape=True)
@@ -160,17 +169,16 @@ def levers() -> dict[str, Any]:
             got = enc.encode(x_eval)
             cos = cosines(got.pooled, reference.pooled)
             c4 = float(np.abs(got.c4 - reference.c4).mean() / np.abs(reference.c4).mean())
-            one = x_eval[:1]
-            enc.encode(one)
-            t = time.perf_counter()
-            for _ in range(20):
-                enc.encode(one)
-            rows[label] = {"mean": float(cos.mean()), "worst": float(cos.min()), "c4_rel": c4, "ms": (time.perf_counter() - t) / 20 * 1e3}
-    return {"cpu": cpu_kind(), "onnxruntime": onnxruntime_version(), "images": len(x_eval), "levers": rows}
+            rows[label] = {"mean": float(cos.mean()), "worst": float(cos.min()), "c4_rel": c4, "ms": ms_per_image(enc)}
+    load = os.getloadavg()[0]
+    return {"cpu": cpu_kind(), "onnxruntime": onnxruntime_version(), "images": len(x_eval), "load_avg_1min": load, "levers": rows}
 
 
 def format_levers(result: dict[str, Any]) -> str:
-    lines = [f"encoder int8 levers against float32 on {result['cpu']} (onnxruntime {result['onnxruntime']}), {result['images']} renders"]
+    lines = [
+        f"encoder int8 levers against float32 on {result['cpu']} (onnxruntime {result['onnxruntime']}), {result['images']} renders, "
+        f"load average {result['load_avg_1min']:.1f} (milliseconds are comparable within one run only)"
+    ]
     lines.append(f"  {'build':60} {'cos mean':>8} {'worst':>6} {'c4 err':>7} {'ms/img':>7}")
     for label, r in result["levers"].items():
         lines.append(f"  {label:60} {r['mean']:8.4f} {r['worst']:6.3f} {r['c4_rel']:7.1%} {r['ms']:7.2f}")
