@@ -97,7 +97,13 @@ def check_compatible(store: ProjectStore, record: ModelRecord, encoder_id: str, 
     if meta.get("project_id") not in (None, project_id(store)):
         raise ModelError(f"model {record.id} ({record.path}) was trained in another project; retrain it here")
     if meta.get("encoder") != encoder_id:
-        raise ModelError(f"model {record.id} was trained on encoder {meta.get('encoder')!r}, the studio runs {encoder_id!r}; retrain it")
+        why = ""
+        if "int8" in str(meta.get("encoder")) and "int8" not in encoder_id:
+            # Trained where the int8 encoder was faithful, loaded on a CPU where it is not (int8_check).
+            why = " (this CPU runs the float32 encoder: `tng-studio models` says why)"
+        raise ModelError(
+            f"model {record.id} was trained on encoder {meta.get('encoder')!r}, the studio runs {encoder_id!r}{why}; retrain it"
+        )
     if tuple(meta.get("input_size") or ()) != tuple(input_size):
         raise ModelError(f"model {record.id} expects input {meta.get('input_size')}, the camera gives {list(input_size)}; retrain it")
     names = {t.id: t.name for t in store.trajectories()}
