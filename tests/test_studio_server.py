@@ -27,7 +27,7 @@ def test_a_busy_port_is_an_error_that_names_it(tmp_path: Path) -> None:
 def test_only_loopback_hosts_go_without_a_warning() -> None:
     assert host_warning("127.0.0.1") is None and host_warning("localhost") is None and host_warning("::1") is None
     warning = host_warning("0.0.0.0")
-    assert warning is not None and "no login" in warning and "127.0.0.1" in warning
+    assert warning is not None and "token" in warning and "ssh -L 8080:127.0.0.1:8080" in warning and "trusted network" in warning
 
 
 def test_a_project_of_another_world_is_refused(tmp_path: Path) -> None:

@@ -340,14 +340,30 @@ def _drive(args: argparse.Namespace) -> int:
 
 
 def _serve(args: argparse.Namespace) -> int:
+    import os
+
     from tng_studio.studio import Studio, StudioConfig, host_warning
+    from tng_studio.studio.access import TOKEN_ENV, checked_token
     from tng_studio.studio.server import DEMO_PROJECT
 
+    token = args.token
+    if token is None and os.environ.get(TOKEN_ENV):
+        token = checked_token(os.environ[TOKEN_ENV], f"${TOKEN_ENV}")
+    elif token is not None:
+        checked_token(token)
     warning = host_warning(args.host)
     if warning:
         print(warning, file=sys.stderr)
     demo = args.project is None and not args.no_demo
-    config = StudioConfig(project=args.project or DEMO_PROJECT, world=args.world, host=args.host, port=args.port, build_demo=demo)
+    config = StudioConfig(
+        project=args.project or DEMO_PROJECT,
+        world=args.world,
+        host=args.host,
+        port=args.port,
+        build_demo=demo,
+        token=token,
+        allow_hosts=tuple(args.allow_host or ()),
+    )
     studio = Studio.start(config)
     try:
         print(f"TNG Studio: project {studio.store.name} (world {studio.world.name}) at {studio.url} — open it in a browser; Ctrl+C stops")
@@ -463,6 +479,18 @@ def build_parser() -> argparse.ArgumentParser:
     sv.add_argument("--world", default=None, help="world of a new project (default office); must match an existing project's")
     sv.add_argument("--host", default="127.0.0.1", help="interface to listen on (default loopback only)")
     sv.add_argument("--port", type=int, default=8080)
+    sv.add_argument(
+        "--token",
+        default=None,
+        help="the access token every browser and client must present (default: $TNG_STUDIO_TOKEN, else a random one per start; "
+        "the printed address carries it)",
+    )
+    sv.add_argument(
+        "--allow-host",
+        action="append",
+        metavar="NAME",
+        help="a further name the studio may be reached by (the Host header; e.g. a DNS alias of this machine); repeat for several",
+    )
     sv.set_defaults(func=_serve)
 
     from tng_studio.navigation.commands import add_parsers as add_navigation

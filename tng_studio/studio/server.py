@@ -9,7 +9,6 @@ panel's own state are guarded by locks.
 from __future__ import annotations
 
 import functools
-import ipaddress
 import logging
 import threading
 from collections.abc import Callable, Sequence
@@ -26,6 +25,7 @@ from tng_studio.jobs import JobRunner
 from tng_studio.projects import project_path
 from tng_studio.store import ProjectStore
 from tng_studio.studio import assets
+from tng_studio.studio.access import AccessPolicy, is_loopback, policy_for, start_viser, studio_url
 from tng_studio.studio.scene import WorldScene
 from tng_studio.studio.sim_loop import SimLoop
 
@@ -53,20 +53,19 @@ class StudioConfig:
     build_demo: bool = False  # an empty project is filled by the expert and trained (serve's default demo)
     demo_routes: tuple[str, ...] | None = None  # routes the expert records for it (default: all of the world's)
     demo_passes: int = 3
+    token: str | None = None  # the access token (None: a random one, made at start)
+    allow_hosts: tuple[str, ...] = ()  # more names the Host header may carry (see access.py)
 
 
 def host_warning(host: str) -> str | None:
-    """A warning for a host that is not loopback: the studio has no login."""
-    try:
-        loopback = host == "localhost" or ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        loopback = False
-    if loopback:
+    """A warning for a host that is not loopback: the studio is then reachable from the network."""
+    if is_loopback(host):
         return None
     return (
-        f"WARNING: --host {host} makes the studio reachable from other machines. It has no login and accepts "
-        "connections from any web page's origin: anyone who can reach this port can drive the robot and edit or "
-        "delete the project. Use the default --host 127.0.0.1 (and an SSH tunnel) unless this network is trusted."
+        f"WARNING: --host {host} makes the studio reachable from other machines. Only the token in the printed address "
+        "lets a browser in, and traffic is plain HTTP: anyone on this network who sees the address (or the traffic) can "
+        "drive the robot and edit or delete the project. Prefer the default --host 127.0.0.1 with an SSH tunnel "
+        "(ssh -L 8080:127.0.0.1:8080 this-machine); use this only on a trusted network."
     )
 
 
@@ -176,6 +175,7 @@ class Studio:
     loop: SimLoop
     runner: JobRunner
     scene: WorldScene
+    access: AccessPolicy
     lock: DriveLock = field(default_factory=DriveLock)
     panels: dict[str, Panel] = field(default_factory=dict)
     floor: FloorClicks = field(init=False)  # clicks on the 3D view's floor (built with the panels)
@@ -188,8 +188,8 @@ class Studio:
 
     @property
     def url(self) -> str:
-        host = self.config.host if self.config.host not in ("0.0.0.0", "::") else "127.0.0.1"
-        return f"http://{host}:{self.port}"
+        """The address to open, with the access token (``http://127.0.0.1:8080/?token=...``)."""
+        return studio_url(self.config.host, self.port, self.access.token)
 
     @classmethod
     def start(cls, config: StudioConfig, tabs: Sequence[TabSpec] | None = None) -> Studio:
@@ -209,7 +209,8 @@ class Studio:
             store = ProjectStore.create(root, config.world or "office")
         try:
             world = load_world(store.world)
-            server = _start_server(config.host, config.port)
+            access = policy_for(config.host, config.token, config.allow_hosts)
+            server = _start_server(config.host, config.port, access)
         except BaseException:
             store.close()
             raise
@@ -222,7 +223,7 @@ class Studio:
             server.stop()
             store.close()
             raise
-        studio = cls(config, server, store, world, loop, JobRunner(store.root), scene)
+        studio = cls(config, server, store, world, loop, JobRunner(store.root), scene, access)
         studio._build(tabs if tabs is not None else default_tabs())
         return studio
 
@@ -302,8 +303,8 @@ class Studio:
             pass
 
 
-def _start_server(host: str, port: int) -> viser.ViserServer:
-    server = viser.ViserServer(host=host, port=port, verbose=False)
+def _start_server(host: str, port: int, access: AccessPolicy) -> viser.ViserServer:
+    server = start_viser(host, port, access)
     got = server.get_port()
     if port != 0 and got != port:
         # viser quietly moves to the next free port; a studio at an unexpected address is a trap
