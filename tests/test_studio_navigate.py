@@ -19,6 +19,7 @@ import pytest
 from studio_page import ARTIFACTS, StudioPage, open_page, running_studio, wait_for
 
 from sim.geometry import Polyline
+from tng_studio.errors import UsageError
 from tng_studio.studio import Studio
 from tng_studio.studio.navigate_panel import MAX_UPLOAD_BYTES, STATE_COLORS, read_upload
 from tng_studio.studio.scene import hex_rgb
@@ -222,5 +223,33 @@ def test_read_upload_limits_and_fits_the_camera() -> None:
     image, note = read_upload("wide.png", png.tobytes(), (160, 120))
     assert image.shape == (120, 160, 3) and "cropped" in note and "resized" in note
     _, tiny = cv2.imencode(".png", np.zeros((10, 10, 3), np.uint8))
-    with pytest.raises(Exception, match=r"10×10 pixels; a goal image must be 32 to 4096"):
+    with pytest.raises(UsageError, match=r"10×10 pixels; upload a camera picture of at most 4096×4096 and at least 32×32"):
         read_upload("tiny.png", tiny.tobytes(), (160, 120))
+    _, jpeg = cv2.imencode(".jpg", np.zeros((5000, 40, 3), np.uint8))
+    with pytest.raises(UsageError, match=r"40×5000 pixels; upload a camera picture of at most 4096×4096"):
+        read_upload("tall.jpg", jpeg.tobytes(), (160, 120))
+    with pytest.raises(UsageError, match=r"not a PNG or JPEG picture"):
+        read_upload("notes.txt", b"hello, this is text", (160, 120))
+
+
+def png_bomb(side: int) -> bytes:
+    """A real PNG of side×side black pixels at one bit each: a file of about a megabyte that decodes to
+    ``side**2`` pixels."""
+    import struct
+    import zlib
+
+    def chunk(kind: bytes, data: bytes) -> bytes:
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+
+    row = b"\x00" * (1 + (side + 7) // 8)  # filter byte, then the row's bits
+    packer = zlib.compressobj(9)
+    idat = b"".join(packer.compress(row) for _ in range(side)) + packer.flush()
+    header = struct.pack(">IIBBBBB", side, side, 1, 0, 0, 0, 0)  # 1-bit greyscale
+    return b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", header) + chunk(b"IDAT", idat) + chunk(b"IEND", b"")
+
+
+def test_a_png_bomb_is_refused_from_its_header_naming_the_limit() -> None:
+    bomb = png_bomb(20_000)
+    assert len(bomb) < MAX_UPLOAD_BYTES  # small enough to pass the byte limit; 400 million pixels decoded
+    with pytest.raises(UsageError, match=r"bomb.png is 20000×20000 pixels; upload a camera picture of at most 4096×4096"):
+        read_upload("bomb.png", bomb, (160, 120))

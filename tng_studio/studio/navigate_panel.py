@@ -40,6 +40,7 @@ from sim.sim import Command, Observation
 from tng_studio.errors import TngError, UsageError
 from tng_studio.store import Frame, ProjectStore
 from tng_studio.studio.graph_panel import MARKER_Z, PLAN_COLOR, diagram_svg, read_graph
+from tng_studio.studio.image_header import image_header
 from tng_studio.studio.scene import hex_rgb
 from tng_studio.studio.server import Studio, guarded, notify
 
@@ -133,17 +134,19 @@ def read_upload(name: str, content: bytes, size: tuple[int, int]) -> tuple[np.nd
         raise UsageError(f"{what} is {len(content):,} bytes, over the limit of {MAX_UPLOAD_BYTES:,} bytes; {limits}")
     if not content:
         raise UsageError(f"{what} is empty; {limits}")
+    _, w, h = image_header(content, what)  # the size is checked before anything is decoded
+    if max(w, h) > MAX_UPLOAD_SIDE or min(w, h) < MIN_UPLOAD_SIDE:
+        raise UsageError(
+            f"{what} is {w}×{h} pixels; upload a camera picture of at most {MAX_UPLOAD_SIDE}×{MAX_UPLOAD_SIDE} and at least "
+            f"{MIN_UPLOAD_SIDE}×{MIN_UPLOAD_SIDE} pixels (the robot's camera takes {size[0]}×{size[1]})"
+        )
     try:
         with Image.open(io.BytesIO(content)) as img:
-            if img.format not in ("PNG", "JPEG"):
-                raise UsageError(f"{what} is a {img.format} image; {limits}")
-            w, h = img.size
-            if max(w, h) > MAX_UPLOAD_SIDE or min(w, h) < MIN_UPLOAD_SIDE:
-                raise UsageError(
-                    f"{what} is {w}×{h} pixels; a goal image must be {MIN_UPLOAD_SIDE} to {MAX_UPLOAD_SIDE} pixels a side "
-                    f"(the robot's camera takes {size[0]}×{size[1]})"
-                )
+            if img.format not in ("PNG", "JPEG") or img.size != (w, h):
+                raise UsageError(f"{what}: its header and its image disagree (a damaged or disguised file); {limits}")
             rgb = np.asarray(img.convert("RGB"))
+    except Image.DecompressionBombError as exc:
+        raise UsageError(f"{what} decodes to too many pixels ({exc}); {limits}") from exc
     except UnidentifiedImageError:
         raise UsageError(f"{what} is not an image ({len(content):,} bytes that are neither PNG nor JPEG); {limits}") from None
     except (OSError, ValueError) as exc:
