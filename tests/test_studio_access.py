@@ -4,7 +4,6 @@ rebinding). Checked against a real studio with a real websockets client and a re
 
 from __future__ import annotations
 
-import asyncio
 import contextlib
 import http.server
 import math
@@ -17,7 +16,7 @@ from pathlib import Path
 
 import pytest
 import viser
-import websockets.asyncio.client
+import websockets.sync.client
 from studio_page import StudioPage, running_studio, wait_for
 from websockets.exceptions import InvalidStatus
 
@@ -50,22 +49,19 @@ def ws_open(
     """Open the studio's websocket as a script would (addressed to ``host``, which the Host header
     names); the first message's size, or the refusal status and reason."""
 
-    async def go() -> int | str:
-        url = f"ws://{host}:{studio.port}/{query}"
-        try:
-            async with websockets.asyncio.client.connect(
-                url,
-                sock=socket.create_connection(("127.0.0.1", studio.port)),
-                subprotocols=[SUBPROTOCOL],
-                additional_headers=headers or {},
-                origin=origin,
-                open_timeout=10,  # type: ignore[list-item,arg-type]
-            ) as ws:
-                return len(await asyncio.wait_for(ws.recv(), 10))
-        except InvalidStatus as e:
-            return f"HTTP {e.response.status_code}: {e.response.body.decode()}"
-
-    return asyncio.run(go())
+    url = f"ws://{host}:{studio.port}/{query}"
+    try:
+        with websockets.sync.client.connect(
+            url,
+            sock=socket.create_connection(("127.0.0.1", studio.port)),
+            subprotocols=[SUBPROTOCOL],  # type: ignore[list-item]
+            additional_headers=headers or {},
+            origin=origin,  # type: ignore[arg-type]
+            open_timeout=10,
+        ) as ws:
+            return len(ws.recv(timeout=10))
+    except InvalidStatus as e:
+        return f"HTTP {e.response.status_code}: {e.response.body.decode()}"
 
 
 def own_origin(studio: Studio) -> str:

@@ -25,6 +25,7 @@ from tng_studio.store import ProjectStore
 from tng_studio.studio.proposals_panel import ProposalsPanel
 from tng_studio.studio.scene import hex_rgb
 from tng_studio.studio.server import Studio, guarded, notify, set_value
+from tng_studio.studio.uploads import UploadLimit
 from tng_studio.teach import TeachingService
 
 NONE = "(none)"
@@ -317,6 +318,8 @@ class GraphPanel:
         self.src.on_update(guarded("From")(lambda e: self._load_frames()))
         self.frame_pick.on_update(guarded("Frame")(lambda e: self._show_frame()))
         self.export_btn.on_click(guarded("Export graph")(self._export))
+        fix = f"a graph file is at most {MAX_IMPORT_BYTES // 1_000_000} MB: import one written by 'Export graph JSON'"
+        studio.uploads.limit(self.import_btn, UploadLimit(MAX_IMPORT_BYTES, "Import graph", fix))
         self.import_btn.on_upload(guarded("Import graph")(self._import))
         self.refresh()
 

@@ -43,6 +43,7 @@ from tng_studio.studio.graph_panel import MARKER_Z, PLAN_COLOR, diagram_svg, rea
 from tng_studio.studio.image_header import image_header
 from tng_studio.studio.scene import hex_rgb
 from tng_studio.studio.server import Studio, guarded, notify
+from tng_studio.studio.uploads import UploadLimit
 
 log = logging.getLogger(__name__)
 
@@ -569,6 +570,8 @@ class NavigatePanel:
 
         self.stop_btn.on_click(guarded("Stop navigating")(self._stop_clicked))
         self.hand_back_btn.on_click(guarded("Hand back")(self._hand_back))
+        fix = f"upload a PNG or JPEG camera picture of at most {MAX_UPLOAD_BYTES // 1_000_000} MB"
+        studio.uploads.limit(self.upload, UploadLimit(MAX_UPLOAD_BYTES, "Upload a goal image", fix))
         self.upload.on_upload(guarded("Upload a goal image")(self._uploaded))
 
         @studio.server.on_client_disconnect

@@ -31,6 +31,7 @@ from tng_studio.studio.sim_loop import SimLoop
 
 if TYPE_CHECKING:
     from tng_studio.studio.floor_clicks import FloorClicks
+    from tng_studio.studio.uploads import LimitedUploads
 
 log = logging.getLogger(__name__)
 E = TypeVar("E")
@@ -179,6 +180,7 @@ class Studio:
     lock: DriveLock = field(default_factory=DriveLock)
     panels: dict[str, Panel] = field(default_factory=dict)
     floor: FloorClicks = field(init=False)  # clicks on the 3D view's floor (built with the panels)
+    uploads: LimitedUploads = field(init=False)  # upload buttons with a size limit (built with the panels)
     _stop: threading.Event = field(default_factory=threading.Event)
     _ticker: threading.Thread | None = None
 
@@ -230,9 +232,11 @@ class Studio:
     def _build(self, tabs: Sequence[TabSpec]) -> None:
         from tng_studio.studio.floor_clicks import FloorClicks
         from tng_studio.studio.live_panel import LivePanel
+        from tng_studio.studio.uploads import LimitedUploads
 
         gui = self.server.gui
         self.floor = FloorClicks(self.server)
+        self.uploads = LimitedUploads(self.server)
         self.panels["live"] = LivePanel(self)
         if self.config.build_demo:
             from tng_studio.studio.demo_panel import DemoBuilder
