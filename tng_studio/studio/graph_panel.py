@@ -318,8 +318,8 @@ class GraphPanel:
         self.src.on_update(guarded("From")(lambda e: self._load_frames()))
         self.frame_pick.on_update(guarded("Frame")(lambda e: self._show_frame()))
         self.export_btn.on_click(guarded("Export graph")(self._export))
-        fix = f"a graph file is at most {MAX_IMPORT_BYTES // 1_000_000} MB: import one written by 'Export graph JSON'"
-        studio.uploads.limit(self.import_btn, UploadLimit(MAX_IMPORT_BYTES, "Import graph", fix))
+        fix = f"a graph file is at most {graph_file.MAX_BYTES // 1_000_000} MB: import one written by 'Export graph JSON'"
+        studio.uploads.limit(self.import_btn, UploadLimit(graph_file.MAX_BYTES, "Import graph", fix))
         self.import_btn.on_upload(guarded("Import graph")(self._import))
         self.refresh()
 

@@ -150,7 +150,7 @@ def read_upload(name: str, content: bytes, size: tuple[int, int]) -> tuple[np.nd
         raise UsageError(f"{what} decodes to too many pixels ({exc}); {limits}") from exc
     except UnidentifiedImageError:
         raise UsageError(f"{what} is not an image ({len(content):,} bytes that are neither PNG nor JPEG); {limits}") from None
-    except (OSError, ValueError) as exc:
+    except (OSError, ValueError, SyntaxError) as exc:  # PIL raises SyntaxError for some broken PNG chunks
         raise UsageError(f"{what} could not be decoded ({exc}); {limits}") from exc
     note = f"{w}×{h}"
     target_aspect = size[0] / size[1]
