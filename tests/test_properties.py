@@ -1,6 +1,7 @@
 """Properties of graph import and world loading over generated inputs (Hypothesis): starting from a
 real exported graph and a real world file, any mutation of values, types or nesting either loads
-or is refused with the project's own error — and a refused graph leaves the project byte-identical."""
+or is refused with the project's own error — and a refused graph leaves the project byte-identical;
+mutated camera pictures decode to the camera's size or are refused with a usage error naming the file."""
 
 from __future__ import annotations
 
@@ -9,6 +10,7 @@ import json
 import shutil
 from typing import Any
 
+import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
@@ -122,3 +124,51 @@ def test_a_mutated_world_loads_or_is_refused_with_a_world_error(doc: Any) -> Non
         assert str(exc).startswith("office.json: ")
     else:
         assert isinstance(world, World) and all(0 < s <= 1000 for s in world.size)
+
+
+def _camera_files() -> list[bytes]:
+    """A real camera picture of the office as PNG and as JPEG (what a user uploads as a goal)."""
+    import cv2
+
+    from sim.sim import Sim
+    from sim.world import load_world
+
+    with Sim(load_world("office")) as sim:
+        image = sim.reset(0, "T1").image
+    bgr = image[:, :, ::-1]
+    return [cv2.imencode(ext, bgr)[1].tobytes() for ext in (".png", ".jpg")]
+
+
+CAMERA_FILES = _camera_files()
+
+
+@st.composite
+def mutated_pictures(draw: st.DrawFn) -> bytes:
+    """A camera PNG or JPEG with bytes flipped, cut, repeated or spliced in (headers included)."""
+    data = bytearray(draw(st.sampled_from(CAMERA_FILES)))
+    for _ in range(draw(st.integers(1, 4))):
+        kind = draw(st.sampled_from(["flip", "cut", "splice", "repeat"]))
+        at = draw(st.integers(0, max(0, len(data) - 1)))
+        if kind == "flip" and data:
+            data[at] = draw(st.integers(0, 255))
+        elif kind == "cut":
+            del data[at : at + draw(st.integers(1, 4096))]
+        elif kind == "splice":
+            data[at:at] = draw(st.binary(min_size=1, max_size=64))
+        else:
+            data[at:at] = data[at : at + draw(st.integers(1, 512))] * draw(st.integers(1, 8))
+    return bytes(data)
+
+
+@SETTINGS
+@given(content=mutated_pictures() | st.binary(max_size=512))
+def test_any_uploaded_picture_decodes_or_is_refused_with_a_usage_error(content: bytes) -> None:
+    from tng_studio.errors import UsageError
+    from tng_studio.studio.navigate_panel import read_upload
+
+    try:
+        rgb, _ = read_upload("goal.png", content, (160, 120))
+    except UsageError as exc:
+        assert "goal.png" in str(exc)
+    else:
+        assert rgb.shape == (120, 160, 3) and rgb.dtype == np.uint8

@@ -18,8 +18,8 @@ import websockets.sync.client
 from studio_page import StudioPage, open_page, running_studio, wait_for
 from viser._messages import FileTransferPart, FileTransferStartUpload
 
-from tng_studio.studio import Studio
 from tng_studio.graph_file import MAX_BYTES as MAX_IMPORT_BYTES
+from tng_studio.studio import Studio
 from tng_studio.studio.navigate_panel import MAX_UPLOAD_BYTES
 
 PART = 512 * 1024  # viser's page sends an upload in parts of this size
