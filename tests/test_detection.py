@@ -6,6 +6,7 @@ the ``loops`` world's L1 driven closed-loop by it."""
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import re
 import shutil
 from collections.abc import Iterator
@@ -201,19 +202,39 @@ def test_a_loaded_detector_runs_its_published_int8_graph_close_to_torch(l1: Trai
         held = split_passes(store).held_out[record.trajectory_id or 0]
         assert held is not None
         data = map_data(store, l1.encoder.id, [held], augment=False)
-    assert fast.detector.runtime is not None and fast.detector.runtime.precision == "int8"
-    assert slow.detector.runtime is None
+    runtime = fast.detector.runtime
+    assert runtime is not None and slow.detector.runtime is None
+    # The job checked its int8 graph against float32 on this CPU and published it only if it agreed.
+    agreement = runtime.agreement
+    assert agreement is not None and agreement.here() and agreement.n == len(runtime.check_feeds) > 0
+    m = record.metrics
+    assert m["runtime"] == f"onnxruntime {runtime.precision}" and m["int8_check"]["mean"] == pytest.approx(agreement.mean)
+    assert runtime.precision == ("int8" if agreement.ok else "fp32"), agreement
     boxes, conf = fast.detector.detect(data.c3, data.c4, data.c5)
     want_boxes, want_conf = slow.detector.detect(data.c3, data.c4, data.c5)
-    # Measured on L1's held-out pass: box centres 0.3-0.5 px apart on average (of 160 px).
+    # Measured on L1's held-out pass with int8: box centres 0.3-0.5 px apart on average (of 160 px).
     centre = np.abs((boxes[:, 0] + boxes[:, 2]) - (want_boxes[:, 0] + want_boxes[:, 2])) / 2
     assert centre.mean() < 1.0 and np.percentile(centre, 95) < 3.0, (centre.mean(), np.percentile(centre, 95))
     assert np.abs(conf - want_conf).max() < 0.05
-    # The job measured both; the int8 graph drives about as well offline.
-    m = record.metrics
-    assert m["runtime"] == "onnxruntime int8"
+    # The job measured both; the graph that drives does about as well offline as float32.
     assert abs(m["held_out"]["w_mae_rad_s"] - m["held_out_float32"]["w_mae_rad_s"]) < 0.02, m
     assert abs(m["held_out"]["iou_mean"] - m["held_out_float32"]["iou_mean"]) < 0.01, m
+
+
+def test_a_detector_checked_on_another_kind_of_cpu_is_checked_again_here(l1: Trained, tmp_path: Path) -> None:
+    with ProjectStore.open(l1.root) as store:
+        record = store.model(l1.model_id)
+        data = torch.load(store.root / record.path, weights_only=True)
+        here = data["runtime_check"]["cpu"]
+        data["runtime_check"]["cpu"] = "Some CPU; VNNI" if "no VNNI" in here else "Some CPU; no VNNI"
+        moved = store.root / "models" / "moved.pt"
+        torch.save(data, moved)
+        meta = {**record.meta, "sha256": hashlib.sha256(moved.read_bytes()).hexdigest()}
+        carried = dataclasses.replace(record, path="models/moved.pt", meta=meta)
+        runtime = load_detection(store, carried, l1.encoder.id, SIZE).detector.runtime
+    assert runtime is not None and runtime.agreement is not None
+    assert runtime.agreement.cpu == here and runtime.agreement.here()  # measured again, on this CPU
+    assert runtime.precision == ("int8" if runtime.agreement.ok else "fp32")
 
 
 def test_the_float32_inference_graph_equals_the_torch_detector(l1: Trained) -> None:

@@ -69,8 +69,13 @@ def test_trained_heads_on_onnxruntime_match_torch_on_held_out_frames(taught_loop
         scale = CommandScale(**record.meta.get("scale", {}))
         x, y = regression_data(store, encoder.id, [held], scale, augment=False)
         a, b = fast.predict(x), slow.predict(x)
-        # int8 weights: measured on the five office trajectories' held-out passes, outputs within
-        # 0.01 of float32 (range +-1.5) and the held-out error (MAE) the same to 0.001.
+        # int8 weights where they follow float32 on this CPU (checked at load), else float32 says why.
+        runtime = fast.runtime
+        assert isinstance(runtime, OnnxHead) and runtime.agreement is not None and runtime.agreement.here()
+        assert runtime.precision == ("int8" if runtime.agreement.ok else "fp32")
+        assert (runtime.int8_refusal is None) == runtime.agreement.ok
+        # int8: measured on the five office trajectories' held-out passes, outputs within 0.01 of
+        # float32 (range +-1.5) and the held-out error (MAE) the same to 0.001.
         assert np.abs(a - b).max() <= 0.05, np.abs(a - b).max()
         assert abs(np.abs(a - y).mean() - np.abs(b - y).mean()) <= 0.005
         crecord = store.models("classifier")[-1]

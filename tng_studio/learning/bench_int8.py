@@ -83,12 +83,22 @@ LEVERS: dict[str, dict[str, Any]] = {
     "QOperator u8s8 per-channel, reduce_range": {"format": "QOperator", "weight": "QInt8", "reduce_range": True},
     "QOperator u8s8 per-tensor": {"format": "QOperator", "weight": "QInt8", "per_channel": False},
     "QOperator s8s8 per-channel": {"format": "QOperator", "weight": "QInt8", "activation": "QInt8"},
-    "QOperator u8s8 per-channel, stem conv float": {"format": "QOperator", "weight": "QInt8", "skip_stem": True},
+    "QOperator u8s8 per-channel, stem conv float": {"format": "QOperator", "weight": "QInt8", "skip": ("_conv_stem",)},
     "QOperator u8s8 per-channel, reduce_range, stem conv float": {
         "format": "QOperator",
         "weight": "QInt8",
         "reduce_range": True,
-        "skip_stem": True,
+        "skip": ("_conv_stem",),
+    },
+    "QOperator u8s8 per-channel, stem and depthwise convs float": {
+        "format": "QOperator",
+        "weight": "QInt8",
+        "skip": ("_conv_stem", "_depthwise_conv"),
+    },
+    "QOperator u8s8 per-channel, stem and expansion convs float": {
+        "format": "QOperator",
+        "weight": "QInt8",
+        "skip": ("_conv_stem", "_expand_conv"),
     },
 }
 
@@ -151,7 +161,7 @@ def levers() -> dict[str, Any]:
     with tempfile.TemporaryDirectory(prefix="tng-levers-") as work, encoder_int8.QuietQuantizer("exceeds the range of a int32"):
         prepared = Path(work) / "prepared.onnx"
         quant_pre_process(str(fp32.path), str(prepared), skip_symbolic_shape=True)
-        stem = [n.name for n in onnx.load(str(prepared)).graph.node if n.op_type == "Conv"][:1]
+        convs = [n.name for n in onnx.load(str(prepared)).graph.node if n.op_type == "Conv"]
         for i, (label, lever) in enumerate(LEVERS.items()):
             out = Path(work) / f"{i}.onnx"
             quantize_static(
@@ -163,7 +173,7 @@ def levers() -> dict[str, Any]:
                 reduce_range=lever.get("reduce_range", False),
                 activation_type=getattr(QuantType, lever.get("activation", "QUInt8")),
                 weight_type=getattr(QuantType, lever["weight"]),
-                nodes_to_exclude=stem if lever.get("skip_stem") else None,
+                nodes_to_exclude=[c for c in convs if any(part in c for part in lever.get("skip", ()))] or None,
             )
             enc = OnnxEncoder(ort_session(ort, out), fp32.input_size, 16, out, "int8")
             got = enc.encode(x_eval)
