@@ -104,8 +104,9 @@ def detection_loops(taught_loops: tuple[object, str], tmp_path_factory: pytest.T
 
 # ---- markers: `make check` runs the tests that are neither `browser` nor `slow` --------------
 
-# A test that asks for one of these fixtures is slow by construction: they record and train projects.
-SLOW_FIXTURES = {"office_session", "taught_loops", "detection_loops"}
+# A test that asks for one of these fixtures is slow by construction: they record and train projects,
+# or build and check an int8 encoder.
+SLOW_FIXTURES = {"office_session", "taught_loops", "detection_loops", "small_project", "int8_encoder", "int8_cache_dir"}
 
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:

@@ -49,6 +49,7 @@ def test_world_map_writes_a_png_per_world(tmp_path: Path) -> None:
     assert (tmp_path / "office.png").stat().st_size > 50_000
 
 
+@pytest.mark.slow
 def test_bench_sim_quick_prints_json_figures() -> None:
     out = run("bench", "sim", "--quick", "--json")
     assert out.returncode == 0, out.stderr

@@ -8,6 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 from test_integrity import _dead_pid, image, taught
 
 from tng_studio.store import ProjectStore
@@ -58,6 +59,7 @@ def test_worlds_nested_too_deeply_or_too_large_are_refused_by_check_before_map(t
     refused(run("world", "map", "office", "--scale", "400", "--out", str(tmp_path)), "lower the scale")
 
 
+@pytest.mark.slow
 def test_show_names_interrupted_passes_and_check_repairs_them(tmp_path: Path) -> None:
     store = taught(tmp_path / "proj")
     p = store.start_pass("T2", "operator")
@@ -77,6 +79,7 @@ def test_show_names_interrupted_passes_and_check_repairs_them(tmp_path: Path) ->
     assert run("project", "check", "proj", projects=tmp_path).returncode == 0
 
 
+@pytest.mark.slow
 def test_models_lists_missing_and_corrupt_model_files(tmp_path: Path) -> None:
     store = taught(tmp_path / "proj")
     store.add_model("regression", "models/gone.pt", 1, {"metrics": {}})

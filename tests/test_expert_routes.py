@@ -11,6 +11,7 @@ from sim.world import bundled_worlds, load_world
 ROUTES = [(w, r.name) for w in ("office", "loops") if w in bundled_worlds() for r in load_world(w).routes]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("world_name", "route_name"), ROUTES)
 def test_expert_drives_a_full_lap_with_no_collision_and_clearance(world_name: str, route_name: str) -> None:
     world = load_world(world_name)

@@ -32,6 +32,7 @@ def test_classifier_separates_three_clusters_and_reports_progress() -> None:
     assert seen[-1] == pytest.approx(1.0) and history.loss[-1] < history.loss[0]
 
 
+@pytest.mark.slow
 def test_regression_fits_a_smooth_map_and_clips_its_output() -> None:
     rng = np.random.default_rng(1)
     x = rng.normal(0, 1, size=(2000, 1280)).astype(np.float32)

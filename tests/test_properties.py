@@ -25,7 +25,9 @@ from tng_studio.store import ProjectStore
 SETTINGS = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 
 odd = st.sampled_from([10**400, float("inf"), float("-inf"), float("nan"), 1e308, -1e308, "T1\n", "", "T9", 2**63, -1])
-leaves = st.none() | st.booleans() | st.integers() | st.floats(allow_nan=True) | st.text(max_size=8) | odd
+# No subnormal floats: the encoder's sessions flush them to zero for the whole process (a processor
+# setting), after which Hypothesis cannot represent them; tiny values are still drawn.
+leaves = st.none() | st.booleans() | st.integers() | st.floats(allow_nan=True, allow_subnormal=False) | st.text(max_size=8) | odd
 json_values = st.recursive(
     leaves, lambda inner: st.lists(inner, max_size=3) | st.dictionaries(st.text(max_size=6), inner, max_size=3), max_leaves=8
 )

@@ -35,6 +35,7 @@ def test_observation_is_image_odometry_and_time_only(office: World) -> None:
         assert obs.t == pytest.approx(0.1) and obs.step == 1
 
 
+@pytest.mark.slow
 def test_same_seed_gives_the_same_trajectory_and_images_bit_for_bit(office: World) -> None:
     runs = []
     for _ in range(2):

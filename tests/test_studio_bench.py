@@ -25,6 +25,7 @@ def test_the_cli_runs_the_studio_benchmark() -> None:
     assert callable(args.func)
 
 
+@pytest.mark.browser
 def test_bench_studio_measures_camera_fps_and_drive_latency_in_the_browser() -> None:
     if not os.path.exists(bench_browser.CHROMIUM):
         pytest.fail(f"{bench_browser.CHROMIUM} is missing: install it with `apt-get install -y chromium` (make test does)")

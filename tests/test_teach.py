@@ -84,6 +84,7 @@ def _frame_rows(db: Path) -> int:
         conn.close()
 
 
+@pytest.mark.slow
 def test_sigkill_mid_recording_loses_at_most_the_frame_in_flight(office: World, tmp_path: Path) -> None:
     proc = cli("record", "--project", "killed", "--world", "office", "--route", "T1", "--passes", "1", projects=tmp_path)
     db = tmp_path / "killed" / "project.db"
@@ -126,6 +127,7 @@ def _limit_file_size() -> None:
     signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
 
 
+@pytest.mark.slow
 def test_write_error_stops_recording_clearly_and_keeps_what_was_recorded(tmp_path: Path) -> None:
     # A real write failure: files may not grow past 2.5 MB (the database log reaches that first).
     proc = cli(
