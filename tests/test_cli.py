@@ -54,8 +54,9 @@ def test_bench_sim_quick_prints_json_figures() -> None:
     out = run("bench", "sim", "--quick", "--json")
     assert out.returncode == 0, out.stderr
     figures = json.loads(out.stdout)
-    assert figures["camera"] == "160x120" and figures["real_time_factor"] > 0
-    assert figures["render_floor_rtf"] >= figures["real_time_factor"] * 0.9
+    # Figures, not speeds: how the loop compares with the render-only floor is the benchmark's to
+    # print (on a busy machine the two, timed one after the other, can come out either way round).
+    assert figures["camera"] == "160x120" and figures["real_time_factor"] > 0 and figures["render_floor_rtf"] > 0
     assert set(figures["render_ms"]) == {"160x120", "320x240"}
 
 
