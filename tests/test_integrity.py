@@ -263,3 +263,32 @@ def test_a_killed_publishers_temp_model_is_removed_when_a_job_runner_starts(stor
     finally:
         runner.close()
     assert not stale.exists() and mine.exists()
+
+
+def test_a_project_being_created_is_never_seen_half_made(tmp_path: Path) -> None:
+    """A reader polling a project folder while it is created sees no project, or the whole one."""
+    import threading
+
+    seen: list[str] = []
+    done = threading.Event()
+
+    def poll(root: Path) -> None:
+        while not done.is_set():
+            try:
+                with ProjectStore.open(root) as store:
+                    seen.append(f"ok {store.world}")
+            except StoreError as exc:
+                seen.append(str(exc))
+
+    for k in range(20):
+        root = tmp_path / f"p{k}"
+        done.clear()
+        reader = threading.Thread(target=poll, args=(root,))
+        reader.start()
+        ProjectStore.create(root, "office").close()
+        done.set()
+        reader.join()
+        assert not [p for p in root.iterdir() if p.name.startswith(".")], "a temporary file was left behind"
+    refused = {s for s in seen if not s.startswith("ok")}
+    assert all("no such project folder" in s or "not a TNG Studio project" in s for s in refused), refused
+    assert "ok office" in seen

@@ -250,18 +250,42 @@ class ProjectStore:
             raise StoreError(f"{root}: the folder exists and is not an empty project; choose another name")
         for sub in ("images", "snapshots", "models", "runs"):
             (root / sub).mkdir(parents=True, exist_ok=True)
-        store = cls(root, cls._connect(root / DB_NAME))
-        store._migrate()
-        with store.db.conn:
-            store.db.table("meta").insert_all(
-                [
-                    {"key": "name", "value": root.name},
-                    {"key": "world", "value": world},
-                    {"key": "created", "value": repr(time.time())},
-                ],
-                replace=True,
-            )
-        return store
+        # The database is built under a temporary name and linked into place whole: a process that
+        # opens the project meanwhile (a job, `project show`, a second studio) never sees a file
+        # without its schema, and of two creating at once exactly one wins.
+        building = root / f".{DB_NAME}.{os.getpid()}.tmp"
+        building.unlink(missing_ok=True)
+        store = cls(root, cls._connect(building))
+        try:
+            store._migrate()
+            with store.db.conn:
+                store.db.table("meta").insert_all(
+                    [
+                        {"key": "name", "value": root.name},
+                        {"key": "world", "value": world},
+                        {"key": "created", "value": repr(time.time())},
+                    ],
+                    replace=True,
+                )
+            store.db.execute("PRAGMA wal_checkpoint(TRUNCATE)")
+        finally:
+            store.db.conn.close()  # the last connection: SQLite folds the WAL into the file and removes it
+        try:
+            try:
+                os.link(building, root / DB_NAME)
+            except FileExistsError:
+                raise
+            except OSError:  # a filesystem without hard links: rename, unless one appeared meanwhile
+                if (root / DB_NAME).exists():
+                    raise FileExistsError(root / DB_NAME) from None
+                os.replace(building, root / DB_NAME)
+        except FileExistsError:
+            if not exist_ok:
+                raise StoreError(f"{root}: a project was created there meanwhile; open it, or choose another name") from None
+        finally:
+            for leftover in (building, building.with_name(building.name + "-wal"), building.with_name(building.name + "-shm")):
+                leftover.unlink(missing_ok=True)
+        return cls.open(root)
 
     @classmethod
     def open(cls, root: Path | str, verify: bool = True) -> ProjectStore:
