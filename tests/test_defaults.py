@@ -24,7 +24,15 @@ FIRST_PASS_S = 900  # a cap: one expert pass of an office route on a busy two-co
 def _start(args: list[str], projects: Path, log: Path) -> subprocess.Popen[bytes]:
     env = {**os.environ, "TNG_PROJECTS": str(projects)}
     with open(log, "wb") as out:
-        return subprocess.Popen([sys.executable, "-m", "tng_studio", *args], env=env, stdout=out, stderr=subprocess.STDOUT)
+        # Ctrl+C as in a terminal: a test run started in the background inherits SIGINT ignored, and
+        # a Python started so never turns it into KeyboardInterrupt.
+        return subprocess.Popen(
+            [sys.executable, "-m", "tng_studio", *args],
+            env=env,
+            stdout=out,
+            stderr=subprocess.STDOUT,
+            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+        )
 
 
 def _wait(predicate, proc: subprocess.Popen[bytes], log: Path, what: str, cap: float = FIRST_PASS_S) -> None:  # type: ignore[no-untyped-def]
