@@ -26,7 +26,7 @@ from typing import Any, TextIO
 
 from tng_studio.errors import TngError
 from tng_studio.project_check import remove_stale_temps
-from tng_studio.store import Job, JobEvent, ProjectStore
+from tng_studio.store import Job, JobEvent, ProjectStore, pid_alive
 
 CANCEL_GRACE_S = 1.5
 TERMINAL = ("done", "failed", "cancelled")
@@ -120,16 +120,6 @@ def run_job(project_root: str, job_id: int) -> None:
             store.set_job_status_if(job_id, ["running", "cancelling"], "done", ended=time.time(), model_id=model_id)
 
 
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
-
-
 class JobRunner:
     """Runs a project's jobs in background processes, ``max_parallel`` at a time.
 
@@ -166,7 +156,7 @@ class JobRunner:
     def _fail_orphans(store: ProjectStore) -> None:
         """Jobs left running or queued by a runner that died (its job processes die with it): failed, saying so."""
         for job in store.jobs("queued"):
-            if job.pid is not None and not _alive(job.pid):
+            if job.pid is not None and not pid_alive(job.pid):
                 store.set_job_status_if(
                     job.id,
                     ["queued"],
@@ -175,7 +165,7 @@ class JobRunner:
                     error=f"interrupted: the program that queued it (pid {job.pid}) stopped before it started; start it again",
                 )
         for job in [*store.jobs("running"), *store.jobs("cancelling")]:
-            if job.pid is not None and _alive(job.pid):
+            if job.pid is not None and pid_alive(job.pid):
                 continue
             who = f"its process (pid {job.pid})" if job.pid else "its process"
             store.set_job_status_if(
