@@ -561,8 +561,12 @@ class OnnxEncoder(Encoder):
                 log.info("building the int8 encoder (once per machine, 10-20 s): %s", q_path)
                 int8.build_int8(path, q_path, input_size)
             try:
+                agreement = int8.verdict(path, q_path, input_size)  # measured here unless saved for this CPU kind
+                if not agreement.ok:
+                    encoder = cls(session, input_size, batch_size, path)
+                    encoder.int8_refusal = int8_check.say_refused("the int8 encoder", agreement)
+                    return encoder
                 q_session = ort_session(ort, q_path)
-                agreement = int8.verdict(path, q_path, input_size)
             except EncoderError:
                 raise
             except Exception as e:  # a damaged file: rebuild it once
@@ -570,10 +574,6 @@ class OnnxEncoder(Encoder):
                     raise EncoderError(f"onnxruntime cannot run {q_path} ({type(e).__name__}: {e}); use precision 'fp32'") from e
                 log.warning("int8 encoder %s unreadable (%s: %s); building it again", q_path, type(e).__name__, e)
                 continue
-            if not agreement.ok:
-                encoder = cls(session, input_size, batch_size, path)
-                encoder.int8_refusal = int8_check.say_refused("the int8 encoder", agreement)
-                return encoder
             del session
             return cls(q_session, input_size, batch_size, q_path, "int8")
         raise AssertionError("unreachable")
