@@ -125,13 +125,13 @@ def test_a_vertex_is_renamed_and_the_graph_exported_and_imported(ui: StudioPage,
     data = json.loads(exported.read_text())
     assert [n.get("name", n.get("id")) for n in data["nodes"]] == ["Atrium"], data["nodes"]
 
-    data["nodes"][0]["display"] = [3.0, 4.0]  # the marker moved outside the studio, imported back
+    data["nodes"][0]["display"] = [0.3, 0.4]  # the marker moved outside the studio (0..1 across the map), imported back
     exported.write_text(json.dumps(data))
     with ui.page.expect_file_chooser() as chooser:
         ui.click("Import graph JSON")
     chooser.value.set_files(str(exported))
     ui.notification("Graph imported")
-    wait_for(lambda: studio.loop.call(lambda s: s.store.trajectory("Atrium")).display == (3.0, 4.0), 10, "the imported marker position")
+    wait_for(lambda: studio.loop.call(lambda s: s.store.trajectory("Atrium")).display == (0.3, 0.4), 10, "the imported marker position")
     ui.tab("Teach")
 
 

@@ -228,7 +228,10 @@ def test_read_upload_limits_and_fits_the_camera() -> None:
     _, jpeg = cv2.imencode(".jpg", np.zeros((5000, 40, 3), np.uint8))
     with pytest.raises(UsageError, match=r"40×5000 pixels; upload a camera picture of at most 4096×4096"):
         read_upload("tall.jpg", jpeg.tobytes(), (160, 120))
-    with pytest.raises(UsageError, match=r"not a PNG or JPEG picture"):
+    with pytest.raises(
+        UsageError,
+        match=r"is not an image \(its first bytes are neither PNG nor JPEG\); upload a PNG or JPEG camera picture of at most 2 MB",
+    ):
         read_upload("notes.txt", b"hello, this is text", (160, 120))
 
 

@@ -14,19 +14,19 @@ PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 _SOF_MARKERS = frozenset(range(0xC0, 0xD0)) - {0xC4, 0xC8, 0xCC}
 
 
-def image_header(content: bytes, what: str) -> tuple[Literal["PNG", "JPEG"], int, int]:
-    """(format, width, height) in pixels of a PNG or JPEG; UsageError naming ``what`` if the header is not one."""
+def image_header(content: bytes, what: str, fix: str) -> tuple[Literal["PNG", "JPEG"], int, int]:
+    """(format, width, height) in pixels of a PNG or JPEG; UsageError naming ``what`` and ending with ``fix`` if the header is not one."""
     if content.startswith(PNG_SIGNATURE):
         if len(content) >= 24 and content[12:16] == b"IHDR":
             w, h = struct.unpack(">II", content[16:24])
             return "PNG", int(w), int(h)
-        raise UsageError(f"{what} is a PNG whose header is cut short or damaged")
+        raise UsageError(f"{what} is a PNG whose header is cut short or damaged; {fix}")
     if content.startswith(b"\xff\xd8"):
-        return "JPEG", *_jpeg_size(content, what)
-    raise UsageError(f"{what} is not a PNG or JPEG picture (its first bytes are neither)")
+        return "JPEG", *_jpeg_size(content, what, fix)
+    raise UsageError(f"{what} is not an image (its first bytes are neither PNG nor JPEG); {fix}")
 
 
-def _jpeg_size(content: bytes, what: str) -> tuple[int, int]:
+def _jpeg_size(content: bytes, what: str, fix: str) -> tuple[int, int]:
     i = 2
     while i + 4 <= len(content):
         if content[i] != 0xFF:
@@ -43,4 +43,4 @@ def _jpeg_size(content: bytes, what: str) -> tuple[int, int]:
             h, w = struct.unpack(">HH", content[i + 5 : i + 9])
             return int(w), int(h)
         i += 2 + length
-    raise UsageError(f"{what} is a JPEG without a readable frame header (cut short or damaged)")
+    raise UsageError(f"{what} is a JPEG without a readable frame header (cut short or damaged); {fix}")

@@ -135,7 +135,7 @@ def read_upload(name: str, content: bytes, size: tuple[int, int]) -> tuple[np.nd
         raise UsageError(f"{what} is {len(content):,} bytes, over the limit of {MAX_UPLOAD_BYTES:,} bytes; {limits}")
     if not content:
         raise UsageError(f"{what} is empty; {limits}")
-    _, w, h = image_header(content, what)  # the size is checked before anything is decoded
+    _, w, h = image_header(content, what, limits)  # the size is checked before anything is decoded
     if max(w, h) > MAX_UPLOAD_SIDE or min(w, h) < MIN_UPLOAD_SIDE:
         raise UsageError(
             f"{what} is {w}×{h} pixels; upload a camera picture of at most {MAX_UPLOAD_SIDE}×{MAX_UPLOAD_SIDE} and at least "
