@@ -12,6 +12,8 @@ from __future__ import annotations
 import json
 import math
 import os
+import subprocess
+import sys
 
 import pytest
 
@@ -29,9 +31,12 @@ def test_the_cli_runs_the_studio_benchmark() -> None:
 def test_bench_studio_measures_camera_fps_and_drive_latency_in_the_browser() -> None:
     if not os.path.exists(bench_browser.CHROMIUM):
         pytest.fail(f"{bench_browser.CHROMIUM} is missing: install it with `apt-get install -y chromium` (make test does)")
-    r = bench_browser.run(seconds=2.0, trials=2, hide_3d=True)
-    json.dumps(bench_browser.json_safe(r), allow_nan=False)  # what --json prints
-    assert "Pass saved" in bench_browser.format_report(r) and r["hide_3d"] is True
+    # As a user runs it: its own process (its own Playwright, apart from the suite's browser).
+    command = [sys.executable, "-m", "tng_studio", "bench", "studio", "--seconds", "2", "--trials", "2", "--hide-3d", "--json"]
+    done = subprocess.run(command, capture_output=True, text=True, timeout=1800)
+    assert done.returncode == 0, done.stderr[-3000:]
+    r = json.loads(done.stdout)
+    assert r["hide_3d"] is True
 
     cam = r["camera"]
     assert cam["displayed"]["frames"] >= 1 and cam["displayed"]["fps_mean"] > 0, cam["displayed"]
