@@ -69,7 +69,7 @@ def test_bfloat16_training_fits_as_well_as_float32_and_is_recorded() -> None:
     y = np.clip(x @ w, -1.4, 1.4)
     held = rng.normal(0, 1, size=(500, 1280)).astype(np.float32)
     errors = {}
-    # Without native bfloat16 (AVX2-only CPUs) torch emulates it some fifty times slower: the same
+    # Without native bfloat16 (AVX2-only CPUs) torch emulates it, many times slower: the same
     # arithmetic is checked on a narrower network there (``auto`` never picks bf16 on such a CPU).
     hidden = RegressionConfig().hidden if native_bf16() else (256, 32)
     for precision in ("fp32", "bf16"):
