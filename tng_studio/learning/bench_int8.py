@@ -112,7 +112,7 @@ def levers() -> dict[str, Any]:
     import numpy as np
     import onnx
     import onnxruntime as ort
-    from onnxruntime.quantization import CalibrationDataReader, QuantFormat, QuantType, quantize_static
+    from onnxruntime.quantization import QuantFormat, QuantType, quantize_static
     from onnxruntime.quantization.shape_inference import quant_pre_process
 
     from sim.bullet import BulletScene, CameraSpec
@@ -139,16 +139,6 @@ def levers() -> dict[str, Any]:
     reference = fp32.encode(x_eval)
     calibration = preprocess(encoder_int8.calibration_images(), fp32.input_size)
 
-    class Reader(CalibrationDataReader):
-        def __init__(self) -> None:
-            self.at = 0
-
-        def get_next(self) -> dict[str, np.ndarray] | None:
-            if self.at >= len(calibration):
-                return None
-            self.at += 16
-            return {"image": calibration[self.at - 16 : self.at]}
-
     def ms_per_image(enc: OnnxEncoder) -> float:
         one = x_eval[:1]
         enc.encode(one)
@@ -167,7 +157,7 @@ def levers() -> dict[str, Any]:
             quantize_static(
                 str(prepared),
                 str(out),
-                Reader(),
+                encoder_int8.calibration_reader(calibration),
                 quant_format=getattr(QuantFormat, lever["format"]),
                 per_channel=lever.get("per_channel", True),
                 reduce_range=lever.get("reduce_range", False),

@@ -25,6 +25,7 @@ import logging
 import os
 import tempfile
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -70,6 +71,23 @@ class QuietQuantizer(logging.Filter):
 def int8_cache_path(fp32_path: Path) -> Path:
     """The int8 file built from the float32 file at ``fp32_path`` (same directory, same name stem)."""
     return fp32_path.with_name(f"{fp32_path.stem}-int8-q{INT8_VERSION}.onnx")
+
+
+def calibration_reader(x: np.ndarray) -> Any:
+    """An onnxruntime calibration reader of preprocessed images ``x`` in batches of the encoder's input."""
+    from onnxruntime.quantization import CalibrationDataReader
+
+    class Reader(CalibrationDataReader):
+        def __init__(self) -> None:
+            self.at = 0
+
+        def get_next(self) -> dict[str, np.ndarray] | None:
+            if self.at >= len(x):
+                return None
+            self.at += _CALIBRATION_BATCH
+            return {"image": x[self.at - _CALIBRATION_BATCH : self.at]}
+
+    return Reader()
 
 
 def check_path(int8_path: Path) -> Path:
@@ -186,24 +204,13 @@ def build_int8(fp32_path: Path, out_path: Path, input_size: tuple[int, int]) -> 
         EncoderError: the quantizer is unavailable, or quantization or writing fails.
     """
     try:
-        from onnxruntime.quantization import CalibrationDataReader, QuantFormat, QuantType, quantize_static
+        from onnxruntime.quantization import QuantFormat, QuantType, quantize_static
         from onnxruntime.quantization.shape_inference import quant_pre_process
     except ImportError as e:
         fix = "pip install onnx onnxruntime, or use precision 'fp32'"
         raise EncoderError(f"the int8 encoder needs onnxruntime's quantization tools ({e}); {fix}") from e
     h, w = input_size
     x = preprocess(calibration_images(), input_size)
-
-    class _Reader(CalibrationDataReader):
-        def __init__(self) -> None:
-            self.at = 0
-
-        def get_next(self) -> dict[str, np.ndarray] | None:
-            if self.at >= len(x):
-                return None
-            batch = x[self.at : self.at + _CALIBRATION_BATCH]
-            self.at += _CALIBRATION_BATCH
-            return {"image": batch}
 
     try:
         out_path.parent.mkdir(parents=True, exist_ok=True)
@@ -215,7 +222,7 @@ def build_int8(fp32_path: Path, out_path: Path, input_size: tuple[int, int]) -> 
             quantize_static(
                 str(prepared),
                 str(quantized),
-                _Reader(),
+                calibration_reader(x),
                 quant_format=QuantFormat.QOperator,
                 per_channel=True,
                 activation_type=QuantType.QUInt8,
