@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import inspect
+import itertools
 import json
 import math
 import re
@@ -13,6 +14,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import cv2
 import numpy as np
 import pytest
 
@@ -20,9 +22,12 @@ from sim.geometry import Polyline, wrap_angle
 from sim.sim import Command, GroundTruth, Observation, Odometry, Sim, SimConfig
 from sim.world import Pose2D, World
 from tng_studio.learning.recogniser import Decision, FeatureSettings
-from tng_studio.navigation.bundle import Goal, NavigationError, check_goal_image, wrapped_gap
+from tng_studio.navigation.bundle import Goal, Memory, NavigationError, check_goal_image, wrapped_gap
 from tng_studio.navigation.episode import LAP_START_LATERAL_M, LAP_START_YAW_DEG, lap_start
-from tng_studio.navigation.navigator import GOAL_SPREAD_DEPTH_M, Navigator, NavigatorSettings, _zero_crossing
+from tng_studio.navigation.goal_stop import GoalStopSettings, zero_crossing
+from tng_studio.navigation.localiser import Localiser, LocaliserSettings, PlaceIndex
+from tng_studio.navigation.navigator import TRANSITIONS, Navigator, NavigatorSettings, State
+from tng_studio.navigation.perception import PerceptionSettings, ViewMotion
 from tng_studio.navigation.planner import GraphEdge, Leg, Plan, PlanError, along, plan
 from tng_studio.navigation.safety import SafetyDriver, SafetySettings, percentage_autonomy
 
@@ -236,18 +241,43 @@ def test_experiments_write_their_reports(taught_loops: tuple[Path, str], cli: An
     assert bad.returncode != 0 and "X9" in bad.stderr and "known: L1, L2" in bad.stderr
 
 
+D = 32  # the stand-in encoder's feature size
+
+
+def _embedding(seed: int, length: float) -> Callable[[float], np.ndarray]:
+    """A trajectory's look: random features at every metre, blended in between (neighbouring places
+    look alike, places metres apart do not), as pooled CNN features along a corridor."""
+    knots = np.random.default_rng(seed).normal(size=(int(length) + 2, D))
+
+    def at(m: float) -> np.ndarray:
+        m = m % length
+        k = int(m)
+        f = knots[k] * (1 - (m - k)) + knots[k + 1] * (m - k)
+        return (f / np.linalg.norm(f)).astype(np.float32)
+
+    return at
+
+
 class _Scripted:
     """Stand-ins for the learned parts, so a test can say exactly where a crossing is recognised and
-    what g says; the navigator, the planner and the odometry arithmetic are real. The crossing
-    A -> B (+90°) is recognised at 8 m on A; g says B once the robot faces more than 45° left."""
+    what g says; the navigator, its localiser, the planner and the odometry arithmetic are real.
+    A runs east from the origin; the crossing A -> B (+90°) is at 8 m on A, where B begins and runs
+    north. The stand-in camera sees the place the robot is at (A by x while it faces east, B by y
+    once it faces north), with the recorded passes' look; g says B once the robot faces more than
+    45° left."""
 
-    def __init__(self) -> None:
+    def __init__(self, alongside: bool = False) -> None:
         self.odometry = Odometry(0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+        self.alongside = alongside
         outer = self
+        look_a = _embedding(1, 30.0)
+        look_b = (lambda m: look_a(8.0 + m)) if alongside else _embedding(2, 30.0)
+        self.looks = {"A": look_a, "B": look_b}
 
         class Encoder:
             def encode(self, images: Any) -> Any:
-                return type("Encoded", (), {"pooled": np.zeros((1, 4), np.float32)})()
+                vertex, at = outer.where()
+                return type("Encoded", (), {"pooled": outer.looks[vertex](at)[None]})()
 
         class Controller:  # straight on along its corridor
             def act(self, encoded: Any) -> Command:
@@ -260,29 +290,54 @@ class _Scripted:
                 self.at_m = at_m
 
             def screen(self, pooled: Any) -> Decision:
-                fired = outer.odometry.distance >= self.at_m
+                vertex, at = outer.where()
+                fired = vertex == "A" and at >= self.at_m
                 return Decision(fired, 30 if fired else 0, 40, 0, 0.75, "fired" if fired else "not yet")
+
+            def check(self, image: Any) -> Decision:
+                return self.screen(None)
 
         self.encoder, self.classes = Encoder(), ["A", "B"]
         self.controllers = {"A": Controller(), "B": Controller()}
-        self.edges = [GraphEdge("A", "B", at_m=8.0, entry_m=0.0, turn=math.pi / 2, approach_m=0.0)]
+        self.edges = [GraphEdge("A", "B", at_m=8.0, entry_m=0.0, turn=0.0 if alongside else math.pi / 2, approach_m=0.0)]
         self.lengths = {"A": 30.0, "B": 30.0}
         self.recognisers = {("A", "B"): Recogniser(8.0)}
         self.goal = Goal("B", 20.0, {"A": 0.0, "B": 1.0}, Recogniser(1e9), np.zeros((1, 1, 3), np.uint8))  # type: ignore[arg-type]
+        at = np.arange(0.0, 30.0, 0.1)
+        rng = np.random.default_rng(0)
+        self.memory = {}
+        for v in ("A", "B"):
+            f = np.concatenate([np.stack([self.looks[v](m) for m in at]) + rng.normal(0, 0.02, (len(at), D)) for _ in range(3)])
+            f /= np.linalg.norm(f, axis=1, keepdims=True)
+            self.memory[v] = Memory(f.astype(np.float32), np.tile(at, 3), np.repeat([1, 2, 3], len(at)), ("",) * (3 * len(at)), 30.0)
+
+    def where(self) -> tuple[str, float]:
+        """Where the robot truly is (the stand-in camera's view): B once it faces north, else A."""
+        o = self.odometry
+        if self.alongside:
+            return ("A", o.x) if o.x < 8.0 else ("B", o.x - 8.0)
+        return ("B", o.y) if o.theta > math.radians(45) else ("A", o.x)
+
+    def frame(self) -> np.ndarray:
+        """The camera image: a textured view that pans as the robot moves (the stuck check
+        watches it)."""
+        o = self.odometry
+        return _view(7, shift=round(20 * (o.x + o.y)) % 160)
+
+    def place_index(self, bin_m: float) -> PlaceIndex:
+        return PlaceIndex(self.memory, bin_m)
 
     def probabilities(self, encoded: Any) -> dict[str, float]:
-        b = 1.0 if self.odometry.theta > math.radians(45) else 0.0
+        b = 1.0 if self.where()[0] == "B" else 0.0
         return {"A": 1.0 - b, "B": b}
-
-    def locate(self, vertex: str, pooled: Any, near: float | None = None, window: float = 0.0) -> float:
-        return 0.0
 
     def drive(self, nav: Navigator, until: Callable[[Any], bool], steps: int = 400) -> Any:
         """Step the navigator with exact kinematics until ``until(event)``; returns that event."""
         o = self.odometry
         for step in range(steps):
-            command, event = nav.step(Observation(np.zeros((32, 32, 3), np.uint8), o, step * 0.1, step))
+            command, event = nav.step(Observation(self.frame(), o, self.t + step * 0.1, step))
             if until(event):
+                self.t += step * 0.1 + 0.1
                 return event
             theta = wrap_angle(o.theta + command.w * 0.1)
             o = Odometry(
@@ -296,46 +351,91 @@ class _Scripted:
             self.odometry = o
         raise AssertionError(f"not reached in {steps} steps: {event.state} {event.message}")
 
+    t = 0.0
+
+
+def test_every_state_change_is_in_the_transition_table() -> None:
+    """States are :class:`State` values and every change the navigator makes is one of
+    TRANSITIONS (``_go`` refuses any other): an episode from the start to a crossing, a turn and
+    the next leg, with each state seen."""
+    models = _Scripted()
+    nav = Navigator(models, models.goal)  # type: ignore[arg-type]
+    seen: list[str] = []
+    models.drive(nav, lambda e: seen.append(e.state) or (e.state == "follow" and e.vertex == "B" and e.leg_travelled_m > 2.0))
+    runs = [s for k, s in enumerate(seen) if k == 0 or seen[k - 1] != s]
+    assert runs == ["localise", "follow", "turn", "follow"], runs
+    assert all(isinstance(nav.state, State) for _ in [0]) and set(TRANSITIONS) == set(State)
+    for a, b in itertools.pairwise(runs):
+        assert State(b) in TRANSITIONS[State(a)]
+
 
 def test_a_confident_g_ends_the_turn_at_its_full_size() -> None:
-    """g says B from 45° on, so with the old rule (20° early) the turn ended at 70°; odometry already
-    over-counts a turn in place, and a controller that never saw a heading error does not fix it."""
+    """g says B from 45° on; the turn goes on to its full size (odometry already over-counts a turn
+    in place, and a controller that never saw a heading error does not fix it)."""
     models = _Scripted()
     nav = Navigator(models, models.goal)  # type: ignore[arg-type]
     event = models.drive(nav, lambda e: e.state == "follow" and e.vertex == "B")
     assert math.degrees(models.odometry.theta) == pytest.approx(90.0, abs=6.0), event.message  # one 0.1 s step at 1 rad/s
-    early = _Scripted()
-    nav = Navigator(early, early.goal, NavigatorSettings(turn_early_deg=20.0))  # type: ignore[arg-type]
-    early.drive(nav, lambda e: e.state == "follow" and e.vertex == "B")
-    assert math.degrees(early.odometry.theta) == pytest.approx(70.0, abs=6.0)
+
+
+def test_the_robot_starts_where_its_camera_says_and_plans_from_there() -> None:
+    """Started 5 m along A (odometry reads 0), the belief puts it at 5 m: the plan's first leg is
+    the 3 m to the crossing, and the crossing is turned at 8 m."""
+    models = _Scripted()
+    models.odometry = Odometry(5.0, 0.0, 0.0, 0.0, 0.0, 0.0)  # the camera sees A at 5 m; odometry counts from here
+    nav = Navigator(models, models.goal)  # type: ignore[arg-type]
+    event = models.drive(nav, lambda e: e.state == "follow")
+    assert event.estimate["vertex"] == "A" and abs(event.estimate["at_m"] - 5.0) <= 0.3, event.estimate
+    assert event.plan == ("A", "B") and event.leg_expected_m == pytest.approx(3.0, abs=0.3), event.message
+    models.drive(nav, lambda e: e.state == "turn")
+    assert models.odometry.x == pytest.approx(8.0, abs=0.3)
+
+
+def test_the_belief_corrects_odometry_that_over_counts() -> None:
+    """Wheels that slip count 20 % more metres than the robot drives: the leg's progress follows the
+    camera, and the crossing is still turned at its place, not 20 % early."""
+    models = _Scripted()
+    nav = Navigator(models, models.goal)  # type: ignore[arg-type]
+    o = models.odometry
+    for step in range(400):
+        command, event = nav.step(Observation(models.frame(), o, step * 0.1, step))
+        if event.state == "turn":
+            break
+        o = Odometry(o.x + command.v * 0.1, o.y, o.theta, o.distance + 1.2 * command.v * 0.1, command.v, command.w)
+        models.odometry = Odometry(o.x, o.y, o.theta, o.distance, o.v, o.w)
+    assert models.odometry.x == pytest.approx(8.0, abs=0.5), (models.odometry, event.message)
 
 
 def test_an_approach_a_person_interrupted_goes_on_counting_the_way_the_robot_was_going() -> None:
     """The crossing is recognised 2 m before it; a person backs the robot 0.4 m out of someone's way
     and hands back: the approach goes on, and the turn begins 2 m along from where it was
-    recognised (counting driven metres, 0.8 m early). Left far past the place, it relocalises."""
+    recognised (counting driven metres, 0.8 m early). Left turned round the corner, it replans."""
     models = _Scripted()
     models.edges = [dataclasses.replace(models.edges[0], approach_m=2.0)]
+    models.recognisers[("A", "B")].at_m = 6.0  # type: ignore[attr-defined]
     nav = Navigator(models, models.goal)  # type: ignore[arg-type]
     models.drive(nav, lambda e: e.state == "approach")
     x0 = models.odometry.x
+    nav.take_over()
     o = models.odometry
     models.odometry = Odometry(o.x - 0.4, o.y, o.theta, o.distance + 0.4, -0.3, 0.0)  # the person's reversing
     nav.step(Observation(np.zeros((1, 1, 3), np.uint8), models.odometry, 99.0, 990))
     nav.hand_back()
-    assert nav.state == "approach" and nav.relocalisations == 0 and "2.4 m to go" in nav.message
+    assert nav.state == "approach" and nav.relocalisations == 0 and "2.4 m to go" in nav.message, nav.message
     models.drive(nav, lambda e: e.state == "turn")
     assert models.odometry.x - x0 == pytest.approx(2.0, abs=0.1)
 
     models = _Scripted()
     models.edges = [dataclasses.replace(models.edges[0], approach_m=2.0)]
+    models.recognisers[("A", "B")].at_m = 6.0  # type: ignore[attr-defined]
     nav = Navigator(models, models.goal)  # type: ignore[arg-type]
     models.drive(nav, lambda e: e.state == "approach")
-    o = models.odometry
-    models.odometry = Odometry(o.x + 1.0, o.y, math.radians(60), o.distance + 1.5, 0.3, 0.0)  # they drove it round the corner
-    nav.step(Observation(np.zeros((1, 1, 3), np.uint8), models.odometry, 99.0, 990))
+    nav.take_over()
+    _person_drives(models, nav, [(0.05, 0.0)] * 40 + [(0.0, 9.0)] * 10 + [(0.05, 0.0)] * 30)  # round the corner and on
     nav.hand_back()
-    assert nav.state == "localise" and nav.relocalisations == 1 and "handed back during the approach" in nav.message
+    # the approach ended while they drove (the place was reached: the turn began), so the turn is what they interrupted
+    assert nav.relocalisations == 1 and "handed back during the turn" in nav.message, nav.message
+    assert nav.state == "follow" and nav.vertex == "B", nav.message  # replanned from where the belief followed the person
 
 
 class _GoalMatch:
@@ -366,35 +466,33 @@ class _GoalMatch:
 
 
 def test_the_goal_images_line_is_held_to_the_metres_a_spread_can_mean() -> None:
-    """Readings of a real approach (Table 2 seed 1, T1 to T4, proposed graph: metres approached,
-    spread) taken while the robot still turned into the goal's corridor fall three times faster
-    than the office's calibration: the free line put the goal 0.6 m on, where it was 1.77 m on, and
-    the robot stopped 1.1 m short. Held to GOAL_SPREAD_DEPTH_M, the same readings say 0.87 m. A
-    goal first seen behind the robot (a person drove it past; the readings rise) is behind it."""
+    """Readings of a real approach (metres approached, spread) taken while the robot still turned
+    into the goal's corridor fall three times faster than the metres: the free line put the goal
+    0.6 m on, where it was 1.77 m on. Held to spread_depth_m, the same readings say 0.87 m. A goal
+    first seen behind the robot (a person drove it past; the readings rise) is behind it."""
     readings = [(0.06, 0.209), (0.11, 0.128), (0.17, 0.176), (0.24, 0.192), (0.30, 0.176), (0.36, 0.117)]
     readings += [(0.42, 0.156), (0.47, 0.092), (0.53, -0.006), (0.59, -0.026), (0.65, -0.007)]
     x, y = np.array(readings).T
     i, j = np.triu_indices(len(x), 1)
     far = x[j] - x[i] > 0.2
     free = float(np.median((y[j] - y[i])[far] / (x[j] - x[i])[far]))
-    assert -1.0 / free < GOAL_SPREAD_DEPTH_M[0], "the free line is steeper than the calibration allows"
-    at = _zero_crossing(readings)
+    assert -1.0 / free < GoalStopSettings().spread_depth_m[0], "the free line is steeper than the calibration allows"
+    at = zero_crossing(readings)
     assert at is not None and 0.8 < at < 1.0, at
-    behind = _zero_crossing([(0.1, -0.32), (0.3, -0.13), (0.7, -0.25), (1.1, -0.21), (1.2, -0.2), (1.3, -0.22)])
+    behind = zero_crossing([(0.1, -0.32), (0.3, -0.13), (0.7, -0.25), (1.1, -0.21), (1.2, -0.2), (1.3, -0.22)])
     assert behind is not None and behind < 0.1, behind
 
 
 def test_the_goal_images_line_places_the_goal_only_when_its_readings_agree_with_it() -> None:
-    """A real approach (Table 2 seed 0, T2 to T5, snapshots on the training passes): looking down a
-    long corridor, the first six readings scatter 0.1-0.15 about their line, which put the goal
-    0.5 m behind the robot where it was 1.67 m ahead; the robot stopped there. Now the line waits
+    """A real approach looking down a long corridor: the first six readings scatter 0.1-0.15 about
+    their line, which puts the goal 0.5 m behind the robot where it is 1.67 m ahead. The line waits
     for readings that agree with it; with the next ones it puts the goal within 0.3 m of where it is."""
     readings = [(0.14, -0.88), (0.21, 0.158), (0.29, -0.03), (1.21, -0.147), (1.29, 0.156), (1.36, 0.119)]
-    assert _zero_crossing(readings) is None
+    assert zero_crossing(readings) is None
     truth = 1.36 + 1.67
     readings += [(1.43, 0.278), (1.57, -0.037), (1.64, 0.154), (1.71, -0.016), (1.78, 0.178), (1.85, 0.178), (1.93, 0.195)]
     readings += [(2.01, 0.181), (2.08, 0.166), (2.15, 0.153), (2.22, 0.111), (2.30, 0.126)]
-    at = _zero_crossing(readings)
+    at = zero_crossing(readings)
     assert at is not None and abs(at - truth) < 0.3, (at, truth)
 
 
@@ -438,12 +536,11 @@ def test_a_goal_just_past_a_corner_is_approached_round_it() -> None:
 
 @pytest.mark.parametrize("recorded_turn_deg", [-80.0, 0.0, 80.0], ids=["right", "straight on", "left"])
 def test_a_goal_just_before_a_corner_stops_the_robot_once_it_turns_into_the_corner(recorded_turn_deg: float) -> None:
-    """As on Table 2 seed 2 T3->T1 (proposed graph): the goal is recognised only at its place, and
-    its match goes on improving as the robot turns left into a corner that begins 0.4 m past it.
-    Where the recording turns left past the goal (``Goal.turn_after``), the robot stops once it
-    has turned GOAL_TURNED_DEG into the corner, within 0.75 m of the goal; where the recording
-    runs straight on or turns the other way, the turn is not the corner past the goal and the
-    robot drives on (it stopped 0.96 m past the goal)."""
+    """The goal is recognised only at its place, and its match goes on improving as the robot
+    turns left into a corner that begins 0.4 m past it. Where the recording turns left past the
+    goal (``Goal.turn_after``), the robot stops once it has turned turned_deg into the corner,
+    within 0.75 m of the goal; where the recording runs straight on or turns the other way, the
+    turn is not the corner past the goal and the robot drives on."""
 
     class Cornering:  # straight on, a left quarter circle of 0.5 m radius from 0.4 m past the goal
         def act(self, encoded: Any) -> Command:
@@ -472,9 +569,9 @@ def test_a_goal_just_before_a_corner_stops_the_robot_once_it_turns_into_the_corn
 
 def test_a_robot_localised_just_past_its_goal_with_the_goal_in_view_has_arrived() -> None:
     """A person drove the robot a little past the goal, or its approach ran on: localised on the
-    goal's trajectory up to GOAL_BEHIND_M past it, with the goal in view, it has arrived (a plan
+    goal's trajectory up to goal_behind_m past it, with the goal in view, it has arrived (a plan
     from there is a lap of the building). Without the goal in view it plans as before."""
-    from tng_studio.navigation.navigator import GOAL_BEHIND_M
+    behind = NavigatorSettings().goal_behind_m
 
     class InView:
         settings = type("Settings", (), {"min_inliers": 15, "features": FeatureSettings()})()
@@ -485,10 +582,10 @@ def test_a_robot_localised_just_past_its_goal_with_the_goal_in_view_has_arrived(
         def check(self, image: Any) -> Decision:
             return Decision(self.seen, 30 if self.seen else 3, 40, 0, 0.75, "in view" if self.seen else "not in view")
 
-    for past, seen, arrived in ((0.3, True, True), (0.3, False, False), (GOAL_BEHIND_M + 0.5, True, False)):
+    for past, seen, arrived in ((0.3, True, True), (0.3, False, False), (behind + 0.5, True, False)):
         models = _Scripted()
         models.goal = Goal("A", 20.0, {"A": 1.0, "B": 0.0}, InView(seen), np.zeros((1, 1, 3), np.uint8))  # type: ignore[arg-type]
-        models.locate = lambda vertex, pooled, at=20.0 + past, **near: at  # type: ignore[method-assign]
+        models.odometry = Odometry(20.0 + past, 0.0, 0.0, 0.0, 0.0, 0.0)
         nav = Navigator(models, models.goal)  # type: ignore[arg-type]
         event = models.drive(nav, lambda e: e.state != "localise")
         assert (event.state == "arrived") == arrived, (past, seen, event.state, event.message)
@@ -497,23 +594,24 @@ def test_a_robot_localised_just_past_its_goal_with_the_goal_in_view_has_arrived(
 
 
 def test_a_meeting_recognised_before_its_place_switches_controllers_just_before_it() -> None:
-    """Alongside (no turn), recognised 2 m before the place (the replay's approach_m): the robot
-    drives on with the source's controller and the target's takes over ALONGSIDE_LEAD_M before
-    the place, without stopping (measured: switched where recognised, 3.6 m early in T3's
-    corridor, g said T3, and the robot relocalised)."""
-    from tng_studio.navigation.navigator import ALONGSIDE_LEAD_M
-
-    models = _Scripted()
-    models.edges = [dataclasses.replace(models.edges[0], turn=0.0, approach_m=2.0)]
-    models.probabilities = lambda encoded: {"A": 0.0, "B": 1.0} if models.odometry.distance > 9.0 else {"A": 1.0, "B": 0.0}  # type: ignore[method-assign]
+    """Alongside (no turn: B runs on along A's corridor from A's 8 m), recognised 2 m before the
+    place (the replay's approach_m): the robot drives on with the source's controller and the
+    target's takes over alongside_lead_m before the place, without stopping; the belief stays on
+    A until the place and moves onto B there, and the robot does not replan."""
+    lead = NavigatorSettings().alongside_lead_m
+    models = _Scripted(alongside=True)
+    models.edges = [dataclasses.replace(models.edges[0], approach_m=2.0)]
+    models.recognisers[("A", "B")].at_m = 6.0  # type: ignore[attr-defined]
     nav = Navigator(models, models.goal)  # type: ignore[arg-type]
     commands = []
     event = models.drive(nav, lambda e: commands.append((e.state, e.command[0])) or e.vertex == "B")
-    assert models.odometry.distance == pytest.approx(10.0 - ALONGSIDE_LEAD_M, abs=0.15), (models.odometry.distance, event.message)
+    assert models.odometry.distance == pytest.approx(8.0 - lead, abs=0.15), (models.odometry.distance, event.message)
     states = [state for state, _ in commands]
     assert "approach" in states
     assert all(v > 0 for _, v in commands[states.index("approach") :]), "it stops"
-    assert nav.relocalisations == 0
+    event = models.drive(nav, lambda e: models.odometry.x > 12.0)
+    assert event.estimate["vertex"] == "B" and abs(event.estimate["at_m"] - 4.0) <= 0.5, event.estimate
+    assert nav.relocalisations == 0 and nav.vertex == "B", event.message
 
 
 def _person_drives(models: _Scripted, nav: Navigator, moves: list[tuple[float, float]], t0: float = 50.0) -> None:
@@ -524,16 +622,14 @@ def _person_drives(models: _Scripted, nav: Navigator, moves: list[tuple[float, f
         theta = wrap_angle(o.theta + math.radians(degrees))
         o = Odometry(o.x + metres * math.cos(o.theta), o.y + metres * math.sin(o.theta), theta, o.distance + abs(metres), metres / 0.1, 0.0)
         models.odometry = o
-        nav.step(Observation(np.zeros((32, 32, 3), np.uint8), o, t0 + 0.1 * k, 500 + k))
+        nav.step(Observation(models.frame(), o, t0 + 0.1 * k, 500 + k))
 
 
-def test_a_person_who_drives_the_robot_through_the_next_turn_makes_it_relocalise_when_they_hand_back() -> None:
-    """Seen in Table 2 (seed 2, T3 to T2): a person took over before a crossing, drove the robot
-    round it into the next corridor and past the place, and the navigator, still on the old leg,
-    relocalised while they drove (its frames placed the robot 2.1 m behind where it was) and then
-    handed its controller a corridor it had not been taught. Now, while a person drives, the leg
-    neither runs out nor is argued with by g; handed back turned 90 degrees, the robot stands,
-    localises on the new trajectory and plans from there."""
+def test_a_person_who_drives_the_robot_through_the_next_turn_is_followed_by_the_belief() -> None:
+    """A person takes over before a crossing, drives the robot round it into the next corridor and
+    on past the place. While they drive the leg neither runs out nor replans; the belief follows
+    their driving onto B. Handed back turned 90 degrees, the robot plans from where the belief
+    says it is, on B, without standing still to localise."""
     models = _Scripted()
     cross = models.recognisers[("A", "B")]
 
@@ -544,67 +640,24 @@ def test_a_person_who_drives_the_robot_through_the_next_turn_makes_it_relocalise
             return cross.screen(pooled) if abs(models.odometry.theta) < math.radians(30) else Decision(False, 0, 40, 0, 0.0, "not seen")
 
     models.recognisers[("A", "B")] = FacingA()  # type: ignore[assignment]
-    models.locate = lambda vertex, pooled, **near: 3.0 if vertex == "B" else 0.0  # type: ignore[method-assign]
     nav = Navigator(models, models.goal)  # type: ignore[arg-type]
     models.drive(nav, lambda e: e.state == "follow" and models.odometry.distance > 5.0)
     nav.take_over()
-    _person_drives(models, nav, [(0.05, 0.0)] * 50 + [(0.0, 9.0)] * 10 + [(0.05, 0.0)] * 150)  # 2.5 m, round the corner, 7.5 m on
-    assert models.odometry.distance > 8.0 + 4.0, "past the end of the window (8 m, 4 m either side)"
+    x = models.odometry.x
+    _person_drives(
+        models, nav, [(0.05, 0.0)] * round((8.0 - x) / 0.05) + [(0.0, 9.0)] * 10 + [(0.05, 0.0)] * 150
+    )  # round the corner, 7.5 m on
     assert nav.state == "follow" and nav.vertex == "A" and nav.relocalisations == 0, nav.message
     nav.hand_back()
-    assert nav.state == "localise" and nav.relocalisations == 1 and "turned 90 degrees" in nav.message, nav.message
-    event = models.drive(nav, lambda e: e.state == "follow")
-    assert event.vertex == "B" and event.plan == ("B",) and event.leg_expected_m == pytest.approx(17.0), event.message
-
-
-def test_after_a_hand_back_the_robot_is_looked_for_near_where_odometry_puts_it() -> None:
-    """Seen in Table 2 (seed 4, T4 to T5, proposed graph): handed back mid-turn onto T5, the robot
-    relocalised on T5 at 79.4 m, in a corridor that looks like the one it was in, 110 m along. Now
-    the localisation after a hand-back takes the best recorded frame within
-    HANDED_BACK_WINDOW_M of where odometry puts the robot: on the leg's vertex, or on the
-    trajectory its edge leads to, the metres driven past the place on."""
-    from tng_studio.navigation.bundle import Memory, NavigationModels
-    from tng_studio.navigation.navigator import HANDED_BACK_WINDOW_M
-
-    models = _Scripted()
-    asked: list[tuple[str, float | None]] = []
-
-    def locate(vertex: str, pooled: Any, near: float | None = None, window: float = 0.0) -> float:
-        asked.append((vertex, near))
-        return 0.0 if near is None else near
-
-    models.locate = locate  # type: ignore[method-assign]
-    nav = Navigator(models, models.goal)  # type: ignore[arg-type]
-    models.drive(nav, lambda e: e.state == "follow" and models.odometry.distance > 5.0)
-    assert asked == [("A", None)]  # the first localisation looks everywhere
-    nav.take_over()
-    _person_drives(models, nav, [(0.05, 0.0)] * 50 + [(0.0, 9.0)] * 10 + [(0.05, 0.0)] * 150)  # 2.5 m, the corner, 7.5 m on
-    travelled = models.odometry.distance
-    nav.hand_back()
-    event = models.drive(nav, lambda e: e.state == "follow")
-    (vertex, near) = asked[-1]
-    assert vertex == "B" and near == pytest.approx(travelled - 8.0, abs=0.05), asked  # B entered at 0 m where A's place is, 8 m
-    assert "where odometry puts it" in event.message and event.leg_expected_m == pytest.approx(20.0 - near), event.message
-
-    # The window itself: the frame most like the view is the look-alike 30 m away; near 111 m the
-    # best frame there is taken, and with no frame in the window, the best anywhere.
-    at = np.arange(0.0, 140.0, 0.5)
-    features = np.zeros((len(at), 2), np.float32)
-    features[:, 0] = 1.0
-    features[at == 80.0] = (0.0, 1.0)
-    features[at == 109.5] = (0.6, 0.8)
-    memory = Memory(features, at, np.ones(len(at), int), ("",) * len(at), 140.0)
-    view = np.array([0.0, 1.0], np.float32)
-    m = type("Models", (), {"memory": {"T5": memory}})()
-    assert NavigationModels.locate(m, "T5", view) == 80.0  # type: ignore[arg-type]
-    assert NavigationModels.locate(m, "T5", view, near=111.0, window=HANDED_BACK_WINDOW_M) == 109.5  # type: ignore[arg-type]
-    assert NavigationModels.locate(m, "T5", view, near=110.25, window=0.1) == 80.0  # type: ignore[arg-type]  # frames every 0.5 m
+    assert nav.state == "follow" and nav.relocalisations == 1 and "turned 90 degrees" in nav.message, nav.message
+    assert nav.vertex == "B" and nav.plan is not None and nav.plan.vertices == ["B"], nav.message
+    assert nav.plan.legs[0].distance_m == pytest.approx(20.0 - 7.5, abs=0.5), nav.message
 
 
 def test_a_person_who_only_steers_round_something_hands_back_the_leg_and_localising_waits_for_them() -> None:
     """A take-over that leaves the robot heading as it was (round a person, back onto its path)
-    keeps the leg and its metres; a localisation a person interrupts starts again once they hand
-    back, from frames of a standing robot."""
+    keeps the leg; a localisation a person interrupts starts again once they hand back, from
+    frames of a standing robot."""
     models = _Scripted()
     nav = Navigator(models, models.goal)  # type: ignore[arg-type]
     models.drive(nav, lambda e: e.state == "follow" and models.odometry.distance > 3.0)
@@ -613,7 +666,7 @@ def test_a_person_who_only_steers_round_something_hands_back_the_leg_and_localis
     nav.hand_back()
     assert nav.state == "follow" and nav.vertex == "A" and nav.relocalisations == 0, nav.message
     event = models.drive(nav, lambda e: e.state == "turn")
-    assert models.odometry.distance == pytest.approx(8.0, abs=0.3), event.message
+    assert models.odometry.x == pytest.approx(8.0, abs=0.4), event.message
 
     models = _Scripted()
     nav = Navigator(models, models.goal)  # type: ignore[arg-type]
@@ -621,19 +674,157 @@ def test_a_person_who_only_steers_round_something_hands_back_the_leg_and_localis
     _person_drives(models, nav, [(0.05, 0.0)] * 20)
     assert nav.state == "localise" and nav.plan is None and "once the person hands back" in nav.message, nav.message
     nav.hand_back()
-    frames = []
+    frames: list[str] = []
     models.drive(nav, lambda e: frames.append(e.state) or e.state == "follow")
     assert frames.count("localise") == NavigatorSettings().localise_frames - 1
 
 
-def test_a_hand_back_during_a_turn_relocalises_instead_of_resuming_the_count() -> None:
+def test_a_hand_back_during_a_turn_replans_from_the_belief() -> None:
     models = _Scripted()
     nav = Navigator(models, models.goal)  # type: ignore[arg-type]
     models.drive(nav, lambda e: e.state == "turn" and models.odometry.theta > math.radians(20))
-    nav.hand_back()  # a person took over mid-turn (their driving would be in the odometry count) and hands back
-    assert nav.state == "localise" and nav.relocalisations == 1 and "handed back during the turn" in nav.message
+    nav.take_over()
+    nav.hand_back()  # a person took over mid-turn and hands back
+    assert nav.relocalisations == 1 and "handed back during the turn" in nav.message, nav.message
+    state = nav.state
     nav.hand_back()  # outside a turn or an approach a hand-back changes nothing
-    assert nav.state == "localise" and nav.relocalisations == 1
+    assert nav.state == state and nav.relocalisations == 1
+
+
+# ---- the localiser --------------------------------------------------------------------------------
+
+
+def _corridor(seed: int = 3, length: float = 60.0, passes: int = 3) -> tuple[dict[str, Memory], Callable[[float], np.ndarray]]:
+    look = _embedding(seed, length)
+    at = np.arange(0.0, length, 0.1)
+    rng = np.random.default_rng(seed)
+    f = np.concatenate([np.stack([look(m) for m in at]) + rng.normal(0, 0.05, (len(at), D)) for _ in range(passes)])
+    f /= np.linalg.norm(f, axis=1, keepdims=True)
+    memory = Memory(f.astype(np.float32), np.tile(at, passes), np.repeat(np.arange(passes), len(at)), ("",) * (passes * len(at)), length)
+    return {"C": memory}, look
+
+
+def test_the_localiser_finds_the_place_from_nothing_and_keeps_it_through_a_blank_stretch() -> None:
+    """From an even belief, one frame puts the robot within a bin or two of where it is. The
+    recording's 13-22 m all look the same (a plain wall): driving through it odometry carries the
+    belief, which spreads as the metres add up and narrows again once views differ."""
+    memory, look = _corridor()
+    m = memory["C"]
+    blank = np.ones(D, np.float32) / math.sqrt(D)
+    plain = (m.at_m >= 13.0) & (m.at_m < 22.0)
+    f = m.features.copy()
+    f[plain] = blank
+    memory = {"C": Memory(f, m.at_m, m.pass_ids, m.images, m.length_m)}
+    loc = Localiser(PlaceIndex(memory, 0.25))
+    loc.weigh(look(12.3), {"C": 1.0}, 0.0)
+    e = loc.estimate()
+    assert e.vertex == "C" and abs(e.at_m - 12.3) <= 0.3 and e.confidence > 0.9, e
+    for k in range(90):  # 9 m at 0.1 m a step, past the plain wall
+        loc.move(0.1)
+        loc.weigh(blank if 13.0 <= 12.3 + 0.1 * (k + 1) < 22.0 else look(12.3 + 0.1 * (k + 1)), {"C": 1.0}, 0.1 * (k + 1))
+    e = loc.estimate()
+    assert abs(e.at_m - 21.3) <= 0.5 and e.sigma_m > 0.2, e
+    for k in range(20):
+        loc.move(0.1)
+        loc.weigh(look(22.3 + 0.1 * (k + 1)), {"C": 1.0}, 10.0 + 0.1 * (k + 1))
+    e2 = loc.estimate()
+    assert abs(e2.at_m - 24.3) <= 0.3 and e2.sigma_m < e.sigma_m, (e, e2)
+    assert loc.index.temperature > 0  # calibrated from the passes' spread at one place
+
+
+def test_a_look_alike_far_away_does_not_capture_a_belief_that_has_been_tracking() -> None:
+    """The recorded frames at 40 m look exactly like the view at 10 m (two identical doors): a
+    robot tracked from 5 m to 10 m stays at 10 m; a robot that has just started (an even belief)
+    cannot tell the two apart and says so with a low confidence."""
+    memory, look = _corridor()
+    m = memory["C"]
+    twin = np.abs(m.at_m - 40.0) < 1.0
+    f = m.features.copy()
+    f[twin] = np.stack([look(10.0 + (a - 40.0)) for a in m.at_m[twin]])
+    memory = {"C": Memory(f, m.at_m, m.pass_ids, m.images, m.length_m)}
+    loc = Localiser(PlaceIndex(memory, 0.25))
+    loc.weigh(look(5.0), {"C": 1.0}, 0.0)
+    for k in range(50):
+        loc.move(0.1)
+        loc.weigh(look(5.0 + 0.1 * (k + 1)), {"C": 1.0}, 0.1 * (k + 1))
+    assert abs(loc.estimate().at_m - 10.0) <= 0.3, loc.estimate()
+    fresh = Localiser(PlaceIndex(memory, 0.25))
+    fresh.weigh(look(10.0), {"C": 1.0}, 0.0)
+    assert fresh.near("C", 40.0, 1.0).mass > 0.2 and fresh.near("C", 10.0, 1.0).mass > 0.2
+    assert fresh.estimate().confidence < 0.8
+
+
+def test_taking_an_edge_moves_the_belief_onto_the_trajectory_it_enters() -> None:
+    """``transfer``: the belief near the edge on the source moves to the entry of the target, each
+    place as far from the entry as it was from the edge; the rest stays."""
+    a, _ = _corridor(seed=4, length=30.0)
+    b, _ = _corridor(seed=5, length=30.0)
+    loc = Localiser(PlaceIndex({"A": a["C"], "B": b["C"]}, 0.25), LocaliserSettings(floor=0.0))
+    loc.enter("A", 7.6, sigma_m=0.3, keep=0.0)
+    loc.transfer("A", 8.0, "B", 2.0)
+    e = loc.estimate()
+    assert e.vertex == "B" and abs(e.at_m - 1.6) <= 0.25 and e.vertex_mass["B"] == pytest.approx(0.9, abs=0.01), e
+
+
+# ---- stuck ----------------------------------------------------------------------------------------
+
+
+def _view(seed: int, shift: int = 0) -> np.ndarray:
+    """A camera frame of a textured corridor, panned ``shift`` pixels (the view moving past)."""
+    rng = np.random.default_rng(seed)
+    base = cv2.resize(rng.integers(0, 255, (30, 60, 3), dtype=np.uint8), (320, 120), interpolation=cv2.INTER_LINEAR)
+    return np.ascontiguousarray(np.roll(base, shift, axis=1)[:, :160])
+
+
+def test_wheels_that_turn_while_the_view_stands_still_are_stuck() -> None:
+    """Commanded 0.12 m/s against a wall: the wheels slip (odometry counts the metres) but the
+    camera's view does not change: stuck after stuck_s, saying so. A person walking across a third
+    of the view does not hide it; driving (the view pans) is never stuck; nor is standing still on
+    purpose (commanded 0)."""
+    s = PerceptionSettings()
+    wall = _view(1)
+    for person in (False, True):
+        motion = ViewMotion(s)
+        said = None
+        for k in range(60):
+            image = wall.copy()
+            if person:
+                image[:, (k * 3) % 100 : (k * 3) % 100 + 50] = 40  # someone walks across
+            said = motion.update(0.1 * k, 0.012 * k, image, 0.12)
+            if said:
+                break
+        assert said is not None and "the camera's view did not change" in said and 0.1 * k <= s.stuck_s + 1.0, (person, k, said)
+    motion = ViewMotion(s)
+    assert all(motion.update(0.1 * k, 0.05 * k, _view(1, shift=2 * k), 0.5) is None for k in range(80))
+    motion = ViewMotion(s)
+    assert all(motion.update(0.1 * k, 0.0, wall, 0.0) is None for k in range(80))
+    motion = ViewMotion(s)  # motors that stall: commanded forward, the wheels do not turn
+    said = next((m for k in range(80) if (m := motion.update(0.1 * k, 0.0, wall, 0.2))), None)
+    assert said is not None and "the wheels moved 0.00 m" in said
+
+
+def test_a_stuck_robot_stops_and_asks_for_a_person() -> None:
+    """The navigator's controller drives into a wall (the stand-in camera's view stops changing,
+    odometry counts on): the navigator stops in state stuck with the reason; handed back it
+    replans from the belief."""
+    models = _Scripted()
+    nav = Navigator(models, models.goal)  # type: ignore[arg-type]
+    models.drive(nav, lambda e: e.state == "follow" and models.odometry.distance > 2.0)
+    wall = _view(2)
+    o = models.odometry
+    event = None
+    for k in range(60):
+        o = Odometry(o.x, o.y, o.theta, o.distance + 0.05, 0.5, 0.0)  # wheels slip: distance counts, x does not
+        _, event = nav.step(Observation(wall, o, models.t + 0.1 * k, 900 + k))
+        if event.state == "stuck":
+            break
+    assert event is not None and event.state == "stuck" and event.command == (0.0, 0.0), event
+    assert event.message.startswith("stuck: commanded 0.50 m/s, the wheels turned") and "take over" in event.message
+    nav.take_over()
+    nav.hand_back()
+    assert nav.state in ("follow", "localise") and nav.relocalisations == 1, nav.message
+    event = models.drive(nav, lambda e: e.state == "follow" and e.command[0] > 0)
+    assert event.estimate["vertex"] == "A" and abs(event.estimate["at_m"] - models.odometry.x) <= 0.5, event.estimate
 
 
 def test_the_goal_knows_how_its_recording_turns_just_past_it() -> None:

@@ -115,6 +115,7 @@ class NavigationModels:
     edges: list[GraphEdge]
     memory: dict[str, Memory]
     _frame_features: dict[tuple[str, FeatureSettings], Features] = field(default_factory=dict, repr=False)
+    _places: dict[float, Any] = field(default_factory=dict, repr=False)
 
     @property
     def lengths(self) -> dict[str, float]:
@@ -181,6 +182,14 @@ class NavigationModels:
         return cls(store, encoder, classifier, classes, controllers, controller, recognisers, edges, memory)
 
     # ---- perception helpers -------------------------------------------------------------------
+
+    def place_index(self, bin_m: float) -> Any:
+        """The recorded frames sorted into the localiser's bins of ``bin_m`` metres, built once."""
+        from tng_studio.navigation.localiser import PlaceIndex
+
+        if bin_m not in self._places:
+            self._places[bin_m] = PlaceIndex(self.memory, bin_m)
+        return self._places[bin_m]
 
     def frame_features(self, rel: str, settings: FeatureSettings) -> Features:
         """Keypoints of the recorded frame at ``rel``, computed once: placing a goal reads hundreds of

@@ -16,12 +16,13 @@ from typing import Any
 import numpy as np
 
 from sim.geometry import Polyline, wrap_angle
-from sim.sim import Command, Sim
+from sim.sim import Sim
 from sim.world import Pose2D
 from tng_studio.navigation.bundle import NavigationError, NavigationModels
-from tng_studio.navigation.navigator import ARRIVED, NavEvent, Navigator, NavigatorSettings
+from tng_studio.navigation.navigator import NavEvent, Navigator, NavigatorSettings
 from tng_studio.navigation.planner import Plan, PlanError
 from tng_studio.navigation.safety import SafetyDriver, SafetySettings, percentage_autonomy, plan_truth
+from tng_studio.navigation.session import NavigationSession
 
 
 @dataclass(frozen=True)
@@ -128,28 +129,25 @@ def run_episode(
     trace: list[tuple[float, float, bool]] = []
     steps = 0
     reason = "time limit"
-    human: Command | None = None  # the safety driver's command while it drives
+    session = NavigationSession(navigator, sim.dt, on_event)
     while obs.t < limit_s:
-        command, event = navigator.step(obs)
         truth = sim.truth
-        was_human, human = human is not None, driver.update(truth, sim.dt)
-        if not was_human and human is not None:
-            navigator.take_over()
-        elif was_human and human is None:
-            navigator.hand_back()
-        if on_event:
-            on_event(event, human is not None)
-        if event.state == ARRIVED:
+        human = driver.update(truth, sim.dt)  # the safety driver decides first, from where the robot is
+        command, event = session.step(obs, human is not None)
+        if session.arrived:
             # The robot stops where its goal matcher says, even if a person is driving it just then
             # (they would hand back a stopped robot; their time counts against PA either way).
             reason = event.message
             break
+        asked = session.needs_person
+        if asked is not None:
+            driver.ask(asked)
         obs = sim.step(human if human is not None else command)
         steps += 1
         if steps % cfg.trace_every == 0:
             trace.append((round(truth.pose.x, 2), round(truth.pose.y, 2), human is not None))
     truth = sim.truth
-    arrived = navigator.state == ARRIVED
+    arrived = session.arrived
     error = math.dist(truth.pose.xy, goal_pose.xy)
     heading = abs(math.degrees(wrap_angle(truth.pose.theta - goal_pose.theta)))
     success = arrived and error <= cfg.success_m

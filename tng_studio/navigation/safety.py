@@ -29,6 +29,7 @@ REVERSE_MPS = -0.3  # the safety driver backs out of a collision at this speed..
 BACK_OUT_S = 1.5  # ...for this long, then steers back to the path for STEER_OUT_S, and so on while it touches...
 STEER_OUT_S = 1.5
 STEER_PROGRESS_M = 0.15  # ...but goes on steering while that moves the robot this far each STEER_OUT_S (it slides along)
+ASKED_MIN_S = 2.0  # asked to take over (the robot is stuck), the safety driver drives at least this long
 BEYOND_GOAL_M = 8.0  # the safety driver's path runs on past the goal (an overshoot is the navigator's failure, not a stop)
 
 
@@ -111,6 +112,8 @@ class SafetyDriver:
         self._backing = True  # while touching: backing out (else steering with the expert)...
         self._phase_s = 0.0  # ...for this long...
         self._phase_from: tuple[float, float] = (0.0, 0.0)  # ...from here
+        self._asked: str | None = None  # the navigator asked for a person (why)
+        self._driven_s = 0.0  # seconds of the current take-over
 
     def _follow(self, path: Plan, pose: Pose2D) -> None:
         self.plan = path
@@ -119,6 +122,11 @@ class SafetyDriver:
         points = tuple((float(x), float(y)) for x, y in self.line.points)
         self.expert = Expert(Route("plan", False, self.speed or first.speed, points, first.color, ""))
         self.expert.reset(pose)
+
+    def ask(self, reason: str) -> None:
+        """The navigator asks for a person (it is stuck): the safety driver takes over at its next
+        update and drives at least :data:`ASKED_MIN_S` before it hands back."""
+        self._asked = reason
 
     @property
     def progress_m(self) -> float:
@@ -150,14 +158,25 @@ class SafetyDriver:
                 reason = f"heading {self.heading_deg:.0f} degrees off the path"
             elif truth.clearance < s.min_clearance_m:
                 reason = f"{truth.clearance:.2f} m from an obstacle"
+            elif self._asked is not None:
+                reason = f"asked: {self._asked}"
+            self._asked = None
             if reason is None:
                 return None
             self.driving = True
+            self._driven_s = 0.0
             self.takeovers.append(Takeover(truth.t, reason))
-        elif self.offset_m <= s.handback_offset_m and self.heading_deg <= s.handback_heading_deg and truth.clearance >= s.min_clearance_m:
+        elif (
+            self.offset_m <= s.handback_offset_m
+            and self.heading_deg <= s.handback_heading_deg
+            and truth.clearance >= s.min_clearance_m
+            and (self._driven_s >= ASKED_MIN_S or not self.takeovers[-1].reason.startswith("asked"))
+        ):
             self.driving = False
             return None
+        self._asked = None
         self.human_s += dt
+        self._driven_s += dt
         if not truth.collision:
             self._backing, self._phase_s = True, 0.0
             return command

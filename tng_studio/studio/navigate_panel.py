@@ -65,6 +65,7 @@ STATE_WORDS = {
     "arrived": "arrived",
     "unsure": "unsure (stopped)",
     "lost": "lost",
+    "stuck": "stuck (stopped): take over",
 }
 STATE_COLORS = {
     "localise": "#1c7ed6",
@@ -74,6 +75,7 @@ STATE_COLORS = {
     "arrived": "#2b8a3e",
     "unsure": "#e8590c",
     "lost": "#c92a2a",
+    "stuck": "#c92a2a",
 }
 
 CSS = """<style>
@@ -249,19 +251,18 @@ class NavSnapshot:
 
 
 class NavSession:
-    """One trip to one goal. Called by the sim loop on its thread once per control step."""
+    """One trip to one goal. Called by the sim loop on its thread once per control step; the
+    navigation itself is :class:`~tng_studio.navigation.session.NavigationSession`, as in the
+    experiments."""
 
     def __init__(self, navigator: Any, goal: Any, choice: GoalChoice, client_id: int | None, dt: float) -> None:
+        from tng_studio.navigation.session import NavigationSession
+
         self.navigator, self.goal, self.choice, self.client_id, self.dt = navigator, goal, choice, client_id, dt
+        self.session = NavigationSession(navigator, dt)
         self._lock = threading.Lock()
-        self._event: Any = None
-        self._human_s = self._total_s = 0.0
-        self._taken = False
-        self._takeovers = 0
         self._outcome = ""
         self._stop_reason = ""
-        self._timeline: list[list[Any]] = []
-        self._legs: tuple[Any, ...] = ()
         self._step_ms: float | None = None  # the navigator's step on the sim thread (moving average)
         self.started = time.monotonic()
 
@@ -271,39 +272,17 @@ class NavSession:
                 self._outcome = self._stop_reason
             return None
         started = time.perf_counter()
-        if human and not self._taken:
-            self.navigator.take_over()
         try:
-            command, event = self.navigator.step(observation)
+            command, _ = self.session.step(observation, human)
         except Exception as exc:
             log.exception("the navigator failed")
             with self._lock:
                 self._outcome = f"stopped: the navigator failed ({type(exc).__name__}: {exc})"
             return None
-        if self._taken and not human:  # handed back: an interrupted turn is not resumed, the detection PID starts afresh
-            self.navigator.hand_back()
-            for controller in self.navigator.models.controllers.values():
-                reset = getattr(controller, "reset", None)
-                if callable(reset):
-                    reset()
-        plan = self.navigator.plan
         took_ms = (time.perf_counter() - started) * 1000.0
         with self._lock:
             self._step_ms = took_ms if self._step_ms is None else 0.9 * self._step_ms + 0.1 * took_ms
-            self._event = event
-            self._total_s += self.dt
-            if human:
-                self._human_s += self.dt
-                if not self._taken:
-                    self._takeovers += 1
-            self._taken = human
-            self._legs = tuple(plan.legs) if plan is not None else ()
-            if self._timeline and self._timeline[-1][0] == event.state:
-                self._timeline[-1][1] += self.dt
-            else:
-                self._timeline.append([event.state, self.dt])
-                del self._timeline[:-TIMELINE_MAX]
-            if event.state == "arrived" and not human:
+            if self.session.arrived and not human:
                 self._outcome = "arrived"
         return None if self._outcome else command
 
@@ -316,15 +295,17 @@ class NavSession:
 
     def snapshot(self) -> NavSnapshot:
         with self._lock:
+            ses = self.session
+            plan = self.navigator.plan
             return NavSnapshot(
-                self._event,
-                self._human_s,
-                self._total_s,
-                self._taken,
-                self._takeovers,
+                ses.event,
+                ses.human_s,
+                ses.total_s,
+                ses.person,
+                ses.takeovers,
                 self._outcome,
-                tuple((s, t) for s, t in self._timeline),
-                self._legs,
+                tuple((str(s), float(t)) for s, t in list(ses.timeline)[-TIMELINE_MAX:]),  # type: ignore[arg-type]
+                tuple(plan.legs) if plan is not None else (),
                 self._step_ms,
             )
 

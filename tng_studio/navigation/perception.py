@@ -1,0 +1,126 @@
+"""What the navigator perceives in one step, computed once: the decisions read this record.
+
+:class:`Perception` encodes the frame (pooled features and the trajectory classifier ``g``),
+measures the odometry's motion since the last step, moves and weighs the localiser's belief, and
+asks :class:`ViewMotion` whether the robot is stuck.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+from typing import Any
+
+import cv2
+import numpy as np
+
+from sim.bullet import CameraSpec
+from sim.geometry import wrap_angle
+from sim.sim import Command, Observation, Odometry
+from tng_studio.navigation.localiser import Estimate, Localiser
+
+
+@dataclass(frozen=True)
+class PerceptionSettings:
+    # Stuck: over this many seconds the navigator commanded at least stuck_min_v forward...
+    stuck_s: float = 3.0
+    stuck_min_v: float = 0.05
+    # ...and the wheels moved less than this (a robot whose motors stall against an obstacle)...
+    wheels_still_m: float = 0.05
+    # ...or they turned at least this far while the camera's view changed by less than
+    # view_change (median over the pixels of a 32x24 grey thumbnail, in grey levels): wheels that
+    # slip against a wall. The median ignores a person walking across part of the view; driving
+    # even a plain corridor moves the floor and the walls' edges across most of it.
+    wheels_turned_m: float = 0.3
+    view_change: float = 1.5
+    # Turning in place faster than this (rad/s, with under 0.1 m/s forward) the camera sweeps
+    # between corridors: the localiser does not weigh those views.
+    turning_rate: float = 0.35
+
+
+@dataclass(frozen=True)
+class Percept:
+    observation: Observation
+    encoded: Any  # EncoderOutput
+    pooled: np.ndarray  # (D,)
+    probabilities: dict[str, float]  # g
+    advance_m: float  # metres driven forward (negative: backward) since the last step, by odometry
+    turned: float  # radians turned since the last step (+ left)
+    estimate: Estimate
+    stuck: str | None  # why the robot is stuck, or None
+
+    @property
+    def odometry(self) -> Odometry:
+        return self.observation.odometry
+
+    @property
+    def t(self) -> float:
+        return self.observation.t
+
+
+class ViewMotion:
+    """Whether commanded motion moves the robot: its wheels (odometry) and its view (the camera)."""
+
+    def __init__(self, settings: PerceptionSettings) -> None:
+        self.settings = settings
+        self._history: deque[tuple[float, float, np.ndarray, float]] = deque()
+
+    def forget(self) -> None:
+        self._history.clear()
+
+    def update(self, t: float, distance: float, image: np.ndarray, commanded_v: float) -> str | None:
+        s = self.settings
+        thumb = cv2.resize(cv2.cvtColor(image, cv2.COLOR_RGB2GRAY), (32, 24), interpolation=cv2.INTER_AREA).astype(np.float32)
+        self._history.append((t, distance, thumb, commanded_v))
+        while len(self._history) > 1 and t - self._history[1][0] >= s.stuck_s:
+            self._history.popleft()
+        t0, d0, thumb0, _ = self._history[0]
+        if t - t0 < s.stuck_s - 1e-6 or any(v < s.stuck_min_v for *_, v in list(self._history)[:-1]):
+            return None
+        v = float(np.mean([v for *_, v in list(self._history)[:-1]]))
+        moved = distance - d0
+        if moved < s.wheels_still_m:
+            return f"commanded {v:.2f} m/s, the wheels moved {moved:.2f} m in {t - t0:.0f} s"
+        change = float(np.median(np.abs(thumb - thumb0)))
+        if moved >= s.wheels_turned_m and change < s.view_change:
+            return f"commanded {v:.2f} m/s, the wheels turned {moved:.1f} m in {t - t0:.0f} s but the camera's view did not change"
+        return None
+
+
+class Perception:
+    def __init__(self, models: Any, localiser: Localiser, settings: PerceptionSettings | None = None) -> None:
+        self.models, self.localiser = models, localiser
+        self.settings = settings or PerceptionSettings()
+        self.motion = ViewMotion(self.settings)
+        self.hfov_deg = CameraSpec().hfov_deg
+        self.commanded = Command(0.0, 0.0)  # the navigator's last command (it sets it)
+        self._odometry: Odometry | None = None
+        self._t: float | None = None
+
+    def forget_motion(self) -> None:
+        """A person drives (or stopped driving): the stuck check starts again."""
+        self.motion.forget()
+
+    def perceive(self, observation: Observation, turning: bool = False) -> Percept:
+        s = self.settings
+        encoded = self.models.encoder.encode(observation.image[None])
+        pooled = np.asarray(encoded.pooled[0])
+        probs = self.models.probabilities(encoded)
+        odo = observation.odometry
+        advance = _advance(self._odometry, odo) if self._odometry is not None else 0.0
+        turned = wrap_angle(odo.theta - self._odometry.theta) if self._odometry is not None else 0.0
+        dt = max(observation.t - self._t, 1e-3) if self._t is not None else 0.1
+        self._odometry, self._t = odo, observation.t
+        in_place = abs(turned) / dt > s.turning_rate and abs(advance) / dt < 0.1
+        self.localiser.move(advance)
+        self.localiser.weigh(pooled, probs, observation.t, turning=turning or in_place)
+        stuck = self.motion.update(observation.t, odo.distance, observation.image, self.commanded.v) if observation.image.size else None
+        return Percept(observation, encoded, pooled, probs, advance, turned, self.localiser.estimate(), stuck)
+
+
+def _advance(before: Odometry, after: Odometry) -> float:
+    """Metres driven forward (negative: backward) from one odometry reading to the next, along the
+    heading between them."""
+    theta = before.theta + wrap_angle(after.theta - before.theta) / 2.0
+    return (after.x - before.x) * math.cos(theta) + (after.y - before.y) * math.sin(theta)
