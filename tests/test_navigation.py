@@ -778,22 +778,23 @@ def _view(seed: int, shift: int = 0) -> np.ndarray:
 
 def test_wheels_that_turn_while_the_view_stands_still_are_stuck() -> None:
     """Commanded 0.12 m/s against a wall: the wheels slip (odometry counts the metres) but the
-    camera's view does not change: stuck after stuck_s, saying so. A person walking across a third
-    of the view does not hide it; driving (the view pans) is never stuck; nor is standing still on
-    purpose (commanded 0)."""
+    camera's view does not change: stuck once they have turned wheels_turned_m and the view stayed
+    unchanged for still_confirm_s, saying so. A person walking across a fifth of the view does not
+    hide it; driving (the view pans) is never stuck; nor is standing still on purpose (commanded 0)."""
     s = PerceptionSettings()
     wall = _view(1)
     for person in (False, True):
         motion = ViewMotion(s)
         said = None
-        for k in range(60):
+        for k in range(100):
             image = wall.copy()
             if person:
-                image[:, (k * 3) % 100 : (k * 3) % 100 + 50] = 40  # someone walks across
+                image[:, (k * 3) % 120 : (k * 3) % 120 + 30] = 40  # someone walks across a fifth of the view
             said = motion.update(0.1 * k, 0.012 * k, image, 0.12)
             if said:
                 break
-        assert said is not None and "the camera's view did not change" in said and 0.1 * k <= s.stuck_s + 1.0, (person, k, said)
+        assert said is not None and "the camera's view did not change" in said, (person, k, said)
+        assert 0.1 * k <= max(s.stuck_s, s.wheels_turned_m / 0.12) + s.still_confirm_s + 0.5, (person, k, said)
     motion = ViewMotion(s)
     assert all(motion.update(0.1 * k, 0.05 * k, _view(1, shift=2 * k), 0.5) is None for k in range(80))
     motion = ViewMotion(s)

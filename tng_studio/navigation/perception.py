@@ -23,17 +23,23 @@ from tng_studio.navigation.localiser import Estimate, Localiser
 
 @dataclass(frozen=True)
 class PerceptionSettings:
-    # Stuck: over this many seconds the navigator commanded at least stuck_min_v forward...
+    # Stuck: for at least stuck_s the navigator commanded at least stuck_min_v forward...
     stuck_s: float = 3.0
     stuck_min_v: float = 0.05
-    # ...and the wheels moved less than this (a robot whose motors stall against an obstacle)...
+    # ...and the wheels moved less than this (motors that stall against an obstacle)...
     wheels_still_m: float = 0.05
-    # ...or they turned at least this far while the camera's view changed by less than
-    # view_change (median over the pixels of a 32x24 grey thumbnail, in grey levels): wheels that
-    # slip against a wall. The median ignores a person walking across part of the view; driving
-    # even a plain corridor moves the floor and the walls' edges across most of it.
-    wheels_turned_m: float = 0.3
+    # ...or, within the last stuck_max_s, they turned at least wheels_turned_m while the camera's
+    # view changed by less than view_change (median over the pixels of a 32x24 grey thumbnail, in
+    # grey levels): wheels that slip against a wall. The median ignores a person walking across
+    # part of the view; driving that far, even towards a plain wall, moves the floor's edge and the
+    # walls' corners across most of the view.
+    wheels_turned_m: float = 0.6
+    stuck_max_s: float = 8.0
     view_change: float = 1.5
+    # ...and that for this long without a break: driving along a plain stretch the view can change
+    # that little for a moment (under a second on the recordings), pressed against a wall it does
+    # not change at all.
+    still_confirm_s: float = 2.0
     # Turning in place faster than this (rad/s, with under 0.1 m/s forward) the camera sweeps
     # between corridors: the localiser does not weigh those views.
     turning_rate: float = 0.35
@@ -65,27 +71,42 @@ class ViewMotion:
     def __init__(self, settings: PerceptionSettings) -> None:
         self.settings = settings
         self._history: deque[tuple[float, float, np.ndarray, float]] = deque()
+        self._still_since: float | None = None  # since when the wheels turn and the view does not change
 
     def forget(self) -> None:
         self._history.clear()
+        self._still_since = None
 
     def update(self, t: float, distance: float, image: np.ndarray, commanded_v: float) -> str | None:
+        """Add this step (``commanded_v``: the command that led to it); why the robot is stuck, or None."""
         s = self.settings
         thumb = cv2.resize(cv2.cvtColor(image, cv2.COLOR_RGB2GRAY), (32, 24), interpolation=cv2.INTER_AREA).astype(np.float32)
         self._history.append((t, distance, thumb, commanded_v))
-        while len(self._history) > 1 and t - self._history[1][0] >= s.stuck_s:
+        while t - self._history[0][0] > s.stuck_max_s:
             self._history.popleft()
-        t0, d0, thumb0, _ = self._history[0]
-        if t - t0 < s.stuck_s - 1e-6 or any(v < s.stuck_min_v for *_, v in list(self._history)[:-1]):
+        history = list(self._history)
+        # the run of steps, newest first, during which forward motion was commanded
+        run = 0
+        while run < len(history) - 1 and history[-1 - run][3] >= s.stuck_min_v:
+            run += 1
+        oldest = history[-1 - run]
+        if run == 0 or t - oldest[0] < s.stuck_s - 1e-6:
+            self._still_since = None
             return None
-        v = float(np.mean([v for *_, v in list(self._history)[:-1]]))
-        moved = distance - d0
+        v = float(np.mean([h[3] for h in history[-run:]]))
+        since = [h for h in history[-1 - run :] if t - h[0] >= s.stuck_s - 1e-6]
+        moved = distance - since[-1][1]
         if moved < s.wheels_still_m:
-            return f"commanded {v:.2f} m/s, the wheels moved {moved:.2f} m in {t - t0:.0f} s"
-        change = float(np.median(np.abs(thumb - thumb0)))
-        if moved >= s.wheels_turned_m and change < s.view_change:
-            return f"commanded {v:.2f} m/s, the wheels turned {moved:.1f} m in {t - t0:.0f} s but the camera's view did not change"
-        return None
+            return f"commanded {v:.2f} m/s, the wheels moved {moved:.2f} m in {t - since[-1][0]:.0f} s"
+        far = [h for h in since if distance - h[1] >= s.wheels_turned_m]
+        if not far or float(np.median(np.abs(thumb - far[-1][2]))) >= s.view_change:
+            self._still_since = None
+            return None
+        t0, d0 = far[-1][0], far[-1][1]  # the newest step the wheels have turned wheels_turned_m since
+        self._still_since = t if self._still_since is None else self._still_since
+        if t - self._still_since < s.still_confirm_s - 1e-6:
+            return None
+        return f"commanded {v:.2f} m/s, the wheels turned {distance - d0:.1f} m in {t - t0:.0f} s but the camera's view did not change"
 
 
 class Perception:
