@@ -250,10 +250,10 @@ class NavigationModels:
         q = encoded.pooled[0] / max(float(np.linalg.norm(encoded.pooled[0])), 1e-9)
         candidates = [v for k, (v, pv) in enumerate(ranked) if k == 0 or pv >= GOAL_CANDIDATE_PROBABILITY]
         found = {v: self._place_goal(probe, v, q) for v in candidates}
-        # g can be sure and wrong where two corridors look alike (measured: a view on T4 that g gave
-        # T1 at 0.99, and T1's look-alike corridor matched it). The other trajectories are checked
-        # too, on the frames most like the goal by features only (no scan): the place itself is
-        # among them when it was recorded there.
+        # g can be sure and wrong where two corridors look alike (a classifier is trained to tell
+        # trajectories apart, not places). The other trajectories are checked too, on the frames
+        # most like the goal by features only (no scan): the place itself is among them when it
+        # was recorded there.
         for v, _ in ranked:
             if v not in found:
                 found[v] = self._place_goal(probe, v, q, full=False)
@@ -275,9 +275,9 @@ class NavigationModels:
         # One image is a narrow view of the place: the recorded frames that match it best (taken a
         # little to either side on other passes) join it as snapshots; calibration keeps the useful ones.
         positives, negatives = [], []
-        # A look-alike further away than the navigator ever looks for the goal cannot stop it there
-        # (measured: a blank wall's goal whose threshold a corner 18 m before it set kept 15% of its
-        # positive frames), so it does not set the threshold.
+        # A look-alike further away than the navigator ever looks for the goal cannot stop it there,
+        # so it does not set the threshold (a goal on a plain wall would otherwise be calibrated
+        # against a textured corner far away and reject most of its own frames).
         seen_within = max(WINDOW_M, WINDOW_FRACTION * m.length_m) + GOAL_NEGATIVE_MARGIN_M
         for k, (rel, at, pid) in enumerate(zip(m.images, m.at_m, m.pass_ids, strict=True)):
             if int(pid) not in places or k == extra[int(pid)]:
@@ -321,9 +321,9 @@ class NavigationModels:
 
         for pid in np.unique(m.pass_ids):
             idx = np.flatnonzero(m.pass_ids == pid)
-            # Pooled features alone miss places in look-alike corridors (measured: a T5 goal whose
-            # eight most similar frames were all elsewhere), so the pass is also scanned by keypoints
-            # every GOAL_SCAN_M metres, then the best place is refined frame by frame.
+            # Pooled features alone miss places in look-alike corridors (the frames most similar to
+            # the goal can all be elsewhere), so the pass is also scanned by keypoints every
+            # GOAL_SCAN_M metres, then the best place is refined frame by frame.
             candidates = idx[np.argsort(-sim[idx])[:GOAL_CANDIDATES]]
             inliers, i = max(inliers_at(int(k)) for k in candidates)
             if full and inliers < GOAL_SURE_FACTOR * probe.settings.min_inliers:  # not a clear match: scan the pass

@@ -181,10 +181,9 @@ class SafetyDriver:
             self._backing, self._phase_s = True, 0.0
             return command
         # Pressed against something (a wall, a moved prop, a pedestrian): back out first, as a
-        # person would; if that does not free it, steer back towards the path, then back out
-        # again (measured: backing on along a wall it touched kept one robot touching it for 100 s).
-        # Steering that moves the robot (it slides along a wall it touches side-on) goes on:
-        # backing out after it undid it (measured: a robot crept along a wall for 160 s).
+        # person would; if that does not free it (backing along a wall it touches keeps it
+        # touching), steer back towards the path, then back out again. Steering that moves the
+        # robot (it slides along a wall it touches side-on) goes on: backing out would undo it.
         if self._phase_s >= (BACK_OUT_S if self._backing else STEER_OUT_S) - 1e-6:
             self._backing = False if self._backing else math.dist(truth.pose.xy, self._phase_from) < STEER_PROGRESS_M
             self._phase_s = 0.0
