@@ -12,6 +12,7 @@ import shutil
 import time
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -19,6 +20,7 @@ import pytest
 from studio_page import ARTIFACTS, StudioPage, open_page, running_studio, wait_for
 
 from sim.geometry import Polyline
+from sim.world import Pose2D
 from tng_studio.errors import UsageError
 from tng_studio.studio import Studio
 from tng_studio.studio.navigate_panel import MAX_UPLOAD_BYTES, STATE_COLORS, read_upload
@@ -158,6 +160,55 @@ def test_an_uploaded_goal_image_sends_the_robot_and_stop_navigating_stops_it(ui:
     time.sleep(1.0)
     assert math.dist(studio.loop.state.pose.xy, stood) < 0.02, "the robot moved after Stop navigating"
     assert ui.button("Stop navigating").is_disabled()
+
+
+def test_a_robot_pushed_against_a_wall_under_navigation_says_it_is_stuck(ui: StudioPage, studio: Studio) -> None:
+    """The newcomer's robot sat against a wall for minutes at PA 100 %. Here it is navigating, and
+    is then carried up against the corridor wall facing it: its wheels turn (slip) and its camera's
+    view does not change, and within 10 s the page says it is stuck and asks for a take-over."""
+    frames = studio.loop.call(lambda s: s.store.frames(s.store.passes("L1")[0].id))
+    goal = min(frames, key=lambda f: abs(f.odom_distance - 35.0))
+    picture = (studio.store.root / goal.image).read_bytes()
+    r = studio.world.route("L1")
+    line = Polyline.of(r.waypoints, r.closed)
+    studio.loop.call(lambda s: setattr(s, "last_observation", s.sim.teleport(line.pose_at(5.0))))
+    upload = studio.panels["Navigate"].upload  # type: ignore[attr-defined]
+    ui.page.locator(f"#file_upload_{upload._impl.uuid}").set_input_files(
+        files=[{"name": "far-door.jpg", "mimeType": "image/jpeg", "buffer": picture}]
+    )
+    wait_for(lambda: ui.nav("state") == "follow", 90, "the navigator to follow")
+
+    def against_the_wall(s: Any) -> None:
+        here = s.sim.truth.pose
+        facing = Pose2D(here.x, here.y, here.theta + math.pi / 2)  # turned to face the corridor's side wall
+        step = 0.0
+        while (
+            s.sim.clearance(
+                Pose2D(facing.x + (step + 0.02) * math.cos(facing.theta), facing.y + (step + 0.02) * math.sin(facing.theta), facing.theta)
+            )
+            > 0.01
+        ):
+            step += 0.02
+        s.last_observation = s.sim.teleport(
+            Pose2D(facing.x + step * math.cos(facing.theta), facing.y + step * math.sin(facing.theta), facing.theta)
+        )
+        return s.last_observation.t
+
+    session = studio.panels["Navigate"]._session.session  # type: ignore[attr-defined]
+    studio.loop.call(against_the_wall)
+    carried = session.total_s  # navigation seconds (simulated) when it was carried there
+    wait_for(lambda: ui.nav("state") == "stuck", 60, "the page to say stuck")
+    took = session.total_s - carried
+    ui.page.locator("#tng-nav-stuck", has_text="take over").wait_for()
+    text = ui.page.locator("#tng-nav-say").inner_text()
+    print(f"stuck after {took:.1f} s of navigation against the wall: {text}")
+    assert took <= 10.0, f"it took {took:.1f} s to notice"
+    assert text.startswith("stuck: commanded") and "take over" in text, text
+    assert studio.loop.state.command.v == pytest.approx(0.0, abs=0.01), "a stuck robot stands"
+    ui.camera().scroll_into_view_if_needed()
+    ui.screenshot("10b-navigate-stuck")
+    ui.click("Stop navigating")
+    wait_for(lambda: ui.nav("state") == "stopped", 10, "the page to say stopped")
 
 
 def test_an_upload_that_is_not_an_image_is_refused(ui: StudioPage, studio: Studio) -> None:

@@ -481,6 +481,12 @@ def build_parser() -> argparse.ArgumentParser:
     bint8.add_argument("--levers", action="store_true", help="build the encoder with each quantization lever and measure it (minutes)")
     bint8.add_argument("--json", action="store_true")
     bint8.set_defaults(func=lambda a: __import__("tng_studio.learning.bench_int8", fromlist=["main"]).main(a))
+    bloc = bench_sub.add_parser(
+        "localise", help="the localiser on a project's recordings: each trajectory's last pass replayed, error and time per step"
+    )
+    bloc.add_argument("--project", required=True)
+    bloc.add_argument("--json", action="store_true")
+    bloc.set_defaults(func=lambda a: __import__("tng_studio.navigation.bench_localise", fromlist=["main"]).main(a))
     bstudio = bench_sub.add_parser("studio", help="the studio in headless Chromium: camera fps while recording, drive-to-motion latency")
     bstudio.add_argument("--seconds", type=float, default=20.0, help="camera measuring window (default 20)")
     bstudio.add_argument("--trials", type=int, default=10, help="latency trials per input, key and button (default 10)")

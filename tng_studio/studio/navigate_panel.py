@@ -57,6 +57,13 @@ MAX_GOAL_CARDS = 24
 TIMELINE_MAX = 12
 NAV_Z = 0.09  # the planned path floats above the recorded ones
 
+PA_MEANS = (
+    "Percentage autonomy, 100 × (1 − your driving time / total time): the share of the trip the robot drove itself. "
+    "Here only your driving counts against it. There is no safety driver in the studio: a robot that leaves its route, "
+    "or sits stuck while nobody takes over, still scores 100 %. The experiments (Evaluate) measure PA with a simulated "
+    "safety driver who takes over whenever the robot strays."
+)
+
 STATE_WORDS = {
     "localise": "localising",
     "follow": "following",
@@ -423,10 +430,24 @@ def status_html(snap: NavSnapshot | None, goal_title: str, preparing: str, model
         head += ' <span class="tng-pill tng-rec">taken over: you are driving</span>'
     say = html.escape(snap.outcome if snap.outcome and snap.outcome != "arrived" else (e.message if e is not None else "starting"))
     pa = (
-        f'<div class="pa" id="tng-pa">PA <b>{snap.pa:.1f}%</b> · human τ<sub>h</sub> {snap.human_s:.1f} s of τ {snap.total_s:.1f} s'
-        f" · {snap.takeovers} take-over{'s' if snap.takeovers != 1 else ''}</div>"
+        f'<div class="pa" id="tng-pa" title="{html.escape(PA_MEANS)}">autonomy (PA) <b>{snap.pa:.1f}%</b> · '
+        f"you drove {snap.human_s:.1f} s of {snap.total_s:.1f} s · {snap.takeovers} take-over{'s' if snap.takeovers != 1 else ''}</div>"
     )
-    parts = [f'<div class="head">{head}</div>', f'<div class="say" id="tng-nav-say">{say}</div>', pa]
+    parts = [f'<div class="head">{head}</div>', f'<div class="say" id="tng-nav-say">{say}</div>']
+    if state == "stuck" and not snap.outcome and not snap.taken_over:
+        parts.append(
+            '<div class="say" id="tng-nav-stuck" style="color:#c92a2a;font-weight:600">The robot is stuck and has stopped: '
+            "press a drive key (W A S D or the arrows) to take over, drive it clear, then press Hand back.</div>"
+        )
+    parts.append(pa)
+    if e is not None and e.estimate:
+        est = e.estimate
+        parts.append(
+            f'<div class="sub" id="tng-nav-where" data-vertex="{html.escape(str(est.get("vertex", "")))}" '
+            f'data-confidence="{float(est.get("confidence", 0)):.2f}">where the robot thinks it is: '
+            f"<b>{html.escape(str(est.get('vertex', '')))}</b> at {float(est.get('at_m', 0)):.1f} m "
+            f"(probability {float(est.get('confidence', 0)):.2f}, ±{float(est.get('sigma_m', 0)):.1f} m)</div>"
+        )
     if e is not None and e.leg_expected_m:
         done = max(0.0, min(1.0, e.leg_travelled_m / e.leg_expected_m))
         leg_no = f"leg {e.leg + 1}/{len(e.plan)}" if e.plan else "leg"
