@@ -188,7 +188,7 @@ class NavigationModels:
         from tng_studio.navigation.localiser import PlaceIndex
 
         if bin_m not in self._places:
-            self._places[bin_m] = PlaceIndex(self.memory, bin_m)
+            self._places[bin_m] = PlaceIndex(self.memory, bin_m, edges=self.edges)
         return self._places[bin_m]
 
     def frame_features(self, rel: str, settings: FeatureSettings) -> Features:

@@ -32,6 +32,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -51,7 +52,15 @@ class LocaliserSettings:
     correlation_s: float = 0.5
     # Scale of the appearance likelihood in cosine similarity; None: calibrated from the recording.
     temperature: float | None = None
-    classifier_weight: float = 1.0  # exponent of g in the likelihood (1: g as it is calibrated)
+    # Exponent of g in the likelihood. g reads the same pooled features the appearance term weighs,
+    # so at full weight they would count one view twice; and g is trained to tell trajectories
+    # apart, which along a corridor two trajectories share it does confidently and arbitrarily.
+    classifier_weight: float = 0.3
+    classifier_floor: float = 0.02  # g below this counts as this: one frame cannot rule a trajectory out
+    # A frame can make a place at most this many times (in e-folds, for a full independent frame)
+    # less likely than the best: a person in view, moved furniture or a turn make single views
+    # misleading, and a tracked belief must not be dropped for a view that matches nothing well.
+    max_penalty: float = 10.0
     floor: float = 1e-4  # probability spread evenly each step: no place is ever ruled out for good
     confident_m: float = 1.5  # the estimate's confidence is its probability mass within this of the best place
     # Turning in place faster than this (rad/s) the camera sweeps between corridors: views the
@@ -82,11 +91,29 @@ class Near:
     sigma_m: float
 
 
+TWIN_SIMILARITY = 0.86  # recorded frames of two trajectories this alike (bin means, cosine) show one place...
+TWIN_SHIFT_M = 2.0  # ...and more alike than with one of them this far on or back (corridors look alike: a place is where they align)...
+TWIN_GAP_BINS = 4  # ...allowing this many bins in a row that are not (a person in one recording)...
+TWIN_MIN_M = 2.0  # ...over at least this many metres; a shared stretch is followed at most TWIN_MAX_M either way
+TWIN_MAX_M = 40.0
+
+
+@dataclass(frozen=True)
+class Twin:
+    """``vertex`` from ``start_m`` to ``end_m`` is ``other`` at the same metres plus ``offset_m``."""
+
+    vertex: str
+    start_m: float
+    end_m: float
+    other: str
+    offset_m: float
+
+
 class PlaceIndex:
     """The recorded frames of every trajectory, sorted into the filter's bins (built once per set of
     models: :meth:`NavigationModels.place_index`)."""
 
-    def __init__(self, memory: Mapping[str, Memory], bin_m: float, temperature: float | None = None) -> None:
+    def __init__(self, memory: Mapping[str, Memory], bin_m: float, temperature: float | None = None, edges: Sequence[Any] = ()) -> None:
         self.vertices = list(memory)
         self.bin_m = bin_m
         self.lengths = {v: float(m.length_m) for v, m in memory.items()}
@@ -109,6 +136,51 @@ class PlaceIndex:
         self.filled, self.first = np.unique(self.bin_of_frame, return_index=True)
         self.fill_from = self._nearest_filled()
         self.temperature = temperature if temperature is not None else calibrate_temperature(memory)
+        self.twins = self._shared_stretches(edges)
+
+    def _bin_means(self) -> np.ndarray:
+        sums = np.zeros((self.size, self.features.shape[1]), np.float32)
+        np.add.at(sums, self.bin_of_frame, self.features)
+        sums = sums[self.filled][self.fill_from]
+        return sums / np.maximum(np.linalg.norm(sums, axis=1, keepdims=True), 1e-9)
+
+    def _shared_stretches(self, edges: Sequence[Any]) -> list[Twin]:
+        """Stretches two trajectories share, found from the edges that join them: from an edge's
+        place, on and back along both at once for as long as their recorded frames look alike.
+        Where two routes run along one corridor the belief may sit on either; both are one place."""
+        if not edges:
+            return []
+        means = self._bin_means()
+        out: list[Twin] = []
+        for e in edges:
+            if e.src not in self.offset or e.dst not in self.offset:
+                continue
+            ends = []
+            for direction in (1.0, -1.0):
+                d, misses, last = 0.0, 0, 0.0
+                while abs(d) <= TWIN_MAX_M and misses <= TWIN_GAP_BINS:
+                    a, b = self.place(e.src, e.at_m + d), self.place(e.dst, e.entry_m + d)
+                    aligned = float(means[a] @ means[b])
+                    shifted = max(float(means[a] @ means[self.place(e.dst, e.entry_m + d + k)]) for k in (-TWIN_SHIFT_M, TWIN_SHIFT_M))
+                    if aligned >= TWIN_SIMILARITY and aligned > shifted:
+                        misses, last = 0, d
+                    else:
+                        misses += 1
+                    d += direction * self.bin_m
+                ends.append(last)
+            lo, hi = ends[1], ends[0]
+            if hi - lo >= TWIN_MIN_M:
+                out.append(Twin(e.src, e.at_m + lo, e.at_m + hi, e.dst, e.entry_m - e.at_m))
+                out.append(Twin(e.dst, e.entry_m + lo, e.entry_m + hi, e.src, e.at_m - e.entry_m))
+        return out
+
+    def twins_of(self, vertex: str, at_m: float) -> list[tuple[str, float]]:
+        """The places on other trajectories that are ``vertex`` at ``at_m`` (shared stretches)."""
+        found = []
+        for t in self.twins:
+            if t.vertex == vertex and 0.0 <= wrapped_gap(at_m - t.start_m, self.lengths[vertex]) <= t.end_m - t.start_m:
+                found.append((t.other, (at_m + t.offset_m) % self.lengths[t.other]))
+        return found
 
     def _nearest_filled(self) -> np.ndarray:
         """For every bin, the index into ``filled`` of the nearest bin with frames on its trajectory."""
@@ -215,9 +287,10 @@ class Localiser:
             w = min(dt / s.correlation_s, 1.0) if self.updates else 1.0  # the first frame counts in full
             sim = idx.similarity(pooled)
             ll = (sim - sim.max()) / idx.temperature
-            g = np.array([max(float(probabilities.get(v, 0.0)), 1e-4) for v in idx.vertices])
+            g = np.array([max(float(probabilities.get(v, 0.0)), s.classifier_floor) for v in idx.vertices])
             ll = ll + s.classifier_weight * np.log(g)[idx.vertex_of_bin]
-            self.belief *= np.exp(w * (ll - ll.max()))
+            ll = np.maximum(ll - ll.max(), -s.max_penalty)
+            self.belief *= np.exp(w * ll)
             self.updates += 1
         self._normalise()
 
@@ -297,6 +370,21 @@ class Localiser:
         sigma = math.sqrt(max(float((p * (gap[inside] - mean_gap) ** 2).sum() / mass), 0.0))
         length = idx.lengths[vertex]
         return Near(mass, (at_m + mean_gap) % length if length > 0 else at_m + mean_gap, sigma)
+
+    def near_here(self, vertex: str, at_m: float, window_m: float) -> Near:
+        """:meth:`near`, counting the belief on places of other trajectories that share the stretch
+        (a belief on the other route of a shared corridor is on this place); the mean place is in
+        ``vertex``'s metres."""
+        own = self.near(vertex, at_m, window_m)
+        total, weighted, spread = own.mass, own.mass * wrapped_gap(own.at_m - at_m, self.index.lengths[vertex]), own.mass * own.sigma_m
+        for other, there in self.index.twins_of(vertex, at_m):
+            n = self.near(other, there, window_m)
+            total += n.mass
+            weighted += n.mass * wrapped_gap(n.at_m - there, self.index.lengths[other])
+            spread += n.mass * n.sigma_m
+        if total <= 0:
+            return Near(0.0, at_m, window_m)
+        return Near(min(total, 1.0), (at_m + weighted / total) % self.index.lengths[vertex], spread / total)
 
     def mass_on(self, vertices: Sequence[str]) -> float:
         idx = self.index

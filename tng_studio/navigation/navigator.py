@@ -101,7 +101,7 @@ class NavigatorSettings:
     # The belief has left the leg when less than this of it lies near where the leg expects the
     # robot, for off_plan_s (a moment's doubt, a person in view, is not leaving it).
     on_plan_mass: float = 0.15
-    off_plan_s: float = 2.0
+    off_plan_s: float = 4.0
     # A place its recogniser never confirmed is taken by the estimate once the belief is this sure
     # (spread at most act_sigma_m) that the robot is act_past_m past it; otherwise it replans.
     act_sigma_m: float = 0.75
@@ -207,7 +207,7 @@ class Navigator:
         """Decide the next command from the camera image and wheel odometry."""
         if not isinstance(observation, Observation):
             raise TypeError(f"Navigator.step takes a sim.sim.Observation (camera image and odometry), got {type(observation).__name__}")
-        p = self.perception.perceive(observation, turning=self.state == State.TURN)
+        p = self.perception.perceive(observation)
         self._last = p
         if self.state == State.APPROACH:
             self._approach_done += p.advance_m
@@ -311,7 +311,9 @@ class Navigator:
             self._go(State.LOCALISE, f"relocalising: {why}")
             return STOP
         self._start_from_estimate(e, p, f"replanned ({why}):")
-        return STOP
+        if self.state != State.FOLLOW or self.current is None or self.person_driving:
+            return STOP
+        return self.models.controllers[self.current.leg.vertex].act(p.encoded)  # sure of the place: no stop
 
     def _start_leg(self, p: Percept, via: GraphEdge | None = None, before_m: float = 0.0) -> None:
         """Begin the plan's next leg; ``via`` the edge taken ``before_m`` before its place."""
@@ -334,7 +336,7 @@ class Navigator:
         elif cur.via is not None:
             self.localiser.transfer(cur.via.src, cur.via.at_m, cur.via.dst, cur.via.entry_m)
             cur.via = None
-        near = self.localiser.near(vertex, expected, self.settings.window_m)
+        near = self.localiser.near_here(vertex, expected, self.settings.window_m)
         if near.mass > 0:
             cur.correction_m = wrapped_gap(near.at_m - expected, self.localiser.index.lengths[vertex])
         return odo_m + cur.correction_m, near.mass, near.sigma_m

@@ -33,13 +33,13 @@ class PerceptionSettings:
     # grey levels): wheels that slip against a wall. The median ignores a person walking across
     # part of the view; driving that far, even towards a plain wall, moves the floor's edge and the
     # walls' corners across most of the view.
-    wheels_turned_m: float = 0.6
-    stuck_max_s: float = 8.0
+    wheels_turned_m: float = 0.5
+    stuck_max_s: float = 10.0
     view_change: float = 1.5
     # ...and that for this long without a break: driving along a plain stretch the view can change
-    # that little for a moment (under a second on the recordings), pressed against a wall it does
-    # not change at all.
-    still_confirm_s: float = 2.0
+    # that little for a moment (at most 1.6 s on the office recordings), pressed against a wall it
+    # does not change at all.
+    still_confirm_s: float = 2.5
     # Turning in place faster than this (rad/s, with under 0.1 m/s forward) the camera sweeps
     # between corridors: the localiser does not weigh those views.
     turning_rate: float = 0.35
@@ -123,7 +123,7 @@ class Perception:
         """A person drives (or stopped driving): the stuck check starts again."""
         self.motion.forget()
 
-    def perceive(self, observation: Observation, turning: bool = False) -> Percept:
+    def perceive(self, observation: Observation) -> Percept:
         s = self.settings
         encoded = self.models.encoder.encode(observation.image[None])
         pooled = np.asarray(encoded.pooled[0])
@@ -135,7 +135,7 @@ class Perception:
         self._odometry, self._t = odo, observation.t
         in_place = abs(turned) / dt > s.turning_rate and abs(advance) / dt < 0.1
         self.localiser.move(advance)
-        self.localiser.weigh(pooled, probs, observation.t, turning=turning or in_place)
+        self.localiser.weigh(pooled, probs, observation.t, turning=in_place)
         stuck = self.motion.update(observation.t, odo.distance, observation.image, self.commanded.v) if observation.image.size else None
         return Percept(observation, encoded, pooled, probs, advance, turned, self.localiser.estimate(), stuck)
 
