@@ -307,3 +307,11 @@ def test_a_png_bomb_is_refused_from_its_header_naming_the_limit() -> None:
     assert len(bomb) < MAX_UPLOAD_BYTES  # small enough to pass the byte limit; 400 million pixels decoded
     with pytest.raises(UsageError, match=r"bomb.png is 20000×20000 pixels; upload a camera picture of at most 4096×4096"):
         read_upload("bomb.png", bomb, (160, 120))
+
+
+def test_refusals_name_the_train_tab_in_the_studio_not_a_command() -> None:
+    from tng_studio.studio.navigate_panel import in_studio_words
+
+    said = in_studio_words("no regression controller for T2: tng-studio train --project demo --kind regression")
+    assert said == "no regression controller for T2: train it in the Train tab (Train what navigation needs)", said
+    assert "tng-studio" not in in_studio_words("edge T1->T2 has no trained recogniser: tng-studio train --project my-lab --kind recogniser")

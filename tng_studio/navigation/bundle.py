@@ -121,9 +121,19 @@ class NavigationModels:
     def lengths(self) -> dict[str, float]:
         return {k: m.length_m for k, m in self.memory.items()}
 
+    missing: tuple[str, ...] = ()  # models not trained, in words (load(require_all=False) leaves them out)
+
     @classmethod
-    def load(cls, store: ProjectStore, controller: ControllerKind = "regression", encoder: Encoder | None = None) -> NavigationModels:
+    def load(
+        cls, store: ProjectStore, controller: ControllerKind = "regression", encoder: Encoder | None = None, require_all: bool = True
+    ) -> NavigationModels:
         """Load the latest model of every kind the navigator needs.
+
+        With ``require_all`` (the experiments, ``tng-studio navigate``) every vertex needs a
+        controller and every edge a recogniser. Without it (the studio) the vertices and edges
+        whose models are missing are left out of the graph the navigator plans on, and
+        :attr:`missing` names them: a goal on a trained trajectory can be reached before the rest
+        of the project is trained.
 
         Raises:
             NavigationError: naming the missing models and the command that trains them.
@@ -138,10 +148,10 @@ class NavigationModels:
             raise NavigationError(f"no trajectory classifier in {project!r}: tng-studio train --project {project} --kind classifier")
         classifier = load_classifier(store, classifiers[-1], encoder.id, size)
         classes = list(classifiers[-1].meta.get("classes", []))
-        missing = sorted(set(names.values()) - set(classes))
-        if missing:
+        unknown = sorted(set(names.values()) - set(classes))
+        if unknown:
             raise NavigationError(
-                f"the classifier knows {', '.join(classes)} but not {', '.join(missing)}: retrain it "
+                f"the classifier knows {', '.join(classes)} but not {', '.join(unknown)}: retrain it "
                 f"(tng-studio train --project {project} --kind classifier)"
             )
         controllers: dict[str, Controller] = {}
@@ -152,21 +162,29 @@ class NavigationModels:
                 untrained.append(t.name)
                 continue
             controllers[t.name] = _controller(store, controller, records[-1], encoder.id, size)
-        if untrained:
+        if untrained and (require_all or not controllers):
             raise NavigationError(
                 f"no {controller} controller for {', '.join(untrained)}: tng-studio train --project {project} --kind {controller}"
             )
+        missing = [f"the {controller} controller of {v}" for v in untrained]
         recognisers: dict[tuple[str, str], Recogniser] = {}
         edges: list[GraphEdge] = []
         graph_edges = store.edges()
         recogniser_models = store.models("recogniser")
-        if graph_edges and not recogniser_models:
+        if graph_edges and not recogniser_models and require_all:
             raise NavigationError(f"no intersection recognisers in {project!r}: tng-studio train --project {project} --kind recogniser")
-        entries = torch.load(store.root / recogniser_models[-1].path, weights_only=True)["entries"] if graph_edges else {}
+        entries = (
+            torch.load(store.root / recogniser_models[-1].path, weights_only=True)["entries"] if graph_edges and recogniser_models else {}
+        )
         for e in graph_edges:
             label = f"{names[e.src]}->{names[e.dst]}"
+            if names[e.src] not in controllers or names[e.dst] not in controllers:
+                continue  # an edge into or out of an untrained vertex cannot be driven (named above)
             if label not in entries:
-                raise NavigationError(f"edge {label} has no trained recogniser: tng-studio train --project {project} --kind recogniser")
+                if require_all:
+                    raise NavigationError(f"edge {label} has no trained recogniser: tng-studio train --project {project} --kind recogniser")
+                missing.append(f"the recogniser of {label}")
+                continue
             rec = Recogniser.from_dict(entries[label]["recogniser"], store.load_image)
             if rec.gate is not None and rec.gate.encoder != encoder.id:
                 raise NavigationError(
@@ -179,7 +197,18 @@ class NavigationModels:
             approach = float(entries[label].get("approach_m", 0.0))
             edges.append(GraphEdge(names[e.src], names[e.dst], float(e.at_m), float(e.entry_m or 0.0), float(e.turn or 0.0), approach))
         memory = {t.name: _memory(store, encoder.id, t.id, t.name) for t in trajectories}
-        return cls(store, encoder, classifier, classes, controllers, controller, recognisers, edges, memory)
+        models = cls(store, encoder, classifier, classes, controllers, controller, recognisers, edges, memory)
+        models.missing = tuple(missing)
+        return models
+
+    def needs(self, vertex: str) -> str | None:
+        """Why a goal on ``vertex`` cannot be driven to with these models, or None."""
+        if vertex in self.controllers:
+            return None
+        return (
+            f"the goal is on {vertex}, whose {self.controller_kind} controller is not trained; "
+            "train it (Train tab: Train what navigation needs)"
+        )
 
     # ---- perception helpers -------------------------------------------------------------------
 

@@ -285,6 +285,10 @@ class Navigator:
             top = ", ".join(f"{v} {m:.2f}" for v, m in sorted(e.vertex_mass.items(), key=lambda kv: -kv[1])[:3])
             self._go(State.LOST, f"lost: not sure where I am (best {e.describe()}; trajectories {top}); drive me along a taught route")
             return STOP
+        if e.vertex not in self.models.controllers:
+            trained = ", ".join(sorted(self.models.controllers))
+            self._go(State.LOST, f"on {e.describe()}, whose controller is not trained: drive me onto {trained}, or train {e.vertex}")
+            return STOP
         past = wrapped_gap(e.at_m - self.goal.at_m, self.localiser.index.lengths[e.vertex])
         if e.vertex == self.goal.vertex and 0.0 <= past <= s.goal_behind_m and self.goal.recogniser.check(p.observation.image).fired:
             self._go(State.ARRIVED, f"arrived: localised {past:.1f} m past the goal on {e.vertex}, and the goal is recognised")

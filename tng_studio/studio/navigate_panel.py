@@ -24,6 +24,7 @@ import html
 import io
 import logging
 import math
+import re
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -222,7 +223,8 @@ class ModelCache:
         started = time.perf_counter()
         if self._encoder is None:
             self._encoder = load_encoder()
-        models = NavigationModels.load(self.store, controller=kind, encoder=self._encoder)  # type: ignore[arg-type]
+        # The studio drives to a goal as soon as the models its plan needs exist (the rest may still be training).
+        models = NavigationModels.load(self.store, controller=kind, encoder=self._encoder, require_all=False)  # type: ignore[arg-type]
         self.last_load_s = time.perf_counter() - started
         self._cached = {kind: (state, models)}  # one set in memory at a time
         return models
@@ -318,6 +320,15 @@ class NavSession:
 
 
 # ---- drawing -----------------------------------------------------------------------------------
+
+
+_CLI_TRAIN = re.compile(r"\(?tng-studio train --project \S+(?: --kind \w+)?(?: --trajectory \S+)?\)?")
+
+
+def in_studio_words(message: str) -> str:
+    """A refusal written for the command line, for the studio: the training commands it names are
+    the Train tab's button here."""
+    return _CLI_TRAIN.sub("train it in the Train tab (Train what navigation needs)", message)
 
 
 def _b64_file(path: Any) -> str:
@@ -778,6 +789,7 @@ class NavigatePanel:
         self._worker.submit(self._prepare, choice, kind, generation, client_id, client)
 
     def _prepare(self, choice: GoalChoice, kind: str, generation: int, client_id: int, client: viser.ClientHandle | None) -> None:
+        from tng_studio.navigation.bundle import NavigationError
         from tng_studio.navigation.navigator import Navigator
 
         note = None
@@ -789,9 +801,10 @@ class NavigatePanel:
                 )
             models = self._cache.get(kind)
             if self._cache.last_load_s is not None:
+                untrained = f"; not trained yet: {html.escape(', '.join(models.missing))}" if models.missing else ""
                 self._models_note = (
                     f'<div class="sub">models: {kind}, {len(models.controllers)} vertices, {len(models.edges)} edges '
-                    f"(loaded in {self._cache.last_load_s:.1f} s)</div>"
+                    f"(loaded in {self._cache.last_load_s:.1f} s){untrained}</div>"
                 )
             if note is not None:
                 note.body = f"Placing the goal: {choice.title}…"
@@ -801,6 +814,9 @@ class NavigatePanel:
             image = choice.load(self._cache.store)
             started = time.perf_counter()
             goal = models.goal(image)
+            refused = models.needs(goal.vertex)
+            if refused is not None:
+                raise NavigationError(f"{refused}. Not trained yet: {', '.join(models.missing)}")
             log.info("goal placed in %.1f s: %s", time.perf_counter() - started, goal.describe())
             with self._lock:
                 if generation != self._generation:
@@ -830,7 +846,7 @@ class NavigatePanel:
         with self._lock:
             if generation == self._generation:
                 self._preparing = ""
-        notify(client, "Navigate: goal refused", message, "red", 20)
+        notify(client, "Navigate: goal refused", in_studio_words(message), "red", 20)
 
     def _end(self, reason: str, quiet: bool = False) -> None:
         """Stop the current session (if any) and any goal being prepared."""
