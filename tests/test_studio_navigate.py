@@ -64,6 +64,8 @@ def test_click_a_frame_of_l1_and_the_robot_gets_there_with_a_take_over(ui: Studi
 
     t0 = time.monotonic()
     strip.nth(k).click()
+    wait_for(lambda: studio.loop.state.command.v > 0.05, 120, "the robot to move")
+    print(f"[{time.monotonic() - t0:.1f} s] first motion after the click (models loaded, goal placed, localised)")
     wait_for(lambda: "follow" in ui.nav("states").split(","), 90, "the navigator to localise and follow")
     print(f"[{time.monotonic() - t0:.1f} s] following")
     states = ui.nav("states").split(",")

@@ -10,6 +10,7 @@ goal recogniser ``r`` calibrated on the recording around that place.
 
 from __future__ import annotations
 
+import hashlib
 from dataclasses import dataclass, field
 from typing import Any, Literal, TypeVar
 
@@ -43,6 +44,7 @@ GOAL_CANDIDATE_PROBABILITY = 0.05  # trajectories this likely by g are searched 
 GOAL_CORNER_M = 2.0  # how far past the goal's place the recording's turn is measured (Goal.turn_after)
 APPROACH_REPLAY_M = 6.0  # how far before a place the recording is replayed to learn where its recogniser fires
 CONFIRM_FRAMES = 2  # consecutive fires that recognise a place (as the navigator and the offline metrics)
+GOALS_CACHED = 64  # placed goals kept per set of models (a goal is a few snapshots' keypoints)
 FRAME_FEATURES_CACHED = 30_000  # recorded frames whose keypoints are kept between goals (about 8 KB each)
 
 
@@ -116,6 +118,7 @@ class NavigationModels:
     memory: dict[str, Memory]
     _frame_features: dict[tuple[str, FeatureSettings], Features] = field(default_factory=dict, repr=False)
     _places: dict[float, Any] = field(default_factory=dict, repr=False)
+    _goals: dict[str, Goal] = field(default_factory=dict, repr=False)
 
     @property
     def lengths(self) -> dict[str, float]:
@@ -249,6 +252,21 @@ class NavigationModels:
         return float(m.at_m[int(np.argmax(score))])
 
     def goal(self, image: np.ndarray) -> Goal:
+        """Target vertex, place and recogniser for a goal image, placed once per image (a goal clicked
+        again is sent at once; placing one reads hundreds of recorded frames).
+
+        See :meth:`place_goal`."""
+        check_goal_image(image, self.encoder.input_size)
+        key = hashlib.sha1(np.ascontiguousarray(image).tobytes()).hexdigest()
+        found = self._goals.get(key)
+        if found is None:
+            found = self.place_goal(image)
+            if len(self._goals) >= GOALS_CACHED:
+                self._goals.pop(next(iter(self._goals)))
+            self._goals[key] = found
+        return found
+
+    def place_goal(self, image: np.ndarray) -> Goal:
         """Target vertex, place and recogniser for a goal image.
 
         g names the likely trajectories; where routes share a corridor it may prefer one that only
