@@ -1,6 +1,8 @@
-"""The scripted expert drives every route of both bundled worlds without touching anything."""
+"""The scripted expert drives every route of every bundled world without touching anything."""
 
 from __future__ import annotations
+
+from collections.abc import Iterator
 
 import pytest
 
@@ -8,28 +10,42 @@ from sim.expert import Expert, HumanNoise
 from sim.sim import Sim, SimConfig
 from sim.world import bundled_worlds, load_world
 
-ROUTES = [(w, r.name) for w in ("office", "loops") if w in bundled_worlds() for r in load_world(w).routes]
+ROUTES = [(w, r.name) for w in bundled_worlds() for r in load_world(w).routes]
+
+
+@pytest.fixture(scope="module")
+def world_sim() -> Iterator[dict[str, Sim]]:
+    """One Sim per world, reused by its routes (building one costs about a second; the routes are
+    parametrised world by world, so only one is open at a time)."""
+    open_sims: dict[str, Sim] = {}
+    yield open_sims
+    for sim in open_sims.values():
+        sim.close()
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize(("world_name", "route_name"), ROUTES)
-def test_expert_drives_a_full_lap_with_no_collision_and_clearance(world_name: str, route_name: str) -> None:
-    world = load_world(world_name)
-    route = world.route(route_name)
-    with Sim(world, SimConfig(render=False)) as sim:
-        sim.reset(0, route.name)
-        expert = Expert(route)
-        expert.reset(sim.pose)
-        min_clearance, collisions, steps = float("inf"), 0, 0
-        while expert.progress < expert.line.length and steps < 5000:
-            sim.step(expert.act(sim.pose, sim.dt))
-            truth = sim.truth
-            min_clearance = min(min_clearance, truth.clearance)
-            collisions += truth.collision
-            steps += 1
-        assert expert.progress >= expert.line.length, f"lap not finished in {steps} steps"
-        assert collisions == 0
-        assert min_clearance >= 0.25, min_clearance
+def test_expert_drives_a_full_lap_with_no_collision_and_clearance(world_name: str, route_name: str, world_sim: dict[str, Sim]) -> None:
+    if world_name not in world_sim:
+        for other in world_sim.values():
+            other.close()
+        world_sim.clear()
+        world_sim[world_name] = Sim(load_world(world_name), SimConfig(render=False))
+    sim = world_sim[world_name]
+    route = sim.world.route(route_name)
+    sim.reset(0, route.name)
+    expert = Expert(route)
+    expert.reset(sim.pose)
+    min_clearance, collisions, steps = float("inf"), 0, 0
+    while expert.progress < expert.line.length and steps < 5000:
+        sim.step(expert.act(sim.pose, sim.dt))
+        collisions += sim.collision
+        if steps % 2 == 0:  # every 0.2 s (0.14 m at 0.7 m/s): half the cost of the clearance, the same minimum within 0.02 m
+            min_clearance = min(min_clearance, sim.clearance(sim.pose))
+        steps += 1
+    assert expert.progress >= expert.line.length, f"lap not finished in {steps} steps"
+    assert collisions == 0
+    assert min_clearance >= 0.25, min_clearance
 
 
 def test_noisy_expert_deviates_but_stays_safe(office) -> None:  # type: ignore[no-untyped-def]

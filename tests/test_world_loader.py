@@ -31,8 +31,8 @@ MINIMAL: dict[str, Any] = {
 }
 
 
-def test_bundled_worlds_are_office_and_loops() -> None:
-    assert {"office", "loops"} <= set(bundled_worlds())
+def test_bundled_worlds_are_office_loops_ward_and_lab() -> None:
+    assert {"office", "loops", "ward", "lab"} <= set(bundled_worlds())
 
 
 @pytest.mark.parametrize("name", bundled_worlds())
@@ -47,6 +47,35 @@ def test_office_matches_its_brief(office) -> None:  # type: ignore[no-untyped-de
     assert max(xs) - min(xs) >= 40 and max(ys) - min(ys) >= 30
     assert [r.name for r in office.routes] == ["T1", "T2", "T3", "T4", "T5"]
     assert office.doors and office.posters and office.signs and office.openings and office.props
+
+
+@pytest.mark.parametrize(("name", "routes"), [("ward", ["W1", "W2", "W3", "W4"]), ("lab", ["B1", "B2", "B3", "B4", "B5"])])
+def test_evaluation_worlds_match_their_brief(name: str, routes: list[str]) -> None:
+    """ward and lab (issue 26): closed routes of 40-110 m, right and left turns, a pair of routes
+    that meets more than once, every route reachable from every other, people and a description."""
+    from collections import Counter
+
+    import networkx as nx
+
+    from sim.geometry import Polyline, wrap_angle
+    from tng_studio.teach import route_meetings
+
+    world = load_world(name)
+    assert [r.name for r in world.routes] == routes
+    assert world.description and world.pedestrians and world.doors and world.posters and world.signs and world.props
+    turns = []
+    for r in world.routes:
+        assert r.closed
+        assert 40.0 <= Polyline.of(r.waypoints, True).length <= 110.0, r.name
+        p = r.waypoints
+        for i in range(len(p)):
+            (ax, ay), (bx, by), (cx, cy) = p[i - 1], p[i], p[(i + 1) % len(p)]
+            turns.append(wrap_angle(math.atan2(cy - by, cx - bx) - math.atan2(by - ay, bx - ax)))
+    assert any(t < -0.5 for t in turns) and any(t > 0.5 for t in turns)  # right and left turns
+    meetings = Counter((m.src, m.dst) for m in route_meetings(world))
+    assert max(meetings.values()) >= 2
+    graph = nx.DiGraph(list(meetings))
+    assert set(graph.nodes) == set(routes) and nx.is_strongly_connected(graph)
 
 
 def test_loops_has_four_closed_routes(loops) -> None:  # type: ignore[no-untyped-def]
