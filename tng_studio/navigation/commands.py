@@ -163,6 +163,13 @@ def _experiment(args: argparse.Namespace) -> int:
     )
     from tng_studio.projects import open_project
 
+    if args.worlds is not None:
+        return _experiment_worlds(args)
+    if args.projects is not None:
+        raise UsageError("experiment: --projects pairs projects with --worlds; give --worlds too (e.g. --worlds office,ward,lab)")
+    if args.project is None:
+        also = " or --worlds A,B,C (one project per world)" if args.which == "navigation" else ""
+        raise UsageError(f"experiment {args.which}: give --project NAME (a trained project){also}")
     with open_project(args.project) as store:
         if args.which == "navigation":
             pairs = _pairs(args.pairs) if args.pairs else navigation_pairs(store, args.quick)
@@ -185,10 +192,50 @@ def _experiment(args: argparse.Namespace) -> int:
     return 0
 
 
+def _experiment_worlds(args: argparse.Namespace) -> int:
+    from tng_studio.navigation.experiments import NavigationExperiment, run_navigation_worlds, world_projects, worlds_table
+    from tng_studio.projects import projects_dir
+
+    if args.which != "navigation":
+        raise UsageError(f"experiment {args.which}: --worlds runs the navigation experiment; use --project NAME for {args.which}")
+    if args.project is not None:
+        raise UsageError("experiment navigation: give --project NAME (one project) or --worlds A,B,C (one project per world), not both")
+    if args.pairs:
+        raise UsageError(
+            "experiment navigation: --pairs names the trajectories of one project; with --worlds every ordered pair of each world "
+            "runs (--quick: three per world)"
+        )
+    root = projects_dir()
+    pairs = world_projects(args.worlds, args.projects, root)
+    print("worlds: " + ", ".join(f"{world} (project {project})" for world, project in pairs))
+    folder, data = run_navigation_worlds(pairs, root, NavigationExperiment(seed=args.seed, variation=args.variation), args.quick)
+    print("\n".join(worlds_table(data)))
+    print(f"report: {folder / 'report.md'}")
+    return 0
+
+
+WORLDS_HELP = (
+    "navigation: Table 2 on one trained project per bundled world, e.g. --worlds office,ward,lab, one world after another "
+    "(each world's report goes to its project's runs/), then one table across them (success, mean PA, worst pair, median "
+    "goal error per world and overall) in runs/ of the projects folder ($TNG_PROJECTS, default projects/). A world's project "
+    "is the one project there whose database names that world; with several, name them with --projects"
+)
+
+
 def add_experiment_parser(sub: Any) -> None:
     ex = sub.add_parser("experiment", help="the paper's experiments in simulation (Table 1: controllers, Table 2: navigation)")
     ex.add_argument("which", choices=["controllers", "navigation"])
-    ex.add_argument("--project", required=True, help="a trained project: of world loops (controllers) or office (navigation)")
+    ex.add_argument(
+        "--project",
+        help="a trained project: of world loops (controllers); for navigation any world whose trajectories are its routes "
+        "(record --all makes them), the paper's on office",
+    )
+    ex.add_argument("--worlds", metavar="A,B,C", help=WORLDS_HELP)
+    ex.add_argument(
+        "--projects",
+        metavar="P,Q,R",
+        help="with --worlds: the project of each world, in the same order (e.g. office3q,ward3q,lab3q); default: found by world",
+    )
     ex.add_argument("--seed", type=int, default=0)
     ex.add_argument("--quick", action="store_true", help="a few episodes only (minutes), for the test suite")
     ex.add_argument("--laps", type=int, default=10, help="controllers: laps per loop, controller and condition")

@@ -3,9 +3,10 @@
 * ``tng-studio experiment controllers`` — Table 1: each controller kind on every loop of ``loops``,
   laps with the safety driver, percentage autonomy before and after the "four weeks later"
   variation.
-* ``tng-studio experiment navigation`` — Table 2: every ordered pair of trajectories of ``office``,
-  from a random pose on the source route to a goal image rendered fresh at a random pose on the
-  target route, under the "workday" variation (pedestrians). Both poses are on straight stretches,
+* ``tng-studio experiment navigation`` — Table 2: every ordered pair of trajectories of a project
+  (the paper's on ``office``; any world whose trajectories are its routes, as ``record --all``
+  makes them), from a random pose on the source route to a goal image rendered fresh at a random
+  pose on the target route, under the "workday" variation (pedestrians). Both poses are on straight stretches,
   clear of furniture, and the goal's view has the keypoints a recogniser needs twice over, as an
   operator's pick would (a start at a corner or against a chair was a take-over before the robot
   moved; a goal facing a blank wall was refused).
@@ -13,17 +14,20 @@
 Each run writes ``<project>/runs/<experiment>-<seed>-<time>/``: ``results.json`` (every episode,
 every setting, the seed, the code version), ``report.md`` (tables beside the paper's numbers),
 ``pa.png`` (heatmap) and ``map.png`` (each episode's driven path, coloured by who drove).
+``experiment navigation --worlds`` runs Table 2 on one project per world and adds one table across
+the worlds (:func:`run_navigation_worlds`), in ``$TNG_PROJECTS/runs/``.
 """
 
 from __future__ import annotations
 
 import json
 import math
+import sqlite3
 import statistics
 import subprocess
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -34,12 +38,13 @@ from sim.sim import Sim, SimConfig
 from sim.topdown import PathOverlay, render_map, save_png
 from sim.variations import apply_variation
 from sim.world import Pose2D, World
+from tng_studio.errors import TngError, UsageError
 from tng_studio.learning.recogniser import RecogniserSettings, describe
 from tng_studio.navigation.bundle import NavigationError, NavigationModels
 from tng_studio.navigation.episode import EpisodeResult, EpisodeSettings, EpisodeSpec, draw_place, run_episode
 from tng_studio.navigation.navigator import NavigatorSettings
 from tng_studio.navigation.safety import SafetySettings
-from tng_studio.store import ProjectStore
+from tng_studio.store import ProjectStore, validate_project_name
 
 PAPER_TABLE_2 = {"mean_pa": 96.3, "worst_pa": 92.1}
 PAPER_TABLE_1 = {  # route: (regression before, after, detection before, after)
@@ -88,11 +93,23 @@ def run_navigation(
     safety: SafetySettings | None = None,
 ) -> tuple[Path, dict[str, Any]]:
     """Table 2 on ``store``'s trained models. Returns the run folder and the summary."""
+    folder, summary, _ = _run_navigation(store, experiment, progress, settings, safety)
+    return folder, summary
+
+
+def _run_navigation(
+    store: ProjectStore,
+    experiment: NavigationExperiment,
+    progress: Callable[[str], None],
+    settings: EpisodeSettings | None,
+    safety: SafetySettings | None,
+) -> tuple[Path, dict[str, Any], list[EpisodeResult]]:
     from sim.world import load_world
 
     settings = settings or EpisodeSettings()
     safety = safety or SafetySettings()
     base = load_world(store.world)
+    check_trajectories_are_routes(store, base)
     world = apply_variation(base, experiment.variation, experiment.seed)
     models = NavigationModels.load(store, controller=experiment.controller)  # type: ignore[arg-type]
     rng = np.random.default_rng(experiment.seed)
@@ -156,7 +173,20 @@ def run_navigation(
     )
     save_png(_episode_map(world, episodes, "navigation episodes: blue autonomous, red safety driver"), str(folder / "map.png"))
     (folder / "report.md").write_text(_navigation_report(data, names, episodes))
-    return folder, summary
+    return folder, summary, episodes
+
+
+def check_trajectories_are_routes(store: ProjectStore, world: World) -> None:
+    """Starts and goals are drawn on the routes named like the trajectories: refuse a project with
+    a trajectory that names no route of its world (taught by hand, or renamed)."""
+    routes = {r.name for r in world.routes}
+    strays = [t.name for t in store.trajectories() if t.name not in routes]
+    if strays:
+        raise NavigationError(
+            f"project {store.name!r}: trajectories {', '.join(strays)} are not routes of world {world.name!r} "
+            f"(its routes: {', '.join(sorted(routes))}); experiment navigation draws starts and goals on the routes named "
+            f"like the trajectories, so record them with `tng-studio record --project {store.name} --world {world.name} --all`"
+        )
 
 
 def _navigation_summary(episodes: Sequence[EpisodeResult]) -> dict[str, Any]:
@@ -222,6 +252,165 @@ def _navigation_report(data: dict[str, Any], names: list[str], episodes: Sequenc
             f"{e.heading_error_deg:.0f} | {len(e.takeovers)} | {e.reason} |"
         )
     lines += ["", "![PA](pa.png)", "", "![map](map.png)", ""]
+    return "\n".join(lines)
+
+
+# ---- Table 2 across worlds -------------------------------------------------------------------------
+
+
+def world_projects(worlds: str, projects: str | None, root: Path) -> list[tuple[str, str]]:
+    """The (world, project) pairs of ``--worlds a,b,c``: with ``projects`` ("p,q,r") paired in
+    order, each checked to be taught in its world; without, each world's one project under
+    ``root``, found by the world its ``project.db`` names. Every refusal is a UsageError naming
+    the option, the value and the fix."""
+    from sim.world import bundled_worlds
+
+    names = [w.strip() for w in worlds.split(",")]
+    known = bundled_worlds()
+    if not any(names) or not all(names):
+        raise UsageError(f"--worlds={worlds!r}: expected bundled world names separated by commas, e.g. --worlds office,ward,lab")
+    for name in names:
+        if name not in known:
+            raise UsageError(f"--worlds: {name!r} is not a bundled world; choose from {', '.join(known)}, e.g. --worlds office,ward,lab")
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:
+        raise UsageError(f"--worlds={worlds!r}: {', '.join(twice)} named twice; name each world once")
+    if projects is not None:
+        given = [p.strip() for p in projects.split(",")]
+        if len(given) != len(names) or not all(given):
+            raise UsageError(
+                f"--projects={projects!r}: expected {len(names)} project names, one per world of --worlds ({', '.join(names)}) "
+                f"in the same order, e.g. --projects {','.join(n + '3q' for n in names)}"
+            )
+        for world, project in zip(names, given, strict=True):
+            if not (root / validate_project_name(project) / "project.db").is_file():
+                raise UsageError(
+                    f"--projects: no project {project!r} in {root}; record one with "
+                    f"`tng-studio record --project {project} --world {world} --all` and train it"
+                )
+            stored = _stored_world(root / project)
+            if stored != world:
+                raise UsageError(
+                    f"--projects: project {project!r} was taught in world {stored!r}, not {world!r}; "
+                    f"list one project per world in the order of --worlds ({', '.join(names)})"
+                )
+        return list(zip(names, given, strict=True))
+    by_world: dict[str, list[str]] = {}
+    for folder in sorted(root.iterdir()) if root.is_dir() else []:
+        if (folder / "project.db").is_file():
+            try:
+                by_world.setdefault(_stored_world(folder), []).append(folder.name)
+            except (TngError, sqlite3.DatabaseError):
+                continue  # not readable: not a candidate (`tng-studio project check` says why)
+    pairs = []
+    for world in names:
+        found = by_world.get(world, [])
+        if len(found) != 1:
+            what = (
+                f"{len(found)} projects of world {world!r} in {root} ({', '.join(found)})"
+                if found
+                else f"no project of world {world!r} in {root}"
+            )
+            raise UsageError(
+                f"--worlds: {what}; name one trained project per world with --projects, in the order of --worlds, "
+                f"e.g. --projects {','.join(n + '3q' for n in names)}"
+            )
+        pairs.append((world, found[0]))
+    return pairs
+
+
+def _stored_world(folder: Path) -> str:
+    with ProjectStore.open(folder, verify=False) as store:
+        return store.world
+
+
+def run_navigation_worlds(
+    pairs: Sequence[tuple[str, str]],
+    root: Path,
+    experiment: NavigationExperiment,
+    quick: bool = False,
+    progress: Callable[[str], None] = print,
+) -> tuple[Path, dict[str, Any]]:
+    """Table 2 on each (world, project) of ``pairs`` in turn (every ordered pair of each project's
+    trajectories; three with ``quick``), each writing its own run folder in its project, then one
+    table across the worlds in ``root/runs/navigation-worlds-seed<N>-<time>/``. Every project is
+    checked (its trajectories are its world's routes, its models load) before the first episode."""
+    for world, project in pairs:
+        with ProjectStore.open(root / project) as store:
+            from sim.world import load_world
+
+            check_trajectories_are_routes(store, load_world(world))
+            NavigationModels.load(store, controller=experiment.controller)  # type: ignore[arg-type]
+    runs: list[dict[str, Any]] = []
+    pooled: list[tuple[str, EpisodeResult]] = []
+    for world, project in pairs:
+        with ProjectStore.open(root / project) as store:
+            chosen = tuple(experiment.pairs) or tuple(navigation_pairs(store, quick))
+            progress(f"== world {world}: project {project}, {len(chosen)} pairs")
+            folder, summary, episodes = _run_navigation(store, replace(experiment, pairs=chosen), progress, None, None)
+        worst = min(episodes, key=lambda e: e.pa) if episodes else None
+        runs.append(
+            {
+                "world": world,
+                "project": project,
+                "run": str(folder),
+                "summary": summary,
+                "worst_pair": f"{worst.spec.start_route}->{worst.spec.goal_route}" if worst else None,
+            }
+        )
+        pooled += [(world, e) for e in episodes]
+    overall = _navigation_summary([e for _, e in pooled])
+    worst_all = min(pooled, key=lambda we: we[1].pa) if pooled else None
+    overall["worst_pair"] = f"{worst_all[0]} {worst_all[1].spec.start_route}->{worst_all[1].spec.goal_route}" if worst_all else None
+    data = {
+        "experiment": "navigation-worlds",
+        "seed": experiment.seed,
+        "code_version": code_version(),
+        "settings": {"experiment": asdict(experiment), "quick": quick},
+        "worlds": runs,
+        "overall": overall,
+    }
+    out = root / "runs" / f"navigation-worlds-seed{experiment.seed}-{time.strftime('%Y%m%d-%H%M%S')}"
+    out.mkdir(parents=True, exist_ok=False)
+    (out / "results.json").write_text(json.dumps(data, indent=1))
+    (out / "report.md").write_text(_worlds_report(data))
+    return out, data
+
+
+def worlds_table(data: dict[str, Any]) -> list[str]:
+    """The table across worlds, as Markdown rows (the report's and the command's)."""
+    rows = [
+        "| world | project | pairs reaching the goal | mean PA | worst pair PA | median goal error |",
+        "|---|---|---|---|---|---|",
+    ]
+    for r in [
+        *data["worlds"],
+        {"world": "**overall**", "project": "", "summary": data["overall"], "worst_pair": data["overall"]["worst_pair"]},
+    ]:
+        s = r["summary"]
+        error = f"{s['median_goal_error_m']} m" if s["median_goal_error_m"] is not None else "—"
+        worst = f"{s['worst_pa']} ({r['worst_pair']})"
+        rows.append(f"| {r['world']} | {r['project']} | {s['success']} / {s['episodes']} | {s['mean_pa']} | {worst} | {error} |")
+    return rows
+
+
+def _worlds_report(data: dict[str, Any]) -> str:
+    e = data["settings"]["experiment"]
+    lines = [
+        f"# Navigation experiment (Table 2) across worlds — seed {data['seed']}, code {data['code_version']}",
+        "",
+        f"Variation `{e['variation']}`, controller `{e['controller']}`; every ordered pair of each project's trajectories"
+        + (" (three per world: --quick)" if data["settings"]["quick"] else "")
+        + f". Overall: over all {data['overall']['episodes']} episodes, each pair of each world once "
+        f"(paper, office only: mean PA {PAPER_TABLE_2['mean_pa']}, worst {PAPER_TABLE_2['worst_pa']}).",
+        "",
+        *worlds_table(data),
+        "",
+        "Each world's own report (PA and distance matrices, episodes, maps):",
+        "",
+        *[f"- {r['world']}: {r['run']}/report.md" for r in data["worlds"]],
+        "",
+    ]
     return "\n".join(lines)
 
 
