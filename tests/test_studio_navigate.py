@@ -236,15 +236,11 @@ def test_a_goal_the_classifier_cannot_place_is_refused_saying_why(ui: StudioPage
     ui.page.locator("#tng-gallery button.tng-goal[data-goal^='upload:']", has_text="grey.png").wait_for()  # kept in the gallery
 
 
-def test_evaluate_refuses_an_experiment_of_another_world_and_shows_a_report(
+def test_evaluate_runs_an_experiment_as_a_process_and_shows_a_report(
     ui: StudioPage, studio: Studio, request: pytest.FixtureRequest
 ) -> None:
     ui.tab("Evaluate")
-    ui.choose("Experiment", "navigation — Table 2 (office world)")
-    ui.click("Run experiment")
-    text = ui.notification("is of world 'loops'")
-    assert "office" in text and "tng-studio serve" in text, text
-    # The one that fits runs as a background process of the CLI, with its progress lines; cancel it.
+    # Navigation runs on any world whose trajectories are its routes; controllers on the loops.
     ui.choose("Experiment", "controllers — Table 1 (loops world)")
     ui.click("Run experiment")
     progress = ui.page.locator("#tng-eval[data-state='running']")
@@ -267,6 +263,22 @@ def test_evaluate_refuses_an_experiment_of_another_world_and_shows_a_report(
     ui.page.get_by_text("PA heatmap").wait_for()
     ui.page.locator("table", has_text="98.7").scroll_into_view_if_needed()
     ui.screenshot("11-evaluate-report")
+
+
+def test_evaluate_refuses_an_experiment_the_project_does_not_fit(tmp_path: Path) -> None:
+    """Table 1 runs on the loops world only; navigation on any world, but only where the trajectories
+    are the world's routes (starts and goals are drawn on them)."""
+    from tng_studio.store import ProjectStore
+    from tng_studio.studio.evaluate_panel import EXPERIMENTS, experiment_command
+
+    by_name = {e.name: e for e in EXPERIMENTS}
+    office = ProjectStore.create(tmp_path / "office-proj", world="office")
+    with pytest.raises(UsageError, match=r"is of world 'office'.*runs in the 'loops' world"):
+        experiment_command(office, by_name["controllers"], quick=True)
+    office.add_trajectory("Newcomer")
+    with pytest.raises(UsageError, match=r"trajectories Newcomer are not routes of world .office.*--world office --all"):
+        experiment_command(office, by_name["navigation"], quick=True)
+    office.close()
 
 
 def test_read_upload_limits_and_fits_the_camera() -> None:

@@ -4,7 +4,8 @@ progress lines, then the report's tables (``report.md`` as markdown) and the PA 
 of driven paths (``pa.png``, ``map.png``). Earlier runs of the project can be shown again.
 
 The experiment is refused before it starts, naming the fix, when the project's world does not fit
-it (Table 1, controllers: the ``loops`` world; Table 2, navigation: ``office``) or models are missing.
+it (Table 1, controllers: the ``loops`` world; navigation: a project whose trajectories are its
+world's routes, as ``record --all`` makes them) or models are missing.
 """
 
 from __future__ import annotations
@@ -37,12 +38,12 @@ RESCAN_S = 2.0  # how often the project's runs/ folder is listed for new reports
 class Experiment:
     name: str  # the CLI's experiment name
     label: str
-    world: str
+    world: str | None  # the world it runs in; None: any world whose trajectories are its routes
     what: str
 
 
 EXPERIMENTS = (
-    Experiment("navigation", "navigation — Table 2 (office world)", "office", "every ordered pair of trajectories, under pedestrians"),
+    Experiment("navigation", "navigation — every pair of trajectories (Table 2)", None, "every ordered pair, under pedestrians"),
     Experiment("controllers", "controllers — Table 1 (loops world)", "loops", "laps of every loop, before and after 'four weeks later'"),
 )
 CONTROLLER_KINDS = ("regression", "detection")
@@ -56,7 +57,16 @@ def experiment_command(store: ProjectStore, experiment: Experiment, quick: bool)
             (naming the train command).
     """
     project = store.name
-    if store.world != experiment.world:
+    if experiment.world is None:
+        from sim.world import load_world
+        from tng_studio.navigation.bundle import NavigationError
+        from tng_studio.navigation.experiments import check_trajectories_are_routes
+
+        try:
+            check_trajectories_are_routes(store, load_world(store.world))
+        except NavigationError as exc:
+            raise UsageError(f"Experiment {experiment.name}: {exc}") from exc
+    elif store.world != experiment.world:
         raise UsageError(
             f"Experiment {experiment.name}: project {project!r} is of world {store.world!r}, and this experiment runs in "
             f"the {experiment.world!r} world; open a project of {experiment.world!r} "
@@ -136,7 +146,7 @@ class EvaluatePanel:
         self._scanned = time.monotonic()
 
         labels = tuple(e.label for e in EXPERIMENTS)
-        default = next((e.label for e in EXPERIMENTS if e.world == studio.store.world), labels[0])
+        default = next((e.label for e in EXPERIMENTS if e.world == studio.store.world), labels[0])  # else navigation
         self.experiment = gui.add_dropdown("Experiment", labels, initial_value=default)
         self.quick = gui.add_checkbox("Quick (a few episodes: minutes)", initial_value=True)
         self.run_btn = gui.add_button("Run experiment", icon=viser.Icon.PLAYER_PLAY, color="green")
