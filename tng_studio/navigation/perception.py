@@ -35,11 +35,11 @@ class PerceptionSettings:
     # walls' corners across most of the view.
     wheels_turned_m: float = 0.5
     stuck_max_s: float = 10.0
-    view_change: float = 1.5
+    view_change: float = 1.0
     # ...and that for this long without a break: driving along a plain stretch the view can change
-    # that little for a moment (at most 1.6 s on the office recordings), pressed against a wall it
-    # does not change at all.
-    still_confirm_s: float = 2.5
+    # that little for a moment (at most 0.5 s in 14 routes of three buildings), pressed against a
+    # wall it does not change at all.
+    still_confirm_s: float = 1.5
     # Turning in place faster than this (rad/s, with under 0.1 m/s forward) the camera sweeps
     # between corridors: the localiser does not weigh those views.
     turning_rate: float = 0.35
