@@ -272,3 +272,77 @@ def test_a_version_3_project_gains_pass_odometry_origins_and_the_track(tmp_path:
         assert [t.distance for t in track] == [1.0, 1.1] and track[0].gt == (3.0, 4.0, 0.1) and track[1].image is None
         assert track[0].image and store.load_image(track[0].image).shape == (120, 160, 3)
         assert store.track("0123abcd0123abcd", lo=1.05) == track[1:]
+
+
+def test_a_mark_is_undone_whole_in_one_transaction_and_made_again(store: ProjectStore) -> None:
+    a, b = record(store, "A", frames=12), record(store, "B", frames=12)
+    # B marks the crossing toward A first: the edge B -> A, with its turn.
+    snap_b, _ = store.add_mark("intersection", "B", store.frames(b)[-3:], edge_to="A", turn=-1.57)
+    # Then A marks it toward B: its edge A -> B is created and enters B where B marked it; B -> A
+    # learns where it enters A (here). That is the whole mark: three rows and a field of another edge.
+    before = store.revision()
+    snap, change = store.add_mark("intersection", "A", store.frames(a)[4:7], edge_to="B", turn=1.57)
+    assert store.revision() == before + 1  # one transaction
+    ab, ba = store.edge("A", "B"), store.edge("B", "A")
+    assert change.edge_created and change.edge_id == ab.id == snap.edge_id
+    assert (ab.at_m, ab.entry_m, ab.turn) == (pytest.approx(0.25), pytest.approx(snap_b.at_m), pytest.approx(1.57))
+    assert ba.entry_m == pytest.approx(0.25)
+
+    assert store.undo_mark(change)
+    assert store.revision() == before + 2  # one transaction again
+    assert [s.id for s in store.snapshots()] == [snap_b.id]
+    with pytest.raises(StoreError, match="edge A -> B: not in the graph"):
+        store.edge("A", "B")  # gone with the mark that created it: no edge without a snapshot is left behind
+    assert store.edge("B", "A").entry_m is None and store.edge("B", "A").turn == pytest.approx(-1.57)
+    assert store.validate().edges_without_snapshots == ()
+    assert not store.undo_mark(change)  # twice: nothing left to take back
+
+    again, _ = store.add_mark("intersection", "A", store.frames(a)[4:7], edge_to="B", turn=1.57)  # redo: the same request
+    assert [i.frame_id for i in again.images] == [i.frame_id for i in snap.images]
+    assert (store.edge("A", "B").at_m, store.edge("B", "A").entry_m) == (pytest.approx(0.25), pytest.approx(0.25))
+
+
+def test_undoing_a_second_mark_keeps_the_edge_and_what_the_first_told_it(store: ProjectStore) -> None:
+    a1, a2 = record(store, "A", frames=12), record(store, "A", frames=12)
+    record(store, "B")
+    first, _ = store.add_mark("intersection", "A", store.frames(a1)[4:7], edge_to="B", turn=1.57)
+    _, second = store.add_mark("intersection", "A", store.frames(a2)[6:9], edge_to="B", turn=0.0)
+    assert not second.edge_created and second.filled == ()  # the edge knew its place and turn already
+    store.undo_mark(second)
+    e = store.edge("A", "B")
+    assert [s.id for s in store.snapshots()] == [first.id] and (e.at_m, e.turn) == (pytest.approx(0.25), pytest.approx(1.57))
+    # An edge the mark created, that another snapshot joined since, stays with what it knows.
+    record(store, "C")
+    _, made = store.add_mark("intersection", "A", store.frames(a1)[4:7], edge_to="C", turn=1.57)
+    store.add_snapshot("intersection", "A", frames=store.frames(a2)[:2], edge_to="C")
+    store.undo_mark(made)
+    assert store.edge("A", "C").turn == pytest.approx(1.57) and len(store.snapshots(edge=("A", "C"))) == 1
+
+
+def test_a_mark_on_frames_of_a_discarded_pass_is_refused_and_changes_nothing(store: ProjectStore) -> None:
+    a = record(store, "A", frames=6)
+    record(store, "B")
+    frames = store.frames(a)[-3:]
+    store.discard_pass(a)
+    before = store.revision()
+    with pytest.raises(StoreError, match="no longer in the project"):
+        store.add_mark("intersection", "A", frames, edge_to="B", turn=0.0)
+    assert store.revision() == before and store.edges() == [] and store.snapshots() == []
+
+
+def test_the_revision_counts_changes_readers_show_in_any_connection_not_streamed_frames(store: ProjectStore) -> None:
+    with ProjectStore.open(store.root) as other:  # a job's own connection, say
+        r0 = other.revision()
+        store.add_trajectory("A")
+        assert other.revision() == r0 + 1
+        p = store.start_pass("A", "operator")
+        r1 = other.revision()
+        for k in range(4):  # frames stream in at 10 Hz while recording: read live, not as a change
+            store.add_frame(p.id, image(k), 0.1 * k, 0.5, 0.0, (0.05 * k, 0.0, 0.0, 0.05 * k), "operator")
+        job = store.add_job("regression", {"trajectory": "A"})
+        store.add_job_event(job.id, 0.5, 1, 0.1)
+        store.update_job(job.id, pid=123)
+        assert other.revision() == r1 + 1  # the job queued; its progress and pid are not changes
+        store.finish_pass(p.id)
+        assert store.set_job_status_if(job.id, ["queued"], "running") and not store.set_job_status_if(job.id, ["queued"], "done")
+        assert other.revision() == r1 + 3

@@ -4,6 +4,8 @@ recording with a clear message and keeps what was recorded."""
 
 from __future__ import annotations
 
+import itertools
+import math
 import os
 import resource
 import signal
@@ -19,7 +21,7 @@ import pytest
 from sim.sim import Command, Sim, SimConfig
 from sim.world import World
 from tng_studio.store import ProjectStore
-from tng_studio.teach import TeachError, TeachingService, route_meetings
+from tng_studio.teach import KEEP_MOVE_M, KEEP_TURN, TeachError, TeachingService, route_meetings
 
 
 def cli(*args: str, projects: Path, **kw) -> subprocess.Popen:  # type: ignore[no-untyped-def, type-arg]
@@ -47,7 +49,8 @@ def test_teach_a_pass_mark_undo_and_discard(office: World, tmp_path: Path) -> No
         inter = service.mark_intersection("B")
         goal = service.mark_goal("end of corridor")
         assert len(inter.images) == 3 and store.edge("A", "B").id == inter.edge_id
-        assert service.undo_last_mark() == goal
+        undone = service.undo_last_mark()
+        assert undone is not None and undone.snapshot == goal and undone.removed_edge is None
         assert [s.id for s in store.snapshots()] == [inter.id]
         done = service.stop_pass()
         assert done.frame_count == 12 and done.status == "complete" and done.distance > 0.5
@@ -62,6 +65,59 @@ def test_teach_a_pass_mark_undo_and_discard(office: World, tmp_path: Path) -> No
         with pytest.raises(TeachError, match="already recording"):
             service.start_pass("A")
             service.start_pass("A")
+
+
+def test_undo_takes_the_whole_mark_back_and_redo_makes_it_again(office: World, tmp_path: Path) -> None:
+    with ProjectStore.create(tmp_path / "undo", "office") as store, Sim(office) as sim:
+        service = TeachingService(store, sim)
+        service.last_observation = sim.reset(0, "T1")
+        store.add_trajectory("B")
+        service.start_pass("A")
+        for _ in range(12):
+            service.step(Command(0.6, 0.0))
+        inter = service.mark_intersection("B", turn=math.pi / 2)
+        assert store.edge("A", "B").turn == pytest.approx(math.pi / 2)
+        undone = service.undo_last_mark()
+        assert undone is not None and undone.snapshot == inter and undone.removed_edge == ("A", "B")
+        assert store.edges() == [] and store.snapshots() == []  # no edge without a snapshot is left
+        assert service.undo_last_mark() is None
+        redone = service.redo_mark()
+        assert redone is not None and redone.edge == ("A", "B")
+        assert [i.frame_id for i in redone.snapshot.images] == [i.frame_id for i in inter.images]
+        assert store.edge("A", "B").turn == pytest.approx(math.pi / 2) and service.redo_mark() is None
+        service.undo_last_mark()
+        service.mark_goal("here")  # a new mark: what was undone before it cannot be redone
+        assert service.redo_mark() is None and [s.kind for s in store.snapshots()] == ["goal"]
+        service.stop_pass()
+
+
+def test_standing_still_records_no_frames_and_driving_slowly_records_every_one(office: World, tmp_path: Path) -> None:
+    with ProjectStore.create(tmp_path / "still", "office") as store, Sim(office) as sim:
+        service = TeachingService(store, sim)
+        service.last_observation = sim.reset(0, "T1")
+        p = service.start_pass("A")
+        for _ in range(20):  # the operator looks around before driving
+            service.step(Command(0.0, 0.0))
+        assert store.get_pass(p.id).frame_count == 1  # the view at the start, once
+        for _ in range(10):  # the slowest settings: 0.1 m/s, then 0.2 rad/s in place
+            service.step(Command(0.1, 0.0))
+        for _ in range(10):
+            service.step(Command(0.0, 0.2))
+        # Every step's view but the first, which was still the view at rest (a frame records the view a command was chosen on).
+        assert store.get_pass(p.id).frame_count == 1 + 19
+        for _ in range(30):  # stopped (the robot brakes within a few steps), then stands still
+            service.step(Command(0.0, 0.0))
+        stopped = store.get_pass(p.id).frame_count
+        assert stopped <= 20 + 4
+        service.step(Command(0.0, 0.0))
+        assert store.get_pass(p.id).frame_count == stopped
+        done = service.stop_pass()
+        frames = store.frames(done.id)
+        moved = [
+            max(b.odom_distance - a.odom_distance, abs(math.remainder(b.odom_theta - a.odom_theta, math.tau)))
+            for a, b in itertools.pairwise(frames)
+        ]
+        assert min(moved) >= min(KEEP_MOVE_M, KEEP_TURN)
 
 
 def test_office_routes_meet_in_a_strongly_connected_graph(office: World) -> None:

@@ -282,22 +282,40 @@ def _train(args: argparse.Namespace) -> int:
     from tng_studio.jobs import JobRunner
     from tng_studio.progress import progress_bar
     from tng_studio.projects import open_project, project_path
+    from tng_studio.training_plan import navigation_plan
 
-    kinds = list(TRAIN_KINDS) if args.kind == "all" else [args.kind]
+    def controller_job(kind: str, name: str) -> tuple[str, dict[str, object]]:
+        if args.dagger > 0:
+            dagger_kind = "dagger" if kind == "regression" else "detection_dagger"
+            return dagger_kind, {"trajectory": name, "backend": args.backend, "settings": {"iterations": args.dagger}}
+        return kind, {"trajectory": name, "backend": args.backend}
+
+    plan: list[tuple[str, dict[str, object]]] = []
     with open_project(args.project) as store:
         names = [t.name for t in store.trajectories()]
         if args.trajectory:
             store.trajectory(args.trajectory)
             names = [args.trajectory]
-    plan: list[tuple[str, dict[str, object]]] = []
-    for kind in kinds:
-        if kind in ("classifier", "recogniser"):
-            plan.append((kind, {"backend": args.backend}))
-        elif args.dagger > 0:
-            dagger_kind = "dagger" if kind == "regression" else "detection_dagger"
-            plan += [(dagger_kind, {"trajectory": n, "backend": args.backend, "settings": {"iterations": args.dagger}}) for n in names]
-        else:
-            plan += [(kind, {"trajectory": n, "backend": args.backend}) for n in names]
+        if args.kind == "navigation":
+            if args.trajectory:
+                raise UsageError("--trajectory: --kind navigation trains what every trajectory needs; give --kind regression or detection")
+            needed = navigation_plan(store, (args.controller,))
+            for p in needed.jobs:
+                t = p.params.get("trajectory")
+                plan.append(controller_job(p.kind, str(t)) if t else (p.kind, {"backend": args.backend}))
+            for line in needed.blocked:
+                print(f"not trained: {line}")
+            if needed.current:
+                print(f"up to date: {', '.join(needed.current)}")
+            if not plan:
+                print("nothing to train" + ("" if needed.blocked else ": everything navigation needs is up to date"))
+                return 1 if needed.blocked else 0
+    if args.kind != "navigation":
+        # The navigation plan's order: the classifier, then each trajectory's controllers, then the recognisers.
+        kinds = list(TRAIN_KINDS) if args.kind == "all" else [args.kind]
+        plan += [("classifier", {"backend": args.backend})] if "classifier" in kinds else []
+        plan += [controller_job(k, n) for n in names for k in kinds if k in ("regression", "detection")]
+        plan += [("recogniser", {"backend": args.backend})] if "recogniser" in kinds else []
     runner = JobRunner(project_path(args.project))
     failed = 0
     try:
@@ -529,7 +547,14 @@ def build_parser() -> argparse.ArgumentParser:
 
     tr = sub.add_parser("train", help="train models in background job processes, with progress")
     tr.add_argument("--project", required=True)
-    tr.add_argument("--kind", default="all", choices=[*TRAIN_KINDS, "all"])
+    tr.add_argument(
+        "--kind",
+        default="navigation",
+        choices=["navigation", *TRAIN_KINDS, "all"],
+        help="navigation (default): what navigation needs and is missing or older than its data (the classifier, a "
+        "--controller per trajectory, the recognisers), in that order; all: every kind, trained again",
+    )
+    tr.add_argument("--controller", default="regression", choices=["regression", "detection"], help="with --kind navigation")
     tr.add_argument("--trajectory", help="only this trajectory's controller")
     tr.add_argument("--backend", default="auto", choices=["auto", "onnx", "torch"], help="encoder runtime")
     tr.add_argument("--dagger", type=int, default=0, help="DAgger iterations for the controllers (simulator worlds)")

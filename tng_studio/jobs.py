@@ -210,6 +210,15 @@ class JobRunner:
         self.poll()
         return self.status(job_id)
 
+    def cancel_all(self) -> list[Job]:
+        """Cancel every job this runner submitted that has not ended: the queued ones first (so
+        that none of them starts when the running one stops), then the running one. Returns them."""
+        with self._lock, self._store() as store:
+            mine = [j for j in store.jobs() if j.id in self._submitted and j.status in ("queued", "running")]
+            for job in sorted(mine, key=lambda j: j.status != "queued"):
+                self.cancel(job.id)
+            return [store.job(j.id) for j in mine]
+
     def poll(self) -> None:
         """Reap finished processes, kill ones that ignore a cancel, start queued jobs."""
         with self._store() as store:

@@ -1,8 +1,11 @@
 """The teaching service: the one loop that drives the simulator while a trajectory is taught and
-writes what the robot sees into the project. The CLI uses it now; the studio drives it later.
+writes what the robot sees into the project (the CLI's recorder and the studio's simulator thread).
 
 Operations: start and stop a pass of a (new or existing) trajectory, record steps, mark an
-intersection toward another trajectory, mark a goal, undo the last mark, discard a pass.
+intersection toward another trajectory, mark a goal, undo the last mark and redo it, discard a pass.
+
+A pass keeps a frame only once the robot has moved or turned a little since the last one it kept
+(:data:`KEEP_MOVE_M`, :data:`KEEP_TURN`): standing still records nothing.
 """
 
 from __future__ import annotations
@@ -19,9 +22,9 @@ from sim.expert import Expert, HumanNoise
 from sim.geometry import Polyline, wrap_angle
 from sim.sim import Command, Observation, Sim
 from sim.world import Route, World
-from tng_studio.errors import TngError
+from tng_studio.errors import StoreError, TngError
 from tng_studio.jobs import JobContext
-from tng_studio.store import Driver, Frame, Pass, ProjectStore, Snapshot
+from tng_studio.store import Driver, Frame, MarkChange, Pass, ProjectStore, Snapshot, SnapshotKind
 
 SNAPSHOT_FRAMES = 3  # images per mark
 SNAPSHOT_SPACING = 3  # frames between them (0.2 m apart at 0.7 m/s, 10 Hz)
@@ -30,6 +33,14 @@ TRACK_TURN = math.radians(2)  # or this much turning
 LEAD_IN_M = 40.0  # record --continuous: the drive to a route's start follows the route for its last metres
 TRACK_IMAGE_M = 0.5  # and the camera's view every this many metres (it ties the drive to the passes it follows)
 AUTO_MARKED = "auto (simulator route geometry)"
+# A frame is kept only once the robot has moved KEEP_MOVE_M or turned KEEP_TURN (wheel odometry)
+# since the last frame the pass kept. A robot standing still sees one view: its frames would repeat
+# one image with a zero command (which training leaves out anyway) or, pushing against an
+# obstacle, with a command that does nothing, and fill the project with copies. The thresholds are
+# half of what one 10 Hz control step covers at the studio's slowest settings (0.1 m/s, 0.2 rad/s),
+# so driving at any speed keeps every frame, and far above the odometry's drift at rest.
+KEEP_MOVE_M = 0.005
+KEEP_TURN = 0.01  # radians (0.57 degrees)
 
 
 class TeachError(TngError):
@@ -42,6 +53,39 @@ class _Recording:
     odom0: tuple[float, float, float, float]  # odometry at the pass start
     t0: float
     frames: int = 0
+    kept: tuple[float, float] | None = None  # (distance, theta) of the last kept frame, relative to the pass start
+
+
+@dataclass(frozen=True)
+class _MarkRequest:
+    """A mark as it was asked for, to make it again (redo)."""
+
+    kind: SnapshotKind
+    trajectory_id: int
+    frames: tuple[Frame, ...]
+    target_id: int | None
+    turn: float | None
+    entry_m: float | None
+    marked_by: str
+    label: str
+
+
+@dataclass(frozen=True)
+class UndoneMark:
+    """What :meth:`TeachingService.undo_last_mark` took back: the snapshot, and the edge
+    (source, target names) when the mark had created it and it went with it."""
+
+    snapshot: Snapshot
+    removed_edge: tuple[str, str] | None
+
+
+@dataclass(frozen=True)
+class RedoneMark:
+    """What :meth:`TeachingService.redo_mark` made again: the snapshot and, for an intersection,
+    its edge (source, target names)."""
+
+    snapshot: Snapshot
+    edge: tuple[str, str] | None
 
 
 class TeachingService:
@@ -51,7 +95,8 @@ class TeachingService:
         self.store, self.sim = store, sim
         self._recording: _Recording | None = None
         self._recent: deque[Frame] = deque(maxlen=SNAPSHOT_FRAMES * SNAPSHOT_SPACING)
-        self._marks: list[int] = []  # snapshot ids made in this session, for undo
+        self._marks: list[tuple[_MarkRequest, MarkChange]] = []  # marks made in this session, for undo
+        self._undone: list[_MarkRequest] = []  # marks undone, for redo (a new mark clears it)
         self.last_observation: Observation | None = None
         self._tracked: tuple[str, float, float] | None = None  # the last odometry track point: (frame, distance, theta)
         self._track_seen: tuple[str, float] | None = None  # the last one kept with its image: (frame, distance)
@@ -129,7 +174,8 @@ class TeachingService:
                 raise TeachError("nothing to discard: no pass has been recorded")
             pid = passes[-1].id
         result = self.store.discard_pass(pid)
-        self._marks = [m for m in self._marks if self._snapshot_exists(m)]
+        self._marks = [m for m in self._marks if self._snapshot_exists(m[1].snapshot_id)]
+        self._undone = [m for m in self._undone if all(f.pass_id != pid for f in m.frames)]
         return result
 
     # ---- the loop --------------------------------------------------------------------------
@@ -161,8 +207,9 @@ class TeachingService:
         if keep:
             self._track_seen = (frame, o.distance)
 
-    def _record(self, obs: Observation, command: Command, driver: Driver) -> Frame:
-        """Write ``obs`` (the robot's current view; the simulator is still at its pose)."""
+    def _record(self, obs: Observation, command: Command, driver: Driver) -> Frame | None:
+        """Write ``obs`` (the robot's current view; the simulator is still at its pose), unless the
+        robot has not moved or turned since the last kept frame (:data:`KEEP_MOVE_M`); None then."""
         rec = self._recording
         assert rec is not None
         ox, oy, oth, od = rec.odom0
@@ -171,41 +218,96 @@ class TeachingService:
         c, s = math.cos(-oth), math.sin(-oth)
         dx, dy = o.x - ox, o.y - oy
         rel = (c * dx - s * dy, s * dx + c * dy, wrap_angle(o.theta - oth), o.distance - od)
+        if rec.kept is not None and rel[3] - rec.kept[0] < KEEP_MOVE_M and abs(wrap_angle(rel[2] - rec.kept[1])) < KEEP_TURN:
+            return None
         truth = self.sim.pose
         frame = self.store.add_frame(
             rec.pass_.id, obs.image, obs.t - rec.t0, command.v, command.w, rel, driver, (truth.x, truth.y, truth.theta)
         )
         rec.frames += 1
+        rec.kept = (rel[3], rel[2])
         self._recent.append(frame)
         return frame
 
     # ---- marks -----------------------------------------------------------------------------
 
-    def mark_intersection(self, target: str, marked_by: str = "operator") -> Snapshot:
-        """Here, on the trajectory being recorded, ``target`` can be entered: snapshot the last
-        few frames for the edge current -> target."""
+    def mark_intersection(
+        self, target: str, turn: float | None = None, entry_m: float | None = None, marked_by: str = "operator"
+    ) -> Snapshot:
+        """Here, on the trajectory being recorded, ``target`` can be entered: snapshot the last few
+        frames for the edge current -> target, created if missing, with the ``turn`` onto the target
+        (radians, left positive) and where it enters it (``entry_m``; by default where the target
+        marked this crossing back), in one transaction (:meth:`ProjectStore.add_mark`)."""
         rec = self._require_recording("mark an intersection")
         frames = self._snapshot_frames()
-        self.store.trajectory(target)  # a clear error if the target does not exist
-        snap = self.store.add_snapshot("intersection", rec.pass_.trajectory_id, frames=frames, edge_to=target, marked_by=marked_by)
-        self._marks.append(snap.id)
+        target_id = self.store.trajectory(target).id  # a clear error if the target does not exist
+        request = _MarkRequest("intersection", rec.pass_.trajectory_id, tuple(frames), target_id, turn, entry_m, marked_by, "")
+        snap = self._mark(request)
+        self._undone.clear()  # a new mark: what was undone before it is not redone over it
         return snap
 
     def mark_goal(self, label: str = "", marked_by: str = "operator") -> Snapshot:
         rec = self._require_recording("mark a goal")
-        snap = self.store.add_snapshot("goal", rec.pass_.trajectory_id, frames=self._snapshot_frames(), marked_by=marked_by, label=label)
-        self._marks.append(snap.id)
+        request = _MarkRequest("goal", rec.pass_.trajectory_id, tuple(self._snapshot_frames()), None, None, None, marked_by, label)
+        snap = self._mark(request)
+        self._undone.clear()
         return snap
 
-    def undo_last_mark(self) -> Snapshot | None:
-        """Remove the most recent intersection or goal mark of this session; None if there is none."""
+    def _mark(self, request: _MarkRequest) -> Snapshot:
+        snap, change = self.store.add_mark(
+            request.kind,
+            request.trajectory_id,
+            request.frames,
+            edge_to=request.target_id,
+            turn=request.turn,
+            entry_m=request.entry_m,
+            marked_by=request.marked_by,
+            label=request.label,
+        )
+        self._marks.append((request, change))
+        return snap
+
+    def undo_last_mark(self) -> UndoneMark | None:
+        """Take back the most recent mark of this session whole (its snapshot, the edge it created,
+        what it filled in on edges: :meth:`ProjectStore.undo_mark`); None if there is none."""
         while self._marks:
-            sid = self._marks.pop()
-            if self._snapshot_exists(sid):
-                snap = self.store.snapshot(sid)
-                self.store.delete_snapshot(sid)
-                return snap
+            request, change = self._marks.pop()
+            if not self._snapshot_exists(change.snapshot_id):
+                continue  # its pass was discarded, or its edge removed, meanwhile
+            snap = self.store.snapshot(change.snapshot_id)
+            self.store.undo_mark(change)
+            self._undone.append(request)
+            removed = None
+            if change.edge_created and change.edge_id is not None and not self._edge_exists(change.edge_id):
+                removed = self._names(request)
+            return UndoneMark(snap, removed)
         return None
+
+    def redo_mark(self) -> RedoneMark | None:
+        """Make the most recently undone mark again, as it was; None if nothing was undone."""
+        if not self._undone:
+            return None
+        request = self._undone[-1]
+        try:
+            snap = self._mark(request)
+        except StoreError as exc:
+            self._undone.pop()
+            raise TeachError(f"cannot redo the {request.kind} mark: {exc}") from exc
+        self._undone.pop()
+        return RedoneMark(snap, self._names(request) if request.target_id is not None else None)
+
+    def _names(self, request: _MarkRequest) -> tuple[str, str]:
+        """(source, target) trajectory names of an intersection mark, as they are called now."""
+        assert request.target_id is not None
+        return self.store.trajectory(request.trajectory_id).name, self.store.trajectory(request.target_id).name
+
+    @property
+    def can_undo(self) -> bool:
+        return bool(self._marks)
+
+    @property
+    def can_redo(self) -> bool:
+        return bool(self._undone)
 
     def _snapshot_frames(self) -> list[Frame]:
         recent = list(self._recent)
@@ -216,6 +318,9 @@ class TeachingService:
 
     def _snapshot_exists(self, sid: int) -> bool:
         return bool(self.store.db.execute("SELECT 1 FROM snapshots WHERE id = ?", [sid]).fetchone())
+
+    def _edge_exists(self, edge_id: int) -> bool:
+        return bool(self.store.db.execute("SELECT 1 FROM edges WHERE id = ?", [edge_id]).fetchone())
 
     def _require_recording(self, what: str) -> _Recording:
         if not self._recording:
@@ -377,8 +482,7 @@ class _LapMarks:
     def reached(self, s: float) -> None:
         while self.pending and s >= self.pending[0].at:
             m = self.pending.pop(0)
-            self.service.mark_intersection(m.dst, marked_by=AUTO_MARKED)
-            self.service.store.add_edge(m.src, m.dst, entry_m=m.entry, turn=m.turn)
+            self.service.mark_intersection(m.dst, turn=m.turn, entry_m=m.entry, marked_by=AUTO_MARKED)
             self.made += 1
         if self.goal_at is not None and s >= self.goal_at:
             self.service.mark_goal(label=f"{self.route} goal", marked_by=AUTO_MARKED)

@@ -184,38 +184,38 @@ def _pooled(store: Any, encoder: Any, pass_id: int, frames: list[Any], images: l
     return np.asarray(encoder.encode_pooled(np.stack(loaded)))
 
 
-def _edge_recogniser(ctx: JobContext, encoder: Any, edge_snaps: list[Any], source_passes: list[Any]) -> tuple[Any, list[float]]:
-    """Calibrate one edge's recogniser from its snapshots and the source trajectory's frames, with
-    its feature gate (place_gate) on the same frames' pooled encoder features."""
-    from tng_studio.learning.place_gate import calibrate_gate
-    from tng_studio.learning.recogniser import RecogniserSettings, calibrate, describe
+def _snapshot_images(ctx: JobContext, edge_snaps: list[Any]) -> tuple[list[str], list[np.ndarray]]:
+    """The edge's snapshot images that show enough to match (paths, RGB images): one of a blank
+    wall at a corner, with fewer keypoints than a recogniser needs, is left out."""
+    from tng_studio.learning.recogniser import RecogniserSettings, describe
 
-    store = ctx.store
-    # Snapshot images that show too little to match (a blank wall at a corner) are left out.
     floor = RecogniserSettings().min_inliers
-    snapshot_paths, snapshot_images = [], []
+    paths, images = [], []
     for path in (i.image for s in edge_snaps for i in s.images):
-        image = store.load_image(path)
+        image = ctx.store.load_image(path)
         if describe(image).count >= floor:
-            snapshot_paths.append(path)
-            snapshot_images.append(image)
+            paths.append(path)
+            images.append(image)
         else:
             ctx.log(f"snapshot image {path}: fewer than {floor} keypoints, left out")
-    if not snapshot_images:
-        n = sum(len(s.images) for s in edge_snaps)
-        raise TrainingError(
-            f"all {n} snapshot images of this edge show fewer than {floor} keypoints; mark the intersection again where more is in view"
-        )
-    own = {i.frame_id for s in edge_snaps for i in s.images}
-    at_by_pass: dict[int, list[float]] = {}
-    for s in edge_snaps:
-        if s.pass_id is not None and s.at_m is not None:
-            at_by_pass.setdefault(s.pass_id, []).append(s.at_m)
+    return paths, images
+
+
+def _edge_recogniser(
+    ctx: JobContext, encoder: Any, edge_snaps: list[Any], source_passes: list[Any], snapshots: tuple[list[str], list[np.ndarray]]
+) -> tuple[Any, list[float]]:
+    """Calibrate one edge's recogniser from its usable snapshot images (:func:`_snapshot_images`)
+    and the source trajectory's frames, with its feature gate (place_gate) on the same frames'
+    pooled encoder features."""
+    from tng_studio.learning.place_gate import calibrate_gate
+    from tng_studio.learning.recogniser import calibrate
+
+    store = ctx.store
+    snapshot_paths, snapshot_images = snapshots
+    marked = _marked_passes(edge_snaps, source_passes)
+    own = set(marked[0][2]) if marked else set()
     positives, negatives, pos_f, neg_f = [], [], [], []
-    for p in source_passes:
-        marks = at_by_pass.get(p.id)
-        if not marks:
-            continue
+    for p, marks, _ in marked:
         pos_here, neg_here = [], []
         for k, f in enumerate(store.frames(p.id)):
             gap = min(abs(f.odom_distance - m) for m in marks)
@@ -229,7 +229,7 @@ def _edge_recogniser(ctx: JobContext, encoder: Any, edge_snaps: list[Any], sourc
         negatives += neg_images
         pos_f.append(_pooled(store, encoder, p.id, pos_here, pos_images))
         neg_f.append(_pooled(store, encoder, p.id, neg_here, neg_images))
-    locations = sorted({round(m, 2) for ms in at_by_pass.values() for m in ms})
+    locations = sorted({round(s.at_m, 2) for s in edge_snaps if s.pass_id is not None and s.at_m is not None})
     rec = calibrate(snapshot_images, positives, negatives, names=snapshot_paths)
     if rec.calibration is not None:
         kept = np.stack([snapshot_images[i] for i in rec.calibration.kept])
@@ -245,34 +245,100 @@ def _edge_recogniser(ctx: JobContext, encoder: Any, edge_snaps: list[Any], sourc
     return rec, locations
 
 
-def job_recogniser(ctx: JobContext) -> int | None:
-    """Intersection recognisers h_ij for every edge and goal recognisers r for every goal, calibrated
-    from the recording and evaluated on each trajectory's held-out pass (images and odometry only)."""
-    from tng_studio.learning.recogniser import Confirmation, describe
-
-    store = ctx.store
+def recogniser_problems(store: Any) -> list[str]:
+    """Why the recogniser job would refuse the project's graph, from the store alone (no image is
+    read): each edge needs an intersection snapshot on a pass that is not its source's held-out
+    one, and on those passes frames to calibrate on — some within ``NEAR_M`` of a mark (the place
+    on other frames) and some further than ``AWAY_M`` from every mark (elsewhere). Each problem
+    names the edge and the fix; empty when the job can train."""
     split = split_passes(store)
     names = {t.id: t.name for t in store.trajectories()}
     edges = store.edges()
     if not edges:
-        raise TrainingError("recogniser: the graph has no edges; mark intersections first")
+        return ["the graph has no edges: mark an intersection while recording a pass where two trajectories meet"]
+    problems = []
+    for e in edges:
+        label, src, dst = f"{names[e.src]}->{names[e.dst]}", names[e.src], names[e.dst]
+        snaps = store.snapshots(kind="intersection", edge=(e.src, e.dst))
+        if not snaps:
+            problems.append(f"edge {label} has no intersection snapshot: mark it while recording {src}, or remove the edge (Graph tab)")
+            continue
+        held = split.held_out[e.src]
+        if held is not None and all(sn.pass_id == held.id for sn in snaps):
+            problems.append(
+                f"edge {label}: its snapshots are all on {src}'s held-out pass (pass {held.number}, the last one, kept "
+                f"for evaluation), so there is nothing to calibrate on; record another pass of {src} and mark the "
+                f"intersection toward {dst} on it"
+            )
+            continue
+        positives = negatives = 0
+        for p, marks, own in _marked_passes(snaps, split.train[e.src]):
+            near = " OR ".join(["ABS(odom_distance - ?) <= ?"] * len(marks))
+            far = " AND ".join(["ABS(odom_distance - ?) > ?"] * len(marks))
+            skip = f" AND id NOT IN ({', '.join('?' * len(own))})" if own else ""
+            positives += store.db.execute(
+                f"SELECT COUNT(*) FROM frames WHERE pass_id = ? AND ({near}){skip}", [p.id, *_pairs(marks, NEAR_M), *own]
+            ).fetchone()[0]
+            # Every other frame elsewhere is a negative (as _edge_recogniser takes them: seq counts from 0).
+            negatives += store.db.execute(
+                f"SELECT COUNT(*) FROM frames WHERE pass_id = ? AND seq % 2 = 0 AND {far}", [p.id, *_pairs(marks, AWAY_M)]
+            ).fetchone()[0]
+        if not positives or not negatives:
+            what = "of the place around the mark" if not positives else f"more than {AWAY_M:g} m from the mark (of elsewhere)"
+            problems.append(
+                f"edge {label}: {src}'s marked passes have no frame {what} to calibrate its recogniser on; "
+                f"record a longer pass of {src} that drives at least {AWAY_M:g} m before or after the place, and mark it there"
+            )
+    return problems
+
+
+def _pairs(marks: list[float], limit: float) -> list[float]:
+    return [x for m in marks for x in (m, limit)]
+
+
+def _marked_passes(edge_snaps: list[Any], source_passes: list[Any]) -> list[tuple[Any, list[float], list[int]]]:
+    """(pass, marks on it in odometry metres, the snapshots' own frame ids) for each training pass
+    of the source that carries one of the edge's snapshots: what its recogniser calibrates on."""
+    at_by_pass: dict[int, list[float]] = {}
+    for s in edge_snaps:
+        if s.pass_id is not None and s.at_m is not None:
+            at_by_pass.setdefault(s.pass_id, []).append(s.at_m)
+    own = sorted({i.frame_id for s in edge_snaps for i in s.images if i.frame_id is not None})
+    return [(p, at_by_pass[p.id], own) for p in source_passes if at_by_pass.get(p.id)]
+
+
+def job_recogniser(ctx: JobContext) -> int | None:
+    """Intersection recognisers h_ij for every edge, calibrated from the recording and evaluated on
+    each trajectory's held-out pass (images and odometry only). Every edge is checked before any
+    work starts (:func:`recogniser_problems`); goal recognisers are calibrated when a goal is chosen
+    (``navigation.bundle``)."""
+    from tng_studio.learning.recogniser import Confirmation, RecogniserSettings, describe
+
+    store = ctx.store
+    problems = recogniser_problems(store)
+    if problems:
+        raise TrainingError("recogniser: " + "; ".join(problems))
+    split = split_passes(store)
+    names = {t.id: t.name for t in store.trajectories()}
+    edges = store.edges()
+    snaps = {e.id: store.snapshots(kind="intersection", edge=(e.src, e.dst)) for e in edges}
+    usable = {e.id: _snapshot_images(ctx, snaps[e.id]) for e in edges}
+    floor = RecogniserSettings().min_inliers
+    blank = [
+        f"edge {names[e.src]}->{names[e.dst]}: all {sum(len(s.images) for s in snaps[e.id])} snapshot images show fewer than {floor} "
+        "keypoints; mark the intersection again where more is in view"
+        for e in edges
+        if not usable[e.id][1]
+    ]
+    if blank:
+        raise TrainingError("recogniser: " + "; ".join(blank))
     entries: dict[str, Any] = {}
     metrics: dict[str, Any] = {}
     recognisers: dict[int, tuple[Any, list[float]]] = {}
     encoder = _encoder(ctx)
     for k, e in enumerate(edges):
         label = f"{names[e.src]}->{names[e.dst]}"
-        snaps = store.snapshots(kind="intersection", edge=(e.src, e.dst))
-        if not snaps:
-            raise TrainingError(f"edge {label} has no intersection snapshot; mark it (or remove the edge) before training")
-        held = split.held_out[e.src]
-        if held is not None and all(sn.pass_id == held.id for sn in snaps):
-            raise TrainingError(
-                f"edge {label}: its snapshots are all on {names[e.src]}'s held-out pass (pass {held.number}, the last one, kept "
-                f"for evaluation), so there is nothing to calibrate on; record another pass of {names[e.src]} and mark the "
-                f"intersection toward {names[e.dst]} on it"
-            )
-        rec, locations = _edge_recogniser(ctx, encoder, snaps, split.train[e.src])
+        rec, locations = _edge_recogniser(ctx, encoder, snaps[e.id], split.train[e.src], usable[e.id])
         recognisers[e.id] = (rec, locations)
         entries[label] = {"edge_id": e.id, "locations_m": locations, "recogniser": rec.to_dict(), "calibration": rec.calibration.summary()}
         ctx.progress(0.7 * (k + 1) / len(edges), message=f"{label}: {rec.calibration.summary()}")

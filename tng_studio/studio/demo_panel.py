@@ -5,8 +5,9 @@ command lands in a studio where a goal can be clicked.
 Two stages, both ordinary jobs (they show in the Train tab with progress bars, and can be cancelled
 there): a ``record`` job — the scripted expert drives three passes of every route of the office,
 marking intersections and goals where the routes meet, as ``tng-studio record --all`` does — and then
-the training jobs that bring the project up to date (regression controllers, classifier,
-recognisers; the detection controller and DAgger are one click away in the Train tab). Meanwhile the
+the training jobs navigation needs, as the Train tab's *Train what navigation needs* queues them
+(classifier, regression controllers, recognisers; the detection controller and DAgger are one click
+away in the Train tab). Each finished pass reaches the map and the lists through the store's revision. Meanwhile the
 operator can look around and drive; a banner above the tabs says what is happening.
 """
 
@@ -16,9 +17,8 @@ import time
 
 from tng_studio.store import ProjectStore
 from tng_studio.studio.server import Studio
-from tng_studio.studio.train_panel import stale_plan
+from tng_studio.training_plan import navigation_plan
 
-DEMO_KINDS = ["regression", "classifier", "recogniser"]
 POLL_S = 1.0
 
 
@@ -30,7 +30,6 @@ class DemoBuilder:
         self.runner = studio.runner
         self._reader = ProjectStore.open(studio.store.root)
         self._polled = 0.0
-        self._passes = 0
         self.record_job: int | None = None
         self.train_jobs: list[int] = []
         self.stage = "idle"
@@ -70,11 +69,8 @@ class DemoBuilder:
         assert self.record_job is not None
         job = self.runner.status(self.record_job)
         passes = len([p for p in self._reader.passes() if p.status == "complete"])
-        if passes != self._passes:  # a pass was finished by the job: show it on the map and in the lists
-            self._passes = passes
-            self.studio.panels_changed()
         if job.status == "done":
-            plan = stale_plan(self._reader, DEMO_KINDS)
+            plan = navigation_plan(self._reader).jobs  # what the Train tab's "Train what navigation needs" queues
             self.train_jobs = [self.runner.submit(p.kind, p.params) for p in plan]
             self.stage = "training"
             self._show(
@@ -99,7 +95,6 @@ class DemoBuilder:
             now = f"; now {running.kind} {running.params.get('trajectory', '')}".rstrip() if running else ""
             self._show(f"**Preparing the demo**: training, {len(ended)} of {len(jobs)} models done{now}. Progress in the Train tab.")
             return
-        self.studio.panels_changed()
         if bad:
             self.stage = "stopped"
             names = ", ".join(f"job {j.id} ({j.kind}) {j.status}" for j in bad)

@@ -29,7 +29,7 @@ from tng_studio.studio.server import Studio, guarded, notify, set_value
 from tng_studio.studio.uploads import UploadLimit
 from tng_studio.teach import TeachingService
 
-NONE = "(none)"
+NONE = "(choose)"  # the placeholder of every dropdown here: none changes its value on its own
 MARKER_Z = 1.6  # vertex markers float above the cut-away walls (metres)
 ARROW_Z = 1.3
 PROPOSED_COLOR = "#9c36b5"  # proposed edges still to review (Propose graph)
@@ -333,17 +333,18 @@ class GraphPanel:
         names = [v.name for v in view.vertices]
         labels = [e.label for e in view.edges]
         with self.studio.server.atomic():
+            # Each keeps its value while it is an option (a renamed vertex: its new name, ``select``), else the placeholder.
+            renamed = select if select in names else None
             for dd, options, keep in (
-                (self.vertex, names, select or self.vertex.value),
+                (self.vertex, names, self.vertex.value),
                 (self.src, names, self.src.value),
                 (self.dst, names, self.dst.value),
                 (self.edge, labels, self.edge.value),
             ):
-                opts = tuple(options) or (NONE,)
+                opts = (NONE, *options)
                 dd.options = opts
-                set_value(dd, keep if keep in opts else opts[0])
-            if self.dst.value == self.src.value and len(names) > 1:
-                set_value(self.dst, next(n for n in names if n != self.src.value))
+                moved = renamed if renamed is not None and dd is not self.edge and keep not in opts else None
+                set_value(dd, moved or (keep if keep in opts else NONE))
             items = "".join(f'<div class="tng-warn">⚠ {html.escape(w)}</div>' for w in view.warnings)
             self.warnings.content = f'<div id="tng-warnings">{items or "<div class=tng-ok>✓ no validation warnings</div>"}</div>'
         self._redraw_diagram()
@@ -424,7 +425,14 @@ class GraphPanel:
     def _show_edge(self) -> None:
         e = self._edge_view()
         if e is None:
-            self.edge_info.content = '<div class="tng-status">no edges yet: mark an intersection while recording, or add one</div>'
+            self._shown_edge_images = None
+            with self._lock:
+                some = bool(self._view.edges)
+            self.edge_info.content = (
+                '<div class="tng-status">choose an edge to see its snapshots</div>'
+                if some
+                else '<div class="tng-status">no edges yet: mark an intersection while recording, or add one</div>'
+            )
             return
         if e.images == self._shown_edge_images:
             return

@@ -7,7 +7,7 @@ a small purple marker where its snapshots were taken on the map, and is listed w
 confidence and warnings (each with its picture). The operator accepts it (optionally after moving
 the mark along the source trajectory: the snapshots are taken again before the new mark), rejects
 it, or accepts all that are left. Accepted edges are ordinary edges with ``marked_by="proposed"``
-snapshots; train the recognisers afterwards (Train tab → everything stale).
+snapshots; train the recognisers afterwards (Train tab → Train what navigation needs).
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ from tng_studio.studio.server import Studio, guarded, notify, set_value
 if TYPE_CHECKING:
     from tng_studio.studio.graph_panel import GraphPanel
 
-NONE = "(none)"
+NONE = "(choose a proposal)"
 MARKER_Z = 1.0
 MARKER_COLOR = (156, 54, 181)  # the diagram's PROPOSED_COLOR
 
@@ -77,10 +77,12 @@ class ProposalsPanel:
         with self._lock:
             s = self._set
         labels = [_label(p) for p in s.proposals] if s else []
-        opts = tuple(labels) or (NONE,)
+        opts = (NONE, *labels)
         with self.studio.server.atomic():
+            # It keeps its proposal (whose label shows its status) while it is listed, else shows the placeholder.
+            shown = self.pick.value.split(" ", 1)[0]
             self.pick.options = opts
-            set_value(self.pick, self.pick.value if self.pick.value in opts else opts[0])
+            set_value(self.pick, next((o for o in opts if o != NONE and o.split(" ", 1)[0] == shown), NONE))
             if s is None:
                 self.status.content = (
                     '<div class="tng-status" id="tng-proposals-status">no proposals yet: record the trajectories in one session, '
@@ -183,7 +185,7 @@ class ProposalsPanel:
         self._decide(p, float(self.at.value))
         self._save()
         self.studio.panels_changed()
-        then = "train its recogniser (Train → everything stale)"
+        then = "train its recogniser (Train → Train what navigation needs)"
         notify(event.client, "Proposal accepted", f"added edge {p.src} → {p.dst}; {then}", "green", 6)
 
     def _reject(self, event: viser.GuiEvent[viser.GuiButtonHandle]) -> None:
@@ -203,7 +205,7 @@ class ProposalsPanel:
             self._decide(p, None)
         self._save()
         self.studio.panels_changed()
-        then = "train their recognisers (Train → everything stale)"
+        then = "train their recognisers (Train → Train what navigation needs)"
         notify(event.client, "Proposals accepted", f"added {len(todo)} edge(s); {then}", "green", 6)
 
     def _undecided(self, what: str) -> Proposal:

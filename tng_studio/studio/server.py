@@ -30,6 +30,7 @@ from tng_studio.studio.scene import WorldScene
 from tng_studio.studio.sim_loop import SimLoop
 
 if TYPE_CHECKING:
+    from tng_studio.studio.changes import ProjectChanges
     from tng_studio.studio.floor_clicks import FloorClicks
     from tng_studio.studio.uploads import LimitedUploads
 
@@ -181,6 +182,7 @@ class Studio:
     panels: dict[str, Panel] = field(default_factory=dict)
     floor: FloorClicks = field(init=False)  # clicks on the 3D view's floor (built with the panels)
     uploads: LimitedUploads = field(init=False)  # upload buttons with a size limit (built with the panels)
+    changes: ProjectChanges = field(init=False)  # the project's revision: panels re-read it when it moves
     _stop: threading.Event = field(default_factory=threading.Event)
     _ticker: threading.Thread | None = None
 
@@ -230,11 +232,14 @@ class Studio:
         return studio
 
     def _build(self, tabs: Sequence[TabSpec]) -> None:
+        from tng_studio.studio.changes import ProjectChanges
+        from tng_studio.studio.checklist_panel import ChecklistPanel
         from tng_studio.studio.floor_clicks import FloorClicks
         from tng_studio.studio.live_panel import LivePanel
         from tng_studio.studio.uploads import LimitedUploads
 
         gui = self.server.gui
+        self.changes = ProjectChanges(self.store.root)
         self.floor = FloorClicks(self.server)
         self.uploads = LimitedUploads(self.server)
         self.panels["live"] = LivePanel(self)
@@ -248,6 +253,7 @@ class Studio:
                 self.panels[spec.label] = spec.build(self)
         with gui.add_folder("Help", expand_by_default=False):
             gui.add_markdown(assets.help_markdown())
+        self.panels["checklist"] = ChecklistPanel(self)  # placed above the tabs (its own GUI order)
 
         @self.server.on_client_connect
         def _(client: viser.ClientHandle) -> None:
@@ -267,6 +273,10 @@ class Studio:
     def _tick(self) -> None:
         period = 1.0 / TICK_HZ
         while not self._stop.wait(period):
+            try:
+                self.changes.poll(self.panels_changed)
+            except Exception:
+                log.exception("watching the project for changes failed")
             for name, panel in list(self.panels.items()):
                 try:
                     panel.tick()
@@ -274,12 +284,14 @@ class Studio:
                     log.exception("refreshing the %s panel failed", name)
 
     def panels_changed(self, select: str | None = None) -> None:
-        """The project changed (a pass, a mark, an edge, a name): every panel re-reads it."""
+        """The project changed (a pass, a mark, an edge, a name, a model): every panel re-reads it."""
+        revision = self.changes.current()
         for name, panel in list(self.panels.items()):
             try:
                 panel.refresh(select)
             except Exception:
                 log.exception("refreshing the %s panel failed", name)
+        self.changes.shown(revision)
 
     def broadcast(self, title: str, body: str, color: NoteColor = "red") -> None:
         for client in self.server.get_clients().values():
@@ -295,6 +307,7 @@ class Studio:
             if close is not None:
                 close()
         self.runner.close()
+        self.changes.close()
         self.server.stop()
         self.store.close()
 

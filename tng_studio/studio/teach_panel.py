@@ -21,8 +21,12 @@ from tng_studio.store import TRAJECTORY_NAME_RE, Edge, ProjectStore, Snapshot
 from tng_studio.studio.server import Studio, guarded, notify, set_value
 from tng_studio.teach import TeachingService
 
+# A dropdown never changes its value on its own: one whose options come from the project starts
+# at a placeholder, keeps what the operator chose while it is an option, and falls back to the
+# placeholder (never to another trajectory) when it goes; an action with the placeholder is refused.
 NEW = "(new trajectory)"
-NONE = "(none yet)"
+CHOOSE = "(choose a trajectory)"
+COUNTS_HZ = 2.0  # the trajectories table's live counts while recording
 BUTTON_HOLD_S = 0.3  # watchdog: a held button repeats every 0.1 s; a lost release stops within this
 KEY_HOLD_S = 0.6  # a held key repeats only after the OS's repeat delay (about 0.5 s)
 HOLD_HZ = 10.0
@@ -75,6 +79,8 @@ class TeachPanel:
         self._live_color = "#333333"
         self._last_live_draw = 0.0
         self._names: list[str] = []
+        self._counts: dict[str, dict[str, int]] = {}
+        self._last_counts = 0.0
 
         with gui.add_folder("Drive"):
             buttons = []
@@ -94,15 +100,23 @@ class TeachPanel:
             self.start_btn = gui.add_button("Start pass", icon=viser.Icon.PLAYER_RECORD, color="red")
             self.stop_btn = gui.add_button("Stop pass", icon=viser.Icon.PLAYER_STOP)
             self.discard_btn = gui.add_button("Discard pass…", icon=viser.Icon.TRASH, color="gray")
-            self.target = gui.add_dropdown("Intersection toward", (NONE,), initial_value=NONE)
+            self.target = gui.add_dropdown(
+                "Intersection toward",
+                (CHOOSE,),
+                initial_value=CHOOSE,
+                hint="The other trajectory the robot can turn onto here (the edge of the graph this mark creates)",
+            )
             self.turn_onto = gui.add_dropdown("Turn onto it", tuple(TURNS), initial_value=next(iter(TURNS)))
             self.mark_btn = gui.add_button("Mark intersection", icon=viser.Icon.ARROWS_SPLIT)
             self.goal_label = gui.add_text("Goal label", initial_value="")
             self.goal_btn = gui.add_button("Mark goal", icon=viser.Icon.FLAG)
-            self.undo_btn = gui.add_button("Undo last mark", icon=viser.Icon.ARROW_BACK_UP, color="gray")
+            self.undo_btn = gui.add_button(
+                "Undo last mark", icon=viser.Icon.ARROW_BACK_UP, color="gray", hint="Takes the whole mark back, with the edge it created"
+            )
+            self.redo_btn = gui.add_button("Redo mark", icon=viser.Icon.ARROW_FORWARD_UP, color="gray", hint="Makes the undone mark again")
             self.counts = gui.add_html("")
         with gui.add_folder("Trajectories", expand_by_default=False):
-            self.manage = gui.add_dropdown("Trajectory to edit", (NONE,), initial_value=NONE)
+            self.manage = gui.add_dropdown("Trajectory to edit", (CHOOSE,), initial_value=CHOOSE)
             self.rename_to = gui.add_text("Rename to", initial_value="")
             self.rename_btn = gui.add_button("Rename", icon=viser.Icon.PENCIL)
             self.delete_btn = gui.add_button("Delete…", icon=viser.Icon.TRASH, color="red")
@@ -118,6 +132,7 @@ class TeachPanel:
         self.mark_btn.on_click(guarded("Mark intersection")(self._mark_intersection))
         self.goal_btn.on_click(guarded("Mark goal")(self._mark_goal))
         self.undo_btn.on_click(guarded("Undo last mark")(self._undo))
+        self.redo_btn.on_click(guarded("Redo mark")(self._redo))
         self.rename_btn.on_click(guarded("Rename trajectory")(self._rename))
         self.delete_btn.on_click(guarded("Delete trajectory")(self._delete))
         self.reset_btn.on_click(guarded("Put the robot there")(self._reset))
@@ -201,10 +216,16 @@ class TeachPanel:
                     "or type a different name"
                 )
         else:
+            typed = self.new_name.value.strip()
+            if typed and typed != choice:
+                raise UsageError(
+                    f"New trajectory name: {typed!r} is typed, but 'Trajectory' is {choice!r}; choose '{NEW}' under 'Trajectory' "
+                    f"to start {typed!r}, or clear the name to record another pass of {choice!r}"
+                )
             name = choice
         p = self.loop.call(lambda s: s.start_pass(name, driver="operator"))
         set_value(self.new_name, "")
-        self.studio.panels_changed(select=name)
+        self.studio.panels_changed()
         color = self.loop.call(lambda s: s.store.trajectory(p.trajectory_id).color)
         with self._lock:
             self._live_path, self._live_color = [], color
@@ -248,14 +269,19 @@ class TeachPanel:
     def _mark_intersection(self, event: viser.GuiEvent[viser.GuiButtonHandle]) -> None:
         self._require_driver(event)
         target = self.target.value
-        if target == NONE:
-            raise UsageError("Intersection toward: no other trajectory yet; record the trajectory this place leads to first")
+        if target == CHOOSE:
+            others = [n for n in self._names if n != self.loop.state.recording]
+            raise UsageError(
+                "Intersection toward: choose the trajectory this place leads to (nothing is chosen)"
+                if others
+                else "Intersection toward: there is no other trajectory yet; record the trajectory this place leads to first"
+            )
         turn = TURNS[self.turn_onto.value]
 
         def mark(s: TeachingService) -> tuple[Snapshot, str, Edge]:
-            snap = s.mark_intersection(target)
+            snap = s.mark_intersection(target, turn=turn)
             src = s.store.trajectory(snap.trajectory_id).name
-            return snap, src, _fill_edge(s.store, src, target, snap.at_m, turn)
+            return snap, src, s.store.edge(src, target)
 
         snap, src, edge = self.loop.call(mark)
         self.studio.panels_changed()
@@ -276,18 +302,33 @@ class TeachPanel:
 
     def _undo(self, event: viser.GuiEvent[viser.GuiButtonHandle]) -> None:
         self._require_driver(event)
-        snap = self.loop.call(lambda s: s.undo_last_mark())
-        if snap is None:
+        undone = self.loop.call(lambda s: s.undo_last_mark())
+        if undone is None:
             raise UsageError("Undo last mark: no mark made in this session")
         self.studio.panels_changed()
-        notify(event.client, "Mark removed", f"{snap.kind} snapshot {snap.id} removed", "gray", 5)
+        snap = undone.snapshot
+        what = f"{snap.kind} snapshot {snap.id} removed"
+        if undone.removed_edge is not None:
+            what += f", with the edge {undone.removed_edge[0]} → {undone.removed_edge[1]} it created"
+        notify(event.client, "Mark removed", f"{what} (Redo mark makes it again)", "gray", 6)
+
+    def _redo(self, event: viser.GuiEvent[viser.GuiButtonHandle]) -> None:
+        self._require_driver(event)
+        redone = self.loop.call(lambda s: s.redo_mark())
+        if redone is None:
+            raise UsageError("Redo mark: no mark has been undone")
+        self.studio.panels_changed()
+        what = f"{redone.snapshot.kind} snapshot {redone.snapshot.id}"
+        if redone.edge is not None:
+            what += f" of the edge {redone.edge[0]} → {redone.edge[1]}"
+        notify(event.client, "Mark made again", what, "green", 5)
 
     # ---- trajectories -------------------------------------------------------------------
 
     def _rename(self, event: viser.GuiEvent[viser.GuiButtonHandle]) -> None:
         old, new = self.manage.value, self.rename_to.value.strip()
-        if old == NONE:
-            raise UsageError("Trajectory: none to rename yet")
+        if old == CHOOSE:
+            raise UsageError("Trajectory to edit: choose the trajectory to rename")
         if not new:
             raise UsageError(f"Rename to: is empty; type the new name for {old!r}")
         if new != old and new in self._names:
@@ -298,8 +339,8 @@ class TeachPanel:
 
     def _delete(self, event: viser.GuiEvent[viser.GuiButtonHandle]) -> None:
         name = self.manage.value
-        if name == NONE:
-            raise UsageError("Trajectory: none to delete yet")
+        if name == CHOOSE:
+            raise UsageError("Trajectory to edit: choose the trajectory to delete")
 
         def summary(s: TeachingService) -> str:
             if s.recording is not None and s.store.trajectory(s.recording.trajectory_id).name == name:
@@ -382,7 +423,8 @@ class TeachPanel:
             self._live_path.append(frame.pose.xy)
 
     def refresh(self, select: str | None = None) -> None:
-        """Re-read trajectories and counts from the store, redraw the recorded paths."""
+        """Re-read trajectories and counts from the store, redraw the recorded paths. ``select`` (a
+        renamed trajectory's new name) keeps the dropdowns on the trajectory they showed."""
 
         def read(s: TeachingService) -> tuple[list[str], dict[str, dict[str, int]], dict[str, Any], str | None]:
             store = s.store
@@ -391,32 +433,53 @@ class TeachPanel:
             return [t.name for t in store.trajectories()], store.counts(), paths, rec
 
         names, counts, paths, recording = self.loop.call(read)
-        self._names = names
+        renamed = select if select in names else None
+        with self._lock:
+            self._names, self._counts = names, counts
         with self.studio.server.atomic():
-            current = select or self.trajectory.value
             self.trajectory.options = (NEW, *names)
-            set_value(self.trajectory, current if current in (NEW, *names) else NEW)
-            others = [n for n in names if n != (recording or self.trajectory.value)] or [NONE]
-            keep = self.target.value
-            self.target.options = tuple(others)
-            set_value(self.target, keep if keep in others else others[0])
-            m = self.manage.value
-            self.manage.options = tuple(names) or (NONE,)
-            set_value(self.manage, (select if select in names else m if m in names else names[0]) if names else NONE)
-            rows = "".join(
-                f"<tr><td>{html.escape(n)}</td><td>{c['passes']}</td><td>{c['frames']}</td><td>{c['snapshots']}</td></tr>"
-                for n, c in counts.items()
-            )
-            self.counts.content = (
-                '<table class="tng-table" id="tng-counts"><tr><th>trajectory</th><th>passes</th><th>frames</th><th>marks</th></tr>'
-                f"{rows or '<tr><td colspan=4>no trajectories yet</td></tr>'}</table>"
-            )
+            set_value(self.trajectory, _kept(self.trajectory.value, (NEW, *names), renamed, NEW))
+            others = [n for n in names if n != (recording or self.trajectory.value)]
+            self.target.options = (CHOOSE, *others)
+            set_value(self.target, _kept(self.target.value, (CHOOSE, *others), renamed, CHOOSE))
+            self.manage.options = (CHOOSE, *names)
+            set_value(self.manage, _kept(self.manage.value, (CHOOSE, *names), renamed, CHOOSE))
+            self._show_counts()
         for key, (points, color) in paths.items():
             self.studio.scene.set_path(key, points, color)
         self.studio.scene.remove_paths_except({*paths, "live"})
 
+    def _show_counts(self) -> None:
+        """The trajectories table: complete passes and their frames, with the pass being recorded
+        counted live (from the simulator loop's state)."""
+        state = self.loop.state
+        with self._lock:
+            counts = {n: dict(c) for n, c in self._counts.items()}
+        live = state.recording if state.recording in counts else None
+        rows = []
+        for n, c in counts.items():
+            passes, frames = str(c["passes"]), c["frames"]
+            mark = ""
+            if n == live:
+                passes += " + 1 recording"
+                frames += state.pass_frames
+                mark = ' class="tng-live"'
+            rows.append(
+                f'<tr data-name="{html.escape(n)}" data-frames="{frames}"{mark}><td>{html.escape(n)}</td><td>{passes}</td>'
+                f"<td>{frames}</td><td>{c['snapshots']}</td></tr>"
+            )
+        content = (
+            '<table class="tng-table" id="tng-counts"><tr><th>trajectory</th><th>passes</th><th>frames</th><th>marks</th></tr>'
+            f"{''.join(rows) or '<tr><td colspan=4>no trajectories yet</td></tr>'}</table>"
+        )
+        if content != self.counts.content:  # each assignment is a message to every browser
+            self.counts.content = content
+
     def tick(self) -> None:
         now = time.monotonic()
+        if self.loop.state.recording is not None and now - self._last_counts >= 1.0 / COUNTS_HZ:
+            self._last_counts = now
+            self._show_counts()
         if now - self._last_live_draw < 1.0:
             return
         self._last_live_draw = now
@@ -426,16 +489,12 @@ class TeachPanel:
             self.studio.scene.flush(also=lambda: self.studio.scene.set_path("live", points, color))
 
 
-def _fill_edge(store: ProjectStore, src: str, dst: str, at_m: float | None, turn: float) -> Edge:
-    """After a mark ``src -> dst`` at ``at_m``: give the edge its turn (the operator's choice; the
-    first mark's counts) and where it enters ``dst``. A crossing is one place: where ``dst -> src``
-    was marked on ``dst`` is where ``src -> dst`` enters it, and the reverse edge enters ``src`` here."""
-    s_id, d_id = store.trajectory(src).id, store.trajectory(dst).id
-    reverse = next((e for e in store.edges() if e.src == d_id and e.dst == s_id), None)
-    edge = store.add_edge(src, dst, entry_m=reverse.at_m if reverse else None, turn=turn)  # fills only what is unknown
-    if reverse is not None and at_m is not None:
-        store.add_edge(dst, src, entry_m=at_m)
-    return edge
+def _kept(value: str, options: tuple[str, ...], renamed: str | None, placeholder: str) -> str:
+    """A dropdown's value after its options changed: the renamed trajectory's new name when it showed
+    the old one, else its value while that is still an option, else the placeholder."""
+    if renamed is not None and value not in options:
+        return renamed
+    return value if value in options else placeholder
 
 
 def _paths(store: ProjectStore) -> dict[str, tuple[list[tuple[float, float]], str]]:

@@ -1,13 +1,13 @@
-"""The Train tab: start training jobs (one model, one trajectory, or everything stale) in background
-processes through :class:`~tng_studio.jobs.JobRunner`; see them queued / running / done with
-progress bars and live loss plots; cancel; read a failed job's log; offline metrics per model."""
+"""The Train tab: train what navigation needs with one button (:mod:`tng_studio.training_plan`), or one
+model or one trajectory's controllers, as background jobs through :class:`~tng_studio.jobs.JobRunner`;
+see them queued / running / done with progress bars and live loss plots; cancel one or all; read a
+failed job's log; each model's score on its trajectory's held-out pass."""
 
 from __future__ import annotations
 
 import html
 import threading
 import time
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -18,17 +18,25 @@ from tng_studio.errors import UsageError
 from tng_studio.learning.models import metrics_summary
 from tng_studio.store import Job, ProjectStore
 from tng_studio.studio.server import Studio, guarded, notify, set_value
+from tng_studio.training_plan import CONTROLLER_KINDS, Plan, navigation_plan
 
 NONE = "(none)"
+CHOOSE = "(choose a trajectory)"
 # Job kinds that train one trajectory's model (params {"trajectory": name}); the others are
 # project-wide.
 PER_TRAJECTORY = ("regression", "detection", "dagger", "detection_dagger")
 DAGGER_KINDS = ("dagger", "detection_dagger")
 # What "train this trajectory" runs: its controllers (DAgger is an alternative to plain regression).
 TRAJECTORY_KINDS = ("regression", "detection")
-PROJECT_KINDS = ("classifier", "recogniser")
 LOG_TAIL_CHARS = 6000
 CHART_MIN_S = 0.2  # loss plot updates at most 5 times a second
+KIND_HINT = (
+    "regression / detection: a trajectory's controller, which steers along it from the camera image (detection follows a "
+    "box drawn toward the way ahead); classifier: tells which trajectory the camera is on; recogniser: recognises the "
+    "marked intersections; dagger: improves a controller by letting it drive while the expert corrects it; "
+    "features: caches the camera features the others learn from"
+)
+CONTROLLER_HINT = "regression (the default) or detection: the kind of controller trained for each trajectory and used to navigate"
 
 
 def job_kinds() -> list[str]:
@@ -38,53 +46,18 @@ def job_kinds() -> list[str]:
     return sorted(JOBS)
 
 
-@dataclass(frozen=True)
-class Planned:
-    kind: str
-    params: dict[str, Any]
-    why: str
-
-
-def stale_plan(store: ProjectStore, kinds: list[str]) -> list[Planned]:
-    """The jobs that bring every model up to date: a model is stale when it is missing or older than
-    the data it learns from (a pass completed, or for recognisers a snapshot taken, after it)."""
-    plan: list[Planned] = []
-    trajectories = store.trajectories()
-    ended: dict[int, float] = {}
-    for p in store.passes():
-        if p.status == "complete":
-            ended[p.trajectory_id] = max(ended.get(p.trajectory_id, 0.0), p.ended or p.started)
-    models = store.models()
-
-    def newest(kind: str, trajectory_id: int | None) -> float | None:
-        found = [m.created for m in models if m.kind == kind and m.trajectory_id == trajectory_id]
-        return max(found) if found else None
-
-    for t in trajectories:
-        if t.id not in ended:
-            continue
-        for kind in TRAJECTORY_KINDS:
-            if kind not in kinds:
-                continue
-            made = newest(kind, t.id)
-            if made is None or made < ended[t.id]:
-                plan.append(Planned(kind, {"trajectory": t.name}, "no model yet" if made is None else "new passes since"))
-    recorded = [t for t in trajectories if t.id in ended]
-    if "classifier" in kinds and len(recorded) >= 2 and len(recorded) == len(trajectories):
-        made = newest("classifier", None)
-        latest = max(ended.values())
-        if made is None or made < latest:
-            plan.append(Planned("classifier", {}, "no model yet" if made is None else "new passes since"))
-    edges = store.edges()
-    if "recogniser" in kinds and edges:
-        snaps = store.snapshots(kind="intersection")
-        with_snaps = {s.edge_id for s in snaps}
-        if all(e.id in with_snaps for e in edges):
-            made = newest("recogniser", None)
-            latest = max([s.created for s in snaps] + list(ended.values()))
-            if made is None or made < latest:
-                plan.append(Planned("recogniser", {}, "no model yet" if made is None else "new snapshots or passes since"))
-    return plan
+def plan_html(plan: Plan) -> str:
+    """What *Train what navigation needs* would queue, what is up to date and what cannot be trained yet."""
+    parts = []
+    if plan.jobs:
+        parts.append(f"<b>to train</b>, in this order: {html.escape(', '.join(p.label for p in plan.jobs))}")
+    if plan.current:
+        parts.append(f"up to date: {html.escape(', '.join(plan.current))}")
+    if plan.done:
+        parts.append("<span class='tng-ok'>✓ everything navigation needs is trained and up to date</span>")
+    text = "<br>".join(parts)
+    warn = "".join(f'<div class="tng-warn">⚠ {html.escape(b)}</div>' for b in plan.blocked)
+    return f'<div id="tng-plan" data-jobs="{len(plan.jobs)}" data-done="{int(plan.done)}"><div class="tng-status">{text}</div>{warn}</div>'
 
 
 def _job_label(job: Job) -> str:
@@ -110,14 +83,26 @@ class TrainPanel:
         self._last_models = ""
         self._last_log: tuple[int, str, float] | None = None
 
-        with gui.add_folder("Start training"):
-            self.kind = gui.add_dropdown(
-                "Model kind", tuple(self._kinds), initial_value="regression" if "regression" in self._kinds else self._kinds[0]
+        with gui.add_folder("Train for navigation"):
+            self.controller = gui.add_dropdown("Controller kind", CONTROLLER_KINDS, initial_value="regression", hint=CONTROLLER_HINT)
+            self.needed_btn = gui.add_button(
+                "Train what navigation needs",
+                icon=viser.Icon.PLAYER_PLAY,
+                color="green",
+                hint="The classifier, a controller per trajectory, the intersection recognisers: what is missing or older than its data",
             )
-            self.trajectory = gui.add_dropdown("Trajectory to train", (NONE,), initial_value=NONE)
+            self.cancel_all_btn = gui.add_button("Cancel all jobs", icon=viser.Icon.PLAYER_STOP, color="red")
+            self.plan = gui.add_html("")
+        with gui.add_folder("Train one model"):
+            self.kind = gui.add_dropdown(
+                "Model kind",
+                tuple(self._kinds),
+                initial_value="regression" if "regression" in self._kinds else self._kinds[0],
+                hint=KIND_HINT,
+            )
+            self.trajectory = gui.add_dropdown("Trajectory to train", (CHOOSE,), initial_value=CHOOSE)
             self.one_btn = gui.add_button("Train this model", icon=viser.Icon.PLAYER_PLAY)
             self.traj_btn = gui.add_button("Train this trajectory's controllers", icon=viser.Icon.ROUTE)
-            self.stale_btn = gui.add_button("Train everything stale", icon=viser.Icon.REFRESH)
         self.jobs_table = gui.add_html("")
         with gui.add_folder("Job"):
             self.job = gui.add_dropdown("Job", (NONE,), initial_value=NONE)
@@ -131,12 +116,14 @@ class TrainPanel:
             )
             self.cancel_btn = gui.add_button("Cancel job", icon=viser.Icon.X, color="red")
             self.log = gui.add_html("")
-        with gui.add_folder("Models (offline metrics)"):
+        with gui.add_folder("Models"):
             self.models = gui.add_html("")
 
+        self.needed_btn.on_click(guarded("Train what navigation needs")(self._train_needed))
+        self.cancel_all_btn.on_click(guarded("Cancel all jobs")(self._cancel_all))
+        self.controller.on_update(lambda e: self._show_plan())
         self.one_btn.on_click(guarded("Train")(self._train_one))
         self.traj_btn.on_click(guarded("Train")(self._train_trajectory))
-        self.stale_btn.on_click(guarded("Train")(self._train_stale))
         self.cancel_btn.on_click(guarded("Cancel job")(self._cancel))
         self.job.on_update(lambda e: self._select_job())
         self.refresh()
@@ -154,8 +141,10 @@ class TrainPanel:
         kind = self.kind.value
         params: dict[str, Any] = {}
         if kind in PER_TRAJECTORY:
-            if self.trajectory.value == NONE:
-                raise UsageError(f"Trajectory: a {kind} model is trained per trajectory; record a trajectory first")
+            if self.trajectory.value == CHOOSE:
+                raise UsageError(
+                    f"Trajectory to train: a {kind} model is trained per trajectory; choose one (record one first in the Teach tab)"
+                )
             params["trajectory"] = self.trajectory.value
         if kind in DAGGER_KINDS:
             params["settings"] = {"iterations": 1}
@@ -164,20 +153,46 @@ class TrainPanel:
 
     def _train_trajectory(self, event: viser.GuiEvent[viser.GuiButtonHandle]) -> None:
         name = self.trajectory.value
-        if name == NONE:
-            raise UsageError("Trajectory: none yet; record a trajectory in the Teach tab first")
+        if name == CHOOSE:
+            raise UsageError("Trajectory to train: choose the trajectory whose controllers to train (record one first in the Teach tab)")
         kinds = [k for k in TRAJECTORY_KINDS if k in self._kinds]
         ids = [self._submit(k, {"trajectory": name}) for k in kinds]
         notify(event.client, "Training", f"{name}: jobs {', '.join(map(str, ids))} ({', '.join(kinds)}) queued", "green", 5)
 
-    def _train_stale(self, event: viser.GuiEvent[viser.GuiButtonHandle]) -> None:
-        plan = self.loop.call(lambda s: stale_plan(s.store, self._kinds))
-        if not plan:
-            notify(event.client, "Training", "every model is up to date (or there is nothing recorded to train on)", "gray", 5)
+    @property
+    def controller_kind(self) -> str:
+        return str(self.controller.value)
+
+    def needed(self) -> Plan:
+        """What navigation needs and is missing or stale, with the chosen controller kind."""
+        with self._lock:
+            return navigation_plan(self._reader, (self.controller_kind,))
+
+    def train_needed(self, client: viser.ClientHandle | None) -> list[int]:
+        """Queue the jobs of :meth:`needed` (after any still queued or running), telling ``client``
+        what was queued and what cannot be trained yet; returns the job ids."""
+        plan = self.needed()
+        blocked = f" Not yet: {'; '.join(plan.blocked)}" if plan.blocked else ""
+        if not plan.jobs:
+            if plan.blocked:
+                raise UsageError(f"Train what navigation needs: nothing can be trained yet.{blocked}")
+            notify(client, "Training", "everything navigation needs is trained and up to date", "gray", 5)
+            return []
+        ids = [self._submit(p.kind, p.params) for p in plan.jobs]
+        text = ", ".join(f"{p.label} ({p.why})" for p in plan.jobs)
+        notify(client, "Training", f"jobs {', '.join(map(str, ids))} queued, in this order: {text}.{blocked}", "green", 10)
+        return ids
+
+    def _train_needed(self, event: viser.GuiEvent[viser.GuiButtonHandle]) -> None:
+        self.train_needed(event.client)
+
+    def _cancel_all(self, event: viser.GuiEvent[viser.GuiButtonHandle]) -> None:
+        jobs = self.runner.cancel_all()
+        self.tick()
+        if not jobs:
+            notify(event.client, "Cancel all jobs", "no job is queued or running", "gray", 4)
             return
-        ids = [self._submit(p.kind, p.params) for p in plan]
-        text = "; ".join(f"{p.kind} {p.params.get('trajectory', '')} ({p.why})".replace("  ", " ") for p in plan)
-        notify(event.client, "Training", f"jobs {', '.join(map(str, ids))} queued: {text}", "green", 8)
+        notify(event.client, "Cancel all jobs", f"jobs {', '.join(str(j.id) for j in jobs)} cancelled", "orange", 5)
 
     def _cancel(self, event: viser.GuiEvent[viser.GuiButtonHandle]) -> None:
         job_id = self._selected_id()
@@ -189,12 +204,23 @@ class TrainPanel:
     # ---- refresh ------------------------------------------------------------------------
 
     def refresh(self, select: str | None = None) -> None:
-        names = self.loop.call(lambda s: [t.name for t in s.store.trajectories()])
-        opts = tuple(names) or (NONE,)
-        keep = select if select in opts else self.trajectory.value
+        """The project changed: the trajectories to choose from, the plan and the models (the
+        dropdown keeps its value while it is an option, else shows the placeholder)."""
+        with self._lock:
+            names = [t.name for t in self._reader.trajectories()]
+        opts = (CHOOSE, *names)
+        keep = self.trajectory.value
         self.trajectory.options = opts
-        set_value(self.trajectory, keep if keep in opts else opts[0])
+        set_value(self.trajectory, keep if keep in opts else CHOOSE)
+        self._show_plan()
+        with self._lock:
+            self._update_models()
         self.tick()
+
+    def _show_plan(self) -> None:
+        content = plan_html(self.needed())
+        if self.plan.content != content:
+            self.plan.content = content
 
     def _selected_id(self) -> int | None:
         v = self.job.value
@@ -216,7 +242,6 @@ class TrainPanel:
             job = next((j for j in jobs if j.id == job_id), None)
             if job is not None:
                 self._update_job(job)
-            self._update_models()
 
     def runner_jobs(self) -> list[Job]:
         return self._reader.jobs()
@@ -242,10 +267,10 @@ class TrainPanel:
         if table != self._last_table:
             self._last_table = table
             self.jobs_table.content = table
-            options = tuple(_job_label(j) for j in reversed(jobs)) or (NONE,)
+            options = (NONE, *(_job_label(j) for j in reversed(jobs)))
             selected = self._selected_id()
             self.job.options = options
-            set_value(self.job, next((o for o in options if selected is not None and o.startswith(f"job {selected}:")), options[0]))
+            set_value(self.job, next((o for o in options if selected is not None and o.startswith(f"job {selected}:")), NONE))
 
     def _update_job(self, job: Job) -> None:
         set_value(self.progress, round(job.progress * 100, 1))
@@ -296,7 +321,9 @@ class TrainPanel:
         )
         table = (
             '<table class="tng-table" id="tng-models"><tr><th>id</th><th>kind</th><th>trajectory</th><th>trained</th>'
-            "<th>held-out metrics</th></tr>" + (rows or "<tr><td colspan=5>no models yet</td></tr>") + "</table>"
+            '<th title="each trajectory\'s last pass is held out from training and scores the model">score on the held-out pass</th></tr>'
+            + (rows or "<tr><td colspan=5>no models yet</td></tr>")
+            + "</table>"
         )
         if table != self._last_models:
             self._last_models = table
