@@ -98,7 +98,9 @@ class StudioPage(PageControls):
         self.page.get_by_role("tab", name=name).click()
 
     def hold(self, name: str, seconds: float) -> float:
-        """Hold the mouse on a button for ``seconds``; returns time.monotonic() right after release."""
+        """Hold the mouse on a button for ``seconds``; returns time.monotonic() right after release.
+        The button is scrolled into view first, as a person scrolls the sidebar to reach it."""
+        self.button(name).scroll_into_view_if_needed()
         box = self.button(name).bounding_box()
         assert box is not None, f"button {name!r} is not visible"
         self.page.mouse.move(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)

@@ -139,7 +139,7 @@ def test_a_failed_job_shows_its_error_and_log(ui: StudioPage, studio: Studio) ->
     ui.screenshot("07-train-failed")
 
 
-def test_train_a_trajectory_and_everything_stale_queue_the_right_jobs(ui: StudioPage, studio: Studio) -> None:
+def test_train_a_trajectory_and_what_navigation_needs_queue_the_right_jobs(ui: StudioPage, studio: Studio) -> None:
     ui.tab("Train")
 
     def queued_after(job_id: int) -> list[tuple[str, str]]:
@@ -162,11 +162,18 @@ def test_train_a_trajectory_and_everything_stale_queue_the_right_jobs(ui: Studio
     assert queued_after(last) == [("regression", "T5"), ("detection", "T5")]
     cancel_after(last)
 
-    # T1's regression controller is up to date (the 100% test trained it); the rest is stale. The
-    # classifier waits for 'empty' to be recorded, and there are no snapshots for recognisers.
+    # T1's regression controller is up to date (the 100% test trained it). The classifier waits for
+    # 'empty' to be recorded (and says so), and there are no edges for recognisers.
     last = max(j.id for j in studio.loop.call(lambda s: s.store.jobs()))
-    ui.click("Train everything stale")
-    text = ui.notification("queued:")
-    assert sorted(queued_after(last)) == [("detection", "T1"), ("detection", "T5"), ("regression", "T5")], text
-    ui.page.locator(f"#tng-jobs tr[data-job='{last + 1}']").wait_for()  # the new jobs are listed
-    cancel_after(last)
+    ui.page.locator("#tng-plan", has_text="up to date: regression T1").wait_for()
+    ui.click("Train what navigation needs")
+    text = ui.notification("queued, in this order")
+    assert queued_after(last) == [("regression", "T5")], text
+    assert "empty has no complete pass" in text
+    ui.page.locator(f"#tng-jobs tr[data-job='{last + 1}']").wait_for()  # the new job is listed
+    ui.click("Cancel all jobs")
+    ui.notification("cancelled")
+    wait_for(lambda: studio.runner.status(last + 1).status == "cancelled", 30, "the job to be cancelled", every=0.2)
+    ui.choose("Controller kind", "detection")  # detection only when asked
+    ui.page.locator("#tng-plan", has_text="detection T1, detection T5").wait_for()
+    ui.choose("Controller kind", "regression")

@@ -63,6 +63,7 @@ def test_a_goal_mark_is_undone_and_a_discarded_pass_is_gone(ui: StudioPage, stud
     ui.click("Stop pass")
     wait_for(lambda: studio.loop.state.recording is None, 5, "the pass to stop")
 
+    ui.choose("Trajectory", "Alpha")  # the dropdown stays at "(new trajectory)" until the operator chooses
     _record(ui, studio, None)  # a second pass of Alpha, then thrown away
     assert len(_passes(studio, "Alpha")) == 2
     ui.click("Discard pass…")

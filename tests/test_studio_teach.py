@@ -220,6 +220,7 @@ def test_marking_an_intersection_creates_an_edge_with_a_snapshot_shown_in_the_gr
     arrow.wait_for()
     assert arrow.get_attribute("data-snapshots") == "1"
     assert ui.page.locator("#tng-graph-svg g.vertex").count() == 2
+    ui.choose("Edge", "Hall → Corridor")  # (no dropdown picks for the operator)
     ui.page.locator("#tng-edge-info img").first.wait_for()  # the edge's snapshot images are shown
     ui.screenshot("03-graph-after-intersection")
     ui.tab("Teach")

@@ -47,6 +47,9 @@ def test_the_classifier_then_each_trajectorys_controller_then_the_recognisers(st
     assert jobs(store, "detection") == ["classifier", "detection A", "detection B", "recogniser"]  # only when asked
     plan = navigation_plan(store)
     assert not plan.blocked and not plan.done and {p.why for p in plan.jobs} == {"no model yet"}
+    store.add_job("classifier", {})  # queued already (a second press, or another program): not queued twice
+    plan = navigation_plan(store)
+    assert [p.label for p in plan.jobs] == ["regression A", "regression B", "recogniser"] and plan.under_way == ("classifier",)
 
 
 def test_up_to_date_models_are_left_out_until_new_data_arrives(store: ProjectStore) -> None:

@@ -12,7 +12,7 @@ after another: the **classifier** first (every goal needs it, and its job caches
 features), then the **controllers**, trajectory by trajectory (a goal on a trajectory the robot is
 on can be reached once that trajectory's controller exists), then the **recognisers** (needed to
 cross from one trajectory to another). A model that exists and is newer than the data it learns
-from is up to date and left out.
+from is up to date and left out, and so is one whose job is already queued or running.
 """
 
 from __future__ import annotations
@@ -42,16 +42,18 @@ class Planned:
 
 @dataclass(frozen=True)
 class Plan:
-    """The jobs to queue, in order; what cannot be trained yet (each with its fix); what is up to date."""
+    """The jobs to queue, in order; what cannot be trained yet (each with its fix); what is up to
+    date; what is being trained already (queued or running)."""
 
     jobs: tuple[Planned, ...] = ()
     blocked: tuple[str, ...] = ()
     current: tuple[str, ...] = field(default_factory=tuple)
+    under_way: tuple[str, ...] = field(default_factory=tuple)
 
     @property
     def done(self) -> bool:
         """Everything navigation needs exists and is up to date."""
-        return not self.jobs and not self.blocked
+        return not self.jobs and not self.blocked and not self.under_way
 
 
 def navigation_plan(store: ProjectStore, controllers: Sequence[str] = ("regression",), stale_only: bool = True) -> Plan:
@@ -69,13 +71,17 @@ def navigation_plan(store: ProjectStore, controllers: Sequence[str] = ("regressi
         if p.status == "complete":
             ended[p.trajectory_id] = max(ended.get(p.trajectory_id, 0.0), p.ended or p.started)
     models = store.models()
+    active = {Planned(j.kind, j.params, "").label for j in store.jobs() if j.status in ("queued", "running", "cancelling")}
     jobs: list[Planned] = []
     blocked: list[str] = []
     current: list[str] = []
+    under_way: list[str] = []
 
     def plan(kind: str, params: dict[str, Any], model: ModelRecord | None, since: float, stale: bool = False) -> None:
         label = Planned(kind, params, "").label
-        if model is None:
+        if label in active:
+            under_way.append(label)
+        elif model is None:
             jobs.append(Planned(kind, params, "no model yet"))
         elif not stale_only:
             jobs.append(Planned(kind, params, "trained again"))
@@ -110,7 +116,7 @@ def navigation_plan(store: ProjectStore, controllers: Sequence[str] = ("regressi
             since = max([s.created for s in snaps] + list(ended.values()))
             renamed = model is not None and set(model.meta.get("trajectory_names", [])) != {t.name for t in trajectories}
             plan("recogniser", {}, model, since, stale=renamed)
-    return Plan(tuple(jobs), tuple(blocked), tuple(current))
+    return Plan(tuple(jobs), tuple(blocked), tuple(current), tuple(under_way))
 
 
 def _newest(models: list[ModelRecord], kind: str, trajectory_id: int | None) -> ModelRecord | None:

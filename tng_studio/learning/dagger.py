@@ -87,8 +87,8 @@ def collect(ctx: JobContext, trajectory: str, model_id: int, settings: DaggerSet
             steps += 1
             if steps % 20 == 0:
                 ctx.progress(min(expert.progress / goal, 1.0), message="")
-        service.stop_pass()
-    return steps, takeovers
+        done = service.stop_pass()
+    return done.frame_count, takeovers  # a step where the robot stood still records no frame (teach.KEEP_MOVE_M)
 
 
 def run_dagger(ctx: JobContext, kind: str, train: Callable[[JobContext], int | None]) -> int | None:

@@ -41,8 +41,12 @@ def checklist(store: ProjectStore, controller: str = "regression") -> list[Step]
     unmarked = [(a, b) for a, b, d in g.edges(data=True) if d["snapshots"] == 0]
     plan = navigation_plan(store, (controller,))
     active = [j for j in store.jobs() if j.status in ("queued", "running", "cancelling")]
+    dead = {p.id for p in store.interrupted_passes()}
+    names = {t.id: t.name for t in store.trajectories()}
+    recording = [names[p.trajectory_id] for p in store.passes() if p.status == "recording" and p.id not in dead]
+    record_note = f"recording {recording[0]}: drive along its route, then press Stop pass" if recording else ""
     if active:
-        train_note = f"training: {len(active)} job(s) queued or running (progress in the Train tab)"
+        train_note = f"training: {len(active)} job(s) queued or running (progress in the Train tab; Cancel all jobs stops them)"
     elif plan.jobs:
         train_note = f"to train: {', '.join(p.label for p in plan.jobs)}"
     else:
@@ -53,29 +57,28 @@ def checklist(store: ProjectStore, controller: str = "regression") -> list[Step]
             "record",
             "Record a trajectory",
             len(recorded) >= 1,
-            "Teach tab → Record: type a New trajectory name, press Start pass, drive with the keys (i forward, j / l turn, "
-            "k stop) or the Drive buttons, then press Stop pass.",
+            "Teach → Record: type a name, Start pass, drive (keys i, j, l; k stops), Stop pass.",
+            record_note,
         ),
         Step(
             "second",
             "Record a second",
             len(recorded) >= 2,
-            "Teach tab → Record: choose (new trajectory), type another name and record a route that crosses or joins the first.",
+            "Teach → Record: another name, and a route that crosses or joins the first.",
+            record_note,
         ),
         Step(
             "mark",
             "Mark where they meet",
             bool(marked) and not unmarked,
-            "Teach tab, while recording a pass through the place where two trajectories meet: choose the other one under "
-            "Intersection toward, how the robot turns onto it, then press Mark intersection (Undo last mark takes it back).",
+            "Recording where they meet: choose Intersection toward and Turn onto it, then Mark intersection.",
             mark_note,
         ),
         Step(
             "train",
             "Train what navigation needs",
             plan.done and not active,
-            "Press Train what navigation needs (here or in the Train tab): the classifier, a controller per trajectory and "
-            "the intersection recognisers, one after another.",
+            "Train now (or Train tab → Train what navigation needs): classifier, controllers, recognisers.",
             train_note,
             can_act=bool(plan.jobs) and not active,
         ),
@@ -83,8 +86,7 @@ def checklist(store: ProjectStore, controller: str = "regression") -> list[Step]
             "goal",
             "Click a goal",
             False,  # navigating leaves nothing in the project to tick it by
-            "Navigate tab: click a goal image (a marked goal, or a recorded view picked with a trajectory's slider); the "
-            "robot drives there.",
+            "Navigate tab: click a goal image, and the robot drives there.",
         ),
     ]
 
@@ -99,7 +101,7 @@ def checklist_html(steps: list[Step]) -> str:
             f'<span class="tng-step tng-step-{state}" data-step="{s.key}" data-done="{int(s.done)}" title="{html.escape(s.how)}">'
             f'<span class="tng-step-mark">{mark}</span>{html.escape(s.title)}</span>'
         )
-    note = f'<div class="tng-warn">{html.escape(nxt.note)}</div>' if nxt.note else ""
+    note = f'<div class="tng-warn tng-next">{html.escape(nxt.note)}</div>' if nxt.note else ""
     return (
         "<style>"
         ".tng-steps { display: flex; flex-wrap: wrap; gap: 2px 6px; font-size: 0.8em; padding: 0 0.75em; }"
@@ -128,9 +130,14 @@ class ChecklistPanel:
         self._reader = ProjectStore.open(studio.store.root, verify=False)  # never the simulator thread's connection
         self.view = gui.add_html("", order=ORDER)
         self.train_btn = gui.add_button(
-            "Train what navigation needs", icon=viser.Icon.PLAYER_PLAY, color="green", order=ORDER + 0.01, visible=False
+            "Train now",
+            icon=viser.Icon.PLAYER_PLAY,
+            color="green",
+            order=ORDER + 0.01,
+            visible=False,
+            hint="The same as Train what navigation needs in the Train tab",
         )
-        self.train_btn.on_click(guarded("Train what navigation needs")(self._train))
+        self.train_btn.on_click(guarded("Train now")(self._train))
         self.steps: list[Step] = []
         self.refresh()
 

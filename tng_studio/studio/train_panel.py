@@ -51,6 +51,8 @@ def plan_html(plan: Plan) -> str:
     parts = []
     if plan.jobs:
         parts.append(f"<b>to train</b>, in this order: {html.escape(', '.join(p.label for p in plan.jobs))}")
+    if plan.under_way:
+        parts.append(f"queued or running: {html.escape(', '.join(plan.under_way))}")
     if plan.current:
         parts.append(f"up to date: {html.escape(', '.join(plan.current))}")
     if plan.done:
@@ -132,10 +134,14 @@ class TrainPanel:
 
     def _submit(self, kind: str, params: dict[str, Any]) -> int:
         job_id = self.runner.submit(kind, params)
+        self._show_job(job_id)
+        return job_id
+
+    def _show_job(self, job_id: int) -> None:
+        """Show ``job_id`` under *Job* (the operator just started it)."""
         self.tick()
         set_value(self.job, next((o for o in self.job.options if o.startswith(f"job {job_id}:")), self.job.value))
         self._select_job()
-        return job_id
 
     def _train_one(self, event: viser.GuiEvent[viser.GuiButtonHandle]) -> None:
         kind = self.kind.value
@@ -178,7 +184,9 @@ class TrainPanel:
                 raise UsageError(f"Train what navigation needs: nothing can be trained yet.{blocked}")
             notify(client, "Training", "everything navigation needs is trained and up to date", "gray", 5)
             return []
-        ids = [self._submit(p.kind, p.params) for p in plan.jobs]
+        ids = [self.runner.submit(p.kind, p.params) for p in plan.jobs]
+        self._show_job(ids[0])  # the first runs first
+        self._show_plan()
         text = ", ".join(f"{p.label} ({p.why})" for p in plan.jobs)
         notify(client, "Training", f"jobs {', '.join(map(str, ids))} queued, in this order: {text}.{blocked}", "green", 10)
         return ids
