@@ -88,7 +88,7 @@ def test_a_newcomer_records_marks_undoes_redoes_and_trains_what_navigation_needs
     box.fill("1.0")
     box.press("Tab")
     wait_for(lambda: abs(float(teach.speed.value) - 1.0) < 1e-6, 10, "the speed to reach the server")  # type: ignore[attr-defined]
-    _drive_until(ui, studio, 1.5)
+    _drive_until(ui, studio, 1.0)
     # While recording, the table counts the pass it records.
     live = ui.page.locator("#tng-counts tr[data-name='Newcomer']", has_text="1 recording")
     live.wait_for()
@@ -121,7 +121,7 @@ def test_a_newcomer_records_marks_undoes_redoes_and_trains_what_navigation_needs
 
     # On past the mark, far enough for its recogniser to learn what elsewhere looks like; then stop.
     at = studio.loop.call(lambda s: s.store.edge("Newcomer", "T5").at_m)
-    _drive_until(ui, studio, at + 4.5)
+    _drive_until(ui, studio, at + 4.3)
     ui.click("Stop pass")
     ui.notification("Pass saved")
     (done,) = studio.loop.call(lambda s: s.store.passes("Newcomer"))
@@ -158,4 +158,13 @@ def test_a_newcomer_records_marks_undoes_redoes_and_trains_what_navigation_needs
     ui.page.locator("#tng-jobs tr[data-status='cancelled']").nth(3).wait_for()
     checklist.filter(has_not_text="queued or running").wait_for()
     ui.page.set_viewport_size(SIZE)
+
+    # Every panel follows the project, whoever changes it: a model published by another process (as a
+    # training job publishes it) clears the Graph tab's warning without anything pressed here.
+    ui.tab("Graph")
+    warning = ui.page.locator("#tng-warnings", has_text="Newcomer has no trained controller")
+    warning.wait_for()
+    with ProjectStore.open(studio.store.root) as job:
+        job.add_model("regression", "models/published-elsewhere.pt", job.trajectory("Newcomer").id, {})
+    warning.wait_for(state="detached")
     ui.tab("Teach")

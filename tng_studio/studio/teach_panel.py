@@ -80,6 +80,7 @@ class TeachPanel:
         self._last_live_draw = 0.0
         self._names: list[str] = []
         self._counts: dict[str, dict[str, int]] = {}
+        self._recording_name: str | None = None  # the trajectory the service was recording at the last refresh
         self._last_counts = 0.0
 
         with gui.add_folder("Drive"):
@@ -435,7 +436,7 @@ class TeachPanel:
         names, counts, paths, recording = self.loop.call(read)
         renamed = select if select in names else None
         with self._lock:
-            self._names, self._counts = names, counts
+            self._names, self._counts, self._recording_name = names, counts, recording
         with self.studio.server.atomic():
             self.trajectory.options = (NEW, *names)
             set_value(self.trajectory, _kept(self.trajectory.value, (NEW, *names), renamed, NEW))
@@ -455,7 +456,9 @@ class TeachPanel:
         state = self.loop.state
         with self._lock:
             counts = {n: dict(c) for n, c in self._counts.items()}
-        live = state.recording if state.recording in counts else None
+            recording = self._recording_name
+        # The loop's state lags a step behind a start or stop: live counts only while both agree.
+        live = state.recording if state.recording == recording and state.recording in counts else None
         rows = []
         for n, c in counts.items():
             passes, frames = str(c["passes"]), c["frames"]
@@ -477,7 +480,7 @@ class TeachPanel:
 
     def tick(self) -> None:
         now = time.monotonic()
-        if self.loop.state.recording is not None and now - self._last_counts >= 1.0 / COUNTS_HZ:
+        if now - self._last_counts >= 1.0 / COUNTS_HZ:  # (a string compared: sent only when it changed)
             self._last_counts = now
             self._show_counts()
         if now - self._last_live_draw < 1.0:
