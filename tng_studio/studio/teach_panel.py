@@ -26,7 +26,7 @@ from tng_studio.teach import TeachingService
 # placeholder (never to another trajectory) when it goes; an action with the placeholder is refused.
 NEW = "(new trajectory)"
 CHOOSE = "(choose a trajectory)"
-COUNTS_HZ = 2.0  # the trajectories table's live counts while recording
+COUNTS_HZ = 2.0  # the trajectories table is rebuilt this often (sent only when it changed: the live counts while recording)
 BUTTON_HOLD_S = 0.3  # watchdog: a held button repeats every 0.1 s; a lost release stops within this
 KEY_HOLD_S = 0.6  # a held key repeats only after the OS's repeat delay (about 0.5 s)
 HOLD_HZ = 10.0
@@ -427,13 +427,13 @@ class TeachPanel:
         """Re-read trajectories and counts from the store, redraw the recorded paths. ``select`` (a
         renamed trajectory's new name) keeps the dropdowns on the trajectory they showed."""
 
-        def read(s: TeachingService) -> tuple[list[str], dict[str, dict[str, int]], dict[str, Any], str | None]:
+        def read(s: TeachingService) -> tuple[list[str], dict[str, dict[str, int]], dict[str, Any], str | None, bool, bool]:
             store = s.store
             paths = _paths(store)
             rec = store.trajectory(s.recording.trajectory_id).name if s.recording else None
-            return [t.name for t in store.trajectories()], store.counts(), paths, rec
+            return [t.name for t in store.trajectories()], store.counts(), paths, rec, s.can_undo, s.can_redo
 
-        names, counts, paths, recording = self.loop.call(read)
+        names, counts, paths, recording, can_undo, can_redo = self.loop.call(read)
         renamed = select if select in names else None
         with self._lock:
             self._names, self._counts, self._recording_name = names, counts, recording
@@ -445,6 +445,10 @@ class TeachPanel:
             set_value(self.target, _kept(self.target.value, (CHOOSE, *others), renamed, CHOOSE))
             self.manage.options = (CHOOSE, *names)
             set_value(self.manage, _kept(self.manage.value, (CHOOSE, *names), renamed, CHOOSE))
+            if self.undo_btn.disabled == can_undo:  # assign only a change: each is a message to every browser
+                self.undo_btn.disabled = not can_undo
+            if self.redo_btn.disabled == can_redo:
+                self.redo_btn.disabled = not can_redo
             self._show_counts()
         for key, (points, color) in paths.items():
             self.studio.scene.set_path(key, points, color)
