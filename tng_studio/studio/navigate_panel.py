@@ -569,6 +569,14 @@ class NavigatePanel:
         self.status = gui.add_html(status_html(None, "", "", ""))
         self.stop_btn = gui.add_button("Stop navigating", icon=viser.Icon.PLAYER_STOP, color="red", disabled=True)
         self.hand_back_btn = gui.add_button("Hand back to the navigator", icon=viser.Icon.ROBOT, color="orange", disabled=True)
+        # Shown when a goal was refused for models not trained yet: the Train tab's plan, from here.
+        self.train_missing_btn = gui.add_button(
+            "Train what navigation needs",
+            icon=viser.Icon.SCHOOL,
+            color="green",
+            visible=False,
+            hint="queues the missing models",
+        )
         self.controller = gui.add_dropdown("Controller", CONTROLLERS, initial_value="regression")
         self.diagram = gui.add_html("")
         # The cards' hidden buttons are added to these folders later (after their other contents).
@@ -583,6 +591,7 @@ class NavigatePanel:
 
         self.stop_btn.on_click(guarded("Stop navigating")(self._stop_clicked))
         self.hand_back_btn.on_click(guarded("Hand back")(self._hand_back))
+        self.train_missing_btn.on_click(guarded("Train what navigation needs")(self._train_missing))
         fix = f"upload a PNG or JPEG camera picture of at most {MAX_UPLOAD_BYTES // 1_000_000} MB"
         studio.uploads.limit(self.upload, UploadLimit(MAX_UPLOAD_BYTES, "Upload a goal image", fix))
         self.upload.on_upload(guarded("Upload a goal image")(self._uploaded))
@@ -846,7 +855,16 @@ class NavigatePanel:
         with self._lock:
             if generation == self._generation:
                 self._preparing = ""
-        notify(client, "Navigate: goal refused", in_studio_words(message), "red", 20)
+        said = in_studio_words(message)
+        self.train_missing_btn.visible = "Train what navigation needs" in said
+        notify(client, "Navigate: goal refused", said, "red", 20)
+
+    def _train_missing(self, event: viser.GuiEvent[viser.GuiButtonHandle]) -> None:
+        train = self.studio.panels.get("Train")
+        if train is None:
+            raise UsageError("Train what navigation needs: this studio has no Train tab")
+        train.train_needed(event.client)  # type: ignore[attr-defined]
+        self.train_missing_btn.visible = False
 
     def _end(self, reason: str, quiet: bool = False) -> None:
         """Stop the current session (if any) and any goal being prepared."""
