@@ -125,3 +125,24 @@ def test_the_checklist_is_ticked_from_the_project(store: ProjectStore) -> None:
         store.add_model(kind, f"models/{kind}{tid}.pt", tid, {"classes": ["A", "B"]})
     store.add_model("recogniser", "models/r.pt", None, {"trajectory_names": ["A", "B"]})
     assert ticks() == {"record": True, "second": True, "mark": True, "train": True, "goal": False}
+
+
+def test_tng_studio_train_trains_what_navigation_needs_by_default(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from tng_studio.cli import main
+
+    monkeypatch.setenv("TNG_PROJECTS", str(tmp_path))
+    with ProjectStore.create(tmp_path / "cli", world="office") as store:
+        long_pass(store, "A")
+        store.add_trajectory("B")
+        store.add_model("regression", "models/a.pt", store.trajectory("A").id, {})
+    assert main(["train", "--project", "cli"]) == 1  # nothing it can train: it says what and why
+    out = capsys.readouterr().out
+    assert "not trained: B has no complete pass" in out and "up to date: regression A" in out and "nothing to train" in out
+    with ProjectStore.open(tmp_path / "cli") as store:
+        store.delete_trajectory("B")
+    assert main(["train", "--project", "cli"]) == 1
+    assert "the trajectory classifier needs two recorded trajectories" in capsys.readouterr().out
+    assert main(["train", "--project", "cli", "--kind", "navigation", "--trajectory", "A"]) == 2  # a usage error, named
+    assert "--kind navigation trains what every trajectory needs" in capsys.readouterr().err

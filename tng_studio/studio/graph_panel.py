@@ -283,14 +283,19 @@ class GraphPanel:
         self.diagram = gui.add_html("")
         self.warnings = gui.add_html("")
         with gui.add_folder("Vertex"):
-            self.vertex = gui.add_dropdown("Vertex", (NONE,), initial_value=NONE)
+            self.vertex = gui.add_dropdown("Vertex", (NONE,), initial_value=NONE, hint="A taught trajectory: a vertex of the graph")
             self.vertex_name = gui.add_text("Rename vertex to", initial_value="")
             self.rename_btn = gui.add_button("Rename vertex", icon=viser.Icon.PENCIL)
             self.move_marker = gui.add_checkbox(
                 "Move its marker: click the map", initial_value=False, hint="Each click on the floor of the 3D view puts the marker there"
             )
         with gui.add_folder("Edges"):
-            self.edge = gui.add_dropdown("Edge", (NONE,), initial_value=NONE)
+            self.edge = gui.add_dropdown(
+                "Edge",
+                (NONE,),
+                initial_value=NONE,
+                hint="A place where the robot can leave one trajectory for another (a marked intersection)",
+            )
             self.edge_info = gui.add_html("")
             self.remove_btn = gui.add_button("Remove edge…", icon=viser.Icon.TRASH, color="red")
         with gui.add_folder("Add edge", expand_by_default=False):
