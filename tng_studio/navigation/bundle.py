@@ -239,18 +239,6 @@ class NavigationModels:
         p = self.classifier.probabilities(encoded.pooled)[0]
         return {c: float(v) for c, v in zip(self.classes, p, strict=True)}
 
-    def locate(self, vertex: str, pooled: np.ndarray, near: float | None = None, window: float = 0.0) -> float:
-        """Metres along ``vertex`` of the recorded frame whose features are closest (cosine); with
-        ``near``, among the frames within ``window`` metres of it (along the loop), where there are any."""
-        m = self.memory[vertex]
-        q = pooled.reshape(-1) / max(float(np.linalg.norm(pooled)), 1e-9)
-        score = m.features @ q
-        if near is not None:
-            gap = np.abs(wrapped_gap(m.at_m - near, m.length_m))
-            if (gap <= window).any():
-                score = np.where(gap <= window, score, -np.inf)
-        return float(m.at_m[int(np.argmax(score))])
-
     def goal(self, image: np.ndarray) -> Goal:
         """Target vertex, place and recogniser for a goal image, placed once per image (a goal clicked
         again is sent at once; placing one reads hundreds of recorded frames).

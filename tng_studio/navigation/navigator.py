@@ -249,7 +249,7 @@ class Navigator:
         leg = self.current.leg
         controller = self.models.controllers[leg.vertex]
         command = controller.act(p.encoded)
-        if self._stuck(p, command):
+        if self._stuck(p):
             return STOP
         if self.state == State.APPROACH:
             return self._approach(p, leg, command, info)
@@ -414,9 +414,8 @@ class Navigator:
                 return STOP
             return command
         if self._approach_done >= self._approach_m:
-            if self._turns(leg.edge):
-                return self._take_edge(leg, p)
-            self._take_edge(leg, p)
+            taken = self._take_edge(leg, p)
+            return taken if self._turns(leg.edge) else command  # alongside: driving on, the next controller from the next step
         return command
 
     def _take_edge(self, leg: Leg, p: Percept) -> Command:
@@ -448,7 +447,7 @@ class Navigator:
         self.message = f"turning onto {target}: {math.degrees(turned):.0f} of {math.degrees(need):.0f} degrees"
         return Command(0.0, math.copysign(s.turn_rate, self._turn_target))
 
-    def _stuck(self, p: Percept, command: Command) -> bool:
+    def _stuck(self, p: Percept) -> bool:
         if self.person_driving:
             return False
         why = p.stuck
