@@ -17,6 +17,7 @@ from studio_page import StudioPage, open_page, running_studio, wait_for
 from sim.sim import STOP, Command
 from sim.world import Pose2D
 from tng_studio.studio import Studio
+from tng_studio.teach import TeachingService
 
 
 @pytest.fixture(scope="module")
@@ -225,8 +226,50 @@ def test_marking_an_intersection_creates_an_edge_with_a_snapshot_shown_in_the_gr
     ui.tab("Teach")
 
 
+def _put_robot_at_start(studio: Studio) -> None:
+    """Put the robot at the world's first start pose, as Teach → Robot → 'Put the robot there' does:
+    the office's lobby, heading east along a corridor with metres clear ahead. The tests before leave
+    it where their holds and keys took it, and on a busy machine those go further than asked: in one
+    run it was left facing the corridor's wall with its nose on it (x 13.20 m, y 3.63 m, heading 90°;
+    the wall's face is at y 4.125), and 117 holds of Forward in 480 s moved it 2 cm (issue 24)."""
+    pose = studio.world.starts[0].pose
+
+    def move(service: TeachingService) -> None:
+        service.last_observation = service.sim.teleport(pose)
+
+    studio.loop.stop_driving()
+    studio.loop.call(move)
+    wait_for(lambda: math.dist(_xy(studio), pose.xy) < 0.05, 5, "the robot to be at the start")
+
+
+def _drive_lock_state(studio: Studio, *pages: StudioPage) -> str:
+    """What the server and the pages say about driving, for a failure message: read before the test's
+    pages close (a failure report reads the first page after the second one left, when nobody drives)."""
+    s = studio.loop.state
+    shown = [p.page.evaluate("() => document.querySelector('#tng-status')?.dataset.holder ?? '(no status)'") for p in pages]
+    return (
+        f"lock holder {studio.lock.holder}, clients {sorted(studio.server.get_clients())}; "
+        f"pose {s.pose}, command {s.command}; the pages show holders {shown}"
+    )
+
+
 def test_two_browsers_share_the_robot_and_one_drives_at_a_time(chromium, ui: StudioPage, studio: Studio, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+    _put_robot_at_start(studio)
     other = StudioPage.open(chromium, studio)
+
+    def drive_forward(what: str, cap: float) -> None:
+        """Hold Forward on the second page until the robot has moved 10 cm."""
+        start = _xy(studio)
+
+        def held_and_moved() -> bool:  # a starved browser may deliver press and release almost together: hold again
+            other.hold("Forward i", 1.0)
+            return math.dist(start, _xy(studio)) > 0.1
+
+        try:
+            wait_for(held_and_moved, cap, what, every=0.0)
+        except AssertionError as exc:
+            raise AssertionError(f"{exc}: {_drive_lock_state(studio, ui, other)}") from None
+
     try:
         if ui.status()["holder"] == "":  # run alone: nobody has driven yet, so the first browser takes the lock
             ui.click("Take over driving")
@@ -244,13 +287,9 @@ def test_two_browsers_share_the_robot_and_one_drives_at_a_time(chromium, ui: Stu
         new_holder = str(studio.lock.holder)
         ui.page.locator(f"#tng-status[data-holder='{new_holder}']").wait_for()  # the first browser sees it too
         ui.notification("took over driving")
-
-        def held_and_moved() -> bool:  # a starved browser may deliver press and release almost together: hold again
-            other.hold("Forward i", 1.0)
-            return math.dist(before, _xy(studio)) > 0.1
-
-        wait_for(held_and_moved, 120, "the new driver to move the robot", every=0.0)
+        drive_forward("the new driver to move the robot", 120)
         other.screenshot("04-second-client-driving")
+
     finally:
         other.close()
     wait_for(lambda: studio.lock.holder is None, 5, "the lock to be released when its holder leaves")

@@ -104,8 +104,11 @@ class DriveLock:
         """True if ``client_id`` holds the lock now (taking it if free)."""
         with self._lock:
             if self._holder is not None:
+                if self._holder != client_id:  # (a held button asks ten times a second)
+                    log.debug("drive lock: client %s refused: client %s holds it", client_id, self._holder)
                 return self._holder == client_id
             self._holder = client_id
+        log.info("drive lock: client %s took it (it was free)", client_id)
         self._notify()
         return True
 
@@ -114,6 +117,7 @@ class DriveLock:
         with self._lock:
             before, self._holder = self._holder, client_id
         if before != client_id:
+            log.info("drive lock: client %s took it over from %s", client_id, "nobody" if before is None else f"client {before}")
             self._notify()
         return before
 
@@ -122,6 +126,7 @@ class DriveLock:
             if self._holder != client_id:
                 return
             self._holder = None
+        log.info("drive lock: released by client %s, who left", client_id)
         self._notify()
 
     def _notify(self) -> None:
@@ -251,12 +256,14 @@ class Studio:
 
         @self.server.on_client_connect
         def _(client: viser.ClientHandle) -> None:
+            log.info("client %s connected", client.client_id)
             center = (self.world.size[0] / 2, self.world.size[1] / 2, 0.0)
             client.camera.position = (center[0], center[1] - 30.0, 32.0)
             client.camera.look_at = center
 
         @self.server.on_client_disconnect
         def _(client: viser.ClientHandle) -> None:
+            log.info("client %s disconnected", client.client_id)
             if self.lock.holder == client.client_id:
                 self.loop.stop_driving()
             self.lock.release(client.client_id)
