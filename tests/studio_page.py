@@ -17,6 +17,21 @@ from tng_studio.studio.browser import PageControls
 ARTIFACTS = Path(__file__).resolve().parents[1] / "artifacts" / "studio"
 VIEWPORT = {"width": 1200, "height": 850}
 ACTION_TIMEOUT_MS = 120_000
+# viser runs a page's websocket in a Worker. This keeps the one that reports "connected", so a test
+# can post it the retry that viser's reconnect timer posts (StudioPage.retry_socket).
+SOCKET_WORKER_JS = """
+(() => {
+  const Native = window.Worker;
+  window.Worker = class extends Native {
+    constructor(...args) {
+      super(...args);
+      this.addEventListener("message", (e) => {
+        if (e.data && e.data.type === "connected") window.__tngSocketWorker = this;
+      });
+    }
+  };
+})();
+"""
 
 
 def start_studio(root: Path) -> Studio:
@@ -75,6 +90,7 @@ class StudioPage(PageControls):
         # Actions wait for their element to be ready; on a busy machine the page can lag by tens of
         # seconds, so the cap is wide (a cap on waiting for a state, never a pause).
         context.set_default_timeout(ACTION_TIMEOUT_MS)
+        context.add_init_script(SOCKET_WORKER_JS)
         page = context.new_page()
         before = set(studio.server.get_clients())
         page.goto(studio.url)
@@ -94,13 +110,35 @@ class StudioPage(PageControls):
     def close(self) -> None:
         self.page.context.close()
 
+    def retry_socket(self) -> None:
+        """Post viser's retry to the page's websocket worker, as its reconnect timer does every second
+        while the page is disconnected: the worker closes its socket and opens another. Posted to a
+        connected page (as a retry queued just before a socket opened reaches it), the new socket is
+        one viser never registers: the page's state stays "connected", so it never sends the camera
+        message viser registers a client on."""
+        self.page.evaluate(
+            """() => {
+                const worker = window.__tngSocketWorker;
+                if (!worker) throw new Error("no viser websocket worker has reported 'connected' on this page");
+                worker.postMessage({type: "retry"});
+            }"""
+        )
+
     def tab(self, name: str) -> None:
         self.page.get_by_role("tab", name=name).click()
 
     def hold(self, name: str, seconds: float) -> float:
         """Hold the mouse on a button for ``seconds``; returns time.monotonic() right after release."""
-        box = self.button(name).bounding_box()
-        assert box is not None, f"button {name!r} is not visible"
+        button, boxes = self.button(name), []
+
+        def shown() -> bool:  # a page that reconnects rebuilds its controls: for seconds on a busy machine
+            button.wait_for(state="visible")
+            boxes.append(button.bounding_box())
+            return boxes[-1] is not None
+
+        wait_for(shown, 30, f"button {name!r} to be shown")
+        box = boxes[-1]
+        assert box is not None
         self.page.mouse.move(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
         self.page.mouse.down()
         time.sleep(seconds)

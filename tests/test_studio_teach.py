@@ -1,7 +1,8 @@
 """The Teach tab in a real browser (headless Debian Chromium through Playwright), against a studio on
 a free loopback port: the live camera, hold-to-drive with the release watchdog, key driving,
 recording a pass, a bad name, marking an intersection (seen in the SVG graph), and two clients
-sharing the drive lock. The tests run in order on one studio, as one operator's session would."""
+sharing the drive lock, one of them reconnecting. The tests run in order on one studio, as one
+operator's session would."""
 
 from __future__ import annotations
 
@@ -248,8 +249,8 @@ def _drive_lock_state(studio: Studio, *pages: StudioPage) -> str:
     s = studio.loop.state
     shown = [p.page.evaluate("() => document.querySelector('#tng-status')?.dataset.holder ?? '(no status)'") for p in pages]
     return (
-        f"lock holder {studio.lock.holder}, clients {sorted(studio.server.get_clients())}; "
-        f"pose {s.pose}, command {s.command}; the pages show holders {shown}"
+        f"lock holder {studio.lock.holder}, clients {sorted(studio.server.get_clients())}, unregistered connections "
+        f"{studio.connections.stranded()}; pose {s.pose}, command {s.command}; the pages show holders {shown}"
     )
 
 
@@ -290,6 +291,21 @@ def test_two_browsers_share_the_robot_and_one_drives_at_a_time(chromium, ui: Stu
         drive_forward("the new driver to move the robot", 120)
         other.screenshot("04-second-client-driving")
 
+        # The driver's page reconnects onto a connection viser never registers (a reconnect can do that:
+        # see server.Connections). viser ignores that page's input, so the studio closes the connection
+        # and the page reconnects; then its operator drives again, and the page says so.
+        driver = studio.lock.holder
+        other.retry_socket()
+        wait_for(lambda: studio.lock.holder is None, 10, "the lock to be let go when the old connection closes")
+        other.page.locator("#tng-status[data-holder='']").wait_for()  # the page says that nobody drives
+        wait_for(lambda: bool(studio.connections.stranded()), 10, "the page's new connection, not registered by viser")
+        stranded = set(studio.connections.stranded())
+        drive_forward("the operator to drive again after the reconnect", 30)
+        assert stranded & set(studio.connections.closed_stranded), "the page drove on without the studio reconnecting it"
+        again = studio.lock.holder
+        assert again is not None and again != driver and again not in stranded
+        other.page.locator(f"#tng-status[data-holder='{again}']").wait_for()  # the page says who drives: itself
+        other.page.get_by_text(f"You are client {again}.").wait_for()
     finally:
         other.close()
     wait_for(lambda: studio.lock.holder is None, 5, "the lock to be released when its holder leaves")

@@ -8,9 +8,11 @@ panel's own state are guarded by locks.
 
 from __future__ import annotations
 
+import asyncio
 import functools
 import logging
 import threading
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -38,6 +40,10 @@ E = TypeVar("E")
 
 DEMO_PROJECT = "demo"
 TICK_HZ = 5.0  # counters, job progress and plots (charts stay at or below 10 Hz)
+# A page whose connection viser has not registered, that sent input this long ago and still is not
+# registered, is closed so that it reconnects (see Connections). A healthy page registers before the
+# operator can act on it: its camera message is due 50 ms after it connects (seen 4 s late under load).
+STRANDED_GRACE_S = 3.0
 
 
 @dataclass(frozen=True)
@@ -134,6 +140,113 @@ class DriveLock:
             fn(self._holder)
 
 
+class Connections:
+    """The studio's view of viser's websocket connections: it logs each one's start and end (with
+    the close frames, e.g. ``1011 'keepalive ping timeout'``: the page answered no ping for 20 s),
+    and reconnects a page stranded on a connection viser never registered.
+
+    viser 1.1.1 registers a connection as a client (``on_client_connect``, ``get_clients``) only when
+    its page sends its first camera message, and until then drops every GUI event from it (button
+    holds and clicks, hotkeys, scene clicks: ``GuiApi._resolve_client`` finds no client). The page
+    sends that message when its websocket state *changes* to connected. A reconnect can skip that:
+    while disconnected the page retries every second, and a retry already queued when a socket opens
+    makes its websocket worker close that socket and open another, whose "connected" changes no
+    state. That page is connected and shows the studio live (broadcasts reach every connection), but
+    its operator is ignored for good, silently: posting that retry to a connected page's worker
+    (tests/studio_page.py, ``retry_socket``) leaves it saying "driving: nobody" with Forward held.
+
+    viser's message handlers run for every connection, so this sees the input viser drops, and closes
+    a connection that sent some and is still unregistered ``STRANDED_GRACE_S`` later: the page then
+    reconnects the ordinary way (closed, reconnecting, connected) and registers. What it sent on the
+    stranded connection is lost; the operator's next press works.
+    """
+
+    EVENTS = ("GuiUpdateMessage", "GuiButtonHoldMessage", "CommandTriggerMessage", "ScenePointerMessage")
+
+    def __init__(self, server: viser.ViserServer, grace_s: float = STRANDED_GRACE_S) -> None:
+        from viser import _messages
+
+        self.server, self.grace_s = server, grace_s
+        self._websock: Any = getattr(server, "_websock_server", None)
+        self._open: dict[int, tuple[Any, float]] = {}  # connection id -> (websocket, when it opened); event loop only
+        self._checking: set[int] = set()
+        self.closed_stranded: list[int] = []  # the connections closed for it
+        classes = [getattr(_messages, name, None) for name in self.EVENTS]
+        if self._websock is None or not hasattr(self._websock, "_live_connections") or None in classes:
+            log.warning(
+                "viser %s is not the version the studio was written for (1.1.1): connections are not logged, and a page "
+                "stranded on a connection viser never registered is not reconnected",
+                viser.__version__,
+            )
+            self._websock = None
+            return
+        self._websock.on_client_connect(self._opened)
+        self._websock.on_client_disconnect(self._closed)
+        for cls in classes:
+            self._websock.register_handler(cls, self._on_input)
+
+    def stranded(self) -> list[int]:
+        """Ids of the open connections viser has not registered (a healthy page's, for its first moments)."""
+        if self._websock is None:
+            return []
+        clients = self.server.get_clients()
+        return [cid for cid in list(self._websock._live_connections) if cid not in clients]
+
+    # ---- on viser's event loop ------------------------------------------------------------
+
+    def _opened(self, conn: Any) -> None:
+        websocket = self._websock._live_connections.get(conn.client_id)
+        self._open[conn.client_id] = (websocket, time.monotonic())
+        log.info("connection %s opened from %s", conn.client_id, _address(websocket))
+
+    def _closed(self, conn: Any) -> None:
+        websocket, opened = self._open.pop(conn.client_id, (None, time.monotonic()))
+        protocol = getattr(websocket, "protocol", None)
+        log.info(
+            "connection %s closed after %.1f s: the studio sent %s, the page sent %s; last ping round trip %.3f s",
+            conn.client_id,
+            time.monotonic() - opened,
+            _close_frame(getattr(protocol, "close_sent", None)),
+            _close_frame(getattr(protocol, "close_rcvd", None)),
+            getattr(websocket, "latency", float("nan")),
+        )
+
+    def _on_input(self, client_id: int, message: object) -> None:
+        # Runs for every GUI event of every connection: cheap unless the connection is unregistered.
+        if client_id in self._checking or client_id in self.server.get_clients():
+            return
+        self._checking.add(client_id)
+        log.info("connection %s sent %s before viser registered it: viser ignores it", client_id, type(message).__name__)
+        asyncio.get_running_loop().call_later(self.grace_s, self._check, client_id, type(message).__name__)
+
+    def _check(self, client_id: int, what: str) -> None:
+        self._checking.discard(client_id)
+        websocket = self._websock._live_connections.get(client_id)
+        if websocket is None or client_id in self.server.get_clients():
+            return
+        log.warning(
+            "connection %s: its page sent %s, but viser has not registered it %.0f s later (the page never sent its camera "
+            "message) and ignores its input: closing it so that the page reconnects",
+            client_id,
+            what,
+            self.grace_s,
+        )
+        self.closed_stranded.append(client_id)
+        asyncio.get_running_loop().create_task(websocket.close(4000, "never registered: reconnect"))
+
+
+def _address(websocket: Any) -> str:
+    try:
+        host, port = websocket.remote_address[:2]
+    except Exception:
+        return "?"
+    return f"{host}:{port}"
+
+
+def _close_frame(frame: Any) -> str:
+    return "no close frame" if frame is None else f"{frame.code} {frame.reason!r}"
+
+
 NoteColor = Literal["red", "orange", "green", "gray", "blue"]
 
 
@@ -185,6 +298,7 @@ class Studio:
     lock: DriveLock = field(default_factory=DriveLock)
     panels: dict[str, Panel] = field(default_factory=dict)
     floor: FloorClicks = field(init=False)  # clicks on the 3D view's floor (built with the panels)
+    connections: Connections = field(init=False)  # viser's websocket connections (built with the panels)
     uploads: LimitedUploads = field(init=False)  # upload buttons with a size limit (built with the panels)
     _stop: threading.Event = field(default_factory=threading.Event)
     _ticker: threading.Thread | None = None
@@ -240,6 +354,7 @@ class Studio:
         from tng_studio.studio.uploads import LimitedUploads
 
         gui = self.server.gui
+        self.connections = Connections(self.server)
         self.floor = FloorClicks(self.server)
         self.uploads = LimitedUploads(self.server)
         self.panels["live"] = LivePanel(self)
