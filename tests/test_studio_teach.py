@@ -1,7 +1,8 @@
 """The Teach tab in a real browser (headless Debian Chromium through Playwright), against a studio on
 a free loopback port: the live camera, hold-to-drive with the release watchdog, key driving,
 recording a pass, a bad name, marking an intersection (seen in the SVG graph), and two clients
-sharing the drive lock. The tests run in order on one studio, as one operator's session would."""
+sharing the drive lock, one of them reconnecting. The tests run in order on one studio, as one
+operator's session would."""
 
 from __future__ import annotations
 
@@ -17,6 +18,7 @@ from studio_page import StudioPage, open_page, running_studio, wait_for
 from sim.sim import STOP, Command
 from sim.world import Pose2D
 from tng_studio.studio import Studio
+from tng_studio.teach import TeachingService
 
 
 @pytest.fixture(scope="module")
@@ -226,8 +228,50 @@ def test_marking_an_intersection_creates_an_edge_with_a_snapshot_shown_in_the_gr
     ui.tab("Teach")
 
 
+def _put_robot_at_start(studio: Studio) -> None:
+    """Put the robot at the world's first start pose, as Teach → Robot → 'Put the robot there' does:
+    the office's lobby, heading east along a corridor with metres clear ahead. The tests before leave
+    it where their holds and keys took it, and on a busy machine those go further than asked: in one
+    run it was left facing the corridor's wall with its nose on it (x 13.20 m, y 3.63 m, heading 90°;
+    the wall's face is at y 4.125), and 117 holds of Forward in 480 s moved it 2 cm (issue 24)."""
+    pose = studio.world.starts[0].pose
+
+    def move(service: TeachingService) -> None:
+        service.last_observation = service.sim.teleport(pose)
+
+    studio.loop.stop_driving()
+    studio.loop.call(move)
+    wait_for(lambda: math.dist(_xy(studio), pose.xy) < 0.05, 5, "the robot to be at the start")
+
+
+def _drive_lock_state(studio: Studio, *pages: StudioPage) -> str:
+    """What the server and the pages say about driving, for a failure message: read before the test's
+    pages close (a failure report reads the first page after the second one left, when nobody drives)."""
+    s = studio.loop.state
+    shown = [p.page.evaluate("() => document.querySelector('#tng-status')?.dataset.holder ?? '(no status)'") for p in pages]
+    return (
+        f"lock holder {studio.lock.holder}, clients {sorted(studio.server.get_clients())}, unregistered connections "
+        f"{studio.connections.stranded()}; pose {s.pose}, command {s.command}; the pages show holders {shown}"
+    )
+
+
 def test_two_browsers_share_the_robot_and_one_drives_at_a_time(chromium, ui: StudioPage, studio: Studio, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+    _put_robot_at_start(studio)
     other = StudioPage.open(chromium, studio)
+
+    def drive_forward(what: str, cap: float) -> None:
+        """Hold Forward on the second page until the robot has moved 10 cm."""
+        start = _xy(studio)
+
+        def held_and_moved() -> bool:  # a starved browser may deliver press and release almost together: hold again
+            other.hold("Forward i", 1.0)
+            return math.dist(start, _xy(studio)) > 0.1
+
+        try:
+            wait_for(held_and_moved, cap, what, every=0.0)
+        except AssertionError as exc:
+            raise AssertionError(f"{exc}: {_drive_lock_state(studio, ui, other)}") from None
+
     try:
         if ui.status()["holder"] == "":  # run alone: nobody has driven yet, so the first browser takes the lock
             ui.click("Take over driving")
@@ -245,13 +289,24 @@ def test_two_browsers_share_the_robot_and_one_drives_at_a_time(chromium, ui: Stu
         new_holder = str(studio.lock.holder)
         ui.page.locator(f"#tng-status[data-holder='{new_holder}']").wait_for()  # the first browser sees it too
         ui.notification("took over driving")
-
-        def held_and_moved() -> bool:  # a starved browser may deliver press and release almost together: hold again
-            other.hold("Forward i", 1.0)
-            return math.dist(before, _xy(studio)) > 0.1
-
-        wait_for(held_and_moved, 120, "the new driver to move the robot", every=0.0)
+        drive_forward("the new driver to move the robot", 120)
         other.screenshot("04-second-client-driving")
+
+        # The driver's page reconnects onto a connection viser never registers (a reconnect can do that:
+        # see server.Connections). viser ignores that page's input, so the studio closes the connection
+        # and the page reconnects; then its operator drives again, and the page says so.
+        driver = studio.lock.holder
+        other.retry_socket()
+        wait_for(lambda: studio.lock.holder is None, 10, "the lock to be let go when the old connection closes")
+        other.page.locator("#tng-status[data-holder='']").wait_for()  # the page says that nobody drives
+        wait_for(lambda: bool(studio.connections.stranded()), 10, "the page's new connection, not registered by viser")
+        stranded = set(studio.connections.stranded())
+        drive_forward("the operator to drive again after the reconnect", 30)
+        assert stranded & set(studio.connections.closed_stranded), "the page drove on without the studio reconnecting it"
+        again = studio.lock.holder
+        assert again is not None and again != driver and again not in stranded
+        other.page.locator(f"#tng-status[data-holder='{again}']").wait_for()  # the page says who drives: itself
+        other.page.get_by_text(f"You are client {again}.").wait_for()
     finally:
         other.close()
     wait_for(lambda: studio.lock.holder is None, 5, "the lock to be released when its holder leaves")
