@@ -63,9 +63,6 @@ class LocaliserSettings:
     max_penalty: float = 10.0
     floor: float = 1e-4  # probability spread evenly each step: no place is ever ruled out for good
     confident_m: float = 1.5  # the estimate's confidence is its probability mass within this of the best place
-    # Turning in place faster than this (rad/s) the camera sweeps between corridors: views the
-    # recording has only at its own corners; appearance is not weighed then.
-    turning_rate: float = 0.35
 
 
 @dataclass(frozen=True)
@@ -385,7 +382,3 @@ class Localiser:
         if total <= 0:
             return Near(0.0, at_m, window_m)
         return Near(min(total, 1.0), (at_m + weighted / total) % self.index.lengths[vertex], spread / total)
-
-    def mass_on(self, vertices: Sequence[str]) -> float:
-        idx = self.index
-        return float(sum(self.belief[idx.offset[v] : idx.offset[v] + idx.nbins[v]].sum() for v in vertices if v in idx.offset))
