@@ -45,6 +45,14 @@ class ExpertConfig:
     preview: float = 1.6  # m of route ahead read to slow down before corners
     min_speed_factor: float = 0.4  # speed fraction in the sharpest corner
     rejoin_distance: float = 1.5  # m off the route: search the whole route again
+    # Getting clear of a contact (:meth:`Expert.back_out`): pushing on toward the lane turns the
+    # wheels and nothing else, so the expert backs straight out the way it came, far enough to turn
+    # on the spot (the Husky's half-diagonal is 0.6 m), then turns toward its target and drives on.
+    back_out_m: float = 0.7  # m of true travel backwards
+    back_out_speed: float = 0.3  # m/s: slow, as a person reversing without looking
+    back_out_s: float = 5.0  # s: backing is blocked too (something behind): stop backing and turn
+    realign: float = math.radians(15)  # heading error to the target at which it drives on after turning
+    realign_s: float = 6.0  # s: a turn that cannot finish (blocked) hands back to pure pursuit
 
 
 class Expert:
@@ -60,6 +68,7 @@ class Expert:
         self.progress = 0.0  # metres along the route since reset (laps accumulate)
         self._lateral = 0.0
         self._speed = 0.0
+        self._recovery: tuple[str, tuple[float, float], float] | None = None  # ("back" | "turn", from xy, seconds in it)
 
     @property
     def s(self) -> float:
@@ -70,6 +79,17 @@ class Expert:
         """Locate the robot on the route anywhere (e.g. to rejoin after a detour)."""
         self._s, _ = self.line.project(pose.xy)
         self.progress = 0.0
+        self._recovery = None
+
+    def back_out(self, pose: Pose2D) -> None:
+        """The robot is stuck (its caller saw it make no progress): back straight out
+        :attr:`ExpertConfig.back_out_m`, turn toward the target, then follow the route again."""
+        self._recovery = ("back", pose.xy, 0.0)
+
+    @property
+    def recovering(self) -> bool:
+        """Backing out of a contact or turning back toward the route (:meth:`back_out`)."""
+        return self._recovery is not None
 
     @property
     def done(self) -> bool:
@@ -108,6 +128,10 @@ class Expert:
         turn = abs(wrap_angle(self.line.heading_at(s + cfg.preview) - self.line.heading_at(s)))
         factor = max(cfg.min_speed_factor, 1.0 - (1.0 - cfg.min_speed_factor) * turn / (math.pi / 2))
         v = self.route.speed * factor * (1.0 + self._speed)
+        if self._recovery is not None:
+            recovery = self._recover(pose, alpha, dt)
+            if recovery is not None:
+                return recovery
         if abs(alpha) > cfg.turn_in_place_above:
             return Command(0.0, math.copysign(cfg.max_w * 0.7, alpha))
         # Pure pursuit: curvature of the arc through the target point.
@@ -116,6 +140,22 @@ class Expert:
         if abs(v * curvature) > cfg.max_w:  # keep on the arc when the turn rate saturates
             v = abs(w / curvature)
         return Command(v, w)
+
+    def _recover(self, pose: Pose2D, alpha: float, dt: float) -> Command | None:
+        """The command of the recovery under way, or None once it is over."""
+        assert self._recovery is not None
+        cfg = self.config
+        phase, start, seconds = self._recovery
+        if phase == "back":
+            if math.dist(pose.xy, start) < cfg.back_out_m and seconds < cfg.back_out_s:
+                self._recovery = (phase, start, seconds + dt)
+                return Command(-cfg.back_out_speed, 0.0)
+            phase, seconds = "turn", 0.0
+        if abs(alpha) > cfg.realign and seconds < cfg.realign_s:
+            self._recovery = (phase, start, seconds + dt)
+            return Command(0.0, math.copysign(cfg.max_w * 0.7, alpha))
+        self._recovery = None
+        return None
 
     def _advance_noise(self, dt: float) -> None:
         if self.noise is None:

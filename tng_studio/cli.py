@@ -159,6 +159,8 @@ def _record(args: argparse.Namespace) -> int:
             for bar in bars.values():
                 bar.close()
             bars.clear()
+            for reason in summary.discarded:
+                print(f"  {reason}")
             print(
                 f"  {summary.trajectory} pass {summary.number}: {summary.frames} frames, "
                 f"{summary.distance:.1f} m, {summary.marks} marks, {summary.seconds:.1f} s"
@@ -237,6 +239,23 @@ def _project_check(args: argparse.Namespace) -> int:
             report = check_project(store)
         print(f"project {store.name}: " + ("no problems" if report.ok else f"{len(report.lines())} problem(s)"))
     return 0 if report.ok else 1
+
+
+def _project_discard(args: argparse.Namespace) -> int:
+    from tng_studio.projects import open_project
+
+    with open_project(args.project) as store:
+        p = store.get_pass(args.pass_id)
+        name = store.trajectory(p.trajectory_id).name
+        if p.status == "discarded":
+            raise UsageError(f"project discard: pass {p.id} ({name} pass {p.number}) is already discarded")
+        if p.status == "recording" and p.id not in {q.id for q in store.interrupted_passes()}:
+            raise UsageError(f"project discard: pass {p.id} ({name} pass {p.number}) is being recorded; stop it first")
+        frames = p.frame_count
+        store.discard_pass(p.id)
+        what = f"pass {p.id} ({name} pass {p.number}, driven by {p.driver}, {p.distance:.1f} m)"
+        print(f"discarded {what}: {frames} frames and their images deleted")
+    return 0
 
 
 def _project_export(args: argparse.Namespace) -> int:
@@ -615,11 +634,17 @@ def build_parser() -> argparse.ArgumentParser:
     pi.add_argument("--graph", required=True)
     pi.set_defaults(func=_project_import)
     pc = proj_sub.add_parser(
-        "check", help="find damage: database integrity, missing or orphaned images, interrupted passes, temp files, model files"
+        "check",
+        help="find damage: database integrity, missing or orphaned images, interrupted passes, temp files, model files, "
+        "passes whose odometry length is far from their route's",
     )
     pc.add_argument("project")
     pc.add_argument("--repair", action="store_true", help="make the safe fixes: mark interrupted passes, remove stale temp files")
     pc.set_defaults(func=_project_check)
+    pd = proj_sub.add_parser("discard", help="discard one pass (its frames, images and marks), e.g. one project check flags")
+    pd.add_argument("project")
+    pd.add_argument("pass_id", type=int, metavar="PASS", help="the pass's id, as project check names it ('pass 12 (T1 pass 4, ...)')")
+    pd.set_defaults(func=_project_discard)
     return parser
 
 

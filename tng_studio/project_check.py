@@ -1,7 +1,8 @@
 """``tng-studio project check``: what is wrong with a project, and the fixes that lose nothing.
 
 A check reads the database (SQLite's integrity check), the image files it refers to, the passes
-a killed recorder left open, temporary files a killed writer left behind and the model files.
+a killed recorder left open, temporary files a killed writer left behind, the model files, and
+the complete passes whose odometry length is far from their route's.
 A repair makes only the safe fixes: it marks interrupted passes as interrupted (their frames are
 kept and they can be resumed) and deletes stale temporary files (never referenced by the
 database). Missing or orphaned images and bad model files are reported, never deleted: the fix
@@ -16,13 +17,21 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
-from tng_studio.store import Pass, ProjectStore, pid_alive
+from tng_studio.store import Pass, ProjectStore, Trajectory, pid_alive
 
 IMAGE_FOLDERS = ("images", "snapshots")
 # A temporary file is written and renamed within seconds; one without its writer's pid in its
 # name (written before names carried it) counts as stale once it is this old.
 STALE_TEMP_AGE_S = 3600.0
 _PID_IN_TEMP = (re.compile(r"\..*\.(\d+)\.tmp"), re.compile(r"\..*-(\d+)\.pt\.tmp"))  # .NAME.PID.tmp, or a model name's pid
+# A pass is one lap of its trajectory: a lap driven with a person's (or a learner's) deviations
+# stays within a few per cent of its route's length, so a pass more than this fraction longer or
+# shorter slipped, stalled or did not go round. Its odometry sets the edge weights out of its
+# trajectory (half the mean pass length) and its frames teach the controller: it is a problem.
+PASS_LENGTH_TOLERANCE = 0.25
+# The length a trajectory taught without a simulator route is measured against: the median of its
+# complete passes, once it has this many (with fewer, one bad pass moves the median itself).
+MEDIAN_OF_PASSES = 3
 
 
 @dataclass(frozen=True)
@@ -31,6 +40,17 @@ class ModelProblem:
     kind: str
     path: str
     problem: str  # "missing" or "corrupt"
+
+
+@dataclass(frozen=True)
+class LengthProblem:
+    """A complete pass whose odometry length is far from its route's."""
+
+    pass_: Pass
+    trajectory: str
+    expected_m: float
+    against: str  # what ``expected_m`` is: "route T1 of world office", "the median of its passes"
+    problem: str  # :func:`pass_length_problem`'s sentence
 
 
 @dataclass(frozen=True)
@@ -43,11 +63,12 @@ class CheckReport:
     marked: tuple[Pass, ...]  # already marked interrupted: kept, to resume or discard (not a problem)
     stale_temps: tuple[str, ...]
     models: tuple[ModelProblem, ...]
+    lengths: tuple[LengthProblem, ...] = ()
 
     @property
     def ok(self) -> bool:
         return self.database == "ok" and not (
-            self.missing_images or self.orphaned_images or self.interrupted or self.stale_temps or self.models
+            self.missing_images or self.orphaned_images or self.interrupted or self.stale_temps or self.models or self.lengths
         )
 
     def lines(self) -> list[str]:
@@ -63,6 +84,12 @@ class CheckReport:
                 f"{p.frame_count} frames, {p.distance:.1f} m, status {p.status}"
             )
         out += [f"stale temporary file {t}" for t in self.stale_temps]
+        for lp in self.lengths:
+            p = lp.pass_
+            out.append(
+                f"pass {p.id} ({lp.trajectory} pass {p.number}, driven by {p.driver}): {lp.problem} ({lp.against}); "
+                f"its frames and edge weights are wrong: discard it with `tng-studio project discard {self.project} {p.id}`"
+            )
         return out
 
     def notes(self) -> list[str]:
@@ -95,7 +122,51 @@ def check_project(store: ProjectStore) -> CheckReport:
         marked=tuple(p for p in interrupted if p.status == "interrupted"),
         stale_temps=tuple(str(p.relative_to(store.root)) for p in stale_temp_files(store.root)),
         models=models,
+        lengths=tuple(length_problems(store)),
     )
+
+
+def route_length(store: ProjectStore, t: Trajectory) -> tuple[float, str] | None:
+    """The length a pass of ``t`` should have, in odometry metres, and what it is: its simulator
+    route's, else the median of its complete passes (:data:`MEDIAN_OF_PASSES`); None if neither."""
+    from sim.errors import SimError
+    from sim.geometry import Polyline
+    from sim.world import load_world
+
+    if t.route:
+        try:
+            route = load_world(t.world).route(t.route)
+        except (SimError, OSError, KeyError):
+            route = None  # a world this installation does not have (a real robot's project)
+        if route is not None:
+            return Polyline.of(route.waypoints, route.closed).length, f"route {route.name} of world {t.world}"
+    lengths = sorted(p.distance for p in store.passes(t.id) if p.status == "complete")
+    if len(lengths) < MEDIAN_OF_PASSES:
+        return None
+    return lengths[len(lengths) // 2], f"the median of its {len(lengths)} complete passes"
+
+
+def pass_length_problem(p: Pass, expected: tuple[float, str] | None) -> str | None:
+    """How far ``p``'s odometry length is from ``expected`` (see :func:`route_length`), when it is
+    more than :data:`PASS_LENGTH_TOLERANCE` of it; None otherwise."""
+    if expected is None or expected[0] <= 0:
+        return None
+    length = expected[0]
+    off = p.distance - length
+    if abs(off) <= PASS_LENGTH_TOLERANCE * length:
+        return None
+    how = f"{abs(off):.1f} m more ({p.distance / length:.1f} times" if off > 0 else f"{abs(off):.1f} m less ({p.distance / length:.0%} of"
+    return f"{p.distance:.1f} m of wheel odometry for a lap of {length:.1f} m, {how} its length)"
+
+
+def length_problems(store: ProjectStore) -> Iterator[LengthProblem]:
+    """The complete passes whose odometry length is far from their route's (:func:`pass_length_problem`)."""
+    for t in store.trajectories():
+        expected = route_length(store, t)
+        for p in store.passes(t.id):
+            if p.status == "complete" and (problem := pass_length_problem(p, expected)) is not None:
+                assert expected is not None
+                yield LengthProblem(p, t.name, expected[0], expected[1], problem)
 
 
 def repair(store: ProjectStore, report: CheckReport) -> list[str]:

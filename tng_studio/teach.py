@@ -20,8 +20,8 @@ import numpy as np
 
 from sim.expert import Expert, HumanNoise
 from sim.geometry import Polyline, wrap_angle
-from sim.sim import Command, Observation, Sim
-from sim.world import Route, World
+from sim.sim import Command, Observation, Odometry, Sim
+from sim.world import Pose2D, Route, World
 from tng_studio.errors import StoreError, TngError
 from tng_studio.jobs import JobContext
 from tng_studio.store import Driver, Frame, MarkChange, Pass, ProjectStore, Snapshot, SnapshotKind
@@ -41,6 +41,27 @@ AUTO_MARKED = "auto (simulator route geometry)"
 # so driving at any speed keeps every frame, and far above the odometry's drift at rest.
 KEEP_MOVE_M = 0.005
 KEEP_TURN = 0.01  # radians (0.57 degrees)
+
+# A simulated pass (the expert's, or DAgger's) is watched for progress (:class:`ProgressWatch`):
+# over the last STUCK_WINDOW_S it must have been commanded at least STUCK_MIN_COMMANDED_M of wheel
+# travel before it is judged (standing still, waiting or creeping on purpose is no failure), and then
+# it has stopped making progress when its wheels turned less than STALL_FRACTION of what was
+# commanded (blocked), or the robot moved less than SLIP_FRACTION of what its wheels turned (slipping
+# against an obstacle: wheel odometry counts metres the robot never drove). A few seconds, so the
+# ramp of the acceleration limits and a slow turn on the spot are never mistaken for it; a quarter,
+# so a robot that moves at all, however badly, is left to its driver.
+STUCK_WINDOW_S = 2.0
+STUCK_MIN_COMMANDED_M = 0.3
+STALL_FRACTION = 0.25
+SLIP_FRACTION = 0.25
+# How a stuck simulated pass ends: it is discarded with its reason logged, the expert backs out
+# (unrecorded) and a new pass starts there, up to STUCK_ATTEMPTS passes per lap asked for. Not cut
+# and resumed: a pass is one continuous drive whose odometry weighs the graph's edges and relates
+# it to the passes around it, and once the wheels have slipped its odometry counts metres never
+# driven, in every later frame; cutting frames cannot take them out. A simulated pass costs only
+# compute to drive again, so discarding it loses nothing a person did. (An operator's pass is the
+# operator's to keep or discard.)
+STUCK_ATTEMPTS = 3
 
 
 class TeachError(TngError):
@@ -331,6 +352,74 @@ class TeachingService:
         return self.store.trajectory(self._recording.pass_.trajectory_id).name if self._recording else ""
 
 
+# ---- progress (is a simulated pass getting anywhere?) ----------------------------------------
+
+
+@dataclass(frozen=True)
+class _Motion:
+    commanded: float  # m of wheel travel the command asks for over one step
+    wheels: float  # m the wheels turned (wheel odometry)
+    seen: float  # m the robot moved (the simulator's pose: the expert's truth)
+
+
+class ProgressWatch:
+    """Judges whether a simulated pass is getting anywhere (see :data:`STUCK_WINDOW_S`): from the
+    command executed, the wheel odometry, and the motion the robot really made (the simulator's
+    pose, the truth the expert drives by). Turning counts as wheel travel of the turn rate times
+    half the track. Call :meth:`update` after every step; it returns why the pass is stuck, or None."""
+
+    def __init__(self, dt: float, track: float) -> None:
+        self.dt, self.half_track = dt, track / 2
+        self._window: deque[_Motion] = deque(maxlen=max(1, round(STUCK_WINDOW_S / dt)))
+        self._last: tuple[Odometry, Pose2D] | None = None
+
+    def clear(self) -> None:
+        """Forget the motion so far (a new pass starts)."""
+        self._window.clear()
+        self._last = None
+
+    def update(self, command: Command, odometry: Odometry, pose: Pose2D) -> str | None:
+        last, self._last = self._last, (odometry, pose)
+        if last is None:
+            return None
+        o, p = last
+        r = self.half_track
+        self._window.append(
+            _Motion(
+                (abs(command.v) + abs(command.w) * r) * self.dt,
+                abs(odometry.distance - o.distance) + abs(wrap_angle(odometry.theta - o.theta)) * r,
+                math.dist(pose.xy, p.xy) + abs(wrap_angle(pose.theta - p.theta)) * r,
+            )
+        )
+        if len(self._window) < (self._window.maxlen or 0):
+            return None
+        commanded = sum(m.commanded for m in self._window)
+        wheels = sum(m.wheels for m in self._window)
+        seen = sum(m.seen for m in self._window)
+        if commanded < STUCK_MIN_COMMANDED_M:
+            return None
+        seconds = len(self._window) * self.dt
+        if wheels < STALL_FRACTION * commanded:
+            return f"its wheels were blocked: commanded {commanded:.2f} m of wheel travel in {seconds:.1f} s, they turned {wheels:.2f} m"
+        if seen < SLIP_FRACTION * wheels:
+            return f"its wheels slipped: they turned {wheels:.2f} m in {seconds:.1f} s while the robot moved {seen:.2f} m"
+        return None
+
+
+def back_out(service: TeachingService, expert: Expert, limit_s: float = 30.0) -> bool:
+    """Let ``expert`` back the robot out of where it is stuck, recording nothing; True once it is
+    clear and following its route again (within ``limit_s``)."""
+    assert service.recording is None, "backing out is never recorded"
+    sim = service.sim
+    expert.back_out(sim.pose)
+    for _ in range(int(limit_s / sim.dt)):
+        command = expert.act(sim.pose, sim.dt)
+        if not expert.recovering:
+            return True
+        service.step(command, driver="expert")
+    return False
+
+
 # ---- where routes meet (the simulator-only operator who knows the building) -----------------
 
 
@@ -436,6 +525,7 @@ class PassSummary:
     seconds: float
     marks: int
     collisions: int
+    discarded: tuple[str, ...] = ()  # why passes of this lap were discarded before it (:data:`STUCK_ATTEMPTS`)
 
 
 def record_expert_pass(
@@ -449,38 +539,99 @@ def record_expert_pass(
     progress: Callable[[float], None] | None = None,
 ) -> PassSummary:
     """Drive one lap of ``route`` with the noisy expert and record it as a pass of the trajectory of
-    the same name; at each meeting mark an intersection, at ``goal_at`` (arc length) a goal."""
+    the same name; at each meeting mark an intersection, at ``goal_at`` (arc length) a goal. A pass
+    that stops making progress is discarded and driven again (:func:`drive_expert_lap`)."""
     sim = service.sim
     started = time.perf_counter()
     service.last_observation = sim.reset(seed, route.name)
     expert = Expert(route, noise=noise or HumanNoise(), seed=seed)
-    expert.reset(sim.pose)
-    service.start_pass(route.name, driver="expert", route=route.name, seed=seed, variation=variation)
-    marks = _LapMarks(service, route.name, meetings, goal_at)
-    collisions = 0
+    return drive_expert_lap(service, expert, route, started, meetings, goal_at, variation, seed, progress)
+
+
+def drive_expert_lap(
+    service: TeachingService,
+    expert: Expert,
+    route: Route,
+    started: float,
+    meetings: Sequence[Meeting] = (),
+    goal_at: float | None = None,
+    variation: str = "none",
+    seed: int | None = None,
+    progress: Callable[[float], None] | None = None,
+) -> PassSummary:
+    """Record one lap of ``route`` driven by ``expert`` from where the robot is, marking as
+    :func:`record_expert_pass` says. A pass that stops making progress (:class:`ProgressWatch`) is
+    discarded, the expert backs out and a new lap starts there (:data:`STUCK_ATTEMPTS`; why each
+    was discarded is in the summary); TeachError when no attempt got round."""
+    sim = service.sim
+    watch = ProgressWatch(sim.dt, sim.config.limits.track)
     length = expert.line.length
-    while expert.progress < length and not expert.done:
-        service.step(expert.act(sim.pose, sim.dt), driver="expert")
-        collisions += sim.collision
-        marks.reached(expert.progress)
-        if progress:
-            progress(min(expert.progress, length))
-    done = service.stop_pass()
-    return PassSummary(route.name, done.number, done.frame_count, done.distance, time.perf_counter() - started, marks.made, collisions)
+    discarded: list[str] = []
+    for attempt in range(STUCK_ATTEMPTS):
+        expert.reset(sim.pose)
+        watch.clear()
+        # The first lap starts where the route does (marks are placed by arc length); a lap driven
+        # again after a discarded one starts where that one was given up.
+        marks = _LapMarks(service, route.name, meetings, goal_at, start=expert.s if attempt else 0.0, length=length)
+        p = service.start_pass(route.name, driver="expert", route=route.name, seed=seed, variation=variation)
+        collisions, why = 0, None
+        while why is None and expert.progress < length and not expert.done:
+            command = expert.act(sim.pose, sim.dt)
+            obs = service.step(command, driver="expert")
+            collisions += sim.collision
+            marks.reached(expert.progress)
+            if progress:
+                progress(min(expert.progress, length))
+            why = watch.update(command, obs.odometry, sim.pose)
+        if why is None:
+            done = service.stop_pass()
+            return PassSummary(
+                route.name,
+                done.number,
+                done.frame_count,
+                done.distance,
+                time.perf_counter() - started,
+                marks.made,
+                collisions,
+                tuple(discarded),
+            )
+        service.discard_pass()
+        discarded.append(stuck_message(p, route.name, expert.progress, length, why))
+        # On an open route a lap from here would not cover the route: give up.
+        if not route.closed or not back_out(service, expert):
+            break
+    raise TeachError(f"could not record a pass of {route.name}: " + "; ".join(discarded))
+
+
+def stuck_message(p: Pass, trajectory: str, progress_m: float, length_m: float, why: str) -> str:
+    """The logged reason a stuck pass was discarded."""
+    where = f"{max(progress_m, 0.0):.1f} m of {length_m:.1f} m round the route"
+    return f"pass {p.number} of {trajectory} discarded {where}: the robot stopped making progress ({why})"
 
 
 class _LapMarks:
     """The marks a scripted lap makes as it goes: an intersection at each meeting, a goal at
-    ``goal_at`` (metres along the lap)."""
+    ``goal_at`` (arc length along the route). A lap starting at arc length ``start`` of a closed
+    route of ``length`` reaches them in order round from there."""
 
-    def __init__(self, service: TeachingService, route: str, meetings: Sequence[Meeting], goal_at: float | None) -> None:
+    def __init__(
+        self,
+        service: TeachingService,
+        route: str,
+        meetings: Sequence[Meeting],
+        goal_at: float | None,
+        start: float = 0.0,
+        length: float = math.inf,
+    ) -> None:
         self.service, self.route = service, route
-        self.pending = sorted(meetings, key=lambda m: m.at)
-        self.goal_at = goal_at
+        self.ahead = (lambda at: (at - start) % length) if start else (lambda at: at)
+        self.pending = sorted(meetings, key=lambda m: self.ahead(m.at))
+        self.goal_at = None if goal_at is None else self.ahead(goal_at)
         self.made = 0
 
     def reached(self, s: float) -> None:
-        while self.pending and s >= self.pending[0].at:
+        """The lap has come ``s`` metres since it started."""
+        while self.pending and s >= self.ahead(self.pending[0].at):
             m = self.pending.pop(0)
             self.service.mark_intersection(m.dst, turn=m.turn, entry_m=m.entry, marked_by=AUTO_MARKED)
             self.made += 1
@@ -519,27 +670,16 @@ def _record_continuous(
             path = lane_path(world, sim.pose, route, lanes, lead_in=LEAD_IN_M)
             _drive_to_start(service, route, path, noise, seed * 1000 + 900 + r)
         expert = Expert(route, noise=noise, seed=seed * 1000 + 17 * (r + 1))
-        expert.reset(sim.pose)
         length = expert.line.length
         mine = [m for m in meetings if m.src == route.name]
         for k in range(passes):
             started = time.perf_counter()
             if on_start:
                 on_start(route, k)
-            service.start_pass(route.name, driver="expert", route=route.name, seed=seed, variation=variation)
-            lap0 = expert.progress
             goal_at = length * 0.5 if meetings and k == 0 else None
-            marks = _LapMarks(service, route.name, mine if k < passes - 1 or passes == 1 else [], goal_at)
-            collisions = 0
-            while expert.progress - lap0 < length:
-                service.step(expert.act(sim.pose, sim.dt), driver="expert")
-                collisions += sim.collision
-                marks.reached(expert.progress - lap0)
-                if progress:
-                    progress(route, k, min(expert.progress - lap0, length) / length)
-            done = service.stop_pass()
-            seconds = time.perf_counter() - started
-            summary = PassSummary(route.name, done.number, done.frame_count, done.distance, seconds, marks.made, collisions)
+            lap = (lambda s, route=route, k=k, length=length: progress(route, k, s / length)) if progress else None
+            marks = mine if k < passes - 1 or passes == 1 else []
+            summary = drive_expert_lap(service, expert, route, started, marks, goal_at, variation, seed, lap)
             summaries.append(summary)
             if on_pass:
                 on_pass(summary)
@@ -633,6 +773,8 @@ def job_record(ctx: JobContext) -> int | None:
     def on_pass(summary: PassSummary) -> None:
         nonlocal done
         done += 1
+        for reason in summary.discarded:
+            ctx.log(reason)
         ctx.log(f"{summary.trajectory} pass {summary.number}: {summary.frames} frames, {summary.distance:.1f} m, {summary.marks} marks")
 
     with Sim(world) as sim:

@@ -13,17 +13,21 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from sim.expert import Expert
-from sim.sim import Sim
-from sim.world import load_world
+from sim.sim import Command, Sim
+from sim.world import Route, load_world
 from tng_studio.jobs import JobContext
 from tng_studio.learning.controllers import Controller, RegressionController
 from tng_studio.learning.heads import CommandScale, TrainingError
 from tng_studio.learning.models import load_regression
+from tng_studio.project_check import pass_length_problem, route_length
 from tng_studio.store import ModelRecord, ProjectStore
-from tng_studio.teach import TeachingService
+from tng_studio.teach import STUCK_ATTEMPTS, ProgressWatch, TeachingService, back_out, stuck_message
+
+if TYPE_CHECKING:
+    import numpy as np
 
 
 @dataclass(frozen=True)
@@ -45,8 +49,20 @@ def learner_controller(store: ProjectStore, record: ModelRecord, encoder_id: str
     raise TrainingError(f"DAgger: model {record.id} is a {record.kind} model; the learner must be a regression or detection controller")
 
 
+@dataclass(frozen=True)
+class Episode:
+    """What one DAgger episode recorded: the pass stored (None when every attempt was discarded),
+    its frames, the expert's take-over steps in it, and why passes were discarded on the way."""
+
+    pass_id: int | None
+    frames: int
+    takeovers: int
+    discarded: tuple[str, ...]
+
+
 def collect(ctx: JobContext, trajectory: str, model_id: int, settings: DaggerSettings, iteration: int) -> tuple[int, int]:
-    """One DAgger episode; returns (frames recorded, expert take-over steps)."""
+    """One DAgger episode; returns (frames recorded, expert take-over steps). Discarded passes and a
+    stored pass whose odometry is far from its route's length are logged."""
     import numpy as np
 
     from tng_studio.learning.encoder import load_encoder
@@ -60,35 +76,96 @@ def collect(ctx: JobContext, trajectory: str, model_id: int, settings: DaggerSet
     # Seeded by how many DAgger passes the trajectory has, so a second DAgger job does not replay the first's.
     seed = 100 + sum(p.driver == "dagger" for p in store.passes(t.name, include_discarded=True))
     rng = np.random.default_rng(900 + seed)
-    beta = settings.beta / (2**iteration)
     with Sim(world) as sim:
         service = TeachingService(store, sim)
-        service.last_observation = obs = sim.reset(seed, route.name)
-        expert = Expert(route)
+        service.last_observation = sim.reset(seed, route.name)
+        episode = dagger_episode(
+            service,
+            t.name,
+            route,
+            lambda image: controller.act(encoder.encode(image[None])),
+            lambda: bool(getattr(controller, "unsure", False)),
+            settings,
+            iteration,
+            seed,
+            rng.random,
+            lambda fraction: ctx.progress(fraction, message=""),
+        )
+    for reason in episode.discarded:
+        ctx.log(reason)
+    if episode.pass_id is not None:
+        stored, expected = store.get_pass(episode.pass_id), route_length(store, t)
+        problem = pass_length_problem(stored, expected)
+        if problem and expected:
+            ctx.log(f"{t.name} pass {stored.number} (pass {stored.id}): {problem} ({expected[1]}); `tng-studio project check` lists it")
+    return episode.frames, episode.takeovers  # a step where the robot stood still records no frame (teach.KEEP_MOVE_M)
+
+
+def dagger_episode(
+    service: TeachingService,
+    trajectory: str,
+    route: Route,
+    learner: Callable[[np.ndarray], Command],
+    unsure: Callable[[], bool],
+    settings: DaggerSettings,
+    iteration: int,
+    seed: int,
+    draw: Callable[[], float],
+    progress: Callable[[float], None] | None = None,
+    expert: Expert | None = None,
+) -> Episode:
+    """Drive ``settings.laps_per_iteration`` laps of ``route`` from where the simulator is with the
+    ``learner`` (the camera image -> its command), the expert labelling every frame and driving when
+    the robot strays or the learner is ``unsure``, and record them as a DAgger pass of
+    ``trajectory``. ``draw()`` in [0, 1) below beta executes the expert's command instead.
+
+    A pass that stops making progress (:class:`~tng_studio.teach.ProgressWatch`) is discarded, the
+    expert backs out and a new pass starts there (:data:`~tng_studio.teach.STUCK_ATTEMPTS`), as is a
+    pass that did not get round within the step limit: a DAgger pass is stored only once it has
+    driven the laps asked for. ``expert`` drives and labels (default: :class:`Expert` of ``route``)."""
+    sim = service.sim
+    expert = expert or Expert(route)
+    watch = ProgressWatch(sim.dt, sim.config.limits.track)
+    beta = settings.beta / (2**iteration)
+    goal = expert.line.length * settings.laps_per_iteration
+    steps, limit = 0, int(4 * goal / route.speed * sim.config.control_hz)
+    discarded: list[str] = []
+    for _ in range(STUCK_ATTEMPTS):
         expert.reset(sim.pose)
-        service.start_pass(t.name, driver="dagger", route=route.name, seed=seed)
-        goal = expert.line.length * settings.laps_per_iteration
-        takeover, steps, limit = False, 0, int(4 * goal / route.speed * sim.config.control_hz)
-        takeovers = 0
-        while expert.progress < goal and steps < limit:
+        watch.clear()
+        p = service.start_pass(trajectory, driver="dagger", route=route.name, seed=seed)
+        takeover, takeovers, why = False, 0, None
+        while why is None and expert.progress < goal and steps < limit:
+            obs = service.last_observation
+            assert obs is not None
             label = expert.act(sim.pose, sim.dt)
             offset = expert.distance_to_route(sim.pose)
             if offset > settings.takeover_m:
                 takeover = True
             elif takeover and offset < 0.15:
                 takeover = False
-            learner = controller.act(encoder.encode(obs.image[None]))
+            command = learner(obs.image)
             # A detection controller that is unsure has stopped: the safety driver (the expert) drives on.
-            expert_drives = takeover or bool(getattr(controller, "unsure", False))
-            executed = label if expert_drives or rng.random() < beta else learner
+            expert_drives = takeover or unsure()
+            executed = label if expert_drives or draw() < beta else command
             takeovers += expert_drives
             # The frame's command is the expert's label; what was executed does not matter.
             obs = service.step(executed, driver="dagger", label=label)
             steps += 1
-            if steps % 20 == 0:
-                ctx.progress(min(expert.progress / goal, 1.0), message="")
-        done = service.stop_pass()
-    return done.frame_count, takeovers  # a step where the robot stood still records no frame (teach.KEEP_MOVE_M)
+            why = watch.update(executed, obs.odometry, sim.pose)
+            if progress and steps % 20 == 0:
+                progress(min(expert.progress / goal, 1.0))
+        if why is None and expert.progress >= goal:
+            done = service.stop_pass()
+            return Episode(done.id, done.frame_count, takeovers, tuple(discarded))
+        service.discard_pass()
+        if why is None:
+            discarded.append(f"pass {p.number} of {trajectory} discarded: {expert.progress:.1f} m of {goal:.1f} m driven in {limit} steps")
+            break
+        discarded.append(stuck_message(p, trajectory, expert.progress, goal, why))
+        if not back_out(service, expert):
+            break
+    return Episode(None, 0, 0, tuple(discarded))
 
 
 def run_dagger(ctx: JobContext, kind: str, train: Callable[[JobContext], int | None]) -> int | None:
@@ -112,6 +189,9 @@ def run_dagger(ctx: JobContext, kind: str, train: Callable[[JobContext], int | N
             model_id = train(ctx)
         assert model_id is not None
         frames, takeovers = collect(ctx, t.name, model_id, settings, it)
+        if not frames:
+            ctx.log(f"{kind} DAgger iteration {it + 1}: no pass recorded (every attempt was discarded); the model is not retrained")
+            continue
         ctx.log(f"{kind} DAgger iteration {it + 1}: {frames} frames relabelled, the expert drove {takeovers} of them")
         ctx.progress((it + 0.5) / settings.iterations, message=f"iteration {it + 1}: {takeovers} take-over steps of {frames}")
         model_id = train(ctx)
