@@ -184,6 +184,10 @@ def test_check_flags_a_pass_whose_odometry_is_far_from_its_route_and_discard_cle
         odd = record_pass(store, "hall", 90.0, driver="operator")
         assert [lp.pass_.id for lp in check_project(store).lengths] == [bad, short, odd]
     env = {**os.environ, "TNG_PROJECTS": str(tmp_path)}
+    show = subprocess.run([sys.executable, "-m", "tng_studio", "project", "show", "proj"], env=env, capture_output=True, text=True)
+    assert show.returncode == 0, show.stderr
+    far = "3 (T1 pass 2: 248.0 m of 63.6 m, T1 pass 3: 20.0 m of 63.6 m, hall pass 4: 90.0 m of 31.0 m)"
+    assert f"passes far from their route's length: {far}" in show.stdout
     for pid in (bad, short, odd):
         command = [sys.executable, "-m", "tng_studio", "project", "discard", "proj", str(pid)]
         out = subprocess.run(command, env=env, capture_output=True, text=True)

@@ -51,6 +51,13 @@ def _bench_fuzz(args: argparse.Namespace) -> int:
     return 0 if result.tracebacks == 0 and result.changed_on_refusal == 0 else 1
 
 
+def _bench_progress(args: argparse.Namespace) -> int:
+    from tng_studio import bench_progress
+
+    print(bench_progress.main(args.world or None, args.seed))
+    return 0
+
+
 def _bench_propose(args: argparse.Namespace) -> int:
     import os
 
@@ -191,6 +198,7 @@ def _print_validation(store) -> None:  # type: ignore[no-untyped-def]
 
 
 def _project_show(args: argparse.Namespace) -> int:
+    from tng_studio.project_check import length_problems
     from tng_studio.projects import open_project
 
     with open_project(args.project) as store:
@@ -217,6 +225,13 @@ def _project_show(args: argparse.Namespace) -> int:
                 f"interrupted passes: {len(interrupted)} ({frames} frames), cut off by a recorder that stopped: "
                 + ", ".join(f"{names[p.trajectory_id]} pass {p.number}" for p in interrupted)
                 + f"; resume or discard them in the studio (`tng-studio project check {store.name} --repair` marks them)"
+            )
+        far = list(length_problems(store))
+        if far:
+            print(
+                f"passes far from their route's length: {len(far)} ("
+                + ", ".join(f"{lp.trajectory} pass {lp.pass_.number}: {lp.pass_.distance:.1f} m of {lp.expected_m:.1f} m" for lp in far)
+                + f"); `tng-studio project check {store.name}` names them and the fix"
             )
         _print_validation(store)
     return 0
@@ -505,6 +520,12 @@ def build_parser() -> argparse.ArgumentParser:
     bfuzz.add_argument("--seed", type=int, default=0)
     bfuzz.add_argument("--json", action="store_true")
     bfuzz.set_defaults(func=_bench_fuzz)
+    bprog = bench_sub.add_parser(
+        "progress", help="the progress watch: a robot nose-on a bench noticed and backed out; expert laps of every route it stays silent on"
+    )
+    bprog.add_argument("--world", action="append", help="only these worlds' laps (default: every bundled world)")
+    bprog.add_argument("--seed", type=int, default=0)
+    bprog.set_defaults(func=_bench_progress)
     bprop = bench_sub.add_parser(
         "propose", help="graph proposal: seconds to propose a project's edges, with the breakdown (saves them as graph propose does)"
     )
