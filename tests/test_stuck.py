@@ -15,33 +15,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sim.bullet import ROBOT_LENGTH, CameraSpec
+from sim.bullet import CameraSpec
 from sim.expert import Expert, ExpertConfig, HumanNoise
-from sim.geometry import Polyline, wrap_angle
 from sim.sim import Command, Sim, SimConfig
-from sim.world import Pose2D, World
+from sim.world import World
+from tng_studio.bench_progress import nose_on_bench
 from tng_studio.learning.dagger import DaggerSettings, dagger_episode
 from tng_studio.project_check import PASS_LENGTH_TOLERANCE, check_project
 from tng_studio.store import ProjectStore
 from tng_studio.teach import STUCK_ATTEMPTS, STUCK_WINDOW_S, ProgressWatch, TeachingService, drive_expert_lap
-
-LATERAL_M = 0.6  # off the lane toward the bench: more than DAgger's take-over distance, so the expert drives
-
-
-def nose_on_bench(world: World, route_name: str) -> Pose2D:
-    """A pose beside ``route_name``'s lane, heading along it, its bumper 2 cm short of the near end of
-    the bench nearest the lane: the expert steering back toward the lane from here pushes into it."""
-    line = Polyline.of(world.route(route_name).waypoints, True)
-    bench = min((p for p in world.props if p.kind == "bench"), key=lambda p: line.project(p.pose.xy)[1])
-    s, _ = line.project(bench.pose.xy)
-    heading = line.heading_at(s)
-    assert abs(math.sin(wrap_angle(bench.pose.theta - heading))) < 0.01, "the bench lies along the lane"
-    lane = line.point_at(s)
-    side = math.copysign(1.0, math.sin(math.atan2(bench.pose.y - lane[1], bench.pose.x - lane[0]) - heading))
-    back = bench.size[0] / 2 + ROBOT_LENGTH / 2 + 0.02
-    x = lane[0] - back * math.cos(heading) - side * LATERAL_M * math.sin(heading)
-    y = lane[1] - back * math.sin(heading) + side * LATERAL_M * math.cos(heading)
-    return Pose2D(float(x), float(y), heading)
 
 
 def test_nose_on_a_bench_the_expert_pushes_on_until_told_to_back_out_then_drives_clear(office: World) -> None:

@@ -545,6 +545,7 @@ def record_expert_pass(
     started = time.perf_counter()
     service.last_observation = sim.reset(seed, route.name)
     expert = Expert(route, noise=noise or HumanNoise(), seed=seed)
+    expert.reset(sim.pose)
     return drive_expert_lap(service, expert, route, started, meetings, goal_at, variation, seed, progress)
 
 
@@ -559,7 +560,7 @@ def drive_expert_lap(
     seed: int | None = None,
     progress: Callable[[float], None] | None = None,
 ) -> PassSummary:
-    """Record one lap of ``route`` driven by ``expert`` from where the robot is, marking as
+    """Record one lap of ``route`` driven by ``expert`` (located on it) from where the robot is, marking as
     :func:`record_expert_pass` says. A pass that stops making progress (:class:`ProgressWatch`) is
     discarded, the expert backs out and a new lap starts there (:data:`STUCK_ATTEMPTS`; why each
     was discarded is in the summary); TeachError when no attempt got round."""
@@ -568,35 +569,27 @@ def drive_expert_lap(
     length = expert.line.length
     discarded: list[str] = []
     for attempt in range(STUCK_ATTEMPTS):
-        expert.reset(sim.pose)
         watch.clear()
+        lap0 = expert.progress
         # The first lap starts where the route does (marks are placed by arc length); a lap driven
         # again after a discarded one starts where that one was given up.
         marks = _LapMarks(service, route.name, meetings, goal_at, start=expert.s if attempt else 0.0, length=length)
         p = service.start_pass(route.name, driver="expert", route=route.name, seed=seed, variation=variation)
         collisions, why = 0, None
-        while why is None and expert.progress < length and not expert.done:
+        while why is None and expert.progress - lap0 < length and not expert.done:
             command = expert.act(sim.pose, sim.dt)
             obs = service.step(command, driver="expert")
             collisions += sim.collision
-            marks.reached(expert.progress)
+            marks.reached(expert.progress - lap0)
             if progress:
-                progress(min(expert.progress, length))
+                progress(min(expert.progress - lap0, length))
             why = watch.update(command, obs.odometry, sim.pose)
         if why is None:
             done = service.stop_pass()
-            return PassSummary(
-                route.name,
-                done.number,
-                done.frame_count,
-                done.distance,
-                time.perf_counter() - started,
-                marks.made,
-                collisions,
-                tuple(discarded),
-            )
+            seconds = time.perf_counter() - started
+            return PassSummary(route.name, done.number, done.frame_count, done.distance, seconds, marks.made, collisions, tuple(discarded))
         service.discard_pass()
-        discarded.append(stuck_message(p, route.name, expert.progress, length, why))
+        discarded.append(stuck_message(p, route.name, expert.progress - lap0, length, why))
         # On an open route a lap from here would not cover the route: give up.
         if not route.closed or not back_out(service, expert):
             break
@@ -670,6 +663,7 @@ def _record_continuous(
             path = lane_path(world, sim.pose, route, lanes, lead_in=LEAD_IN_M)
             _drive_to_start(service, route, path, noise, seed * 1000 + 900 + r)
         expert = Expert(route, noise=noise, seed=seed * 1000 + 17 * (r + 1))
+        expert.reset(sim.pose)
         length = expert.line.length
         mine = [m for m in meetings if m.src == route.name]
         for k in range(passes):

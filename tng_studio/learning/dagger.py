@@ -130,12 +130,13 @@ def dagger_episode(
     goal = expert.line.length * settings.laps_per_iteration
     steps, limit = 0, int(4 * goal / route.speed * sim.config.control_hz)
     discarded: list[str] = []
+    expert.reset(sim.pose)
     for _ in range(STUCK_ATTEMPTS):
-        expert.reset(sim.pose)
         watch.clear()
+        lap0 = expert.progress
         p = service.start_pass(trajectory, driver="dagger", route=route.name, seed=seed)
         takeover, takeovers, why = False, 0, None
-        while why is None and expert.progress < goal and steps < limit:
+        while why is None and expert.progress - lap0 < goal and steps < limit:
             obs = service.last_observation
             assert obs is not None
             label = expert.act(sim.pose, sim.dt)
@@ -154,15 +155,16 @@ def dagger_episode(
             steps += 1
             why = watch.update(executed, obs.odometry, sim.pose)
             if progress and steps % 20 == 0:
-                progress(min(expert.progress / goal, 1.0))
-        if why is None and expert.progress >= goal:
+                progress(min((expert.progress - lap0) / goal, 1.0))
+        if why is None and expert.progress - lap0 >= goal:
             done = service.stop_pass()
             return Episode(done.id, done.frame_count, takeovers, tuple(discarded))
         service.discard_pass()
         if why is None:
-            discarded.append(f"pass {p.number} of {trajectory} discarded: {expert.progress:.1f} m of {goal:.1f} m driven in {limit} steps")
+            driven = f"{expert.progress - lap0:.1f} m of {goal:.1f} m"
+            discarded.append(f"pass {p.number} of {trajectory} discarded: {driven} driven by the step limit ({limit} steps)")
             break
-        discarded.append(stuck_message(p, trajectory, expert.progress, goal, why))
+        discarded.append(stuck_message(p, trajectory, expert.progress - lap0, goal, why))
         if not back_out(service, expert):
             break
     return Episode(None, 0, 0, tuple(discarded))
