@@ -10,6 +10,7 @@ import math
 import os
 import subprocess
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -26,56 +27,61 @@ from tng_studio.store import ProjectStore
 from tng_studio.teach import STUCK_ATTEMPTS, STUCK_WINDOW_S, ProgressWatch, TeachingService, drive_expert_lap
 
 
-def test_nose_on_a_bench_the_expert_pushes_on_until_told_to_back_out_then_drives_clear(office: World) -> None:
+@pytest.fixture(scope="module")
+def sim(office: World) -> Iterator[Sim]:
+    """One simulator of the office for the module (building one costs seconds; every test resets
+    it), with a small camera: these tests record a lap of frames, and look at none."""
+    with Sim(office, SimConfig(camera=CameraSpec(width=40, height=30))) as s:
+        yield s
+
+
+def test_nose_on_a_bench_the_expert_pushes_on_until_told_to_back_out_then_drives_clear(office: World, sim: Sim) -> None:
     route = office.route("T1")
-    with Sim(office, SimConfig(render=False)) as sim:
-        sim.reset(0, nose_on_bench(office, "T1"))
-        expert, watch = Expert(route), ProgressWatch(sim.dt, sim.config.limits.track)
-        expert.reset(sim.pose)
-        start, why = sim.pose, None
-        for _ in range(40):
-            command = expert.act(sim.pose, sim.dt)
-            assert command.v > 0 and command.w > 0  # forward-left, toward the lane, into the bench
-            obs = sim.step(command)
-            why = why or watch.update(command, obs.odometry, sim.pose)
-        assert sim.collision and math.dist(sim.pose.xy, start.xy) < 0.1 and obs.odometry.distance > 2.0  # the wheels slip
-        assert why is not None and "slipped" in why
-        expert.back_out(sim.pose)
-        steps = 0
-        while (command := expert.act(sim.pose, sim.dt)) and expert.recovering:
-            assert command.v <= 0  # backs straight out, then turns on the spot
-            sim.step(command)
-            steps += 1
-        assert steps < 100 and not sim.collision
-        expert.reset(sim.pose)
-        watch.clear()
-        for _ in range(150):
-            command = expert.act(sim.pose, sim.dt)
-            obs = sim.step(command)
-            assert watch.update(command, obs.odometry, sim.pose) is None
-            assert not sim.collision
-        assert expert.progress > 8.0 and expert.distance_to_route(sim.pose) < 0.15
+    sim.reset(0, nose_on_bench(office, "T1"))
+    expert, watch = Expert(route), ProgressWatch(sim.dt, sim.config.limits.track)
+    expert.reset(sim.pose)
+    start, why = sim.pose, None
+    for _ in range(40):
+        command = expert.act(sim.pose, sim.dt)
+        assert command.v > 0 and command.w > 0  # forward-left, toward the lane, into the bench
+        obs = sim.step(command)
+        why = why or watch.update(command, obs.odometry, sim.pose)
+    assert sim.collision and math.dist(sim.pose.xy, start.xy) < 0.1 and obs.odometry.distance > 2.0  # the wheels slip
+    assert why is not None and "slipped" in why
+    expert.back_out(sim.pose)
+    steps = 0
+    while (command := expert.act(sim.pose, sim.dt)) and expert.recovering:
+        assert command.v <= 0  # backs straight out, then turns on the spot
+        sim.step(command)
+        steps += 1
+    assert steps < 100 and not sim.collision
+    expert.reset(sim.pose)
+    watch.clear()
+    for _ in range(150):
+        command = expert.act(sim.pose, sim.dt)
+        obs = sim.step(command)
+        assert watch.update(command, obs.odometry, sim.pose) is None
+        assert not sim.collision
+    assert expert.progress > 8.0 and expert.distance_to_route(sim.pose) < 0.15
 
 
-def test_the_watch_is_silent_over_a_lap_driven_with_a_persons_deviations_corners_and_standstills(office: World) -> None:
+def test_the_watch_is_silent_over_a_lap_driven_with_a_persons_deviations_corners_and_standstills(office: World, sim: Sim) -> None:
     route = office.route("T1")
-    with Sim(office, SimConfig(render=False)) as sim:
-        sim.reset(3, "T1")
-        expert, watch = Expert(route, noise=HumanNoise(), seed=3), ProgressWatch(sim.dt, sim.config.limits.track)
-        expert.reset(sim.pose)
-        stood = 0
-        while expert.progress < expert.line.length:
-            # Standing still by command, as a driver waiting, is no failure.
-            command = Command(0.0, 0.0) if 100 <= stood < 160 else expert.act(sim.pose, sim.dt)
-            stood += 1
-            obs = sim.step(command)
-            assert watch.update(command, obs.odometry, sim.pose) is None, (stood, sim.pose)
+    sim.reset(3, "T1")
+    expert, watch = Expert(route, noise=HumanNoise(), seed=3), ProgressWatch(sim.dt, sim.config.limits.track)
+    expert.reset(sim.pose)
+    step = 0
+    while expert.progress < expert.line.length:
+        # Standing still by command, as a driver waiting, is no failure.
+        command = Command(0.0, 0.0) if 100 <= step < 160 else expert.act(sim.pose, sim.dt)
+        step += 1
+        obs = sim.step(command)
+        assert watch.update(command, obs.odometry, sim.pose) is None, (step, sim.pose)
 
 
-def test_an_expert_pass_pushed_into_a_bench_is_discarded_with_its_reason_and_driven_again(office: World, tmp_path: Path) -> None:
+def test_an_expert_pass_pushed_into_a_bench_is_discarded_with_its_reason_and_driven_again(office: World, sim: Sim, tmp_path: Path) -> None:
     route = office.route("T1")
-    small = SimConfig(camera=CameraSpec(width=40, height=30))  # a lap of frames: small ones keep it quick
-    with ProjectStore.create(tmp_path / "stuck", "office") as store, Sim(office, small) as sim:
+    with ProjectStore.create(tmp_path / "stuck", "office") as store:
         service = TeachingService(store, sim)
         service.last_observation = sim.reset(0, nose_on_bench(office, "T1"))
         summary = drive_expert_lap(service, Expert(route), route, started=0.0)
@@ -95,10 +101,10 @@ def scripted_learner(command: Command):  # type: ignore[no-untyped-def]
     return lambda image: command
 
 
-def test_a_dagger_pass_pushed_into_a_bench_is_discarded_and_a_full_pass_is_stored(office: World, tmp_path: Path) -> None:
+def test_a_dagger_pass_pushed_into_a_bench_is_discarded_and_a_full_pass_is_stored(office: World, sim: Sim, tmp_path: Path) -> None:
     route = office.route("T1")
     settings = DaggerSettings(laps_per_iteration=0.1)
-    with ProjectStore.create(tmp_path / "dagger", "office") as store, Sim(office) as sim:
+    with ProjectStore.create(tmp_path / "dagger", "office") as store:
         service = TeachingService(store, sim)
         service.last_observation = sim.reset(0, nose_on_bench(office, "T1"))
         rng = np.random.default_rng(0)
@@ -115,11 +121,11 @@ def test_a_dagger_pass_pushed_into_a_bench_is_discarded_and_a_full_pass_is_store
         assert stored.distance == pytest.approx(true_path, rel=0.1) and stored.distance < 6.4 * 1.2
 
 
-def test_a_dagger_pass_whose_expert_cannot_get_clear_is_never_stored(office: World, tmp_path: Path) -> None:
+def test_a_dagger_pass_whose_expert_cannot_get_clear_is_never_stored(office: World, sim: Sim, tmp_path: Path) -> None:
     """An expert that does not back out (no distance to back, no turn) pushes into the bench again
     every time: every attempt is discarded with its reason and nothing is stored complete."""
     route = office.route("T1")
-    with ProjectStore.create(tmp_path / "dagger", "office") as store, Sim(office) as sim:
+    with ProjectStore.create(tmp_path / "dagger", "office") as store:
         service = TeachingService(store, sim)
         service.last_observation = sim.reset(0, nose_on_bench(office, "T1"))
         stubborn = Expert(route, ExpertConfig(back_out_m=0.0, realign=math.pi))

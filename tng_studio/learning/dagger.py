@@ -7,6 +7,10 @@ A simulated safety net keeps the episodes useful: when the learner strays more t
 ``takeover_m`` from the route the expert drives until it is back within 0.15 m, and it drives
 whenever the learner says it is unsure (a detection controller below its confidence threshold stops);
 those frames are labelled too. The number of iterations is a setting.
+
+A pass that stops making progress (:class:`~tng_studio.teach.ProgressWatch`: the wheels blocked,
+or slipping against an obstacle) is discarded with its reason in the job log, the expert backs out
+and a new pass is driven from there; none is stored unless it drove the laps asked for.
 """
 
 from __future__ import annotations
