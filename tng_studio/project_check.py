@@ -146,17 +146,17 @@ def route_length(store: ProjectStore, t: Trajectory) -> tuple[float, str] | None
     return lengths[len(lengths) // 2], f"the median of its {len(lengths)} complete passes"
 
 
-def pass_length_problem(p: Pass, expected: tuple[float, str] | None) -> str | None:
-    """How far ``p``'s odometry length is from ``expected`` (see :func:`route_length`), when it is
-    more than :data:`PASS_LENGTH_TOLERANCE` of it; None otherwise."""
+def pass_length_problem(distance: float, expected: tuple[float, str] | None) -> str | None:
+    """How far a pass's odometry length (``distance``, metres) is from ``expected`` (see
+    :func:`route_length`), when it is more than :data:`PASS_LENGTH_TOLERANCE` of it; None otherwise."""
     if expected is None or expected[0] <= 0:
         return None
     length = expected[0]
-    off = p.distance - length
+    off = distance - length
     if abs(off) <= PASS_LENGTH_TOLERANCE * length:
         return None
-    how = f"{abs(off):.1f} m more ({p.distance / length:.1f} times" if off > 0 else f"{abs(off):.1f} m less ({p.distance / length:.0%} of"
-    return f"{p.distance:.1f} m of wheel odometry for a lap of {length:.1f} m, {how} its length)"
+    how = f"{abs(off):.1f} m more ({distance / length:.1f} times" if off > 0 else f"{abs(off):.1f} m less ({distance / length:.0%} of"
+    return f"{distance:.1f} m of wheel odometry for a lap of {length:.1f} m, {how} its length)"
 
 
 def length_problems(store: ProjectStore) -> Iterator[LengthProblem]:
@@ -164,7 +164,7 @@ def length_problems(store: ProjectStore) -> Iterator[LengthProblem]:
     for t in store.trajectories():
         expected = route_length(store, t)
         for p in store.passes(t.id):
-            if p.status == "complete" and (problem := pass_length_problem(p, expected)) is not None:
+            if p.status == "complete" and (problem := pass_length_problem(p.distance, expected)) is not None:
                 assert expected is not None
                 yield LengthProblem(p, t.name, expected[0], expected[1], problem)
 

@@ -746,6 +746,7 @@ def job_record(ctx: JobContext) -> int | None:
     ``params.routes`` (names; default all), ``params.passes`` (default 3), ``params.mark`` (default
     true: intersections and goals where the routes meet, as ``record --all`` does)."""
     from sim.world import load_world
+    from tng_studio.project_check import pass_length_problem, route_length
 
     store = ctx.store
     world = load_world(store.world)
@@ -770,6 +771,9 @@ def job_record(ctx: JobContext) -> int | None:
         for reason in summary.discarded:
             ctx.log(reason)
         ctx.log(f"{summary.trajectory} pass {summary.number}: {summary.frames} frames, {summary.distance:.1f} m, {summary.marks} marks")
+        expected = route_length(store, store.trajectory(summary.trajectory))
+        if (problem := pass_length_problem(summary.distance, expected)) and expected:
+            ctx.log(f"{summary.trajectory} pass {summary.number}: {problem} ({expected[1]}); `tng-studio project check` lists it")
 
     with Sim(world) as sim:
         record_routes(store, sim, routes, passes, meetings=meetings, on_start=on_start, progress=progress, on_pass=on_pass)

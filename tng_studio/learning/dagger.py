@@ -99,7 +99,7 @@ def collect(ctx: JobContext, trajectory: str, model_id: int, settings: DaggerSet
         ctx.log(reason)
     if episode.pass_id is not None:
         stored, expected = store.get_pass(episode.pass_id), route_length(store, t)
-        problem = pass_length_problem(stored, expected)
+        problem = pass_length_problem(stored.distance, expected)
         if problem and expected:
             ctx.log(f"{t.name} pass {stored.number} (pass {stored.id}): {problem} ({expected[1]}); `tng-studio project check` lists it")
     return episode.frames, episode.takeovers  # a step where the robot stood still records no frame (teach.KEEP_MOVE_M)
