@@ -1,7 +1,8 @@
 """The scripted expert: pure-pursuit driving along a route, optionally with human-like noise.
 
 It sees the simulator's ground-truth pose (it plays the person who knows the building). Later
-it records demonstrations, acts as the safety driver and labels states for DAgger.
+it records demonstrations, acts as the safety driver and labels states for DAgger. Told that the
+robot is stuck (:meth:`Expert.back_out`), it backs out of the contact before following on.
 """
 
 from __future__ import annotations
@@ -49,7 +50,7 @@ class ExpertConfig:
     # wheels and nothing else, so the expert backs straight out the way it came, far enough to turn
     # on the spot (the Husky's half-diagonal is 0.6 m), then turns toward its target and drives on.
     back_out_m: float = 0.7  # m of true travel backwards
-    back_out_speed: float = 0.3  # m/s: slow, as a person reversing without looking
+    back_out_speed: float = 0.3  # m/s: slow, the camera does not see behind
     back_out_s: float = 5.0  # s: backing is blocked too (something behind): stop backing and turn
     realign: float = math.radians(15)  # heading error to the target at which it drives on after turning
     realign_s: float = 6.0  # s: a turn that cannot finish (blocked) hands back to pure pursuit
