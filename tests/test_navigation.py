@@ -369,13 +369,82 @@ def test_every_state_change_is_in_the_transition_table() -> None:
         assert State(b) in TRANSITIONS[State(a)]
 
 
-def test_a_confident_g_ends_the_turn_at_its_full_size() -> None:
-    """g says B from 45° on; the turn goes on to its full size (odometry already over-counts a turn
-    in place, and a controller that never saw a heading error does not fix it)."""
-    models = _Scripted()
+class _Compass(_Scripted):
+    """The stand-in camera also sees which way the robot faces (as a real one sees the corridor's
+    walls swing across the image): its features blend the place's look with a look of the absolute
+    heading, and B's passes were recorded facing north."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.heading_look = _embedding(9, 12.0)  # one knot per 30 degrees
+        outer = self
+
+        class Encoder:
+            def encode(self, images: Any) -> Any:
+                vertex, at = outer.where()
+                f = outer.looks[vertex](at) + outer.heading_look(math.degrees(outer.odometry.theta) / 30.0)
+                return type("Encoded", (), {"pooled": (f / np.linalg.norm(f))[None]})()
+
+        self.encoder = Encoder()
+        for v, facing in (("A", 0.0), ("B", 90.0)):
+            m = self.memory[v]
+            f = np.stack([self.looks[v](a) + self.heading_look(facing / 30.0) for a in m.at_m])
+            self.memory[v] = Memory(
+                (f / np.linalg.norm(f, axis=1, keepdims=True)).astype(np.float32), m.at_m, m.pass_ids, m.images, m.length_m
+            )
+
+
+def test_a_turn_ends_where_the_view_looks_like_the_target_trajectory_not_at_the_stored_angle() -> None:
+    """The robot reaches the crossing facing 18° right of A's recorded heading. Turned by the
+    edge's stored 90° it would face 18° off B; the compass turns on to where the view looks like
+    B's recorded frames at the entry, facing north."""
+    models = _Compass()
+    models.odometry = Odometry(0.0, 0.0, math.radians(-18.0), 0.0, 0.0, 0.0)
     nav = Navigator(models, models.goal)  # type: ignore[arg-type]
     event = models.drive(nav, lambda e: e.state == "follow" and e.vertex == "B")
-    assert math.degrees(models.odometry.theta) == pytest.approx(90.0, abs=6.0), event.message  # one 0.1 s step at 1 rad/s
+    assert math.degrees(models.odometry.theta) == pytest.approx(90.0, abs=7.0), event.message
+    assert "the edge: 90" in event.message and "alike" in event.message, event.message
+
+
+def test_a_turn_whose_views_all_look_alike_ends_at_the_stored_angle() -> None:
+    """The stand-in camera sees B alike from 45° on (a plain wall): no view is clearly more like
+    B's, so the turn ends at the edge's stored 90°, after searching the arc past it."""
+    models = _Scripted()
+    nav = Navigator(models, models.goal)  # type: ignore[arg-type]
+    most = [0.0]
+
+    def until(e: Any) -> bool:
+        most[0] = max(most[0], models.odometry.theta)
+        return e.state == "follow" and e.vertex == "B"
+
+    event = models.drive(nav, until)
+    assert math.degrees(models.odometry.theta) == pytest.approx(90.0, abs=6.0), event.message
+    assert math.degrees(most[0]) >= 100.0  # it looked on past the stored turn before settling
+
+
+def test_a_robot_sure_of_its_trajectory_but_not_of_the_place_along_it_starts_and_finds_the_place_driving() -> None:
+    """A's first 12 m are a plain corridor (every recorded frame alike). Started in it, no view
+    can say where along A the robot is, but all the belief is on A: it follows A (its controller
+    needs only the trajectory) instead of waiting to be driven, and the belief finds the place once
+    the views differ, so the crossing is still turned at 8 m. Requiring a sure place, it is lost."""
+    models = _Scripted()
+    plain = models.looks["A"](3.0)
+    look_a = models.looks["A"]
+    models.looks["A"] = lambda m: plain if (m % 30.0) < 12.0 else look_a(m)
+    m = models.memory["A"]
+    f = m.features.copy()
+    f[m.at_m < 12.0] = plain
+    models.memory["A"] = Memory(f, m.at_m, m.pass_ids, m.images, m.length_m)
+    models.looks["A"] = lambda m: plain if (m % 30.0) < 12.0 else look_a(m)
+    models.odometry = Odometry(2.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    strict = Navigator(models, models.goal, NavigatorSettings(trajectory_confidence=1.01))  # type: ignore[arg-type]
+    assert models.drive(strict, lambda e: e.state in ("lost", "follow")).state == "lost"
+    models.odometry, models.t = Odometry(2.0, 0.0, 0.0, 0.0, 0.0, 0.0), 0.0
+    nav = Navigator(models, models.goal)  # type: ignore[arg-type]
+    event = models.drive(nav, lambda e: e.state in ("lost", "follow"))
+    assert event.state == "follow" and event.vertex == "A" and "place along it unsure" in event.message, event.message
+    models.drive(nav, lambda e: e.state == "turn")
+    assert models.odometry.x == pytest.approx(8.0, abs=1.0), nav.message
 
 
 def test_the_robot_starts_where_its_camera_says_and_plans_from_there() -> None:
@@ -436,6 +505,50 @@ def test_an_approach_a_person_interrupted_goes_on_counting_the_way_the_robot_was
     # the approach ended while they drove (the place was reached: the turn began), so the turn is what they interrupted
     assert nav.relocalisations == 1 and "handed back during the turn" in nav.message, nav.message
     assert nav.state == "follow" and nav.vertex == "B", nav.message  # replanned from where the belief followed the person
+
+
+def test_approaching_a_crossing_the_robot_keeps_its_heading_while_the_source_controller_turns_away() -> None:
+    """A's controller begins A's own right-hand turn past 6.3 m (where A, taught, goes on round its
+    corner). The crossing is recognised 2 m before its place: the robot drives those 2 m keeping
+    the heading it recognised the place at, so it turns in place at the crossing, not off to the
+    right of it."""
+    models = _Scripted()
+    models.edges = [dataclasses.replace(models.edges[0], approach_m=2.0)]
+    models.recognisers[("A", "B")].at_m = 6.0  # type: ignore[attr-defined]
+    outer = models
+
+    class CornerController:
+        def act(self, encoded: Any) -> Command:
+            return Command(0.5, -0.6 if outer.odometry.x > 6.3 else 0.0)
+
+    models.controllers["A"] = CornerController()  # type: ignore[assignment]
+    nav = Navigator(models, models.goal)  # type: ignore[arg-type]
+    models.drive(nav, lambda e: e.state == "turn")
+    o = models.odometry
+    assert o.x == pytest.approx(8.0, abs=0.2) and abs(o.y) < 0.1 and abs(math.degrees(o.theta)) < 5.0, o
+
+
+def test_entering_a_trajectory_at_its_own_corner_the_robot_drives_on_straight_until_the_recording_is_straight() -> None:
+    """B's recording turns right through its first 1.5 m (its corner is at the entry); the robot,
+    turned in place to B's heading, drives those metres straight on, and only then does B's
+    controller (which, shown the corner's views, makes the corner's turn) steer."""
+    models = _Scripted()
+    m = models.memory["B"]
+    theta = np.where(m.at_m < 1.5, math.radians(45.0) * (1.5 - m.at_m) / 1.5, 0.0)  # 45° of right turn over 1.5 m, then straight
+    models.memory["B"] = dataclasses.replace(m, theta=theta)
+    outer = models
+
+    class CornerController:
+        def act(self, encoded: Any) -> Command:
+            return Command(0.5, -0.6 if outer.where() == ("B", outer.odometry.y) and outer.odometry.y < 1.2 else 0.0)
+
+    models.controllers["B"] = CornerController()  # type: ignore[assignment]
+    nav = Navigator(models, models.goal)  # type: ignore[arg-type]
+    event = models.drive(nav, lambda e: e.state == "follow" and e.vertex == "B")
+    assert nav.current is not None and nav.current.hold_m == pytest.approx(1.25, abs=0.3), event.message
+    heading = models.odometry.theta
+    models.drive(nav, lambda e: models.odometry.y > 2.0)
+    assert abs(math.degrees(wrap_angle(models.odometry.theta - heading))) < 5.0, models.odometry
 
 
 class _GoalMatch:

@@ -20,6 +20,7 @@ import pytest
 from studio_page import ARTIFACTS, StudioPage, open_page, running_studio, wait_for
 
 from sim.geometry import Polyline
+from sim.sim import Command
 from sim.world import Pose2D
 from tng_studio.errors import UsageError
 from tng_studio.studio import Studio
@@ -166,8 +167,10 @@ def test_an_uploaded_goal_image_sends_the_robot_and_stop_navigating_stops_it(ui:
 
 def test_a_robot_pushed_against_a_wall_under_navigation_says_it_is_stuck(ui: StudioPage, studio: Studio) -> None:
     """The newcomer's robot sat against a wall for minutes at PA 100 %. Here it is navigating, and
-    is then carried up against the corridor wall facing it: its wheels turn (slip) and its camera's
-    view does not change, and within 10 s the page says it is stuck and asks for a take-over."""
+    is then carried up against the corridor wall facing it, its controller pushing on into the wall
+    as the newcomer's did (a trained controller may as well turn away, which is not being stuck):
+    its wheels turn (slip) and its camera's view does not change, and within 10 s the page says it
+    is stuck and asks for a take-over."""
     frames = studio.loop.call(lambda s: s.store.frames(s.store.passes("L1")[0].id))
     goal = min(frames, key=lambda f: abs(f.odom_distance - 35.0))
     picture = (studio.store.root / goal.image).read_bytes()
@@ -196,10 +199,20 @@ def test_a_robot_pushed_against_a_wall_under_navigation_says_it_is_stuck(ui: Stu
         )
         return s.last_observation.t
 
+    class IntoTheWall:
+        def act(self, encoded: Any) -> Command:
+            return Command(0.3, 0.0)
+
     session = studio.panels["Navigate"]._session.session  # type: ignore[attr-defined]
-    studio.loop.call(against_the_wall)
-    carried = session.total_s  # navigation seconds (simulated) when it was carried there
-    wait_for(lambda: ui.nav("state") == "stuck", 60, "the page to say stuck")
+    controllers = session.navigator.models.controllers
+    taught = controllers["L1"]
+    controllers["L1"] = IntoTheWall()
+    try:
+        studio.loop.call(against_the_wall)
+        carried = session.total_s  # navigation seconds (simulated) when it was carried there
+        wait_for(lambda: ui.nav("state") == "stuck", 60, "the page to say stuck")
+    finally:
+        controllers["L1"] = taught
     took = session.total_s - carried
     ui.page.locator("#tng-nav-stuck", has_text="take over").wait_for()
     text = ui.page.locator("#tng-nav-say").inner_text()

@@ -16,9 +16,11 @@ States (:class:`State`) and their transitions (:data:`TRANSITIONS`)::
       lost         +--> stuck (wheels turn, view does not change) --(hand-back)--------------+
 
 * **localise**: stand still for ``localise_frames``; the belief's best place is the start when it
-  holds ``localise_confidence`` of the probability near it; then **plan** (Dijkstra with recorded
-  distances, :func:`~tng_studio.navigation.planner.plan`). Not sure enough: **lost**, which goes
-  on weighing every frame (a person may drive it) and starts once sure.
+  holds ``localise_confidence`` of the probability near it, or when ``trajectory_confidence`` of
+  it lies on its trajectory (the controller needs only the trajectory; driving sharpens the place);
+  then **plan** (Dijkstra with recorded distances, :func:`~tng_studio.navigation.planner.plan`).
+  Not sure enough: **lost**, which goes on weighing every frame (a person may drive it) and starts
+  once sure.
 * **follow**: the active vertex's controller drives. The leg's progress is the belief's mean on
   the leg's vertex near where odometry expects the robot; the next edge's recogniser is consulted
   once the place is within ``window_m`` (or three spreads of the belief) ahead, and a place is
@@ -29,12 +31,16 @@ States (:class:`State`) and their transitions (:data:`TRANSITIONS`)::
   decides a place the recogniser missed (:meth:`Navigator._missed`).
 * **approach**: a place is usually recognised a little before it is reached; how far was measured
   by replaying the recording through its recogniser (``approach_m``). The robot drives on that far
-  by odometry, then turns (a crossing), switches controllers (alongside, ``alongside_lead_m``
-  before the place) or, on the goal's leg, stops where the goal image's keypoints say it was taken
-  (:mod:`~tng_studio.navigation.goal_stop`).
+  by odometry (towards a crossing keeping the heading it recognised the place at), then turns (a
+  crossing), switches controllers (alongside, ``alongside_lead_m`` before the place) or, on the
+  goal's leg, stops where the goal image's keypoints say it was taken
+  (:mod:`~tng_studio.navigation.goal_stop`). Entering a trajectory at its own corner, the robot
+  drives on straight until the target's recording is straight (``corner_straight_deg``).
 * **turn**: the edge stores the turn from the source's heading to the target's. The robot turns in
-  place, measured by odometry, until it has turned it and ``g`` gives the target
-  ``turn_confident`` (or ``turn_tolerance_deg`` more, regardless).
+  place, measured by odometry, to within ``turn_search_deg`` of it, on to as far past it, and
+  back to the heading where its view looked most like the target's recorded frames just past the
+  entry, where the recording is straight (a visual compass: the robot reaches the place off the
+  source's recorded heading).
 * **stuck**: commanded forward while the wheels do not turn, or the wheels turn and the camera's
   view does not change (:class:`~tng_studio.navigation.perception.ViewMotion`): the robot stops
   and asks for a person. After a hand-back it replans from the belief.
@@ -52,6 +58,8 @@ import math
 from dataclasses import dataclass, field
 from enum import StrEnum
 from typing import Any
+
+import numpy as np
 
 from sim.geometry import wrap_angle
 from sim.sim import STOP, Command, Observation
@@ -94,6 +102,10 @@ class NavigatorSettings:
     # The belief's best place starts a plan when it holds this much probability near it; below, the
     # robot is lost (and says which places it hesitates between).
     localise_confidence: float = 0.3
+    # ...or when this much of it lies on one trajectory, wherever along it: its controller needs
+    # only the trajectory, and driving sharpens the place (a plain corridor looks alike for tens of
+    # metres; standing in it, no view can say where along it the robot is, driving past a door can).
+    trajectory_confidence: float = 0.75
     # Recognisers are consulted this many metres either side of where the estimate expects the
     # place, or three spreads of the belief, whichever is larger (goals are calibrated for it).
     window_m: float = WINDOW_M
@@ -112,8 +124,30 @@ class NavigatorSettings:
     approach_min_m: float = 0.05  # a place recognised less than this before it is reached is acted on at once
     turn_threshold_deg: float = 30.0  # larger turns at an edge are made in place
     turn_rate: float = 1.0  # rad/s while turning in place
-    turn_tolerance_deg: float = 20.0  # without a confident g the turn goes on to |turn| + this
-    turn_confident: float = 0.6  # g of the target vertex that ends a turn
+    # Approaching a crossing the robot keeps the heading it recognised the place at (a proportional
+    # steer, rad/s per radian of error, at most hold_max_w): see Navigator._hold_heading.
+    hold_gain: float = 1.5
+    hold_max_w: float = 0.5
+    # Entering a trajectory where its own recording turns (a corner), the robot, already turned in
+    # place to the heading the corner ends at, drives on straight until the recording is straight
+    # (it turns less than corner_straight_deg in the next metre; at most corner_hold_max_m): the
+    # target's controller, shown the corner's views, would make the corner's turn a second time.
+    corner_straight_deg: float = 10.0
+    corner_hold_max_m: float = 3.0
+    # A turn ends where the view looks most like the target's recorded frames at its entry (a
+    # visual compass, as teach-and-repeat aligns its heading to the taught images): searched up to
+    # turn_search_deg either side of the edge's stored turn, since the robot reaches the place up to
+    # that far off the source's recorded heading. The whole arc is searched (likeness against
+    # heading has more than one bump: a doorway, a poster), then the robot turns back to the best
+    # heading, to within compass_settle_deg.
+    turn_search_deg: float = 25.0
+    # The compass is the target's recorded frames over this many metres from where its recording is
+    # straight after the entry (before the entry, and through a corner there, it faces elsewhere).
+    compass_window_m: float = 1.5
+    compass_settle_deg: float = 3.0
+    # Views within this much cosine similarity of the best are alike: among them the compass takes
+    # the heading nearest the stored turn (a plain wall looks alike over a wide arc).
+    compass_margin: float = 0.01
     # A person who hands back the robot turned more than this from where they took it drove it
     # through a turn the leg had not reached: the robot replans.
     person_turned_deg: float = 60.0
@@ -159,6 +193,8 @@ class _Leg:
     start_m: float  # odometry distance where the leg's from_m is (ahead of the robot: it is still before the place)
     correction_m: float = 0.0  # the belief's correction to the odometry metres of the leg (last step)
     via: GraphEdge | None = None  # the edge that began the leg, until the belief has been moved across it
+    hold_m: float = 0.0  # odometry metres from the leg's start driven at hold_heading, not by the controller
+    hold_heading: float = 0.0
 
     def travelled(self, odometry_m: float) -> float:
         return odometry_m - self.start_m + self.correction_m
@@ -184,6 +220,10 @@ class Navigator:
         self._off_plan_since: float | None = None
         self._turn_from = 0.0
         self._turn_target = 0.0
+        self._turned = 0.0  # radians turned so far in the turn's direction (odometry)
+        self._compass: list[tuple[float, float]] = []  # (turned, likeness to the target's entry)
+        self._settling = False
+        self._corner_m = 0.0  # metres the target's recording still turns after the entry
         self._approach_heading = 0.0  # odometry heading where the approach began
         self._approach_done = 0.0  # metres driven forward since (a person who backed it out took those back)
         self._approach_m = 0.0
@@ -261,6 +301,9 @@ class Navigator:
                 return STOP
         if self.state == State.UNSURE:
             self._go(State.FOLLOW, f"following {leg.vertex}")
+        cur = self.current
+        if cur.hold_m > 0.0 and p.odometry.distance - cur.start_m < cur.hold_m and not self.person_driving:
+            command = self._hold_heading(p, command, cur.hold_heading)
         return self._follow(p, leg, command, info)
 
     # ---- states -------------------------------------------------------------------------------
@@ -281,7 +324,8 @@ class Navigator:
 
     def _start_from_estimate(self, e: Estimate, p: Percept, verb: str) -> Command:
         s = self.settings
-        if e.confidence < s.localise_confidence:
+        on_one = e.vertex_mass.get(e.vertex, 0.0) >= s.trajectory_confidence and e.vertex_mass[e.vertex] == max(e.vertex_mass.values())
+        if e.confidence < s.localise_confidence and not on_one:
             top = ", ".join(f"{v} {m:.2f}" for v, m in sorted(e.vertex_mass.items(), key=lambda kv: -kv[1])[:3])
             self._go(State.LOST, f"lost: not sure where I am (best {e.describe()}; trajectories {top}); drive me along a taught route")
             return STOP
@@ -300,7 +344,10 @@ class Navigator:
             return STOP
         self.leg_index = 0
         self._start_leg(p)
-        self.message = f"{verb} on {e.describe()}; plan {self.plan.describe()}"
+        where = e.describe()
+        if e.confidence < s.localise_confidence:
+            where += f"; {e.vertex_mass[e.vertex]:.2f} of the belief is on {e.vertex}, the place along it unsure until I drive"
+        self.message = f"{verb} on {where}; plan {self.plan.describe()}"
         return STOP
 
     def _replan(self, why: str, p: Percept) -> Command:
@@ -416,7 +463,18 @@ class Navigator:
         if self._approach_done >= self._approach_m:
             taken = self._take_edge(leg, p)
             return taken if self._turns(leg.edge) else command  # alongside: driving on, the next controller from the next step
+        if self._turns(leg.edge):
+            # Where the source trajectory itself turns at a crossing its controller begins that
+            # turn before the place; the robot, which turns in place there instead, would arrive
+            # off to that side.
+            return self._hold_heading(p, command, self._approach_heading)
         return command
+
+    def _hold_heading(self, p: Percept, command: Command, heading: float) -> Command:
+        """Drive on at the controller's speed, keeping ``heading`` (odometry)."""
+        error = wrap_angle(p.odometry.theta - heading)
+        w = max(-self.settings.hold_max_w, min(self.settings.hold_max_w, -self.settings.hold_gain * error))
+        return Command(command.v, w)
 
     def _take_edge(self, leg: Leg, p: Percept) -> Command:
         assert self.plan is not None and leg.edge is not None
@@ -425,6 +483,7 @@ class Navigator:
         if self._turns(e):
             self._turn_from = p.odometry.theta
             self._turn_target = e.turn
+            self._turned, self._compass, self._settling, self._corner_m = 0.0, [], False, 0.0
             self._go(State.TURN, f"at {e.src}->{e.dst}: turning {math.degrees(e.turn):+.0f} degrees onto {e.dst}")
             return Command(0.0, math.copysign(self.settings.turn_rate, e.turn))
         # alongside: the robot is up to alongside_lead_m before the place, still on the source
@@ -433,19 +492,85 @@ class Navigator:
         return STOP
 
     def _turn(self, p: Percept) -> Command:
+        """Turn in place by the edge's stored turn, then on or back to where the view looks most
+        like the target's recorded frames at its entry (:data:`NavigatorSettings.turn_search_deg`)."""
         assert self.plan is not None
         s = self.settings
         leg = self.plan.legs[self.leg_index]
         target, leg_edge = leg.vertex, self.plan.legs[self.leg_index - 1].edge
-        turned = abs(wrap_angle(p.odometry.theta - self._turn_from))
-        need = abs(self._turn_target)
+        assert leg_edge is not None
+        sign = math.copysign(1.0, self._turn_target)
+        self._turned += sign * p.turned
+        need, search = abs(self._turn_target), math.radians(s.turn_search_deg)
+        rate = Command(0.0, sign * s.turn_rate)
+        if self._turned < need - search:
+            self.message = f"turning onto {target}: {math.degrees(self._turned):.0f} of {math.degrees(need):.0f} degrees"
+            return rate
+        if not self._settling:
+            if not self._compass:
+                self._corner_m = self._corner_after(target, leg_edge.entry_m)
+            self._compass.append((self._turned, self._likeness(p, target, leg_edge.entry_m + self._corner_m)))
+            if self._turned < need + search:
+                self.message = f"turning onto {target}: {math.degrees(self._turned):.0f} degrees, looking for its view"
+                return rate
+            self._settling = True
+        best_turned, likeness = self._compass_heading(need)
+        if self._turned - best_turned > math.radians(s.compass_settle_deg):
+            self.message = f"turning back to {math.degrees(best_turned):.0f} degrees, where {target} looked most alike"
+            return Command(0.0, -sign * s.turn_rate)
+        self._start_leg(p, via=leg_edge)
+        assert self.current is not None
+        self.current.hold_m = self._corner_m
+        self.current.hold_heading = p.odometry.theta
         g = p.probabilities.get(target, 0.0)
-        if (turned >= need and g >= s.turn_confident) or turned >= need + math.radians(s.turn_tolerance_deg):
-            self._start_leg(p, via=leg_edge)
-            self.message = f"turned {math.degrees(turned):.0f} degrees; following {target} (g {g:.2f})"
-            return STOP
-        self.message = f"turning onto {target}: {math.degrees(turned):.0f} of {math.degrees(need):.0f} degrees"
-        return Command(0.0, math.copysign(s.turn_rate, self._turn_target))
+        self.message = (
+            f"turned {math.degrees(self._turned):.0f} degrees (the edge: {math.degrees(need):.0f}); following {target} "
+            f"(its view {likeness:.2f} alike, g {g:.2f})"
+        )
+        return STOP
+
+    def _corner_after(self, vertex: str, at_m: float) -> float:
+        """Metres after ``at_m`` over which ``vertex``'s recording still turns (0 on a straight):
+        the median over its passes, each read in its own odometry heading."""
+        s = self.settings
+        m = self.models.memory.get(vertex)
+        if m is None or len(m.theta) != len(m.at_m) or not len(m.theta):
+            return 0.0
+        straight = math.radians(s.corner_straight_deg)
+        holds = []
+        for pid in np.unique(m.pass_ids):
+            mine = m.pass_ids == pid
+            at, theta = m.at_m[mine], m.theta[mine]
+
+            def heading(x: float, at: np.ndarray = at, theta: np.ndarray = theta) -> float | None:
+                near = np.abs(wrapped_gap(at - x, m.length_m)) <= 0.2
+                return float(np.arctan2(np.sin(theta[near]).mean(), np.cos(theta[near]).mean())) if near.any() else None
+
+            d = 0.0
+            while d < s.corner_hold_max_m:
+                a, b = heading(at_m + d), heading(at_m + d + 1.0)
+                if a is None or b is None or abs(wrap_angle(b - a)) < straight:
+                    break
+                d += 0.25
+            holds.append(d)
+        return float(np.median(holds))
+
+    def _compass_heading(self, need: float) -> tuple[float, float]:
+        """(turned, likeness) of the compass reading to turn to: of the views about as alike as the
+        best, the one nearest the stored turn ``need``."""
+        best = max(c[1] for c in self._compass)
+        alike = [c for c in self._compass if c[1] >= best - self.settings.compass_margin]
+        return min(alike, key=lambda c: abs(c[0] - need))
+
+    def _likeness(self, p: Percept, vertex: str, at_m: float) -> float:
+        """The best cosine similarity of this view to ``vertex``'s recorded frames from ``at_m`` on,
+        over ``compass_window_m``."""
+        index = self.localiser.index
+        sims = index.similarity(p.pooled)
+        lo = index.place(vertex, at_m)
+        n = round(self.settings.compass_window_m / index.bin_m) + 1
+        bins = [(lo - index.offset[vertex] + k) % index.nbins[vertex] + index.offset[vertex] for k in range(n)]
+        return float(np.max(sims[bins]))
 
     def _stuck(self, p: Percept) -> bool:
         if self.person_driving:
