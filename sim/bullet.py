@@ -110,7 +110,7 @@ def _quiet_stdout() -> Iterator[None]:
 
 
 # Collision filter groups. Obstacles are tested against the chassis only: walls meet at corners,
-# and letting static bodies test each other cost 0.09 ms of a 0.12 ms physics step (measured).
+# and letting static bodies test each other would cost most of a physics step for no effect.
 CHASSIS_GROUP, WHEEL_GROUP, OBSTACLE_GROUP, FLOOR_GROUP = 1, 2, 4, 8
 _SPECK = '<visual><origin xyz="0 0 -1"/><geometry><box size="0.001 0.001 0.001"/></geometry></visual>'
 _TINY_INERTIA = '<inertial><mass value="0.001"/><inertia ixx="1e-6" ixy="0" ixz="0" iyy="1e-6" iyz="0" izz="1e-6"/></inertial>'
@@ -120,14 +120,15 @@ _COSMETIC_LINKS = ("imu_link", "top_plate_link", "user_rail_link", "front_bumper
 def husky_urdf() -> str:
     """The Clearpath Husky URDF from ``pybullet_data``, prepared for a fast camera simulation.
 
-    Kinematics, masses, inertia and wheel joints are as shipped. Changes, each measured here:
+    Kinematics, masses, inertia and wheel joints are as shipped. Changes, each for speed or fidelity
+    (their cost is printed by ``tng-studio bench sim``; figures in docs/results/performance.md):
     - visual meshes become a speck below the floor: the camera cannot see the robot from its mount,
-      and TinyRenderer would rasterise them every frame (6 ms of a 12 ms frame at 160x120);
+      and TinyRenderer would rasterise them every frame (half the render time at 160x120);
     - the fixed links without collision (IMU, top plate, rail, bumpers) are dropped, and the
       massless root gets a negligible inertia (Bullet would give each 1 kg and 1 kg·m², which
-      slowed turning several-fold): physics 0.14 -> 0.11 ms per 240 Hz step;
-    - the wheels touch the floor as spheres of the same radius instead of cylinders (0.11 -> 0.04 ms
-      per step) and collide with nothing else; the chassis box is widened and lengthened to the
+      slowed turning several-fold), which also makes each physics step cheaper;
+    - the wheels touch the floor as spheres of the same radius instead of cylinders (a sphere-plane
+      contact is far cheaper than a cylinder's) and collide with nothing else; the chassis box is widened and lengthened to the
       real 0.99 m x 0.67 m footprint, wheels and bumpers included, so walls meet the robot where
       its wheels and bumpers are.
     """
@@ -172,11 +173,11 @@ class BulletScene:
         p, cid = pybullet, self.client
         p.setGravity(0, 0, -9.81, physicsClientId=cid)
         p.setTimeStep(1.0 / physics_hz, physicsClientId=cid)
-        # With cone friction the skid-steered Husky turns in place at half the commanded rate
-        # (measured); the pyramid approximation lets the wheels slip sideways as real ones do.
+        # With cone friction the skid-steered Husky turns in place at about half the commanded
+        # rate; the pyramid approximation lets the wheels slip sideways as real ones do.
         p.setPhysicsEngineParameter(enableConeFriction=0, physicsClientId=cid)
         # 10 solver iterations instead of 50 halve the cost of a step; the Husky's turn rates and
-        # odometry agree with the 50-iteration solution to within 5% (measured).
+        # odometry agree with the 50-iteration solution to within 5%.
         p.setPhysicsEngineParameter(numSolverIterations=SOLVER_ITERATIONS, physicsClientId=cid)
         # A body without a visual shape is drawn from its collision shapes; give collision-only
         # bodies a speck of a visual so that the renderer skips them.

@@ -26,7 +26,7 @@ class HumanNoise:
     route and ``speed_jitter`` (a fraction of the route speed), with correlation times in seconds.
     """
 
-    lateral_sigma: float = 0.12  # m; the off-centre states it produces teach recovery (0.08 m: the L1 closed-loop lap failed)
+    lateral_sigma: float = 0.12  # m; the off-centre states it produces teach recovery (less leaves too few of them)
     lateral_tau: float = 4.0
     speed_jitter: float = 0.08
     speed_tau: float = 2.0

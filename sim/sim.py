@@ -72,13 +72,14 @@ class GroundTruth:
 @dataclass(frozen=True)
 class RobotLimits:
     """The Husky's limits. ``track`` is the effective track of skid steering (wider than the
-    0.571 m wheel spacing because the wheels slip sideways when turning), measured in this sim."""
+    0.571 m wheel spacing because the wheels slip sideways when turning), fitted in this sim so that
+    turn rates follow the command."""
 
     max_v: float = 1.0  # m/s
     max_w: float = 2.0  # rad/s
     max_accel: float = 1.5  # m/s^2
     max_ang_accel: float = 4.0  # rad/s^2
-    track: float = 0.88  # m: turn rates within ~10% of the command, in place and on arcs (measured)
+    track: float = 0.88  # m: the effective track that makes turn rates follow the command, in place and on arcs
 
 
 @dataclass(frozen=True)
@@ -130,9 +131,8 @@ class _Walker:
     ) -> Pose2D:
         """One step along the path. ``gap(pose)``: metres from a person standing at ``pose`` to
         the robot; they take no step that brings them nearer it than :data:`WALKER_GAP_M` (a
-        person does not walk into a robot; a pedestrian is moved, not pushed, so it would shove it
-        with no limit: measured, stepping back onto their path one pressed a robot into a wall,
-        and the robot flew 4 m up and landed on end)."""
+        person does not walk into a robot; a pedestrian is moved kinematically, not pushed, so a step
+        into the robot's place would shove it with no limit, e.g. press it into a wall)."""
         before = (self.s, self.direction, self.offset)
         here = self._step(dt, robot_xy, free)
         after = self.pose()
@@ -174,8 +174,8 @@ class _Walker:
             return Pose2D(p.x, p.y, theta)
         # Left of the walking direction; the path's own left when walked forwards. "Left" is read
         # across the path's chord from |offset| behind to |offset| ahead, so a person stepped
-        # aside walks round the path's corners; read at the point, it turns with the corner at
-        # once (measured: 1.8 m in one step, into a robot, which it knocked over).
+        # aside walks round the path's corners; read at the point, the side would swing with the
+        # corner at once and move the person metres in one step, into whatever stands there.
         a, b = self.path.point_at(self.s - abs(self.offset)), self.path.point_at(self.s + abs(self.offset))
         along = math.atan2(float(b[1] - a[1]), float(b[0] - a[0])) if np.linalg.norm(b - a) > 1e-6 else p.theta
         side = self.offset * self.direction

@@ -746,7 +746,7 @@ class ProjectStore:
         data = cv2.imread(str(path), _IMREAD_RGB if _IMREAD_RGB is not None else cv2.IMREAD_COLOR)
         if data is None:
             raise StoreError(f"{path}: image missing or unreadable; restore it from a backup or discard its pass")
-        # Decoded straight to RGB where OpenCV can (4.10+): a BGR flip copy cost 0.09 ms of 0.2 ms a frame.
+        # Decoded straight to RGB where OpenCV can (4.10+): a BGR flip copy would nearly double a frame's load.
         return data if _IMREAD_RGB is not None else cv2.cvtColor(data, cv2.COLOR_BGR2RGB)
 
     def image_paths(self) -> set[str]:

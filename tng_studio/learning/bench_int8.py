@@ -73,7 +73,7 @@ def run(project: str | None = None) -> dict[str, Any]:
 
 
 # The quantizer's levers for saturating kernels (onnxruntime's quantization guide), each built and
-# measured on this CPU by ``--levers``: format, weight type, 7-bit weights, per-channel weights, and
+# compared with float32 on the running CPU by ``--levers``: format, weight type, 7-bit weights, per-channel weights, and
 # the first convolution (the image, spread over the whole 8-bit range) left in float32.
 LEVERS: dict[str, dict[str, Any]] = {
     "QOperator u8s8 per-channel (the build)": {"format": "QOperator", "weight": "QInt8"},

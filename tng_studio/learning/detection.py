@@ -29,20 +29,19 @@ once per frame. Not built: RetinaNet's P6–P7 (the label box is 0.7 of the imag
 non-maximum suppression (one box per frame).
 
 Two departures from RetinaNet, because this "object" is not a local pattern but a property of the
-whole view (measured on L1 of ``loops``, held-out pass, 4 epochs):
+whole view (the held-out effect of each is in docs/results/design-choices.md):
 
 - **The view's gist** — c5's image-wide mean, projected on its first ``context_components`` (16)
   principal axes of the training frames and whitened — and **each position's coordinates** (CoordConv,
-  in box-delta units) are appended to the input of every subnet conv. Without them the detector's box
-  centre barely moved with the view (spread 0.8 px where the labels spread 3 px; turn-rate error 0.103
-  rad/s, always-straight 0.113); with them 2.1 px and 0.088. The whitening is what lets SGD learn it: a
-  linear SGD fit on the 320 raw standardised channels oscillates (largest covariance eigenvalue 131),
-  whitened it converges in 100 steps to the ridge solution's error (0.087 vs 0.083 rad/s).
+  in box-delta units) are appended to the input of every subnet conv. Each position of a conv sees a
+  local patch only, so without them the box centre barely moves with the view. The whitening is what
+  lets SGD learn from the gist: the raw channels are strongly correlated (an ill-conditioned
+  covariance), on which SGD oscillates; whitened, it converges to the ridge solution's error.
 - The encoder maps are standardised per channel with the training set's statistics (model buffers).
 
-The defaults are small — 32 channels, one hidden layer per subnet — because 64 channels and two layers
-(the brief's suggestion, RetinaNet has 256 and four) trained 3–4× longer for no better held-out error
-(0.111 vs 0.113 rad/s) and a wider closed-loop lap (0.36 m vs 0.18 m largest offset).
+The defaults are small — 32 channels, one hidden layer per subnet (RetinaNet has 256 and four) —
+because one class of one size needs little capacity: a wider, deeper head trains several times longer
+for no better held-out error and a wider closed-loop lap.
 
 **Decoding**: the highest-scoring anchor gives the box and its confidence (sigmoid of its score).
 
@@ -53,23 +52,18 @@ reproduces the expert's turn rate; ``ki`` and ``kd`` default to 0 (the labels al
 command). ``v`` is the set speed (the demonstrations' median speed when driving straight) lowered in sharp
 turns, linearly to ``min_speed_factor`` of it at ``|ω| = max_w``. Below ``min_confidence`` the
 controller is *unsure*: it stops and says why (``controller.unsure``, ``controller.reason``,
-``controller.last``). Measured on two L1 detectors: its own route's frames score 0.87–0.999, a lap driven by it at least
-0.54; unrelated photos (skimage's cat, coffee, astronaut) 0.51–0.84, noise 0.54–0.61, an upside-down
-frame 0.31–0.43 — lower, as the paper says, but mostly above the default threshold of 0.3; frames of
-the ``office`` world score as high as its own (0.71–0.999). So the threshold stops the robot on views
-far outside the training data (tune it with the metrics' ``unsure_fraction`` and ``confidence_*``),
-not on a similar-looking other building.
-
-The head costs 3.9 ms per frame in eager PyTorch against the ONNX encoder's 5.3 ms (batch 1, 2 threads).
+``controller.last``). The confidence is lower on views unlike the training data, as the paper says,
+but a similar-looking other building scores as high as the route itself: the threshold stops the robot
+on views far outside the training data (tune it with the metrics' ``unsure_fraction`` and
+``confidence_*``), not in a building it was not taught.
 
 **Training data**: the c3–c5 maps of recorded frames, of a shifted copy and of a lighting + dropout copy
 of each are cached as float16 in ``<project>/cache/maps/<encoder id>/pass-<id>.npz``, rebuilt when the
 pass's frames change (:func:`cache_maps`); in the simulator also an offset view of each frame, rendered
 off the route and labelled by the expert (:func:`cache_map_views`, as ``sim_views`` does for the pooled
 features). Turning samples are drawn ``turn_weight`` times as often, as for the regression head. Both
-matter in closed loop: without them an L1 detector drifted 0.15 m off the route on the first straight
-and hit the wall in the first corner; with them it drove the lap, largest offset 0.18–0.25 m over three
-training seeds, no collision.
+matter in closed loop: demonstrations never leave the route, so without offset views a detector that
+drifts has never seen where it is, and with few turning samples it learns to drive straight.
 """
 
 from __future__ import annotations
@@ -537,7 +531,7 @@ def train_detection(
         # Checked on a sample: a full pass over 6000 frames' maps costs a second.
         if not np.isfinite(getattr(data, name)[:: max(1, len(data) // 200)].astype(np.float32)).all():
             raise TrainingError(f"detection training: {name} maps contain NaN or infinity; delete the map cache and retrain")
-    torch.set_flush_denormal(True)  # dead ReLUs make denormals that slow CPU training (measured 2.7x for Adam)
+    torch.set_flush_denormal(True)  # dead ReLUs make denormals, which are slow on a CPU: flush them to zero
     torch.manual_seed(config.seed)
     rng = np.random.default_rng(config.seed)
     detector = Detector(config, input_size)

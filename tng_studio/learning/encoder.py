@@ -21,31 +21,18 @@ c3–c5 are the last feature map at each stride (as EfficientDet taps P3–P5), 
 1×1 head convolution so they keep the block's own channels. Map sizes are ``ceil(H / stride)``
 (TensorFlow "same" padding), hence 8×10 and 4×5 rather than 7.5×10 and 3.75×5.
 
-What was checked against the weights (:func:`classify` on ``skimage.data.chelsea()`` and ``coffee()``
-resized to 224×224; probabilities of the top class, and the mean entropy over 18 crops and flips of
-each photo — lower is sharper):
-
-=================================================  ===========  ==========  ======================
-variant                                            chelsea 285  coffee 967  entropy chelsea/coffee
-=================================================  ===========  ==========  ======================
-**chosen**: TF "same", eps 1e-3, (rgb - 127) / 128  0.78         0.91        1.41 / 0.80 nats
-ImageNet mean/std instead                          0.78         0.83        1.90 / 1.51
-symmetric ``k // 2`` padding instead               0.67         0.89        1.72 / 1.18
-BatchNorm eps 1e-5 instead                         0.78         0.92        1.39 / 0.94
-=================================================  ===========  ==========  ======================
-
-Every variant still ranks a cat (281–285) and espresso first — the network is robust — so the choice
-rests on sharpness and on the checkpoint's origin: it is a port of the TensorFlow EfficientNet-Lite
-checkpoint (all ``num_batches_tracked`` are 0), whose code normalises with mean 127 / std 128 on 0–255
-(= 0.498 / 0.502 on [0, 1]), pads "same" (stride 2 on an even size pads one more pixel at the bottom
-and right) and uses BatchNorm eps 1e-3. Some running variances are exactly 0, so eps is not moot; the
-photos alone do not decide it (chelsea slightly prefers 1e-5, coffee 1e-3), the TF source does.
+Preprocessing follows the checkpoint's origin, a port of the TensorFlow EfficientNet-Lite checkpoint
+(all ``num_batches_tracked`` are 0): that code normalises with mean 127 / std 128 on 0–255 (= 0.498 /
+0.502 on [0, 1]), pads "same" (stride 2 on an even size pads one more pixel at the bottom and right)
+and uses BatchNorm eps 1e-3. Some running variances are exactly 0, so eps is not moot. The variants
+were checked with :func:`classify` on ImageNet photos (the table is in docs/results/design-choices.md):
+every one ranks the right class first, and this one gives the sharpest predictions.
 
 :class:`OnnxEncoder` (onnxruntime, the default) and :class:`TorchEncoder` (eager PyTorch, the
-fallback) give the same outputs to 1e-4 of each output's largest value (measured on rendered frames:
-3e-6 relative, 1.4e-4 absolute on c3 values up to 44); :func:`load_encoder` picks one. By default
+fallback) give the same outputs to 1e-4 of each output's largest value on rendered frames (a test
+checks it); :func:`load_encoder` picks one. By default
 it runs the network quantized to int8 (:mod:`tng_studio.learning.encoder_int8`, onnxruntime only),
-2.5x the float32 throughput, on CPUs where the int8 graph follows float32 closely (checked once
+faster than float32, on CPUs where the int8 graph follows float32 closely (checked once
 per machine; elsewhere float32 runs and says why); ``TNG_ENCODER_PRECISION=fp32`` picks float32. Timing:
 
     python -m tng_studio.learning.encoder --bench [--json]
@@ -270,9 +257,9 @@ def configure_torch() -> None:
     slow CPU convolutions many times over) and a fixed budget of :data:`ENCODER_THREADS` intra-op threads
     rather than one per core, so the simulator and the UI keep their share of the machine.
 
-    Not settable here: OpenMP's busy-waiting. With another process on a core, eager torch at batch 1
-    took 125–200 ms instead of 23–25 ms until ``OMP_WAIT_POLICY=PASSIVE`` was in the environment
-    before torch was first imported — an entry point's job, not a library's."""
+    Not settable here: OpenMP's busy-waiting, which slows eager torch several times over while another
+    process holds a core. ``OMP_WAIT_POLICY=PASSIVE`` must be in the environment before torch is
+    first imported — an entry point's job, not a library's (``tng_studio/__init__.py``)."""
     torch.set_flush_denormal(True)
     torch.set_num_threads(ENCODER_THREADS)
 
@@ -593,8 +580,8 @@ def ort_session(ort: Any, path: Path | bytes) -> Any:
     options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
     # Same reason as torch.set_flush_denormal: denormal activations make CPU kernels crawl.
     options.add_session_config_entry("session.set_denormal_as_zero", "1")
-    # No busy-waiting between runs: the simulator and UI share the two cores. Measured under load with a
-    # 20 ms pause per control step: spinning burnt 34 ms of CPU per 13 ms encode; without, 8 ms per 8 ms.
+    # No busy-waiting between runs: the simulator and UI share the cores, and threads spinning through
+    # the pause between control steps burn more CPU than the encoding itself.
     options.add_session_config_entry("session.intra_op.allow_spinning", "0")
     model = path if isinstance(path, bytes) else str(path)
     return ort.InferenceSession(model, sess_options=options, providers=["CPUExecutionProvider"])

@@ -4,8 +4,8 @@ the built-in worlds.
 EfficientNet-Lite was designed for integer inference (ReLU6, no squeeze-excitation, §3 of its
 release notes), and the paper's embedded stick ran an 8-bit network too. Static post-training
 quantization: weights int8 per output channel, activations uint8 per tensor with ranges from
-:data:`calibration_images` (min/max), onnxruntime's operator format (``QLinearConv``), which ran
-faster here than the quantize-dequantize format (2.6 ms against 3.7 ms per image at batch 1).
+:data:`calibration_images` (min/max), onnxruntime's operator format (``QLinearConv``), which runs
+faster than the quantize-dequantize format on a CPU (figures in docs/results/design-choices.md).
 
 The int8 graph is checked against the float32 network on the CPU that runs it
 (:mod:`tng_studio.learning.int8_check`): on CPUs without VNNI onnxruntime's integer convolution
@@ -15,8 +15,8 @@ float32 (``OnnxEncoder.int8_refusal`` says why; ``tng-studio models`` and the en
 print it). Features of the two are not interchangeable: the encoder's id names its precision, so a
 model or a feature cache made with one is never used with the other.
 
-The build is deterministic (the same renders, the same ranges) and takes about 10 s once per
-machine; the result is cached beside the float32 file (see :func:`int8_cache_path`).
+The build is deterministic (the same renders, the same ranges) and runs once per machine; the
+result is cached beside the float32 file (see :func:`int8_cache_path`).
 """
 
 from __future__ import annotations

@@ -63,8 +63,8 @@ def photometric(image: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """Random lighting (gamma, gain, colour cast) and regional dropout of an (H, W, 3) uint8 image.
 
     The lighting is a function of each pixel's value per channel, so it is computed once for the
-    256 levels (float32, the same arithmetic as per pixel) and applied as a lookup table: 0.05 ms
-    per 160x120 frame instead of 0.6 ms, the same bytes."""
+    256 levels (float32, the same arithmetic as per pixel) and applied as a lookup table: an order of
+    magnitude faster than per pixel, the same bytes."""
     gamma = rng.uniform(0.7, 1.4)
     gain = rng.uniform(0.6, 1.3)
     cast = rng.uniform(0.85, 1.15, size=3)

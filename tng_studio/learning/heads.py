@@ -10,16 +10,14 @@ Each family is a config dataclass, an ``nn.Module`` whose ``forward`` has one pu
 ``train_*`` function taking data and a progress callback (which may ask to stop).
 
 **Training precision** (``precision`` in both configs): ``"auto"`` trains with bfloat16 autocast
-on CPUs with native bfloat16 (AVX512-BF16 / AMX, as here) and float32 elsewhere; weights, the
-optimiser and inference stay float32. Measured here in one run (a 512-frame Adam step on 2 cores,
-another job running): regression 235-261 ms float32, 127-147 ms bfloat16; classifier 32-33 ms and
-22 ms; the same losses. The precision used is recorded with each model (``History.precision``).
+on CPUs with native bfloat16 (AVX512-BF16 / AMX) and float32 elsewhere, since there it trains
+faster with the same losses; weights, the optimiser and inference stay float32. The precision used
+is recorded with each model (``History.precision``).
 
 **Input dropout of the classifier** (``input_dropout``, default 0.2): each training batch zeroes a
 random fifth of the 1280 features (one mask per batch, rescaled), so no single feature can carry a
-trajectory. Without it, held-out accuracy on a three-pass office project depended on the seed:
-85.2 / 99.2 / 99.1% (seeds 0-2) on int8 features, 99.3 / 96.9% on float32 ones; with it 99.6 /
-99.4 / 99.6% and 99.3 / 99.1 / 99.5%, in about the same time.
+trajectory; without it, held-out accuracy depends on the training seed (figures in
+docs/results/design-choices.md).
 """
 
 from __future__ import annotations
@@ -282,7 +280,7 @@ def train_regression(
 ) -> tuple[RegressionHead, History]:
     """Fit the regression controller on (N, 1280) features and (N, 2) targets in [-1.5, 1.5]."""
     _check(features, len(targets), "regression training")
-    torch.set_flush_denormal(True)  # dead ReLUs make denormals that slow Adam 2.7x (measured)
+    torch.set_flush_denormal(True)  # dead ReLUs make denormals, which are slow on a CPU: flush them to zero
     torch.manual_seed(config.seed)
     rng = np.random.default_rng(config.seed)
     model = RegressionHead(config, features.shape[1])

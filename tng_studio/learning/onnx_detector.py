@@ -16,10 +16,7 @@ function is rearranged (:class:`InferenceDetector`; equal outputs to 1e-4, check
 it (onnxruntime static quantization, QDQ: int8 weights per output channel, uint8 activations,
 min/max ranges), except the last convolution, whose outputs are the scores and box deltas
 themselves. The model file carries the int8 graph, so what the job measured offline is what
-drives. Measured on the office project's T1 (one run, batch 1, 2 threads): 0.44-0.47 ms against
-0.85-0.91 ms for the float32 inference graph and 0.8-1.3 ms for the plain export; on 440 frames
-of a held-out pass, the best box's centre moves 0.47 px on average from float32 (95th
-percentile 1.1 px; of a 160 px image).
+drives (timings and box agreement in docs/results/performance.md).
 
 **Checked on the CPU that runs it** (:mod:`tng_studio.learning.int8_check`): the job compares the
 best box of the int8 graph with the float32 graph's on its calibration frames and publishes the

@@ -6,11 +6,10 @@ of its own. At batch 1 the regression MLP [1280, 2048, 1024, 256, 32, 2] is boun
 19 MB of float32 weights, so its weights are quantized to int8 (onnxruntime's dynamic
 quantization: int8 weights per tensor, activations quantized per call), a quarter of the bytes.
 
-Measured here in one run (batch 1, 2 threads): regression 0.66 ms eager torch, 0.56 ms float32
-onnxruntime, 0.25 ms int8 onnxruntime; classifier [1280, 512, 256, 32, C] 0.11 ms torch, 0.06 ms
-float32 onnxruntime (kept float32: its weights are 3 MB). What the int8 weights change, measured
-on the held-out passes of five office trajectories: outputs within 0.01 of float32 (range ±1.5),
-held-out error the same to 0.001 (``tests/test_onnx_heads.py`` checks it on ``loops``).
+The classifier [1280, 512, 256, 32, C] stays float32: its weights are small enough that reading
+them does not bound it. int8 weights must not change what a controller does: its outputs stay close
+to float32's (range ±1.5) and its held-out error the same (``tests/test_onnx_heads.py`` checks both;
+timings in docs/results/performance.md).
 
 The int8 graph is checked on the CPU that runs it (:mod:`tng_studio.learning.int8_check`): its
 outputs against the float32 graph's on the pooled features of the encoder's calibration renders;

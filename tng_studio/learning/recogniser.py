@@ -21,56 +21,27 @@ A recogniser trained by the recogniser job also carries a feature gate
 (:mod:`tng_studio.learning.place_gate`): :meth:`Recogniser.screen` refuses, from the control step's
 pooled encoder features alone, frames that look nothing like the place, before step 1.
 
-Defaults and the numbers behind them. Measured in the office world on route T1 at its four-way
-crossing (about 25.6 m along it): 3 snapshots from one noisy expert pass 0-0.6 m before the
-crossing, for each of 5 passes, tested on each of the 4 other passes (20 pairs). "Near" = the
-884 frames within 0.5 m of a snapshot; "elsewhere" = 8944 frames, every second control step,
-further than 3 m along the route from the crossing; "evening" = the same poses in the
-``evening`` variation. Inliers count only snapshots that pass the ratio and corner-angle checks.
-"Calibrated" = :func:`calibrate` on the snapshot pass's own elsewhere frames, margin 3:
-
-=========================  ===========  ================  ============  =========================  ========
-ORB setting                near inliers elsewhere inliers evening near  calibrated: false fires    describe
-                           p5 / median  max, share >= 10  share >= 10   of 17888; recall / evening (ms)
-=========================  ===========  ================  ============  =========================  ========
-320 px, 200 kp, patch 31   20 / 41      18, 0.8 %         0.86          4; 0.97 / 0.62             1.3-2
-320 px, 300 kp, patch 31   26 / 54      18, 3.3 %         0.90          0; 0.97 / 0.65             2-4
-160 px, 200 kp, patch 21   24 / 47      24, 1.7 %         0.70          2; 0.96 / 0.16             ~1
-=========================  ===========  ================  ============  =========================  ========
+Defaults and why (the sweep behind them is in docs/results/design-choices.md):
 
 - **Upscaling 2x** (``working_width`` 320 for the 160x120 camera) keeps ORB's 31 px patch, the
-  size its BRIEF test pattern was learned at, while the patch covers 15 camera pixels: a frame
-  yields ~200 corners away from the border. Without it the threshold that calibration needs
-  leaves only 16 % of the evening frames firing instead of 62 %; a 31 px patch at 160 px finds
-  too few corners (many near frames at 0 inliers, evening share >= 10 inliers 0.11-0.34).
-- **Patch 31**: in a coarser sweep (elsewhere every 2 m) patches of 15 or 21 px at 320 px
-  matched repeated floor, door and sign texture more often (elsewhere max 14-17 against 9-10).
-- **200 keypoints**: 300 separate slightly better after calibration but the extra, weaker
-  corners sit on repeated texture (3.3 % of elsewhere frames at >= 10 inliers against 0.8 %)
-  and matching costs grow with the product of the keypoint counts: 300 take ~2.2x as long.
-- **3 pyramid levels** (scale 1.2): 1 level lost near frames (worst near frame 0-12 inliers
-  against 21-24); 5 levels took about 5x as long to describe and matched more elsewhere frames.
-- **FAST threshold 10** grey levels: at the crossing it finds 466 corners (median; 5th
-  percentile 320) in the base lighting and 356 (213) in the evening, so the 200 strongest by
-  Harris score are kept; 20 leaves 150 in the evening and starved those frames (share >= 10
-  inliers 0.14-0.77 against 0.89-0.91); 5 was no better and slower.
+  size its BRIEF test pattern was learned at, while the patch covers 15 camera pixels, so a frame
+  still yields enough corners away from the border; a 31 px patch at 160 px finds too few.
+- **Patch 31**: smaller patches match repeated floor, door and sign texture more often.
+- **200 keypoints**: more add weaker corners, which sit on repeated texture, and matching costs grow
+  with the product of the keypoint counts.
+- **3 pyramid levels** (scale 1.2): one level loses frames seen from a little further away; more
+  levels cost more to describe and match more unrelated frames.
+- **FAST threshold 10** grey levels: low enough that dim (evening) frames still give more corners
+  than the 200 kept (the strongest by Harris score); a higher threshold starves them.
 - **Corner angle >= 45 degrees** (find-object's ``Homography/minAngle``, off there by default):
-  without it, elsewhere frames reached 13-20 inliers with degenerate homographies (points along
-  one baseboard map onto another and the projected frame folds); the near frames' smallest
-  corner angle was 44 degrees (5th percentile 70).
-- **USAC_FAST** rather than ``cv2.RANSAC``: the classic estimator took 6-10 ms a call here
-  (OpenCV 5.1, whatever ``maxIters``), USAC_FAST 0.1-0.5 ms with as many or more inliers (near
-  mean 30.8 against 28.2); ``ransac_method`` selects either, or RHO (fastest, fewer inliers).
-- **min_inliers 10 is a floor, not a threshold**: it is find-object's default, but the office
-  repeats doors, signs and baseboards. With 10, every one of the 20 pairs had elsewhere frames
-  that fire (0.8 % of them, up to 18 inliers). :func:`calibrate` raises it to the worst
-  negative of a recording plus a margin; the false fires left after that were single frames,
-  never two successive sampled frames (0.14 m apart), so a navigator that waits for two
-  consecutive fires is safer still.
-
-Timing (160x120 frames, 9 snapshots, a shared 2-core machine): :func:`describe` 1.3 ms median,
-:meth:`Recogniser.check_features` 3-5 ms median per recogniser (about 0.4 ms of Hamming matching
-per snapshot plus a homography for the snapshots with enough matches).
+  repeated straight texture gives degenerate homographies (points along one baseboard map onto
+  another and the projected frame folds); true views of the place keep their corners square.
+- **USAC_FAST** rather than ``cv2.RANSAC``: as many or more inliers in a fraction of the time;
+  ``ransac_method`` selects either, or RHO (fastest, fewer inliers).
+- **min_inliers 10 is a floor, not a threshold**: it is find-object's default, but buildings repeat
+  doors, signs and baseboards, so some frames elsewhere reach it. :func:`calibrate` raises it to the
+  worst negative of a recording plus a margin; the false fires left after that are single frames,
+  so a navigator that waits for two consecutive fires is safer still.
 
 Units: image sizes and point coordinates in pixels (points at the working resolution), counts of
 keypoints / matches / inliers, angles in degrees, times in milliseconds.
@@ -324,8 +295,8 @@ class PairMatch:
         further back from what both see than the snapshot's, about 0 where the snapshot was taken.
         None without inliers. Given the camera's horizontal field of view, the frame's inliers are
         first turned to the snapshot camera's heading (:meth:`turn`): a frame turned from it
-        spreads its points wider towards one side, which read as nearer (measured on goal
-        approaches: 0.0045 lower a degree of turn, about 0.7 m nearer at 17 degrees)."""
+        spreads its points wider towards one side, which would read as nearer the more it is
+        turned."""
         if len(self.frame_points) == 0:
             return None
         frame = self.frame_points if hfov_deg is None else self._turned_to_snapshot(hfov_deg)
@@ -613,9 +584,9 @@ class Recogniser:
         """Matched point pairs (frame, snapshot) that pass Lowe's ratio test, for every snapshot.
 
         ``cv2.batchDistance`` with ``K=2`` is the brute-force Hamming 2-NN search of
-        ``BFMatcher(NORM_HAMMING).knnMatch(k=2)`` returning arrays (no DMatch objects to unpack):
-        0.17 ms per 200 x 200 keypoints here. One float32 matrix product of +/-1 bits against all
-        snapshots at once was tried and is 3x slower, the top-2 selection included (measured)."""
+        ``BFMatcher(NORM_HAMMING).knnMatch(k=2)`` returning arrays (no DMatch objects to unpack).
+        One float32 matrix product of +/-1 bits against all snapshots at once is slower, the top-2
+        selection included, so each snapshot is searched on its own."""
         empty = np.zeros((0, 2), np.float32)
         out = []
         for snap in self.snapshots:

@@ -8,12 +8,9 @@
 trains on every pass but the held-out one (the last taught pass), evaluates on the held-out pass and
 publishes a ``detection`` model; it returns the model's id.
 
-Measured on the 2 cores: office T1, three passes of 991–1002 frames, two trained on and one held out —
-39 s caching maps (6,945 images), 34 s rendering and encoding 1,981 offset views, 42 s training with
-the cores to itself (load average 1.2; 72–83 s while other work shared them); held-out IoU 0.963 mean
-(100% >= 0.5), box centre 1.94 px, turn-rate error 0.121 rad/s (the regression controller's 0.109,
-always straight 0.108). Print it with
-``python -m tng_studio.learning.train_detection --project demo --trajectory T1``.
+Run it from a terminal, printing its times and held-out metrics, with
+``python -m tng_studio.learning.train_detection --project demo --trajectory T1`` (figures in
+docs/results/performance.md).
 """
 
 from __future__ import annotations
