@@ -404,10 +404,8 @@ def _drive(args: argparse.Namespace) -> int:
     from sim.sim import Sim, SimConfig
     from sim.variations import apply_variation
     from sim.world import load_world
-    from tng_studio.learning.controllers import Controller, RegressionController, drive_lap, load_detection_controller
+    from tng_studio.learning.controllers import drive_lap, load_controller
     from tng_studio.learning.encoder import load_encoder
-    from tng_studio.learning.heads import CommandScale
-    from tng_studio.learning.models import load_regression
     from tng_studio.projects import open_project
 
     with open_project(args.project) as store:
@@ -422,12 +420,7 @@ def _drive(args: argparse.Namespace) -> int:
             )
         encoder = load_encoder()
         size = (int(encoder.input_size[0]), int(encoder.input_size[1]))
-        controller: Controller
-        if args.controller == "detection":
-            controller = load_detection_controller(store, records[-1], encoder.id, size)
-        else:
-            head = load_regression(store, records[-1], encoder.id, size)
-            controller = RegressionController(head, CommandScale(**records[-1].meta.get("scale", {})))
+        controller = load_controller(store, records[-1], encoder.id, size)
         with Sim(world, SimConfig()) as sim:
             result = drive_lap(sim, encoder, controller, world.route(route_name), seed=args.seed)
     print(

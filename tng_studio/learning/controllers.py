@@ -14,7 +14,7 @@ from sim.geometry import wrap_angle
 from sim.sim import Command, Sim
 from sim.world import Route
 from tng_studio.learning.encoder import EncoderOutput
-from tng_studio.learning.heads import CommandScale, RegressionHead
+from tng_studio.learning.heads import CommandScale, RegressionHead, TrainingError
 
 
 class Controller(Protocol):
@@ -94,3 +94,18 @@ def load_detection_controller(store: Any, record: Any, encoder_id: str, input_si
     from tng_studio.learning.detection import load_detection
 
     return cast(Controller, load_detection(store, record, encoder_id, input_size))
+
+
+CONTROLLER_KINDS = ("regression", "detection")
+
+
+def load_controller(store: Any, record: Any, encoder_id: str, input_size: tuple[int, int]) -> Controller:
+    """The vertex controller of a published model, by its kind (checked against the project and the
+    encoder): the one place a model kind becomes a controller."""
+    if record.kind == "regression":
+        from tng_studio.learning.models import load_regression
+
+        return RegressionController(load_regression(store, record, encoder_id, input_size), CommandScale(**record.meta.get("scale", {})))
+    if record.kind == "detection":
+        return load_detection_controller(store, record, encoder_id, input_size)
+    raise TrainingError(f"model {record.id} is a {record.kind} model; a controller is one of: {', '.join(CONTROLLER_KINDS)}")

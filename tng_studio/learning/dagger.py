@@ -1,7 +1,7 @@
 """DAgger for the vertex controllers (the paper's §2.1; for the detection controller its future work):
 run the learner in the simulator, let the scripted expert label every state it visits, aggregate those
 frames into the project (as passes driven by ``dagger``, each frame's command being the expert's label),
-retrain, repeat. The learner is a regression or a detection controller (:func:`learner_controller`).
+retrain, repeat. The learner is a regression or a detection controller (:func:`~tng_studio.learning.controllers.load_controller`).
 
 A simulated safety net keeps the episodes useful: when the learner strays more than
 ``takeover_m`` from the route the expert drives until it is back within 0.15 m, and it drives
@@ -23,11 +23,9 @@ from sim.expert import Expert
 from sim.sim import Command, Sim
 from sim.world import Route, load_world
 from tng_studio.jobs import JobContext
-from tng_studio.learning.controllers import Controller, RegressionController
-from tng_studio.learning.heads import CommandScale, TrainingError
-from tng_studio.learning.models import load_regression
+from tng_studio.learning.controllers import load_controller
+from tng_studio.learning.heads import TrainingError
 from tng_studio.project_check import pass_length_problem, route_length
-from tng_studio.store import ModelRecord, ProjectStore
 from tng_studio.teach import STUCK_ATTEMPTS, ProgressWatch, TeachingService, back_out, stuck_message
 
 if TYPE_CHECKING:
@@ -40,17 +38,6 @@ class DaggerSettings:
     laps_per_iteration: float = 1.0
     beta: float = 0.3  # probability that the expert's command is executed in the first iteration (halved each time)
     takeover_m: float = 0.5
-
-
-def learner_controller(store: ProjectStore, record: ModelRecord, encoder_id: str, input_size: tuple[int, int]) -> Controller:
-    """The controller of a published regression or detection model (checked against the project and encoder)."""
-    if record.kind == "regression":
-        return RegressionController(load_regression(store, record, encoder_id, input_size), CommandScale(**record.meta.get("scale", {})))
-    if record.kind == "detection":
-        from tng_studio.learning.controllers import load_detection_controller
-
-        return load_detection_controller(store, record, encoder_id, input_size)
-    raise TrainingError(f"DAgger: model {record.id} is a {record.kind} model; the learner must be a regression or detection controller")
 
 
 @dataclass(frozen=True)
@@ -76,7 +63,7 @@ def collect(ctx: JobContext, trajectory: str, model_id: int, settings: DaggerSet
     world = load_world(t.world)
     route = world.route(t.route or t.name)
     encoder = load_encoder()
-    controller = learner_controller(store, store.model(model_id), encoder.id, (int(encoder.input_size[0]), int(encoder.input_size[1])))
+    controller = load_controller(store, store.model(model_id), encoder.id, (int(encoder.input_size[0]), int(encoder.input_size[1])))
     # Seeded by how many DAgger passes the trajectory has, so a second DAgger job does not replay the first's.
     seed = 100 + sum(p.driver == "dagger" for p in store.passes(t.name, include_discarded=True))
     rng = np.random.default_rng(900 + seed)

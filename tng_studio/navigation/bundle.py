@@ -18,11 +18,11 @@ import numpy as np
 import torch
 
 from tng_studio.errors import TngError
-from tng_studio.learning.controllers import Controller, RegressionController
+from tng_studio.learning.controllers import Controller, load_controller
 from tng_studio.learning.encoder import Encoder, EncoderOutput, load_encoder
 from tng_studio.learning.features import TrainingError, load_pass_features
-from tng_studio.learning.heads import ClassifierHead, CommandScale
-from tng_studio.learning.models import load_classifier, load_regression
+from tng_studio.learning.heads import ClassifierHead
+from tng_studio.learning.models import load_classifier
 from tng_studio.learning.recogniser import Confirmation, Features, FeatureSettings, Recogniser, RecogniserError, calibrate, describe
 from tng_studio.navigation.planner import GraphEdge
 from tng_studio.store import ProjectStore
@@ -164,7 +164,7 @@ class NavigationModels:
             if not records:
                 untrained.append(t.name)
                 continue
-            controllers[t.name] = _controller(store, controller, records[-1], encoder.id, size)
+            controllers[t.name] = load_controller(store, records[-1], encoder.id, size)
         if untrained and (require_all or not controllers):
             raise NavigationError(
                 f"no {controller} controller for {', '.join(untrained)}: tng-studio train --project {project} --kind {controller}"
@@ -424,17 +424,6 @@ def check_goal_image(image: Any, input_size: tuple[int, int]) -> None:
             f"goal image: {image.shape[1]}×{image.shape[0]} pixels, but the robot's camera takes {w}×{h}; "
             f"crop it to {w}:{h} and resize it to {w}×{h} first (the studio's upload does)"
         )
-
-
-def _controller(store: ProjectStore, kind: str, record: Any, encoder_id: str, size: tuple[int, int]) -> Controller:
-    if kind == "regression":
-        scale = CommandScale(**record.meta.get("scale", {}))
-        return RegressionController(load_regression(store, record, encoder_id, size), scale)
-    if kind == "detection":
-        from tng_studio.learning.controllers import load_detection_controller
-
-        return load_detection_controller(store, record, encoder_id, size)
-    raise NavigationError(f"controller kind {kind!r}: expected 'regression' or 'detection'")
 
 
 def _memory(store: ProjectStore, encoder_id: str, trajectory_id: int, name: str) -> Memory:

@@ -473,8 +473,8 @@ def run_controllers(
 ) -> tuple[Path, dict[str, Any]]:
     """Table 1 on ``store``'s trained controllers (a project of the ``loops`` world)."""
     from sim.world import load_world
+    from tng_studio.learning.controllers import load_controller
     from tng_studio.learning.encoder import load_encoder
-    from tng_studio.navigation.bundle import _controller
     from tng_studio.navigation.episode import LapResult, run_lap
 
     safety = safety or SafetySettings()
@@ -492,7 +492,7 @@ def run_controllers(
                     records = [m for m in store.models(kind) if m.trajectory_id == t.id]
                     if not records:
                         raise NavigationError(f"no {kind} controller for {route}: tng-studio train --project {store.name} --kind {kind}")
-                    controller = _controller(store, kind, records[-1], encoder.id, size)
+                    controller = load_controller(store, records[-1], encoder.id, size)
                     for lap in range(experiment.laps):
                         result = run_lap(sim, encoder, controller, t.route or route, experiment.seed * 1000 + lap, kind, safety)
                         result.variation = variation
