@@ -125,7 +125,7 @@ class StudioPage(PageControls):
         )
 
     def tab(self, name: str) -> None:
-        self.page.get_by_role("tab", name=name).click()
+        self.page.get_by_role("tab", name=name, exact=True).click()
 
     def hold(self, name: str, seconds: float) -> float:
         """Hold the mouse on a button for ``seconds``; returns time.monotonic() right after release.

@@ -241,7 +241,7 @@ def test_evaluate_runs_an_experiment_as_a_process_and_shows_a_report(
 ) -> None:
     ui.tab("Evaluate")
     # Navigation runs on any world whose trajectories are its routes; controllers on the loops.
-    ui.choose("Experiment", "controllers — Table 1 (loops world)")
+    ui.choose("Experiment", "controllers — laps of each loop (loops world)")
     ui.click("Run experiment")
     progress = ui.page.locator("#tng-eval[data-state='running']")
     progress.filter(has_text="tng-studio experiment controllers --quick").wait_for()

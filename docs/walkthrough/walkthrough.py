@@ -86,7 +86,7 @@ class Person(PageControls):
     # ---- hands: the page -----------------------------------------------------------------
 
     def tab(self, name: str) -> None:
-        self.page.get_by_role("tab", name=name).click()
+        self.page.get_by_role("tab", name=name, exact=True).click()
 
     def open_folder(self, title: str) -> None:
         self.page.get_by_text(title, exact=True).first.click()

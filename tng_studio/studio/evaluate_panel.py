@@ -43,10 +43,14 @@ class Experiment:
 
 
 EXPERIMENTS = (
-    Experiment("navigation", "navigation — every pair of trajectories (Table 2)", None, "every ordered pair, under pedestrians"),
-    Experiment("controllers", "controllers — Table 1 (loops world)", "loops", "laps of every loop, before and after 'four weeks later'"),
+    Experiment("navigation", "navigation — from every trajectory to every other", None, "every ordered pair, under pedestrians"),
+    Experiment(
+        "controllers", "controllers — laps of each loop (loops world)", "loops", "laps of every loop, before and after 'four weeks later'"
+    ),
 )
 CONTROLLER_KINDS = ("regression", "detection")
+# The paper's names for them, in the dropdown's tooltip (the UI says what they do).
+EXPERIMENTS_HINT = "navigation: the paper's Table 2 (navigation between trajectories); controllers: its Table 1 (trajectory following)"
 
 
 def experiment_command(store: ProjectStore, experiment: Experiment, quick: bool) -> tuple[list[str], str]:
@@ -147,7 +151,7 @@ class EvaluatePanel:
 
         labels = tuple(e.label for e in EXPERIMENTS)
         default = next((e.label for e in EXPERIMENTS if e.world == studio.store.world), labels[0])  # else navigation
-        self.experiment = gui.add_dropdown("Experiment", labels, initial_value=default)
+        self.experiment = gui.add_dropdown("Experiment", labels, initial_value=default, hint=EXPERIMENTS_HINT)
         self.quick = gui.add_checkbox("Quick (a few episodes: minutes)", initial_value=True)
         self.run_btn = gui.add_button("Run experiment", icon=viser.Icon.PLAYER_PLAY, color="green")
         self.cancel_btn = gui.add_button("Cancel experiment", icon=viser.Icon.X, color="red", disabled=True)

@@ -1,28 +1,36 @@
-"""The Graph tab: the topological graph drawn two ways that agree — an SVG diagram in the panel and
-markers in the 3D view (a clickable sphere on each trajectory's route, an arrow at each marked
-intersection) — with editing (add / remove edges, snapshots from the camera or from recorded
-frames, renaming vertices), validation warnings, and JSON import / export."""
+"""The Graph tab: the topological graph drawn two ways that agree — an SVG diagram in the panel
+(large in the graph map window, :mod:`~tng_studio.studio.graph_map`) and markers in the 3D view (a
+clickable sphere on each trajectory's route, an arrow at each marked intersection) — with editing
+(add / remove edges, snapshots from the camera or from recorded frames, renaming vertices),
+validation warnings, and JSON import / export."""
 
 from __future__ import annotations
 
 import base64
 import html
-import itertools
 import json
 import math
 import threading
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import viser
 
-from sim.world import World
 from tng_studio import graph_file
 from tng_studio.errors import UsageError
-from tng_studio.store import ProjectStore
+from tng_studio.studio.graph_diagram import (
+    PLAN_COLOR,
+    PROPOSED_COLOR,
+    EdgeView,
+    GraphView,
+    VertexView,
+    diagram_svg,
+    map_walls,
+    read_graph,
+)
+from tng_studio.studio.graph_map import GraphMap
 from tng_studio.studio.proposals_panel import ProposalsPanel
 from tng_studio.studio.scene import hex_rgb
 from tng_studio.studio.server import Studio, guarded, notify, set_value
@@ -32,241 +40,20 @@ from tng_studio.teach import TeachingService
 NONE = "(choose)"  # the placeholder of every dropdown here: none changes its value on its own
 MARKER_Z = 1.6  # vertex markers float above the cut-away walls (metres)
 ARROW_Z = 1.3
-PROPOSED_COLOR = "#9c36b5"  # proposed edges still to review (Propose graph)
 
-
-@dataclass(frozen=True)
-class VertexView:
-    id: int
-    name: str
-    color: str
-    display: tuple[float, float] | None  # where the operator put its marker: 0..1 across the map, x east, y north
-    anchor: tuple[float, float] | None  # a point on its recorded route (metres), if recorded
-    passes: int
-
-
-@dataclass(frozen=True)
-class EdgeView:
-    src: str
-    dst: str
-    weight: float
-    snapshots: int
-    images: tuple[str, ...]  # snapshot image paths relative to the project
-    places: tuple[tuple[float, float], ...]  # where its snapshots were taken (metres; display only)
-
-    @property
-    def label(self) -> str:
-        return f"{self.src} → {self.dst}"
-
-
-@dataclass(frozen=True)
-class GraphView:
-    vertices: tuple[VertexView, ...]
-    edges: tuple[EdgeView, ...]
-    warnings: tuple[str, ...]
-    walls: tuple[tuple[tuple[float, float], tuple[float, float]], ...] = ()  # the world's solid wall spans (metres), drawn faintly
-    size: tuple[float, float] = (1.0, 1.0)  # the world's extent (metres)
-
-    def marker(self, v: VertexView) -> tuple[float, float] | None:
-        """Where ``v``'s marker stands on the map (metres): where the operator put it, else on its route."""
-        if v.display is not None:
-            return (v.display[0] * self.size[0], v.display[1] * self.size[1])
-        return v.anchor
-
-
-def map_walls(world: World) -> tuple[tuple[tuple[float, float], tuple[float, float]], ...]:
-    """The world's walls as segments (metres), openings left out: the diagram's backdrop."""
-    out = []
-    for wall in world.walls:
-        (x0, y0), (x1, y1) = wall.start, wall.end
-        length = wall.length or 1.0
-        ux, uy = (x1 - x0) / length, (y1 - y0) / length
-        for a, b in world.solid_spans(wall):
-            out.append(((x0 + ux * a, y0 + uy * a), (x0 + ux * b, y0 + uy * b)))
-    return tuple(out)
-
-
-def read_graph(store: ProjectStore, world: World) -> GraphView:
-    """What the graph panel draws, read in one go from the store; the diagram is laid out on
-    ``world``'s map."""
-    size = (float(world.size[0]), float(world.size[1]))
-    counts = store.counts()
-    vertices = []
-    for t in store.trajectories():
-        anchor = None
-        complete = [p for p in store.passes(t.id) if p.status == "complete"]
-        if complete:
-            frames = store.frames(complete[0].id)
-            if frames:
-                f = frames[len(frames) // 4]
-                anchor = (f.gt_x, f.gt_y) if f.gt_x is not None and f.gt_y is not None else None
-        vertices.append(VertexView(t.id, t.name, t.color, t.display, anchor, counts[t.name]["passes"]))
-    names = {v.id: v.name for v in vertices}
-    edges = []
-    for e in store.edges():
-        snaps = store.snapshots(kind="intersection", edge=(e.src, e.dst))
-        images = tuple(i.image for s in snaps for i in s.images)
-        places = tuple((i.gt_x, i.gt_y) for s in snaps for i in s.images[-1:] if i.gt_x is not None and i.gt_y is not None)
-        edges.append(EdgeView(names[e.src], names[e.dst], e.weight, len(snaps), images, places))
-    return GraphView(tuple(vertices), tuple(edges), tuple(store.validate().lines()), map_walls(world), size)
-
-
-PLAN_COLOR = "#f08c00"  # the navigator's planned path and active vertex
-
-
-def diagram_svg(
-    view: GraphView,
-    selected: str | None = None,
-    width: int = 440,
-    height: int = 320,
-    active: str | None = None,
-    plan: Sequence[str] = (),
-    proposed: Sequence[tuple[str, str, float]] = (),
-) -> str:
-    """The graph as an SVG diagram laid out like the map: each vertex where its marker stands on the
-    3D map (north up; a circle layout for vertices with neither a marker position nor a recorded
-    pass), pushed apart where markers are too close to read, over the map's walls; directed edges
-    as curved arrows (dashed orange when the edge has no snapshot).
-    While navigating, the planned path (``plan``: vertex names in order) is drawn thick in
-    ``PLAN_COLOR`` and the ``active`` vertex gets a ring (``class="vertex active"``). Proposed edges
-    still to review (``proposed``: source, target, confidence) are dotted purple arcs bent the other
-    way, labelled with their confidence (``class="edge proposed"``)."""
-    planned_edges = set(itertools.pairwise(plan))
-    n = len(view.vertices)
-    pos: dict[str, tuple[float, float]] = {}
-    for k, v in enumerate(view.vertices):
-        at = view.marker(v)
-        if at is not None:
-            x = min(max(at[0] / view.size[0], 0.0), 1.0)
-            y = 1.0 - min(max(at[1] / view.size[1], 0.0), 1.0)
-        else:
-            a = 2 * math.pi * k / max(n, 1) - math.pi / 2
-            x, y = 0.5 + 0.36 * math.cos(a), 0.5 + 0.36 * math.sin(a)
-        pos[v.name] = (40 + x * (width - 80), 30 + y * (height - 60))
-    r = 17
-    pos = spread(pos, 2 * r + 46, (40, 30, width - 40, height - 30))
-    parts = [
-        f'<svg xmlns="http://www.w3.org/2000/svg" viewBox="0 0 {width} {height}" id="tng-graph-svg" role="img" '
-        f'aria-label="graph with {n} vertices and {len(view.edges)} edges">',
-        "<defs>",
-        '<marker id="tng-arrow" viewBox="0 0 10 10" refX="9" refY="5" markerWidth="7" markerHeight="7" orient="auto-start-reverse">'
-        '<path d="M0,0 L10,5 L0,10 z" fill="#495057"/></marker>',
-        '<marker id="tng-arrow-warn" viewBox="0 0 10 10" refX="9" refY="5" markerWidth="7" markerHeight="7" '
-        'orient="auto-start-reverse"><path d="M0,0 L10,5 L0,10 z" fill="#e8590c"/></marker>',
-        '<marker id="tng-arrow-plan" viewBox="0 0 10 10" refX="9" refY="5" markerWidth="5" markerHeight="5" '
-        f'orient="auto-start-reverse"><path d="M0,0 L10,5 L0,10 z" fill="{PLAN_COLOR}"/></marker>',
-        '<marker id="tng-arrow-proposed" viewBox="0 0 10 10" refX="9" refY="5" markerWidth="6" markerHeight="6" '
-        f'orient="auto-start-reverse"><path d="M0,0 L10,5 L0,10 z" fill="{PROPOSED_COLOR}"/></marker>',
-        "</defs>",
-        _backdrop(view, width, height),
-    ]
-    if n == 0:
-        parts.append(f'<text x="{width / 2}" y="{height / 2}" text-anchor="middle" fill="#868e96" font-size="14">')
-        parts.append("no trajectories yet: record one in the Teach tab</text>")
-    for e in view.edges:
-        (x1, y1), (x2, y2) = pos[e.src], pos[e.dst]
-        dx, dy = x2 - x1, y2 - y1
-        d = math.hypot(dx, dy) or 1.0
-        ux, uy = dx / d, dy / d
-        # Bend to the left of the direction of travel, so i -> j and j -> i are two separate arcs.
-        mx, my = (x1 + x2) / 2 - uy * 0.18 * d, (y1 + y2) / 2 + ux * 0.18 * d
-        sx, sy = _toward(x1, y1, mx, my, r + 2)
-        ex, ey = _toward(x2, y2, mx, my, r + 4)
-        warn = e.snapshots == 0
-        on_plan = (e.src, e.dst) in planned_edges
-        stroke = PLAN_COLOR if on_plan else "#e8590c" if warn else "#495057"
-        dash = ' stroke-dasharray="5 4"' if warn and not on_plan else ""
-        marker = "tng-arrow-plan" if on_plan else "tng-arrow-warn" if warn else "tng-arrow"
-        parts.append(
-            f'<path class="edge{" planned" if on_plan else ""}" data-src="{html.escape(e.src)}" data-dst="{html.escape(e.dst)}" '
-            f'data-snapshots="{e.snapshots}" d="M{sx:.1f},{sy:.1f} Q{mx:.1f},{my:.1f} {ex:.1f},{ey:.1f}" fill="none" '
-            f'stroke="{stroke}" stroke-width="{4 if on_plan else 2}"{dash} marker-end="url(#{marker})"><title>{html.escape(e.label)}: '
-            f"{e.snapshots} snapshot(s), weight {e.weight:.1f} m{' (planned)' if on_plan else ''}</title></path>"
-        )
-        lx, ly = 0.5 * mx + 0.25 * (x1 + x2), 0.5 * my + 0.25 * (y1 + y2)
-        parts.append(f'<text x="{lx:.1f}" y="{ly:.1f}" font-size="10" fill="{stroke}" text-anchor="middle">{e.snapshots}</text>')
-    for src, dst, confidence in proposed:
-        if src not in pos or dst not in pos:
-            continue
-        (x1, y1), (x2, y2) = pos[src], pos[dst]
-        d = math.hypot(x2 - x1, y2 - y1) or 1.0
-        ux, uy = (x2 - x1) / d, (y2 - y1) / d
-        mx, my = (x1 + x2) / 2 + uy * 0.3 * d, (y1 + y2) / 2 - ux * 0.3 * d  # bent right: apart from the marked edges
-        sx, sy = _toward(x1, y1, mx, my, r + 2)
-        ex, ey = _toward(x2, y2, mx, my, r + 4)
-        parts.append(
-            f'<path class="edge proposed" data-src="{html.escape(src)}" data-dst="{html.escape(dst)}" '
-            f'd="M{sx:.1f},{sy:.1f} Q{mx:.1f},{my:.1f} {ex:.1f},{ey:.1f}" fill="none" stroke="{PROPOSED_COLOR}" stroke-width="2" '
-            f'stroke-dasharray="2 3" marker-end="url(#tng-arrow-proposed)"><title>proposed {html.escape(src)} → {html.escape(dst)}: '
-            f"confidence {confidence:.2f}</title></path>"
-        )
-    for v in view.vertices:
-        x, y = pos[v.name]
-        ring = ' stroke="#212529" stroke-width="3"' if v.name == selected else ' stroke="white" stroke-width="2"'
-        classes = "vertex" + (" planned" if v.name in plan else "") + (" active" if v.name == active else "")
-        halo = ""
-        if v.name == active:
-            halo = f'<circle cx="{x:.1f}" cy="{y:.1f}" r="{r + 7}" fill="none" stroke="{PLAN_COLOR}" stroke-width="5"/>'
-        elif v.name in plan:
-            halo = (
-                f'<circle cx="{x:.1f}" cy="{y:.1f}" r="{r + 5}" fill="none" stroke="{PLAN_COLOR}" stroke-width="2" stroke-dasharray="4 3"/>'
-            )
-        on_it = " (the robot is on it)" if v.name == active else ""
-        parts.append(
-            f'<g class="{classes}" data-name="{html.escape(v.name)}">{halo}'
-            f'<circle cx="{x:.1f}" cy="{y:.1f}" r="{r}" fill="{v.color}"{ring}>'
-            f"<title>{html.escape(v.name)}: {v.passes} complete pass(es){on_it}</title></circle>"
-            f'<text x="{x:.1f}" y="{y + 4:.1f}" text-anchor="middle" font-size="11" font-weight="700" fill="white">'
-            f"{html.escape(v.name[:6])}</text></g>"
-        )
-    parts.append("</svg>")
-    return "".join(parts)
-
-
-def spread(
-    pos: dict[str, tuple[float, float]], gap: float, bounds: tuple[float, float, float, float], rounds: int = 80
-) -> dict[str, tuple[float, float]]:
-    """Push circles that stand closer than ``gap`` (centre to centre) apart, each by half of what is
-    missing, within ``bounds`` (x0, y0, x1, y1): vertices whose markers are close on the map stay
-    near their places and stay readable. Coincident ones part along a fixed direction per pair."""
-    names = list(pos)
-    xy = np.array([pos[n] for n in names], float).reshape(-1, 2)
-    for _ in range(rounds):
-        moved = False
-        for i, j in itertools.combinations(range(len(names)), 2):
-            d = xy[j] - xy[i]
-            dist = float(np.hypot(*d))
-            if dist >= gap:
-                continue
-            a = 2 * math.pi * (i * 7 + j * 3) / 17
-            u = d / dist if dist > 1e-6 else np.array([math.cos(a), math.sin(a)])
-            push = u * (gap - dist) / 2
-            xy[i] -= push
-            xy[j] += push
-            moved = True
-        xy[:, 0] = np.clip(xy[:, 0], bounds[0], bounds[2])
-        xy[:, 1] = np.clip(xy[:, 1], bounds[1], bounds[3])
-        if not moved:
-            break
-    return {n: (float(x), float(y)) for n, (x, y) in zip(names, xy, strict=True)}
-
-
-def _backdrop(view: GraphView, width: int, height: int) -> str:
-    """The map's walls, faint, under the graph (the same placement as the vertices)."""
-    if not view.walls:
-        return ""
-    w, h = view.size
-
-    def px(p: tuple[float, float]) -> str:
-        return f"{40 + p[0] / w * (width - 80):.1f},{30 + (1 - p[1] / h) * (height - 60):.1f}"
-
-    d = " ".join(f"M{px(a)} L{px(b)}" for a, b in view.walls)
-    return f'<path class="map" d="{d}" fill="none" stroke="#dee2e6" stroke-width="1.5" stroke-linecap="round"/>'
-
-
-def _toward(x: float, y: float, tx: float, ty: float, dist: float) -> tuple[float, float]:
-    d = math.hypot(tx - x, ty - y) or 1.0
-    return x + (tx - x) / d * dist, y + (ty - y) / d * dist
+__all__ = [
+    "ARROW_Z",
+    "MARKER_Z",
+    "NONE",
+    "PLAN_COLOR",
+    "PROPOSED_COLOR",
+    "EdgeView",
+    "GraphPanel",
+    "GraphView",
+    "VertexView",
+    "map_walls",
+    "read_graph",
+]
 
 
 class GraphPanel:
@@ -280,6 +67,9 @@ class GraphPanel:
         self._shown_edge_images: tuple[str, ...] | None = None
         self._navigation: tuple[str | None, tuple[str, ...]] = (None, ())  # active vertex, plan (Navigate tab)
 
+        self.open_map_btn = gui.add_button(
+            "Open the graph map", icon=viser.Icon.MAP_2, hint="The graph large, over the 3D view, with its edges editable there"
+        )
         self.diagram = gui.add_html("")
         self.warnings = gui.add_html("")
         with gui.add_folder("Vertex"):
@@ -310,7 +100,10 @@ class GraphPanel:
             self.export_btn = gui.add_button("Export graph JSON", icon=viser.Icon.DOWNLOAD)
             self.import_btn = gui.add_upload_button("Import graph JSON", icon=viser.Icon.UPLOAD, mime_type="application/json")
         self.proposals: ProposalsPanel | None = None
+        self.map: GraphMap | None = None
         self.proposals = ProposalsPanel(studio, self)
+        self.map = graph_map = GraphMap(studio, self)
+        self.open_map_btn.on_click(guarded("Graph map")(lambda e: graph_map.open()))
 
         self.vertex.on_update(lambda e: self._redraw_diagram())
         self.rename_btn.on_click(guarded("Rename vertex")(self._rename))
@@ -358,6 +151,8 @@ class GraphPanel:
         self._load_frames()
         if self.proposals is not None:
             self.proposals.reload()
+        if self.map is not None:
+            self.map.reload()
 
     def redraw_diagram(self) -> None:
         self._redraw_diagram()
@@ -370,6 +165,8 @@ class GraphPanel:
         proposed = self.proposals.pending() if self.proposals is not None else []
         svg = diagram_svg(view, selected, active=active, plan=plan, proposed=proposed)
         self.diagram.content = f'<div class="tng-graph">{svg}</div>'
+        if self.map is not None:
+            self.map.redraw()
 
     def set_navigation(self, active: str | None, plan: Sequence[str]) -> None:
         """Highlight the navigator's active vertex and planned path (None, (): none) in the diagram."""
@@ -383,6 +180,12 @@ class GraphPanel:
     def view(self) -> GraphView:
         with self._lock:
             return self._view
+
+    @property
+    def navigation(self) -> tuple[str | None, tuple[str, ...]]:
+        """The navigator's active vertex and planned path (None, (): not navigating)."""
+        with self._lock:
+            return self._navigation
 
     def _draw_3d(self, view: GraphView) -> None:
         scene = self.studio.server.scene
@@ -504,7 +307,15 @@ class GraphPanel:
         e = self._edge_view()
         if e is None:
             raise UsageError("Edge: there is no edge to remove")
-        client = event.client
+        self.confirm_remove(event.client, e.src, e.dst)
+
+    def confirm_remove(self, client: viser.ClientHandle | None, src: str, dst: str) -> None:
+        """Ask ``client`` to confirm, then remove the edge ``src`` -> ``dst`` with its snapshots (the
+        sidebar's and the graph map window's Remove buttons)."""
+        with self._lock:
+            e = next((x for x in self._view.edges if (x.src, x.dst) == (src, dst)), None)
+        if e is None:
+            raise UsageError(f"Remove edge: there is no edge {src} → {dst} (any more); choose another")
         if client is None:
             return
         with client.gui.add_modal("Remove edge") as modal:
@@ -525,7 +336,13 @@ class GraphPanel:
             modal.close()
 
     def _add(self, event: viser.GuiEvent[viser.GuiButtonHandle], snapshot: str | None) -> None:
-        src, dst = self.src.value, self.dst.value
+        self.add_edge(event.client, self.src.value, self.dst.value, snapshot)
+        set_value(self.edge, f"{self.src.value} → {self.dst.value}")
+        self._show_edge()
+
+    def add_edge(self, client: viser.ClientHandle | None, src: str, dst: str, snapshot: str | None) -> None:
+        """Add the edge ``src`` -> ``dst``: without a snapshot (``None``), with one from the camera now
+        (``"camera"``) or with the frame picked under "Frame of 'From'" (``"frame"``)."""
         if src == NONE or dst == NONE:
             raise UsageError("From / To: the graph needs two trajectories for an edge; record them first")
         if src == dst:
@@ -553,9 +370,7 @@ class GraphPanel:
 
         what = self.loop.call(add)
         self.studio.panels_changed()
-        set_value(self.edge, f"{src} → {dst}")
-        self._show_edge()
-        notify(event.client, "Edge added", f"{src} → {dst}: {what}", "green", 5)
+        notify(client, "Edge added", f"{src} → {dst}: {what}", "green", 5)
 
     def _export(self, event: viser.GuiEvent[viser.GuiButtonHandle]) -> None:
         data = self.loop.call(lambda s: s.store.export_graph())

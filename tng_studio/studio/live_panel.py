@@ -1,7 +1,9 @@
-"""Above the tabs: the live camera image, who is driving (with take-over), recording and navigation
-state and counters. Also moves the robot in the 3D view with every display frame. A panel may draw
-on the streamed camera image (:attr:`LivePanel.overlay`: the Navigate tab's detection box or turn
-arrow)."""
+"""The robot camera window and the top of the controls: the live camera image with who is driving,
+recording and navigation state and counters, in a window floating at the 3D view's bottom left (a
+viser panel: it stays in view whatever the controls on the right are scrolled to, and the operator
+can drag or minimise it); above the tabs, which client you are and the take-over button. Also moves
+the robot in the 3D view with every display frame. A panel may draw on the streamed camera image
+(:attr:`LivePanel.overlay`: the Navigate tab's detection box or turn arrow)."""
 
 from __future__ import annotations
 
@@ -25,7 +27,10 @@ log = logging.getLogger(__name__)
 # GUI order of the elements above the tabs (the tabs come after them).
 DISPLAY_SCALE = 2
 JUMP_M = 0.5  # a move this long between two control steps is a reset: shown in 3D at once
-ORDER_CAMERA, ORDER_STATUS, ORDER_YOU, ORDER_TAKE = 0.1, 0.2, 0.25, 0.3
+ORDER_YOU, ORDER_TAKE = 0.25, 0.3
+# The camera window: 15 px from the 3D view's left and bottom edges, as wide as the image it shows
+# (the camera's 160 × 120 at DISPLAY_SCALE) plus the window's padding.
+CAMERA_WINDOW_X, CAMERA_WINDOW_Y, CAMERA_WINDOW_W = 15, -15, 344
 
 
 class LivePanel:
@@ -34,8 +39,11 @@ class LivePanel:
         gui = studio.server.gui
         gui.add_html(assets.css(), order=0.0)
         blank = np.zeros((120, 160, 3), np.uint8)
-        self.camera = gui.add_image(blank, label="Robot camera", format="jpeg", jpeg_quality=85, order=ORDER_CAMERA)
-        self.status = gui.add_html("", order=ORDER_STATUS)
+        self.window = gui.add_panel()
+        with self.window.add_tab("Robot camera", viser.Icon.CAMERA):
+            self.camera = gui.add_image(blank, format="jpeg", jpeg_quality=85)
+            self.status = gui.add_html("")
+        self.window.float(x=CAMERA_WINDOW_X, y=CAMERA_WINDOW_Y, width=CAMERA_WINDOW_W)
         self.take = gui.add_button("Take over driving", icon=viser.Icon.STEERING_WHEEL, color="gray", order=ORDER_TAKE)
         self._last_status = ""
         self._shown_pose: Pose2D | None = None

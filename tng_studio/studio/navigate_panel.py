@@ -40,7 +40,8 @@ from sim.bullet import CameraSpec
 from sim.sim import Command, Observation
 from tng_studio.errors import TngError, UsageError
 from tng_studio.store import Frame, ProjectStore
-from tng_studio.studio.graph_panel import MARKER_Z, PLAN_COLOR, diagram_svg, read_graph
+from tng_studio.studio.graph_diagram import PLAN_COLOR, diagram_svg, read_graph
+from tng_studio.studio.graph_panel import MARKER_Z
 from tng_studio.studio.image_header import image_header
 from tng_studio.studio.scene import hex_rgb
 from tng_studio.studio.server import Studio, guarded, notify
@@ -64,6 +65,9 @@ PA_MEANS = (
     "or sits stuck while nobody takes over, still scores 100 %. The experiments (Evaluate) measure PA with a simulated "
     "safety driver who takes over whenever the robot strays."
 )
+
+INLIERS_MEANS = "Inliers: image features of the place that match the camera's and agree on one view (RANSAC); it fires at the threshold"
+CLASSIFIER_MEANS = "The trajectory classifier (g in the paper): how likely each trajectory is, from the camera image alone"
 
 STATE_WORDS = {
     "localise": "localising",
@@ -94,7 +98,7 @@ CSS = """<style>
 .tng-goal.current { border-color: #f08c00; box-shadow: 0 0 0 2px rgba(240,140,0,.35); }
 .tng-goal img { display: block; width: 100%; aspect-ratio: 4 / 3; object-fit: cover; }
 .tng-goal span { display: block; font-size: 0.72em; line-height: 1.25; padding: 2px 4px; color: #343a40;
-                 white-space: nowrap; overflow: hidden; text-overflow: ellipsis; }
+                 white-space: normal; overflow-wrap: anywhere; }
 .tng-strip .tng-goal { width: calc(20% - 5px); }
 .tng-strip .tng-goal.center { border-color: #1f7a5a; }
 .tng-empty { font-size: 0.82em; color: #868e96; padding: 0.2em 0.75em 0.6em 0.75em; }
@@ -104,7 +108,7 @@ CSS = """<style>
 .tng-nav .pa { font-size: 1.05em; }
 .tng-nav .pa b { font-size: 1.2em; }
 .tng-nav .row { display: flex; align-items: center; gap: 6px; margin: 1px 0; }
-.tng-nav .row .name { width: 3.6em; overflow: hidden; text-overflow: ellipsis; white-space: nowrap; }
+.tng-nav .row .name { flex: 0 0 auto; min-width: 3.6em; max-width: 45%; overflow-wrap: anywhere; }
 .tng-nav .row .val { width: 3.2em; text-align: right; font-variant-numeric: tabular-nums; }
 .tng-nav .meter { position: relative; flex: 1; background: #e9ecef; border-radius: 3px; height: 9px; }
 .tng-nav .meter > div { background: #1f7a5a; height: 9px; border-radius: 3px; }
@@ -469,10 +473,11 @@ def status_html(snap: NavSnapshot | None, goal_title: str, preparing: str, model
     if e is not None and e.plan:
         parts.append(f'<div class="sub">plan: {" → ".join(html.escape(v) for v in e.plan)} → goal</div>')
     if e is not None and e.probabilities:
-        parts.append('<div class="sub">classifier g (which trajectory the camera sees)</div>')
+        parts.append(f'<div class="sub" title="{CLASSIFIER_MEANS}">which trajectory the camera sees (trajectory classifier)</div>')
         for name, p in sorted(e.probabilities.items(), key=lambda kv: -kv[1])[:6]:
             parts.append(
-                f'<div class="row tng-prob" data-name="{html.escape(name)}"><span class="name">{html.escape(name)}</span>'
+                f'<div class="row tng-prob" data-name="{html.escape(name)}">'
+                f'<span class="name" title="{html.escape(name)}">{html.escape(name)}</span>'
                 f'<span class="meter"><div style="width:{p * 100:.0f}%"></div></span><span class="val">{p:.2f}</span></div>'
             )
     if e is not None and e.recogniser:
@@ -480,23 +485,28 @@ def status_html(snap: NavSnapshot | None, goal_title: str, preparing: str, model
         inliers, need = int(r.get("inliers", 0)), max(int(r.get("need", 1)), 1)
         scale = max(need * 2, inliers, 1)
         fired = "✓ fired" if r.get("fired") else "not yet"
-        parts.append(f'<div class="sub">recogniser of {html.escape(str(r.get("what", "")))}: inliers vs threshold</div>')
         parts.append(
-            f'<div class="row" id="tng-recogniser" data-inliers="{inliers}" data-need="{need}"><span class="name">inliers</span>'
+            f'<div class="sub" title="{INLIERS_MEANS}">place recogniser for {html.escape(str(r.get("what", "")))}: '
+            "matching features against the number needed</div>"
+        )
+        parts.append(
+            f'<div class="row" id="tng-recogniser" data-inliers="{inliers}" data-need="{need}">'
+            f'<span class="name" title="{INLIERS_MEANS}">matches</span>'
             f'<span class="meter"><div style="width:{min(inliers / scale, 1) * 100:.0f}%"></div>'
             f'<i style="left:{need / scale * 100:.0f}%"></i></span>'
             f'<span class="val" style="width:6.5em">{inliers} / {need} {fired}</span></div>'
         )
     elif e is not None and e.plan:  # the same two lines, so the readout does not jump as the recogniser comes and goes
-        parts.append('<div class="sub">recogniser: not consulted here (only near where the plan expects the next place)</div>')
+        parts.append('<div class="sub">place recogniser: not consulted here (only near where the plan expects the next place)</div>')
         parts.append(
-            '<div class="row" id="tng-recogniser" data-inliers="" data-need=""><span class="name">inliers</span>'
+            '<div class="row" id="tng-recogniser" data-inliers="" data-need=""><span class="name">matches</span>'
             '<span class="meter"></span><span class="val" style="width:6.5em">—</span></div>'
         )
     if e is not None and e.detection:
         d = e.detection
         parts.append(
-            f'<div class="sub">detection: confidence {float(d.get("confidence", 0)):.2f}, PID error {float(d.get("error", 0)):+.3f}'
+            f'<div class="sub">detection: confidence {float(d.get("confidence", 0)):.2f}, '
+            f"steering (PID error) {float(d.get('error', 0)):+.3f}"
             f"{' — unsure' if d.get('unsure') else ''}</div>"
         )
     if snap.timeline:
