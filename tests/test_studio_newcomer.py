@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import itertools
 from collections.abc import Iterator
+from typing import Any
 
 import pytest
 from studio_page import StudioPage, open_page, running_studio, wait_for
@@ -168,3 +169,144 @@ def test_a_newcomer_records_marks_undoes_redoes_and_trains_what_navigation_needs
         job.add_model("regression", "models/published-elsewhere.pt", job.trajectory("Newcomer").id, {})
     warning.wait_for(state="detached")
     ui.tab("Teach")
+
+
+# ---- the layout (the newcomer's project after the test above: T5 and Newcomer, the edge Newcomer -> T5) --
+
+SMALL = {"width": 1280, "height": 800}
+
+
+def _box(locator: Any) -> dict[str, float]:
+    box = locator.bounding_box()
+    assert box is not None, f"{locator} is not shown"
+    return dict(box)
+
+
+def _in_view(box: dict[str, float], size: dict[str, int]) -> bool:
+    """The box lies within the viewport (to a pixel)."""
+    return (
+        box["x"] >= -1
+        and box["y"] >= -1
+        and box["x"] + box["width"] <= size["width"] + 1
+        and box["y"] + box["height"] <= size["height"] + 1
+    )
+
+
+def _meets_view(box: dict[str, float], size: dict[str, int]) -> float:
+    """The share of the box's area inside the viewport."""
+    w = min(box["x"] + box["width"], size["width"]) - max(box["x"], 0)
+    h = min(box["y"] + box["height"], size["height"]) - max(box["y"], 0)
+    return max(w, 0) * max(h, 0) / (box["width"] * box["height"])
+
+
+def _inside(inner: dict[str, float], outer: dict[str, float]) -> bool:
+    return (
+        inner["x"] >= outer["x"] - 0.5
+        and inner["y"] >= outer["y"] - 0.5
+        and inner["x"] + inner["width"] <= outer["x"] + outer["width"] + 0.5
+        and inner["y"] + inner["height"] <= outer["y"] + outer["height"] + 0.5
+    )
+
+
+def test_tabs_share_one_row_and_the_camera_stays_in_view_while_teaching_and_navigating(ui: StudioPage, studio: Studio) -> None:
+    page = ui.page
+    try:
+        for size in (SMALL, SIZE):
+            page.set_viewport_size(size)
+            tabs = [_box(page.get_by_role("tab", name=name, exact=True)) for name in ("Teach", "Graph", "Train", "Navigate", "Evaluate")]
+            assert max(t["y"] for t in tabs) - min(t["y"] for t in tabs) < 2, f"the tabs wrap at {size}: {tabs}"
+            assert all(_in_view(t, size) for t in tabs), tabs
+        page.set_viewport_size(SMALL)
+        ui.tab("Teach")
+        camera = ui.camera()
+        # The Record controls a teacher uses, each scrolled to as a person would: the camera stays whole in view.
+        for name in ("Start pass", "Mark intersection", "Undo last mark", "Forward i"):
+            button = ui.button(name)
+            button.scroll_into_view_if_needed()
+            wait_for(lambda button=button: _in_view(_box(button), SMALL), 10, f"{name!r} to be in view")  # type: ignore[misc]
+            assert _meets_view(_box(camera), SMALL) > 0.99, (name, _box(camera))
+        assert camera.evaluate("img => img.naturalWidth") >= 320  # the live image, not a placeholder
+        ui.tab("Navigate")
+        strip = page.locator("[data-trajectory='Newcomer'] button.tng-goal").first
+        strip.scroll_into_view_if_needed()
+        assert _in_view(_box(strip), SMALL) and _meets_view(_box(camera), SMALL) > 0.99
+        # Goal captions wrap inside their cards (and say all of it in a tooltip): none is cut.
+        cut = page.locator("button.tng-goal span").evaluate_all(
+            "spans => spans.filter(s => s.scrollWidth > s.clientWidth + 1 || s.scrollHeight > s.clientHeight + 1).map(s => s.textContent)"
+        )
+        assert cut == [], f"goal captions cut: {cut}"
+        assert "Newcomer" in (strip.get_attribute("title") or "")
+        ui.screenshot("24-layout-navigate-1280")
+    finally:
+        page.set_viewport_size(SIZE)
+        ui.tab("Teach")
+
+
+def test_the_graph_map_shows_the_graph_large_and_edits_its_edges(ui: StudioPage, studio: Studio) -> None:
+    page = ui.page
+    graph = studio.panels["Graph"]
+    page.set_viewport_size(SMALL)
+    ui.tab("Graph")
+    try:
+        # In the sidebar's diagram too, a long name is whole.
+        small = page.locator("#tng-graph-svg:visible")
+        name = small.locator("g.vertex[data-name='Newcomer'] text.name")
+        assert name.text_content() == "Newcomer" and _inside(_box(name), _box(small))
+        ui.click("Open the graph map")
+        svg = page.locator("#tng-graph-map-svg")
+        svg.wait_for()
+        label = svg.locator("g.vertex[data-name='Newcomer'] text.name")
+        assert label.text_content() == "Newcomer"
+        big, box = _box(svg), _box(label)
+        assert _inside(box, big) and _in_view(big, SMALL), (box, big)
+        assert big["width"] >= 2 * _box(small)["width"], "the map is not larger than the sidebar's diagram"
+        # ... and inside the diagram's own coordinates, where an SVG cuts what it draws (as "ewcom" was cut).
+        inside = label.evaluate(
+            "t => { const b = t.getBBox(), v = t.ownerSVGElement.viewBox.baseVal;"
+            " return b.x >= v.x && b.y >= v.y && b.x + b.width <= v.x + v.width && b.y + b.height <= v.y + v.height; }"
+        )
+        assert inside, "the name runs out of the diagram"
+
+        # Click T5, then Newcomer, and add the edge: T5 -> Newcomer runs beside Newcomer -> T5, not on it.
+        svg.locator("g.vertex[data-name='T5'] circle").click()
+        wait_for(lambda: graph.map.src.value == "T5", 10, "a click on T5 to fill 'New edge from'")  # type: ignore[attr-defined]
+        svg.locator("g.vertex[data-name='Newcomer'] circle").click()
+        wait_for(lambda: graph.map.dst.value == "Newcomer", 10, "a click on Newcomer to fill 'New edge to'")  # type: ignore[attr-defined]
+        ui.click("Add this edge")
+        ui.notification("Edge added")
+        assert sorted(_edges(studio)) == [("Newcomer", "T5"), ("T5", "Newcomer")]
+        there = svg.locator("path.edge[data-src='Newcomer'][data-dst='T5']")
+        back = svg.locator("path.edge[data-src='T5'][data-dst='Newcomer']")
+        back.wait_for()
+        (a0, a1), (b0, b1) = _ends(there.get_attribute("d")), _ends(back.get_attribute("d"))
+        ux, uy = (a1[0] - a0[0], a1[1] - a0[1])
+        norm = (ux * ux + uy * uy) ** 0.5
+        apart = abs((b0[0] - a0[0]) * uy - (b0[1] - a0[1]) * ux) / norm  # the lanes' distance across
+        assert apart >= 8, f"the two directions' arrows are {apart:.1f} units apart: they run on top of each other"
+        assert (ux * (b1[0] - b0[0]) + uy * (b1[1] - b0[1])) < 0, "the two lanes do not point opposite ways"
+
+        # Click an arrow to select it (the new edge is selected: first the other), and remove it from the map.
+        svg.locator("path.edge-hit[data-src='Newcomer'][data-dst='T5']").click()
+        wait_for(lambda: graph.map.edge.value == "Newcomer → T5", 10, "a click on the arrow to select it")  # type: ignore[attr-defined]
+        svg.locator("path.edge-hit[data-src='T5'][data-dst='Newcomer']").click()
+        wait_for(lambda: graph.map.edge.value == "T5 → Newcomer", 10, "a click on the arrow to select it")  # type: ignore[attr-defined]
+        svg.locator("path.edge.selected[data-src='T5'][data-dst='Newcomer']").wait_for()
+        ui.click("Remove this edge…")
+        ui.click("Remove T5 → Newcomer")
+        ui.notification("Edge removed")
+        assert _edges(studio) == [("Newcomer", "T5")]
+        back.wait_for(state="detached")
+        ui.screenshot("25-layout-graph-map-1280")
+    finally:
+        graph.map.close()  # type: ignore[attr-defined]
+        page.set_viewport_size(SIZE)
+        ui.tab("Teach")
+    page.locator("#tng-graph-map-svg").wait_for(state="hidden")
+
+
+def _ends(d: str | None) -> tuple[tuple[float, float], tuple[float, float]]:
+    """The two ends of a straight SVG path ``M x,y L x,y``."""
+    assert d is not None and d.startswith("M") and " L" in d, d
+    start, end = d[1:].split(" L")
+    a, b = (tuple(float(c) for c in p.split(",")) for p in (start, end))
+    return (a[0], a[1]), (b[0], b[1])

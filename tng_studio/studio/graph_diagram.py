@@ -224,7 +224,8 @@ def diagram_svg(
         )
         if button:  # a wider invisible line takes the clicks (a thin one is hard to hit)
             parts.append(
-                f'<path class="edge-hit" d="M{sx:.1f},{sy:.1f} L{ex:.1f},{ey:.1f}" stroke="transparent" stroke-width="{2 * lk.lane:.0f}"'
+                f'<path class="edge-hit" data-src="{html.escape(e.src)}" data-dst="{html.escape(e.dst)}" '
+                f'd="M{sx:.1f},{sy:.1f} L{ex:.1f},{ey:.1f}" stroke="transparent" stroke-width="{2 * lk.lane:.0f}"'
                 f' fill="none"{click}><title>{html.escape(tip)}</title></path>'
             )
     for src, dst, confidence in proposed:
