@@ -170,7 +170,7 @@ def diagram_svg(
         pos[v.name] = (mx0 + x * (width - 2 * mx0), my0 + y * (height - 2 * my0))
     r = lk.radius
     pos = spread(pos, 2 * r + 3.3 * lk.font, (mx0, my0, width - mx0, height - my0))
-    arrow = max(5.0, lk.font * 0.6)
+    arrow = max(6.0, lk.font * 0.75)
     parts = [
         f'<svg xmlns="http://www.w3.org/2000/svg" viewBox="0 0 {width} {height}" id="{svg_id}" role="img" '
         f'aria-label="graph with {n} vertices and {len(view.edges)} edges">',

@@ -63,6 +63,7 @@ class GraphMap:
         self.studio, self.graph = studio, graph
         gui = studio.server.gui
         self._lock = threading.Lock()
+        self._rebuilding = threading.Lock()
         self._clicks: list[Any] = []  # the hidden buttons a click on a vertex or an edge presses
         self._vertex_buttons: dict[str, str] = {}
         self._edge_buttons: dict[tuple[str, str], str] = {}
@@ -116,9 +117,10 @@ class GraphMap:
                     dd.options = opts
                     set_value(dd, keep if keep in opts else NONE)
         keys = (tuple(names), tuple(edges))
-        if keys != self._shown_keys:
-            self._shown_keys = keys
-            self._rebuild_clicks(names, edges)
+        with self._rebuilding:  # (the project changes from callbacks' threads and the ticker's)
+            if keys != self._shown_keys:
+                self._shown_keys = keys
+                self._rebuild_clicks(names, edges)
         self.redraw()
 
     def _rebuild_clicks(self, names: list[str], edges: list[tuple[str, str]]) -> None:

@@ -555,6 +555,9 @@ class NavigatePanel:
         self.loop = studio.loop
         gui = studio.server.gui
         self._lock = threading.RLock()
+        # One rebuild of the gallery's and strips' GUI elements at a time: the project can change from a
+        # UI callback's thread and from the ticker's at once, and viser refuses a folder entered twice.
+        self._rebuilding = threading.Lock()
         self._reader = ProjectStore.open(studio.store.root)  # this panel's reads (under self._lock)
         self._cache = ModelCache(studio.store.root)
         self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="tng-navigate")
@@ -589,6 +592,9 @@ class NavigatePanel:
         )
         self.controller = gui.add_dropdown("Controller", CONTROLLERS, initial_value="regression")
         self.diagram = gui.add_html("")
+        self.map_btn = gui.add_button(
+            "Show the plan on the graph map", icon=viser.Icon.MAP_2, hint="The graph large, over the 3D view, with the plan in orange"
+        )
         # The cards' hidden buttons are added to these folders later (after their other contents).
         with gui.add_folder("Goal images") as self._gallery_folder:
             self.gallery = gui.add_html("")
@@ -602,6 +608,7 @@ class NavigatePanel:
         self.stop_btn.on_click(guarded("Stop navigating")(self._stop_clicked))
         self.hand_back_btn.on_click(guarded("Hand back")(self._hand_back))
         self.train_missing_btn.on_click(guarded("Train what navigation needs")(self._train_missing))
+        self.map_btn.on_click(guarded("Graph map")(self._open_map))
         fix = f"upload a PNG or JPEG camera picture of at most {MAX_UPLOAD_BYTES // 1_000_000} MB"
         studio.uploads.limit(self.upload, UploadLimit(MAX_UPLOAD_BYTES, "Upload a goal image", fix))
         self.upload.on_upload(guarded("Upload a goal image")(self._uploaded))
@@ -618,6 +625,10 @@ class NavigatePanel:
 
     def refresh(self, select: str | None = None) -> None:
         """Re-read goal snapshots and trajectories (the project changed)."""
+        with self._rebuilding:
+            self._refresh()
+
+    def _refresh(self) -> None:
         with self._lock:
             store = self._reader
             goals = store.snapshots(kind="goal")
@@ -778,7 +789,8 @@ class NavigatePanel:
             self._upload_count += 1
             choice = GoalChoice(f"upload:{self._upload_count}", f"upload {f.name}", None, image)
             self._uploads = [choice, *self._uploads][:MAX_UPLOADS]
-        self._rebuild_goal_buttons()
+        with self._rebuilding:
+            self._rebuild_goal_buttons()
         notify(event.client, "Goal image uploaded", f"{f.name} ({note}): sending the robot there", "blue", 5)
         self.navigate_to(choice, event.client_id, event.client)
 
@@ -868,6 +880,13 @@ class NavigatePanel:
         said = in_studio_words(message)
         self.train_missing_btn.visible = "Train what navigation needs" in said
         notify(client, "Navigate: goal refused", said, "red", 20)
+
+    def _open_map(self, event: viser.GuiEvent[viser.GuiButtonHandle]) -> None:
+        graph = self.studio.panels.get("Graph")
+        graph_map = getattr(graph, "map", None)
+        if graph_map is None:
+            raise UsageError("Show the plan on the graph map: this studio has no Graph tab")
+        graph_map.open()
 
     def _train_missing(self, event: viser.GuiEvent[viser.GuiButtonHandle]) -> None:
         train = self.studio.panels.get("Train")
