@@ -50,7 +50,7 @@ from tng_studio.studio import Studio, StudioConfig
 from tng_studio.studio.browser import CHROMIUM, CHROMIUM_ARGS, PageControls
 
 VIEWPORT = {"width": 1200, "height": 850}
-CANVAS_SPOT = (120, 760)  # a click here focuses the 3D view (drive keys are ignored while a field has focus)
+CANVAS_SPOT = (560, 760)  # a click here (right of the camera window) focuses the 3D view (drive keys are ignored while a field has focus)
 
 # The office's central corridors (sim/worlds/office.json): north–south around x = 22 m, east–west
 # around y = 17 m, each 3 m wide, crossing at (22, 17). Keep-right lanes.
