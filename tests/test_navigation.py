@@ -507,6 +507,18 @@ def test_an_approach_a_person_interrupted_goes_on_counting_the_way_the_robot_was
     assert nav.state == "follow" and nav.vertex == "B", nav.message  # replanned from where the belief followed the person
 
 
+def test_the_estimate_alone_never_says_the_robot_has_arrived() -> None:
+    """The robot starts sure it is on B 1 m before the goal, and drives past where the goal should
+    be; the goal's picture never matches (it is not here): the robot does not say it has arrived,
+    it goes on (and replans once clearly past)."""
+    models = _Scripted()
+    models.odometry = Odometry(0.0, 19.0, math.pi / 2, 0.0, 0.0, 0.0)  # on B at 19 m, facing north
+    nav = Navigator(models, models.goal)  # type: ignore[arg-type]
+    states: list[str] = []
+    models.drive(nav, lambda e: states.append(e.state) or models.odometry.y > 22.0)
+    assert "arrived" not in states and "follow" in states, states[:5]
+
+
 def test_approaching_a_crossing_the_robot_keeps_its_heading_while_the_source_controller_turns_away() -> None:
     """A's controller begins A's own right-hand turn past 6.3 m (where A, taught, goes on round its
     corner). The crossing is recognised 2 m before its place: the robot drives those 2 m keeping

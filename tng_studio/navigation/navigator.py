@@ -431,8 +431,13 @@ class Navigator:
         s = self.settings
         if sigma <= s.act_sigma_m and past <= s.act_past_m + max(s.window_m, 3 * sigma):
             if leg.edge is None:
-                self._go(State.ARRIVED, f"arrived: the estimate puts the goal {past:.1f} m behind (its image not confirmed)")
-                return STOP
+                # The goal is its picture: the robot says it has arrived only with the picture in
+                # view, never on the estimate alone (a look-alike start can put the estimate beside
+                # a goal the robot is nowhere near).
+                if self.goal.recogniser.check(p.observation.image).fired:
+                    self._go(State.ARRIVED, f"arrived: the estimate puts the goal {past:.1f} m behind, and it is in view")
+                    return STOP
+                return command
             self.message = f"{what}: not confirmed by its recogniser; the estimate is {past:.1f} m past it (±{sigma:.1f} m): taking it"
             return self._take_edge(leg, p)
         if past > max(s.window_m, 3 * sigma):
