@@ -264,8 +264,8 @@ OFFSET_RANGE = (0.6, 3.0)  # metres between the calibration pairs' views
 
 def calibrate_views(store: ProjectStore, samples: Sequence[_Samples], settings: RecogniserSettings, limit: int = 240) -> ViewModel:
     """The :class:`ViewModel` of a project: how far ahead a matched view is, in metres per unit of
-    spread (checked against ground truth on the office: r = 0.90 between the two; tried and left
-    out: telling look-alike places from one place by their inliers, which did not separate them)."""
+    spread (checked against the simulator's ground truth: docs/results/design-choices.md). Inliers
+    are not used to tell look-alike places from one place: they do not separate them."""
     got: list[tuple[float, float]] = []  # (metres ahead, spread)
     per = max(1, limit // max(1, len(samples)))
     for smp in samples:
@@ -537,8 +537,8 @@ def path_meetings(src: str, a: Polyline, dst: str, b: Polyline, step: float = 0.
         if abs(m.turn) <= TURNING:
             # Where one path continues into the other the stretch begins where they come within
             # PATH_NEAR; the robot leaves where they are as close as route lines are at a meeting,
-            # but before its own path turns away (measured: a T2 -> T1 mark in T2's corner handed
-            # the robot to T1's controller already turning, and it turned on into a take-over).
+            # but before its own path turns away: a mark in the source's corner hands the robot to
+            # the target's controller already turning, and it turns on past the target's lane.
             i = round(m.at / step) % len(s)
             for _ in range(len(s)):
                 if not ok[i] or d[i] <= ROUTE_NEAR:

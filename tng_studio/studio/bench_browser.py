@@ -6,68 +6,8 @@ the page until the page shows the robot moving.
 
 Targets: camera >= 20 fps and drive-to-motion latency <= 150 ms, in a real browser.
 
-Measured now (2026-12-12, code after f440a44; headless Chromium 156, viser 1.1.1), nothing else of
-mine on the machine, load 2.0-2.5, three runs of ``tng-studio bench studio`` (one with a 15 s window
-and 8 trials per input, two with 20 s and 10): camera displayed **20.5, 19.8, 20.8 fps** mean (5th-
-percentile 1 s window 18 each; received 28-29, published 30); latency median key ``i`` **66, 90, 86
-ms**, button **61, 48, 55 ms** (p95 key 196-228 ms, button 104-243 ms). Median parts: press ->
-server 4-33 ms, server -> first moving frame 13-17 ms, that frame -> motion shown 29-40 ms. The page
-paints about 36 animation frames a second with 40% of its main thread in long tasks (the 3D view's
-redraws); with ``--hide-3d`` it displayed 24.6 fps at 57 animation frames a second and no long
-tasks.
-
-What changed since the runs below: (1) the 3D view's robot moves at most once a second while driving
-(``scene.MOVES_HZ``), with the live path in the same update, so the page redraws the 3D view in one
-quarter-second window a second instead of without pause (0.5 Hz measured no better: 19.9 fps); (2) a
-drive command that starts a standing robot makes the simulator thread step at once instead of at its
-next 10 Hz tick (server -> first moving frame went from 58-83 ms to 13-22 ms). With (2) alone, same
-load: 3.9 fps and medians 292 / 269 ms (the page took 217-258 ms to show the moving frame).
-
-Earlier runs, kept for the record (other people's tests, trainings and browsers running; the load
-average, 1 min, with each run):
--------------------------------------------------------------------------------------------------
-``tng-studio bench studio`` (20 s camera window, 10 trials per input), load 2.7 -> 3.3:
-
-- camera displayed **3.1 fps** mean, 2.0 fps 5th-percentile 1 s window, interval p50 301 ms /
-  p95 412 ms (received by the page 4.7 fps; published by the server 23.5 fps);
-- latency, key ``i``: median **631 ms**, p95 803 ms, max 873 ms; button **Forward i**: median
-  **552 ms**, p95 823 ms, max 909 ms.
-
-Other runs: load 3.0 -> 4.3: 3.0 fps, key 1377 / 1926 / 1959 ms, button 462 / 795 / 864 ms;
-load 8.1 -> 7.5: 1.2 fps, key median 1556 ms, button median 1665 ms. Both targets are missed by far.
-
-Why: **the 3D view**. Without a GPU, Chromium runs WebGL in SwiftShader in its GPU process, and one
-frame of the studio's 3D view (canvas 1200x803, drawn at 900x601 once viser lowers the DPR) costs
-**410-660 ms of CPU** (409 in the first run). viser renders on demand, but every scene change opens a
-250 ms window of continuous frames and a 1 s heartbeat renders one anyway; while driving, the live
-panel moves the robot node at 10 Hz and the Teach panel redraws the live path once a second, so the
-3D view renders without pause. The page's main thread waits on the GPU process: 96% of its time is
-in long tasks and the page paints about 3 frames a second (0.1-1.5 in the seconds after it loaded,
-robot standing), so the camera ``<img>`` can change only that often and input events wait too. The
-GPU process takes 1.3 of the 2 cores, which also keeps the server below 30 published frames a second.
-
-The diagnostic ``--hide-3d`` (the 3D canvas ``display: none`` through the studio's GUI, so viser
-stops rendering it), run right after, load 3.3 -> 4.6:
-
-- camera displayed 19.1 fps mean, 7.6 fps p5 window, interval p50 37 ms / p95 129 ms (received
-  21.8, published 25.5 with one 744 ms stall of the simulator thread); the page paints 55 frames a
-  second with no long tasks, 16 ms GPU-process CPU per page frame;
-- latency, key: median 148 ms, p95 217 ms, max 220 ms; button: median 154 ms, p95 218 ms, max 227 ms.
-  Median parts: press -> server 6-10 ms; server -> first moving frame 58-83 ms (the command waits
-  for the next 10 Hz control step, 0-100 ms, then the step: physics, render, record); that frame
-  -> motion shown 57-73 ms (websocket, viser's client, image decode, paint).
-- an earlier run at load 4.1 -> 5.0: 17.2 fps; key 164 / 195 / 196 ms, button 142 / 187 / 199 ms.
-
-So even without the 3D view both targets are only just missed here: the server publishes 23-27 of
-its 30 frames a second on this loaded box (the simulator thread renders each display frame in about
-8 ms; viser's JPEG encode of 320x240 takes 0.3 ms) and the page drops another 10-20%; and the wait
-for the next control step adds 0-100 ms to every press.
-
-What one 3D frame costs with viser's settings changed through ``run(prepare=...)`` (GPU-process CPU
-per page frame over 8 s windows at load 6-16, so noisy): as served 657 ms; no environment map
-(``server.scene.configure_environment_map(hdri=None)``) 210 ms; no shadows
-(``configure_default_lights(cast_shadow=False)``) 470 ms; neither 107 ms; ``?fixedDpr=0.5`` 141 ms;
-hidden 10 ms. Without the environment map the page at rest paints 34 frames a second instead of 1.
+Its figures on this project's machine are in docs/results/performance.md (the studio in a browser);
+the runs that led to them, and what each change bought, are in CHANGELOG.md.
 
 How it measures
 ---------------

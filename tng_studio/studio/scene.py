@@ -73,9 +73,9 @@ class WorldScene:
         self._last_move = 0.0
         scene = server.scene
         scene.set_up_direction("+z")
-        # Without a GPU, Chromium draws WebGL in software, and viser's default image-based lighting and
-        # shadows made one 3D frame cost 410-660 ms of CPU, starving the camera stream (measured by
-        # `tng-studio bench studio`: 3 fps); plain default lights without shadows cost about a sixth.
+        # Without a GPU, Chromium draws WebGL in software, where image-based lighting and shadows
+        # make each 3D frame cost several times what plain lights do and starve the camera stream
+        # (`tng-studio bench studio` measures it; docs/results/performance.md).
         scene.configure_environment_map(hdri=None)
         scene.configure_default_lights(enabled=True, cast_shadow=False)
         self._add_world()
