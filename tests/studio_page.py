@@ -159,6 +159,18 @@ class StudioPage(PageControls):
             with contextlib.suppress(AssertionError):
                 wait_for(lambda: box.is_checked() == checked, 1.0, f"checkbox {label!r}")
 
+    def click_until(self, name: str, done: Callable[[], bool], what: str, tries: int = 3, wait: float = 10.0) -> None:
+        """Click ``name`` until ``done()``, at most ``tries`` times, waiting ``wait`` × PATIENCE s after
+        each. For buttons whose second click does nothing the first has not: a click can be lost when
+        the page re-renders the button's folder between mouse-down and mouse-up (seen in CI just after
+        the folder's HTML changed)."""
+        for _ in range(tries):
+            self.click(name)
+            with contextlib.suppress(AssertionError):
+                wait_for(done, wait, what, every=0.1)
+                return
+        raise AssertionError(f"{what}: not seen after {tries} clicks on {name!r}")
+
     def notification(self, contains: str, timeout: float = 10.0) -> str:
         loc = self.page.locator(".mantine-Notification-root", has_text=contains).first
         loc.wait_for(timeout=timeout * PATIENCE * 1000)

@@ -165,8 +165,9 @@ def test_train_a_trajectory_and_what_navigation_needs_queue_the_right_jobs(ui: S
     # T1's regression controller is up to date (the 100% test trained it). The classifier waits for
     # 'empty' to be recorded (and says so), and there are no edges for recognisers.
     last = max(j.id for j in studio.loop.call(lambda s: s.store.jobs()))
-    ui.page.locator("#tng-plan", has_text="up to date: regression T1").wait_for()
-    ui.click("Train what navigation needs")
+    plan = ui.page.locator("#tng-plan", has_text="up to date: regression T1")
+    plan.filter(has_text="to train, in this order: regression T5").wait_for()  # the plan after the cancel
+    ui.click_until("Train what navigation needs", lambda: bool(queued_after(last)), "a job queued by the plan")
     text = ui.notification("queued, in this order")
     assert queued_after(last) == [("regression", "T5")], text
     assert "empty has no complete pass" in text
