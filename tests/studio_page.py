@@ -10,6 +10,7 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import numpy as np
+from playwright.sync_api import Error as PlaywrightError
 
 from tng_studio.studio import Studio, StudioConfig
 from tng_studio.studio.browser import PageControls
@@ -134,8 +135,13 @@ class StudioPage(PageControls):
 
         def shown() -> bool:  # a page that reconnects rebuilds its controls: for seconds on a busy machine
             button.wait_for(state="visible")
-            button.scroll_into_view_if_needed()
-            boxes.append(button.bounding_box())
+            try:
+                button.scroll_into_view_if_needed()
+                boxes.append(button.bounding_box())
+            except PlaywrightError as e:  # the button found was replaced while it was scrolled to
+                if "not attached" not in str(e):
+                    raise
+                return False
             return boxes[-1] is not None
 
         wait_for(shown, 30, f"button {name!r} to be shown")
