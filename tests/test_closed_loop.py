@@ -26,3 +26,24 @@ def test_regression_controller_drives_a_lap_of_L1_closed_loop(taught_loops: tupl
     drive = cli("drive", "--project", name, "--trajectory", "L1", projects=projects)
     assert drive.returncode == 0 and "lap completed" in drive.stdout, drive.stdout + drive.stderr
     assert ", 0 collision steps" in drive.stdout
+
+
+def test_the_controller_reads_column_features_and_is_benchmarked_from_starts_off_its_lane(taught_loops: tuple[Path, str], cli: Any) -> None:
+    import json
+
+    from tng_studio.navigation.bench_recovery import LEVELS
+
+    projects, name = taught_loops
+    with ProjectStore.open(projects / name) as store:
+        (model,) = [m for m in store.models("regression") if m.trajectory_id == store.trajectory("L1").id]
+        assert model.meta["input"] == "columns"  # which side of the lane things are on: see encoder.column_features
+    run = cli("bench", "recovery", "--project", name, "--trajectory", "L1", "--starts", "1", "--json", projects=projects)
+    assert run.returncode == 0, run.stdout + run.stderr
+    figures = json.loads(run.stdout)
+    trials = figures["trials_detail"]
+    assert [abs(t["lateral_m"]) for t in trials] == [lat for lat, _ in LEVELS]  # one start per offset level
+    assert figures["trials"] == len(trials) and figures["recovered"] == sum(t["recovered"] for t in trials)
+    for t in trials:
+        assert t["outcome"] in ("recovered", "off", "lost", "stuck", "time"), t
+        assert t["max_offset_m"] > 0.0 and (t["outcome"] == "recovered") == t["recovered"], t
+    assert trials[0]["recovered"], trials[0]  # 0.3 m and 10 degrees off: back on its lane within 10 m

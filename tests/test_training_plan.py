@@ -56,11 +56,14 @@ def test_up_to_date_models_are_left_out_until_new_data_arrives(store: ProjectSto
     long_pass(store, "A")
     long_pass(store, "B")
     a, b = store.trajectory("A").id, store.trajectory("B").id
-    store.add_model("regression", "models/a.pt", a, {})
+    store.add_model("regression", "models/a.pt", a, {"input": "columns"})
     store.add_model("classifier", "models/c.pt", None, {"classes": ["A", "B"]})
     plan = navigation_plan(store)
     assert [p.label for p in plan.jobs] == ["regression B"] and plan.current == ("classifier", "regression A")
-    store.add_model("regression", "models/b.pt", b, {})
+    # A controller trained before column features (it reads pooled ones) is trained again.
+    store.add_model("regression", "models/b0.pt", b, {})
+    assert [(p.label, p.why) for p in navigation_plan(store).jobs] == [("regression B", "reads pooled features")]
+    store.add_model("regression", "models/b.pt", b, {"input": "columns"})
     assert navigation_plan(store).done
     long_pass(store, "A")  # a new pass of A: its controller and the classifier learn from it
     plan = navigation_plan(store)
@@ -122,7 +125,7 @@ def test_the_checklist_is_ticked_from_the_project(store: ProjectStore) -> None:
     assert "1 job(s) queued or running" in {s.key: s for s in checklist(store)}["train"].note
     store.set_job_status_if(job.id, ["queued"], "cancelled")
     for kind, tid in (("classifier", None), ("regression", store.trajectory("A").id), ("regression", store.trajectory("B").id)):
-        store.add_model(kind, f"models/{kind}{tid}.pt", tid, {"classes": ["A", "B"]})
+        store.add_model(kind, f"models/{kind}{tid}.pt", tid, {"classes": ["A", "B"], "input": "columns"})
     store.add_model("recogniser", "models/r.pt", None, {"trajectory_names": ["A", "B"]})
     assert ticks() == {"record": True, "second": True, "mark": True, "train": True, "goal": False}
 
@@ -136,7 +139,7 @@ def test_tng_studio_train_trains_what_navigation_needs_by_default(
     with ProjectStore.create(tmp_path / "cli", world="office") as store:
         long_pass(store, "A")
         store.add_trajectory("B")
-        store.add_model("regression", "models/a.pt", store.trajectory("A").id, {})
+        store.add_model("regression", "models/a.pt", store.trajectory("A").id, {"input": "columns"})
     assert main(["train", "--project", "cli"]) == 1  # nothing it can train: it says what and why
     out = capsys.readouterr().out
     assert "not trained: B has no complete pass" in out and "up to date: regression A" in out and "nothing to train" in out

@@ -538,6 +538,24 @@ def build_parser() -> argparse.ArgumentParser:
     bloc.add_argument("--project", required=True)
     bloc.add_argument("--json", action="store_true")
     bloc.set_defaults(func=lambda a: __import__("tng_studio.navigation.bench_localise", fromlist=["main"]).main(a))
+    bfeat = bench_sub.add_parser(
+        "features", help="what pooled and column features tell a lane-keeping head: ridge R2 of offset, heading and the expert's turn"
+    )
+    bfeat.add_argument("--world", default="office")
+    bfeat.add_argument("--views", type=_at_least_one, default=160, help="offset views per route (default 160)")
+    bfeat.add_argument("--seed", type=int, default=0)
+    bfeat.add_argument("--json", action="store_true")
+    bfeat.set_defaults(func=lambda a: __import__("tng_studio.learning.bench_features", fromlist=["main"]).main(a))
+    brec = bench_sub.add_parser(
+        "recovery", help="a project's controllers started off their lanes (as navigation hands them over): how many find it again"
+    )
+    brec.add_argument("--project", required=True)
+    brec.add_argument("--trajectory", action="append", help="only this trajectory (repeat for several; default: every one)")
+    brec.add_argument("--starts", type=_at_least_one, default=6, help="trials per offset level and trajectory (default 6)")
+    brec.add_argument("--controller", default="regression", choices=["regression", "detection"])
+    brec.add_argument("--seed", type=int, default=0)
+    brec.add_argument("--json", action="store_true")
+    brec.set_defaults(func=lambda a: __import__("tng_studio.navigation.bench_recovery", fromlist=["main"]).main(a))
     bstudio = bench_sub.add_parser("studio", help="the studio in headless Chromium: camera fps while recording, drive-to-motion latency")
     bstudio.add_argument("--seconds", type=float, default=20.0, help="camera measuring window (default 20)")
     bstudio.add_argument("--trials", type=int, default=10, help="latency trials per input, key and button (default 10)")

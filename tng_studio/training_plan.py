@@ -77,7 +77,9 @@ def navigation_plan(store: ProjectStore, controllers: Sequence[str] = ("regressi
     current: list[str] = []
     under_way: list[str] = []
 
-    def plan(kind: str, params: dict[str, Any], model: ModelRecord | None, since: float, stale: bool = False) -> None:
+    def plan(
+        kind: str, params: dict[str, Any], model: ModelRecord | None, since: float, stale: bool = False, why: str = "new data since"
+    ) -> None:
         label = Planned(kind, params, "").label
         if label in active:
             under_way.append(label)
@@ -85,8 +87,10 @@ def navigation_plan(store: ProjectStore, controllers: Sequence[str] = ("regressi
             jobs.append(Planned(kind, params, "no model yet"))
         elif not stale_only:
             jobs.append(Planned(kind, params, "trained again"))
-        elif model.created < since or stale:
+        elif model.created < since:
             jobs.append(Planned(kind, params, "new data since"))
+        elif stale:
+            jobs.append(Planned(kind, params, why))
         else:
             current.append(label)
 
@@ -105,7 +109,11 @@ def navigation_plan(store: ProjectStore, controllers: Sequence[str] = ("regressi
         plan("classifier", {}, model, max(ended.values()), stale=renamed)
     for t in recorded:
         for kind in controllers:
-            plan(kind, {"trajectory": t.name}, _newest(models, kind, t.id), ended[t.id])
+            model = _newest(models, kind, t.id)
+            # A regression controller that reads pooled features cannot tell which side of its lane
+            # it is on (see encoder.column_features): it is trained again on column features.
+            pooled = kind == "regression" and model is not None and model.meta.get("input", "pooled") != "columns"
+            plan(kind, {"trajectory": t.name}, model, ended[t.id], stale=pooled, why="reads pooled features")
     if store.edges():
         problems = recogniser_problems(store)
         if problems:

@@ -43,6 +43,7 @@ def _median_ms(fn: Callable[[], object], n: int) -> float:
 
 
 def run(project: str, trajectory: str | None = None, n: int = 200) -> dict[str, Any]:
+    from tng_studio.learning.controllers import regression_input
     from tng_studio.learning.detection import load_detection
     from tng_studio.learning.encoder import load_encoder
     from tng_studio.learning.models import load_classifier, load_regression
@@ -83,13 +84,16 @@ def run(project: str, trajectory: str | None = None, n: int = 200) -> dict[str, 
         picked = [frames[int(i)] for i in np.linspace(0, len(frames) - 1, min(n, len(frames)))]
         images = [store.load_image(f.image) for f in picked]
 
+    inputs = str(regs[-1].meta.get("input", "pooled"))
+
     def encoder_only(image: np.ndarray) -> object:
-        return encoder.encode_pooled(image[None])
+        return encoder.encode(image[None])  # the maps too: the controller's column features read c5
 
     def step(image: np.ndarray, gated: bool = True) -> int:
         """One control step's perception; returns how many out-edge checks went on to keypoints."""
-        features = encoder.encode_pooled(image[None])
-        head.predict(features)
+        encoded = encoder.encode(image[None])
+        features = encoded.pooled
+        head.predict(regression_input(encoded, inputs))
         classifier.probabilities(features)
         keypoints, matched = None, 0
         for r in out:
@@ -118,8 +122,9 @@ def run(project: str, trajectory: str | None = None, n: int = 200) -> dict[str, 
     def navigator_step(image: np.ndarray) -> object:
         # What the navigator does near an intersection: one encoder pass for the controller and g,
         # then the next planned edge's recogniser only (away from it, no recogniser at all).
-        features = encoder.encode_pooled(image[None])
-        head.predict(features)
+        encoded = encoder.encode(image[None])
+        features = encoded.pooled
+        head.predict(regression_input(encoded, inputs))
         classifier.probabilities(features)
         if not out:
             return None
@@ -152,12 +157,13 @@ def run(project: str, trajectory: str | None = None, n: int = 200) -> dict[str, 
         return steps, bares
 
     gated_ms, encoder_ms = interleaved(step, encoder_only)
-    features = encoder.encode_pooled(images[0][None])
+    first = encoder.encode(images[0][None])
+    features, head_input = first.pooled, regression_input(first, inputs)
     ungated_ms = timed(lambda im: step(im, gated=False))
     through = [step(im) for im in images]
     parts = {
         "encoder_ms": statistics.median(encoder_ms),
-        "controller_ms": _median_ms(lambda: head.predict(features), 100),
+        "controller_ms": _median_ms(lambda: head.predict(head_input), 100),
         "classifier_ms": _median_ms(lambda: classifier.probabilities(features), 100),
         "gate_ms": _median_ms(lambda: [r.screen(features[0]) for r in out], 100),
         "describe_ms": _median_ms(lambda: describe(images[0]), 100),

@@ -13,7 +13,7 @@ from sim.expert import Expert
 from sim.geometry import wrap_angle
 from sim.sim import Command, Sim
 from sim.world import Route
-from tng_studio.learning.encoder import EncoderOutput
+from tng_studio.learning.encoder import EncoderOutput, column_features
 from tng_studio.learning.heads import CommandScale, RegressionHead, TrainingError
 
 
@@ -28,15 +28,29 @@ class FrameEncoder(Protocol):
     def encode(self, images: np.ndarray) -> EncoderOutput: ...
 
 
+REGRESSION_INPUTS = ("columns", "pooled")  # what a regression head reads (models saved before columns read pooled)
+
+
+def regression_input(encoded: EncoderOutput, kind: str) -> np.ndarray:
+    """The features a regression head of input ``kind`` reads from one encoder pass."""
+    if kind == "columns":
+        return column_features(encoded.c5)
+    if kind == "pooled":
+        return encoded.pooled
+    raise TrainingError(f"regression input {kind!r}: expected one of {', '.join(REGRESSION_INPUTS)}")
+
+
 @dataclass
 class RegressionController:
-    """The regression controller f_i: pooled features -> clipped output -> (v, ω)."""
+    """The regression controller f_i: the encoder's column features (or, for models trained before
+    them, pooled features) -> clipped output -> (v, ω)."""
 
     head: RegressionHead
     scale: CommandScale
+    inputs: str = "pooled"
 
     def act(self, encoded: EncoderOutput) -> Command:
-        v, w = self.scale.to_command(self.head.predict(encoded.pooled)[0])
+        v, w = self.scale.to_command(self.head.predict(regression_input(encoded, self.inputs))[0])
         return Command(v, w)
 
 
@@ -105,7 +119,9 @@ def load_controller(store: Any, record: Any, encoder_id: str, input_size: tuple[
     if record.kind == "regression":
         from tng_studio.learning.models import load_regression
 
-        return RegressionController(load_regression(store, record, encoder_id, input_size), CommandScale(**record.meta.get("scale", {})))
+        inputs = str(record.meta.get("input", "pooled"))
+        head = load_regression(store, record, encoder_id, input_size)
+        return RegressionController(head, CommandScale(**record.meta.get("scale", {})), inputs)
     if record.kind == "detection":
         return load_detection_controller(store, record, encoder_id, input_size)
     raise TrainingError(f"model {record.id} is a {record.kind} model; a controller is one of: {', '.join(CONTROLLER_KINDS)}")

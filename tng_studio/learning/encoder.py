@@ -267,6 +267,15 @@ def configure_torch() -> None:
 # ---- input ------------------------------------------------------------------------------------
 
 
+def column_features(c5: np.ndarray) -> np.ndarray:
+    """(N, 320 · ceil(W/32)) features of (N, 320, h, w) c5 maps: each map column averaged over its
+    rows, the columns side by side. The pooled features average over the whole map and so cannot say
+    where in the image something is: which side a wall is nearer, which way the corridor turns off
+    the image's centre. A lane-keeping head needs exactly that; place recognition (the classifier,
+    the recognisers' gate) wants the pooled features' indifference to it."""
+    return np.ascontiguousarray(c5.mean(axis=2).reshape(len(c5), -1), dtype=np.float32)
+
+
 def feature_shapes(input_size: tuple[int, int] = DEFAULT_INPUT_SIZE) -> dict[str, tuple[int, ...]]:
     """Per-image output shapes for an (H, W) input in pixels: ``{"c3": (40, h/8, w/8), ...,
     "pooled": (1280,)}`` with each map side ``ceil(side / stride)``."""

@@ -152,20 +152,33 @@ def describe_here(cache_dir: Path | None = None) -> str:
     return f"encoder: float32 on this CPU, int8 refused ({saved.describe()})"
 
 
-def calibration_features(cache_dir: Path | None = None) -> np.ndarray:
-    """(N, 1280) float32 pooled features of :func:`calibration_images` by the float32 encoder: real
-    inputs for checking the heads' int8 graphs. Cached beside the float32 file (computed once per
-    machine, with the float32 encoder, when the int8 encoder's check has not left them there)."""
-    from tng_studio.learning.encoder import DEFAULT_INPUT_SIZE, OnnxEncoder, default_cache_dir, default_weights_path, onnx_cache_path
+def calibration_features(cache_dir: Path | None = None, kind: str = "pooled") -> np.ndarray:
+    """(N, D) float32 features of :func:`calibration_images` by the float32 encoder — ``pooled``
+    (D = 1280) or ``columns`` (:func:`~tng_studio.learning.encoder.column_features`): real inputs for
+    checking the heads' int8 graphs. Cached beside the float32 file (computed once per machine, with
+    the float32 encoder, when the int8 encoder's check has not left them there)."""
+    from tng_studio.learning.encoder import (
+        DEFAULT_INPUT_SIZE,
+        OnnxEncoder,
+        column_features,
+        default_cache_dir,
+        default_weights_path,
+        onnx_cache_path,
+    )
 
+    if kind not in ("pooled", "columns"):
+        raise ValueError(f"calibration features {kind!r}: expected 'pooled' or 'columns'")
     folder = cache_dir if cache_dir is not None else default_cache_dir()
     path = calibration_features_path(onnx_cache_path(folder, default_weights_path(), DEFAULT_INPUT_SIZE))
+    if kind == "columns":
+        path = path.with_name(path.name.replace("-calibration-pooled", "-calibration-columns"))
     try:
         return np.asarray(np.load(path), np.float32)
     except (OSError, ValueError):
         pass
     encoder = OnnxEncoder.load(cache_dir=folder, precision="fp32")
-    features = encoder.encode_pooled(calibration_images()).astype(np.float32)
+    images = calibration_images()
+    features = (encoder.encode_pooled(images) if kind == "pooled" else column_features(encoder.encode(images).c5)).astype(np.float32)
     tmp = path.with_name(f".{path.stem}.tmp.npy")
     np.save(tmp, features)
     tmp.replace(path)

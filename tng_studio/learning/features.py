@@ -1,5 +1,7 @@
 """Feature caching and training data: the frozen encoder runs once per recorded frame (and per
-augmented copy), and the pooled features are kept in the project for every head to train on.
+augmented copy), and its pooled features (the classifier's) and column features (the regression
+controllers', :func:`~tng_studio.learning.encoder.column_features`) are kept in the project for the
+heads to train on.
 
 Augmentations from the paper, applied to images before encoding:
 - **input/output shifting**: the image is shifted sideways by ``dx`` pixels, as if the camera were
@@ -25,6 +27,7 @@ from typing import Any, Protocol
 import cv2
 import numpy as np
 
+from tng_studio.learning.encoder import column_features
 from tng_studio.learning.heads import CommandScale, TrainingError
 from tng_studio.store import Frame, Pass, ProjectStore
 
@@ -35,12 +38,27 @@ SHIFT_GAIN = 1.5  # rad/s of corrective turn per radian of heading error
 
 
 class PooledEncoder(Protocol):
-    """What the cache needs from an encoder: an id and pooled features (N, D) for (N, H, W, 3) uint8."""
+    """What the caches need from an encoder: an id, pooled features (N, D) for (N, H, W, 3) uint8,
+    and the whole pass (:class:`~tng_studio.learning.encoder.EncoderOutput`, whose c5 maps give the
+    regression heads' column features)."""
 
     @property
     def id(self) -> str: ...
 
     def encode_pooled(self, images: np.ndarray) -> np.ndarray: ...
+
+    def encode(self, images: np.ndarray) -> Any: ...
+
+
+# What a cache file holds besides the pooled features: it is part of every file's signature, so a
+# cache made before is rebuilt rather than read without them.
+FEATURES_VERSION = "pooled+columns"
+
+
+def pooled_and_columns(encoder: PooledEncoder, images: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """One encoder pass: (pooled features, column features) of (N, H, W, 3) uint8 images."""
+    out = encoder.encode(images)
+    return np.asarray(out.pooled, np.float32), column_features(out.c5)
 
 
 def shift_image(image: np.ndarray, dx: int) -> np.ndarray:
@@ -85,6 +103,9 @@ class PassFeatures:
     shifted: np.ndarray  # (N, D) frames shifted by shift_dx
     shift_dx: np.ndarray  # (N,) pixels
     photo: np.ndarray  # (N, D) lighting + dropout
+    columns: np.ndarray  # (N, C) column features (encoder.column_features) of the original frames,
+    shifted_columns: np.ndarray  # of the shifted ones
+    photo_columns: np.ndarray  # and of the lighting + dropout ones
 
 
 @dataclass(frozen=True)
@@ -152,11 +173,11 @@ def cache_features(
     for k, p in enumerate(todo):
         frames = store.frames(p.id)
         path = folder / f"pass-{p.id}.npz"
-        sig = frames_signature(frames)
+        sig = frames_signature(frames, FEATURES_VERSION)
         if cache_is_current(path, sig):
             continue
         rng = np.random.default_rng(p.id)
-        pooled, shifted, photo, dxs = [], [], [], []
+        pooled, shifted, photo, dxs, columns = [], [], [], [], []
         for i in range(0, len(frames), batch):
             chunk = frames[i : i + batch]
             imgs = np.stack([store.load_image(f.image) for f in chunk])
@@ -164,11 +185,12 @@ def cache_features(
             dx[dx == 0] = 1
             shifted_imgs = np.stack([shift_image(im, int(d)) for im, d in zip(imgs, dx, strict=True)])
             photo_imgs = np.stack([photometric(im, rng) for im in imgs])
-            out = encoder.encode_pooled(np.concatenate([imgs, shifted_imgs, photo_imgs]))
+            out, cols = pooled_and_columns(encoder, np.concatenate([imgs, shifted_imgs, photo_imgs]))
             n = len(chunk)
             pooled.append(out[:n])
             shifted.append(out[n : 2 * n])
             photo.append(out[2 * n :])
+            columns.append(cols.reshape(3, n, -1))
             dxs.append(dx)
             images += 3 * n
             if progress:
@@ -182,6 +204,7 @@ def cache_features(
                 "shifted": np.concatenate(shifted).astype(np.float32),
                 "shift_dx": np.concatenate(dxs),
                 "photo": np.concatenate(photo).astype(np.float32),
+                **dict(zip(("columns", "shifted_columns", "photo_columns"), np.concatenate(columns, axis=1), strict=True)),
             },
         )
         cached += 1
@@ -193,7 +216,19 @@ def load_pass_features(store: ProjectStore, encoder_id: str, pass_id: int) -> Pa
     if not path.exists():
         raise TrainingError(f"{path}: no cached features for pass {pass_id}; run feature caching (it is part of `tng-studio train`)")
     with np.load(path) as d:
-        return PassFeatures(pass_id, d["frame_ids"], d["pooled"], d["shifted"], d["shift_dx"], d["photo"])
+        if "columns" not in d:
+            raise TrainingError(f"{path}: cached before column features; run feature caching again (it is part of `tng-studio train`)")
+        return PassFeatures(
+            pass_id,
+            d["frame_ids"],
+            d["pooled"],
+            d["shifted"],
+            d["shift_dx"],
+            d["photo"],
+            d["columns"],
+            d["shifted_columns"],
+            d["photo_columns"],
+        )
 
 
 # ---- training sets --------------------------------------------------------------------------
@@ -226,9 +261,10 @@ def split_passes(store: ProjectStore) -> Split:
 def regression_data(
     store: ProjectStore, encoder_id: str, passes: Sequence[Pass], scale: CommandScale, augment: bool = True
 ) -> tuple[np.ndarray, np.ndarray]:
-    """(features, targets in [-1.5, 1.5]) for the given passes, with augmented copies (and, with
-    ``augment``, the simulator's offset views of :mod:`~tng_studio.learning.sim_views` when cached).
-    Frames where the operator's command was zero (``PAUSE_EPS``) are left out: pauses, not driving."""
+    """(column features, targets in [-1.5, 1.5]) for the given passes, with augmented copies (and,
+    with ``augment``, the simulator's offset views of :mod:`~tng_studio.learning.sim_views` when
+    cached). Frames where the operator's command was zero (``PAUSE_EPS``) are left out: pauses, not
+    driving."""
     from tng_studio.learning.sim_views import load_views
 
     xs, ys = [], []
@@ -241,15 +277,15 @@ def regression_data(
         # driving: learned, they teach the controller to stop where the operator stopped.
         moving = (np.abs(v) > PAUSE_EPS) | (np.abs(w) > PAUSE_EPS)
         v, w = v[moving], w[moving]
-        xs.append(feats.pooled[moving])
+        xs.append(feats.columns[moving])
         ys.append(scale.to_output(v, w))
         if augment:
             w_shift = np.array([shift_label(wi, int(dx), 160) for wi, dx in zip(w, feats.shift_dx[moving], strict=True)])
-            xs += [feats.shifted[moving], feats.photo[moving]]
+            xs += [feats.shifted_columns[moving], feats.photo_columns[moving]]
             ys += [scale.to_output(v, w_shift), scale.to_output(v, w)]
             views = load_views(store, encoder_id, p.id)
             if views is not None and len(views.frame_ids):
-                xs.append(views.pooled)
+                xs.append(views.columns)
                 ys.append(scale.to_output(views.v, views.w))
     return np.concatenate(xs), np.concatenate(ys)
 

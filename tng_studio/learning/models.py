@@ -133,7 +133,7 @@ def load_regression(
     model.load_state_dict(data["state_dict"])
     model.eval()
     if runtime:
-        model.runtime = compile_head(model.net, f"regression controller {record.id}", "int8")
+        model.runtime = compile_head(model.net, f"regression controller {record.id}", "int8", str(record.meta.get("input", "pooled")))
     return model
 
 

@@ -92,7 +92,7 @@ def _session(data: bytes) -> Any:
 class OnnxHead:
     """One head's MLP on an onnxruntime session: ``run(features (N, in)) -> (N, out)`` float32."""
 
-    def __init__(self, net: nn.Sequential, name: str, precision: HeadPrecision = "fp32") -> None:
+    def __init__(self, net: nn.Sequential, name: str, precision: HeadPrecision = "fp32", inputs: str = "pooled") -> None:
         importlib.import_module("onnxruntime")  # fail early, before building the graph
         model = mlp_graph(net, name)
         if precision == "int8":
@@ -113,7 +113,7 @@ class OnnxHead:
         self.int8_refusal: str | None = None
         if precision == "int8":
             fp32 = _session(model.SerializeToString())
-            x = calibration_features()
+            x = calibration_features(kind=inputs)
             error = np.abs(self._run(self.session, x) - self._run(fp32, x)).max(axis=1)
             self.agreement = measure(f"{name} output error", error, BOUND_ERROR_MEAN, BOUND_ERROR_WORST, higher_is_better=False)
             if not self.agreement.ok:
@@ -131,11 +131,11 @@ class OnnxHead:
         return np.asarray(self.session.run(["out"], {"features": x})[0])
 
 
-def compile_head(net: nn.Sequential, name: str, precision: HeadPrecision) -> OnnxHead | None:
-    """An :class:`OnnxHead`, or None (the head then runs in torch) when onnxruntime is missing or
-    cannot build it; the reason is logged."""
+def compile_head(net: nn.Sequential, name: str, precision: HeadPrecision, inputs: str = "pooled") -> OnnxHead | None:
+    """An :class:`OnnxHead` reading ``inputs`` features (its int8 graph is checked on those), or None
+    (the head then runs in torch) when onnxruntime is missing or cannot build it; the reason is logged."""
     try:
-        return OnnxHead(net, name, precision)
+        return OnnxHead(net, name, precision, inputs)
     except ImportError as e:
         log.warning("%s runs in torch: onnxruntime is unavailable (%s)", name, e)
     except Exception as e:

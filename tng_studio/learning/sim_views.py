@@ -1,9 +1,11 @@
 """Simulator-only augmentation: recorded frames seen again from laterally offset and rotated camera
 poses, labelled by the expert (the paper's input/output shifting done with the renderer instead of
 an image shift, §3.2.2). A recorded frame's ground-truth pose (kept for metrics, never a model
-input) is moved sideways by up to ``LATERAL_M`` and turned by up to ``YAW_DEG``; the simulator
-renders what the camera would see there and the scripted expert says what it would command there,
-which is a correction back to the route. These are the off-route states a learner visits and a
+input) is moved sideways by up to ``LATERAL_M`` and turned by up to ``YAW_DEG`` for one view, by
+up to ``WIDE_LATERAL_M`` and ``WIDE_YAW_DEG`` for a second; the simulator renders what the camera
+would see there and the scripted expert says what it would command there, which is a correction
+back to the route. Each view keeps the pooled features (the classifier's) and the column features
+(the regression controllers'). These are the off-route states a learner visits and a
 human demonstrator rarely records — DAgger's data without running the learner.
 
 Cache files: ``<project>/cache/features/<encoder id>/pass-<id>.views.npz`` beside the pass's
@@ -26,13 +28,27 @@ from sim.expert import Expert
 from sim.sim import Sim, SimConfig
 from sim.variations import apply_variation
 from sim.world import Pose2D, load_world
-from tng_studio.learning.features import CacheStats, PooledEncoder, cache_dir, cache_is_current, frames_signature, save_atomically
+from tng_studio.learning.features import (
+    CacheStats,
+    PooledEncoder,
+    cache_dir,
+    cache_is_current,
+    frames_signature,
+    pooled_and_columns,
+    save_atomically,
+)
 from tng_studio.store import Frame, Pass, ProjectStore
 
-LATERAL_M = 0.35  # largest sideways offset of the camera (m)
-YAW_DEG = 12.0  # largest rotation (degrees)
+LATERAL_M = 0.35  # largest sideways offset of the camera (m)...
+YAW_DEG = 12.0  # ...and rotation (degrees) of the view every frame gets
+# A second view of every frame, up to this far off and this much turned: the states navigation hands
+# a controller (a turn at a crossing that ends beside the lane, a hand-back at the safety driver's
+# limits of 0.5 m and 45°) lie beyond what a small slip shows, and a controller that never saw them
+# drives on the way it faces.
+WIDE_LATERAL_M = 0.9
+WIDE_YAW_DEG = 30.0
 MIN_CLEARANCE_M = 0.05  # a view inside furniture is skipped
-VERSION = "views-2"
+VERSION = f"views-3:{LATERAL_M}:{YAW_DEG}:{WIDE_LATERAL_M}:{WIDE_YAW_DEG}:pooled+columns"
 
 T = TypeVar("T")
 
@@ -82,10 +98,12 @@ def render_views(
     seed: int = 0,
     batch: int = 32,
     progress: Callable[[float], None] | None = None,
+    levels: Sequence[tuple[float, float]] = ((LATERAL_M, YAW_DEG),),
 ) -> Iterator[tuple[ViewTask, RenderedViews[T]]]:
-    """Render, label and ``encode`` (in batches of ``batch`` images) one offset view of every frame of
-    each task; yields each pass when it is done. A pose inside furniture is tried at half and a quarter
-    of its offset, then skipped. The same seed gives the same views."""
+    """Render, label and ``encode`` (in batches of ``batch`` images) offset views of every frame of
+    each task, one per ``levels`` entry (largest sideways metres, largest degrees turned); yields each
+    pass when it is done. A pose inside furniture is tried at half and a quarter of its offset, then
+    skipped. The same seed gives the same views."""
     if not todo:
         return
     base = load_world(store.world)
@@ -107,26 +125,27 @@ def render_views(
                     progress((k + n / len(task.frames)) / len(todo))
                 assert f.gt_x is not None and f.gt_y is not None and f.gt_theta is not None
                 true = Pose2D(f.gt_x, f.gt_y, f.gt_theta)
-                pose = None
-                for scale in (1.0, 0.5, 0.25):
-                    lateral = scale * rng.uniform(-LATERAL_M, LATERAL_M)
-                    yaw = math.radians(scale * rng.uniform(-YAW_DEG, YAW_DEG))
-                    cand = Pose2D(true.x - lateral * math.sin(true.theta), true.y + lateral * math.cos(true.theta), true.theta + yaw)
-                    if sim.clearance(cand) >= MIN_CLEARANCE_M:
-                        pose = cand
-                        break
-                if pose is None:
-                    continue
-                expert = Expert(route)
-                expert.reset(true)
-                label = expert.act(pose, sim.dt)
-                out.frame_ids.append(f.id)
-                out.v.append(label.v)
-                out.w.append(label.w)
-                pending.append(sim.render(pose))
-                if len(pending) == batch:
-                    out.encoded.append(encode(np.stack(pending)))
-                    pending.clear()
+                for most_m, most_deg in levels:
+                    pose = None
+                    for scale in (1.0, 0.5, 0.25):
+                        lateral = scale * rng.uniform(-most_m, most_m)
+                        yaw = math.radians(scale * rng.uniform(-most_deg, most_deg))
+                        cand = Pose2D(true.x - lateral * math.sin(true.theta), true.y + lateral * math.cos(true.theta), true.theta + yaw)
+                        if sim.clearance(cand) >= MIN_CLEARANCE_M:
+                            pose = cand
+                            break
+                    if pose is None:
+                        continue
+                    expert = Expert(route)
+                    expert.reset(true)
+                    label = expert.act(pose, sim.dt)
+                    out.frame_ids.append(f.id)
+                    out.v.append(label.v)
+                    out.w.append(label.w)
+                    pending.append(sim.render(pose))
+                    if len(pending) == batch:
+                        out.encoded.append(encode(np.stack(pending)))
+                        pending.clear()
             if pending:
                 out.encoded.append(encode(np.stack(pending)))
             if progress:
@@ -142,6 +161,7 @@ class PassViews:
     pass_id: int
     frame_ids: np.ndarray
     pooled: np.ndarray  # (N, D)
+    columns: np.ndarray  # (N, C) column features (encoder.column_features)
     v: np.ndarray  # expert labels at the offset poses
     w: np.ndarray
 
@@ -162,8 +182,12 @@ def cache_views(
     started, images, cached = time.perf_counter(), 0, 0
     cache_dir(store, encoder.id).mkdir(parents=True, exist_ok=True)
     todo = stale_views(store, passes, lambda p: _views_path(store, encoder.id, p.id), VERSION)
-    for task, views in render_views(store, todo, encoder.encode_pooled, seed, batch=64, progress=progress):
-        pooled = np.concatenate(views.encoded) if views.encoded else np.zeros((0, 1280), np.float32)
+    levels = ((LATERAL_M, YAW_DEG), (WIDE_LATERAL_M, WIDE_YAW_DEG))
+    for task, views in render_views(
+        store, todo, lambda im: pooled_and_columns(encoder, im), seed, batch=64, progress=progress, levels=levels
+    ):
+        pooled = np.concatenate([e[0] for e in views.encoded]) if views.encoded else np.zeros((0, 1280), np.float32)
+        columns = np.concatenate([e[1] for e in views.encoded]) if views.encoded else np.zeros((0, 0), np.float32)
         images += len(views.frame_ids)
         save_atomically(
             task.path,
@@ -171,6 +195,7 @@ def cache_views(
                 "signature": np.array(task.signature),
                 "frame_ids": np.array(views.frame_ids, np.int64),
                 "pooled": pooled.astype(np.float32),
+                "columns": columns.astype(np.float32),
                 "v": np.array(views.v),
                 "w": np.array(views.w),
             },
@@ -185,4 +210,6 @@ def load_views(store: ProjectStore, encoder_id: str, pass_id: int) -> PassViews 
     if not path.exists():
         return None
     with np.load(path) as d:
-        return PassViews(pass_id, d["frame_ids"], d["pooled"], d["v"], d["w"])
+        if "columns" not in d:
+            return None  # made before column features: rebuilt by the next training
+        return PassViews(pass_id, d["frame_ids"], d["pooled"], d["columns"], d["v"], d["w"])

@@ -105,6 +105,7 @@ def job_regression(ctx: JobContext) -> int | None:
         "trajectory_names": [t.name],
         "data_hash": data_hash(store, train_passes, repr(config_dict(cfg))),
         "config": config_dict(cfg),
+        "input": "columns",  # what the head reads (learning.controllers.regression_input)
         "scale": {"max_v": scale.max_v, "max_w": scale.max_w},
         "metrics": metrics,
         "loss_history": history.loss,

@@ -60,7 +60,7 @@ import numpy as np
 from sim.bullet import CameraSpec
 from sim.geometry import Polyline, wrap_angle
 from tng_studio.errors import TngError
-from tng_studio.learning.features import cache_dir, cache_is_current, frames_signature, split_passes
+from tng_studio.learning.features import FEATURES_VERSION, cache_dir, cache_is_current, frames_signature, split_passes
 from tng_studio.learning.recogniser import Features, FeatureSettings, Recogniser, RecogniserSettings, describe
 from tng_studio.store import Frame, ProjectStore
 from tng_studio.teach import SNAPSHOT_FRAMES, SNAPSHOT_SPACING, TURNING, Meeting, meetings_between, meetings_from_hits
@@ -187,7 +187,7 @@ def _pooled(
 ) -> np.ndarray:
     """Pooled features of the picked frames: from the training cache when it is current, else encoded now."""
     path = cache_dir(store, encoder_id) / f"pass-{pass_id}.npz"
-    if cache_is_current(path, frames_signature(frames)):
+    if cache_is_current(path, frames_signature(frames, FEATURES_VERSION)):
         with np.load(path) as d:
             return np.asarray(d["pooled"][list(picked)], np.float32)
     out = []
