@@ -251,13 +251,13 @@ def test_check_finds_interrupted_passes_temp_files_and_missing_images_and_repair
 
 
 def test_a_killed_publishers_temp_model_is_removed_when_a_job_runner_starts(store: ProjectStore) -> None:
-    from tng_studio.jobs import JobRunner
+    from tng_studio.job_kinds import StudioJobRunner
 
     stale = store.root / "models" / f".regression-T1-20260101-000000-{_dead_pid()}.pt.tmp"
     stale.write_bytes(b"\0" * 1000)
     mine = store.root / "models" / temp_name("detection-T1-x.pt")
     mine.write_bytes(b"\0")
-    runner = JobRunner(store.root)
+    runner = StudioJobRunner(store.root)
     try:
         runner.poll()
     finally:

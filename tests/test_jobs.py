@@ -12,7 +12,7 @@ import torch
 from sim.expert import Expert
 from sim.sim import Sim
 from sim.world import World
-from tng_studio.jobs import JobRunner
+from tng_studio.job_kinds import StudioJobRunner
 from tng_studio.store import ProjectStore
 from tng_studio.teach import TeachingService
 
@@ -41,7 +41,7 @@ def small_project(tmp_path_factory: pytest.TempPathFactory, office: World) -> Pa
 
 
 def test_a_failing_job_is_failed_with_its_error_and_log(small_project: Path) -> None:
-    runner = JobRunner(small_project)
+    runner = StudioJobRunner(small_project)
     try:
         job_id = runner.submit("regression", {"trajectory": "empty"})
         job = runner.wait(job_id, timeout=60)
@@ -54,7 +54,7 @@ def test_a_failing_job_is_failed_with_its_error_and_log(small_project: Path) -> 
 
 
 def test_a_running_job_is_cancelled_promptly(small_project: Path) -> None:
-    runner = JobRunner(small_project)
+    runner = StudioJobRunner(small_project)
     try:
         job_id = runner.submit("regression", {"trajectory": "T1", "config": {"epochs": 5000, "samples_per_epoch": 256}})
         deadline = time.monotonic() + 120
@@ -80,7 +80,7 @@ def test_a_running_job_is_cancelled_promptly(small_project: Path) -> None:
 def test_regression_and_classifier_jobs_publish_models_with_metadata(small_project: Path) -> None:
     from tng_studio.learning.models import ModelError, load_regression
 
-    runner = JobRunner(small_project)
+    runner = StudioJobRunner(small_project)
     try:
         reg = runner.wait(runner.submit("regression", {"trajectory": "T1", "config": {"epochs": 3}}), timeout=300)
         assert reg.status == "done", reg.error
@@ -106,7 +106,7 @@ def test_regression_and_classifier_jobs_publish_models_with_metadata(small_proje
 
 
 def test_recogniser_job_calibrates_each_edge_and_scores_the_held_out_pass(small_project: Path) -> None:
-    runner = JobRunner(small_project)
+    runner = StudioJobRunner(small_project)
     try:
         job = runner.wait(runner.submit("recogniser", {}), timeout=300)
     finally:
@@ -142,7 +142,7 @@ def test_a_job_left_by_a_runner_that_died_is_failed_saying_so(tmp_path: Path, le
             assert store.set_job_status_if(job.id, ["queued"], "running", started=time.time(), pid=gone.pid)
         else:
             store.update_job(job.id, pid=gone.pid)  # queued by a runner, which then died
-    runner = JobRunner(tmp_path / "p")
+    runner = StudioJobRunner(tmp_path / "p")
     try:
         job = runner.status(job.id)
     finally:
@@ -154,7 +154,7 @@ def test_a_job_left_by_a_runner_that_died_is_failed_saying_so(tmp_path: Path, le
 def test_two_runners_on_one_project_each_run_their_own_jobs(small_project: Path) -> None:
     """Two programs on one project (two `tng-studio train`, or the studio and a command): neither starts
     the other's queued job, so the first to quit cannot take the other's job down with it."""
-    first, second = JobRunner(small_project, max_parallel=0), JobRunner(small_project)
+    first, second = StudioJobRunner(small_project, max_parallel=0), StudioJobRunner(small_project)
     try:
         queued = first.submit("regression", {"trajectory": "empty"})  # stays queued: its runner runs none yet
         second.poll()
@@ -175,8 +175,8 @@ def test_a_job_stops_when_the_program_that_started_it_dies(small_project: Path) 
 
     script = (
         "import sys, time\n"
-        "from tng_studio.jobs import JobRunner\n"
-        "runner = JobRunner(sys.argv[1])\n"
+        "from tng_studio.job_kinds import StudioJobRunner\n"
+        "runner = StudioJobRunner(sys.argv[1])\n"
         "print(runner.submit('regression', {'trajectory': 'T1', 'config': {'epochs': 5000, 'samples_per_epoch': 256}}), flush=True)\n"
         "time.sleep(600)\n"
     )

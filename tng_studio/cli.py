@@ -313,7 +313,7 @@ TRAIN_KINDS = ("regression", "detection", "classifier", "recogniser")
 
 
 def _train(args: argparse.Namespace) -> int:
-    from tng_studio.jobs import JobRunner
+    from tng_studio.job_kinds import StudioJobRunner as JobRunner
     from tng_studio.progress import progress_bar
     from tng_studio.projects import open_project, project_path
     from tng_studio.training_plan import navigation_plan

@@ -15,7 +15,9 @@ from typing import Any
 
 from tng_studio import checks
 from tng_studio.errors import StoreError
-from tng_studio.store import ProjectStore
+from tng_studio.store import EdgeSpec, ProjectStore
+
+__all__ = ["EdgeSpec", "GraphPlan", "decode", "import_graph", "parse", "read"]  # EdgeSpec: a record of the store
 
 FORMAT = "tng-graph"
 VERSION = 1
@@ -23,18 +25,6 @@ VERSION = 1
 MAX_BYTES = 2_000_000
 MAX_ITEMS = 10_000
 EXPORT_HINT = "export a graph with `tng-studio project export P --graph FILE` (or the studio's Export graph JSON)"
-
-
-@dataclass(frozen=True)
-class EdgeSpec:
-    """One validated edge of a graph file (metres and radians; None where the file says null)."""
-
-    src: str
-    dst: str
-    weight: float | None
-    at_m: float | None
-    entry_m: float | None
-    turn: float | None
 
 
 @dataclass(frozen=True)

@@ -18,15 +18,14 @@ import os
 import threading
 import time
 import traceback
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from multiprocessing.process import BaseProcess
 from pathlib import Path
 from typing import Any, TextIO
 
 from tng_studio.errors import TngError
-from tng_studio.project_check import remove_stale_temps
-from tng_studio.store import Job, JobEvent, ProjectStore, pid_alive
+from tng_studio.store import Job, JobEvent, ProjectStore, pid_alive, remove_stale_temps
 
 CANCEL_GRACE_S = 1.5
 TERMINAL = ("done", "failed", "cancelled")
@@ -80,16 +79,15 @@ class JobContext:
 JobFunction = Callable[[JobContext], int | None]  # returns the published model id, if any
 
 
-def _registry() -> dict[str, JobFunction]:
-    from tng_studio.learning import train
-    from tng_studio.navigation.propose import job_propose
-    from tng_studio.teach import job_record
-
-    return {**train.JOBS, "record": job_record, "propose": job_propose}
+def _unknown_kind(kind: str, kinds: Mapping[str, JobFunction]) -> TngError:
+    return TngError(f"job kind {kind!r}: unknown; known kinds: {', '.join(sorted(kinds))}")
 
 
-def run_job(project_root: str, job_id: int) -> None:
-    """The body of a job process (also callable in-process, e.g. by another engine)."""
+def run_job(project_root: str, job_id: int, kinds: Mapping[str, JobFunction]) -> None:
+    """The body of a job process (also callable in-process, e.g. by another engine).
+
+    ``kinds`` maps a job's kind to its function; module-level functions, so that a spawned process
+    receives them by name and imports their modules itself."""
     with ProjectStore.open(project_root) as store:
         job = store.job(job_id)
         if not store.set_job_status_if(job_id, ["queued"], "running", started=time.time(), pid=os.getpid()):
@@ -102,9 +100,9 @@ def run_job(project_root: str, job_id: int) -> None:
             ctx = JobContext(store, store.job(job_id), log_file)
             ctx.log(f"job {job_id}: {job.kind} {job.params}")
             try:
-                fn = _registry().get(job.kind)
+                fn = kinds.get(job.kind)
                 if fn is None:
-                    raise TngError(f"job kind {job.kind!r}: unknown; known kinds: {', '.join(sorted(_registry()))}")
+                    raise _unknown_kind(job.kind, kinds)
                 model_id = fn(ctx)
             except JobCancelled:
                 ctx.log("cancelled")
@@ -127,10 +125,15 @@ class JobRunner:
     ``tng-studio train`` commands, or the studio and a command) each run their own. (When any
     runner started any queued job, each ran the other's, and the first to quit killed the other's
     job with it.) A queued job records its runner's pid; one whose runner is gone is failed, saying so.
+
+    The runner knows no job kind itself: ``kinds`` maps each kind it may run to its function. The
+    kinds live above the runner (they report through :class:`JobContext`), so the program at the
+    top hands them down (:class:`tng_studio.job_kinds.StudioJobRunner` knows every kind of the studio).
     """
 
-    def __init__(self, project_root: Path | str, max_parallel: int = 1) -> None:
+    def __init__(self, project_root: Path | str, kinds: Mapping[str, JobFunction], max_parallel: int = 1) -> None:
         self.root = Path(project_root)
+        self.kinds = dict(kinds)
         self.max_parallel = max_parallel
         self._procs: dict[int, BaseProcess] = {}
         self._submitted: set[int] = set()
@@ -181,8 +184,8 @@ class JobRunner:
         return list(self._procs)
 
     def submit(self, kind: str, params: dict[str, Any] | None = None) -> int:
-        if kind not in _registry():
-            raise TngError(f"job kind {kind!r}: unknown; known kinds: {', '.join(sorted(_registry()))}")
+        if kind not in self.kinds:
+            raise _unknown_kind(kind, self.kinds)
         with self._store() as store:
             job = store.add_job(kind, params or {})
             store.update_job(job.id, pid=os.getpid())  # the runner's, until the job's own process starts
@@ -243,7 +246,7 @@ class JobRunner:
             free = self.max_parallel - len(self._procs)
             mine = [job for job in store.jobs("queued") if job.id in self._submitted]
             for job in mine[: max(free, 0)]:
-                proc = self._ctx.Process(target=run_job, args=(str(self.root), job.id), daemon=True)
+                proc = self._ctx.Process(target=run_job, args=(str(self.root), job.id, self.kinds), daemon=True)
                 proc.start()
                 self._procs[job.id] = proc
 

@@ -11,27 +11,26 @@ for those (restore from a backup, discard a pass, retrain) is a person's decisio
 
 from __future__ import annotations
 
-import re
-import time
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
-from tng_studio.store import Pass, ProjectStore, Trajectory, pid_alive
+from tng_studio.pass_length import PASS_LENGTH_TOLERANCE, LengthProblem, length_problems, pass_length_problem, route_length
+from tng_studio.store import Pass, ProjectStore, stale_temp_files
+
+__all__ = [  # the pass-length rules live below the recorder (tng_studio.pass_length); the check reports them
+    "PASS_LENGTH_TOLERANCE",
+    "CheckReport",
+    "LengthProblem",
+    "ModelProblem",
+    "check_project",
+    "length_problems",
+    "pass_length_problem",
+    "repair",
+    "route_length",
+]
 
 IMAGE_FOLDERS = ("images", "snapshots")
-# A temporary file is written and renamed within seconds; one without its writer's pid in its
-# name (written before names carried it) counts as stale once it is this old.
-STALE_TEMP_AGE_S = 3600.0
-_PID_IN_TEMP = (re.compile(r"\..*\.(\d+)\.tmp"), re.compile(r"\..*-(\d+)\.pt\.tmp"))  # .NAME.PID.tmp, or a model name's pid
-# A pass is one lap of its trajectory: a lap driven with a person's (or a learner's) deviations
-# stays within a few per cent of its route's length, so a pass more than this fraction longer or
-# shorter slipped, stalled or did not go round. Its odometry sets the edge weights out of its
-# trajectory (half the mean pass length) and its frames teach the controller: it is a problem.
-PASS_LENGTH_TOLERANCE = 0.25
-# The length a trajectory taught without a simulator route is measured against: the median of its
-# complete passes, once it has this many (with fewer, one bad pass moves the median itself).
-MEDIAN_OF_PASSES = 3
 
 
 @dataclass(frozen=True)
@@ -40,17 +39,6 @@ class ModelProblem:
     kind: str
     path: str
     problem: str  # "missing" or "corrupt"
-
-
-@dataclass(frozen=True)
-class LengthProblem:
-    """A complete pass whose odometry length is far from its route's."""
-
-    pass_: Pass
-    trajectory: str
-    expected_m: float
-    against: str  # what ``expected_m`` is: "route T1 of world office", "the median of its passes"
-    problem: str  # :func:`pass_length_problem`'s sentence
 
 
 @dataclass(frozen=True)
@@ -126,49 +114,6 @@ def check_project(store: ProjectStore) -> CheckReport:
     )
 
 
-def route_length(store: ProjectStore, t: Trajectory) -> tuple[float, str] | None:
-    """The length a pass of ``t`` should have, in odometry metres, and what it is: its simulator
-    route's, else the median of its complete passes (:data:`MEDIAN_OF_PASSES`); None if neither."""
-    from sim.errors import SimError
-    from sim.geometry import Polyline
-    from sim.world import load_world
-
-    if t.route:
-        try:
-            route = load_world(t.world).route(t.route)
-        except (SimError, OSError, KeyError):
-            route = None  # a world this installation does not have (a real robot's project)
-        if route is not None:
-            return Polyline.of(route.waypoints, route.closed).length, f"route {route.name} of world {t.world}"
-    lengths = sorted(p.distance for p in store.passes(t.id) if p.status == "complete")
-    if len(lengths) < MEDIAN_OF_PASSES:
-        return None
-    return lengths[len(lengths) // 2], f"the median of its {len(lengths)} complete passes"
-
-
-def pass_length_problem(distance: float, expected: tuple[float, str] | None) -> str | None:
-    """How far a pass's odometry length (``distance``, metres) is from ``expected`` (see
-    :func:`route_length`), when it is more than :data:`PASS_LENGTH_TOLERANCE` of it; None otherwise."""
-    if expected is None or expected[0] <= 0:
-        return None
-    length = expected[0]
-    off = distance - length
-    if abs(off) <= PASS_LENGTH_TOLERANCE * length:
-        return None
-    how = f"{abs(off):.1f} m more ({distance / length:.1f} times" if off > 0 else f"{abs(off):.1f} m less ({distance / length:.0%} of"
-    return f"{distance:.1f} m of wheel odometry for a lap of {length:.1f} m, {how} its length)"
-
-
-def length_problems(store: ProjectStore) -> Iterator[LengthProblem]:
-    """The complete passes whose odometry length is far from their route's (:func:`pass_length_problem`)."""
-    for t in store.trajectories():
-        expected = route_length(store, t)
-        for p in store.passes(t.id):
-            if p.status == "complete" and (problem := pass_length_problem(p.distance, expected)) is not None:
-                assert expected is not None
-                yield LengthProblem(p, t.name, expected[0], expected[1], problem)
-
-
 def repair(store: ProjectStore, report: CheckReport) -> list[str]:
     """The safe fixes of ``report``; returns what was done, one line each."""
     done = []
@@ -180,37 +125,6 @@ def repair(store: ProjectStore, report: CheckReport) -> list[str]:
         (store.root / rel).unlink(missing_ok=True)
         done.append(f"removed {rel}")
     return done
-
-
-def stale_temp_files(root: Path, folders: tuple[str, ...] | None = None) -> list[Path]:
-    """Temporary files (``.NAME.tmp`` and ``.NAME.PID.tmp``) under ``root`` (or only its ``folders``)
-    whose writer is gone: its pid names no running process, or, with no pid, it is older than
-    :data:`STALE_TEMP_AGE_S`."""
-    now = time.time()
-    out = []
-    for path in _temp_files(root, folders):
-        pid = next((int(m.group(1)) for rx in _PID_IN_TEMP if (m := rx.fullmatch(path.name))), None)
-        try:
-            old = now - path.stat().st_mtime > STALE_TEMP_AGE_S
-        except OSError:
-            continue
-        if (pid is not None and not pid_alive(pid)) or (pid is None and old):
-            out.append(path)
-    return sorted(out)
-
-
-def remove_stale_temps(root: Path, folders: tuple[str, ...] = ("models",)) -> list[Path]:
-    """Delete the stale temporary files in ``folders`` of ``root`` (see :func:`stale_temp_files`)."""
-    stale = stale_temp_files(root, folders)
-    for path in stale:
-        path.unlink(missing_ok=True)
-    return stale
-
-
-def _temp_files(root: Path, folders: tuple[str, ...] | None) -> Iterator[Path]:
-    for top in [root / f for f in folders] if folders else [root]:
-        if top.is_dir():
-            yield from (p for p in top.rglob(".*.tmp") if p.is_file())
 
 
 def _image_files(root: Path) -> Iterator[str]:

@@ -15,13 +15,14 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import sqlite3
 import time
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Literal
+from typing import Any, Literal
 
 import cv2
 import numpy as np
@@ -30,9 +31,6 @@ import sqlite_utils
 from tng_studio import checks
 from tng_studio.errors import StoreError
 from tng_studio.schema import MIGRATIONS, SCHEMA_VERSION
-
-if TYPE_CHECKING:
-    from tng_studio.graph_file import EdgeSpec
 
 DB_NAME = "project.db"
 JPEG_QUALITY = 90
@@ -50,6 +48,18 @@ _IMREAD_RGB: int | None = getattr(cv2, "IMREAD_COLOR_RGB", None)  # OpenCV 4.10+
 
 
 # ---- values handed out ---------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class EdgeSpec:
+    """One validated edge of a graph file (:mod:`tng_studio.graph_file`) (metres and radians; None where the file says null)."""
+
+    src: str
+    dst: str
+    weight: float | None
+    at_m: float | None
+    entry_m: float | None
+    turn: float | None
 
 
 @dataclass(frozen=True)
@@ -1356,6 +1366,43 @@ def pid_alive(pid: int) -> bool:
     except (OverflowError, ValueError):
         return False
     return True
+
+
+# A temporary file is written and renamed within seconds; one without its writer's pid in its
+# name (written before names carried it) counts as stale once it is this old.
+STALE_TEMP_AGE_S = 3600.0
+_PID_IN_TEMP = (re.compile(r"\..*\.(\d+)\.tmp"), re.compile(r"\..*-(\d+)\.pt\.tmp"))  # .NAME.PID.tmp, or a model name's pid
+
+
+def stale_temp_files(root: Path, folders: tuple[str, ...] | None = None) -> list[Path]:
+    """Temporary files (``.NAME.tmp`` and ``.NAME.PID.tmp``) under ``root`` (or only its ``folders``)
+    whose writer is gone: its pid names no running process, or, with no pid, it is older than
+    :data:`STALE_TEMP_AGE_S`."""
+    now = time.time()
+    out = []
+    for path in _temp_files(root, folders):
+        pid = next((int(m.group(1)) for rx in _PID_IN_TEMP if (m := rx.fullmatch(path.name))), None)
+        try:
+            old = now - path.stat().st_mtime > STALE_TEMP_AGE_S
+        except OSError:
+            continue
+        if (pid is not None and not pid_alive(pid)) or (pid is None and old):
+            out.append(path)
+    return sorted(out)
+
+
+def remove_stale_temps(root: Path, folders: tuple[str, ...] = ("models",)) -> list[Path]:
+    """Delete the stale temporary files in ``folders`` of ``root`` (see :func:`stale_temp_files`)."""
+    stale = stale_temp_files(root, folders)
+    for path in stale:
+        path.unlink(missing_ok=True)
+    return stale
+
+
+def _temp_files(root: Path, folders: tuple[str, ...] | None) -> Iterator[Path]:
+    for top in [root / f for f in folders] if folders else [root]:
+        if top.is_dir():
+            yield from (p for p in top.rglob(".*.tmp") if p.is_file())
 
 
 def _nonempty(path: Path) -> bool:

@@ -746,7 +746,7 @@ def job_record(ctx: JobContext) -> int | None:
     ``params.routes`` (names; default all), ``params.passes`` (default 3), ``params.mark`` (default
     true: intersections and goals where the routes meet, as ``record --all`` does)."""
     from sim.world import load_world
-    from tng_studio.project_check import pass_length_problem, route_length
+    from tng_studio.pass_length import pass_length_problem, route_length
 
     store = ctx.store
     world = load_world(store.world)

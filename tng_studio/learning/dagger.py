@@ -25,7 +25,7 @@ from sim.world import Route, load_world
 from tng_studio.jobs import JobContext
 from tng_studio.learning.controllers import load_controller
 from tng_studio.learning.heads import TrainingError
-from tng_studio.project_check import pass_length_problem, route_length
+from tng_studio.pass_length import pass_length_problem, route_length
 from tng_studio.teach import STUCK_ATTEMPTS, ProgressWatch, TeachingService, back_out, stuck_message
 
 if TYPE_CHECKING:

@@ -23,6 +23,7 @@ import viser
 from sim.errors import SimError
 from sim.world import World, load_world
 from tng_studio.errors import TngError, UsageError
+from tng_studio.job_kinds import StudioJobRunner
 from tng_studio.jobs import JobRunner
 from tng_studio.projects import project_path
 from tng_studio.store import ProjectStore
@@ -346,7 +347,7 @@ class Studio:
             server.stop()
             store.close()
             raise
-        studio = cls(config, server, store, world, loop, JobRunner(store.root), scene, access)
+        studio = cls(config, server, store, world, loop, StudioJobRunner(store.root), scene, access)
         studio._build(tabs if tabs is not None else default_tabs())
         return studio
 
