@@ -224,7 +224,7 @@ def test_manifest_describes_the_data_for_other_tools(store: ProjectStore) -> Non
 def test_a_version_1_project_is_migrated_forward_keeping_its_data(tmp_path: Path) -> None:
     import sqlite_utils
 
-    from tng_studio.schema import _migrate_to_1
+    from tng_studio.store.schema import _migrate_to_1
 
     root = tmp_path / "old"
     (root / "images").mkdir(parents=True)
@@ -246,7 +246,7 @@ def test_a_version_1_project_is_migrated_forward_keeping_its_data(tmp_path: Path
 def test_a_version_3_project_gains_pass_odometry_origins_and_the_track(tmp_path: Path) -> None:
     import sqlite_utils
 
-    from tng_studio.schema import MIGRATIONS
+    from tng_studio.store.schema import MIGRATIONS
 
     root = tmp_path / "v3"
     (root / "images").mkdir(parents=True)
