@@ -15,12 +15,8 @@ import sqlite_utils
 
 from tng_studio import checks
 from tng_studio.errors import StoreError
-from tng_studio.store.files import (
-    _nonempty,
-)
-from tng_studio.store.records import (
-    DB_NAME,
-)
+from tng_studio.store.files import nonempty
+from tng_studio.store.records import DB_NAME
 from tng_studio.store.schema import MIGRATIONS, SCHEMA_VERSION
 
 
@@ -100,7 +96,7 @@ class Database:
         if not path.is_file():
             raise StoreError(f"{root}: not a TNG Studio project (no {DB_NAME}); point at a project folder")
         restore = f"restore {DB_NAME} from a backup (the images and models in {root} are kept)"
-        if path.stat().st_size == 0 and not _nonempty(path.with_name(DB_NAME + "-wal")):
+        if path.stat().st_size == 0 and not nonempty(path.with_name(DB_NAME + "-wal")):
             raise StoreError(f"{path}: the project database is empty (0 bytes); {restore}")
         db = cls._connect(path)
         try:

@@ -15,10 +15,11 @@ import numpy as np
 
 from tng_studio.errors import StoreError
 
-_IMREAD_RGB: int | None = getattr(cv2, "IMREAD_COLOR_RGB", None)  # OpenCV 4.10+ decodes to RGB itself
+IMREAD_RGB: int | None = getattr(cv2, "IMREAD_COLOR_RGB", None)  # OpenCV 4.10+ decodes to RGB itself
 
 
-def _check_rgb(image: Any, what: str) -> None:
+def check_rgb(image: Any, what: str) -> None:
+    """Refuse anything but an RGB uint8 array (H, W, 3): the only image the store writes as JPEG."""
     if not isinstance(image, np.ndarray) or image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8 or 0 in image.shape:
         got = f"{image.dtype} {image.shape}" if isinstance(image, np.ndarray) else type(image).__name__
         raise StoreError(f"{what}: expected an RGB uint8 array (H, W, 3), got {got}")
@@ -82,7 +83,8 @@ def _temp_files(root: Path, folders: tuple[str, ...] | None) -> Iterator[Path]:
             yield from (p for p in top.rglob(".*.tmp") if p.is_file())
 
 
-def _nonempty(path: Path) -> bool:
+def nonempty(path: Path) -> bool:
+    """Whether ``path`` is a file with at least one byte (False if it cannot be read)."""
     try:
         return path.stat().st_size > 0
     except OSError:

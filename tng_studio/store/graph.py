@@ -10,12 +10,7 @@ from typing import Any
 from tng_studio import checks
 from tng_studio.errors import StoreError
 from tng_studio.store.recordings import Recordings
-from tng_studio.store.records import (
-    Edge,
-    EdgeSpec,
-    _edge,
-    _row,
-)
+from tng_studio.store.records import Edge, EdgeSpec, as_dict, to_edge
 
 
 class GraphEdges(Recordings):
@@ -26,14 +21,14 @@ class GraphEdges(Recordings):
     def edges(self) -> list[Edge]:
         rows = self.db.execute("SELECT * FROM edges ORDER BY id").fetchall()
         travel = self._travel()
-        return [_edge(_row(self.db, "edges", r), travel) for r in rows]
+        return [to_edge(as_dict(self.db, "edges", r), travel) for r in rows]
 
     def edge(self, src: int | str, dst: int | str) -> Edge:
         s, d = self.trajectory(src), self.trajectory(dst)
         row = self.db.execute("SELECT * FROM edges WHERE src_id = ? AND dst_id = ?", [s.id, d.id]).fetchone()
         if row is None:
             raise StoreError(f"edge {s.name} -> {d.name}: not in the graph; add it first")
-        return _edge(_row(self.db, "edges", row), self._travel())
+        return to_edge(as_dict(self.db, "edges", row), self._travel())
 
     def add_edge(
         self,

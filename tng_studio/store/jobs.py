@@ -10,13 +10,7 @@ from typing import Any
 
 from tng_studio.errors import StoreError
 from tng_studio.store.database import Database
-from tng_studio.store.records import (
-    Job,
-    JobEvent,
-    _job,
-    _pk,
-    _row,
-)
+from tng_studio.store.records import Job, JobEvent, as_dict, new_id, to_job
 
 
 class JobQueue(Database):
@@ -31,19 +25,19 @@ class JobQueue(Database):
                 .insert({"kind": kind, "params": json.dumps(params), "status": "queued", "progress": 0.0, "created": time.time()})
                 .last_pk
             )
-        return self.job(_pk(jid))
+        return self.job(new_id(jid))
 
     def job(self, job_id: int) -> Job:
         row = self.db.execute("SELECT * FROM jobs WHERE id = ?", [job_id]).fetchone()
         if row is None:
             raise StoreError(f"job {job_id}: not in project {self.name!r}")
-        return _job(_row(self.db, "jobs", row))
+        return to_job(as_dict(self.db, "jobs", row))
 
     def jobs(self, status: str | None = None) -> list[Job]:
         sql, args = "SELECT * FROM jobs", []
         if status:
             sql, args = sql + " WHERE status = ?", [status]
-        return [_job(_row(self.db, "jobs", r)) for r in self.db.execute(sql + " ORDER BY id", args).fetchall()]
+        return [to_job(as_dict(self.db, "jobs", r)) for r in self.db.execute(sql + " ORDER BY id", args).fetchall()]
 
     def update_job(self, job_id: int, **fields: Any) -> None:
         allowed = {"status", "progress", "epoch", "loss", "started", "ended", "log", "error", "model_id", "pid"}

@@ -8,12 +8,7 @@ from typing import Any
 
 from tng_studio.errors import StoreError
 from tng_studio.store.database import Database
-from tng_studio.store.records import (
-    ModelRecord,
-    _model,
-    _pk,
-    _row,
-)
+from tng_studio.store.records import ModelRecord, as_dict, new_id, to_model
 
 
 class ModelRegistry(Database):
@@ -50,13 +45,13 @@ class ModelRegistry(Database):
                 "((trajectory_id IS NULL AND ? IS NULL) OR trajectory_id = ?)",
                 [kind, mid, trajectory, trajectory],
             )
-        return self.model(_pk(mid))
+        return self.model(new_id(mid))
 
     def model(self, model_id: int) -> ModelRecord:
         row = self.db.execute("SELECT * FROM models WHERE id = ?", [model_id]).fetchone()
         if row is None:
             raise StoreError(f"model {model_id}: not in project {self.name!r}")
-        return _model(_row(self.db, "models", row))
+        return to_model(as_dict(self.db, "models", row))
 
     def models(self, kind: str | None = None, current_only: bool = True) -> list[ModelRecord]:
         sql, where = "SELECT * FROM models", []
@@ -68,4 +63,4 @@ class ModelRegistry(Database):
             where.append("status = 'current'")
         if where:
             sql += " WHERE " + " AND ".join(where)
-        return [_model(_row(self.db, "models", r)) for r in self.db.execute(sql + " ORDER BY id", args).fetchall()]
+        return [to_model(as_dict(self.db, "models", r)) for r in self.db.execute(sql + " ORDER BY id", args).fetchall()]

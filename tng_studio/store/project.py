@@ -7,11 +7,7 @@ from typing import Any
 
 from tng_studio.store.jobs import JobQueue
 from tng_studio.store.models import ModelRegistry
-from tng_studio.store.records import (
-    DB_NAME,
-    RECOMMENDED_PASSES,
-    ValidationReport,
-)
+from tng_studio.store.records import DB_NAME, RECOMMENDED_PASSES, ValidationReport
 from tng_studio.store.schema import SCHEMA_VERSION
 from tng_studio.store.snapshots import Snapshots
 

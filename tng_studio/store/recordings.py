@@ -15,12 +15,7 @@ import numpy as np
 from tng_studio import checks
 from tng_studio.errors import StoreError
 from tng_studio.store.database import Database, validate_project_name
-from tng_studio.store.files import (
-    _IMREAD_RGB,
-    _check_rgb,
-    pid_alive,
-    temp_name,
-)
+from tng_studio.store.files import IMREAD_RGB, check_rgb, pid_alive, temp_name
 from tng_studio.store.records import (
     FRAME_COLUMNS,
     JPEG_QUALITY,
@@ -31,11 +26,11 @@ from tng_studio.store.records import (
     Pass,
     TrackPoint,
     Trajectory,
-    _frame,
-    _pass,
-    _pk,
-    _row,
-    _trajectory,
+    as_dict,
+    new_id,
+    to_frame,
+    to_pass,
+    to_trajectory,
 )
 
 _INSERT_FRAME = f"INSERT INTO frames ({', '.join(FRAME_COLUMNS)}) VALUES ({', '.join(':' + c for c in FRAME_COLUMNS)})"
@@ -48,7 +43,7 @@ class Recordings(Database):
 
     def trajectories(self) -> list[Trajectory]:
         rows = self.db.execute("SELECT * FROM trajectories ORDER BY id").fetchall()
-        return [_trajectory(_row(self.db, "trajectories", r)) for r in rows]
+        return [to_trajectory(as_dict(self.db, "trajectories", r)) for r in rows]
 
     def trajectory(self, key: int | str) -> Trajectory:
         column = "id" if isinstance(key, int) else "name"
@@ -56,7 +51,7 @@ class Recordings(Database):
         if row is None:
             names = ", ".join(t.name for t in self.trajectories()) or "none yet"
             raise StoreError(f"trajectory {key!r}: not in project {self.name!r} (its trajectories: {names})")
-        return _trajectory(_row(self.db, "trajectories", row))
+        return to_trajectory(as_dict(self.db, "trajectories", row))
 
     def add_trajectory(
         self, name: str, world: str | None = None, color: str | None = None, route: str | None = None, notes: str = ""
@@ -83,7 +78,7 @@ class Recordings(Database):
                 )
                 .last_pk
             )
-        return self.trajectory(_pk(tid))
+        return self.trajectory(new_id(tid))
 
     def rename_trajectory(self, key: int | str, new_name: str) -> Trajectory:
         t = self.trajectory(key)
@@ -143,13 +138,13 @@ class Recordings(Database):
         if where:
             sql += " WHERE " + " AND ".join(where)
         rows = self.db.execute(sql + " ORDER BY id", args).fetchall()
-        return [_pass(_row(self.db, "passes", r)) for r in rows]
+        return [to_pass(as_dict(self.db, "passes", r)) for r in rows]
 
     def get_pass(self, pass_id: int) -> Pass:
         row = self.db.execute("SELECT * FROM passes WHERE id = ?", [pass_id]).fetchone()
         if row is None:
             raise StoreError(f"pass {pass_id}: not in project {self.name!r}")
-        return _pass(_row(self.db, "passes", row))
+        return to_pass(as_dict(self.db, "passes", row))
 
     def start_pass(
         self,
@@ -184,8 +179,8 @@ class Recordings(Database):
                 )
                 .last_pk
             )
-        (self.root / "images" / f"{_pk(pid):06d}").mkdir(parents=True, exist_ok=True)
-        return self.get_pass(_pk(pid))
+        (self.root / "images" / f"{new_id(pid):06d}").mkdir(parents=True, exist_ok=True)
+        return self.get_pass(new_id(pid))
 
     def add_frame(
         self,
@@ -225,7 +220,7 @@ class Recordings(Database):
                 row,
             )
             self.db.execute("UPDATE passes SET frame_count = frame_count + 1, distance = ? WHERE id = ?", [odom[3], pass_id])
-        return _frame({"id": int(cur.lastrowid or 0), **row})
+        return to_frame({"id": int(cur.lastrowid or 0), **row})
 
     def add_track_point(
         self,
@@ -278,9 +273,9 @@ class Recordings(Database):
         rows = self.db.execute("SELECT * FROM passes WHERE status IN ('recording', 'interrupted') ORDER BY id").fetchall()
         out = []
         for r in rows:
-            d = _row(self.db, "passes", r)
+            d = as_dict(self.db, "passes", r)
             if d["status"] == "interrupted" or d.get("pid") is None or not pid_alive(int(d["pid"])):
-                out.append(_pass(d))
+                out.append(to_pass(d))
         return out
 
     def mark_interrupted(self, pass_ids: Sequence[int]) -> None:
@@ -321,7 +316,7 @@ class Recordings(Database):
 
     def frames(self, pass_id: int) -> list[Frame]:
         rows = self.db.execute("SELECT * FROM frames WHERE pass_id = ? ORDER BY seq", [pass_id]).fetchall()
-        return [_frame(_row(self.db, "frames", r)) for r in rows]
+        return [to_frame(as_dict(self.db, "frames", r)) for r in rows]
 
     def trajectory_frames(self, trajectory: int | str) -> list[Frame]:
         """All frames of a trajectory's complete passes, in recording order."""
@@ -331,13 +326,13 @@ class Recordings(Database):
             "WHERE p.trajectory_id = ? AND p.status = 'complete' ORDER BY p.number, f.seq",
             [t.id],
         ).fetchall()
-        return [_frame(_row(self.db, "frames", r)) for r in rows]
+        return [to_frame(as_dict(self.db, "frames", r)) for r in rows]
 
     def frame(self, frame_id: int) -> Frame:
         row = self.db.execute("SELECT * FROM frames WHERE id = ?", [frame_id]).fetchone()
         if row is None:
             raise StoreError(f"frame {frame_id}: not in project {self.name!r}")
-        return _frame(_row(self.db, "frames", row))
+        return to_frame(as_dict(self.db, "frames", row))
 
     def counts(self) -> dict[str, dict[str, int]]:
         """Per trajectory: complete passes, frames and snapshots (one query each, indexed)."""
@@ -354,7 +349,7 @@ class Recordings(Database):
     # ---- images ----------------------------------------------------------------------------
 
     def _write_jpeg(self, rel: str, image: np.ndarray) -> None:
-        _check_rgb(image, f"image for {rel}")
+        check_rgb(image, f"image for {rel}")
         ok, data = cv2.imencode(".jpg", image[:, :, ::-1], [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
         if not ok:
             raise StoreError(f"image for {rel}: JPEG encoding failed")
@@ -375,11 +370,11 @@ class Recordings(Database):
     def load_image(self, rel: str) -> np.ndarray:
         """Decode a stored JPEG as RGB uint8."""
         path = self.root / rel
-        data = cv2.imread(str(path), _IMREAD_RGB if _IMREAD_RGB is not None else cv2.IMREAD_COLOR)
+        data = cv2.imread(str(path), IMREAD_RGB if IMREAD_RGB is not None else cv2.IMREAD_COLOR)
         if data is None:
             raise StoreError(f"{path}: image missing or unreadable; restore it from a backup or discard its pass")
         # Decoded straight to RGB where OpenCV can (4.10+): a BGR flip copy would nearly double a frame's load.
-        return data if _IMREAD_RGB is not None else cv2.cvtColor(data, cv2.COLOR_BGR2RGB)
+        return data if IMREAD_RGB is not None else cv2.cvtColor(data, cv2.COLOR_BGR2RGB)
 
     def image_paths(self) -> set[str]:
         """Every image file the database refers to (frames, snapshots, odometry track), relative to the project."""

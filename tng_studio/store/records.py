@@ -228,19 +228,21 @@ FRAME_COLUMNS = (
 )  # fmt: skip
 
 
-def _pk(value: Any) -> int:
+def new_id(value: Any) -> int:
+    """The id SQLite gave an inserted row (a StoreError if it gave none)."""
     if value is None:
         raise StoreError("the database did not return the new row's id")
     return int(value)
 
 
-def _row(db: sqlite_utils.Database, table: str, row: Sequence[Any]) -> dict[str, Any]:
+def as_dict(db: sqlite_utils.Database, table: str, row: Sequence[Any]) -> dict[str, Any]:
+    """A ``SELECT *`` row of ``table`` as a dict by column name (the columns are read once per table)."""
     if table not in _COLUMNS:
         _COLUMNS[table] = [c.name for c in db.table(table).columns]
     return dict(zip(_COLUMNS[table], row, strict=True))
 
 
-def _job(d: dict[str, Any]) -> Job:
+def to_job(d: dict[str, Any]) -> Job:
     return Job(
         d["id"],
         d["kind"],
@@ -259,7 +261,7 @@ def _job(d: dict[str, Any]) -> Job:
     )
 
 
-def _model(d: dict[str, Any]) -> ModelRecord:
+def to_model(d: dict[str, Any]) -> ModelRecord:
     return ModelRecord(
         d["id"],
         d["kind"],
@@ -273,12 +275,12 @@ def _model(d: dict[str, Any]) -> ModelRecord:
     )
 
 
-def _trajectory(d: dict[str, Any]) -> Trajectory:
+def to_trajectory(d: dict[str, Any]) -> Trajectory:
     display = (d["display_x"], d["display_y"]) if d["display_x"] is not None else None
     return Trajectory(d["id"], d["name"], d["color"], d["world"], d["route"], d["notes"] or "", display, d["created"] or 0.0)
 
 
-def _pass(d: dict[str, Any]) -> Pass:
+def to_pass(d: dict[str, Any]) -> Pass:
     return Pass(
         d["id"],
         d["trajectory_id"],
@@ -296,11 +298,11 @@ def _pass(d: dict[str, Any]) -> Pass:
     )
 
 
-def _frame(d: dict[str, Any]) -> Frame:
+def to_frame(d: dict[str, Any]) -> Frame:
     return Frame(**d)
 
 
-def _edge(d: dict[str, Any], travel: dict[int, float]) -> Edge:
+def to_edge(d: dict[str, Any], travel: dict[int, float]) -> Edge:
     """An edge's weight is the one set on it, else the expected odometry travel on its source
     before leaving it: half the mean length of the source's complete passes (a closed route can be
     entered anywhere); at least 1 m."""

@@ -11,20 +11,9 @@ import numpy as np
 
 from tng_studio import checks
 from tng_studio.errors import StoreError
-from tng_studio.store.files import (
-    _check_rgb,
-)
+from tng_studio.store.files import check_rgb
 from tng_studio.store.graph import GraphEdges
-from tng_studio.store.records import (
-    Frame,
-    MarkChange,
-    Snapshot,
-    SnapshotImage,
-    SnapshotKind,
-    Trajectory,
-    _pk,
-    _row,
-)
+from tng_studio.store.records import Frame, MarkChange, Snapshot, SnapshotImage, SnapshotKind, Trajectory, as_dict, new_id
 
 
 class Snapshots(GraphEdges):
@@ -159,7 +148,7 @@ class Snapshots(GraphEdges):
         checks.text(label, "snapshot label")
         checks.text(marked_by, "snapshot marked_by")
         for k, (img, _) in enumerate(images):
-            _check_rgb(img, f"snapshot image {k}")
+            check_rgb(img, f"snapshot image {k}")
         ids = sorted({f.id for f in frames})
         if ids:
             found = self.db.execute(f"SELECT COUNT(*) FROM frames WHERE id IN ({', '.join('?' * len(ids))})", ids).fetchone()[0]
@@ -194,7 +183,7 @@ class Snapshots(GraphEdges):
             "VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
             [kind, edge_id, trajectory_id, pass_id, at_m, marked_by, label, time.time()],
         )
-        sid = _pk(cur.lastrowid)
+        sid = new_id(cur.lastrowid)
         rows: list[tuple[Any, ...]] = [(sid, f.image, f.id, f.gt_x, f.gt_y, f.gt_theta) for f in frames]
         for k, (img, gt) in enumerate(images):
             rel = f"snapshots/{sid:06d}-{k}.jpg"
@@ -210,7 +199,7 @@ class Snapshots(GraphEdges):
         row = self.db.execute("SELECT * FROM snapshots WHERE id = ?", [snapshot_id]).fetchone()
         if row is None:
             raise StoreError(f"snapshot {snapshot_id}: not in project {self.name!r}")
-        d = _row(self.db, "snapshots", row)
+        d = as_dict(self.db, "snapshots", row)
         imgs = [
             SnapshotImage(id=r[0], image=r[1], frame_id=r[2], gt_x=r[3], gt_y=r[4], gt_theta=r[5])
             for r in self.db.execute(
