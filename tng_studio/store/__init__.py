@@ -1,4 +1,4 @@
-"""The project store: the one module that owns a project's SQLite database.
+"""The project store: the one package that owns a project's SQLite database.
 
 A project is a folder ``projects/<name>/`` holding ``project.db`` (SQLite through sqlite-utils,
 WAL mode, a schema version in ``PRAGMA user_version`` with forward migrations), camera images as
