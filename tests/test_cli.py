@@ -90,3 +90,13 @@ def test_record_refuses_bad_project_names_and_unknown_routes(tmp_path: Path) -> 
     assert out.returncode == 2 and "no route 'T9'; its routes are: T1, T2, T3, T4, T5" in out.stderr
     out = run("project", "show", "missing", projects=tmp_path)
     assert out.returncode == 2 and "no such project folder" in out.stderr
+
+
+def test_bench_recovery_says_what_it_needs_before_it_measures(tmp_path: Path) -> None:
+    with ProjectStore.create(tmp_path / "fresh", world="loops") as store:
+        store.add_trajectory("L1", world="loops", route="L1")
+    out = run("bench", "recovery", "--project", "fresh", projects=tmp_path)
+    assert out.returncode == 2 and "no trajectory has a regression controller" in out.stderr, out.stderr
+    assert "tng-studio train --project fresh --kind regression" in out.stderr
+    out = run("bench", "recovery", "--project", "fresh", "--trajectory", "X9", projects=tmp_path)
+    assert out.returncode == 2 and "--trajectory X9: not all are trajectories of 'fresh' (known: L1)" in out.stderr, out.stderr

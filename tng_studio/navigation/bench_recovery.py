@@ -19,7 +19,7 @@ import json
 import math
 import time
 from dataclasses import asdict, dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -27,8 +27,9 @@ from sim.expert import Expert
 from sim.geometry import Polyline, wrap_angle
 from sim.sim import Sim, SimConfig
 from sim.world import Pose2D, Route, load_world
-from tng_studio.learning.controllers import Controller, load_controller
-from tng_studio.navigation.episode import LAP_START_CLEARANCE_M, on_straight
+
+if TYPE_CHECKING:
+    from tng_studio.learning.controllers import Controller
 
 # (sideways metres, degrees turned): what a small slip, a turn at a crossing that ends off the
 # lane, and a hand-back at the safety driver's limit (0.5 m, 45°) leave a controller with.
@@ -57,6 +58,8 @@ class Trial:
 
 
 def _start(sim: Sim, line: Polyline, rng: np.random.Generator, lateral: float, yaw: float) -> tuple[float, Pose2D] | None:
+    from tng_studio.navigation.episode import LAP_START_CLEARANCE_M, on_straight  # as a Table 1 lap starts
+
     for _ in range(80):
         s = float(rng.uniform(0.0, line.length - (0.0 if line.closed else DRIVE_M + 1.0)))
         if not on_straight(line, s) or not on_straight(line, s + 1.0):
@@ -136,22 +139,28 @@ def run_recovery(store: Any, trajectories: list[str] | None, starts: int, seed: 
     """``starts`` trials per level of :data:`LEVELS` for each trajectory's newest ``controller_kind``
     controller (every trajectory with one when ``trajectories`` is None), in the project's world."""
     from tng_studio.errors import TngError
-    from tng_studio.learning.encoder import load_encoder
 
     world = load_world(store.world)
-    encoder = load_encoder()
-    size = (int(encoder.input_size[0]), int(encoder.input_size[1]))
     chosen = [t for t in store.trajectories() if trajectories is None or t.name in trajectories]
     if trajectories is not None and len(chosen) != len(set(trajectories)):
         known = ", ".join(t.name for t in store.trajectories())
         raise TngError(f"--trajectory {', '.join(trajectories)}: not all are trajectories of {store.name!r} (known: {known})")
+    trained = [t for t in chosen if t.route and any(m.trajectory_id == t.id for m in store.models(controller_kind))]
+    if not trained:
+        raise TngError(
+            f"{store.name!r}: no trajectory{' of those named' if trajectories else ''} has a {controller_kind} controller and a "
+            f"simulator route to start it on; tng-studio train --project {store.name} --kind {controller_kind}"
+        )
+    from tng_studio.learning.controllers import load_controller  # torch: only once there is something to measure
+    from tng_studio.learning.encoder import load_encoder
+
+    encoder = load_encoder()
+    size = (int(encoder.input_size[0]), int(encoder.input_size[1]))
     trials: list[Trial] = []
     with Sim(world, SimConfig()) as sim:
         sim.reset(seed)
-        for t in chosen:
+        for t in trained:
             records = [m for m in store.models(controller_kind) if m.trajectory_id == t.id]
-            if not records or not t.route:
-                continue
             controller = load_controller(store, records[-1], encoder.id, size)
             route = world.route(t.route)
             line = Polyline.of(route.waypoints, route.closed)
