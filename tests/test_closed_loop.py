@@ -18,7 +18,7 @@ def test_regression_controller_drives_a_lap_of_L1_closed_loop(taught_loops: tupl
         held = model.metrics["held_out"]
         assert held["w_mae_rad_s"] < 0.2 and held["v_mae_m_s"] < 0.15, held
         # The simulator's offset views (rendered off the route, labelled by the expert) joined training.
-        from tng_studio.learning.sim_views import load_views
+        from tng_studio.learning.features import load_views
 
         views = [load_views(store, model.encoder or "", p.id) for p in store.passes("L1")[:2]]
         assert all(v is not None and len(v.frame_ids) > 100 for v in views)

@@ -231,6 +231,35 @@ def load_pass_features(store: ProjectStore, encoder_id: str, pass_id: int) -> Pa
         )
 
 
+# ---- the simulator's offset views (written by sim_views, read by the training sets) ----------
+
+
+@dataclass(frozen=True)
+class PassViews:
+    pass_id: int
+    frame_ids: np.ndarray
+    pooled: np.ndarray  # (N, D)
+    columns: np.ndarray  # (N, C) column features (encoder.column_features)
+    v: np.ndarray  # expert labels at the offset poses
+    w: np.ndarray
+
+
+def views_path(store: ProjectStore, encoder_id: str, pass_id: int) -> Path:
+    """Where a pass's simulator views (:mod:`~tng_studio.learning.sim_views` renders them) are cached."""
+    return cache_dir(store, encoder_id) / f"pass-{pass_id}.views.npz"
+
+
+def load_views(store: ProjectStore, encoder_id: str, pass_id: int) -> PassViews | None:
+    """The pass's offset views, or None when it has none (not a simulator pass, or not cached)."""
+    path = views_path(store, encoder_id, pass_id)
+    if not path.exists():
+        return None
+    with np.load(path) as d:
+        if "columns" not in d:
+            return None  # made before column features: rebuilt by the next training
+        return PassViews(pass_id, d["frame_ids"], d["pooled"], d["columns"], d["v"], d["w"])
+
+
 # ---- training sets --------------------------------------------------------------------------
 
 
@@ -265,8 +294,6 @@ def regression_data(
     with ``augment``, the simulator's offset views of :mod:`~tng_studio.learning.sim_views` when
     cached). Frames where the operator's command was zero (``PAUSE_EPS``) are left out: pauses, not
     driving."""
-    from tng_studio.learning.sim_views import load_views
-
     xs, ys = [], []
     for p in passes:
         feats = load_pass_features(store, encoder_id, p.id)
@@ -293,8 +320,6 @@ def regression_data(
 def classifier_data(
     store: ProjectStore, encoder_id: str, passes_by_class: Sequence[Sequence[Pass]], augment: bool = True
 ) -> tuple[np.ndarray, np.ndarray]:
-    from tng_studio.learning.sim_views import load_views
-
     xs, ys = [], []
     for label, passes in enumerate(passes_by_class):
         for p in passes:

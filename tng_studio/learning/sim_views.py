@@ -36,6 +36,7 @@ from tng_studio.learning.features import (
     frames_signature,
     pooled_and_columns,
     save_atomically,
+    views_path,
 )
 from tng_studio.store import Frame, Pass, ProjectStore
 
@@ -156,20 +157,6 @@ def render_views(
             s.close()
 
 
-@dataclass(frozen=True)
-class PassViews:
-    pass_id: int
-    frame_ids: np.ndarray
-    pooled: np.ndarray  # (N, D)
-    columns: np.ndarray  # (N, C) column features (encoder.column_features)
-    v: np.ndarray  # expert labels at the offset poses
-    w: np.ndarray
-
-
-def _views_path(store: ProjectStore, encoder_id: str, pass_id: int) -> Path:
-    return cache_dir(store, encoder_id) / f"pass-{pass_id}.views.npz"
-
-
 def cache_views(
     store: ProjectStore,
     encoder: PooledEncoder,
@@ -181,7 +168,7 @@ def cache_views(
     up-to-date file."""
     started, images, cached = time.perf_counter(), 0, 0
     cache_dir(store, encoder.id).mkdir(parents=True, exist_ok=True)
-    todo = stale_views(store, passes, lambda p: _views_path(store, encoder.id, p.id), VERSION)
+    todo = stale_views(store, passes, lambda p: views_path(store, encoder.id, p.id), VERSION)
     levels = ((LATERAL_M, YAW_DEG), (WIDE_LATERAL_M, WIDE_YAW_DEG))
     for task, views in render_views(
         store, todo, lambda im: pooled_and_columns(encoder, im), seed, batch=64, progress=progress, levels=levels
@@ -202,14 +189,3 @@ def cache_views(
         )
         cached += 1
     return CacheStats(len(passes), cached, images, time.perf_counter() - started)
-
-
-def load_views(store: ProjectStore, encoder_id: str, pass_id: int) -> PassViews | None:
-    """The pass's offset views, or None when it has none (not a simulator pass, or not cached)."""
-    path = _views_path(store, encoder_id, pass_id)
-    if not path.exists():
-        return None
-    with np.load(path) as d:
-        if "columns" not in d:
-            return None  # made before column features: rebuilt by the next training
-        return PassViews(pass_id, d["frame_ids"], d["pooled"], d["columns"], d["v"], d["w"])
