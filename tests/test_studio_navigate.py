@@ -214,7 +214,7 @@ def test_a_robot_pushed_against_a_wall_under_navigation_says_it_is_stuck(ui: Stu
     finally:
         controllers["L1"] = taught
     took = session.total_s - carried
-    ui.page.locator("#tng-nav-stuck", has_text="take over").wait_for()
+    ui.page.locator("#tng-nav-stuck", has_text="press a drive key (U I O J K L ,").wait_for()  # the studio's keys
     text = ui.page.locator("#tng-nav-say").inner_text()
     print(f"stuck after {took:.1f} s of navigation against the wall: {text}")
     assert took <= 10.0, f"it took {took:.1f} s to notice"

@@ -45,6 +45,7 @@ from tng_studio.studio.graph_panel import MARKER_Z
 from tng_studio.studio.image_header import image_header
 from tng_studio.studio.scene import hex_rgb
 from tng_studio.studio.server import Studio, guarded, notify
+from tng_studio.studio.teach_panel import DRIVE_KEYS
 from tng_studio.studio.uploads import UploadLimit
 
 log = logging.getLogger(__name__)
@@ -452,7 +453,8 @@ def status_html(snap: NavSnapshot | None, goal_title: str, preparing: str, model
     if state == "stuck" and not snap.outcome and not snap.taken_over:
         parts.append(
             '<div class="say" id="tng-nav-stuck" style="color:#c92a2a;font-weight:600">The robot is stuck and has stopped: '
-            "press a drive key (W A S D or the arrows) to take over, drive it clear, then press Hand back.</div>"
+            f"press a drive key ({html.escape(' '.join(k.key for k in DRIVE_KEYS))}, or the Teach tab's Drive buttons) "
+            "to take over, drive it clear, then press Hand back.</div>"
         )
     parts.append(pa)
     if e is not None and e.estimate:
