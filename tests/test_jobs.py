@@ -95,7 +95,8 @@ def test_regression_and_classifier_jobs_publish_models_with_metadata(small_proje
         assert meta["trajectory_names"] == ["T1"] and meta["input_size"] == [120, 160]
         assert meta["metrics"]["held_out"]["frames"] == 120 and len(meta["data_hash"]) == 16
         head = load_regression(store, model, meta["encoder"], (120, 160))
-        assert head.predict(__import__("numpy").zeros((1, 1280), "float32")).shape == (1, 2)
+        assert meta["input"] == "columns"  # the c5 map's 5 columns of 320 channels (encoder.column_features)
+        assert head.predict(__import__("numpy").zeros((1, 320 * 5), "float32")).shape == (1, 2)
         with pytest.raises(ModelError, match="the studio runs 'other'; retrain it"):
             load_regression(store, model, "other", (120, 160))
         with pytest.raises(ModelError, match=r"expects input \[120, 160\], the camera gives \[240, 320\]"):
