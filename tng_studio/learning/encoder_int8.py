@@ -95,9 +95,10 @@ def check_path(int8_path: Path) -> Path:
     return int8_path.with_suffix(".check.json")
 
 
-def calibration_features_path(fp32_path: Path) -> Path:
-    """The float32 encoder's pooled features of :func:`calibration_images` (the heads' check inputs)."""
-    return fp32_path.with_name(f"{fp32_path.stem}-calibration-pooled.npy")
+def calibration_features_path(fp32_path: Path, kind: str = "pooled") -> Path:
+    """The float32 encoder's ``kind`` features (pooled or columns) of :func:`calibration_images`
+    (the heads' check inputs)."""
+    return fp32_path.with_name(f"{fp32_path.stem}-calibration-{kind}.npy")
 
 
 def check_int8(fp32_path: Path, int8_path: Path, input_size: tuple[int, int], x: np.ndarray | None = None) -> Agreement:
@@ -169,9 +170,7 @@ def calibration_features(cache_dir: Path | None = None, kind: str = "pooled") ->
     if kind not in ("pooled", "columns"):
         raise ValueError(f"calibration features {kind!r}: expected 'pooled' or 'columns'")
     folder = cache_dir if cache_dir is not None else default_cache_dir()
-    path = calibration_features_path(onnx_cache_path(folder, default_weights_path(), DEFAULT_INPUT_SIZE))
-    if kind == "columns":
-        path = path.with_name(path.name.replace("-calibration-pooled", "-calibration-columns"))
+    path = calibration_features_path(onnx_cache_path(folder, default_weights_path(), DEFAULT_INPUT_SIZE), kind)
     try:
         return np.asarray(np.load(path), np.float32)
     except (OSError, ValueError):
