@@ -50,7 +50,9 @@ def test_bench_step_times_a_vertex_on_its_recorded_frames(taught_loops: tuple[Pa
     result = bench("bench_step", "--project", name, "--trajectory", "L1", "-n", "60", projects=projects)
     assert result["active_vertex"] == "L1" and result["out_edges"] == 0 and result["frames"] == 60
     assert result["encoder"] == load_encoder().id  # the default: int8 where its graph follows float32 on this CPU
-    assert 0 < result["encoder_ms"] <= result["step_p50_ms"] <= result["step_p95_ms"]
+    # Times are figures, not assertions: the step is the encoder pass plus a head's worth of work, so
+    # on a busy machine the two medians can come out in either order (seen with two busy processes).
+    assert result["encoder_ms"] > 0 and 0 < result["step_p50_ms"] <= result["step_p95_ms"]
     assert result["controller_ms"] > 0 and result["classifier_ms"] > 0
     assert result["keypoint_frames"] == 0.0  # no out-edge: no recogniser to check
 
