@@ -145,7 +145,8 @@ def run_recovery(store: Any, trajectories: list[str] | None, starts: int, seed: 
     if trajectories is not None and len(chosen) != len(set(trajectories)):
         known = ", ".join(t.name for t in store.trajectories())
         raise TngError(f"--trajectory {', '.join(trajectories)}: not all are trajectories of {store.name!r} (known: {known})")
-    trained = [t for t in chosen if t.route and any(m.trajectory_id == t.id for m in store.models(controller_kind))]
+    newest = {m.trajectory_id: m for m in store.models(controller_kind)}  # oldest first: the last one stays
+    trained = [t for t in chosen if t.route and t.id in newest]
     if not trained:
         raise TngError(
             f"{store.name!r}: no trajectory{' of those named' if trajectories else ''} has a {controller_kind} controller and a "
@@ -160,8 +161,7 @@ def run_recovery(store: Any, trajectories: list[str] | None, starts: int, seed: 
     with Sim(world, SimConfig()) as sim:
         sim.reset(seed)
         for t in trained:
-            records = [m for m in store.models(controller_kind) if m.trajectory_id == t.id]
-            controller = load_controller(store, records[-1], encoder.id, size)
+            controller = load_controller(store, newest[t.id], encoder.id, size)
             route = world.route(t.route)
             line = Polyline.of(route.waypoints, route.closed)
             rng = np.random.default_rng([seed, t.id])
