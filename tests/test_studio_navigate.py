@@ -20,7 +20,7 @@ import pytest
 from studio_page import ARTIFACTS, StudioPage, open_page, running_studio, wait_for
 
 from sim.geometry import Polyline
-from sim.sim import Command
+from sim.sim import STOP, Command
 from sim.world import Pose2D
 from tng_studio.errors import UsageError
 from tng_studio.studio import Studio
@@ -42,6 +42,17 @@ def studio(taught_loops: tuple[Path, str]) -> Iterator[Studio]:
 def ui(chromium, studio: Studio) -> Iterator[StudioPage]:  # type: ignore[no-untyped-def]
     with open_page(chromium, studio, "Navigate") as page:
         yield page
+
+
+@pytest.fixture(autouse=True)
+def no_trip_left_running(studio: Studio) -> Iterator[None]:
+    """Each test starts with the robot not navigating: a test that failed mid-trip must not make
+    the next one fail for a trip it did not start."""
+    yield
+    panel = studio.panels["Navigate"]
+    if studio.loop.autopilot is not None:
+        panel._end("stopped after the test", quiet=True)  # type: ignore[attr-defined]
+        wait_for(lambda: studio.loop.autopilot is None, 10, "the trip to end")
 
 
 def test_click_a_frame_of_l1_and_the_robot_gets_there_with_a_take_over(ui: StudioPage, studio: Studio) -> None:
@@ -219,7 +230,9 @@ def test_a_robot_pushed_against_a_wall_under_navigation_says_it_is_stuck(ui: Stu
     print(f"stuck after {took:.1f} s of navigation against the wall: {text}")
     assert took <= 10.0, f"it took {took:.1f} s to notice"
     assert text.startswith("stuck: commanded") and "take over" in text, text
-    assert studio.loop.state.command.v == pytest.approx(0.0, abs=0.01), "a stuck robot stands"
+    assert studio.loop.state.target == STOP, "a stuck robot is asked to stand"
+    # The applied command is after the acceleration limits: it reaches zero a step or two later.
+    wait_for(lambda: abs(studio.loop.state.command.v) < 0.01, 10, "the stuck robot to stand")
     ui.camera().scroll_into_view_if_needed()
     ui.screenshot("10b-navigate-stuck")
     ui.click("Stop navigating")
