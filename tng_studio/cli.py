@@ -13,6 +13,7 @@ from typing import Any
 
 from sim.errors import SimError
 from tng_studio.errors import TngError, UsageError
+from tng_studio.ray_cluster import add_ray_option
 
 
 def _demo(args: argparse.Namespace) -> int:
@@ -313,9 +314,10 @@ TRAIN_KINDS = ("regression", "detection", "classifier", "recogniser")
 
 
 def _train(args: argparse.Namespace) -> int:
-    from tng_studio.job_kinds import StudioJobRunner as JobRunner
+    from tng_studio.job_kinds import studio_runner
     from tng_studio.progress import progress_bar
     from tng_studio.projects import open_project, project_path
+    from tng_studio.ray_cluster import ray_address
     from tng_studio.training_plan import navigation_plan
 
     def controller_job(kind: str, name: str) -> tuple[str, dict[str, object]]:
@@ -350,11 +352,14 @@ def _train(args: argparse.Namespace) -> int:
         plan += [("classifier", {"backend": args.backend})] if "classifier" in kinds else []
         plan += [controller_job(k, n) for n in names for k in kinds if k in ("regression", "detection")]
         plan += [("recogniser", {"backend": args.backend})] if "recogniser" in kinds else []
-    runner = JobRunner(project_path(args.project))
+    ray = ray_address(args.ray)
+    runner = studio_runner(project_path(args.project), ray)
     failed = 0
     try:
-        for kind, params in plan:
-            job_id = runner.submit(kind, params)
+        # On a cluster every job is queued at once (they run side by side); here one after another.
+        queued = [runner.submit(kind, params) for kind, params in plan] if ray else []
+        for k, (kind, params) in enumerate(plan):
+            job_id = queued[k] if ray else runner.submit(kind, params)
             label = f"{kind} {params.get('trajectory', '')}".strip()
             with progress_bar(100, f"job {job_id} {label}", bar_format="{desc}: {percentage:3.0f}%|{bar}| {elapsed} {postfix}") as bar:
 
@@ -368,8 +373,7 @@ def _train(args: argparse.Namespace) -> int:
                 failed += 1
                 print(f"  job {job_id} {job.status}: {job.error or ''} (log: {job.log})")
     except KeyboardInterrupt:
-        for running in runner.running():
-            runner.cancel(running)
+        runner.cancel_all()
         raise
     finally:
         runner.close()
@@ -436,6 +440,7 @@ def _drive(args: argparse.Namespace) -> int:
 def _serve(args: argparse.Namespace) -> int:
     import os
 
+    from tng_studio.ray_cluster import ray_address
     from tng_studio.studio import Studio, StudioConfig, host_warning
     from tng_studio.studio.access import TOKEN_ENV, checked_token
     from tng_studio.studio.server import DEMO_PROJECT
@@ -457,6 +462,7 @@ def _serve(args: argparse.Namespace) -> int:
         build_demo=demo,
         token=token,
         allow_hosts=tuple(args.allow_host or ()),
+        ray=ray_address(args.ray),
     )
     studio = Studio.start(config)
     try:
@@ -609,6 +615,7 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--trajectory", help="only this trajectory's controller")
     tr.add_argument("--backend", default="auto", choices=["auto", "onnx", "torch"], help="encoder runtime")
     tr.add_argument("--dagger", type=int, default=0, help="DAgger iterations for the controllers (simulator worlds)")
+    add_ray_option(tr)
     tr.set_defaults(func=_train)
     dr = sub.add_parser("drive", help="drive one lap closed-loop with a trajectory's trained controller (no intervention)")
     dr.add_argument("--project", required=True)
@@ -645,6 +652,7 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="NAME",
         help="a further name the studio may be reached by (the Host header; e.g. a DNS alias of this machine); repeat for several",
     )
+    add_ray_option(sv)
     sv.set_defaults(func=_serve)
 
     from tng_studio.navigation.commands import add_parsers as add_navigation

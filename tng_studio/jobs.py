@@ -6,8 +6,10 @@ for live plots, writes a log file under ``runs/jobs/``, and checks for cancellat
 progress report; a job that does not stop within ``CANCEL_GRACE_S`` is killed.
 
 The interface is small on purpose — :meth:`JobRunner.submit`, :meth:`~JobRunner.status`,
-:meth:`~JobRunner.cancel`, :meth:`~JobRunner.events` — so that an existing distributed engine (Ray,
-say) could run the same job functions when one machine is outgrown.
+:meth:`~JobRunner.cancel`, :meth:`~JobRunner.events` — so that a distributed engine runs the same job
+functions when one machine is outgrown (:mod:`tng_studio.jobs_ray`, on Ray). A job changes the
+project only through its context (:meth:`JobContext.commit`, :meth:`JobContext.recorder`), so that
+on another machine its writes can be handed to the one process that writes the database.
 """
 
 from __future__ import annotations
@@ -22,13 +24,14 @@ from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from multiprocessing.process import BaseProcess
 from pathlib import Path
-from typing import Any, TextIO
+from typing import Any, Literal, TextIO, TypeVar
 
 from tng_studio.errors import TngError
 from tng_studio.store import Job, JobEvent, ProjectStore, pid_alive, remove_stale_temps
 
 CANCEL_GRACE_S = 1.5
 TERMINAL = ("done", "failed", "cancelled")
+T = TypeVar("T")
 
 
 class JobCancelled(TngError):
@@ -64,16 +67,37 @@ class JobContext:
         now = time.monotonic()
         if force or now - self._last_event >= 0.1 or fraction >= 1.0:
             self._last_event = now
-            self.store.add_job_event(self.job.id, float(min(max(fraction, 0.0), 1.0)), epoch, loss, message)
+            self._record_event(float(min(max(fraction, 0.0), 1.0)), epoch, loss, message)
             if message:
                 self.log(message)
         self.check_cancelled()
+
+    def _record_event(self, fraction: float, epoch: int | None, loss: float | None, message: str) -> None:
+        self.store.add_job_event(self.job.id, fraction, epoch, loss, message)
 
     def check_cancelled(self) -> None:
         if os.getppid() != self._parent:
             raise JobInterrupted(f"interrupted: the program that started job {self.job.id} (pid {self._parent}) stopped; start it again")
         if self.store.job(self.job.id).status == "cancelling":
             raise JobCancelled(f"job {self.job.id} cancelled")
+
+    def commit(self, write: Callable[..., T], *args: Any) -> T:
+        """``write(store, *args)`` run by the process that writes the project, and its result: how a
+        job changes the project (publishing a model, adding what it recorded). A job process here
+        writes itself; a job on another machine hands the write to its head, after which
+        :attr:`store` shows it (the database has one writer)."""
+        return write(self.store, *args)
+
+    @contextlib.contextmanager
+    def recorder(self) -> Iterator[ProjectStore]:
+        """The store to record passes into: here the project's own. A job on another machine records
+        into a private copy, handed to the writer when the block ends; :meth:`kept_pass` then gives a
+        recorded pass's id in the project."""
+        yield self.store
+
+    def kept_pass(self, pass_id: int) -> int:
+        """The project's id of a pass recorded in :meth:`recorder` (here the same id)."""
+        return pass_id
 
 
 JobFunction = Callable[[JobContext], int | None]  # returns the published model id, if any
@@ -83,39 +107,59 @@ def _unknown_kind(kind: str, kinds: Mapping[str, JobFunction]) -> TngError:
     return TngError(f"job kind {kind!r}: unknown; known kinds: {', '.join(sorted(kinds))}")
 
 
+@dataclass(frozen=True)
+class JobOutcome:
+    """How a job's function ended: done (with the model it published, if any), failed (why) or cancelled."""
+
+    status: Literal["done", "failed", "cancelled"]
+    model_id: int | None = None
+    error: str | None = None
+
+
+def call_job(ctx: JobContext, kinds: Mapping[str, JobFunction], where: str = "") -> JobOutcome:
+    """Run the job's function with ``ctx``; its outcome, never its exception (a failure's traceback
+    goes to the job's log, whose first line names the job, and ``where`` it runs if given)."""
+    ctx.log(f"job {ctx.job.id}: {ctx.job.kind} {ctx.job.params}" + (f" on {where}" if where else ""))
+    try:
+        fn = kinds.get(ctx.job.kind)
+        if fn is None:
+            raise _unknown_kind(ctx.job.kind, kinds)
+        return JobOutcome("done", fn(ctx))
+    except JobCancelled:
+        ctx.log("cancelled")
+        return JobOutcome("cancelled")
+    except Exception as exc:
+        ctx.log(traceback.format_exc())
+        return JobOutcome("failed", error=f"{type(exc).__name__}: {exc}")
+
+
+def log_path(job_id: int) -> str:
+    """A job's log file, relative to the project folder."""
+    return f"runs/jobs/job-{job_id}.log"
+
+
 def run_job(project_root: str, job_id: int, kinds: Mapping[str, JobFunction]) -> None:
-    """The body of a job process (also callable in-process, e.g. by another engine).
+    """The body of a job process (also callable in-process).
 
     ``kinds`` maps a job's kind to its function; module-level functions, so that a spawned process
     receives them by name and imports their modules itself."""
     with ProjectStore.open(project_root) as store:
-        job = store.job(job_id)
         if not store.set_job_status_if(job_id, ["queued"], "running", started=time.time(), pid=os.getpid()):
             return
-        logs = store.root / "runs" / "jobs"
-        logs.mkdir(parents=True, exist_ok=True)
-        rel = f"runs/jobs/job-{job_id}.log"
+        (store.root / "runs" / "jobs").mkdir(parents=True, exist_ok=True)
+        rel = log_path(job_id)
         store.update_job(job_id, log=rel)
         with open(store.root / rel, "a", encoding="utf-8") as log_file:
             ctx = JobContext(store, store.job(job_id), log_file)
-            ctx.log(f"job {job_id}: {job.kind} {job.params}")
-            try:
-                fn = kinds.get(job.kind)
-                if fn is None:
-                    raise _unknown_kind(job.kind, kinds)
-                model_id = fn(ctx)
-            except JobCancelled:
-                ctx.log("cancelled")
+            outcome = call_job(ctx, kinds)
+            if outcome.status == "cancelled":
                 store.set_job_status_if(job_id, ["running", "cancelling"], "cancelled", ended=time.time())
                 return
-            except Exception as exc:
-                ctx.log(traceback.format_exc())
-                store.set_job_status_if(
-                    job_id, ["running", "cancelling"], "failed", ended=time.time(), error=f"{type(exc).__name__}: {exc}"
-                )
+            if outcome.status == "failed":
+                store.set_job_status_if(job_id, ["running", "cancelling"], "failed", ended=time.time(), error=outcome.error)
                 return
             ctx.progress(1.0, message="done", force=True)
-            store.set_job_status_if(job_id, ["running", "cancelling"], "done", ended=time.time(), model_id=model_id)
+            store.set_job_status_if(job_id, ["running", "cancelling"], "done", ended=time.time(), model_id=outcome.model_id)
 
 
 class JobRunner:
@@ -178,6 +222,10 @@ class JobRunner:
                 ended=time.time(),
                 error=f"interrupted: {who} stopped before it finished (the program that started it quit or was killed); start it again",
             )
+
+    def _runs_here(self, job: Job) -> bool:
+        """Whether a job runs as a process of this machine (another engine runs the rest)."""
+        return True
 
     def running(self) -> list[int]:
         """Ids of the jobs whose processes this runner started and are still being watched."""
@@ -244,7 +292,7 @@ class JobRunner:
                     del self._procs[job_id]
                     self._cancel_at.pop(job_id, None)
             free = self.max_parallel - len(self._procs)
-            mine = [job for job in store.jobs("queued") if job.id in self._submitted]
+            mine = [job for job in store.jobs("queued") if job.id in self._submitted and self._runs_here(job)]
             for job in mine[: max(free, 0)]:
                 proc = self._ctx.Process(target=run_job, args=(str(self.root), job.id, self.kinds), daemon=True)
                 proc.start()

@@ -67,8 +67,9 @@ def collect(ctx: JobContext, trajectory: str, model_id: int, settings: DaggerSet
     # Seeded by how many DAgger passes the trajectory has, so a second DAgger job does not replay the first's.
     seed = 100 + sum(p.driver == "dagger" for p in store.passes(t.name, include_discarded=True))
     rng = np.random.default_rng(900 + seed)
-    with Sim(world) as sim:
-        service = TeachingService(store, sim)
+    # The pass is recorded where the job may record (elsewhere than the project on another machine).
+    with Sim(world) as sim, ctx.recorder() as recorder:
+        service = TeachingService(recorder, sim)
         service.last_observation = sim.reset(seed, route.name)
         episode = dagger_episode(
             service,
@@ -85,7 +86,7 @@ def collect(ctx: JobContext, trajectory: str, model_id: int, settings: DaggerSet
     for reason in episode.discarded:
         ctx.log(reason)
     if episode.pass_id is not None:
-        stored, expected = store.get_pass(episode.pass_id), route_length(store, t)
+        stored, expected = store.get_pass(ctx.kept_pass(episode.pass_id)), route_length(store, t)
         problem = pass_length_problem(stored.distance, expected)
         if problem and expected:
             ctx.log(f"{t.name} pass {stored.number} (pass {stored.id}): {problem} ({expected[1]}); `tng-studio project check` lists it")

@@ -1,7 +1,8 @@
 """The training jobs: feature caching, regression controllers and the trajectory classifier.
 
 Each job function takes a :class:`~tng_studio.jobs.JobContext` (store, parameters, progress) and
-returns the id of the model it published. Offline metrics come from each trajectory's held-out
+returns the id of the model it published, through :meth:`~tng_studio.jobs.JobContext.commit` (the
+process that writes the project publishes it, wherever the job ran). Offline metrics come from each trajectory's held-out
 pass (its last complete pass), which training never sees.
 """
 
@@ -111,7 +112,7 @@ def job_regression(ctx: JobContext) -> int | None:
         "loss_history": history.loss,
     }
     payload = {"state_dict": model.state_dict(), "config": config_dict(cfg), "in_dim": int(x.shape[1])}
-    return publish(store, "regression", payload, meta, trajectory_id=t.id, job_id=ctx.job.id).id
+    return ctx.commit(publish, "regression", payload, meta, t.id, ctx.job.id).id
 
 
 def job_classifier(ctx: JobContext) -> int | None:
@@ -151,7 +152,7 @@ def job_classifier(ctx: JobContext) -> int | None:
         "loss_history": history.loss,
     }
     payload = {"state_dict": model.state_dict(), "config": config_dict(cfg), "classes": classes, "in_dim": int(x.shape[1])}
-    return publish(store, "classifier", payload, meta, job_id=ctx.job.id).id
+    return ctx.commit(publish, "classifier", payload, meta, None, ctx.job.id).id
 
 
 def job_dagger(ctx: JobContext) -> int | None:
@@ -418,7 +419,7 @@ def job_recogniser(ctx: JobContext) -> int | None:
         "data_hash": data_hash(store, [p for ps in split.train.values() for p in ps]),
         "metrics": metrics,
     }
-    return publish(store, "recogniser", {"entries": entries}, meta, job_id=ctx.job.id).id
+    return ctx.commit(publish, "recogniser", {"entries": entries}, meta, None, ctx.job.id).id
 
 
 def _places(locations: list[float], merge_m: float = AWAY_M) -> list[float]:

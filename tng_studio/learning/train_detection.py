@@ -146,7 +146,7 @@ def job_detection(ctx: JobContext) -> int | None:
         "cls_loss_history": history.cls_loss,
         "box_loss_history": history.box_loss,
     }
-    return publish(store, KIND, model_payload(detector), meta, trajectory_id=t.id, job_id=ctx.job.id).id
+    return ctx.commit(publish, KIND, model_payload(detector), meta, t.id, ctx.job.id).id
 
 
 def job_detection_dagger(ctx: JobContext) -> int | None:

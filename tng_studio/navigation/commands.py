@@ -10,6 +10,7 @@ from typing import Any
 import numpy as np
 
 from tng_studio.errors import UsageError
+from tng_studio.ray_cluster import add_ray_option
 
 
 def _place(text: str, what: str) -> tuple[str, float]:
@@ -163,8 +164,9 @@ def _experiment(args: argparse.Namespace) -> int:
     )
     from tng_studio.projects import open_project
 
+    episodes = _episode_runner(args)
     if args.worlds is not None:
-        return _experiment_worlds(args)
+        return _experiment_worlds(args, episodes)
     if args.projects is not None:
         raise UsageError("experiment: --projects pairs projects with --worlds; give --worlds too (e.g. --worlds office,ward,lab)")
     if args.project is None:
@@ -173,7 +175,8 @@ def _experiment(args: argparse.Namespace) -> int:
     with open_project(args.project) as store:
         if args.which == "navigation":
             pairs = _pairs(args.pairs) if args.pairs else navigation_pairs(store, args.quick)
-            folder, summary = run_navigation(store, NavigationExperiment(seed=args.seed, variation=args.variation, pairs=tuple(pairs)))
+            experiment = NavigationExperiment(seed=args.seed, variation=args.variation, pairs=tuple(pairs))
+            folder, summary = run_navigation(store, experiment, episodes=episodes)
             print(
                 f"navigation: {summary['success']}/{summary['episodes']} pairs reached the goal; mean PA {summary['mean_pa']} "
                 f"(paper {summary['paper']['mean_pa']}), worst {summary['worst_pa']} (paper {summary['paper']['worst_pa']}); "
@@ -192,7 +195,23 @@ def _experiment(args: argparse.Namespace) -> int:
     return 0
 
 
-def _experiment_worlds(args: argparse.Namespace) -> int:
+def _episode_runner(args: argparse.Namespace) -> Any:
+    """The navigation episodes' runner of ``--ray`` (None: here, one after another)."""
+    from tng_studio.ray_cluster import connect, ray_address
+
+    address = ray_address(args.ray)
+    if address is None:
+        return None
+    if args.which != "navigation":
+        print(f"experiment {args.which}: its laps run here, one after another (--ray runs navigation episodes in parallel)")
+        return None
+    from tng_studio.navigation.episodes_ray import RayEpisodes
+
+    print(f"episodes in parallel on the {connect(address).describe()}")
+    return RayEpisodes()
+
+
+def _experiment_worlds(args: argparse.Namespace, episodes: Any = None) -> int:
     from tng_studio.navigation.experiments import NavigationExperiment, run_navigation_worlds, world_projects, worlds_table
     from tng_studio.projects import projects_dir
 
@@ -208,7 +227,9 @@ def _experiment_worlds(args: argparse.Namespace) -> int:
     root = projects_dir()
     pairs = world_projects(args.worlds, args.projects, root)
     print("worlds: " + ", ".join(f"{world} (project {project})" for world, project in pairs))
-    folder, data = run_navigation_worlds(pairs, root, NavigationExperiment(seed=args.seed, variation=args.variation), args.quick)
+    folder, data = run_navigation_worlds(
+        pairs, root, NavigationExperiment(seed=args.seed, variation=args.variation), args.quick, episodes=episodes
+    )
     print("\n".join(worlds_table(data)))
     print(f"report: {folder / 'report.md'}")
     return 0
@@ -242,4 +263,5 @@ def add_experiment_parser(sub: Any) -> None:
     ex.add_argument("--controllers", default="regression,detection", help="controllers: comma-separated kinds")
     ex.add_argument("--variation", default="workday", help="navigation: the variation of the world (default workday)")
     ex.add_argument("--pairs", help="navigation: only these (source-target) pairs, e.g. T1-T3,T2-T2 (default: every ordered pair)")
+    add_ray_option(ex)
     ex.set_defaults(func=_experiment)

@@ -85,16 +85,39 @@ def navigation_pairs(store: ProjectStore, quick: bool) -> list[tuple[str, str]]:
     return pairs[:: max(len(pairs) // 3, 1)][:3] if quick else pairs
 
 
+# Runs episodes elsewhere (tng_studio.navigation.episodes_ray: on a Ray cluster): given the project,
+# the world, the controller kind, the episodes, their settings and a report(index, result) to call
+# as each ends, it returns the results in the episodes' order.
+EpisodeRunner = Callable[
+    [ProjectStore, World, str, Sequence[EpisodeSpec], EpisodeSettings, SafetySettings, Callable[[int, EpisodeResult], None]],
+    list[EpisodeResult],
+]
+
+
 def run_navigation(
     store: ProjectStore,
     experiment: NavigationExperiment,
     progress: Callable[[str], None] = print,
     settings: EpisodeSettings | None = None,
     safety: SafetySettings | None = None,
+    episodes: EpisodeRunner | None = None,
 ) -> tuple[Path, dict[str, Any]]:
-    """Table 2 on ``store``'s trained models. Returns the run folder and the summary."""
-    folder, summary, _ = _run_navigation(store, experiment, progress, settings, safety)
+    """Table 2 on ``store``'s trained models. Returns the run folder and the summary. The episodes
+    run one after another here, or with ``episodes`` (e.g. in parallel on a Ray cluster); they are
+    independent, so their results are the same either way (their wall-clock timings aside)."""
+    folder, summary, _ = _run_navigation(store, experiment, progress, settings, safety, episodes)
     return folder, summary
+
+
+def _episode_line(k: int, n: int, result: EpisodeResult) -> str:
+    src, dst = result.spec.start_route, result.spec.goal_route
+    return (
+        f"[{k + 1}/{n}] {src}->{dst}: {'ok' if result.success else 'FAILED'} PA {result.pa:.1f}, "
+        f"goal error {result.goal_error_m:.2f} m, {result.driven_m:.0f} m in {result.total_s:.0f} s "
+        f"(RTF {result.real_time_factor:.1f}, control loop {result.loop_real_time_factor:.1f}, "
+        f"goal placed in {result.goal_s:.1f} s); "
+        f"{result.reason}"
+    )
 
 
 def _run_navigation(
@@ -103,6 +126,7 @@ def _run_navigation(
     progress: Callable[[str], None],
     settings: EpisodeSettings | None,
     safety: SafetySettings | None,
+    runner: EpisodeRunner | None = None,
 ) -> tuple[Path, dict[str, Any], list[EpisodeResult]]:
     from sim.world import load_world
 
@@ -137,16 +161,16 @@ def _run_navigation(
             start_m = draw_place(sim, src, rng)
             goal_m = draw_place(sim, dst, rng, accept=recognisable)
             specs.append(EpisodeSpec(src, start_m, dst, goal_m, int(rng.integers(1 << 30))))
-        for k, spec in enumerate(specs):
-            src, dst = spec.start_route, spec.goal_route
-            result = run_episode(sim, models, spec, settings, safety)
-            episodes.append(result)
-            progress(
-                f"[{k + 1}/{len(pairs)}] {src}->{dst}: {'ok' if result.success else 'FAILED'} PA {result.pa:.1f}, "
-                f"goal error {result.goal_error_m:.2f} m, {result.driven_m:.0f} m in {result.total_s:.0f} s "
-                f"(RTF {result.real_time_factor:.1f}, control loop {result.loop_real_time_factor:.1f}, "
-                f"goal placed in {result.goal_s:.1f} s); "
-                f"{result.reason}"
+        if runner is None:
+            for k, spec in enumerate(specs):
+                result = run_episode(sim, models, spec, settings, safety)
+                episodes.append(result)
+                progress(_episode_line(k, len(specs), result))
+        else:
+            # Each episode starts from its own spec and seed (run_episode resets the simulator), so
+            # they may run in any order, anywhere.
+            episodes = runner(
+                store, world, experiment.controller, specs, settings, safety, lambda k, r: progress(_episode_line(k, len(specs), r))
             )
     folder = run_folder(store, "navigation", experiment.seed)
     summary = _navigation_summary(episodes)
@@ -330,6 +354,7 @@ def run_navigation_worlds(
     experiment: NavigationExperiment,
     quick: bool = False,
     progress: Callable[[str], None] = print,
+    episodes: EpisodeRunner | None = None,
 ) -> tuple[Path, dict[str, Any]]:
     """Table 2 on each (world, project) of ``pairs`` in turn (every ordered pair of each project's
     trajectories; three with ``quick``), each writing its own run folder in its project, then one
@@ -347,8 +372,8 @@ def run_navigation_worlds(
         with ProjectStore.open(root / project) as store:
             chosen = tuple(experiment.pairs) or tuple(navigation_pairs(store, quick))
             progress(f"== world {world}: project {project}, {len(chosen)} pairs")
-            folder, summary, episodes = _run_navigation(store, replace(experiment, pairs=chosen), progress, None, None)
-        worst = min(episodes, key=lambda e: e.pa) if episodes else None
+            folder, summary, results = _run_navigation(store, replace(experiment, pairs=chosen), progress, None, None, episodes)
+        worst = min(results, key=lambda e: e.pa) if results else None
         runs.append(
             {
                 "world": world,
@@ -358,7 +383,7 @@ def run_navigation_worlds(
                 "worst_pair": f"{worst.spec.start_route}->{worst.spec.goal_route}" if worst else None,
             }
         )
-        pooled += [(world, e) for e in episodes]
+        pooled += [(world, e) for e in results]
     overall = _navigation_summary([e for _, e in pooled])
     worst_all = min(pooled, key=lambda we: we[1].pa) if pooled else None
     overall["worst_pair"] = f"{worst_all[0]} {worst_all[1].spec.start_route}->{worst_all[1].spec.goal_route}" if worst_all else None

@@ -13,7 +13,8 @@ One module a job: :mod:`~tng_studio.store.records` (the dataclasses handed out),
 :mod:`~tng_studio.store.schema` (tables and migrations), :mod:`~tng_studio.store.database` (opening,
 transactions), :mod:`~tng_studio.store.files` (images and temporary files), and the repositories
 :mod:`~tng_studio.store.recordings`, :mod:`~tng_studio.store.graph`, :mod:`~tng_studio.store.snapshots`,
-:mod:`~tng_studio.store.jobs` and :mod:`~tng_studio.store.models`, which
+:mod:`~tng_studio.store.jobs`, :mod:`~tng_studio.store.models` and :mod:`~tng_studio.store.handover`
+(recordings handed over from a copy of the project), which
 :class:`~tng_studio.store.project.ProjectStore` joins into one object. Import from
 ``tng_studio.store``.
 """
@@ -22,6 +23,7 @@ from __future__ import annotations
 
 from tng_studio.store.database import validate_project_name
 from tng_studio.store.files import STALE_TEMP_AGE_S, pid_alive, remove_stale_temps, stale_temp_files, temp_name
+from tng_studio.store.handover import Recording, import_recording
 from tng_studio.store.project import ProjectStore
 from tng_studio.store.records import (
     DB_NAME,
@@ -73,12 +75,14 @@ __all__ = [
     "Pass",
     "PassStatus",
     "ProjectStore",
+    "Recording",
     "Snapshot",
     "SnapshotImage",
     "SnapshotKind",
     "TrackPoint",
     "Trajectory",
     "ValidationReport",
+    "import_recording",
     "pid_alive",
     "remove_stale_temps",
     "stale_temp_files",

@@ -126,6 +126,75 @@ class Database:
             raise
         return store
 
+    # ---- copies: what a reader on another machine opens ---------------------------------------
+
+    def copy_database(self, dest: Path) -> Path:
+        """Copy the database, consistent as of one transaction, to ``dest`` (written under a
+        temporary name and renamed into place), for readers that must not open the live file.
+
+        SQLite's WAL mode needs the shared memory of one machine, so a process on another machine
+        must never open ``project.db`` over a shared folder; it opens a copy, which nobody
+        writes (:meth:`open_copy`). The copy is in rollback-journal mode: a reader needs no
+        ``-wal`` or ``-shm`` file beside it."""
+        dest.parent.mkdir(parents=True, exist_ok=True)
+        tmp = dest.with_name(f".{dest.name}.{os.getpid()}.tmp")
+        tmp.unlink(missing_ok=True)
+        try:
+            copy = sqlite3.connect(str(tmp))
+            try:
+                self.db.conn.backup(copy)
+                copy.execute("PRAGMA journal_mode=DELETE")
+            finally:
+                copy.close()
+            os.replace(tmp, dest)
+        except (OSError, sqlite3.Error) as exc:
+            tmp.unlink(missing_ok=True)
+            raise StoreError(f"{dest}: could not write a copy of the project database ({exc}); free disk space and retry") from exc
+        return dest
+
+    @classmethod
+    def open_copy(cls, root: Path | str, copy: Path | str) -> Self:
+        """A read-only store of the project folder ``root`` whose rows come from ``copy`` (made by
+        :meth:`copy_database`): images, models and caches are read from ``root``; every write to
+        the database fails. Refused, naming the fix, when either is missing or the copy's schema is
+        not this code's (a worker running another TNG Studio version than the head)."""
+        root = Path(root)
+        if not root.is_dir():
+            raise StoreError(
+                f"{root}: no such project folder on this machine; every machine of a cluster must see the projects "
+                "folder at the same path (a shared folder mounted there)"
+            )
+        conn = cls._connect_copy(Path(copy))
+        store = cls(root, sqlite_utils.Database(conn))
+        store._check_copy_version(Path(copy))
+        return store
+
+    def follow_copy(self, copy: Path | str) -> None:
+        """Read from a newer ``copy`` of the same project from now on (the same store object, so
+        every holder of it sees the new rows)."""
+        conn = self._connect_copy(Path(copy))
+        old, self.db = self.db, sqlite_utils.Database(conn)
+        old.conn.close()
+        self._check_copy_version(Path(copy))
+
+    @staticmethod
+    def _connect_copy(path: Path) -> sqlite3.Connection:
+        if not path.is_file():
+            raise StoreError(
+                f"{path}: no such copy of the project database on this machine; every machine of a cluster must see "
+                "the projects folder at the same path (a shared folder mounted there)"
+            )
+        # immutable: nobody writes a copy, so SQLite needs no locks (which shared folders may not provide).
+        return sqlite3.connect(f"{path.resolve().as_uri()}?mode=ro&immutable=1", uri=True, check_same_thread=False)
+
+    def _check_copy_version(self, path: Path) -> None:
+        version = int(self.db.execute("PRAGMA user_version").fetchone()[0])
+        if version != SCHEMA_VERSION:
+            raise StoreError(
+                f"{path}: schema version {version}, this TNG Studio writes {SCHEMA_VERSION}; install the same "
+                "TNG Studio version on every machine of the cluster"
+            )
+
     @staticmethod
     def _connect(path: Path) -> sqlite_utils.Database:
         conn: sqlite3.Connection | None = None

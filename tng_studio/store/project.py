@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from typing import Any
 
+from tng_studio.store.handover import Handover
 from tng_studio.store.jobs import JobQueue
 from tng_studio.store.models import ModelRegistry
 from tng_studio.store.records import DB_NAME, RECOMMENDED_PASSES, ValidationReport
@@ -12,7 +13,7 @@ from tng_studio.store.schema import SCHEMA_VERSION
 from tng_studio.store.snapshots import Snapshots
 
 
-class ProjectStore(Snapshots, JobQueue, ModelRegistry):
+class ProjectStore(Snapshots, JobQueue, ModelRegistry, Handover):
     """One open project. Use :meth:`create` or :meth:`open`; close it (or use ``with``)."""
 
     # ---- validation ------------------------------------------------------------------------

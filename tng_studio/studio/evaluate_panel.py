@@ -179,6 +179,10 @@ class EvaluatePanel:
         quick = bool(self.quick.value)
         with self._lock:
             args, note = experiment_command(self._reader, experiment, quick)
+        if self.studio.config.ray is not None:
+            from tng_studio.ray_cluster import cluster
+
+            args += ["--ray", cluster().address]  # the studio's own cluster, whichever way it was found
         env = {**os.environ, "TNG_PROJECTS": str(self.root.resolve().parent), "PYTHONUNBUFFERED": "1"}
         proc = subprocess.Popen(
             args, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, bufsize=1, stdin=subprocess.DEVNULL

@@ -23,7 +23,7 @@ import viser
 from sim.errors import SimError
 from sim.world import World, load_world
 from tng_studio.errors import TngError, UsageError
-from tng_studio.job_kinds import StudioJobRunner
+from tng_studio.job_kinds import studio_runner
 from tng_studio.jobs import JobRunner
 from tng_studio.projects import project_path
 from tng_studio.store import ProjectStore
@@ -64,6 +64,7 @@ class StudioConfig:
     demo_passes: int = 3
     token: str | None = None  # the access token (None: a random one, made at start)
     allow_hosts: tuple[str, ...] = ()  # more names the Host header may carry (see access.py)
+    ray: str | None = None  # a Ray cluster for training jobs and experiments (tng_studio.ray_cluster); None: local processes
 
 
 def host_warning(host: str) -> str | None:
@@ -342,12 +343,13 @@ class Studio:
         scene = WorldScene(server, world)
         loop = SimLoop(store, world, display_fps=config.display_fps, start=config.start)
         try:
+            runner = studio_runner(store.root, config.ray)
             loop.start()
         except BaseException:
             server.stop()
             store.close()
             raise
-        studio = cls(config, server, store, world, loop, StudioJobRunner(store.root), scene, access)
+        studio = cls(config, server, store, world, loop, runner, scene, access)
         studio._build(tabs if tabs is not None else default_tabs())
         return studio
 

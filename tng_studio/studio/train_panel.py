@@ -105,6 +105,11 @@ class TrainPanel:
             self.trajectory = gui.add_dropdown("Trajectory to train", (CHOOSE,), initial_value=CHOOSE)
             self.one_btn = gui.add_button("Train this model", icon=viser.Icon.PLAYER_PLAY)
             self.traj_btn = gui.add_button("Train this trajectory's controllers", icon=viser.Icon.ROUTE)
+        if studio.config.ray is not None:
+            from tng_studio.ray_cluster import cluster
+
+            where = f"Training and DAgger jobs run on the {cluster().describe()}; recording and proposing run here."
+            gui.add_html(f'<div class="tng-status" id="tng-ray">{html.escape(where)}</div>')
         self.jobs_table = gui.add_html("")
         with gui.add_folder("Job"):
             self.job = gui.add_dropdown("Job", (NONE,), initial_value=NONE)
