@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import shutil
 import sqlite3
+from dataclasses import replace
 from pathlib import Path
 
 import networkx as nx
@@ -346,3 +347,54 @@ def test_the_revision_counts_changes_readers_show_in_any_connection_not_streamed
         store.finish_pass(p.id)
         assert store.set_job_status_if(job.id, ["queued"], "running") and not store.set_job_status_if(job.id, ["queued"], "done")
         assert other.revision() == r1 + 3
+
+
+def test_a_copy_of_the_database_reads_the_project_and_refuses_every_write(store: ProjectStore, tmp_path: Path) -> None:
+    """What a reader on another machine opens: the rows as of the copy, the images of the project
+    folder, no write (SQLite's WAL files cannot be shared between machines)."""
+    pid = record(store, "T1", frames=3)
+    copy = store.copy_database(tmp_path / "copies" / "rev.db")
+    record(store, "T1", frames=2)  # after the copy: not in it
+    with ProjectStore.open_copy(store.root, copy) as reader:
+        assert [p.id for p in reader.passes("T1")] == [pid]
+        assert reader.load_image(reader.frames(pid)[1].image).shape == (120, 160, 3)
+        with pytest.raises(StoreError, match="readonly database"):
+            reader.add_trajectory("T9", world="office")
+        reader.follow_copy(store.copy_database(tmp_path / "copies" / "later.db"))
+        assert len(reader.passes("T1")) == 2
+    assert not list((tmp_path / "copies").glob(".*.tmp")) and not list((tmp_path / "copies").glob("*-wal"))
+    with pytest.raises(StoreError, match="same path"):
+        ProjectStore.open_copy(tmp_path / "elsewhere", copy)
+
+
+def test_a_recording_made_in_a_copy_is_added_under_new_ids_with_its_images_byte_for_byte(store: ProjectStore, tmp_path: Path) -> None:
+    """A job elsewhere records into a private copy; the project's writer adds what it recorded."""
+    record(store, "T1", frames=2)
+    scratch_root = tmp_path / "scratch" / "proj"
+    scratch_root.mkdir(parents=True)
+    store.copy_database(scratch_root / "project.db")
+    record(store, "T1", frames=2)  # meanwhile, in the project: pass 2 of T1 takes the id the copy gives
+    with ProjectStore.open(scratch_root) as scratch:
+        after = scratch.high_water()
+        kept = record(scratch, "T1", frames=4)
+        dropped = record(scratch, "T1", frames=1, complete=False)
+        scratch.discard_pass(dropped)
+        scratch.add_track_point("session-1", (1.0, 2.0, 0.5, 3.0), image(7), (1.0, 2.0, 0.5))
+        recording = scratch.pack_recording(after)
+        source_frames = scratch.frames(kept)
+        source_bytes = [(scratch_root / f.image).read_bytes() for f in source_frames]
+    ids = store.import_recording(recording)
+    assert set(ids) == {kept, dropped} and ids[kept] != kept
+    p = store.get_pass(ids[kept])
+    assert (p.number, p.status, p.frame_count) == (3, "complete", 4)
+    assert store.get_pass(ids[dropped]).status == "discarded"
+    frames = store.frames(p.id)
+    assert [(f.seq, f.t, f.v, f.odom_distance, f.gt_x) for f in frames] == [
+        (f.seq, f.t, f.v, f.odom_distance, f.gt_x) for f in source_frames
+    ]
+    assert [(store.root / f.image).read_bytes() for f in frames] == source_bytes
+    assert all(f.image.startswith(f"images/{p.id:06d}/") for f in frames)
+    (point,) = store.track("session-1")
+    assert point.distance == 3.0 and point.image is not None and (store.root / point.image).is_file()
+    with pytest.raises(StoreError, match="no such trajectory"):
+        store.import_recording(replace(recording, passes=(replace(recording.passes[0], trajectory="T9"),)))

@@ -568,6 +568,9 @@ def build_parser() -> argparse.ArgumentParser:
     bstudio.add_argument("--json", action="store_true")
     bstudio.add_argument("--hide-3d", action="store_true", help="diagnostic: hide the 3D view to see what it costs the page")
     bstudio.set_defaults(func=lambda a: __import__("tng_studio.studio.bench_browser", fromlist=["main"]).main(a))
+    from tng_studio import bench_ray
+
+    bench_ray.add_parser(bench_sub)
 
     world = sub.add_parser("world", help="bundled and custom worlds")
     world_sub = world.add_subparsers(dest="action", required=True)

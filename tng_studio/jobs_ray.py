@@ -18,10 +18,11 @@ head through a :class:`Channel`, an actor on the head's machine:
   renamed into ``models/``, registered), so publishing stays atomic;
 * ``end``: sent last and waited for, so the head has every message before it reads the outcome.
 
-Cancelling: the job is marked ``cancelling`` and the channel tells the task, which stops at its next
-progress report (:class:`~tng_studio.jobs.JobCancelled`), as a local job does; a task that has not
-stopped after :data:`~tng_studio.jobs.CANCEL_GRACE_S` is killed (``ray.cancel(force=True)``). A task
-that has not started yet is cancelled in Ray's queue and never runs. A task whose worker dies (killed,
+Cancelling: the job is marked ``cancelling`` and the task is cancelled (``ray.cancel``). Ray
+interrupts a running task as a Ctrl+C would; the task turns that into a flag, and the job stops at
+its next progress report (:class:`~tng_studio.jobs.JobCancelled`), as a local job does. A task that
+has not stopped after :data:`~tng_studio.jobs.CANCEL_GRACE_S` is killed (``ray.cancel(force=True)``).
+A task that has not started yet is cancelled in Ray's queue and never runs. A task whose worker dies (killed,
 out of memory, its node gone) fails, saying so, and is not retried (a job is not run twice).
 """
 
@@ -33,6 +34,7 @@ import itertools
 import logging
 import os
 import shutil
+import signal
 import tempfile
 import threading
 import time
@@ -62,21 +64,19 @@ log = logging.getLogger(__name__)
 T = TypeVar("T")
 
 POLL_S = 0.1  # the head takes the tasks' messages this often (a local job's events are as fresh)
-CANCEL_CHECK_S = 0.25  # a task asks whether it was cancelled at most this often: well inside the grace
-ANSWER_POLL_S = 0.05  # a task waiting for a commit asks for the answer this often
+ANSWER_POLL_S = 0.05  # a task waiting for the head looks for its answer this often
 HEAD_TIMEOUT_S = 120.0  # a head that answers nothing for this long is gone: the task stops
 _runner_ids = itertools.count(1)
 
 
 @ray.remote(num_cpus=0, max_restarts=0)
 class Channel:
-    """The head's mailbox: messages of the tasks in order, answers to their commits, cancel flags.
-    It holds only small values (a commit's data travels as an object reference)."""
+    """The head's mailbox: the tasks' messages in order, and the answers to their commits. It holds
+    only small values (a commit's data travels as an object reference)."""
 
     def __init__(self) -> None:
         self._inbox: list[tuple[int, str, Any]] = []
         self._answers: dict[tuple[int, int], tuple[bool, Any]] = {}
-        self._cancelled: set[int] = set()
 
     def post(self, job_id: int, kind: str, data: Any) -> None:
         self._inbox.append((job_id, kind, data))
@@ -90,12 +90,6 @@ class Channel:
 
     def answered(self, job_id: int, seq: int) -> tuple[bool, Any] | None:
         return self._answers.pop((job_id, seq), None)
-
-    def cancel(self, job_id: int) -> None:
-        self._cancelled.add(job_id)
-
-    def cancelled(self, job_id: int) -> bool:
-        return job_id in self._cancelled
 
 
 # ---- the task's side ------------------------------------------------------------------------------
@@ -120,14 +114,14 @@ class RemoteJobContext(JobContext):
     db_copy: Path | None = None
     _seq: int = 0
     _kept: dict[int, int] = field(default_factory=dict)
-    _cancel_checked: float = 0.0
+    interrupted: threading.Event = field(default_factory=threading.Event)  # set when Ray cancels the task
 
     def _post(self, kind: str, data: Any) -> None:
         self.channel.post.remote(self.job.id, kind, data)
 
     def _ask(self, ref: Any) -> Any:
         try:
-            return ray.get(ref, timeout=HEAD_TIMEOUT_S)
+            return wait_for(ref)
         except (ray.exceptions.RayActorError, ray.exceptions.GetTimeoutError) as exc:
             gone = f"interrupted: the program that started job {self.job.id} is gone ({type(exc).__name__}); start it again"
             raise JobInterrupted(gone) from exc
@@ -136,11 +130,7 @@ class RemoteJobContext(JobContext):
         self._post("event", (fraction, epoch, loss, message))
 
     def check_cancelled(self) -> None:
-        now = time.monotonic()
-        if now - self._cancel_checked < CANCEL_CHECK_S:
-            return
-        self._cancel_checked = now
-        if self._ask(self.channel.cancelled.remote(self.job.id)):
+        if self.interrupted.is_set():
             raise JobCancelled(f"job {self.job.id} cancelled")
 
     def commit(self, write: Callable[..., T], *args: Any) -> T:
@@ -188,9 +178,14 @@ def run_task(root: str, job_id: int, db_copy: str, kind: str, fn: JobFunction, c
 
     where = f"Ray node {ray.util.get_node_ip_address()}, worker process {os.getpid()}"
     post("started", where)
+    # ray.cancel interrupts the task as Ctrl+C would, anywhere in its code: the job is told instead,
+    # and stops at its next progress report, as a local job does.
+    interrupted = threading.Event()
+    previous = signal.signal(signal.SIGINT, lambda signum, frame: interrupted.set())
     try:
         with ProjectStore.open_copy(root, db_copy) as store:
-            ctx = RemoteJobContext(store, store.job(job_id), cast(TextIO, _ChannelLog(post)), channel=channel, db_copy=Path(db_copy))
+            log_file = cast(TextIO, _ChannelLog(post))
+            ctx = RemoteJobContext(store, store.job(job_id), log_file, channel=channel, db_copy=Path(db_copy), interrupted=interrupted)
             outcome = call_job(ctx, {kind: fn}, where)
             if outcome.status == "done":
                 # Done wins over a cancel asked meanwhile: its model is published.
@@ -200,8 +195,21 @@ def run_task(root: str, job_id: int, db_copy: str, kind: str, fn: JobFunction, c
         post("log", traceback.format_exc())
         outcome = JobOutcome("failed", error=f"{type(exc).__name__}: {exc}")
     finally:
-        ray.get(channel.post.remote(job_id, "end", None))
+        wait_for(channel.post.remote(job_id, "end", None))
+        signal.signal(signal.SIGINT, previous)
     return outcome
+
+
+def wait_for(ref: Any, timeout: float = HEAD_TIMEOUT_S) -> Any:
+    """``ray.get(ref)`` once it is ready. A task blocked in ``ray.get`` lends its CPU to the next task
+    in Ray's queue, so more tasks would run than the cluster has CPUs; a task looking with
+    ``ray.wait(timeout=0)`` keeps it."""
+    deadline = time.monotonic() + timeout
+    while not ray.wait([ref], timeout=0)[0]:
+        if time.monotonic() > deadline:
+            raise ray.exceptions.GetTimeoutError(f"no answer from the head within {timeout} s")
+        time.sleep(ANSWER_POLL_S)
+    return ray.get(ref)
 
 
 # ---- the head's side ------------------------------------------------------------------------------
@@ -255,10 +263,9 @@ class RayJobRunner(JobRunner):
         with self._lock:
             task = self._tasks.get(job_id)
             job = super().cancel(job_id)
-            if task is not None and job.status == "cancelled":
-                ray.cancel(task.ref)  # still in Ray's queue: it never runs
-            elif task is not None and job.status == "cancelling":
-                self._channel.cancel.remote(job_id)
+            if task is not None and job.status in ("cancelled", "cancelling"):
+                ray.cancel(task.ref)  # in Ray's queue, it never runs; running, the job is told (run_task)
+                self._cancel_at.setdefault(job_id, time.monotonic())  # and killed if it does not stop
             return job
 
     def close(self) -> None:

@@ -144,7 +144,7 @@ def _graph_propose(args: argparse.Namespace) -> int:
     return 0
 
 
-def _pairs(text: str) -> list[tuple[str, str]]:
+def parse_pairs(text: str) -> list[tuple[str, str]]:
     out = []
     for part in text.split(","):
         a, sep, b = part.strip().partition("-")
@@ -174,7 +174,7 @@ def _experiment(args: argparse.Namespace) -> int:
         raise UsageError(f"experiment {args.which}: give --project NAME (a trained project){also}")
     with open_project(args.project) as store:
         if args.which == "navigation":
-            pairs = _pairs(args.pairs) if args.pairs else navigation_pairs(store, args.quick)
+            pairs = parse_pairs(args.pairs) if args.pairs else navigation_pairs(store, args.quick)
             experiment = NavigationExperiment(seed=args.seed, variation=args.variation, pairs=tuple(pairs))
             folder, summary = run_navigation(store, experiment, episodes=episodes)
             print(
