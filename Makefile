@@ -6,6 +6,7 @@ PYTHON ?= python3
 VENV   ?= .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
+RAY    := $(VENV)/.installed-ray
 
 .PHONY: studio test check lint typecheck chromium bench maps clean
 
@@ -18,6 +19,11 @@ $(STAMP): $(BIN)/python pyproject.toml
 	$(BIN)/pip install --quiet "torch==2.13.0"
 	$(BIN)/pip install --quiet -e ".[test]"
 	touch $(STAMP)
+
+# The whole suite runs the Ray backend's tests, which skip without the optional ray extra.
+$(RAY): $(STAMP)
+	$(BIN)/pip install --quiet -e ".[test,ray]"
+	touch $(RAY)
 
 studio: $(STAMP)
 	$(BIN)/tng-studio serve
@@ -35,7 +41,7 @@ chromium:
 	@command -v chromium >/dev/null || { [ "$$(id -u)" = 0 ] && apt-get update -qq && apt-get install -y -qq chromium; } \
 		|| { echo "install Chromium for the browser tests: sudo apt-get install -y chromium"; exit 1; }
 
-test: lint typecheck chromium
+test: $(RAY) lint typecheck chromium
 	$(BIN)/pytest
 
 # The quick loop while changing code (under 3 minutes on 2 cores): no `slow` or `browser` tests.

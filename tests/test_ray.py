@@ -33,7 +33,7 @@ MANY_EPOCHS = {"epochs": 5000, "samples_per_epoch": 256}  # minutes of training:
 
 @pytest.fixture(scope="module")
 def local_ray():  # type: ignore[no-untyped-def]
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False)
     yield
     ray.shutdown()
 

@@ -83,6 +83,11 @@ def _two_nodes(ray_bin: Path) -> Iterator[str]:
                 proc.wait(timeout=30)
             except subprocess.TimeoutExpired:
                 proc.kill()
+        # `ray start` recorded the head for `ray.init()` to find; it is gone (`ray stop` would forget it too).
+        recorded = Path(tempfile.gettempdir()) / "ray" / "ray_current_cluster"
+        with contextlib.suppress(OSError):
+            if recorded.read_text().strip().endswith(f":{HEAD_PORT}"):
+                recorded.unlink()
 
 
 def _on_ray(run: Any, address: str | None, workers: int) -> tuple[Any, dict[str, Any], dict[str, Any]]:
@@ -95,7 +100,7 @@ def _on_ray(run: Any, address: str | None, workers: int) -> tuple[Any, dict[str,
     if address is None:
         ray.init(address="local", num_cpus=workers, include_dashboard=False, log_to_driver=False)
     else:
-        os.environ.setdefault("RAY_AUTH_MODE", "token")
+        os.environ.setdefault("RAY_AUTH_MODE", "token")  # as ray_cluster.connect does
         ray.init(address=address, log_to_driver=False)
     try:
         deadline = time.monotonic() + 60

@@ -47,6 +47,7 @@ from typing import Any, TextIO, TypeVar, cast
 import ray
 from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
 
+from tng_studio.errors import TngError
 from tng_studio.jobs import (
     CANCEL_GRACE_S,
     JobCancelled,
@@ -370,7 +371,10 @@ class RayJobRunner(JobRunner):
             task.db_copy = db_copy
             self._channel.answer.remote(task.job_id, seq, True, (result, str(db_copy)))
         except Exception as exc:  # the task raises it: the job fails with this error
-            self._channel.answer.remote(task.job_id, seq, False, exc)
+            try:
+                self._channel.answer.remote(task.job_id, seq, False, exc)
+            except Exception:  # an error Ray cannot send: its message, then
+                self._channel.answer.remote(task.job_id, seq, False, TngError(f"{type(exc).__name__}: {exc}"))
 
     # ---- ending -----------------------------------------------------------------------------
 

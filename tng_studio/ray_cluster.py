@@ -5,8 +5,8 @@ Ray is an optional extra (``pip install -e '.[ray]'``). This module imports it o
 :func:`connect`: without ``--ray`` or the variable nothing of Ray is loaded, and everything runs as
 processes of this machine. ``auto`` is Ray's own default: the cluster this machine was joined to
 with ``ray start`` (or ``$RAY_ADDRESS``), else a Ray instance of this program's own on this
-machine's cores; an address (``HOST:PORT`` of a head started with ``ray start --head``) joins that
-cluster. See docs/ray.md.
+machine's cores (also when the cluster ``ray start`` recorded has stopped since). An address
+(``HOST:PORT`` of a head started with ``ray start --head``) joins that cluster. See docs/ray.md.
 """
 
 from __future__ import annotations
@@ -53,22 +53,28 @@ def ray_address(option: str | None) -> str | None:
     return value or None
 
 
-def connect(address: str, num_cpus: int | None = None) -> Cluster:
+def connect(address: str) -> Cluster:
     """Join the Ray cluster at ``address`` ("auto": see the module) unless this program already has.
-    ``num_cpus`` caps a Ray instance this program starts itself (ignored when joining a cluster).
     Workers' output is not forwarded here: jobs report through their logs, episodes through their results."""
     ray = import_ray()
     if not ray.is_initialized():
         options: dict[str, Any] = {"log_to_driver": False, "include_dashboard": False}
         try:
             if address == "auto":
-                ray.init(num_cpus=num_cpus, **options)
+                try:
+                    ray.init(**options)
+                except ConnectionError:  # the cluster `ray start` recorded here has stopped since
+                    ray.init(address="local", **options)
             else:
+                # Ray checks a token on the clusters it starts (~/.ray/auth_token, or $RAY_AUTH_TOKEN);
+                # a program joining by address presents it only in token mode, which a cluster
+                # without tokens accepts too.
+                os.environ.setdefault("RAY_AUTH_MODE", "token")
                 ray.init(address=address, **options)
         except ConnectionError as exc:
             raise UsageError(
-                f"--ray {address}: no Ray cluster there ({exc}); start its head with `ray start --head` and give the address "
-                "it prints, or --ray auto"
+                f"--ray {address}: cannot join a Ray cluster there ({exc}); start its head with `ray start --head` and give "
+                "the address it prints (on another machine, with the head's ~/.ray/auth_token copied there), or --ray auto"
             ) from exc
     return cluster()
 

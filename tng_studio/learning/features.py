@@ -17,7 +17,9 @@ from __future__ import annotations
 
 import hashlib
 import math
+import os
 import re
+import socket
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -150,10 +152,15 @@ def cache_is_current(path: Path, signature: str, copies: int = 1) -> bool:
 
 
 def save_atomically(path: Path, arrays: dict[str, Any]) -> None:
-    """Write a cache file beside ``path`` and rename it into place, so a reader never sees half a file."""
-    tmp = path.with_name(path.stem + ".tmp.npz")
-    np.savez(tmp, **arrays)
-    tmp.replace(path)
+    """Write a cache file beside ``path`` and rename it into place, so a reader never sees half a file.
+    The temporary name is the writer's own (its machine and process): two jobs caching the same pass
+    at once, on one machine or on two sharing the project folder, never write into one file."""
+    tmp = path.with_name(f"{path.stem}.{socket.gethostname()}-{os.getpid()}.tmp.npz")
+    try:
+        np.savez(tmp, **arrays)
+        tmp.replace(path)
+    finally:
+        tmp.unlink(missing_ok=True)
 
 
 def cache_features(
