@@ -16,6 +16,7 @@ import shutil
 import signal
 import time
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -155,3 +156,26 @@ def test_experiment_episodes_in_parallel_on_ray_give_the_serial_results(project:
     assert json.dumps(parallel, indent=1) == json.dumps(serial, indent=1)
     assert runs[0]["settings"] == runs[1]["settings"]
     assert not list((project / "cache" / "ray").glob("*.db"))
+
+
+def test_the_studio_on_ray_runs_jobs_there_and_its_experiments_join_its_cluster(project: Path, local_ray: None, cli: Any) -> None:
+    """The Train tab's runner is the Ray one; the Evaluate tab's command joins the studio's cluster by
+    its address (here run as the tab runs it: the CLI in a process of its own)."""
+    from tng_studio.jobs_ray import RayJobRunner
+    from tng_studio.ray_cluster import cluster
+    from tng_studio.studio import Studio, StudioConfig
+    from tng_studio.studio.evaluate_panel import EXPERIMENTS, experiment_command
+
+    studio = Studio.start(StudioConfig(root=project, host="127.0.0.1", port=0, ray="auto"))
+    try:
+        assert isinstance(studio.runner, RayJobRunner)
+        navigation = next(e for e in EXPERIMENTS if e.name == "navigation")
+        args, _ = experiment_command(studio.store, navigation, quick=True, ray=cluster().address)
+    finally:
+        studio.close()
+    assert args[-2:] == ["--ray", cluster().address]
+    # L1 -> L2 has no path in this graph: the episode ends at once, after the actor loaded the models.
+    done = cli(*args[3:-2], "--pairs", "L1-L2", "--ray", cluster().address, projects=project.parent, timeout=300)
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert f"episodes in parallel on the Ray cluster at {cluster().address}" in done.stdout
+    assert "[1/1] L1->L2: FAILED" in done.stdout and "no path" in done.stdout

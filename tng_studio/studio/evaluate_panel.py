@@ -53,8 +53,9 @@ CONTROLLER_KINDS = ("regression", "detection")
 EXPERIMENTS_HINT = "navigation: the paper's Table 2 (navigation between trajectories); controllers: its Table 1 (trajectory following)"
 
 
-def experiment_command(store: ProjectStore, experiment: Experiment, quick: bool) -> tuple[list[str], str]:
-    """The CLI command for ``experiment`` on ``store``'s project, and a note of what it will run.
+def experiment_command(store: ProjectStore, experiment: Experiment, quick: bool, ray: str | None = None) -> tuple[list[str], str]:
+    """The CLI command for ``experiment`` on ``store``'s project, and a note of what it will run;
+    with ``ray`` (the address of the studio's Ray cluster) its navigation episodes run there.
 
     Raises:
         UsageError: the project's world does not fit the experiment, or a model it needs is missing
@@ -88,6 +89,8 @@ def experiment_command(store: ProjectStore, experiment: Experiment, quick: bool)
     args = [sys.executable, "-m", "tng_studio", "experiment", experiment.name, "--project", project]
     if quick:
         args.append("--quick")
+    if ray is not None:
+        args += ["--ray", ray]
     if experiment.name == "controllers":
         kinds = [k for k in CONTROLLER_KINDS if not untrained(k)]
         if not kinds:
@@ -177,12 +180,13 @@ class EvaluatePanel:
                 raise UsageError(f"Run experiment: {self._what} is running; wait for it or press Cancel experiment")
         experiment = self._selected()
         quick = bool(self.quick.value)
-        with self._lock:
-            args, note = experiment_command(self._reader, experiment, quick)
+        ray = None
         if self.studio.config.ray is not None:
             from tng_studio.ray_cluster import cluster
 
-            args += ["--ray", cluster().address]  # the studio's own cluster, whichever way it was found
+            ray = cluster().address  # the studio's own cluster, whichever way it was found
+        with self._lock:
+            args, note = experiment_command(self._reader, experiment, quick, ray)
         env = {**os.environ, "TNG_PROJECTS": str(self.root.resolve().parent), "PYTHONUNBUFFERED": "1"}
         proc = subprocess.Popen(
             args, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, bufsize=1, stdin=subprocess.DEVNULL
