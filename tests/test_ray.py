@@ -104,19 +104,6 @@ def test_a_cancelled_job_on_ray_stops_promptly_and_publishes_nothing(runner: Job
     assert job.model_id is None and _models(project) == models
 
 
-def test_a_job_whose_ray_worker_dies_fails_saying_so(runner: JobRunner, project: Path) -> None:
-    models = _models(project)
-    job_id = runner.submit("regression", {"trajectory": "L1", "config": MANY_EPOCHS})
-    _wait_for(runner, job_id, 0.26)
-    log = (project / str(runner.status(job_id).log)).read_text()
-    pid = int(re.search(r"worker process (\d+)", log).group(1))  # type: ignore[union-attr]
-    os.kill(pid, signal.SIGKILL)  # as the kernel's out-of-memory killer would
-    job = runner.wait(job_id, timeout=60)
-    assert job.status == "failed" and job.error is not None, job
-    assert f"worker process {pid}" in job.error and "died before it finished" in job.error and "start it again" in job.error
-    assert runner.running() == [] and _models(project) == models
-
-
 def test_a_dagger_job_on_ray_adds_its_pass_through_the_head(runner: JobRunner, project: Path) -> None:
     with ProjectStore.open(project) as store:
         before = {p.id for p in store.passes("L2", include_discarded=True)}
@@ -135,6 +122,19 @@ def test_a_dagger_job_on_ray_adds_its_pass_through_the_head(runner: JobRunner, p
     assert "DAgger iteration 1:" in (project / str(job.log)).read_text()
 
 
+def test_a_job_whose_ray_worker_dies_fails_saying_so(runner: JobRunner, project: Path) -> None:
+    models = _models(project)
+    job_id = runner.submit("regression", {"trajectory": "L1", "config": MANY_EPOCHS})
+    _wait_for(runner, job_id, 0.26)
+    log = (project / str(runner.status(job_id).log)).read_text()
+    pid = int(re.search(r"worker process (\d+)", log).group(1))  # type: ignore[union-attr]
+    os.kill(pid, signal.SIGKILL)  # as the kernel's out-of-memory killer would
+    job = runner.wait(job_id, timeout=60)
+    assert job.status == "failed" and job.error is not None, job
+    assert f"worker process {pid}" in job.error and "died before it finished" in job.error and "start it again" in job.error
+    assert runner.running() == [] and _models(project) == models
+
+
 def test_experiment_episodes_in_parallel_on_ray_give_the_serial_results(project: Path, local_ray: None) -> None:
     """Each episode's spec is drawn first, from the seed; in parallel they drive the same."""
     from tng_studio.navigation.episode import EpisodeSettings
@@ -142,7 +142,7 @@ def test_experiment_episodes_in_parallel_on_ray_give_the_serial_results(project:
     from tng_studio.navigation.experiments import NavigationExperiment, run_navigation
 
     # Episodes cut short by their time limit (real driving, a few seconds each); L1->L2 has no path.
-    short = EpisodeSettings(time_factor=0.2, time_margin_s=6.0)
+    short = EpisodeSettings(time_factor=0.1, time_margin_s=3.0)
     experiment = NavigationExperiment(seed=3, pairs=(("L1", "L1"), ("L2", "L2"), ("L1", "L2")))
     runs = []
     with ProjectStore.open(project) as store:

@@ -40,6 +40,12 @@ def episode_entries(results: dict[str, Any]) -> str:
     return json.dumps([{k: v for k, v in e.items() if k not in TIMINGS} for e in results["episodes"]], indent=1)
 
 
+def _episodes_s(results: dict[str, Any]) -> float:
+    """The episodes' own wall seconds, summed (the rest of a run is the head's: drawing the episodes,
+    loading the models to check them, writing the report)."""
+    return round(sum(e["wall_s"] for e in results["episodes"]), 1)
+
+
 def _load() -> float:
     return round(os.getloadavg()[0], 2)
 
@@ -97,6 +103,7 @@ def _on_ray(run: Any, address: str | None, workers: int) -> tuple[Any, dict[str,
 
     from tng_studio.ray_cluster import cluster
 
+    joining = time.perf_counter()
     if address is None:
         ray.init(address="local", num_cpus=workers, include_dashboard=False, log_to_driver=False)
     else:
@@ -107,8 +114,9 @@ def _on_ray(run: Any, address: str | None, workers: int) -> tuple[Any, dict[str,
         while cluster().cpus < workers and time.monotonic() < deadline:
             time.sleep(0.5)
         info = cluster()
+        startup = round(time.perf_counter() - joining, 1)
         out, timing = _timed(run)
-        return out, timing, {"nodes": info.nodes, "cpus": info.cpus}
+        return out, timing, {"nodes": info.nodes, "cpus": info.cpus, "startup_s": startup}
     finally:
         ray.shutdown()
 
@@ -173,14 +181,22 @@ def main(args: argparse.Namespace) -> int:
     from tng_studio.navigation.episodes_ray import RayEpisodes
 
     serial, timing = _timed(lambda: _navigation(project, pairs, args.seed, None))
-    nav: dict[str, Any] = {"episodes": len(serial["episodes"]), "serial": timing}
+    nav: dict[str, Any] = {"episodes": len(serial["episodes"]), "serial": {**timing, "episodes_s": _episodes_s(serial)}}
+    runner = RayEpisodes()
 
     def parallel() -> dict[str, Any]:
-        return _navigation(project, pairs, args.seed, RayEpisodes())
+        return _navigation(project, pairs, args.seed, runner)
 
     def compared(result: dict[str, Any], timing: dict[str, Any], info: dict[str, Any]) -> dict[str, Any]:
         ratio = round(nav["serial"]["seconds"] / timing["seconds"], 2)
-        return {**timing, **info, "ratio": ratio, "identical": episode_entries(result) == episode_entries(serial)}
+        return {
+            **timing,
+            **info,
+            "episodes_s": _episodes_s(result),
+            "runner_s": round(runner.seconds, 1),
+            "ratio": ratio,
+            "identical": episode_entries(result) == episode_entries(serial),
+        }
 
     nav["ray_local"] = compared(*_on_ray(parallel, None, args.workers))
     if args.two_nodes:
@@ -214,12 +230,18 @@ def report(f: dict[str, Any]) -> str:
         return text + (f"   ratio {r['ratio']:.2f}x" if "ratio" in r else "")
 
     nav = f["navigation"]
-    lines = [f"experiment navigation on {f['project']}: {nav['episodes']} episodes, {f['cores']} cores", run("serial", nav["serial"])]
+    lines = [
+        f"experiment navigation on {f['project']}: {nav['episodes']} episodes, {f['cores']} cores",
+        run("serial", nav["serial"]) + f"   episodes {nav['serial']['episodes_s']:.1f} s",
+    ]
     for label, what in (("ray_local", "Ray, one node"), ("ray_two_nodes", "Ray, head + second node")):
         if label in nav:
             r = nav[label]
             same = "identical" if r["identical"] else "DIFFER"
-            lines.append(run(f"{what}, {r['cpus']} CPUs", r) + f"   episode entries {same} ({r['nodes']} node(s))")
+            lines.append(
+                run(f"{what}, {r['cpus']} CPUs", r) + f"   episode entries {same} ({r['nodes']} node(s); Ray up in {r['startup_s']} s, "
+                f"actors and episodes {r['runner_s']} s, episodes summed {r['episodes_s']} s)"
+            )
     if "dagger" in f:
         d = f["dagger"]
         lines += [

@@ -12,6 +12,7 @@ free actor the next episode and collects the results in the specs' order. Only t
 from __future__ import annotations
 
 import os
+import time
 from collections.abc import Callable, Sequence
 from typing import Any, cast
 
@@ -46,6 +47,7 @@ class RayEpisodes:
 
     def __init__(self, workers: int | None = None) -> None:
         self.workers = workers
+        self.seconds = 0.0  # wall time of the last call: starting the actors, loading the models, the episodes
 
     def __call__(
         self,
@@ -59,6 +61,7 @@ class RayEpisodes:
     ) -> list[EpisodeResult]:
         if not specs:
             return []
+        started = time.perf_counter()
         db_copy = store.copy_database(store.root.resolve() / "cache" / "ray" / f"experiment-{os.getpid()}.db")
         n = min(len(specs), self.workers or max(cluster().cpus, 1))
         actor = cast(Any, EpisodeWorker)
@@ -92,4 +95,5 @@ class RayEpisodes:
             for worker in workers:
                 ray.kill(worker)
             db_copy.unlink(missing_ok=True)
+            self.seconds = time.perf_counter() - started
         return [r for r in results if r is not None]
