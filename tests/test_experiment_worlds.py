@@ -88,7 +88,9 @@ def test_the_table_across_worlds_has_each_world_and_all_episodes(tmp_path: Path,
         "lab": [_episode("B1", "B2", 100.0, 0.2), _episode("B2", "B1", 80.0, 0.4)],
     }
 
-    def run(store: ProjectStore, experiment: Any, progress: Any, settings: Any, safety: Any) -> tuple[Path, dict[str, Any], list[Any]]:
+    def run(
+        store: ProjectStore, experiment: Any, progress: Any, settings: Any, safety: Any, runner: Any = None
+    ) -> tuple[Path, dict[str, Any], list[Any]]:
         assert set(experiment.pairs) == {(a.spec.start_route, a.spec.goal_route) for a in fake[store.world]}
         episodes = fake[store.world]
         return store.root / "runs" / "x", experiments._navigation_summary(episodes), episodes
