@@ -125,12 +125,13 @@ def _on_ray(run: Any, address: str | None, workers: int) -> tuple[Any, dict[str,
 
 
 def _project_copy(project: Path, into: Path) -> Path:
-    """A copy of the project to change: its files hard-linked (jobs add files and replace caches by
-    renaming, never write into one), its database copied."""
+    """A copy of the project to change: its images, models and caches hard-linked (jobs add such
+    files and replace caches by renaming, never write into one), its database copied, no runs (job
+    logs are appended to)."""
     from tng_studio.store import ProjectStore
 
     dest = into / project.name
-    shutil.copytree(project, dest, copy_function=os.link, ignore=shutil.ignore_patterns("project.db*", "ray"))
+    shutil.copytree(project, dest, copy_function=os.link, ignore=shutil.ignore_patterns("project.db*", "ray", "runs"))
     with ProjectStore.open(project) as store:
         store.copy_database(dest / "project.db")
     return dest
@@ -219,6 +220,7 @@ def main(args: argparse.Namespace) -> int:
             "ray_local": {**timing_ray, **info, "ratio": round(timing_here["seconds"] / timing_ray["seconds"], 2)},
             "identical": here == there,
             "results": here,
+            **({} if here == there else {"results_ray": there}),
         }
     print(json.dumps(figures, indent=1) if args.json else report(figures))
     return 0

@@ -28,6 +28,7 @@ out of memory, its node gone) fails, saying so, and is not retried (a job is not
 
 from __future__ import annotations
 
+import concurrent.futures
 import contextlib
 import io
 import itertools
@@ -65,7 +66,7 @@ log = logging.getLogger(__name__)
 T = TypeVar("T")
 
 POLL_S = 0.1  # the head takes the tasks' messages this often (a local job's events are as fresh)
-ANSWER_POLL_S = 0.05  # a task waiting for the head looks for its answer this often
+ANSWER_POLL_S = 0.05  # a task waiting for a commit asks for the answer this often
 HEAD_TIMEOUT_S = 120.0  # a head that answers nothing for this long is gone: the task stops
 _runner_ids = itertools.count(1)
 
@@ -202,15 +203,13 @@ def run_task(root: str, job_id: int, db_copy: str, kind: str, fn: JobFunction, c
 
 
 def wait_for(ref: Any, timeout: float = HEAD_TIMEOUT_S) -> Any:
-    """``ray.get(ref)`` once it is ready. A task blocked in ``ray.get`` lends its CPU to the next task
-    in Ray's queue, so more tasks would run than the cluster has CPUs; a task looking with
-    ``ray.wait(timeout=0)`` keeps it."""
-    deadline = time.monotonic() + timeout
-    while not ray.wait([ref], timeout=0)[0]:
-        if time.monotonic() > deadline:
-            raise ray.exceptions.GetTimeoutError(f"no answer from the head within {timeout} s")
-        time.sleep(ANSWER_POLL_S)
-    return ray.get(ref)
+    """The value of ``ref`` once it is there, waited for as a Python future. A task that waits in
+    ``ray.get`` (even for a value already there) lends its CPU to the next task in Ray's queue, so
+    more tasks would run than the cluster has CPUs."""
+    try:
+        return ref.future().result(timeout=timeout)
+    except concurrent.futures.TimeoutError:
+        raise ray.exceptions.GetTimeoutError(f"no answer from the head within {timeout} s") from None
 
 
 # ---- the head's side ------------------------------------------------------------------------------
