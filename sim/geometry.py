@@ -62,6 +62,12 @@ class Polyline:
         d = self.points[i + 1] - self.points[i]
         return math.atan2(float(d[1]), float(d[0]))
 
+    def straight_at(self, s: float, within_m: float, max_turn_deg: float = 10.0) -> bool:
+        """The line's heading ``within_m`` before and after ``s`` is within ``max_turn_deg`` of its
+        heading at ``s``: a place where a heading along the line is well defined (not a corner)."""
+        here = self.heading_at(s)
+        return max(abs(wrap_angle(self.heading_at(s + k) - here)) for k in (-within_m, within_m)) <= math.radians(max_turn_deg)
+
     def pose_at(self, s: float) -> Pose2D:
         p = self.point_at(s)
         return Pose2D(float(p[0]), float(p[1]), self.heading_at(s))

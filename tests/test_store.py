@@ -346,3 +346,19 @@ def test_the_revision_counts_changes_readers_show_in_any_connection_not_streamed
         store.finish_pass(p.id)
         assert store.set_job_status_if(job.id, ["queued"], "running") and not store.set_job_status_if(job.id, ["queued"], "done")
         assert other.revision() == r1 + 3
+
+
+def test_the_current_model_of_a_kind_is_the_newest_per_trajectory_and_none_before_any(store: ProjectStore) -> None:
+    record(store, "T1")
+    record(store, "T2")
+    t1, t2 = store.trajectory("T1").id, store.trajectory("T2").id
+    assert store.current_model("regression", t1) is None and store.current_model("classifier") is None
+    first = store.add_model("regression", "models/r1.pt", t1, {})
+    other = store.add_model("regression", "models/r2.pt", t2, {})
+    newer = store.add_model("regression", "models/r3.pt", t1, {})
+    project_wide = store.add_model("classifier", "models/c.pt", None, {})
+    assert store.current_model("regression", t1) == newer  # the older one of T1 is superseded
+    assert store.current_model("regression", t2) == other  # T1's newer model leaves T2's alone
+    assert store.current_model("classifier") == project_wide
+    assert store.current_model("regression") is None  # regression models belong to trajectories
+    assert store.model(first.id).status == "superseded"

@@ -412,15 +412,15 @@ def _drive(args: argparse.Namespace) -> int:
         t = store.trajectory(args.trajectory)
         route_name = t.route or t.name
         world = apply_variation(load_world(store.world if args.world is None else args.world), args.variation, args.seed)
-        records = [m for m in store.models(args.controller) if m.trajectory_id == t.id]
-        if not records:
+        record = store.current_model(args.controller, t.id)
+        if record is None:
             raise TngError(
                 f"trajectory {t.name!r} has no trained {args.controller} controller; "
                 f"run tng-studio train --project {store.name} --kind {args.controller} --trajectory {t.name}"
             )
         encoder = load_encoder()
         size = (int(encoder.input_size[0]), int(encoder.input_size[1]))
-        controller = load_controller(store, records[-1], encoder.id, size)
+        controller = load_controller(store, record, encoder.id, size)
         with Sim(world, SimConfig()) as sim:
             result = drive_lap(sim, encoder, controller, world.route(route_name), seed=args.seed)
     print(

@@ -19,18 +19,13 @@ from typing import Any
 import numpy as np
 
 from sim.expert import Expert
-from sim.geometry import Polyline, wrap_angle
+from sim.geometry import Polyline
 from sim.sim import Sim, SimConfig
 from sim.world import Pose2D, load_world
 
 LATERAL_M, YAW_DEG = 0.9, 30.0
 BLOCK_M = 5.0  # held-out places: every fourth stretch of this length along each route
 LAMBDAS = (10.0, 100.0, 1000.0, 10000.0, 100000.0)
-
-
-def _straight(line: Polyline, s: float) -> bool:
-    here = line.heading_at(s)
-    return max(abs(wrap_angle(line.heading_at(s + k) - here)) for k in (-1.5, 1.5)) <= math.radians(10.0)
 
 
 def views(world_name: str, per_route: int, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -47,7 +42,7 @@ def views(world_name: str, per_route: int, seed: int) -> tuple[np.ndarray, np.nd
             while n < per_route and tries < 50 * per_route:
                 tries += 1
                 s = float(rng.uniform(0.0, line.length))
-                if not _straight(line, s):
+                if not line.straight_at(s, 1.5):
                     continue
                 on = line.pose_at(s)
                 lateral, yaw = float(rng.uniform(-LATERAL_M, LATERAL_M)), math.radians(float(rng.uniform(-YAW_DEG, YAW_DEG)))

@@ -59,18 +59,18 @@ def run(project: str, trajectory: str | None = None, n: int = 200) -> dict[str, 
         out_degree = {t.name: sum(1 for e in store.edges() if e.src == t.id) for t in trajectories}
         active = trajectory or max(out_degree, key=lambda k: out_degree[k])
         t = store.trajectory(active)
-        regs = [m for m in store.models("regression") if m.trajectory_id == t.id]
-        clss = store.models("classifier")
-        recs = store.models("recogniser")
-        if not (regs and clss and (recs or out_degree[active] == 0)):
+        reg = store.current_model("regression", t.id)
+        cls = store.current_model("classifier")
+        rec = store.current_model("recogniser")
+        if reg is None or cls is None or (rec is None and out_degree[active] > 0):
             raise TngError(
                 f"project {project!r} lacks a trained regression controller for {active}, a classifier or recognisers; train them first"
             )
-        head = load_regression(store, regs[-1], encoder.id, size)  # type: ignore[arg-type]
-        dets = [m for m in store.models("detection") if m.trajectory_id == t.id]
-        detection = load_detection(store, dets[-1], encoder.id, size) if dets else None  # type: ignore[arg-type]
-        classifier = load_classifier(store, clss[-1], encoder.id, size)  # type: ignore[arg-type]
-        entries = torch.load(store.root / recs[-1].path, weights_only=True)["entries"] if recs else {}
+        head = load_regression(store, reg, encoder.id, size)  # type: ignore[arg-type]
+        det = store.current_model("detection", t.id)
+        detection = load_detection(store, det, encoder.id, size) if det else None  # type: ignore[arg-type]
+        classifier = load_classifier(store, cls, encoder.id, size)  # type: ignore[arg-type]
+        entries = torch.load(store.root / rec.path, weights_only=True)["entries"] if rec else {}
         out = [
             Recogniser.from_dict(e["recogniser"], store.load_image)
             for label, e in entries.items()
@@ -84,7 +84,7 @@ def run(project: str, trajectory: str | None = None, n: int = 200) -> dict[str, 
         picked = [frames[int(i)] for i in np.linspace(0, len(frames) - 1, min(n, len(frames)))]
         images = [store.load_image(f.image) for f in picked]
 
-    inputs = str(regs[-1].meta.get("input", "pooled"))
+    inputs = str(reg.meta.get("input", "pooled"))
 
     def encoder_only(image: np.ndarray) -> object:
         return encoder.encode(image[None])  # the maps too: the controller's column features read c5

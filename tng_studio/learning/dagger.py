@@ -175,8 +175,8 @@ def run_dagger(ctx: JobContext, kind: str, train: Callable[[JobContext], int | N
         settings = DaggerSettings(**raw)
     except TypeError as e:
         raise TrainingError(f"{kind} DAgger job: params.settings: {e}; settings: iterations, laps_per_iteration, beta, takeover_m") from e
-    current = [m for m in store.models(kind) if m.trajectory_id == t.id]
-    model_id = current[-1].id if current else None
+    current = store.current_model(kind, t.id)
+    model_id = current.id if current else None
     for it in range(settings.iterations):
         if model_id is None:
             model_id = train(ctx)

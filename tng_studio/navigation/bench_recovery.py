@@ -145,7 +145,7 @@ def run_recovery(store: Any, trajectories: list[str] | None, starts: int, seed: 
     if trajectories is not None and len(chosen) != len(set(trajectories)):
         known = ", ".join(t.name for t in store.trajectories())
         raise TngError(f"--trajectory {', '.join(trajectories)}: not all are trajectories of {store.name!r} (known: {known})")
-    newest = {m.trajectory_id: m for m in store.models(controller_kind)}  # oldest first: the last one stays
+    newest = {t.id: m for t in chosen if (m := store.current_model(controller_kind, t.id)) is not None}
     trained = [t for t in chosen if t.route and t.id in newest]
     if not trained:
         raise TngError(

@@ -146,11 +146,11 @@ class NavigationModels:
         trajectories = store.trajectories()
         names = {t.id: t.name for t in trajectories}
         project = store.name
-        classifiers = store.models("classifier")
-        if not classifiers:
+        classifier_model = store.current_model("classifier")
+        if classifier_model is None:
             raise NavigationError(f"no trajectory classifier in {project!r}: tng-studio train --project {project} --kind classifier")
-        classifier = load_classifier(store, classifiers[-1], encoder.id, size)
-        classes = list(classifiers[-1].meta.get("classes", []))
+        classifier = load_classifier(store, classifier_model, encoder.id, size)
+        classes = list(classifier_model.meta.get("classes", []))
         unknown = sorted(set(names.values()) - set(classes))
         if unknown:
             raise NavigationError(
@@ -160,11 +160,11 @@ class NavigationModels:
         controllers: dict[str, Controller] = {}
         untrained = []
         for t in trajectories:
-            records = [m for m in store.models(controller) if m.trajectory_id == t.id]
-            if not records:
+            record = store.current_model(controller, t.id)
+            if record is None:
                 untrained.append(t.name)
                 continue
-            controllers[t.name] = load_controller(store, records[-1], encoder.id, size)
+            controllers[t.name] = load_controller(store, record, encoder.id, size)
         if untrained and (require_all or not controllers):
             raise NavigationError(
                 f"no {controller} controller for {', '.join(untrained)}: tng-studio train --project {project} --kind {controller}"
@@ -173,12 +173,10 @@ class NavigationModels:
         recognisers: dict[tuple[str, str], Recogniser] = {}
         edges: list[GraphEdge] = []
         graph_edges = store.edges()
-        recogniser_models = store.models("recogniser")
-        if graph_edges and not recogniser_models and require_all:
+        recogniser_model = store.current_model("recogniser")
+        if graph_edges and recogniser_model is None and require_all:
             raise NavigationError(f"no intersection recognisers in {project!r}: tng-studio train --project {project} --kind recogniser")
-        entries = (
-            torch.load(store.root / recogniser_models[-1].path, weights_only=True)["entries"] if graph_edges and recogniser_models else {}
-        )
+        entries = torch.load(store.root / recogniser_model.path, weights_only=True)["entries"] if graph_edges and recogniser_model else {}
         for e in graph_edges:
             label = f"{names[e.src]}->{names[e.dst]}"
             if names[e.src] not in controllers or names[e.dst] not in controllers:

@@ -184,10 +184,7 @@ LAP_START_STRAIGHT_M = 1.0  # ...on a straight stretch: the route turns less tha
 def on_straight(line: Polyline, s: float) -> bool:
     """The route turns less than 10° within ``LAP_START_STRAIGHT_M`` of ``s`` (closed routes; an open
     route's every place counts): at a corner the route's heading is undefined."""
-    if not line.closed:
-        return True
-    here = line.heading_at(s)
-    return max(abs(wrap_angle(line.heading_at(s + k) - here)) for k in (-LAP_START_STRAIGHT_M, LAP_START_STRAIGHT_M)) <= math.radians(10.0)
+    return not line.closed or line.straight_at(s, LAP_START_STRAIGHT_M)
 
 
 def draw_place(sim: Sim, route: str, rng: np.random.Generator, accept: Callable[[Pose2D], bool] | None = None, tries: int = 50) -> float:

@@ -489,10 +489,10 @@ def run_controllers(
             for kind in experiment.kinds:
                 for route in routes:
                     t = store.trajectory(route)
-                    records = [m for m in store.models(kind) if m.trajectory_id == t.id]
-                    if not records:
+                    record = store.current_model(kind, t.id)
+                    if record is None:
                         raise NavigationError(f"no {kind} controller for {route}: tng-studio train --project {store.name} --kind {kind}")
-                    controller = load_controller(store, records[-1], encoder.id, size)
+                    controller = load_controller(store, record, encoder.id, size)
                     for lap in range(experiment.laps):
                         result = run_lap(sim, encoder, controller, t.route or route, experiment.seed * 1000 + lap, kind, safety)
                         result.variation = variation

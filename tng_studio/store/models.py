@@ -53,6 +53,19 @@ class ModelRegistry(Database):
             raise StoreError(f"model {model_id}: not in project {self.name!r}")
         return to_model(as_dict(self.db, "models", row))
 
+    def current_model(self, kind: str, trajectory_id: int | None = None) -> ModelRecord | None:
+        """The current model of ``kind`` for a trajectory (None: of the project, as the classifier
+        and the recognisers are), or None when there is none: :meth:`add_model` keeps one current
+        per kind and trajectory."""
+        args: list[Any] = [kind]
+        if trajectory_id is None:
+            sql = "kind = ? AND trajectory_id IS NULL"
+        else:
+            sql = "kind = ? AND trajectory_id = ?"
+            args.append(trajectory_id)
+        row = self.db.execute(f"SELECT * FROM models WHERE {sql} AND status = 'current' ORDER BY id DESC LIMIT 1", args).fetchone()
+        return None if row is None else to_model(as_dict(self.db, "models", row))
+
     def models(self, kind: str | None = None, current_only: bool = True) -> list[ModelRecord]:
         sql, where = "SELECT * FROM models", []
         args: list[Any] = []
