@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 import time
 import uuid
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -325,6 +325,29 @@ class Sim:
             for i, p in enumerate(self._walker_poses):
                 self.scene.place_pedestrian(i, p.x, p.y, p.theta)
 
+    def render_people(self, pose: Pose2D, people: Sequence[tuple[int, Pose2D]]) -> np.ndarray:
+        """The camera image from ``pose`` with the world's pedestrians ``(index, pose)`` standing
+        where given and the others out of view: a picture of people at known places. The simulation
+        itself is not changed."""
+        placed = dict(people)
+        bad = [i for i in placed if not 0 <= i < len(self.scene.pedestrians)]
+        if bad:
+            raise SimError(f"render_people: pedestrian {bad[0]}, but world {self.world.name!r} has {len(self.scene.pedestrians)}")
+        for i in range(len(self.scene.pedestrians)):
+            if i in placed:
+                self.scene.place_pedestrian(i, placed[i].x, placed[i].y, placed[i].theta)
+            else:
+                self.scene.place_pedestrian(i, 0.0, 0.0, 0.0, z=PEDESTRIAN_HIDDEN_Z)
+        try:
+            return self.scene.render(pose)
+        finally:
+            for i in range(len(self.scene.pedestrians)):
+                if i < len(self._walker_poses):
+                    p = self._walker_poses[i]
+                    self.scene.place_pedestrian(i, p.x, p.y, p.theta)
+                else:
+                    self.scene.place_pedestrian(i, 0.0, 0.0, 0.0, z=PEDESTRIAN_HIDDEN_Z)
+
     def clearance(self, pose: Pose2D) -> float:
         """Metres from the robot's footprint at ``pose`` to the nearest wall, prop or pedestrian."""
         robot = rectangle_corners(pose.x, pose.y, pose.theta, *ROBOT_FOOTPRINT)
@@ -388,6 +411,10 @@ class Sim:
         self._walker_poses = [w.advance(dt, robot.xy, self._walker_free, gap) for w in self._walkers]
         for i, p in enumerate(self._walker_poses):
             self.scene.place_pedestrian(i, p.x, p.y, p.theta)
+
+    def person_fits(self, pose: Pose2D) -> bool:
+        """Whether a person standing at ``pose`` touches no wall or prop."""
+        return self._walker_free(pose)
 
     def _walker_free(self, pose: Pose2D) -> bool:
         """Whether a person standing at ``pose`` touches no wall or prop."""

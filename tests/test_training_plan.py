@@ -40,6 +40,8 @@ def jobs(store: ProjectStore, *controllers: str) -> list[str]:
 
 
 def test_the_classifier_then_each_trajectorys_controller_then_the_recognisers(store: ProjectStore) -> None:
+    """Passes taught outside the simulator (no ground truth): no people head (its views are rendered
+    around recorded simulator poses)."""
     a = long_pass(store, "A")
     long_pass(store, "B")
     store.add_mark("intersection", "A", store.frames(a)[10:13], edge_to="B", turn=1.57)
@@ -76,10 +78,10 @@ def test_up_to_date_models_are_left_out_until_new_data_arrives(store: ProjectSto
 def test_what_cannot_be_trained_yet_is_named_with_its_fix(store: ProjectStore) -> None:
     plan = navigation_plan(store)
     assert plan.jobs == () and "record a second one" in plan.blocked[0]
-    record(store, "A", frames=5)
+    record(store, "A", frames=5)  # recorded in the simulator (ground truth kept): the people head can be trained, last
     store.add_trajectory("B")
     plan = navigation_plan(store)
-    assert [p.label for p in plan.jobs] == ["regression A"]
+    assert [p.label for p in plan.jobs] == ["regression A", "people"]
     assert any("B has no complete pass: record one, or delete it" in b for b in plan.blocked)
     # A short pass: nothing 4 m from the mark to tell the place from elsewhere.
     short = record(store, "B", frames=8)

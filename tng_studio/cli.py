@@ -309,7 +309,7 @@ def _project_import(args: argparse.Namespace) -> int:
     return 0
 
 
-TRAIN_KINDS = ("regression", "detection", "classifier", "recogniser")
+TRAIN_KINDS = ("regression", "detection", "classifier", "recogniser", "people")
 
 
 def _train(args: argparse.Namespace) -> int:
@@ -350,6 +350,7 @@ def _train(args: argparse.Namespace) -> int:
         plan += [("classifier", {"backend": args.backend})] if "classifier" in kinds else []
         plan += [controller_job(k, n) for n in names for k in kinds if k in ("regression", "detection")]
         plan += [("recogniser", {"backend": args.backend})] if "recogniser" in kinds else []
+        plan += [("people", {"backend": args.backend})] if "people" in kinds else []
     runner = JobRunner(project_path(args.project))
     failed = 0
     try:
@@ -603,7 +604,7 @@ def build_parser() -> argparse.ArgumentParser:
         default="navigation",
         choices=["navigation", *TRAIN_KINDS, "all"],
         help="navigation (default): what navigation needs and is missing or older than its data (the classifier, a "
-        "--controller per trajectory, the recognisers), in that order; all: every kind, trained again",
+        "--controller per trajectory, the recognisers, the people head), in that order; all: every kind, trained again",
     )
     tr.add_argument("--controller", default="regression", choices=["regression", "detection"], help="with --kind navigation")
     tr.add_argument("--trajectory", help="only this trajectory's controller")

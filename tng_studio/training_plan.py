@@ -11,7 +11,9 @@ The jobs are queued in the order that makes goals reachable soonest, since the r
 after another: the **classifier** first (every goal needs it, and its job caches every pass's
 features), then the **controllers**, trajectory by trajectory (a goal on a trajectory the robot is
 on can be reached once that trajectory's controller exists), then the **recognisers** (needed to
-cross from one trajectory to another). A model that exists and is newer than the data it learns
+cross from one trajectory to another), then the **people head** (the robot waits for people it
+finds in its way; without it, it drives on; trained on simulator views around the recorded poses,
+so only for passes recorded in the simulator). A model that exists and is newer than the data it learns
 from is up to date and left out, and so is one whose job is already queued or running.
 """
 
@@ -124,6 +126,8 @@ def navigation_plan(store: ProjectStore, controllers: Sequence[str] = ("regressi
             since = max([s.created for s in snaps] + list(ended.values()))
             renamed = model is not None and set(model.meta.get("trajectory_names", [])) != {t.name for t in trajectories}
             plan("recogniser", {}, model, since, stale=renamed)
+    if recorded and store.has_simulator_frames():
+        plan("people", {}, _newest(models, "people", None), max(ended.values()))
     return Plan(tuple(jobs), tuple(blocked), tuple(current), tuple(under_way))
 
 

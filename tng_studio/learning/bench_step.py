@@ -47,6 +47,7 @@ def run(project: str, trajectory: str | None = None, n: int = 200) -> dict[str, 
     from tng_studio.learning.detection import load_detection
     from tng_studio.learning.encoder import load_encoder
     from tng_studio.learning.models import load_classifier, load_regression
+    from tng_studio.learning.people import load_people
     from tng_studio.learning.recogniser import Recogniser, describe
     from tng_studio.projects import open_project
 
@@ -70,6 +71,8 @@ def run(project: str, trajectory: str | None = None, n: int = 200) -> dict[str, 
         det = store.current_model("detection", t.id)
         detection = load_detection(store, det, encoder.id, size) if det else None  # type: ignore[arg-type]
         classifier = load_classifier(store, cls, encoder.id, size)  # type: ignore[arg-type]
+        people_model = store.current_model("people")
+        people = load_people(store, people_model, encoder.id, size) if people_model else None  # type: ignore[arg-type]
         entries = torch.load(store.root / rec.path, weights_only=True)["entries"] if rec else {}
         out = [
             Recogniser.from_dict(e["recogniser"], store.load_image)
@@ -95,6 +98,8 @@ def run(project: str, trajectory: str | None = None, n: int = 200) -> dict[str, 
         features = encoded.pooled
         head.predict(regression_input(encoded, inputs))
         classifier.probabilities(features)
+        if people is not None:
+            people.detect(encoded)
         keypoints, matched = None, 0
         for r in out:
             if gated and r.screen(features[0]) is not None:
@@ -111,6 +116,8 @@ def run(project: str, trajectory: str | None = None, n: int = 200) -> dict[str, 
         encoded = encoder.encode(image[None])
         detection.act(encoded)
         classifier.probabilities(encoded.pooled)
+        if people is not None:
+            people.detect(encoded)
         keypoints = None
         for r in out:
             if r.screen(encoded.pooled[0]) is not None:
@@ -126,6 +133,8 @@ def run(project: str, trajectory: str | None = None, n: int = 200) -> dict[str, 
         features = encoded.pooled
         head.predict(regression_input(encoded, inputs))
         classifier.probabilities(features)
+        if people is not None:
+            people.detect(encoded)
         if not out:
             return None
         return out[0].screen(features[0]) or out[0].check_features(describe(image))
@@ -165,6 +174,7 @@ def run(project: str, trajectory: str | None = None, n: int = 200) -> dict[str, 
         "encoder_ms": statistics.median(encoder_ms),
         "controller_ms": _median_ms(lambda: head.predict(head_input), 100),
         "classifier_ms": _median_ms(lambda: classifier.probabilities(features), 100),
+        "people_ms": _median_ms(lambda: people.detect(first), 100) if people is not None else 0.0,
         "gate_ms": _median_ms(lambda: [r.screen(features[0]) for r in out], 100),
         "describe_ms": _median_ms(lambda: describe(images[0]), 100),
         "step_mean_ms": statistics.fmean(gated_ms),
@@ -227,7 +237,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(
             f"  {result['frames']} frames of its last pass in driving order; {result['gated_edges']} of the recognisers have a feature gate"
         )
-        keys = ("encoder_ms", "controller_ms", "classifier_ms", "gate_ms", "describe_ms", "step_mean_ms", "step_p50_ms", "step_p95_ms")
+        keys: tuple[str, ...] = ("encoder_ms", "controller_ms", "classifier_ms", "people_ms", "gate_ms", "describe_ms")
+        keys += ("step_mean_ms", "step_p50_ms", "step_p95_ms")
         for key in (*keys, "ungated_step_mean_ms", "navigator_step_mean_ms"):
             print(f"  {key[:-3]:>20}: {result[key]:7.2f} ms")
         print(f"  frames whose keypoints were matched (a gate let them through): {100 * result['keypoint_frames']:.0f}%")

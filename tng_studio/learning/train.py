@@ -436,8 +436,15 @@ def _detection_jobs() -> dict[str, JobFunction]:
     return {"detection": job_detection, "detection_dagger": job_detection_dagger}
 
 
+def job_people(ctx: JobContext) -> int | None:
+    from tng_studio.learning.people_data import job_people as run
+
+    return run(ctx)
+
+
 JOBS: dict[str, JobFunction] = {
     **_detection_jobs(),
+    "people": job_people,
     "recogniser": job_recogniser,
     "dagger": job_dagger,
     "features": job_features,

@@ -116,6 +116,7 @@ class NavigationModels:
     recognisers: dict[tuple[str, str], Recogniser]
     edges: list[GraphEdge]
     memory: dict[str, Memory]
+    people: Any = None  # the people head (learning.people.PeopleHead), or None: nobody is waited for
     _frame_features: dict[tuple[str, FeatureSettings], Features] = field(default_factory=dict, repr=False)
     _places: dict[float, Any] = field(default_factory=dict, repr=False)
     _goals: dict[str, Goal] = field(default_factory=dict, repr=False)
@@ -198,7 +199,13 @@ class NavigationModels:
             approach = float(entries[label].get("approach_m", 0.0))
             edges.append(GraphEdge(names[e.src], names[e.dst], float(e.at_m), float(e.entry_m or 0.0), float(e.turn or 0.0), approach))
         memory = {t.name: _memory(store, encoder.id, t.id, t.name) for t in trajectories}
-        models = cls(store, encoder, classifier, classes, controllers, controller, recognisers, edges, memory)
+        people_model = store.current_model("people")
+        people = None
+        if people_model is not None:
+            from tng_studio.learning.people import load_people
+
+            people = load_people(store, people_model, encoder.id, size)
+        models = cls(store, encoder, classifier, classes, controllers, controller, recognisers, edges, memory, people)
         models.missing = tuple(missing)
         return models
 

@@ -14,6 +14,8 @@ States (:class:`State`) and their transitions (:data:`TRANSITIONS`)::
        |  |        |   \\-(goal leg)--> approach --> arrived                                  |
        v  |        +--> unsure (detection controller, stopped) --> follow                    |
       lost         +--> stuck (wheels turn, view does not change) --(hand-back)--------------+
+                   +--> wait (a person in the way) --(the way clear)--> follow / approach
+                              \\--(max_wait_s)--> stuck
 
 * **localise**: stand still for ``localise_frames``; the belief's best place is the start when it
   holds ``localise_confidence`` of the probability near it, or when ``trajectory_confidence`` of
@@ -41,6 +43,11 @@ States (:class:`State`) and their transitions (:data:`TRANSITIONS`)::
   back to the heading where its view looked most like the target's recorded frames just past the
   entry, where the recording is straight (a visual compass: the robot reaches the place off the
   source's recorded heading).
+* **wait**: following or approaching, the people head (:mod:`~tng_studio.learning.people`) finds a
+  person in the robot's lane within ``stop_m``: the robot stands until nobody has been in the way
+  for ``clear_s``, then goes on as it was; from ``slow_m`` it slows. Waiting is the robot's own
+  time; after ``max_wait_s`` it asks for a person (stuck). Without a people head nobody is waited
+  for.
 * **stuck**: commanded forward while the wheels do not turn, or the wheels turn and the camera's
   view does not change (:class:`~tng_studio.navigation.perception.ViewMotion`): the robot stops
   and asks for a person. After a hand-back it replans from the belief.
@@ -80,20 +87,39 @@ class State(StrEnum):
     UNSURE = "unsure"
     LOST = "lost"
     STUCK = "stuck"
+    WAIT = "wait"
 
 
 S = State
 TRANSITIONS: dict[State, frozenset[State]] = {
     S.LOCALISE: frozenset({S.LOCALISE, S.FOLLOW, S.LOST, S.ARRIVED}),
     S.LOST: frozenset({S.LOST, S.LOCALISE, S.FOLLOW, S.ARRIVED}),
-    S.FOLLOW: frozenset({S.FOLLOW, S.APPROACH, S.TURN, S.LOCALISE, S.LOST, S.UNSURE, S.STUCK, S.ARRIVED}),
+    S.FOLLOW: frozenset({S.FOLLOW, S.APPROACH, S.TURN, S.LOCALISE, S.LOST, S.UNSURE, S.STUCK, S.ARRIVED, S.WAIT}),
     S.UNSURE: frozenset({S.UNSURE, S.FOLLOW, S.LOCALISE, S.LOST, S.STUCK}),
-    S.APPROACH: frozenset({S.APPROACH, S.FOLLOW, S.TURN, S.ARRIVED, S.LOCALISE, S.LOST, S.STUCK}),
+    S.APPROACH: frozenset({S.APPROACH, S.FOLLOW, S.TURN, S.ARRIVED, S.LOCALISE, S.LOST, S.STUCK, S.WAIT}),
     S.TURN: frozenset({S.TURN, S.FOLLOW, S.LOCALISE, S.LOST}),
     S.STUCK: frozenset({S.STUCK, S.FOLLOW, S.LOCALISE, S.LOST}),
+    S.WAIT: frozenset({S.WAIT, S.FOLLOW, S.APPROACH, S.STUCK}),
     S.ARRIVED: frozenset({S.ARRIVED}),
 }
-LOCALISE, FOLLOW, APPROACH, TURN, ARRIVED, UNSURE, LOST, STUCK = (s.value for s in State)
+LOCALISE, FOLLOW, APPROACH, TURN, ARRIVED, UNSURE, LOST, STUCK, WAIT = (s.value for s in State)
+
+
+@dataclass(frozen=True)
+class PeopleSettings:
+    """How the robot minds the people its people head (:mod:`tng_studio.learning.people`) finds."""
+
+    # A person is in the way when they stand ahead nearer the robot's axis than its half width
+    # (0.34 m), a person's half width (0.23 m) and the 0.15 m a person keeps from a machine.
+    lane_half_m: float = 0.7
+    # Metres ahead of the camera (at the front bumper): the robot slows from slow_m and stands from
+    # stop_m, which leaves a person walking towards it at a brisk pace about a second to stop.
+    slow_m: float = 3.0
+    stop_m: float = 1.6
+    clear_s: float = 1.0  # nobody in the way for this long: it goes on (a person seen once is not gone)
+    # Then it asks for a person: someone who will not step aside needs one (an episode that waits
+    # for ever fails).
+    max_wait_s: float = 30.0
 
 
 @dataclass(frozen=True)
@@ -162,6 +188,7 @@ class NavigatorSettings:
     localiser: LocaliserSettings = field(default_factory=LocaliserSettings)
     perception: PerceptionSettings = field(default_factory=PerceptionSettings)
     goal_stop: GoalStopSettings = field(default_factory=GoalStopSettings)
+    people: PeopleSettings = field(default_factory=PeopleSettings)
 
 
 @dataclass(frozen=True)
@@ -182,6 +209,7 @@ class NavEvent:
     recogniser: dict[str, Any] | None = None  # what: edge label or "goal", inliers, need, fired, reason
     detection: dict[str, Any] | None = None  # box, confidence, error, unsure (detection controllers)
     estimate: dict[str, Any] | None = None  # the localiser's best place: vertex, at_m, confidence, sigma_m
+    people: tuple[dict[str, Any], ...] = ()  # each person found: box, score, distance_m, lateral_m (people head)
 
     def to_dict(self) -> dict[str, Any]:
         return {k: getattr(self, k) for k in self.__dataclass_fields__}
@@ -231,6 +259,9 @@ class Navigator:
         self.person_driving = False  # between take_over and hand_back
         self._taken_theta: float | None = None
         self._last: Percept | None = None
+        self._wait_from = State.FOLLOW  # the state a wait for a person returns to
+        self._wait_started = 0.0
+        self._clear_since: float | None = None
 
     @property
     def vertex(self) -> str | None:
@@ -271,6 +302,7 @@ class Navigator:
             recogniser=info.get("recogniser"),
             detection=info.get("detection"),
             estimate={"vertex": e.vertex, "at_m": round(e.at_m, 2), "confidence": round(e.confidence, 3), "sigma_m": round(e.sigma_m, 2)},
+            people=tuple(person.to_dict() for person in p.people),
         )
         return command, event
 
@@ -285,12 +317,17 @@ class Navigator:
             return self._turn(p)
         if self.state == State.STUCK:
             return STOP
+        if self.state == State.WAIT:
+            return self._wait(p)
         assert self.current is not None
         leg = self.current.leg
         controller = self.models.controllers[leg.vertex]
         command = controller.act(p.encoded)
         if self._stuck(p):
             return STOP
+        if self._person_stops(p):
+            return STOP
+        command = self._slow_for_people(p, command)
         if self.state == State.APPROACH:
             return self._approach(p, leg, command, info)
         det = _detection_info(controller)
@@ -577,6 +614,52 @@ class Navigator:
         bins = [(lo - index.offset[vertex] + k) % index.nbins[vertex] + index.offset[vertex] for k in range(n)]
         return float(np.max(sims[bins]))
 
+    # ---- people ----------------------------------------------------------------------------------
+
+    def _in_the_way(self, p: Percept) -> float | None:
+        """Metres ahead of the nearest person standing in the robot's lane, or None."""
+        s = self.settings.people
+        ahead = [q.ahead_m for q in p.people if abs(q.lateral_m) <= s.lane_half_m and q.ahead_m > 0.0]
+        return min(ahead) if ahead else None
+
+    def _person_stops(self, p: Percept) -> bool:
+        """A person in the lane within ``stop_m``: the robot stands and waits (driving states only)."""
+        if self.person_driving or self.state not in (State.FOLLOW, State.APPROACH):
+            return False
+        ahead = self._in_the_way(p)
+        if ahead is None or ahead > self.settings.people.stop_m:
+            return False
+        self._wait_from, self._wait_started, self._clear_since = self.state, p.observation.t, None
+        self._go(State.WAIT, f"waiting for a person {ahead:.1f} m ahead")
+        return True
+
+    def _slow_for_people(self, p: Percept, command: Command) -> Command:
+        """Forward speed scaled down from ``slow_m`` to ``stop_m`` by the nearest person in the lane."""
+        s = self.settings.people
+        ahead = self._in_the_way(p)
+        if ahead is None or ahead >= s.slow_m or command.v <= 0.0:
+            return command
+        return Command(command.v * max(0.0, (ahead - s.stop_m) / (s.slow_m - s.stop_m)), command.w)
+
+    def _wait(self, p: Percept) -> Command:
+        s, t = self.settings.people, p.observation.t
+        if self.person_driving:
+            return STOP
+        ahead = self._in_the_way(p)
+        if ahead is not None:
+            self._clear_since = None
+        elif self._clear_since is None:
+            self._clear_since = t
+        waited = t - self._wait_started
+        if self._clear_since is not None and t - self._clear_since >= s.clear_s - 1e-6:
+            self._go(self._wait_from, f"the way is clear after {waited:.0f} s; going on")
+        elif waited >= s.max_wait_s:
+            why = f"stuck: a person has stood in the way for {waited:.0f} s; take over and drive round them, then hand back"
+            self._go(State.STUCK, why)
+        else:
+            self.message = f"waiting for a person {ahead if ahead is not None else 0.0:.1f} m ahead ({waited:.0f} s)"
+        return STOP
+
     def _stuck(self, p: Percept) -> bool:
         if self.person_driving:
             return False
@@ -643,6 +726,8 @@ class Navigator:
         s, p = self.settings, self._last
         taken, self._taken_theta, self.person_driving = self._taken_theta, None, False
         self.perception.forget_motion()
+        if self.state == State.WAIT:  # they drove round the person: the leg's rules below apply
+            self._go(self._wait_from, "handed back while waiting for a person")
         if p is None or self.state in (State.LOCALISE, State.LOST, State.ARRIVED):
             return
         turned = abs(wrap_angle(p.odometry.theta - taken)) if taken is not None else 0.0

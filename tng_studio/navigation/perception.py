@@ -55,6 +55,7 @@ class Percept:
     turned: float  # radians turned since the last step (+ left)
     estimate: Estimate
     stuck: str | None  # why the robot is stuck, or None
+    people: tuple[Any, ...] = ()  # the people in view (learning.people.Person), when the models have a people head
 
     @property
     def odometry(self) -> Odometry:
@@ -137,7 +138,9 @@ class Perception:
         self.localiser.move(advance)
         self.localiser.weigh(pooled, probs, observation.t, turning=in_place)
         stuck = self.motion.update(observation.t, odo.distance, observation.image, self.commanded.v) if observation.image.size else None
-        return Percept(observation, encoded, pooled, probs, advance, turned, self.localiser.estimate(), stuck)
+        head = getattr(self.models, "people", None)
+        people = tuple(head.detect(encoded)[0]) if head is not None else ()
+        return Percept(observation, encoded, pooled, probs, advance, turned, self.localiser.estimate(), stuck, people)
 
 
 def _advance(before: Odometry, after: Odometry) -> float:

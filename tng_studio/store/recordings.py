@@ -318,6 +318,14 @@ class Recordings(Database):
         rows = self.db.execute("SELECT * FROM frames WHERE pass_id = ? ORDER BY seq", [pass_id]).fetchall()
         return [to_frame(as_dict(self.db, "frames", r)) for r in rows]
 
+    def has_simulator_frames(self) -> bool:
+        """Whether a complete pass holds frames with the simulator's ground truth (recorded in it)."""
+        row = self.db.execute(
+            "SELECT 1 FROM frames JOIN passes ON passes.id = frames.pass_id "
+            "WHERE passes.status = 'complete' AND frames.gt_x IS NOT NULL LIMIT 1"
+        ).fetchone()
+        return row is not None
+
     def trajectory_frames(self, trajectory: int | str) -> list[Frame]:
         """All frames of a trajectory's complete passes, in recording order."""
         t = self.trajectory(trajectory)

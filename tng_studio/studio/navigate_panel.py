@@ -79,6 +79,7 @@ STATE_WORDS = {
     "unsure": "unsure (stopped)",
     "lost": "lost",
     "stuck": "stuck (stopped): take over",
+    "wait": "waiting for a person",
 }
 STATE_COLORS = {
     "localise": "#1c7ed6",
@@ -89,6 +90,7 @@ STATE_COLORS = {
     "unsure": "#e8590c",
     "lost": "#c92a2a",
     "stuck": "#c92a2a",
+    "wait": "#f08c00",
 }
 
 CSS = """<style>
@@ -397,6 +399,8 @@ def draw_overlay(image: np.ndarray, snap: NavSnapshot, max_w: float = 1.5) -> np
             cv2.arrowedLine(out, base, tip, (0, 0, 0), 6, cv2.LINE_AA, tipLength=0.3)
             cv2.arrowedLine(out, base, tip, (240, 140, 0), 3, cv2.LINE_AA, tipLength=0.3)
             _text(out, f"turn {wz:+.2f} rad/s", (base[0] + 14, h - 8), (255, 170, 40))
+    if event is not None and event.people:
+        _draw_people(out, event.people)
     # Banner: state and PA (orange while the operator has taken over).
     if event is not None:
         if snap.taken_over:
@@ -408,6 +412,22 @@ def draw_overlay(image: np.ndarray, snap: NavSnapshot, max_w: float = 1.5) -> np
         cv2.rectangle(out, (0, 0), (tw + 10, th + 10), color, -1)
         cv2.putText(out, banner, (5, th + 5), font, 0.45, (255, 255, 255), 1, cv2.LINE_AA)
     return out
+
+
+PERSON_COLOR = (230, 60, 210)  # magenta: apart from the direction box's green and the turn arrow's orange
+
+
+def _draw_people(out: np.ndarray, people: Sequence[dict[str, Any]]) -> None:
+    """Each person the people head found: their box and how far ahead they stand."""
+    from tng_studio.learning.encoder import DEFAULT_INPUT_SIZE
+
+    h, w = out.shape[:2]
+    sx, sy = w / float(DEFAULT_INPUT_SIZE[1]), h / float(DEFAULT_INPUT_SIZE[0])
+    for person in people:
+        x0, y0, x1, y1 = (float(v) for v in person["box"])
+        p0, p1 = (int(x0 * sx), int(y0 * sy)), (int(x1 * sx), int(y1 * sy))
+        cv2.rectangle(out, p0, p1, PERSON_COLOR, 2, cv2.LINE_AA)
+        _text(out, f"person {float(person['distance_m']):.1f} m", (p0[0], max(p0[1] - 6, 34)), PERSON_COLOR)
 
 
 def _text(img: np.ndarray, text: str, org: tuple[int, int], color: tuple[int, int, int]) -> None:
