@@ -24,19 +24,14 @@ from tng_studio.navigation.bundle import NavigationModels
 from tng_studio.navigation.episode import EpisodeSpec, run_episode
 from tng_studio.store import ProjectStore
 
-# Fewer views than the job's default (1,200) keep the suite quick; the default's figures are in
-# docs/results/people.md.
-VIEWS = 500
-
-
 @pytest.fixture(scope="module")
 def people_loops(taught_loops: tuple[object, str], tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A copy of ``taught_loops`` with a people head trained by its job."""
+    """A copy of ``taught_loops`` with a people head trained by its job, with its defaults."""
     projects, name = taught_loops
     root = tmp_path_factory.mktemp("people") / "lp"
     shutil.copytree(Path(str(projects)) / name, root)
     with ProjectStore.open(root) as store, open(root.parent / "job.log", "w") as log:
-        assert job_people(JobContext(store, store.add_job("people", {"views": VIEWS}), log)) is not None
+        assert job_people(JobContext(store, store.add_job("people", {}), log)) is not None
     return root
 
 
@@ -45,7 +40,9 @@ def test_the_people_head_finds_a_person_ahead_and_how_far_and_nobody_in_an_empty
         record = store.current_model("people")
         assert record is not None
         held = record.meta["metrics"]["held_out"]
-        assert held["recall_within_4m"] >= 0.8 and held["false_per_empty_image"] <= 0.1, held
+        # Per frame, of the people in the robot's way on held-out poses (a person walking up is seen
+        # on many frames), and few people where there are none.
+        assert held["recall_in_the_way"] >= 0.7 and held["false_per_empty_image"] <= 0.1, held
         encoder = load_encoder()
         head = load_people(store, record, encoder.id, encoder.input_size)
         world = load_world(store.world)
