@@ -1,6 +1,6 @@
 """The learning benchmarks run from the command line on a taught project and print real figures:
-per-step perception beside the bare encoder (bench_step) and feature caching throughput for both
-encoder precisions (bench_cache). Speeds are not asserted here (the machine is shared); what is
+per-step perception beside the bare encoder (benchmarks.step) and feature caching throughput for both
+encoder precisions (benchmarks.cache). Speeds are not asserted here (the machine is shared); what is
 asserted is that the work measured is the real work: every frame, every copy, the right encoder."""
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ from tng_studio.store import ProjectStore
 def bench(module: str, *args: str, projects: Path) -> dict[str, Any]:
     env = {**os.environ, "TNG_PROJECTS": str(projects)}
     done = subprocess.run(
-        [sys.executable, "-m", f"tng_studio.learning.{module}", *args, "--json"], env=env, capture_output=True, text=True, timeout=600
+        [sys.executable, "-m", f"tng_studio.benchmarks.{module}", *args, "--json"], env=env, capture_output=True, text=True, timeout=600
     )
     assert done.returncode == 0, done.stdout + done.stderr
     return json.loads(done.stdout)  # type: ignore[no-any-return]
@@ -29,7 +29,7 @@ def test_bench_cache_encodes_every_frame_three_times_with_both_encoders(taught_l
     projects, name = taught_loops
     root = projects / name
     before = sorted(p.relative_to(root) for p in (root / "cache").rglob("*"))
-    result = bench("bench_cache", "--project", name, "--passes", "1", projects=projects)
+    result = bench("cache", "--project", name, "--passes", "1", projects=projects)
     with ProjectStore.open(root) as store:
         first = next(p for p in store.passes() if p.status == "complete")
         frames = len(store.frames(first.id))
@@ -47,7 +47,7 @@ def test_bench_cache_encodes_every_frame_three_times_with_both_encoders(taught_l
 
 def test_bench_step_times_a_vertex_on_its_recorded_frames(taught_loops: tuple[Path, str]) -> None:
     projects, name = taught_loops
-    result = bench("bench_step", "--project", name, "--trajectory", "L1", "-n", "60", projects=projects)
+    result = bench("step", "--project", name, "--trajectory", "L1", "-n", "60", projects=projects)
     assert result["active_vertex"] == "L1" and result["out_edges"] == 0 and result["frames"] == 60
     assert result["encoder"] == load_encoder().id  # the default: int8 where its graph follows float32 on this CPU
     # Times are figures, not assertions: the step is the encoder pass plus a head's worth of work, so
@@ -59,6 +59,6 @@ def test_bench_step_times_a_vertex_on_its_recorded_frames(taught_loops: tuple[Pa
 
 def test_bench_step_says_what_is_missing(tmp_path: Path) -> None:
     env = {**os.environ, "TNG_PROJECTS": str(tmp_path)}
-    command = [sys.executable, "-m", "tng_studio.learning.bench_step", "--project", "absent"]
+    command = [sys.executable, "-m", "tng_studio.benchmarks.step", "--project", "absent"]
     done = subprocess.run(command, env=env, capture_output=True, text=True, timeout=120)
     assert done.returncode == 1 and "absent" in done.stderr and "Traceback" not in done.stderr

@@ -31,7 +31,7 @@ def test_regression_controller_drives_a_lap_of_L1_closed_loop(taught_loops: tupl
 def test_the_controller_reads_column_features_and_is_benchmarked_from_starts_off_its_lane(taught_loops: tuple[Path, str], cli: Any) -> None:
     import json
 
-    from tng_studio.navigation.bench_recovery import LEVELS
+    from tng_studio.benchmarks.recovery import LEVELS
 
     projects, name = taught_loops
     with ProjectStore.open(projects / name) as store:

@@ -20,7 +20,7 @@ from sim.bullet import CameraSpec
 from sim.expert import Expert, ExpertConfig, HumanNoise
 from sim.sim import Command, Sim, SimConfig
 from sim.world import World
-from tng_studio.bench_progress import nose_on_bench
+from tng_studio.benchmarks.progress import nose_on_bench
 from tng_studio.learning.dagger import DaggerSettings, dagger_episode
 from tng_studio.project_check import PASS_LENGTH_TOLERANCE, check_project
 from tng_studio.store import ProjectStore

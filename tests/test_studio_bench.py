@@ -17,8 +17,8 @@ import sys
 
 import pytest
 
+from tng_studio.benchmarks import studio as bench_studio
 from tng_studio.cli import build_parser
-from tng_studio.studio import bench_browser
 
 
 def test_the_cli_runs_the_studio_benchmark() -> None:
@@ -29,8 +29,8 @@ def test_the_cli_runs_the_studio_benchmark() -> None:
 
 @pytest.mark.browser
 def test_bench_studio_measures_camera_fps_and_drive_latency_in_the_browser() -> None:
-    if not os.path.exists(bench_browser.CHROMIUM):
-        pytest.fail(f"{bench_browser.CHROMIUM} is missing: install it with `apt-get install -y chromium` (make test does)")
+    if not os.path.exists(bench_studio.CHROMIUM):
+        pytest.fail(f"{bench_studio.CHROMIUM} is missing: install it with `apt-get install -y chromium` (make test does)")
     # As a user runs it: its own process (its own Playwright, apart from the suite's browser).
     command = [sys.executable, "-m", "tng_studio", "bench", "studio", "--seconds", "2", "--trials", "2", "--hide-3d", "--json"]
     done = subprocess.run(command, capture_output=True, text=True, timeout=1800)

@@ -36,7 +36,7 @@ def _bench(args: argparse.Namespace) -> int:
 
 
 def _bench_store(args: argparse.Namespace) -> int:
-    from tng_studio import bench_store
+    from tng_studio.benchmarks import store as bench_store
 
     result = bench_store.run(args.frames)
     print(json.dumps(asdict(result), indent=2) if args.json else bench_store.format_report(result))
@@ -44,7 +44,7 @@ def _bench_store(args: argparse.Namespace) -> int:
 
 
 def _bench_fuzz(args: argparse.Namespace) -> int:
-    from tng_studio import bench_fuzz
+    from tng_studio.benchmarks import fuzz as bench_fuzz
 
     result = bench_fuzz.run(args.n, args.seed)
     print(json.dumps(asdict(result), indent=2) if args.json else bench_fuzz.format_report(result))
@@ -52,7 +52,7 @@ def _bench_fuzz(args: argparse.Namespace) -> int:
 
 
 def _bench_progress(args: argparse.Namespace) -> int:
-    from tng_studio import bench_progress
+    from tng_studio.benchmarks import progress as bench_progress
 
     print(bench_progress.main(args.world or None, args.seed))
     return 0
@@ -531,13 +531,13 @@ def build_parser() -> argparse.ArgumentParser:
     bint8.add_argument("--project", default=None, help="also the project's regression and detection controllers")
     bint8.add_argument("--levers", action="store_true", help="build the encoder with each quantization lever and measure it (minutes)")
     bint8.add_argument("--json", action="store_true")
-    bint8.set_defaults(func=lambda a: __import__("tng_studio.learning.bench_int8", fromlist=["main"]).main(a))
+    bint8.set_defaults(func=lambda a: __import__("tng_studio.benchmarks.int8", fromlist=["main"]).main(a))
     bloc = bench_sub.add_parser(
         "localise", help="the localiser on a project's recordings: each trajectory's last pass replayed, error and time per step"
     )
     bloc.add_argument("--project", required=True)
     bloc.add_argument("--json", action="store_true")
-    bloc.set_defaults(func=lambda a: __import__("tng_studio.navigation.bench_localise", fromlist=["main"]).main(a))
+    bloc.set_defaults(func=lambda a: __import__("tng_studio.benchmarks.localise", fromlist=["main"]).main(a))
     bfeat = bench_sub.add_parser(
         "features", help="what pooled and column features tell a lane-keeping head: ridge R2 of offset, heading and the expert's turn"
     )
@@ -545,7 +545,7 @@ def build_parser() -> argparse.ArgumentParser:
     bfeat.add_argument("--views", type=_at_least_one, default=160, help="offset views per route (default 160)")
     bfeat.add_argument("--seed", type=int, default=0)
     bfeat.add_argument("--json", action="store_true")
-    bfeat.set_defaults(func=lambda a: __import__("tng_studio.learning.bench_features", fromlist=["main"]).main(a))
+    bfeat.set_defaults(func=lambda a: __import__("tng_studio.benchmarks.features", fromlist=["main"]).main(a))
     brec = bench_sub.add_parser(
         "recovery", help="a project's controllers started off their lanes (as navigation hands them over): how many find it again"
     )
@@ -555,13 +555,13 @@ def build_parser() -> argparse.ArgumentParser:
     brec.add_argument("--controller", default="regression", choices=["regression", "detection"])
     brec.add_argument("--seed", type=int, default=0)
     brec.add_argument("--json", action="store_true")
-    brec.set_defaults(func=lambda a: __import__("tng_studio.navigation.bench_recovery", fromlist=["main"]).main(a))
+    brec.set_defaults(func=lambda a: __import__("tng_studio.benchmarks.recovery", fromlist=["main"]).main(a))
     bstudio = bench_sub.add_parser("studio", help="the studio in headless Chromium: camera fps while recording, drive-to-motion latency")
     bstudio.add_argument("--seconds", type=float, default=20.0, help="camera measuring window (default 20)")
     bstudio.add_argument("--trials", type=int, default=10, help="latency trials per input, key and button (default 10)")
     bstudio.add_argument("--json", action="store_true")
     bstudio.add_argument("--hide-3d", action="store_true", help="diagnostic: hide the 3D view to see what it costs the page")
-    bstudio.set_defaults(func=lambda a: __import__("tng_studio.studio.bench_browser", fromlist=["main"]).main(a))
+    bstudio.set_defaults(func=lambda a: __import__("tng_studio.benchmarks.studio", fromlist=["main"]).main(a))
 
     world = sub.add_parser("world", help="bundled and custom worlds")
     world_sub = world.add_subparsers(dest="action", required=True)

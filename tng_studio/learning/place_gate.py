@@ -37,7 +37,7 @@ positives join the snapshots as exemplars of the place, and the threshold is mea
 pass out (each positive against the snapshots and the other passes' exemplars), as a new pass
 meets them. On the office project from ``record --all --passes 3`` (20 edges), vertex T1's four
 out-edge gates, with snapshots only, let 80 % of a held-out pass's frames through to keypoints
-(``bench_step``: mean step 2.74x the bare encoder); with exemplars 37 % (2.16x and 1.84x in two
+(``benchmarks.step``: mean step 2.74x the bare encoder); with exemplars 37 % (2.16x and 1.84x in two
 runs), with the same held-out recogniser metrics (20 of 20 edges found, 1 false fire in 206 m;
 on another office project, the same before the gate existed); 12.7 % of all held-out recogniser
 checks went on to keypoints.

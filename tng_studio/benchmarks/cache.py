@@ -2,7 +2,7 @@
 relit with dropout), images per second, for the int8 and float32 encoders in one run, beside the
 bare encoder's throughput on the same images.
 
-    python -m tng_studio.learning.bench_cache --project demo [--passes 3] [--json]
+    python -m tng_studio.benchmarks.cache --project demo [--passes 3] [--json]
 
 It writes to a scratch folder, never to the project's cache. The figure counts every encoded
 image (three per frame), as the training job's log does; it includes reading the JPEG frames,
@@ -63,7 +63,7 @@ def run(project: str, passes: int = 3, precisions: Sequence[str] = ("int8", "fp3
 
 def main(argv: Sequence[str] | None = None) -> int:
     description = __doc__.splitlines()[0] if __doc__ else None
-    parser = argparse.ArgumentParser(prog="python -m tng_studio.learning.bench_cache", description=description)
+    parser = argparse.ArgumentParser(prog="python -m tng_studio.benchmarks.cache", description=description)
     parser.add_argument("--project", required=True)
     parser.add_argument("--passes", type=int, default=3, help="complete passes to cache (default 3)")
     parser.add_argument("--precision", choices=["int8", "fp32", "both"], default="both")

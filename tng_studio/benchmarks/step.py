@@ -2,7 +2,7 @@
 encoder + the active vertex's controller + the classifier + the recogniser checks of its out-edges
 (and, beside it, what the navigator does near an intersection: the next planned edge only).
 
-    python -m tng_studio.learning.bench_step --project demo [--trajectory T5] [-n 200] [--json]
+    python -m tng_studio.benchmarks.step --project demo [--trajectory T5] [-n 200] [--json]
 
 Steps are timed on ``n`` real frames of the vertex's last pass, in driving order, each step followed
 by a bare encoder pass on the same frame (the ratio's denominator is their median), so that a change
@@ -209,7 +209,7 @@ def run(project: str, trajectory: str | None = None, n: int = 200) -> dict[str, 
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m tng_studio.learning.bench_step", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="python -m tng_studio.benchmarks.step", description=__doc__.splitlines()[0])
     parser.add_argument("--project", required=True)
     parser.add_argument("--trajectory", default=None)
     parser.add_argument("-n", type=int, default=200, help="frames of the last pass to time (evenly spaced)")
