@@ -167,3 +167,14 @@ def test_world_file_errors_name_the_file(tmp_path) -> None:  # type: ignore[no-u
     good = tmp_path / "good.json"
     good.write_text(json.dumps(MINIMAL))
     assert load_world(good).name == "tiny"
+
+
+@pytest.mark.parametrize("name", ["ward", "lab"])
+def test_the_generator_writes_the_bundled_world_exactly(name: str) -> None:
+    """``python -m sim.worldgen`` is how ward.json and lab.json are made: from their layouts it
+    writes the bundled files byte for byte (a change to a layout shows in the JSON's diff)."""
+    from sim.world import WORLDS_DIR
+    from sim.worldgen.__main__ import LAYOUTS
+    from sim.worldgen.builder import Builder
+
+    assert json.dumps(Builder(LAYOUTS[name]()).build(), indent=1) + "\n" == (WORLDS_DIR / f"{name}.json").read_text()
