@@ -40,7 +40,7 @@ class Proposal:
     warnings: list[ProposalWarning] = field(default_factory=list)
     status: str = "proposed"  # proposed, accepted, or ambiguous (look-alike places, not proposed)
 
-    mapped: bool = False  # found on the map of passes sharing odometry (a saved file without the field: by matched views)
+    mapped: bool = False  # found on the map of passes sharing odometry; False in files of the view-alignment proposer
 
     @property
     def kind(self) -> str:

@@ -32,7 +32,8 @@ class Pair:
     spread: float  # log of how much wider B's inliers spread than A's: > 0 when B is nearer the scene (ahead)
 
 
-def sample_features(store: ProjectStore, smp: Samples, k: int, settings: FeatureSettings) -> Features:
+def _sample_features(store: ProjectStore, smp: Samples, k: int, settings: FeatureSettings) -> Features:
+    """The keypoints of sample ``k``, described once and kept on the samples."""
     f = smp.features[k]
     if f is None:
         f = describe(store.load_image(smp.frames[k].image), settings)
@@ -41,8 +42,8 @@ def sample_features(store: ProjectStore, smp: Samples, k: int, settings: Feature
 
 
 def verify(store: ProjectStore, A: Samples, B: Samples, a: int, b: int, settings: RecogniserSettings) -> Pair | None:
-    fa = sample_features(store, A, a, settings.features)
-    fb = sample_features(store, B, b, settings.features)
+    fa = _sample_features(store, A, a, settings.features)
+    fb = _sample_features(store, B, b, settings.features)
     if fa.count < MIN_INLIERS or fb.count < MIN_INLIERS:
         return None
     m = Recogniser([fb], settings).match(fa)
