@@ -46,9 +46,10 @@ def _smallest_corner_angle(homography: np.ndarray, size: tuple[int, int]) -> flo
 class Recogniser:
     """Recognises one place from a few snapshot images (typically 3-9).
 
-    Build it with :meth:`from_images` (or :func:`~tng_studio.learning.recogniser.calibration.calibrate`); the snapshot features are computed
-    once there. Per frame, call :meth:`describe` once and :meth:`check_features` on every
-    recogniser that shares the feature settings, or :meth:`check` for both in one call.
+    Build it with :meth:`from_images` (or :func:`~tng_studio.learning.recogniser.calibration.calibrate`);
+    the snapshot features are computed once there. Per frame, call :meth:`describe` once and
+    :meth:`check_features` on every recogniser that shares the feature settings, or :meth:`check`
+    for both in one call.
     """
 
     def __init__(
