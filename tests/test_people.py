@@ -24,6 +24,7 @@ from tng_studio.navigation.bundle import NavigationModels
 from tng_studio.navigation.episode import EpisodeSpec, run_episode
 from tng_studio.store import ProjectStore
 
+
 @pytest.fixture(scope="module")
 def people_loops(taught_loops: tuple[object, str], tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A copy of ``taught_loops`` with a people head trained by its job, with its defaults."""
