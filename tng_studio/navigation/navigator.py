@@ -113,10 +113,10 @@ class PeopleSettings:
     # (0.34 m), a person's half width (0.23 m) and the 0.15 m a person keeps from a machine.
     lane_half_m: float = 0.7
     # Metres ahead of the camera (at the front bumper): the robot slows from slow_m and stands from
-    # stop_m. People step round a machine that waits close in front of them, within about a metre,
-    # not one that stands off at two; slowed down, it stops within a few centimetres.
-    slow_m: float = 2.5
-    stop_m: float = 0.85
+    # stop_m, which leaves a person walking towards it at a brisk pace about a second to stop, and
+    # the people head's distance (least sure close up, where a person fills the image) room to err.
+    slow_m: float = 3.0
+    stop_m: float = 1.6
     # It goes on once nobody has stood within stop_m + resume_margin_m for clear_s (a person seen
     # once is not gone; one who has stepped back a little is still waiting to pass).
     resume_margin_m: float = 0.5
