@@ -358,7 +358,7 @@ def test_a_copy_of_the_database_reads_the_project_and_refuses_every_write(store:
     with ProjectStore.open_copy(store.root, copy) as reader:
         assert [p.id for p in reader.passes("T1")] == [pid]
         assert reader.load_image(reader.frames(pid)[1].image).shape == (120, 160, 3)
-        with pytest.raises(StoreError, match="readonly database"):
+        with pytest.raises(StoreError, match=r"reads a copy of the project's database.*JobContext\.commit"):
             reader.add_trajectory("T9", world="office")
         reader.follow_copy(store.copy_database(tmp_path / "copies" / "later.db"))
         assert len(reader.passes("T1")) == 2
@@ -398,3 +398,19 @@ def test_a_recording_made_in_a_copy_is_added_under_new_ids_with_its_images_byte_
     assert point.distance == 3.0 and point.image is not None and (store.root / point.image).is_file()
     with pytest.raises(StoreError, match="no such trajectory"):
         store.import_recording(replace(recording, passes=(replace(recording.passes[0], trajectory="T9"),)))
+
+
+def test_the_current_model_of_a_kind_is_the_newest_per_trajectory_and_none_before_any(store: ProjectStore) -> None:
+    record(store, "T1")
+    record(store, "T2")
+    t1, t2 = store.trajectory("T1").id, store.trajectory("T2").id
+    assert store.current_model("regression", t1) is None and store.current_model("classifier") is None
+    first = store.add_model("regression", "models/r1.pt", t1, {})
+    other = store.add_model("regression", "models/r2.pt", t2, {})
+    newer = store.add_model("regression", "models/r3.pt", t1, {})
+    project_wide = store.add_model("classifier", "models/c.pt", None, {})
+    assert store.current_model("regression", t1) == newer  # the older one of T1 is superseded
+    assert store.current_model("regression", t2) == other  # T1's newer model leaves T2's alone
+    assert store.current_model("classifier") == project_wide
+    assert store.current_model("regression") is None  # regression models belong to trajectories
+    assert store.model(first.id).status == "superseded"

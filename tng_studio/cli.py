@@ -37,7 +37,7 @@ def _bench(args: argparse.Namespace) -> int:
 
 
 def _bench_store(args: argparse.Namespace) -> int:
-    from tng_studio import bench_store
+    from tng_studio.benchmarks import store as bench_store
 
     result = bench_store.run(args.frames)
     print(json.dumps(asdict(result), indent=2) if args.json else bench_store.format_report(result))
@@ -45,7 +45,7 @@ def _bench_store(args: argparse.Namespace) -> int:
 
 
 def _bench_fuzz(args: argparse.Namespace) -> int:
-    from tng_studio import bench_fuzz
+    from tng_studio.benchmarks import fuzz as bench_fuzz
 
     result = bench_fuzz.run(args.n, args.seed)
     print(json.dumps(asdict(result), indent=2) if args.json else bench_fuzz.format_report(result))
@@ -53,7 +53,7 @@ def _bench_fuzz(args: argparse.Namespace) -> int:
 
 
 def _bench_progress(args: argparse.Namespace) -> int:
-    from tng_studio import bench_progress
+    from tng_studio.benchmarks import progress as bench_progress
 
     print(bench_progress.main(args.world or None, args.seed))
     return 0
@@ -310,7 +310,7 @@ def _project_import(args: argparse.Namespace) -> int:
     return 0
 
 
-TRAIN_KINDS = ("regression", "detection", "classifier", "recogniser")
+TRAIN_KINDS = ("regression", "detection", "classifier", "recogniser", "people")
 
 
 def _train(args: argparse.Namespace) -> int:
@@ -352,6 +352,7 @@ def _train(args: argparse.Namespace) -> int:
         plan += [("classifier", {"backend": args.backend})] if "classifier" in kinds else []
         plan += [controller_job(k, n) for n in names for k in kinds if k in ("regression", "detection")]
         plan += [("recogniser", {"backend": args.backend})] if "recogniser" in kinds else []
+        plan += [("people", {"backend": args.backend})] if "people" in kinds else []
     ray = ray_address(args.ray)
     runner = studio_runner(project_path(args.project), ray)
     failed = 0
@@ -416,15 +417,15 @@ def _drive(args: argparse.Namespace) -> int:
         t = store.trajectory(args.trajectory)
         route_name = t.route or t.name
         world = apply_variation(load_world(store.world if args.world is None else args.world), args.variation, args.seed)
-        records = [m for m in store.models(args.controller) if m.trajectory_id == t.id]
-        if not records:
+        record = store.current_model(args.controller, t.id)
+        if record is None:
             raise TngError(
                 f"trajectory {t.name!r} has no trained {args.controller} controller; "
                 f"run tng-studio train --project {store.name} --kind {args.controller} --trajectory {t.name}"
             )
         encoder = load_encoder()
         size = (int(encoder.input_size[0]), int(encoder.input_size[1]))
-        controller = load_controller(store, records[-1], encoder.id, size)
+        controller = load_controller(store, record, encoder.id, size)
         with Sim(world, SimConfig()) as sim:
             result = drive_lap(sim, encoder, controller, world.route(route_name), seed=args.seed)
     print(
@@ -537,13 +538,13 @@ def build_parser() -> argparse.ArgumentParser:
     bint8.add_argument("--project", default=None, help="also the project's regression and detection controllers")
     bint8.add_argument("--levers", action="store_true", help="build the encoder with each quantization lever and measure it (minutes)")
     bint8.add_argument("--json", action="store_true")
-    bint8.set_defaults(func=lambda a: __import__("tng_studio.learning.bench_int8", fromlist=["main"]).main(a))
+    bint8.set_defaults(func=lambda a: __import__("tng_studio.benchmarks.int8", fromlist=["main"]).main(a))
     bloc = bench_sub.add_parser(
         "localise", help="the localiser on a project's recordings: each trajectory's last pass replayed, error and time per step"
     )
     bloc.add_argument("--project", required=True)
     bloc.add_argument("--json", action="store_true")
-    bloc.set_defaults(func=lambda a: __import__("tng_studio.navigation.bench_localise", fromlist=["main"]).main(a))
+    bloc.set_defaults(func=lambda a: __import__("tng_studio.benchmarks.localise", fromlist=["main"]).main(a))
     bfeat = bench_sub.add_parser(
         "features", help="what pooled and column features tell a lane-keeping head: ridge R2 of offset, heading and the expert's turn"
     )
@@ -551,7 +552,7 @@ def build_parser() -> argparse.ArgumentParser:
     bfeat.add_argument("--views", type=_at_least_one, default=160, help="offset views per route (default 160)")
     bfeat.add_argument("--seed", type=int, default=0)
     bfeat.add_argument("--json", action="store_true")
-    bfeat.set_defaults(func=lambda a: __import__("tng_studio.learning.bench_features", fromlist=["main"]).main(a))
+    bfeat.set_defaults(func=lambda a: __import__("tng_studio.benchmarks.features", fromlist=["main"]).main(a))
     brec = bench_sub.add_parser(
         "recovery", help="a project's controllers started off their lanes (as navigation hands them over): how many find it again"
     )
@@ -561,16 +562,16 @@ def build_parser() -> argparse.ArgumentParser:
     brec.add_argument("--controller", default="regression", choices=["regression", "detection"])
     brec.add_argument("--seed", type=int, default=0)
     brec.add_argument("--json", action="store_true")
-    brec.set_defaults(func=lambda a: __import__("tng_studio.navigation.bench_recovery", fromlist=["main"]).main(a))
+    brec.set_defaults(func=lambda a: __import__("tng_studio.benchmarks.recovery", fromlist=["main"]).main(a))
     bstudio = bench_sub.add_parser("studio", help="the studio in headless Chromium: camera fps while recording, drive-to-motion latency")
     bstudio.add_argument("--seconds", type=float, default=20.0, help="camera measuring window (default 20)")
     bstudio.add_argument("--trials", type=int, default=10, help="latency trials per input, key and button (default 10)")
     bstudio.add_argument("--json", action="store_true")
     bstudio.add_argument("--hide-3d", action="store_true", help="diagnostic: hide the 3D view to see what it costs the page")
-    bstudio.set_defaults(func=lambda a: __import__("tng_studio.studio.bench_browser", fromlist=["main"]).main(a))
-    from tng_studio import bench_ray
+    bstudio.set_defaults(func=lambda a: __import__("tng_studio.benchmarks.studio", fromlist=["main"]).main(a))
+    from tng_studio.benchmarks import ray_tasks
 
-    bench_ray.add_parser(bench_sub)
+    ray_tasks.add_parser(bench_sub)
 
     world = sub.add_parser("world", help="bundled and custom worlds")
     world_sub = world.add_subparsers(dest="action", required=True)
@@ -612,7 +613,7 @@ def build_parser() -> argparse.ArgumentParser:
         default="navigation",
         choices=["navigation", *TRAIN_KINDS, "all"],
         help="navigation (default): what navigation needs and is missing or older than its data (the classifier, a "
-        "--controller per trajectory, the recognisers), in that order; all: every kind, trained again",
+        "--controller per trajectory, the recognisers, the people head), in that order; all: every kind, trained again",
     )
     tr.add_argument("--controller", default="regression", choices=["regression", "detection"], help="with --kind navigation")
     tr.add_argument("--trajectory", help="only this trajectory's controller")

@@ -9,9 +9,9 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
@@ -23,6 +23,10 @@ from tng_studio.navigation.navigator import NavEvent, Navigator, NavigatorSettin
 from tng_studio.navigation.planner import Plan, PlanError
 from tng_studio.navigation.safety import SafetyDriver, SafetySettings, percentage_autonomy, plan_truth
 from tng_studio.navigation.session import NavigationSession
+
+if TYPE_CHECKING:
+    from sim.world import World
+    from tng_studio.store import ProjectStore
 
 
 @dataclass(frozen=True)
@@ -79,6 +83,22 @@ class EpisodeResult:
         d["real_time_factor"] = round(self.real_time_factor, 2)
         d["loop_real_time_factor"] = round(self.loop_real_time_factor, 2)
         return d
+
+
+class EpisodeRunner(Protocol):
+    """Runs episodes elsewhere than here one after another (:class:`~tng_studio.navigation.episodes_ray.RayEpisodes`:
+    in parallel on a Ray cluster): ``report(index, result)`` as each ends; the results in the specs' order."""
+
+    def __call__(
+        self,
+        store: ProjectStore,
+        world: World,
+        controller: str,
+        specs: Sequence[EpisodeSpec],
+        settings: EpisodeSettings,
+        safety: SafetySettings,
+        report: Callable[[int, EpisodeResult], None],
+    ) -> list[EpisodeResult]: ...
 
 
 def route_pose(sim: Sim, route: str, s: float) -> Pose2D:
@@ -184,10 +204,7 @@ LAP_START_STRAIGHT_M = 1.0  # ...on a straight stretch: the route turns less tha
 def on_straight(line: Polyline, s: float) -> bool:
     """The route turns less than 10° within ``LAP_START_STRAIGHT_M`` of ``s`` (closed routes; an open
     route's every place counts): at a corner the route's heading is undefined."""
-    if not line.closed:
-        return True
-    here = line.heading_at(s)
-    return max(abs(wrap_angle(line.heading_at(s + k) - here)) for k in (-LAP_START_STRAIGHT_M, LAP_START_STRAIGHT_M)) <= math.radians(10.0)
+    return not line.closed or line.straight_at(s, LAP_START_STRAIGHT_M)
 
 
 def draw_place(sim: Sim, route: str, rng: np.random.Generator, accept: Callable[[Pose2D], bool] | None = None, tries: int = 50) -> float:

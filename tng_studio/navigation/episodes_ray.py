@@ -42,7 +42,7 @@ class EpisodeWorker:
 
 
 class RayEpisodes:
-    """An :data:`~tng_studio.navigation.experiments.EpisodeRunner` on the Ray cluster this program
+    """An :class:`~tng_studio.navigation.episode.EpisodeRunner` on the Ray cluster this program
     joined: ``workers`` actors (default: one per CPU of the cluster)."""
 
     def __init__(self, workers: int | None = None) -> None:

@@ -41,7 +41,7 @@ from sim.world import Pose2D, World
 from tng_studio.errors import TngError, UsageError
 from tng_studio.learning.recogniser import RecogniserSettings, describe
 from tng_studio.navigation.bundle import NavigationError, NavigationModels
-from tng_studio.navigation.episode import EpisodeResult, EpisodeSettings, EpisodeSpec, draw_place, run_episode
+from tng_studio.navigation.episode import EpisodeResult, EpisodeRunner, EpisodeSettings, EpisodeSpec, draw_place, run_episode
 from tng_studio.navigation.navigator import NavigatorSettings
 from tng_studio.navigation.safety import SafetySettings
 from tng_studio.store import ProjectStore, validate_project_name
@@ -83,15 +83,6 @@ def navigation_pairs(store: ProjectStore, quick: bool) -> list[tuple[str, str]]:
     names = [t.name for t in store.trajectories()]
     pairs = [(a, b) for a in names for b in names if a != b]
     return pairs[:: max(len(pairs) // 3, 1)][:3] if quick else pairs
-
-
-# Runs episodes elsewhere (tng_studio.navigation.episodes_ray: on a Ray cluster): given the project,
-# the world, the controller kind, the episodes, their settings and a report(index, result) to call
-# as each ends, it returns the results in the episodes' order.
-EpisodeRunner = Callable[
-    [ProjectStore, World, str, Sequence[EpisodeSpec], EpisodeSettings, SafetySettings, Callable[[int, EpisodeResult], None]],
-    list[EpisodeResult],
-]
 
 
 def run_navigation(
@@ -514,10 +505,10 @@ def run_controllers(
             for kind in experiment.kinds:
                 for route in routes:
                     t = store.trajectory(route)
-                    records = [m for m in store.models(kind) if m.trajectory_id == t.id]
-                    if not records:
+                    record = store.current_model(kind, t.id)
+                    if record is None:
                         raise NavigationError(f"no {kind} controller for {route}: tng-studio train --project {store.name} --kind {kind}")
-                    controller = load_controller(store, records[-1], encoder.id, size)
+                    controller = load_controller(store, record, encoder.id, size)
                     for lap in range(experiment.laps):
                         result = run_lap(sim, encoder, controller, t.route or route, experiment.seed * 1000 + lap, kind, safety)
                         result.variation = variation

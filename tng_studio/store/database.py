@@ -30,6 +30,7 @@ class Database:
     def __init__(self, root: Path, db: sqlite_utils.Database) -> None:
         self.root = root
         self.db = db
+        self.is_copy = False  # reads a copy of the database (open_copy): every write is refused
 
     # ---- opening ---------------------------------------------------------------------------
 
@@ -166,6 +167,7 @@ class Database:
             )
         conn = cls._connect_copy(Path(copy))
         store = cls(root, sqlite_utils.Database(conn))
+        store.is_copy = True
         store._check_copy_version(Path(copy))
         return store
 
@@ -255,6 +257,12 @@ class Database:
         reader shows (trajectories, passes started or ended, marks, edges, jobs queued or ended,
         models) bumps it; the frames and progress events that stream in while recording or
         training do not (their counters are read live)."""
+        if self.is_copy:
+            raise StoreError(
+                f"{self.root}: could not save {what}: this store reads a copy of the project's database (a job running "
+                "elsewhere than the program that started it); a job changes the project through its context "
+                "(JobContext.commit), which hands the write to that program"
+            )
         try:
             with self.db.conn:
                 yield
