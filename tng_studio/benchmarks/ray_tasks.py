@@ -3,8 +3,9 @@
 * ``experiment navigation`` on a trained project: the episodes one after another here, then in
   parallel on a Ray instance of ``--workers`` CPUs, then (``--two-nodes``) on a cluster of a head
   and a second node started on this machine (``ray start --head``, ``ray start --address``, one CPU
-  each). Each run writes its ``results.json`` as the command does; their episode entries must be the
-  same byte for byte once the wall-clock fields (:data:`TIMINGS`) are left out.
+  each), then one after another again (the load of a shared machine moves: the two serial runs
+  bracket the others). Each run writes its ``results.json`` as the command does; their episode
+  entries must be the same byte for byte once the wall-clock fields (:data:`TIMINGS`) are left out.
 * DAgger (``--dagger T1,T2,T3,T4``): one DAgger job per trajectory on a copy of the project, one
   after another as local processes (what ``train --dagger`` does), then on another copy all at
   once as Ray tasks. The passes recorded and the models' held-out metrics are compared.
@@ -189,13 +190,11 @@ def main(args: argparse.Namespace) -> int:
         return _navigation(project, pairs, args.seed, runner)
 
     def compared(result: dict[str, Any], timing: dict[str, Any], info: dict[str, Any]) -> dict[str, Any]:
-        ratio = round(nav["serial"]["seconds"] / timing["seconds"], 2)
         return {
             **timing,
             **info,
             "episodes_s": _episodes_s(result),
             "runner_s": round(runner.seconds, 1),
-            "ratio": ratio,
             "identical": episode_entries(result) == episode_entries(serial),
         }
 
@@ -203,6 +202,14 @@ def main(args: argparse.Namespace) -> int:
     if args.two_nodes:
         with _two_nodes(ray_bin) as address:
             nav["ray_two_nodes"] = compared(*_on_ray(parallel, address, args.workers))
+    # The machine is shared: its load moves while the runs take turns. The serial run again, after
+    # the Ray runs, brackets them; each ratio is against the mean of the two serial runs.
+    again, timing = _timed(lambda: _navigation(project, pairs, args.seed, None))
+    nav["serial_again"] = {**timing, "episodes_s": _episodes_s(again), "identical": episode_entries(again) == episode_entries(serial)}
+    base = (nav["serial"]["seconds"] + nav["serial_again"]["seconds"]) / 2
+    for label in ("ray_local", "ray_two_nodes"):
+        if label in nav:
+            nav[label]["ratio"] = round(base / nav[label]["seconds"], 2)
     figures["navigation"] = nav
 
     if args.dagger:
@@ -244,6 +251,12 @@ def report(f: dict[str, Any]) -> str:
                 run(f"{what}, {r['cpus']} CPUs", r) + f"   episode entries {same} ({r['nodes']} node(s); Ray up in {r['startup_s']} s, "
                 f"actors and episodes {r['runner_s']} s, episodes summed {r['episodes_s']} s)"
             )
+    again = nav["serial_again"]
+    lines.append(
+        run("serial again", again)
+        + f"   episodes {again['episodes_s']:.1f} s, episode entries {'identical' if again['identical'] else 'DIFFER'}"
+        + " (each ratio: the mean of the two serial runs / the Ray run)"
+    )
     if "dagger" in f:
         d = f["dagger"]
         lines += [
