@@ -60,6 +60,7 @@ from tng_studio.jobs import (
     call_job,
     log_path,
 )
+from tng_studio.ray_cluster import worker_env
 from tng_studio.store import DB_NAME, Job, ProjectStore, import_recording
 
 log = logging.getLogger(__name__)
@@ -240,6 +241,7 @@ class RayJobRunner(JobRunner):
         self._copies: dict[Path, int] = {}  # database copy -> tasks reading it
         self._latest: tuple[int, Path] | None = None  # (revision, database copy) made last
         self._name = f"{os.getpid()}-{next(_runner_ids)}"
+        self._env = worker_env()
         self._pump: threading.Thread | None = None
         self._closing = threading.Event()
 
@@ -308,7 +310,7 @@ class RayJobRunner(JobRunner):
             self._channel = cast(Any, Channel).options(scheduling_strategy=here).remote()
         for job in todo:
             db_copy = self._db_copy(store)
-            ref = run_task.options(name=f"tng-studio job {job.id} {job.kind}").remote(
+            ref = run_task.options(name=f"tng-studio job {job.id} {job.kind}", runtime_env=self._env).remote(
                 str(self.root.resolve()), job.id, str(db_copy), job.kind, self.kinds[job.kind], self._channel
             )
             self._retain(db_copy)

@@ -24,7 +24,7 @@ from tng_studio.errors import TngError
 from tng_studio.navigation.bundle import NavigationModels
 from tng_studio.navigation.episode import EpisodeResult, EpisodeSettings, EpisodeSpec, run_episode
 from tng_studio.navigation.safety import SafetySettings
-from tng_studio.ray_cluster import cluster
+from tng_studio.ray_cluster import cluster, worker_env
 from tng_studio.store import ProjectStore
 
 
@@ -64,7 +64,7 @@ class RayEpisodes:
         started = time.perf_counter()
         db_copy = store.copy_database(store.root.resolve() / "cache" / "ray" / f"experiment-{os.getpid()}.db")
         n = min(len(specs), self.workers or max(cluster().cpus, 1))
-        actor = cast(Any, EpisodeWorker)
+        actor = cast(Any, EpisodeWorker).options(runtime_env=worker_env())
         workers = [actor.remote(str(store.root.resolve()), str(db_copy), world, controller) for _ in range(n)]
         results: list[EpisodeResult | None] = [None] * len(specs)
         todo = list(enumerate(specs))
