@@ -44,8 +44,8 @@ States (:class:`State`) and their transitions (:data:`TRANSITIONS`)::
   entry, where the recording is straight (a visual compass: the robot reaches the place off the
   source's recorded heading).
 * **wait**: following or approaching, the people head (:mod:`~tng_studio.learning.people`) finds a
-  person in the robot's lane within ``stop_m``: the robot stands until nobody has stood within
-  ``stop_m + resume_margin_m`` for ``clear_s``, then goes on as it was; from ``slow_m`` it slows. Waiting is the robot's own
+  person in the robot's lane within ``stop_m``: the robot stands until nobody has been in its lane
+  for ``clear_s``, then goes on as it was; from ``slow_m`` it slows. Waiting is the robot's own
   time; after ``max_wait_s`` it asks for a person (stuck). Without a people head nobody is waited
   for.
 * **stuck**: commanded forward while the wheels do not turn, or the wheels turn and the camera's
@@ -117,10 +117,7 @@ class PeopleSettings:
     # the people head's distance (least sure close up, where a person fills the image) room to err.
     slow_m: float = 3.0
     stop_m: float = 1.6
-    # It goes on once nobody has stood within stop_m + resume_margin_m for clear_s (a person seen
-    # once is not gone; one who has stepped back a little is still waiting to pass).
-    resume_margin_m: float = 0.5
-    clear_s: float = 1.0
+    clear_s: float = 1.0  # nobody in the way for this long: it goes on (a person seen once is not gone)
     # Then it asks for a person: someone who will not step aside needs one (an episode that waits
     # for ever fails).
     max_wait_s: float = 30.0
@@ -620,10 +617,10 @@ class Navigator:
 
     # ---- people ----------------------------------------------------------------------------------
 
-    def _in_the_way(self, p: Percept, within_m: float = math.inf) -> float | None:
-        """Metres ahead of the nearest person standing in the robot's lane (within ``within_m``), or None."""
+    def _in_the_way(self, p: Percept) -> float | None:
+        """Metres ahead of the nearest person standing in the robot's lane, or None."""
         s = self.settings.people
-        ahead = [q.ahead_m for q in p.people if abs(q.lateral_m) <= s.lane_half_m and 0.0 < q.ahead_m <= within_m]
+        ahead = [q.ahead_m for q in p.people if abs(q.lateral_m) <= s.lane_half_m and q.ahead_m > 0.0]
         return min(ahead) if ahead else None
 
     def _person_stops(self, p: Percept) -> bool:
@@ -649,7 +646,7 @@ class Navigator:
         s, t = self.settings.people, p.observation.t
         if self.person_driving:
             return STOP
-        ahead = self._in_the_way(p, s.stop_m + s.resume_margin_m)
+        ahead = self._in_the_way(p)
         if ahead is not None:
             self._clear_since = None
         elif self._clear_since is None:
