@@ -122,7 +122,7 @@ class RegressionConfig:
     lr: float = 1e-3
     epochs: int = 12
     batch: int = 512
-    samples_per_epoch: int = 3000  # a random subset each epoch: 10 Hz frames are highly redundant
+    samples_per_epoch: int = 3000  # drawn each epoch: a random subset (10 Hz frames are highly redundant), or the data again when fewer
     seed: int = 0
     turn_weight: float = 4.0  # frames turning harder than turn_above are drawn this many times as often...
     turn_above: float = 0.3  # ...(|output ω| in the [-1.5, 1.5] range): turns are rare, and missing one leaves the route
@@ -225,10 +225,14 @@ class History:
 
 
 def _batches(n: int, batch: int, rng: np.random.Generator, limit: int | None = None, weights: np.ndarray | None = None) -> list[np.ndarray]:
+    """One epoch's mini-batches: ``limit`` samples (all ``n`` without one). Fewer samples than
+    ``limit`` are drawn again (with replacement), so that an epoch is as many optimiser steps
+    whatever the data's size: a short pass would otherwise get one step an epoch and stay underfit."""
+    size = limit or n
     if weights is None:
-        order = rng.permutation(n)[: limit or n]
+        order = np.concatenate([rng.permutation(n) for _ in range(-(-size // n))])[:size]
     else:
-        order = rng.choice(n, size=min(limit or n, n), replace=False, p=weights / weights.sum())
+        order = rng.choice(n, size=size, replace=size > n, p=weights / weights.sum())
     return [order[i : i + batch] for i in range(0, len(order), batch)]
 
 
@@ -246,10 +250,10 @@ def _fit(
     precision: Precision = "auto",
 ) -> History:
     """The mini-batch loop shared by the heads. ``batch_loss(indices)`` returns the loss to
-    minimise and the one to report; ``limit`` samples per epoch (a random subset) if given."""
+    minimise and the one to report; ``limit`` samples per epoch if given (see :func:`_batches`)."""
     history, started = History(precision=resolve_precision(precision)), time.perf_counter()
     bf16 = history.precision == "bf16"
-    per_epoch = min(n, limit or n)
+    per_epoch = limit or n
     for epoch in range(epochs):
         total, seen = 0.0, 0
         for idx in _batches(n, batch, rng, limit, weights):
