@@ -166,7 +166,7 @@ def mutated_pictures(draw: st.DrawFn) -> bytes:
 @given(content=mutated_pictures() | st.binary(max_size=512))
 def test_any_uploaded_picture_decodes_or_is_refused_with_a_usage_error(content: bytes) -> None:
     from tng_studio.errors import UsageError
-    from tng_studio.studio.navigate_panel import read_upload
+    from tng_studio.studio.goal_cards import read_upload
 
     try:
         rgb, _ = read_upload("goal.png", content, (160, 120))

@@ -17,7 +17,7 @@ from studio_page import ARTIFACTS, StudioPage, open_page, running_studio, wait_f
 from sim.geometry import Polyline
 from tng_studio.studio import Studio
 
-BOX_RGB = (60, 220, 90)  # navigate_panel.draw_overlay: a confident box is drawn in this green
+BOX_RGB = (60, 220, 90)  # navigate_readout.draw_overlay: a confident box is drawn in this green
 
 
 @pytest.fixture(scope="module")

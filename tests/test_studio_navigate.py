@@ -24,7 +24,8 @@ from sim.sim import STOP, Command
 from sim.world import Pose2D
 from tng_studio.errors import UsageError
 from tng_studio.studio import Studio
-from tng_studio.studio.navigate_panel import MAX_UPLOAD_BYTES, STATE_COLORS, read_upload
+from tng_studio.studio.goal_cards import MAX_UPLOAD_BYTES, read_upload
+from tng_studio.studio.navigate_readout import STATE_COLORS
 from tng_studio.studio.scene import hex_rgb
 
 GOAL_M = (25.0, 30.0)  # the goal frame: this far along L1's first pass
@@ -350,7 +351,7 @@ def test_a_png_bomb_is_refused_from_its_header_naming_the_limit() -> None:
 
 
 def test_refusals_name_the_train_tab_in_the_studio_not_a_command() -> None:
-    from tng_studio.studio.navigate_panel import in_studio_words
+    from tng_studio.studio.navigate_readout import in_studio_words
 
     said = in_studio_words("no regression controller for T2: tng-studio train --project demo --kind regression")
     assert said == "no regression controller for T2: train it in the Train tab (Train what navigation needs)", said

@@ -20,7 +20,7 @@ from viser._messages import FileTransferPart, FileTransferStartUpload
 
 from tng_studio.graph_file import MAX_BYTES as MAX_IMPORT_BYTES
 from tng_studio.studio import Studio
-from tng_studio.studio.navigate_panel import MAX_UPLOAD_BYTES
+from tng_studio.studio.goal_cards import MAX_UPLOAD_BYTES
 
 PART = 512 * 1024  # viser's page sends an upload in parts of this size
 

@@ -226,7 +226,7 @@ class _UploadTarget:
     """``read_upload`` of the Navigate panel: camera JPEGs and PNGs, truncated, corrupted or resized."""
 
     def __init__(self) -> None:
-        from tng_studio.studio.navigate_panel import read_upload
+        from tng_studio.studio.goal_cards import read_upload
 
         self.read_upload = read_upload
         img = _camera_image(3)[:, :, ::-1]

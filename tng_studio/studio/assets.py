@@ -12,6 +12,10 @@ from viser.theme import TitlebarConfig, TitlebarImage
 
 WEB_ASSETS = Path(__file__).resolve().parents[2] / "web_assets"
 BRAND = (31, 122, 90)  # the studio's green
+CONTROL_WIDTH = "large"
+# What the floating controls cover of the 3D view's right side (pixels): viser draws the "large"
+# control width 24 em wide at 16 px an em, 1 em from the page's edge.
+CONTROLS_PX = 24 * 16 + 16
 
 
 @cache
@@ -38,7 +42,7 @@ def apply_theme(server: viser.ViserServer) -> None:
         titlebar_content=TitlebarConfig(
             buttons=None, image=TitlebarImage(image_url_light=logo, image_url_dark=None, image_alt="TNG Studio", href=None)
         ),
-        control_width="large",
+        control_width=CONTROL_WIDTH,
         show_share_button=False,  # the share button opens a tunnel to an outside server
         brand_color=BRAND,
     )

@@ -15,7 +15,9 @@ import numpy as np
 from sim.world import World
 from tng_studio.store import ProjectStore
 
-PLAN_COLOR = "#f08c00"  # the navigator's planned path and active vertex
+# The navigator's planned path and active vertex: a hue no trajectory gets (store.PALETTE: red, green,
+# blue, orange, purple, cyan, magenta, lime, teal, brown), so the plan never reads as one of them.
+PLAN_COLOR = "#b44b87"
 PROPOSED_COLOR = "#9c36b5"  # proposed edges still to review (Propose graph)
 EDGE_COLOR = "#495057"
 WARN_COLOR = "#e8590c"  # an edge without a snapshot
@@ -61,6 +63,36 @@ class GraphView:
         return v.anchor
 
 
+# Two vertices' markers, and the names shown over them in 3D, stand at least this far apart where
+# their trajectories allow it: a name spans a few metres at the whole-building view, and two
+# trajectories that meet often reach the same corridor a quarter of the way along.
+MARKERS_APART_M = 6.0
+MARKER_ALONG = 0.25  # a marker's preferred place: this fraction of its trajectory's first pass
+
+
+def spread_markers(
+    tracks: Mapping[str, np.ndarray], fixed: Sequence[tuple[float, float]] = (), apart_m: float = MARKERS_APART_M
+) -> dict[str, tuple[float, float]]:
+    """A marker position on each track (``(N, 2)`` positions in metres, in recorded order), in the
+    order given: the recorded point nearest :data:`MARKER_ALONG` of the way along that is ``apart_m``
+    from every marker placed before it and from ``fixed`` (markers the operator put); when no point
+    of a track is that far, the one furthest from them."""
+    placed = [tuple(map(float, f)) for f in fixed]
+    out: dict[str, tuple[float, float]] = {}
+    for name, xy in tracks.items():
+        xy = np.asarray(xy, np.float64).reshape(-1, 2)
+        if not len(xy):
+            continue
+        preference = np.abs(np.arange(len(xy)) - MARKER_ALONG * (len(xy) - 1))
+        others = np.array(placed).reshape(-1, 2)
+        gap = np.min(np.linalg.norm(xy[:, None, :] - others[None, :, :], axis=2), axis=1, initial=np.inf)
+        ok = np.flatnonzero(gap >= apart_m)
+        i = int(ok[np.argmin(preference[ok])]) if len(ok) else int(np.argmax(gap - 1e-9 * preference))
+        out[name] = (float(xy[i, 0]), float(xy[i, 1]))
+        placed.append(out[name])
+    return out
+
+
 def map_walls(world: World) -> tuple[tuple[tuple[float, float], tuple[float, float]], ...]:
     """The world's walls as segments (metres), openings left out: the diagram's backdrop."""
     out = []
@@ -78,16 +110,15 @@ def read_graph(store: ProjectStore, world: World) -> GraphView:
     ``world``'s map."""
     size = (float(world.size[0]), float(world.size[1]))
     counts = store.counts()
-    vertices = []
-    for t in store.trajectories():
-        anchor = None
+    trajectories = store.trajectories()
+    tracks = {}
+    for t in trajectories:
         complete = [p for p in store.passes(t.id) if p.status == "complete"]
-        if complete:
-            frames = store.frames(complete[0].id)
-            if frames:
-                f = frames[len(frames) // 4]
-                anchor = (f.gt_x, f.gt_y) if f.gt_x is not None and f.gt_y is not None else None
-        vertices.append(VertexView(t.id, t.name, t.color, t.display, anchor, counts[t.name]["passes"]))
+        if complete and t.display is None:
+            tracks[t.name] = np.array([(f.gt_x, f.gt_y) for f in store.frames(complete[0].id) if f.gt_x is not None and f.gt_y is not None])
+    fixed = [(t.display[0] * size[0], t.display[1] * size[1]) for t in trajectories if t.display is not None]
+    anchors = spread_markers(tracks, fixed)
+    vertices = [VertexView(t.id, t.name, t.color, t.display, anchors.get(t.name), counts[t.name]["passes"]) for t in trajectories]
     names = {v.id: v.name for v in vertices}
     edges = []
     for e in store.edges():

@@ -19,6 +19,7 @@ import viser
 
 from sim.world import Pose2D
 from tng_studio.studio import assets
+from tng_studio.studio.graph_diagram import PLAN_COLOR
 from tng_studio.studio.server import Studio, guarded, notify
 from tng_studio.studio.sim_loop import LiveFrame
 
@@ -31,6 +32,25 @@ ORDER_YOU, ORDER_TAKE = 0.25, 0.3
 # The camera window: 15 px from the 3D view's left and bottom edges, as wide as the image it shows
 # (the camera's 160 × 120 at DISPLAY_SCALE) plus the window's padding.
 CAMERA_WINDOW_X, CAMERA_WINDOW_Y, CAMERA_WINDOW_W = 15, -15, 344
+# How much of the 3D view's bottom left the camera window covers (pixels, its margin included): the
+# image, the window's tab and the two lines of status under it.
+CAMERA_WINDOW_COVERS = (CAMERA_WINDOW_X + CAMERA_WINDOW_W, 400)
+
+
+def driving_pill(autopilot: str, pilot: str, taken_by: str, holder: int | None) -> tuple[str, str]:
+    """Who drives the robot (for ``data-driver``) and the pill that says so: the autopilot while it
+    drives (``autopilot`` "driving"; ``pilot`` its name, e.g. navigator), the person who took over
+    from it (``taken_by``), else the client holding the drive lock (``holder``), else nobody."""
+    pilot = pilot or "autopilot"
+    if autopilot == "driving":
+        sent = f" (sent by client {holder})" if holder is not None else ""
+        return pilot, f'<span class="tng-pill" style="background:{PLAN_COLOR}">driving: the {html.escape(pilot)}{sent}</span>'
+    if autopilot == "taken over":
+        who = taken_by or (f"client {holder}" if holder is not None else "the operator")
+        return who, f'<span class="tng-pill tng-rec">driving: {html.escape(who)} (took over from the {html.escape(pilot)})</span>'
+    if holder is not None:
+        return f"client {holder}", f'<span class="tng-pill tng-drive">driving: client {holder}</span>'
+    return "", '<span class="tng-pill tng-idle">driving: nobody</span>'
 
 
 class LivePanel:
@@ -105,11 +125,8 @@ class LivePanel:
         self.studio.scene.flush()  # the robot's last pose, once its turn has come
         s = self.studio.loop.state
         holder = self.studio.lock.holder
-        drive = (
-            f'<span class="tng-pill tng-drive">driving: client {holder}</span>'
-            if holder is not None
-            else '<span class="tng-pill tng-idle">driving: nobody</span>'
-        )
+        loop = self.studio.loop
+        driver, drive = driving_pill(s.autopilot, loop.autopilot_source, loop.taken_over, holder)
         if s.recording is not None:
             rec = (
                 f'<span class="tng-pill tng-rec">● REC</span> <b>{html.escape(s.recording)}</b> pass {s.pass_number}: '
@@ -117,14 +134,11 @@ class LivePanel:
             )
         else:
             rec = '<span class="tng-pill tng-idle">not recording</span>'
-        if s.autopilot == "driving":
-            rec += ' <span class="tng-pill" style="background:#f08c00">navigating</span>'
-        elif s.autopilot == "taken over":
-            rec += f' <span class="tng-pill tng-rec">navigation taken over by {html.escape(s.driver or "the operator")}</span>'
         speed = f"v {s.command.v:+.2f} m/s, ω {s.command.w:+.2f} rad/s"
         text = (
             f'<div class="tng-status" id="tng-status" data-holder="{holder if holder is not None else ""}" '
-            f'data-frames="{s.pass_frames}" data-x="{s.pose.x:.3f}" data-y="{s.pose.y:.3f}" data-theta="{s.pose.theta:.3f}">'
+            f'data-driver="{html.escape(driver)}" data-frames="{s.pass_frames}" '
+            f'data-x="{s.pose.x:.3f}" data-y="{s.pose.y:.3f}" data-theta="{s.pose.theta:.3f}">'
             f"{drive} {rec}<br>pose x {s.pose.x:.2f} m, y {s.pose.y:.2f} m, heading {np.degrees(s.pose.theta):.0f}° · {speed} "
             f"· camera {s.display_fps:.0f} fps</div>"
         )

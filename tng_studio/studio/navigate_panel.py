@@ -1,532 +1,64 @@
 """The Navigate tab: a gallery of goal images (the project's goal snapshots, frames picked along each
 trajectory, uploaded pictures); clicking one sends the robot there with the TNG navigator.
 
-* **Models** (:class:`ModelCache`): :meth:`NavigationModels.load` takes seconds, so it runs on this
-  panel's worker thread (never a UI callback's thread, never the sim thread) with a loading
-  notification, and is cached per project state (the current models, the complete passes and the
-  edges) and controller kind.
-* **Driving** (:class:`NavSession`): the navigator is the sim loop's autopilot
-  (:meth:`SimLoop.set_autopilot`), stepped on the sim thread once per control step with the
-  :class:`~sim.sim.Observation`. An operator's drive key or button during navigation **takes over**
-  (that time is the human time ``τ_h``); **Hand back** returns control; **Stop navigating** ends it.
-  ``PA = 100 · (1 − τ_h / τ)``.
-* **What it shows** (refreshed at the UI tick, 5 Hz, and only when it changed): the navigator's
-  state in words and a timeline of its states, PA, the leg's progress, the classifier's
-  probabilities, the recogniser's inliers against its threshold, the detection box and PID error
-  (or the regression controller's commanded turn as an arrow) drawn on the streamed camera image,
-  and the active vertex and planned path in the SVG graph (here and in the Graph tab) and in 3D.
+* **Models** (:class:`~tng_studio.studio.navigate_models.ModelCache`): loading takes seconds, so it
+  runs on this panel's worker thread (never a UI callback's thread, never the sim thread) with a
+  loading notification, and is cached per project state and controller kind.
+* **Driving** (:class:`~tng_studio.studio.navigate_session.NavSession`): the navigator is the sim
+  loop's autopilot, stepped on the sim thread once per control step. An operator's drive key or
+  button during navigation **takes over** (that time is the human time ``τ_h``); **Hand back**
+  returns control; **Stop navigating** ends it. ``PA = 100 · (1 − τ_h / τ)``.
+* **What it shows** (refreshed at the UI tick, 5 Hz, and only when it changed): the readout
+  (:mod:`~tng_studio.studio.navigate_readout`) under the trip's buttons, which therefore keep their
+  place whatever the readout says; the camera image's overlay; the active vertex and planned path in
+  the SVG graph (here and in the Graph tab) and in 3D.
+* **One notification per goal clicked**, updated as the trip is prepared (loading the models, placing
+  the goal) into its outcome (navigating, or refused): a notification removed while its successor
+  appears lingers on a busy page and reads as out of order.
 """
 
 from __future__ import annotations
 
-import base64
 import html
-import io
 import logging
-import math
-import re
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
-import cv2
 import numpy as np
 import viser
 
 from sim.bullet import CameraSpec
-from sim.sim import Command, Observation
 from tng_studio.errors import TngError, UsageError
 from tng_studio.store import Frame, ProjectStore
+from tng_studio.studio.goal_cards import (
+    MAX_UPLOAD_BYTES,
+    GoalChoice,
+    b64_file,
+    b64_image,
+    card_html,
+    hide_buttons_css,
+    read_upload,
+)
 from tng_studio.studio.graph_diagram import PLAN_COLOR, diagram_svg, read_graph
 from tng_studio.studio.graph_panel import MARKER_Z
-from tng_studio.studio.image_header import image_header
+from tng_studio.studio.navigate_models import ModelCache
+from tng_studio.studio.navigate_readout import CSS, draw_overlay, in_studio_words, status_html
+from tng_studio.studio.navigate_session import NavSession
 from tng_studio.studio.scene import hex_rgb
 from tng_studio.studio.server import Studio, guarded, notify
-from tng_studio.studio.teach_panel import DRIVE_KEYS
 from tng_studio.studio.uploads import UploadLimit
 
 log = logging.getLogger(__name__)
 
 CONTROLLERS = ("regression", "detection")
-MAX_UPLOAD_BYTES = 2_000_000
-MAX_UPLOAD_SIDE = 4096  # pixels: a larger picture is refused before it is decoded
-MIN_UPLOAD_SIDE = 32
 STRIP_OFFSETS_M = (-4.0, -2.0, 0.0, 2.0, 4.0)  # the frame strip: the picked place and its neighbours
 MAX_UPLOADS = 6  # uploaded goal images kept in the gallery (newest first)
 MAX_GOAL_CARDS = 24
-TIMELINE_MAX = 12
 NAV_Z = 0.09  # the planned path floats above the recorded ones
-
-PA_MEANS = (
-    "Percentage autonomy, 100 × (1 − your driving time / total time): the share of the trip the robot drove itself. "
-    "Here only your driving counts against it. There is no safety driver in the studio: a robot that leaves its route, "
-    "or sits stuck while nobody takes over, still scores 100 %. The experiments (Evaluate) measure PA with a simulated "
-    "safety driver who takes over whenever the robot strays."
-)
-
-INLIERS_MEANS = "Inliers: image features of the place that match the camera's and agree on one view (RANSAC); it fires at the threshold"
-CLASSIFIER_MEANS = "The trajectory classifier (g in the paper): how likely each trajectory is, from the camera image alone"
-
-STATE_WORDS = {
-    "localise": "localising",
-    "follow": "following",
-    "turn": "turning",
-    "approach": "approaching the goal",
-    "arrived": "arrived",
-    "unsure": "unsure (stopped)",
-    "lost": "lost",
-    "stuck": "stuck (stopped): take over",
-}
-STATE_COLORS = {
-    "localise": "#1c7ed6",
-    "follow": "#1f7a5a",
-    "turn": "#7048e8",
-    "approach": "#0c8599",
-    "arrived": "#2b8a3e",
-    "unsure": "#e8590c",
-    "lost": "#c92a2a",
-    "stuck": "#c92a2a",
-}
-
-CSS = """<style>
-.tng-gallery { display: flex; flex-wrap: wrap; gap: 6px; padding: 0 0.75em 0.5em 0.75em; }
-.tng-goal { width: calc(33.3% - 4px); padding: 0; border: 2px solid #dee2e6; border-radius: 5px; background: #fff;
-            cursor: pointer; overflow: hidden; text-align: left; font: inherit; }
-.tng-goal:hover { border-color: #1f7a5a; box-shadow: 0 0 0 2px rgba(31,122,90,.25); }
-.tng-goal.current { border-color: #f08c00; box-shadow: 0 0 0 2px rgba(240,140,0,.35); }
-.tng-goal img { display: block; width: 100%; aspect-ratio: 4 / 3; object-fit: cover; }
-.tng-goal span { display: block; font-size: 0.72em; line-height: 1.25; padding: 2px 4px; color: #343a40;
-                 white-space: normal; overflow-wrap: anywhere; }
-.tng-strip .tng-goal { width: calc(20% - 5px); }
-.tng-strip .tng-goal.center { border-color: #1f7a5a; }
-.tng-empty { font-size: 0.82em; color: #868e96; padding: 0.2em 0.75em 0.6em 0.75em; }
-.tng-nav { font-size: 0.85em; line-height: 1.45; padding: 0.3em 0.75em 0.5em 0.75em; }
-.tng-nav .head { font-size: 1.08em; font-weight: 600; }
-.tng-nav .say { color: #343a40; margin: 0.15em 0 0.3em 0; }
-.tng-nav .pa { font-size: 1.05em; }
-.tng-nav .pa b { font-size: 1.2em; }
-.tng-nav .row { display: flex; align-items: center; gap: 6px; margin: 1px 0; }
-.tng-nav .row .name { flex: 0 0 auto; min-width: 3.6em; max-width: 45%; overflow-wrap: anywhere; }
-.tng-nav .row .val { width: 3.2em; text-align: right; font-variant-numeric: tabular-nums; }
-.tng-nav .meter { position: relative; flex: 1; background: #e9ecef; border-radius: 3px; height: 9px; }
-.tng-nav .meter > div { background: #1f7a5a; height: 9px; border-radius: 3px; }
-.tng-nav .meter > i { position: absolute; top: -3px; width: 2px; height: 15px; background: #c92a2a; }
-.tng-nav .sub { color: #868e96; font-size: 0.9em; margin-top: 0.35em; }
-.tng-nav .timeline span { display: inline-block; color: white; border-radius: 0.7em; padding: 0 0.45em; margin: 1px 0;
-                          font-size: 0.85em; }
-</style>"""
-
-
-# ---- goal choices ------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class GoalChoice:
-    """An image the operator can send the robot to."""
-
-    key: str  # "goal:<snapshot id>", "frame:<frame id>" or "upload:<n>"
-    title: str  # short, for the card and the notifications
-    path: str | None = None  # project-relative image path (goal snapshots, recorded frames)
-    image: np.ndarray | None = field(default=None, compare=False, repr=False)  # uploads
-
-    def load(self, store: ProjectStore) -> np.ndarray:
-        if self.image is not None:
-            return self.image
-        assert self.path is not None
-        return store.load_image(self.path)
-
-
-def read_upload(name: str, content: bytes, size: tuple[int, int]) -> tuple[np.ndarray, str]:
-    """An uploaded goal image as an RGB array of the camera's ``size`` (W, H), and a note of what was
-    done to it. Raises UsageError naming the file, what is wrong and the limit."""
-    from PIL import Image, UnidentifiedImageError
-
-    what = f"Upload a goal image: {name}"
-    limits = f"upload a PNG or JPEG camera picture of at most {MAX_UPLOAD_BYTES // 1_000_000} MB"
-    if len(content) > MAX_UPLOAD_BYTES:
-        raise UsageError(f"{what} is {len(content):,} bytes, over the limit of {MAX_UPLOAD_BYTES:,} bytes; {limits}")
-    if not content:
-        raise UsageError(f"{what} is empty; {limits}")
-    _, w, h = image_header(content, what, limits)  # the size is checked before anything is decoded
-    if max(w, h) > MAX_UPLOAD_SIDE or min(w, h) < MIN_UPLOAD_SIDE:
-        raise UsageError(
-            f"{what} is {w}×{h} pixels; upload a camera picture of at most {MAX_UPLOAD_SIDE}×{MAX_UPLOAD_SIDE} and at least "
-            f"{MIN_UPLOAD_SIDE}×{MIN_UPLOAD_SIDE} pixels (the robot's camera takes {size[0]}×{size[1]})"
-        )
-    try:
-        with Image.open(io.BytesIO(content)) as img:
-            if img.format not in ("PNG", "JPEG") or img.size != (w, h):
-                raise UsageError(f"{what}: its header and its image disagree (a damaged or disguised file); {limits}")
-            rgb = np.asarray(img.convert("RGB"))
-    except Image.DecompressionBombError as exc:
-        raise UsageError(f"{what} decodes to too many pixels ({exc}); {limits}") from exc
-    except UnidentifiedImageError:
-        raise UsageError(f"{what} is not an image ({len(content):,} bytes that are neither PNG nor JPEG); {limits}") from None
-    except (OSError, ValueError, SyntaxError) as exc:  # PIL raises SyntaxError for some broken PNG chunks
-        raise UsageError(f"{what} could not be decoded ({exc}); {limits}") from exc
-    note = f"{w}×{h}"
-    target_aspect = size[0] / size[1]
-    if abs(w / h - target_aspect) > 0.02:  # centre crop to the camera's aspect ratio
-        if w / h > target_aspect:
-            cw = round(h * target_aspect)
-            rgb = rgb[:, (w - cw) // 2 : (w - cw) // 2 + cw]
-        else:
-            ch = round(w / target_aspect)
-            rgb = rgb[(h - ch) // 2 : (h - ch) // 2 + ch]
-        note += f", cropped to {size[0]}:{size[1]}"
-    if rgb.shape[1] != size[0] or rgb.shape[0] != size[1]:
-        rgb = cv2.resize(rgb, size, interpolation=cv2.INTER_AREA)
-        note += f", resized to {size[0]}×{size[1]}"
-    return np.ascontiguousarray(rgb), note
-
-
-# ---- models ------------------------------------------------------------------------------------
-
-
-def project_state(store: ProjectStore) -> tuple[Any, ...]:
-    """What the navigation models depend on: a new model, pass or edge means loading again."""
-    models = tuple((m.kind, m.id) for m in store.models())
-    passes = tuple(p.id for p in store.passes() if p.status == "complete")
-    edges = tuple((e.src, e.dst, e.at_m, e.entry_m, e.turn) for e in store.edges())
-    names = tuple(t.name for t in store.trajectories())
-    return models, passes, edges, names
-
-
-class ModelCache:
-    """The navigation models of the project, loaded on the calling (worker) thread through its own
-    store connection and cached until the project state changes."""
-
-    def __init__(self, root: Any) -> None:
-        self.root = root
-        self._store: ProjectStore | None = None
-        self._encoder: Any = None
-        self._cached: dict[str, tuple[tuple[Any, ...], Any]] = {}
-        self.last_load_s: float | None = None
-
-    @property
-    def store(self) -> ProjectStore:
-        if self._store is None:
-            self._store = ProjectStore.open(self.root)
-        return self._store
-
-    def cached(self, kind: str) -> bool:
-        hit = self._cached.get(kind)
-        return hit is not None and hit[0] == project_state(self.store)
-
-    def get(self, kind: str) -> Any:
-        """The loaded :class:`NavigationModels` for ``kind`` (raises NavigationError saying what to train)."""
-        from tng_studio.learning.encoder import load_encoder
-        from tng_studio.navigation.bundle import NavigationModels
-
-        state = project_state(self.store)
-        hit = self._cached.get(kind)
-        if hit is not None and hit[0] == state:
-            return hit[1]
-        started = time.perf_counter()
-        if self._encoder is None:
-            self._encoder = load_encoder()
-        # The studio drives to a goal as soon as the models its plan needs exist (the rest may still be training).
-        models = NavigationModels.load(self.store, controller=kind, encoder=self._encoder, require_all=False)  # type: ignore[arg-type]
-        self.last_load_s = time.perf_counter() - started
-        self._cached = {kind: (state, models)}  # one set in memory at a time
-        return models
-
-    def close(self) -> None:
-        if self._store is not None:
-            self._store.close()
-            self._store = None
-
-
-# ---- the session: the navigator as the sim loop's autopilot ------------------------------------
-
-
-@dataclass(frozen=True)
-class NavSnapshot:
-    """A consistent copy of a session's state for the UI thread."""
-
-    event: Any  # NavEvent | None
-    human_s: float
-    total_s: float
-    taken_over: bool
-    takeovers: int
-    outcome: str  # "" while it runs; else why it ended
-    timeline: tuple[tuple[str, float], ...]  # (state, seconds in it), oldest first
-    legs: tuple[Any, ...]  # the plan's legs (planner.Leg)
-    step_ms: float | None = None  # the navigator's step time on the sim thread (moving average)
-
-    @property
-    def pa(self) -> float:
-        from tng_studio.navigation.safety import percentage_autonomy
-
-        return percentage_autonomy(self.human_s, self.total_s)
-
-
-class NavSession:
-    """One trip to one goal. Called by the sim loop on its thread once per control step; the
-    navigation itself is :class:`~tng_studio.navigation.session.NavigationSession`, as in the
-    experiments."""
-
-    def __init__(self, navigator: Any, goal: Any, choice: GoalChoice, client_id: int | None, dt: float) -> None:
-        from tng_studio.navigation.session import NavigationSession
-
-        self.navigator, self.goal, self.choice, self.client_id, self.dt = navigator, goal, choice, client_id, dt
-        self.session = NavigationSession(navigator, dt)
-        self._lock = threading.Lock()
-        self._outcome = ""
-        self._stop_reason = ""
-        self._step_ms: float | None = None  # the navigator's step on the sim thread (moving average)
-        self.started = time.monotonic()
-
-    def __call__(self, observation: Observation, human: bool) -> Command | None:
-        if self._stop_reason:
-            with self._lock:
-                self._outcome = self._stop_reason
-            return None
-        started = time.perf_counter()
-        try:
-            command, _ = self.session.step(observation, human)
-        except Exception as exc:
-            log.exception("the navigator failed")
-            with self._lock:
-                self._outcome = f"stopped: the navigator failed ({type(exc).__name__}: {exc})"
-            return None
-        took_ms = (time.perf_counter() - started) * 1000.0
-        with self._lock:
-            self._step_ms = took_ms if self._step_ms is None else 0.9 * self._step_ms + 0.1 * took_ms
-            if self.session.arrived and not human:
-                self._outcome = "arrived"
-        return None if self._outcome else command
-
-    def stop(self, reason: str) -> None:
-        """Ask the session to end at its next step (the panel also removes it from the loop)."""
-        self._stop_reason = reason
-        with self._lock:
-            if not self._outcome:
-                self._outcome = reason
-
-    def snapshot(self) -> NavSnapshot:
-        with self._lock:
-            ses = self.session
-            plan = self.navigator.plan
-            return NavSnapshot(
-                ses.event,
-                ses.human_s,
-                ses.total_s,
-                ses.person,
-                ses.takeovers,
-                self._outcome,
-                tuple((str(s), float(t)) for s, t in list(ses.timeline)[-TIMELINE_MAX:]),  # type: ignore[arg-type]
-                tuple(plan.legs) if plan is not None else (),
-                self._step_ms,
-            )
-
-
-# ---- drawing -----------------------------------------------------------------------------------
-
-
-_CLI_TRAIN = re.compile(r"\(?tng-studio train --project \S+(?: --kind \w+)?(?: --trajectory \S+)?\)?")
-
-
-def in_studio_words(message: str) -> str:
-    """A refusal written for the command line, for the studio: the training commands it names are
-    the Train tab's button here."""
-    return _CLI_TRAIN.sub("train it in the Train tab (Train what navigation needs)", message)
-
-
-def _b64_file(path: Any) -> str:
-    try:
-        return base64.b64encode(path.read_bytes()).decode()
-    except OSError:
-        return ""
-
-
-def _b64_image(image: np.ndarray) -> str:
-    ok, data = cv2.imencode(".jpg", image[:, :, ::-1], [cv2.IMWRITE_JPEG_QUALITY, 85])
-    return base64.b64encode(data.tobytes()).decode() if ok else ""
-
-
-def card_html(key: str, title: str, src_b64: str, button_uuid: str, classes: str = "", tip: str = "") -> str:
-    """A clickable goal card: a thumbnail that presses a hidden GUI button (viser's GUI images are
-    not clickable; an inline handler is, and the button fires a normal Python callback)."""
-    t = html.escape(title)
-    return (
-        f'<button type="button" class="tng-goal {classes}" data-goal="{html.escape(key)}" title="{html.escape(tip or title)}" '
-        f"onclick=\"document.getElementById('{button_uuid}').click()\">"
-        f'<img alt="goal image: {t}" src="data:image/jpeg;base64,{src_b64}"><span>{t}</span></button>'
-    )
-
-
-def hide_buttons_css(uuids: Sequence[str]) -> str:
-    if not uuids:
-        return ""
-    sel = ", ".join(f"div:has(> button[id='{u}'])" for u in uuids)
-    return f"<style>{sel} {{ display: none !important; }}</style>"
-
-
-def draw_overlay(image: np.ndarray, snap: NavSnapshot, max_w: float = 1.5) -> np.ndarray:
-    """The navigator's view on the streamed camera image: the detection box and its PID error, or
-    the regression controller's commanded turn as an arrow; the state and PA in a banner."""
-    out = image.copy()
-    h, w = out.shape[:2]
-    event = snap.event
-    font = cv2.FONT_HERSHEY_SIMPLEX
-    if event is not None and event.state in ("follow", "unsure", "turn"):
-        det = event.detection
-        if det and det.get("box") is not None:
-            ih, iw = (det.get("input_size") or (h, w))[:2]
-            sx, sy = w / float(iw), h / float(ih)
-            x0, y0, x1, y1 = (float(v) for v in det["box"])
-            unsure = bool(det.get("unsure"))
-            color = (230, 80, 40) if unsure else (60, 220, 90)
-            p0, p1 = (int(x0 * sx), int(y0 * sy)), (int(x1 * sx), int(y1 * sy))
-            cv2.rectangle(out, p0, p1, color, 2, cv2.LINE_AA)
-            cx = int((x0 + x1) / 2 * sx)
-            cv2.line(out, (w // 2, int(y1 * sy) + 6), (w // 2, h - 4), (255, 255, 255), 1, cv2.LINE_AA)
-            cv2.arrowedLine(out, (w // 2, h - 14), (cx, h - 14), color, 2, cv2.LINE_AA, tipLength=0.25)
-            label = f"e {float(det.get('error', 0.0)):+.2f}  conf {float(det.get('confidence', 0.0)):.2f}"
-            _text(out, label, (p0[0], max(p0[1] - 6, 34)), color)
-        else:
-            v, wz = event.command
-            angle = float(np.clip(wz / max_w, -1.0, 1.0)) * math.radians(70)
-            length = 26 + 44 * float(np.clip(abs(v) / 0.8, 0.0, 1.0))
-            base = (w // 2, h - 10)
-            tip = (int(base[0] - length * math.sin(angle)), int(base[1] - length * math.cos(angle)))
-            cv2.arrowedLine(out, base, tip, (0, 0, 0), 6, cv2.LINE_AA, tipLength=0.3)
-            cv2.arrowedLine(out, base, tip, (240, 140, 0), 3, cv2.LINE_AA, tipLength=0.3)
-            _text(out, f"turn {wz:+.2f} rad/s", (base[0] + 14, h - 8), (255, 170, 40))
-    # Banner: state and PA (orange while the operator has taken over).
-    if event is not None:
-        if snap.taken_over:
-            banner, color = "OPERATOR DRIVING - press Hand back", (201, 42, 42)
-        else:
-            word = STATE_WORDS.get(event.state, event.state).split(" ")[0].upper()
-            banner, color = f"{word} {event.vertex or ''}  PA {snap.pa:.1f}%", hex_rgb(STATE_COLORS.get(event.state, "#495057"))
-        (tw, th), _ = cv2.getTextSize(banner, font, 0.45, 1)
-        cv2.rectangle(out, (0, 0), (tw + 10, th + 10), color, -1)
-        cv2.putText(out, banner, (5, th + 5), font, 0.45, (255, 255, 255), 1, cv2.LINE_AA)
-    return out
-
-
-def _text(img: np.ndarray, text: str, org: tuple[int, int], color: tuple[int, int, int]) -> None:
-    """``text`` in ``color`` on a dark box, its baseline at ``org`` (kept inside the image)."""
-    font = cv2.FONT_HERSHEY_SIMPLEX
-    (tw, th), base = cv2.getTextSize(text, font, 0.42, 1)
-    x = int(min(max(org[0], 2), img.shape[1] - tw - 4))
-    y = int(min(max(org[1], th + 4), img.shape[0] - base - 2))
-    cv2.rectangle(img, (x - 3, y - th - 3), (x + tw + 3, y + base + 1), (25, 25, 25), -1)
-    cv2.putText(img, text, (x, y), font, 0.42, color, 1, cv2.LINE_AA)
-
-
-def _word(state: str) -> str:
-    return STATE_WORDS.get(state, state).split(" ")[0]
-
-
-def status_html(snap: NavSnapshot | None, goal_title: str, preparing: str, models_note: str) -> str:
-    """The navigation readout (``#tng-nav``; its data attributes are what the browser tests read)."""
-    if snap is None:
-        body = (
-            f'<div class="head">{html.escape(preparing)}</div>'
-            if preparing
-            else '<div class="head">Idle</div><div class="say">Click a goal image below to send the robot there.</div>'
-        )
-        return f'<div class="tng-nav" id="tng-nav" data-state="{"preparing" if preparing else "idle"}">{body}{models_note}</div>'
-    e = snap.event
-    state = e.state if e is not None else "starting"
-    state_attr = ("arrived" if snap.outcome == "arrived" else "stopped") if snap.outcome else state
-    word = STATE_WORDS.get(state, state)
-    color = STATE_COLORS.get(state, "#495057")
-    on = f" on <b>{html.escape(e.vertex)}</b>" if e is not None and e.vertex else ""
-    head = f'<span class="tng-pill" style="background:{color}">{html.escape(word)}</span>{on} → goal <b>{html.escape(goal_title)}</b>'
-    if snap.outcome and snap.outcome != "arrived":
-        head = f'<span class="tng-pill tng-idle">stopped</span> goal <b>{html.escape(goal_title)}</b>'
-    if snap.taken_over:
-        head += ' <span class="tng-pill tng-rec">taken over: you are driving</span>'
-    say = html.escape(snap.outcome if snap.outcome and snap.outcome != "arrived" else (e.message if e is not None else "starting"))
-    pa = (
-        f'<div class="pa" id="tng-pa" title="{html.escape(PA_MEANS)}">autonomy (PA) <b>{snap.pa:.1f}%</b> · '
-        f"you drove {snap.human_s:.1f} s of {snap.total_s:.1f} s · {snap.takeovers} take-over{'s' if snap.takeovers != 1 else ''}</div>"
-    )
-    parts = [f'<div class="head">{head}</div>', f'<div class="say" id="tng-nav-say">{say}</div>']
-    if state == "stuck" and not snap.outcome and not snap.taken_over:
-        parts.append(
-            '<div class="say" id="tng-nav-stuck" style="color:#c92a2a;font-weight:600">The robot is stuck and has stopped: '
-            f"press a drive key ({html.escape(' '.join(k.key for k in DRIVE_KEYS))}, or the Teach tab's Drive buttons) "
-            "to take over, drive it clear, then press Hand back.</div>"
-        )
-    parts.append(pa)
-    if e is not None and e.estimate:
-        est = e.estimate
-        parts.append(
-            f'<div class="sub" id="tng-nav-where" data-vertex="{html.escape(str(est.get("vertex", "")))}" '
-            f'data-confidence="{float(est.get("confidence", 0)):.2f}">where the robot thinks it is: '
-            f"<b>{html.escape(str(est.get('vertex', '')))}</b> at {float(est.get('at_m', 0)):.1f} m "
-            f"(probability {float(est.get('confidence', 0)):.2f}, ±{float(est.get('sigma_m', 0)):.1f} m)</div>"
-        )
-    if e is not None and e.leg_expected_m:
-        done = max(0.0, min(1.0, e.leg_travelled_m / e.leg_expected_m))
-        leg_no = f"leg {e.leg + 1}/{len(e.plan)}" if e.plan else "leg"
-        parts.append(
-            f'<div class="row"><span class="name">{leg_no}</span><span class="meter"><div style="width:{done * 100:.0f}%"></div></span>'
-            f'<span class="val" style="width:6.5em">{e.leg_travelled_m:.1f} / {e.leg_expected_m:.1f} m</span></div>'
-        )
-    if e is not None and e.plan:
-        parts.append(f'<div class="sub">plan: {" → ".join(html.escape(v) for v in e.plan)} → goal</div>')
-    if e is not None and e.probabilities:
-        parts.append(f'<div class="sub" title="{CLASSIFIER_MEANS}">which trajectory the camera sees (trajectory classifier)</div>')
-        for name, p in sorted(e.probabilities.items(), key=lambda kv: -kv[1])[:6]:
-            parts.append(
-                f'<div class="row tng-prob" data-name="{html.escape(name)}">'
-                f'<span class="name" title="{html.escape(name)}">{html.escape(name)}</span>'
-                f'<span class="meter"><div style="width:{p * 100:.0f}%"></div></span><span class="val">{p:.2f}</span></div>'
-            )
-    if e is not None and e.recogniser:
-        r = e.recogniser
-        inliers, need = int(r.get("inliers", 0)), max(int(r.get("need", 1)), 1)
-        scale = max(need * 2, inliers, 1)
-        fired = "✓ fired" if r.get("fired") else "not yet"
-        parts.append(
-            f'<div class="sub" title="{INLIERS_MEANS}">place recogniser for {html.escape(str(r.get("what", "")))}: '
-            "matching features against the number needed</div>"
-        )
-        parts.append(
-            f'<div class="row" id="tng-recogniser" data-inliers="{inliers}" data-need="{need}">'
-            f'<span class="name" title="{INLIERS_MEANS}">matches</span>'
-            f'<span class="meter"><div style="width:{min(inliers / scale, 1) * 100:.0f}%"></div>'
-            f'<i style="left:{need / scale * 100:.0f}%"></i></span>'
-            f'<span class="val" style="width:6.5em">{inliers} / {need} {fired}</span></div>'
-        )
-    elif e is not None and e.plan:  # the same two lines, so the readout does not jump as the recogniser comes and goes
-        parts.append('<div class="sub">place recogniser: not consulted here (only near where the plan expects the next place)</div>')
-        parts.append(
-            '<div class="row" id="tng-recogniser" data-inliers="" data-need=""><span class="name">matches</span>'
-            '<span class="meter"></span><span class="val" style="width:6.5em">—</span></div>'
-        )
-    if e is not None and e.detection:
-        d = e.detection
-        parts.append(
-            f'<div class="sub">detection: confidence {float(d.get("confidence", 0)):.2f}, '
-            f"steering (PID error) {float(d.get('error', 0)):+.3f}"
-            f"{' — unsure' if d.get('unsure') else ''}</div>"
-        )
-    if snap.timeline:
-        chips = "".join(
-            f'<span style="background:{STATE_COLORS.get(s, "#495057")}">{html.escape(_word(s))} {t:.1f} s</span> ' for s, t in snap.timeline
-        )
-        parts.append(f'<div class="sub timeline">{chips}</div>')
-    if snap.step_ms is not None:
-        parts.append(
-            f'<div class="sub" id="tng-nav-step" data-ms="{snap.step_ms:.0f}">navigator step {snap.step_ms:.0f} ms on the sim thread</div>'
-        )
-    states = ",".join(s for s, _ in snap.timeline)
-    attrs = (
-        f'data-state="{html.escape(state_attr)}" data-vertex="{html.escape(e.vertex or "") if e else ""}" '
-        f'data-states="{html.escape(states)}" data-pa="{snap.pa:.2f}" data-human="{snap.human_s:.1f}" '
-        f'data-total="{snap.total_s:.1f}" data-taken="{1 if snap.taken_over else 0}" data-takeovers="{snap.takeovers}"'
-    )
-    return f'<div class="tng-nav" id="tng-nav" {attrs}>{"".join(parts)}{models_note}</div>'
 
 
 # ---- the panel ---------------------------------------------------------------------------------
@@ -685,7 +217,7 @@ class NavigatePanel:
         current = self._session.choice.key if self._session is not None and not self._session.snapshot().outcome else None
         cards = []
         for c, b in zip(choices, self._goal_buttons, strict=False):
-            src = _b64_image(c.image) if c.image is not None else _b64_file(self.studio.store.root / (c.path or ""))
+            src = b64_image(c.image) if c.image is not None else b64_file(self.studio.store.root / (c.path or ""))
             cards.append(
                 card_html(c.key, c.title, src, b._impl.uuid, "current" if c.key == current else "", f"Send the robot to {c.title}")
             )
@@ -759,7 +291,7 @@ class NavigatePanel:
             st.shown[k] = f
             title = f"{st.name} {f.odom_distance:.1f} m"
             tip = f"Send the robot to {st.name} at {f.odom_distance:.1f} m (frame {f.seq} of its first pass)"
-            src = _b64_file(self.studio.store.root / f.image)
+            src = b64_file(self.studio.store.root / f.image)
             cards.append(card_html(f"frame:{f.id}", title, src, st.buttons[k]._impl.uuid, "center" if off == 0 else "", tip))
         st.html.content = f'<div class="tng-gallery tng-strip" data-trajectory="{html.escape(st.name)}">{"".join(cards)}</div>'
 
@@ -1039,4 +571,4 @@ class NavigatePanel:
             self._reader.close()
 
 
-__all__ = ["GoalChoice", "NavSession", "NavigatePanel", "draw_overlay", "read_upload", "status_html"]
+__all__ = ["NavigatePanel"]

@@ -379,9 +379,7 @@ class Studio:
         @self.server.on_client_connect
         def _(client: viser.ClientHandle) -> None:
             log.info("client %s connected", client.client_id)
-            center = (self.world.size[0] / 2, self.world.size[1] / 2, 0.0)
-            client.camera.position = (center[0], center[1] - 30.0, 32.0)
-            client.camera.look_at = center
+            self.frame_view(client)
 
         @self.server.on_client_disconnect
         def _(client: viser.ClientHandle) -> None:
@@ -392,6 +390,25 @@ class Studio:
 
         self._ticker = threading.Thread(target=self._tick, name="tng-ui-ticker", daemon=True)
         self._ticker.start()
+
+    def frame_view(self, client: viser.ClientHandle) -> None:
+        """Turn ``client``'s 3D view to show the whole world beside the controls and the camera window."""
+        from tng_studio.studio.framing import frame_world
+        from tng_studio.studio.live_panel import CAMERA_WINDOW_COVERS
+        from tng_studio.studio.scene import CUTAWAY_WALL_M
+
+        camera = client.camera
+        framing = frame_world(
+            (float(self.world.size[0]), float(self.world.size[1])),
+            CUTAWAY_WALL_M,
+            (camera.image_width, camera.image_height),
+            camera.fov,
+            assets.CONTROLS_PX,
+            CAMERA_WINDOW_COVERS,
+        )
+        with client.atomic():
+            camera.position = framing.position
+            camera.look_at = framing.look_at
 
     def _tick(self) -> None:
         period = 1.0 / TICK_HZ

@@ -193,6 +193,12 @@ class SimLoop:
         return self._autopilot
 
     @property
+    def autopilot_source(self) -> str:
+        """The installed autopilot's name, as given to :meth:`set_autopilot` ("" when none is)."""
+        with self._drive_lock:
+            return self._autopilot_source
+
+    @property
     def taken_over(self) -> str:
         """Who took over from the autopilot ("" when nobody did or no autopilot is installed)."""
         with self._drive_lock:
