@@ -218,8 +218,8 @@ def test_navigate_to_a_goal_image_on_a_taught_loop(taught_loops: tuple[Path, str
     states = {line.split()[2] for line in nav.stdout.splitlines() if " s " in line and not line.startswith(("SUCCESS", "FAILED"))}
     assert {"localise", "follow", "arrived"} <= states, nav.stdout
     # The goal is placed on the likely trajectories by keypoints: L1's passes show it.
-    placed = next(line for line in nav.stdout.splitlines() if line.startswith("  goal on "))
-    assert placed.startswith("  goal on L1 at ") and re.search(r"seen on [123]/3 passes", placed), placed
+    placed = next(line for line in nav.stdout.splitlines() if line.startswith("  goal placed on "))
+    assert placed.startswith("  goal placed on L1 at ") and re.search(r"seen on [123]/3 passes", placed), placed
     assert (tmp_path / "events.jsonl").stat().st_size > 0
 
 

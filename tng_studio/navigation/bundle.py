@@ -100,7 +100,8 @@ class Goal:
         shown = f", seen on {k}/{n} passes" if n else ""
         also = f" (also searched {'; '.join(others)})" if others else ""
         return (
-            f"goal on {self.vertex} at {self.at_m:.1f} m (g = {p:.2f}{shown}){also}; recogniser needs "
+            f"goal placed on {self.vertex} at {self.at_m:.1f} m, where its picture matches the recording (g = {p:.2f}{shown}){also}; "
+            "recogniser needs "
             f"{self.recogniser.settings.min_inliers} inliers, fires {self.approach_m:.1f} m before the place"
         )
 

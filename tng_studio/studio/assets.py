@@ -6,13 +6,14 @@ from __future__ import annotations
 import base64
 from functools import cache
 from pathlib import Path
+from typing import Literal
 
 import viser
 from viser.theme import TitlebarConfig, TitlebarImage
 
 WEB_ASSETS = Path(__file__).resolve().parents[2] / "web_assets"
 BRAND = (31, 122, 90)  # the studio's green
-CONTROL_WIDTH = "large"
+CONTROL_WIDTH: Literal["small", "medium", "large"] = "large"
 # What the floating controls cover of the 3D view's right side (pixels): viser draws the "large"
 # control width 24 em wide at 16 px an em, 1 em from the page's edge.
 CONTROLS_PX = 24 * 16 + 16

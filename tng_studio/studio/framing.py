@@ -49,7 +49,9 @@ def _basis(pitch_rad: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return np.array([0.0, c, -s]), np.array([1.0, 0.0, 0.0]), np.array([0.0, s, c])
 
 
-def project(points: np.ndarray, position: Sequence[float], look_at: Sequence[float], fov: float, image: tuple[int, int]) -> np.ndarray:
+def project(
+    points: np.ndarray, position: Sequence[float] | np.ndarray, look_at: Sequence[float] | np.ndarray, fov: float, image: tuple[int, int]
+) -> np.ndarray:
     """Pixel coordinates (N, 2) of world points (N, 3) seen by a pinhole camera at ``position``
     looking at ``look_at`` with +z up, vertical field of view ``fov`` (radians), on a canvas of
     ``image`` = (width, height) pixels (three.js's perspective camera, as viser's browser draws it)."""

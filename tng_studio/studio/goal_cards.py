@@ -95,13 +95,16 @@ def b64_image(image: np.ndarray) -> str:
     return base64.b64encode(data.tobytes()).decode() if ok else ""
 
 
-def card_html(key: str, title: str, src_b64: str, button_uuid: str, classes: str = "", tip: str = "") -> str:
+def card_html(key: str, title: str, src_b64: str, button_uuid: str, classes: str = "", tip: str = "", reveal: str = "") -> str:
     """A clickable goal card: a thumbnail that presses a hidden GUI button (viser's GUI images are
-    not clickable; an inline handler is, and the button fires a normal Python callback)."""
+    not clickable; an inline handler is, and the button fires a normal Python callback). A click
+    also scrolls the element whose id is ``reveal`` into view (the trip's controls and readout,
+    above the cards), unless it is in view already."""
     t = html.escape(title)
+    show = f"const r = document.getElementById('{reveal}'); if (r) r.scrollIntoView({{block: 'nearest'}});" if reveal else ""
     return (
         f'<button type="button" class="tng-goal {classes}" data-goal="{html.escape(key)}" title="{html.escape(tip or title)}" '
-        f"onclick=\"document.getElementById('{button_uuid}').click()\">"
+        f"onclick=\"document.getElementById('{button_uuid}').click(); {show}\">"
         f'<img alt="goal image: {t}" src="data:image/jpeg;base64,{src_b64}"><span>{t}</span></button>'
     )
 

@@ -49,7 +49,7 @@ from tng_studio.studio.navigate_models import ModelCache
 from tng_studio.studio.navigate_readout import CSS, draw_overlay, in_studio_words, status_html
 from tng_studio.studio.navigate_session import NavSession
 from tng_studio.studio.scene import hex_rgb
-from tng_studio.studio.server import Studio, guarded, notify
+from tng_studio.studio.server import NoteColor, Studio, guarded, notify
 from tng_studio.studio.uploads import UploadLimit
 
 log = logging.getLogger(__name__)
@@ -62,6 +62,15 @@ NAV_Z = 0.09  # the planned path floats above the recorded ones
 
 
 # ---- the panel ---------------------------------------------------------------------------------
+
+
+def _settle(note: viser.NotificationHandle | None, title: str, body: str, color: NoteColor, seconds: float) -> None:
+    """Turn the trip's progress notification into its outcome (nothing without one: no client)."""
+    if note is None:
+        return
+    # Each assignment sends the whole notification, and a newer one replaces a pending older one.
+    note.title, note.body, note.color = title, body, color
+    note.loading, note.with_close_button, note.auto_close_seconds = False, True, seconds
 
 
 def _set_disabled(handle: Any, disabled: bool) -> None:
@@ -113,9 +122,10 @@ class NavigatePanel:
         self._camera = CameraSpec()
 
         gui.add_html(CSS)
-        self.status = gui.add_html(status_html(None, "", "", ""))
+        # The trip's buttons come first: the readout under them grows and shrinks as the trip goes.
         self.stop_btn = gui.add_button("Stop navigating", icon=viser.Icon.PLAYER_STOP, color="red", disabled=True)
         self.hand_back_btn = gui.add_button("Hand back to the navigator", icon=viser.Icon.ROBOT, color="orange", disabled=True)
+        self.status = gui.add_html(status_html(None, "", "", ""))
         # Shown when a goal was refused for models not trained yet: the Train tab's plan, from here.
         self.train_missing_btn = gui.add_button(
             "Train what navigation needs",
@@ -127,7 +137,7 @@ class NavigatePanel:
         self.controller = gui.add_dropdown("Controller", CONTROLLERS, initial_value="regression")
         self.diagram = gui.add_html("")
         self.map_btn = gui.add_button(
-            "Show the plan on the graph map", icon=viser.Icon.MAP_2, hint="The graph large, over the 3D view, with the plan in orange"
+            "Show the plan on the graph map", icon=viser.Icon.MAP_2, hint="The graph large, over the 3D view, with the plan highlighted"
         )
         # The cards' hidden buttons are added to these folders later (after their other contents).
         with gui.add_folder("Goal images") as self._gallery_folder:
@@ -177,9 +187,10 @@ class NavigatePanel:
         for s in goals[-MAX_GOAL_CARDS:]:
             if not s.images:
                 continue
-            label = s.label or f"goal {s.id}"
-            where = f" at {s.at_m:.1f} m" if s.at_m is not None else ""
-            choices.append(GoalChoice(f"goal:{s.id}", f"{label} · {names.get(s.trajectory_id, '?')}{where}", s.images[-1].image))
+            label, on = s.label or f"goal {s.id}", names.get(s.trajectory_id, "?")
+            # Where the goal was marked; the navigator places it anew from its picture (the readout says where).
+            where = f"marked at {s.at_m:.1f} m along {on}" if s.at_m is not None else f"marked on {on}"
+            choices.append(GoalChoice(f"goal:{s.id}", f"{label} · {where}", s.images[-1].image))
         self._graph_view = view  # type: ignore[assignment]
         self._tracks = {
             name: (
@@ -214,12 +225,13 @@ class NavigatePanel:
 
     def _draw_gallery(self) -> None:
         choices = self._all_choices()
+        reveal = self.stop_btn._impl.uuid  # a click shows the trip's controls and readout
         current = self._session.choice.key if self._session is not None and not self._session.snapshot().outcome else None
         cards = []
         for c, b in zip(choices, self._goal_buttons, strict=False):
             src = b64_image(c.image) if c.image is not None else b64_file(self.studio.store.root / (c.path or ""))
             cards.append(
-                card_html(c.key, c.title, src, b._impl.uuid, "current" if c.key == current else "", f"Send the robot to {c.title}")
+                card_html(c.key, c.title, src, b._impl.uuid, "current" if c.key == current else "", f"Send the robot to {c.title}", reveal)
             )
         if cards:
             body = f'<div class="tng-gallery" id="tng-gallery">{"".join(cards)}</div>'
@@ -280,6 +292,7 @@ class NavigatePanel:
         if not st.frames:
             return
         at = float(st.slider.value)
+        reveal = self.stop_btn._impl.uuid
         cards = []
         for k, off in enumerate(STRIP_OFFSETS_M):
             want = at + off
@@ -292,7 +305,7 @@ class NavigatePanel:
             title = f"{st.name} {f.odom_distance:.1f} m"
             tip = f"Send the robot to {st.name} at {f.odom_distance:.1f} m (frame {f.seq} of its first pass)"
             src = b64_file(self.studio.store.root / f.image)
-            cards.append(card_html(f"frame:{f.id}", title, src, st.buttons[k]._impl.uuid, "center" if off == 0 else "", tip))
+            cards.append(card_html(f"frame:{f.id}", title, src, st.buttons[k]._impl.uuid, "center" if off == 0 else "", tip, reveal))
         st.html.content = f'<div class="tng-gallery tng-strip" data-trajectory="{html.escape(st.name)}">{"".join(cards)}</div>'
 
     def _update_hidden_css(self) -> None:
@@ -312,7 +325,8 @@ class NavigatePanel:
             f = st.shown[k]
             if f is None:
                 raise UsageError(f"{st.name} (m along): no recorded frame there; move the slider onto the recorded route")
-            self.navigate_to(GoalChoice(f"frame:{f.id}", f"{st.name} at {f.odom_distance:.1f} m", f.image), event.client_id, event.client)
+            title = f"frame recorded at {f.odom_distance:.1f} m along {st.name}"
+            self.navigate_to(GoalChoice(f"frame:{f.id}", title, f.image), event.client_id, event.client)
 
         return go
 
@@ -392,28 +406,27 @@ class NavigatePanel:
                 self._last_highlight = None
             self.loop.set_autopilot(session, source="navigator")
             self.studio.panels["live"].overlay = lambda image: draw_overlay(image, session.snapshot())  # type: ignore[attr-defined]
-            if note is not None:
-                note.remove()
-                note = None
-            notify(client, "Navigating", f"{goal.describe()}; press Stop navigating to stop", "green", 6)
+            _settle(note, "Navigating", f"{goal.describe()}; press Stop navigating to stop", "green", 6)
+            note = None
         except TngError as exc:
-            self._failed(generation, client, str(exc))
+            self._failed(generation, note, str(exc))
+            note = None
         except Exception as exc:
             log.exception("preparing the navigation failed")
-            self._failed(generation, client, f"internal error: {type(exc).__name__}: {exc} (see the server log)")
+            self._failed(generation, note, f"internal error: {type(exc).__name__}: {exc} (see the server log)")
+            note = None
         finally:
-            if note is not None:
-                note.remove()
+            _settle(note, "Navigate", f"{choice.title}: replaced by the goal chosen after it", "gray", 3)
             self._draw_status(force=True)
             self._draw_gallery()
 
-    def _failed(self, generation: int, client: viser.ClientHandle | None, message: str) -> None:
+    def _failed(self, generation: int, note: viser.NotificationHandle | None, message: str) -> None:
         with self._lock:
             if generation == self._generation:
                 self._preparing = ""
         said = in_studio_words(message)
         self.train_missing_btn.visible = "Train what navigation needs" in said
-        notify(client, "Navigate: goal refused", said, "red", 20)
+        _settle(note, "Navigate: goal refused", said, "red", 20)
 
     def _open_map(self, event: viser.GuiEvent[viser.GuiButtonHandle]) -> None:
         graph = self.studio.panels.get("Graph")
@@ -490,7 +503,8 @@ class NavigatePanel:
         title = s.choice.title if s is not None else ""
         with self._lock:
             preparing = self._preparing
-        text = status_html(None if preparing else snap, title, preparing, self._models_note)
+        goal_at = (s.goal.vertex, float(s.goal.at_m)) if s is not None else None
+        text = status_html(None if preparing else snap, title, preparing, self._models_note, goal_at)
         if text == self._last_status and not force:
             return
         self._last_status = text

@@ -12,6 +12,7 @@ import re
 import cv2
 import numpy as np
 
+from tng_studio.studio.graph_diagram import PLAN_COLOR
 from tng_studio.studio.navigate_session import NavSnapshot
 from tng_studio.studio.scene import hex_rgb
 from tng_studio.studio.teach_panel import DRIVE_KEYS
@@ -52,7 +53,7 @@ CSS = """<style>
 .tng-goal { width: calc(33.3% - 4px); padding: 0; border: 2px solid #dee2e6; border-radius: 5px; background: #fff;
             cursor: pointer; overflow: hidden; text-align: left; font: inherit; }
 .tng-goal:hover { border-color: #1f7a5a; box-shadow: 0 0 0 2px rgba(31,122,90,.25); }
-.tng-goal.current { border-color: #f08c00; box-shadow: 0 0 0 2px rgba(240,140,0,.35); }
+.tng-goal.current { border-color: PLAN; box-shadow: 0 0 0 2px PLAN; }
 .tng-goal img { display: block; width: 100%; aspect-ratio: 4 / 3; object-fit: cover; }
 .tng-goal span { display: block; font-size: 0.72em; line-height: 1.25; padding: 2px 4px; color: #343a40;
                  white-space: normal; overflow-wrap: anywhere; }
@@ -73,7 +74,7 @@ CSS = """<style>
 .tng-nav .sub { color: #868e96; font-size: 0.9em; margin-top: 0.35em; }
 .tng-nav .timeline span { display: inline-block; color: white; border-radius: 0.7em; padding: 0 0.45em; margin: 1px 0;
                           font-size: 0.85em; }
-</style>"""
+</style>""".replace("PLAN", PLAN_COLOR)  # the goal being driven to, in the plan's colour
 
 
 _CLI_TRAIN = re.compile(r"\(?tng-studio train --project \S+(?: --kind \w+)?(?: --trajectory \S+)?\)?")
@@ -143,8 +144,13 @@ def _word(state: str) -> str:
     return STATE_WORDS.get(state, state).split(" ")[0]
 
 
-def status_html(snap: NavSnapshot | None, goal_title: str, preparing: str, models_note: str) -> str:
-    """The navigation readout (``#tng-nav``; its data attributes are what the browser tests read)."""
+def status_html(
+    snap: NavSnapshot | None, goal_title: str, preparing: str, models_note: str, goal_at: tuple[str, float] | None = None
+) -> str:
+    """The navigation readout (``#tng-nav``; its data attributes are what the browser tests read).
+    ``goal_at``: where the navigator placed the goal (trajectory, metres along it), which the
+    readout says in its own words: the goal's card says where it was marked or recorded, another
+    quantity."""
     if snap is None:
         body = (
             f'<div class="head">{html.escape(preparing)}</div>'
@@ -168,7 +174,14 @@ def status_html(snap: NavSnapshot | None, goal_title: str, preparing: str, model
         f'<div class="pa" id="tng-pa" title="{html.escape(PA_MEANS)}">autonomy (PA) <b>{snap.pa:.1f}%</b> · '
         f"you drove {snap.human_s:.1f} s of {snap.total_s:.1f} s · {snap.takeovers} take-over{'s' if snap.takeovers != 1 else ''}</div>"
     )
-    parts = [f'<div class="head">{head}</div>', f'<div class="say" id="tng-nav-say">{say}</div>']
+    parts = [f'<div class="head">{head}</div>']
+    if goal_at is not None:
+        parts.append(
+            f'<div class="sub" id="tng-nav-goal" data-vertex="{html.escape(goal_at[0])}" data-at="{goal_at[1]:.1f}">'
+            f"goal placed at <b>{goal_at[1]:.1f} m</b> along <b>{html.escape(goal_at[0])}</b>, where its picture matches the "
+            "recording</div>"
+        )
+    parts.append(f'<div class="say" id="tng-nav-say">{say}</div>')
     if state == "stuck" and not snap.outcome and not snap.taken_over:
         parts.append(
             '<div class="say" id="tng-nav-stuck" style="color:#c92a2a;font-weight:600">The robot is stuck and has stopped: '
