@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+import os
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -50,9 +51,9 @@ def running_studio(root: Path) -> Iterator[Studio]:
 
 
 @contextlib.contextmanager
-def open_page(browser, studio: Studio, tab: str | None = None) -> Iterator[StudioPage]:  # type: ignore[no-untyped-def]
+def open_page(browser, studio: Studio, tab: str | None = None, viewport: dict[str, int] | None = None) -> Iterator[StudioPage]:  # type: ignore[no-untyped-def]
     """A fresh page (own browser context) on ``studio``, showing ``tab``; closed on exit."""
-    page = StudioPage.open(browser, studio)
+    page = StudioPage.open(browser, studio, viewport)
     try:
         if tab:
             page.tab(tab)
@@ -86,8 +87,8 @@ class StudioPage(PageControls):
         self.page, self.studio, self.client_id = page, studio, client_id
 
     @classmethod
-    def open(cls, browser, studio: Studio) -> StudioPage:  # type: ignore[no-untyped-def]
-        context = browser.new_context(viewport=VIEWPORT)
+    def open(cls, browser, studio: Studio, viewport: dict[str, int] | None = None) -> StudioPage:  # type: ignore[no-untyped-def]
+        context = browser.new_context(viewport=viewport or VIEWPORT)
         # Actions wait for their element to be ready; on a busy machine the page can lag by tens of
         # seconds, so the cap is wide (a cap on waiting for a state, never a pause).
         context.set_default_timeout(ACTION_TIMEOUT_MS)
@@ -188,7 +189,7 @@ class StudioPage(PageControls):
 
     def status(self) -> dict[str, str]:
         el = self.page.locator("#tng-status")
-        return {k: el.get_attribute(f"data-{k}") or "" for k in ("holder", "frames", "x", "y")}
+        return {k: el.get_attribute(f"data-{k}") or "" for k in ("holder", "driver", "frames", "x", "y")}
 
     def camera_pixels(self) -> np.ndarray:
         """The camera image as the page shows it (a screenshot of the element), as an RGB array."""
@@ -234,4 +235,17 @@ class StudioPage(PageControls):
         ARTIFACTS.mkdir(parents=True, exist_ok=True)
         path = ARTIFACTS / f"{name}.png"
         self.page.screenshot(path=str(path))
+        return path
+
+    def tour(self, name: str) -> Path:
+        """A screenshot of a step of the README's tour: to ``artifacts/studio/`` as any other, and,
+        when ``$TNG_TOUR_DIR`` names a folder (``docs/tour/newcomer`` remakes the README's), there too,
+        reduced to 256 colours."""
+        path = self.screenshot(name)
+        out = os.environ.get("TNG_TOUR_DIR")
+        if out:
+            from PIL import Image
+
+            Path(out).mkdir(parents=True, exist_ok=True)
+            Image.open(path).convert("RGB").quantize(256).save(Path(out) / path.name, optimize=True)
         return path

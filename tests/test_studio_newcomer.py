@@ -1,50 +1,51 @@
-"""A newcomer in the Teach and Train tabs, in a real browser at the size they used (1400×950), with
-only clicks and keys: the checklist says what comes next and ticks it from the project; nothing is
-marked toward a trajectory nobody chose; the trajectories table counts the pass while it records;
-a mark is undone whole (its edge goes with it) and redone; one button queues what navigation needs
-in the order that makes goals reachable soonest; Cancel all stops it all."""
+"""A newcomer in a real browser at the size they used (1400×950), from an empty project to the robot
+at its goal, with only clicks and keys (the robot's pose read from the studio stands in for their
+eyes, to know when to stop): two short trajectories that cross, *North* from the office's central
+crossing and *Newcomer* east through it; their meeting marked while recording the second (a mark
+refused with nothing chosen, made, undone whole, redone); one button trains what navigation needs
+(the order checked, Cancel all, then the checklist's own button); a goal on North is clicked while
+the robot stands on Newcomer, and it arrives. On the way: the checklist ticks from the project, the
+trajectories table counts the pass it records, standing still records nothing, the Graph tab's
+warning clears when a training job (another process) publishes a model, the readout stays in view
+when the goal is clicked, the notifications read in order, the status says the navigator drives.
+Screenshots of each step: ``StudioPage.tour`` (the README's tour, ``docs/tour/newcomer/``)."""
 
 from __future__ import annotations
 
 import itertools
+import math
+import time
 from collections.abc import Iterator
 from typing import Any
 
 import pytest
 from studio_page import StudioPage, open_page, running_studio, wait_for
 
-from sim.expert import Expert
-from sim.sim import Sim
-from sim.world import World
-from tng_studio.store import ProjectStore
 from tng_studio.studio import Studio
+from tng_studio.studio.graph_diagram import MARKERS_APART_M
 from tng_studio.studio.teach_panel import CHOOSE
 from tng_studio.teach import TeachingService
 
 SIZE = {"width": 1400, "height": 950}
+# The office's central corridors cross at (22, 17); start pose "crossing" stands there facing north.
+NORTH_M = 10.0  # North's length: its goal's recogniser calibrates on frames more than 4 m from the goal
+GOAL_AT_M = 6.0  # where on North the goal is marked
+NEWCOMER_START = (17.5, 16.5)  # Newcomer starts here (the east-west corridor's eastbound lane), facing east...
+CROSSING_M = 4.4  # ...and reaches the crossing this far along
+PAST_MARK_M = 4.3  # on past the mark: far enough for its recogniser to learn what elsewhere looks like
+ARRIVED_WITHIN_M = 1.5  # the robot stops this close to where the goal was marked
 
 
 @pytest.fixture(scope="module")
-def studio(tmp_path_factory: pytest.TempPathFactory, office: World) -> Iterator[Studio]:
-    """A project with one trajectory already taught: T5, a short expert pass east along the south corridor."""
-    root = tmp_path_factory.mktemp("studio-newcomer") / "newcomer"
-    with ProjectStore.create(root, "office") as store, Sim(office) as sim:
-        service = TeachingService(store, sim)
-        service.last_observation = sim.reset(1, "T5")
-        expert = Expert(office.route("T5"))
-        expert.reset(sim.pose)
-        service.start_pass("T5", driver="expert", route="T5")
-        for _ in range(40):
-            service.step(expert.act(sim.pose, sim.dt), driver="expert")
-        service.stop_pass()
-    with running_studio(root) as s:  # the robot starts in the lobby, facing east along the same corridor
+def studio(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Studio]:
+    """An empty project (the office world); the robot in the lobby, facing east."""
+    with running_studio(tmp_path_factory.mktemp("studio-newcomer") / "newcomer") as s:
         yield s
 
 
 @pytest.fixture(scope="module")
 def ui(chromium, studio: Studio) -> Iterator[StudioPage]:  # type: ignore[no-untyped-def]
-    with open_page(chromium, studio) as page:
-        page.page.set_viewport_size(SIZE)
+    with open_page(chromium, studio, viewport=SIZE) as page:
         yield page
 
 
@@ -61,6 +62,22 @@ def _drive_until(ui: StudioPage, studio: Studio, metres: float) -> None:
     wait_for(lambda: abs(studio.loop.state.command.v) < 0.01, 5, "the robot to stop")
 
 
+def _put_robot(ui: StudioPage, studio: Studio, start: str) -> None:
+    """Teach → Robot: a start pose, then *Put the robot there*."""
+    pose = next(s.pose for s in studio.world.starts if s.name == start)
+    ui.choose("Start pose", start)
+    ui.click("Put the robot there")
+    wait_for(lambda: math.dist(studio.loop.state.pose.xy, pose.xy) < 0.05, 10, f"the robot to stand at {start}")
+
+
+def _place_robot(ui: StudioPage, studio: Studio, xy: tuple[float, float]) -> None:
+    """Teach → Robot: *Place robot by clicking the floor*, a click on the spot, and the box unticked."""
+    ui.tick("Place robot by clicking the floor")
+    ui.click_floor(*xy)
+    wait_for(lambda: math.dist(studio.loop.state.pose.xy, xy) < 0.3, 10, f"the robot to stand at {xy}")
+    ui.tick("Place robot by clicking the floor", checked=False)
+
+
 def _checklist(ui: StudioPage) -> dict[str, str]:
     steps = ui.page.locator("#tng-checklist [data-step]")
     return {str(s.get_attribute("data-step")): str(s.get_attribute("data-done")) for s in steps.all()}
@@ -74,104 +91,190 @@ def _edges(studio: Studio) -> list[tuple[str, str]]:
     return studio.loop.call(names)
 
 
-def test_a_newcomer_records_marks_undoes_redoes_and_trains_what_navigation_needs(ui: StudioPage, studio: Studio) -> None:
-    teach = studio.panels["Teach"]
-    checklist = ui.page.locator("#tng-checklist")
-    checklist.wait_for()
-    assert _checklist(ui) == {"record": "1", "second": "0", "mark": "0", "train": "0", "goal": "0"}
-    assert checklist.get_attribute("data-next") == "second"
+# Every notification the page shows, in order, as the page changes (the texts at each change).
+NOTIFICATIONS_JS = """() => {
+  window.__tngNotes = [];
+  const read = () => [...document.querySelectorAll('.mantine-Notification-root')].map(n => n.innerText.replace(/\\s+/g, ' '));
+  new MutationObserver(() => {
+    const now = read(), last = window.__tngNotes[window.__tngNotes.length - 1];
+    if (!last || JSON.stringify(last) !== JSON.stringify(now)) window.__tngNotes.push(now);
+  }).observe(document.body, {subtree: true, childList: true, characterData: true});
+}"""
 
-    # A second trajectory, driven with keys at the fastest speed.
-    ui.fill("New trajectory name", "Newcomer")
+
+def test_a_newcomer_teaches_two_crossing_trajectories_trains_and_the_robot_reaches_a_goal(ui: StudioPage, studio: Studio) -> None:
+    page, teach = ui.page, studio.panels["Teach"]
+    started = time.monotonic()
+
+    def lap(what: str) -> None:
+        print(f"[{time.monotonic() - started:6.1f} s] {what}")
+
+    checklist = page.locator("#tng-checklist")
+    checklist.wait_for()
+    assert _checklist(ui) == {"record": "0", "second": "0", "mark": "0", "train": "0", "goal": "0"}
+    assert checklist.get_attribute("data-next") == "record"
+    ui.tour("newcomer-01-empty")
+
+    # North, from the crossing, at the fastest speed; a goal marked on the way.
+    page.get_by_text("Robot", exact=True).first.click()  # the Robot folder opens
+    _put_robot(ui, studio, "crossing")
+    ui.fill("New trajectory name", "North")
     ui.click("Start pass")
-    wait_for(lambda: studio.loop.state.recording == "Newcomer", 5, "recording to start")
-    box = ui.page.get_by_text("Speed (m/s)", exact=True).locator("xpath=following::input[@inputmode='decimal'][1]")
+    wait_for(lambda: studio.loop.state.recording == "North", 5, "recording to start")
+    box = page.get_by_text("Speed (m/s)", exact=True).locator("xpath=following::input[@inputmode='decimal'][1]")
     box.fill("1.0")
     box.press("Tab")
     wait_for(lambda: abs(float(teach.speed.value) - 1.0) < 1e-6, 10, "the speed to reach the server")  # type: ignore[attr-defined]
+    _drive_until(ui, studio, GOAL_AT_M)
+    ui.fill("Goal label", "north corridor")
+    ui.click("Mark goal")
+    ui.notification("Goal marked")
+    _drive_until(ui, studio, NORTH_M)
+    ui.click("Stop pass")
+    ui.notification("Pass saved")
+    checklist.locator("[data-step='record'][data-done='1']").wait_for()
+    assert checklist.get_attribute("data-next") == "second"
+    ui.tour("newcomer-02-first-trajectory")
+    lap("North recorded")
+
+    # Newcomer, east through the crossing: put the robot in the lobby (it faces east), then click the floor.
+    _put_robot(ui, studio, "lobby")
+    _place_robot(ui, studio, NEWCOMER_START)
+    ui.fill("New trajectory name", "Newcomer")
+    lap("placed")
+    ui.click("Start pass")
+    wait_for(lambda: studio.loop.state.recording == "Newcomer", 5, "recording to start")
     _drive_until(ui, studio, 1.0)
     # While recording, the table counts the pass it records.
-    live = ui.page.locator("#tng-counts tr[data-name='Newcomer']", has_text="1 recording")
+    live = page.locator("#tng-counts tr[data-name='Newcomer']", has_text="1 recording")
     live.wait_for()
-    wait_for(lambda: int(live.get_attribute("data-frames") or 0) > 10, 5, "live frame counts in the table")
+    wait_for(lambda: int(live.get_attribute("data-frames") or 0) > 5, 5, "live frame counts in the table")
     # Standing still records nothing: a second of control steps, no frame.
     step, still = studio.loop.state.step, studio.loop.state.pass_frames
     wait_for(lambda: studio.loop.state.step >= step + 10, 5, "a second of standing still")
     assert studio.loop.state.pass_frames == still
+    lap("still checked")
+    _drive_until(ui, studio, CROSSING_M)
+    lap("at the crossing")
 
     # "Intersection toward" shows what was chosen, and nothing was: marking is refused, saying so.
-    assert teach.target.value == CHOOSE and teach.target.options == (CHOOSE, "T5")  # type: ignore[attr-defined]
+    assert teach.target.value == CHOOSE and teach.target.options == (CHOOSE, "North")  # type: ignore[attr-defined]
     ui.click("Mark intersection")
     assert "nothing is chosen" in ui.notification("choose the trajectory this place leads to")
     assert _edges(studio) == []
-    ui.choose("Intersection toward", "T5")
+    ui.choose("Intersection toward", "North")
+    ui.choose("Turn onto it", "left (90°)")
     ui.click("Mark intersection")
     ui.notification("Intersection marked")
-    assert _edges(studio) == [("Newcomer", "T5")]
+    assert _edges(studio) == [("Newcomer", "North")]
     checklist.locator("[data-step='mark'][data-done='1']").wait_for()
-    ui.screenshot("20-newcomer-marked")
+    ui.tour("newcomer-03-marked")
+    lap("marked")
 
     ui.click("Undo last mark")
-    assert "with the edge Newcomer → T5 it created" in ui.notification("Mark removed")
-    assert _edges(studio) == [] and studio.loop.call(lambda s: s.store.snapshots()) == []
+    assert "with the edge Newcomer → North it created" in ui.notification("Mark removed")
+    assert _edges(studio) == [] and studio.loop.call(lambda s: s.store.snapshots(kind="intersection")) == []
     checklist.locator("[data-step='mark'][data-done='0']").wait_for()
     ui.click("Redo mark")
     ui.notification("Mark made again")
-    assert _edges(studio) == [("Newcomer", "T5")]
-    assert teach.target.value == "T5"  # type: ignore[attr-defined]  # still what the newcomer chose
+    assert _edges(studio) == [("Newcomer", "North")]
+    assert teach.target.value == "North"  # type: ignore[attr-defined]  # still what the newcomer chose
 
-    # On past the mark, far enough for its recogniser to learn what elsewhere looks like; then stop.
-    at = studio.loop.call(lambda s: s.store.edge("Newcomer", "T5").at_m)
-    _drive_until(ui, studio, at + 4.3)
+    at = studio.loop.call(lambda s: s.store.edge("Newcomer", "North").at_m)
+    _drive_until(ui, studio, at + PAST_MARK_M)
     ui.click("Stop pass")
     ui.notification("Pass saved")
     (done,) = studio.loop.call(lambda s: s.store.passes("Newcomer"))
-    ui.page.locator(f"#tng-counts tr[data-name='Newcomer'][data-frames='{done.frame_count}']", has_text="1").wait_for()
+    page.locator(f"#tng-counts tr[data-name='Newcomer'][data-frames='{done.frame_count}']", has_text="1").wait_for()
     moved = studio.loop.call(lambda s: [f.odom_distance for f in s.store.frames(done.id)])
     assert min(b - a for a, b in itertools.pairwise(moved)) > 0  # no frame of the robot standing still
     checklist.locator("[data-step='train'][data-done='0']").wait_for()
+    lap("Newcomer recorded")
     assert _checklist(ui) == {"record": "1", "second": "1", "mark": "1", "train": "0", "goal": "0"}
     assert checklist.get_attribute("data-next") == "train"
-    ui.button("Train now").wait_for()  # the checklist's own button for its next step
-    checklist.scroll_into_view_if_needed()
-    ui.screenshot("21-newcomer-checklist")
+    # The two vertices' markers (and names) in 3D stand apart, though the trajectories meet.
+    view = studio.panels["Graph"].view  # type: ignore[attr-defined]
+    north, newcomer = (view.marker(v) for v in sorted(view.vertices, key=lambda v: v.name != "North"))
+    assert math.dist(north, newcomer) >= min(MARKERS_APART_M, 5.0), (north, newcomer)
 
     # One button: the classifier, each trajectory's controller (regression), the recognisers.
+    ui.tab("Graph")
+    warning = page.locator("#tng-warnings", has_text="Newcomer has no trained controller")
+    warning.wait_for()
     ui.tab("Train")
-    ui.page.locator("#tng-plan", has_text="classifier, regression T5, regression Newcomer, recogniser").wait_for()
+    page.locator("#tng-plan", has_text="classifier, regression North, regression Newcomer, recogniser").wait_for()
     last = max([j.id for j in studio.loop.call(lambda s: s.store.jobs())], default=0)
     ui.click("Train what navigation needs")
     ui.notification("queued, in this order")
     queued = [(j.kind, j.params.get("trajectory", "")) for j in studio.loop.call(lambda s: s.store.jobs()) if j.id > last]
-    assert queued == [("classifier", ""), ("regression", "T5"), ("regression", "Newcomer"), ("recogniser", "")]
-    ui.page.locator("#tng-jobs tr[data-job]").nth(3).wait_for()
-    ui.page.locator("#tng-plan[data-jobs='0']", has_text="queued or running: classifier").wait_for()  # a second press queues nothing twice
+    assert queued == [("classifier", ""), ("regression", "North"), ("regression", "Newcomer"), ("recogniser", "")]
+    page.locator("#tng-plan[data-jobs='0']", has_text="queued or running: classifier").wait_for()  # a second press queues nothing twice
     checklist.filter(has_text="4 job(s) queued or running").wait_for()
-    checklist.scroll_into_view_if_needed()
-    ui.screenshot("22-newcomer-training-queued")
-    ui.page.set_viewport_size({"width": 1280, "height": 950})
-    ui.screenshot("23-newcomer-training-queued-1280")
-
     ui.click("Cancel all jobs")
     ui.notification("cancelled")
-    ids = range(last + 1, last + 5)
-    wait_for(lambda: all(studio.runner.status(j).status == "cancelled" for j in ids), 20, "every job to be cancelled", every=0.2)
-    ui.page.locator("#tng-jobs tr[data-status='cancelled']").nth(3).wait_for()
+    wait_for(lambda: all(studio.runner.status(j).status == "cancelled" for j in range(last + 1, last + 5)), 20, "every job cancelled")
     checklist.filter(has_not_text="queued or running").wait_for()
-    ui.page.set_viewport_size(SIZE)
-
-    # Every panel follows the project, whoever changes it: a model published by another process (as a
-    # training job publishes it) clears the Graph tab's warning without anything pressed here.
+    lap("cancelled")
+    # Then for real, with the checklist's own button for its next step.
+    ui.click("Train now")
+    ui.notification("queued, in this order")
+    jobs = range(last + 5, last + 9)
+    ui.tour("newcomer-04-training")
+    lap("queued")
+    wait_for(lambda: all(studio.runner.status(j).status in ("done", "failed") for j in jobs), 60, "the four jobs to end", every=0.5)
+    failed = {j: studio.runner.status(j).error for j in jobs if studio.runner.status(j).status != "done"}
+    assert not failed, failed
+    checklist.locator("[data-step='train'][data-done='1']").wait_for()
+    # Every panel follows the project, whoever changes it: the job processes' models clear the warning.
     ui.tab("Graph")
-    warning = ui.page.locator("#tng-warnings", has_text="Newcomer has no trained controller")
-    warning.wait_for()
-    with ProjectStore.open(studio.store.root) as job:
-        job.add_model("regression", "models/published-elsewhere.pt", job.trajectory("Newcomer").id, {})
     warning.wait_for(state="detached")
+    ui.tour("newcomer-05-trained")
+    lap("trained")
+
+    # Back to Newcomer's start (the robot still faces east), and a goal on North is clicked.
     ui.tab("Teach")
+    _place_robot(ui, studio, NEWCOMER_START)
+    ui.tab("Navigate")
+    card = page.locator("#tng-gallery button.tng-goal[data-goal^='goal:']").first
+    card.wait_for()
+    assert " · marked at " in card.inner_text() and "along North" in card.inner_text()  # where it was marked: not the navigator's place
+    page.locator("[data-trajectory='Newcomer'] button.tng-goal").first.scroll_into_view_if_needed()
+    card.evaluate("el => el.scrollIntoView({block: 'start'})")  # the newcomer scrolled down to the pictures
+    stop = ui.button("Stop navigating")
+    tab = page.get_by_role("tab", name="Navigate", exact=True)
+    offset = _box(stop)["y"] - _box(tab)["y"]  # the Stop button's place in the tab (scroll aside)
+    stop_css = f"[id='{stop.get_attribute('id')}']"
+    assert _shown(page, stop_css) == 0, "the Stop button is in view already: the click would not need to show it"
+    goal = studio.loop.call(lambda s: s.store.snapshots(kind="goal"))[0].images[-1]
+    page.evaluate(NOTIFICATIONS_JS)
+    card.click()
+    wait_for(lambda: ui.status()["driver"] == "navigator", 60, "the status to say the navigator drives")
+    page.locator("#tng-status", has_text="driving: the navigator (sent by client").wait_for()
+    wait_for(lambda: "follow" in ui.nav("states").split(","), 30, "the navigator to localise and follow")
+    # The readout (state, PA, the leg's progress) and the trip's buttons are in view, and stay put.
+    for part in ("#tng-nav .head", "#tng-pa", "#tng-nav-goal", "#tng-nav .row"):
+        wait_for(lambda part=part: _shown(page, part) > 0.99, 5, f"{part} of the readout in view")  # type: ignore[misc]
+    assert _shown(page, stop_css) > 0.99 and abs(_box(stop)["y"] - _box(tab)["y"] - offset) < 1.5
+    assert page.locator("#tng-nav-goal").get_attribute("data-vertex") == "North"
+    ui.tour("newcomer-06-navigating")
+    lap("following")
+    wait_for(lambda: ui.nav("state") in ("arrived", "stopped"), 90, "the robot to arrive", every=0.25)
+    assert ui.nav("state") == "arrived", page.locator("#tng-nav").inner_text()
+    assert abs(_box(stop)["y"] - _box(tab)["y"] - offset) < 1.5, "the Stop button moved when the trip ended"
+    assert goal.gt_x is not None and goal.gt_y is not None
+    error = math.dist(studio.loop.state.pose.xy, (goal.gt_x, goal.gt_y))
+    print(f"arrived {error:.2f} m from where the goal was marked; PA {ui.nav('pa')} over {ui.nav('total')} s; states {ui.nav('states')}")
+    assert error < ARRIVED_WITHIN_M
+    ui.tour("newcomer-07-arrived")
+    lap("arrived")
+    # The notifications read in order: once "Navigating" shows, nothing says the trip is still being prepared.
+    seen = page.evaluate("window.__tngNotes")
+    first = next(k for k, texts in enumerate(seen) if any(t.startswith("Navigating") for t in texts))
+    assert not any("Placing the goal" in t or "Loading the navigation models" in t for texts in seen[first:] for t in texts), seen
+    assert any(t.startswith("Arrived") for texts in seen for t in texts), seen
 
 
-# ---- the layout (the newcomer's project after the test above: T5 and Newcomer, the edge Newcomer -> T5) --
+# ---- the layout (the newcomer's project after the test above: North and Newcomer, the edge Newcomer -> North)
 
 SMALL = {"width": 1280, "height": 800}
 
@@ -197,6 +300,33 @@ def _meets_view(box: dict[str, float], size: dict[str, int]) -> float:
     w = min(box["x"] + box["width"], size["width"]) - max(box["x"], 0)
     h = min(box["y"] + box["height"], size["height"]) - max(box["y"], 0)
     return max(w, 0) * max(h, 0) / (box["width"] * box["height"])
+
+
+def _shown(page: Any, selector: str) -> float:
+    """The share of the first element matching ``selector`` that a person sees: inside the window and
+    every box that clips it (the controls' scrolled area). Found and measured in one step in the
+    page: the readout is redrawn several times a second, and a handle taken before would be stale."""
+    return float(
+        page.evaluate(
+            """sel => {
+                const el = document.querySelector(sel);
+                if (!el) return 0;
+                const r = el.getBoundingClientRect();
+                if (r.width * r.height <= 0) return 0;
+                let [top, bottom] = [Math.max(r.top, 0), Math.min(r.bottom, innerHeight)];
+                let [left, right] = [Math.max(r.left, 0), Math.min(r.right, innerWidth)];
+                for (let a = el.parentElement; a; a = a.parentElement) {
+                    const s = getComputedStyle(a);
+                    if (s.overflowX === 'visible' && s.overflowY === 'visible') continue;
+                    const q = a.getBoundingClientRect();
+                    [top, bottom] = [Math.max(top, q.top), Math.min(bottom, q.bottom)];
+                    [left, right] = [Math.max(left, q.left), Math.min(right, q.right)];
+                }
+                return Math.max(0, bottom - top) * Math.max(0, right - left) / (r.width * r.height);
+            }""",
+            selector,
+        )
+    )
 
 
 def _inside(inner: dict[str, float], outer: dict[str, float]) -> bool:
@@ -267,16 +397,16 @@ def test_the_graph_map_shows_the_graph_large_and_edits_its_edges(ui: StudioPage,
         )
         assert inside, "the name runs out of the diagram"
 
-        # Click T5, then Newcomer, and add the edge: T5 -> Newcomer runs beside Newcomer -> T5, not on it.
-        svg.locator("g.vertex[data-name='T5'] circle").click()
-        wait_for(lambda: graph.map.src.value == "T5", 10, "a click on T5 to fill 'New edge from'")  # type: ignore[attr-defined]
+        # Click North, then Newcomer, and add the edge: North -> Newcomer runs beside Newcomer -> North, not on it.
+        svg.locator("g.vertex[data-name='North'] circle").click()
+        wait_for(lambda: graph.map.src.value == "North", 10, "a click on North to fill 'New edge from'")  # type: ignore[attr-defined]
         svg.locator("g.vertex[data-name='Newcomer'] circle").click()
         wait_for(lambda: graph.map.dst.value == "Newcomer", 10, "a click on Newcomer to fill 'New edge to'")  # type: ignore[attr-defined]
         ui.click("Add this edge")
         ui.notification("Edge added")
-        assert sorted(_edges(studio)) == [("Newcomer", "T5"), ("T5", "Newcomer")]
-        there = svg.locator("path.edge[data-src='Newcomer'][data-dst='T5']")
-        back = svg.locator("path.edge[data-src='T5'][data-dst='Newcomer']")
+        assert sorted(_edges(studio)) == [("Newcomer", "North"), ("North", "Newcomer")]
+        there = svg.locator("path.edge[data-src='Newcomer'][data-dst='North']")
+        back = svg.locator("path.edge[data-src='North'][data-dst='Newcomer']")
         back.wait_for()
         (a0, a1), (b0, b1) = _ends(there.get_attribute("d")), _ends(back.get_attribute("d"))
         ux, uy = (a1[0] - a0[0], a1[1] - a0[1])
@@ -286,15 +416,15 @@ def test_the_graph_map_shows_the_graph_large_and_edits_its_edges(ui: StudioPage,
         assert (ux * (b1[0] - b0[0]) + uy * (b1[1] - b0[1])) < 0, "the two lanes do not point opposite ways"
 
         # Click an arrow to select it (the new edge is selected: first the other), and remove it from the map.
-        svg.locator("path.edge-hit[data-src='Newcomer'][data-dst='T5']").click()
-        wait_for(lambda: graph.map.edge.value == "Newcomer → T5", 10, "a click on the arrow to select it")  # type: ignore[attr-defined]
-        svg.locator("path.edge-hit[data-src='T5'][data-dst='Newcomer']").click()
-        wait_for(lambda: graph.map.edge.value == "T5 → Newcomer", 10, "a click on the arrow to select it")  # type: ignore[attr-defined]
-        svg.locator("path.edge.selected[data-src='T5'][data-dst='Newcomer']").wait_for()
+        svg.locator("path.edge-hit[data-src='Newcomer'][data-dst='North']").click()
+        wait_for(lambda: graph.map.edge.value == "Newcomer → North", 10, "a click on the arrow to select it")  # type: ignore[attr-defined]
+        svg.locator("path.edge-hit[data-src='North'][data-dst='Newcomer']").click()
+        wait_for(lambda: graph.map.edge.value == "North → Newcomer", 10, "a click on the arrow to select it")  # type: ignore[attr-defined]
+        svg.locator("path.edge.selected[data-src='North'][data-dst='Newcomer']").wait_for()
         ui.click("Remove this edge…")
-        ui.click("Remove T5 → Newcomer")
+        ui.click("Remove North → Newcomer")
         ui.notification("Edge removed")
-        assert _edges(studio) == [("Newcomer", "T5")]
+        assert _edges(studio) == [("Newcomer", "North")]
         back.wait_for(state="detached")
         ui.screenshot("25-layout-graph-map-1280")
     finally:

@@ -8,13 +8,17 @@ back to the route. Each view keeps the pooled features (the classifier's) and th
 (the regression controllers'). These are the off-route states a learner visits and a
 human demonstrator rarely records — DAgger's data without running the learner.
 
-Cache files: ``<project>/cache/features/<encoder id>/pass-<id>.views.npz`` beside the pass's
-feature file, rebuilt when the pass changes. Trajectories taught outside the simulator (no route,
-no ground truth) simply have none.
+A pass the scripted expert drove follows its world route; a pass an operator drove in the studio
+has no route, and its expert follows the path the operator drove (the frames' ground-truth poses):
+the correction a view is labelled with leads back to the operator's own lane, at the operator's
+speed. Cache files: ``<project>/cache/features/<encoder id>/pass-<id>.views.npz`` beside the pass's
+feature file, rebuilt when the pass changes. Trajectories taught outside the simulator (no ground
+truth) simply have none.
 """
 
 from __future__ import annotations
 
+import itertools
 import math
 import time
 from collections.abc import Callable, Iterator, Sequence
@@ -27,7 +31,7 @@ import numpy as np
 from sim.expert import Expert
 from sim.sim import Sim, SimConfig
 from sim.variations import apply_variation
-from sim.world import Pose2D, load_world
+from sim.world import Pose2D, Route, load_world
 from tng_studio.learning.features import (
     CacheStats,
     PooledEncoder,
@@ -59,7 +63,7 @@ class ViewTask:
     """One simulator pass whose offset views are missing or stale, and the cache file they go to."""
 
     pass_: Pass
-    route: str
+    route: str  # the world route the pass followed; "" for an operator's pass (see driven_route)
     frames: list[Frame]
     path: Path
     signature: str
@@ -83,13 +87,36 @@ def stale_views(store: ProjectStore, passes: Sequence[Pass], path_of: Callable[[
     for p in passes:
         t = store.trajectory(p.trajectory_id)
         frames = store.frames(p.id)
-        if p.status != "complete" or not t.route or not frames or frames[0].gt_x is None:
+        if p.status != "complete" or not frames or frames[0].gt_x is None:
+            continue
+        if not t.route and driven_route(frames) is None:
             continue
         path = path_of(p)
         sig = f"{salt}:{frames_signature(frames)}"
         if not cache_is_current(path, sig):
-            todo.append(ViewTask(p, t.route, frames, path, sig))
+            todo.append(ViewTask(p, t.route or "", frames, path, sig))
     return todo
+
+
+DRIVEN_STEP_M = 0.1  # the driven path keeps a point every this many metres (turns on the spot add none)
+MIN_DRIVEN_M = 1.0  # a pass that drove less than this has no path to label views against
+
+
+def driven_route(frames: Sequence[Frame]) -> Route | None:
+    """The path an operator drove (the frames' ground-truth positions) as an open route at their
+    usual speed, for the expert to label offset views against; None when the pass hardly moved."""
+    points: list[tuple[float, float]] = []
+    for f in frames:
+        if f.gt_x is None or f.gt_y is None:
+            continue
+        if not points or math.dist(points[-1], (f.gt_x, f.gt_y)) >= DRIVEN_STEP_M:
+            points.append((f.gt_x, f.gt_y))
+    length = sum(math.dist(a, b) for a, b in itertools.pairwise(points))
+    if len(points) < 2 or length < MIN_DRIVEN_M:
+        return None
+    moving = [f.v for f in frames if f.v > 0.05]
+    speed = float(np.median(moving)) if moving else 0.5
+    return Route("driven", False, speed, tuple(points), (0.5, 0.5, 0.5), "the path the operator drove")
 
 
 def render_views(
@@ -115,9 +142,10 @@ def render_views(
             key = (p.variation, p.seed or 0)
             if key not in sims:
                 sims[key] = Sim(apply_variation(base, p.variation, p.seed or 0), SimConfig())
-                sims[key].reset(p.seed or 0, task.route)  # places the walkers (clearance needs them)
+                sims[key].reset(p.seed or 0, task.route or None)  # places the walkers (clearance needs them)
             sim = sims[key]
-            route = sim.world.route(task.route)
+            route = sim.world.route(task.route) if task.route else driven_route(task.frames)
+            assert route is not None  # stale_views keeps only passes that have one
             rng = np.random.default_rng([seed, p.id])
             out: RenderedViews[T] = RenderedViews()
             pending: list[np.ndarray] = []
