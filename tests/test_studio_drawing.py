@@ -97,3 +97,20 @@ def test_the_readout_says_where_the_navigator_placed_the_goal() -> None:
     text = status_html(snap, "kitchen · marked at 30.6 m along T2", "", "", ("T2", 31.44))
     assert 'id="tng-nav-goal" data-vertex="T2" data-at="31.4"' in text
     assert "goal placed at <b>31.4 m</b> along <b>T2</b>" in text and "marked at 30.6 m" in text
+
+
+def test_a_pass_an_operator_drove_gets_the_path_it_drove_as_the_route_its_offset_views_return_to() -> None:
+    from tng_studio.learning.sim_views import driven_route
+    from tng_studio.store import Frame
+
+    def frame(k: int, x: float, v: float, w: float = 0.0) -> Frame:
+        return Frame(k, 1, k, 0.1 * k, f"f{k}.jpg", v, w, x, 0.0, 0.0, x, "operator", 17.5 + x, 16.5, 0.0)
+
+    # Driving east at 1 m/s, a stop to turn on the spot (no new point), then on.
+    frames = [frame(k, 0.1 * k, 1.0) for k in range(40)] + [frame(40 + k, 3.9, 0.0, 0.8) for k in range(10)]
+    frames += [frame(50 + k, 4.0 + 0.1 * k, 1.0) for k in range(30)]
+    route = driven_route(frames)
+    assert route is not None and not route.closed and route.speed == pytest.approx(1.0)
+    assert route.waypoints[0] == pytest.approx((17.5, 16.5)) and route.waypoints[-1][0] == pytest.approx(17.5 + 6.9, abs=0.11)
+    assert all(math.dist(a, b) >= 0.099 for a, b in zip(route.waypoints, route.waypoints[1:], strict=False))
+    assert driven_route([frame(k, 0.01 * k, 0.2) for k in range(20)]) is None  # it hardly moved: nothing to return to
