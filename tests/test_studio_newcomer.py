@@ -22,7 +22,9 @@ import pytest
 from studio_page import StudioPage, open_page, running_studio, wait_for
 
 from tng_studio.studio import Studio
+from tng_studio.studio.framing import project, world_corners
 from tng_studio.studio.graph_diagram import MARKERS_APART_M
+from tng_studio.studio.scene import CUTAWAY_WALL_M
 from tng_studio.studio.teach_panel import CHOOSE
 from tng_studio.teach import TeachingService
 
@@ -113,6 +115,23 @@ def test_a_newcomer_teaches_two_crossing_trajectories_trains_and_the_robot_reach
     checklist.wait_for()
     assert _checklist(ui) == {"record": "0", "second": "0", "mark": "0", "train": "0", "goal": "0"}
     assert checklist.get_attribute("data-next") == "record"
+    # The first view shows the whole building beside the controls and the camera window.
+    camera = studio.server.get_clients()[ui.client_id].camera  # type: ignore[index]
+    corners = project(
+        world_corners(studio.world.size, CUTAWAY_WALL_M),
+        camera.position,
+        camera.look_at,
+        camera.fov,
+        (camera.image_width, camera.image_height),
+    )
+    canvas = _box(max(page.locator("canvas").all(), key=lambda c: _box(c)["width"]))
+    on_page = [(canvas["x"] + x, canvas["y"] + y) for x, y in corners]
+    controls = _box(
+        page.get_by_role("tab", name="Teach", exact=True).locator("xpath=ancestor::div[contains(@class, 'mantine-Paper-root')][1]")
+    )
+    window = _box(page.get_by_text("Robot camera", exact=True).locator("xpath=ancestor::div[contains(@class, 'mantine-Paper-root')][1]"))
+    assert all(0 <= x < controls["x"] and canvas["y"] <= y <= SIZE["height"] for x, y in on_page), (on_page, controls)
+    assert not any(x < window["x"] + window["width"] and y > window["y"] for x, y in on_page), (on_page, window)
     ui.tour("newcomer-01-empty")
 
     # North, from the crossing, at the fastest speed; a goal marked on the way.
@@ -398,9 +417,9 @@ def test_the_graph_map_shows_the_graph_large_and_edits_its_edges(ui: StudioPage,
         assert inside, "the name runs out of the diagram"
 
         # Click North, then Newcomer, and add the edge: North -> Newcomer runs beside Newcomer -> North, not on it.
-        svg.locator("g.vertex[data-name='North'] circle").click()
+        svg.locator("g.vertex[data-name='North'] circle").last.click()  # (a ring before it marks the navigated-on vertex)
         wait_for(lambda: graph.map.src.value == "North", 10, "a click on North to fill 'New edge from'")  # type: ignore[attr-defined]
-        svg.locator("g.vertex[data-name='Newcomer'] circle").click()
+        svg.locator("g.vertex[data-name='Newcomer'] circle").last.click()
         wait_for(lambda: graph.map.dst.value == "Newcomer", 10, "a click on Newcomer to fill 'New edge to'")  # type: ignore[attr-defined]
         ui.click("Add this edge")
         ui.notification("Edge added")
