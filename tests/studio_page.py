@@ -187,6 +187,32 @@ class StudioPage(PageControls):
         """One of the Navigate readout's data attributes (state, states, pa, human, total, taken)."""
         return self.page.locator("#tng-nav").get_attribute(f"data-{attr}") or ""
 
+    def shown(self, selector: str) -> float:
+        """The share of the first element matching ``selector`` that a person sees: inside the window and
+        every box that clips it (the controls' scrolled area). Found and measured in one step in the
+        page: the readout is redrawn several times a second, and a handle taken before would be stale."""
+        return float(
+            self.page.evaluate(
+                """sel => {
+                    const el = document.querySelector(sel);
+                    if (!el) return 0;
+                    const r = el.getBoundingClientRect();
+                    if (r.width * r.height <= 0) return 0;
+                    let [top, bottom] = [Math.max(r.top, 0), Math.min(r.bottom, innerHeight)];
+                    let [left, right] = [Math.max(r.left, 0), Math.min(r.right, innerWidth)];
+                    for (let a = el.parentElement; a; a = a.parentElement) {
+                        const s = getComputedStyle(a);
+                        if (s.overflowX === 'visible' && s.overflowY === 'visible') continue;
+                        const q = a.getBoundingClientRect();
+                        [top, bottom] = [Math.max(top, q.top), Math.min(bottom, q.bottom)];
+                        [left, right] = [Math.max(left, q.left), Math.min(right, q.right)];
+                    }
+                    return Math.max(0, bottom - top) * Math.max(0, right - left) / (r.width * r.height);
+                }""",
+                selector,
+            )
+        )
+
     def status(self) -> dict[str, str]:
         el = self.page.locator("#tng-status")
         return {k: el.get_attribute(f"data-{k}") or "" for k in ("holder", "driver", "frames", "x", "y")}

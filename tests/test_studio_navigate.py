@@ -75,12 +75,26 @@ def test_click_a_frame_of_l1_and_the_robot_gets_there_with_a_take_over(ui: Studi
     start = Polyline.of(r.waypoints, r.closed).pose_at(max(at - START_BEFORE_M, 0.0))
     studio.loop.call(lambda s: setattr(s, "last_observation", s.sim.teleport(start)))
 
+    # The trip's buttons keep their place in the tab whatever the readout under them shows.
+    stop, tab = ui.button("Stop navigating"), page.get_by_role("tab", name="Navigate", exact=True)
+    stop_css = f"[id='{stop.get_attribute('id')}']"
+
+    def stop_place() -> float:
+        return float(stop.bounding_box()["y"] - tab.bounding_box()["y"])  # type: ignore[index]
+
+    idle_place = stop_place()
     t0 = time.monotonic()
     strip.nth(k).click()
     wait_for(lambda: studio.loop.state.command.v > 0.05, 120, "the robot to move")
     print(f"[{time.monotonic() - t0:.1f} s] first motion after the click (models loaded, goal placed, localised)")
+    wait_for(lambda: ui.status()["driver"] == "navigator", 10, "the status to say the navigator drives")
+    page.locator("#tng-status", has_text=f"driving: the navigator (sent by client {ui.client_id})").wait_for()
     wait_for(lambda: "follow" in ui.nav("states").split(","), 90, "the navigator to localise and follow")
     print(f"[{time.monotonic() - t0:.1f} s] following")
+    # The click brought the readout (state, PA, the leg's progress) and the trip's buttons into view.
+    for part in ("#tng-nav .head", "#tng-pa", "#tng-nav .row", stop_css):
+        wait_for(lambda part=part: ui.shown(part) > 0.99, 5, f"{part} in view after the click")  # type: ignore[misc]
+    assert abs(stop_place() - idle_place) < 1.5, "the Stop button moved when the trip started"
     states = ui.nav("states").split(",")
     assert states[0] == "localise" and states.index("follow") > 0, states  # state text: localising, then following
     assert studio.loop.state.autopilot == "driving"
@@ -99,6 +113,8 @@ def test_click_a_frame_of_l1_and_the_robot_gets_there_with_a_take_over(ui: Studi
     print(f"[{time.monotonic() - t0:.1f} s] keys pressed")
     wait_for(lambda: ui.nav("taken") == "1", 10, "the take-over to show")
     assert studio.loop.state.autopilot == "taken over"
+    wait_for(lambda: ui.status()["driver"] == f"client {ui.client_id}", 10, "the status to say who took over")
+    page.locator("#tng-status", has_text=f"driving: client {ui.client_id} (took over from the navigator)").wait_for()
     page.locator("#tng-nav", has_text="taken over").wait_for()
     h1 = float(ui.nav("human"))
     wait_for(lambda: float(ui.nav("human")) >= h1 + 0.8, 15, "τ_h to grow while taken over")
@@ -134,6 +150,7 @@ def test_click_a_frame_of_l1_and_the_robot_gets_there_with_a_take_over(ui: Studi
     took = time.monotonic() - t0
     assert ui.nav("state") == "arrived", page.locator("#tng-nav").inner_text()
     assert "arrived" in ui.nav("states").split(",")
+    assert abs(stop_place() - idle_place) < 1.5, "the Stop button moved when the trip ended"
     page.locator("#tng-nav-say", has_text="arrived").wait_for()  # the state in words
     pose = studio.loop.state.pose
     assert goal.gt_x is not None and goal.gt_y is not None

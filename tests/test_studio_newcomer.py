@@ -263,7 +263,7 @@ def test_a_newcomer_teaches_two_crossing_trajectories_trains_and_the_robot_reach
     tab = page.get_by_role("tab", name="Navigate", exact=True)
     offset = _box(stop)["y"] - _box(tab)["y"]  # the Stop button's place in the tab (scroll aside)
     stop_css = f"[id='{stop.get_attribute('id')}']"
-    assert _shown(page, stop_css) == 0, "the Stop button is in view already: the click would not need to show it"
+    assert ui.shown(stop_css) == 0, "the Stop button is in view already: the click would not need to show it"
     goal = studio.loop.call(lambda s: s.store.snapshots(kind="goal"))[0].images[-1]
     page.evaluate(NOTIFICATIONS_JS)
     card.click()
@@ -272,8 +272,8 @@ def test_a_newcomer_teaches_two_crossing_trajectories_trains_and_the_robot_reach
     wait_for(lambda: "follow" in ui.nav("states").split(","), 30, "the navigator to localise and follow")
     # The readout (state, PA, the leg's progress) and the trip's buttons are in view, and stay put.
     for part in ("#tng-nav .head", "#tng-pa", "#tng-nav-goal", "#tng-nav .row"):
-        wait_for(lambda part=part: _shown(page, part) > 0.99, 5, f"{part} of the readout in view")  # type: ignore[misc]
-    assert _shown(page, stop_css) > 0.99 and abs(_box(stop)["y"] - _box(tab)["y"] - offset) < 1.5
+        wait_for(lambda part=part: ui.shown(part) > 0.99, 5, f"{part} of the readout in view")  # type: ignore[misc]
+    assert ui.shown(stop_css) > 0.99 and abs(_box(stop)["y"] - _box(tab)["y"] - offset) < 1.5
     assert page.locator("#tng-nav-goal").get_attribute("data-vertex") == "North"
     ui.tour("newcomer-06-navigating")
     lap("following")
@@ -319,33 +319,6 @@ def _meets_view(box: dict[str, float], size: dict[str, int]) -> float:
     w = min(box["x"] + box["width"], size["width"]) - max(box["x"], 0)
     h = min(box["y"] + box["height"], size["height"]) - max(box["y"], 0)
     return max(w, 0) * max(h, 0) / (box["width"] * box["height"])
-
-
-def _shown(page: Any, selector: str) -> float:
-    """The share of the first element matching ``selector`` that a person sees: inside the window and
-    every box that clips it (the controls' scrolled area). Found and measured in one step in the
-    page: the readout is redrawn several times a second, and a handle taken before would be stale."""
-    return float(
-        page.evaluate(
-            """sel => {
-                const el = document.querySelector(sel);
-                if (!el) return 0;
-                const r = el.getBoundingClientRect();
-                if (r.width * r.height <= 0) return 0;
-                let [top, bottom] = [Math.max(r.top, 0), Math.min(r.bottom, innerHeight)];
-                let [left, right] = [Math.max(r.left, 0), Math.min(r.right, innerWidth)];
-                for (let a = el.parentElement; a; a = a.parentElement) {
-                    const s = getComputedStyle(a);
-                    if (s.overflowX === 'visible' && s.overflowY === 'visible') continue;
-                    const q = a.getBoundingClientRect();
-                    [top, bottom] = [Math.max(top, q.top), Math.min(bottom, q.bottom)];
-                    [left, right] = [Math.max(left, q.left), Math.min(right, q.right)];
-                }
-                return Math.max(0, bottom - top) * Math.max(0, right - left) / (r.width * r.height);
-            }""",
-            selector,
-        )
-    )
 
 
 def _inside(inner: dict[str, float], outer: dict[str, float]) -> bool:
