@@ -266,8 +266,11 @@ def test_a_newcomer_teaches_two_crossing_trajectories_trains_and_the_robot_reach
     assert ui.shown(stop_css) == 0, "the Stop button is in view already: the click would not need to show it"
     goal = studio.loop.call(lambda s: s.store.snapshots(kind="goal"))[0].images[-1]
     page.evaluate(NOTIFICATIONS_JS)
+    clicked = time.monotonic()
     card.click()
-    wait_for(lambda: ui.status()["driver"] == "navigator", 60, "the status to say the navigator drives")
+    wait_for(lambda: studio.loop.state.command.v > 0.05, 60, "the robot to move")
+    lap(f"first motion {time.monotonic() - clicked:.1f} s after the click (models loaded, goal placed, localised)")
+    wait_for(lambda: ui.status()["driver"] == "navigator", 10, "the status to say the navigator drives")
     page.locator("#tng-status", has_text="driving: the navigator (sent by client").wait_for()
     wait_for(lambda: "follow" in ui.nav("states").split(","), 30, "the navigator to localise and follow")
     # The readout (state, PA, the leg's progress) and the trip's buttons are in view, and stay put.
