@@ -14,12 +14,8 @@ MAX_LINES = 600
 # Modules that may stay longer for now, each with why. The list only shrinks: an entry whose module
 # is split (or back under the limit) must go, and the test says so.
 ALLOWED = {
-    # The Navigate tab: a model cache, the navigation session, the status view, its CSS, the camera
-    # overlay and the wiring. Its split into a thin panel over services is the panels' own work, under
-    # way in parallel with this one; splitting it here would collide with that work.
-    "tng_studio/studio/navigate_panel.py",
-    # The navigator's state machine, being changed in parallel by the navigation work; its split (the
-    # states from the decisions they read) belongs with that change.
+    # The navigator's state machine: every state's decision in one class that reads one percept. Its
+    # split (each state's decisions in a module of their own behind the transition table) is open.
     "tng_studio/navigation/navigator.py",
     # Every subcommand's parser and handler. Being changed in parallel; the handlers move next to
     # what they run (as the benchmarks' did) once that change is in.
