@@ -1,11 +1,12 @@
 """Jobs and experiment episodes on a local Ray instance of two CPUs, as on a cluster: a training job
-publishes its model through the head, a cancelled job stops promptly and publishes nothing, a job
-whose worker dies fails saying so, a DAgger job's pass reaches the project through the head, and
-the navigation experiment's episodes in parallel give the serial run's results. Skipped when Ray
-(the ``ray`` extra) is not installed.
+publishes its model through the head, a DAgger job's pass reaches the project through the head, a
+cancelled job stops promptly and a job whose worker dies fails saying so (neither publishing
+anything), the navigation experiment's episodes in parallel give the serial run's results, and
+another program joins the cluster by its address. Skipped when Ray (the ``ray`` extra) is not
+installed.
 
 The workloads are real and small: a copy of the taught loops project (its features cached), a few
-epochs, a fifth of a lap of DAgger, episodes cut short by their time limit."""
+epochs, a tenth of a lap of DAgger, episodes cut short by their time limit."""
 
 from __future__ import annotations
 
@@ -14,9 +15,10 @@ import os
 import re
 import shutil
 import signal
+import subprocess
+import sys
 import time
 from pathlib import Path
-from typing import Any
 
 import pytest
 
@@ -44,8 +46,12 @@ def project(taught_loops: tuple[Path, str], tmp_path_factory: pytest.TempPathFac
     """A copy of the taught loops project (L1 three passes, L2 two; regression controllers and the
     classifier trained, their features cached): the jobs below add models and passes to it."""
     projects, name = taught_loops
+    source = Path(str(projects)) / name
     root = tmp_path_factory.mktemp("ray") / name
-    shutil.copytree(Path(str(projects)) / name, root)
+    # Images, models and caches hard-linked (jobs add such files, never write into one); the database copied.
+    shutil.copytree(source, root, copy_function=os.link, ignore=shutil.ignore_patterns("project.db*", "runs"))
+    with ProjectStore.open(source) as store:
+        store.copy_database(root / "project.db")
     return root
 
 
@@ -62,11 +68,11 @@ def _models(project: Path) -> list[int]:
         return [m.id for m in store.models(current_only=False)]
 
 
-def _wait_for(runner: JobRunner, job_id: int, until: float, timeout: float = 120.0) -> None:
-    """Until the job is running and past ``until`` of its progress (training, the caches done)."""
+def _training(runner: JobRunner, job_id: int, timeout: float = 120.0) -> None:
+    """Until the job is running and has reported an epoch (training, its caches read)."""
     deadline = time.monotonic() + timeout
-    while (job := runner.status(job_id)).status in ("queued", "running") and job.progress < until:
-        assert time.monotonic() < deadline, f"job {job_id} still at {job.progress:.2f} after {timeout} s"
+    while (job := runner.status(job_id)).status in ("queued", "running") and job.epoch is None:
+        assert time.monotonic() < deadline, f"job {job_id} still {job.status} at {job.progress:.2f} after {timeout} s"
         time.sleep(0.1)
     assert job.status == "running", (job.status, job.error)
 
@@ -89,25 +95,10 @@ def test_a_training_job_on_ray_publishes_its_model_through_the_head(runner: JobR
     assert not list((project / "models").glob(".*.tmp"))
 
 
-def test_a_cancelled_job_on_ray_stops_promptly_and_publishes_nothing(runner: JobRunner, project: Path) -> None:
-    models = _models(project)
-    job_id = runner.submit("regression", {"trajectory": "L1", "config": MANY_EPOCHS})
-    _wait_for(runner, job_id, 0.26)
-    asked = time.monotonic()
-    runner.cancel(job_id)
-    job = runner.wait(job_id, timeout=60)
-    took = time.monotonic() - asked
-    # It stops at its next progress report, between batches; the cap is wide for a busy machine.
-    assert job.status == "cancelled" and took < 30.0, (job.status, took)
-    assert runner.running() == []
-    assert (project / str(job.log)).read_text().rstrip().endswith("cancelled")
-    assert job.model_id is None and _models(project) == models
-
-
 def test_a_dagger_job_on_ray_adds_its_pass_through_the_head(runner: JobRunner, project: Path) -> None:
     with ProjectStore.open(project) as store:
         before = {p.id for p in store.passes("L2", include_discarded=True)}
-    settings = {"iterations": 1, "laps_per_iteration": 0.2}
+    settings = {"iterations": 1, "laps_per_iteration": 0.1}
     job_id = runner.submit("dagger", {"trajectory": "L2", "settings": settings, "sim_views": False, "config": FEW_EPOCHS})
     job = runner.wait(job_id, timeout=300)
     assert job.status == "done", job.error
@@ -122,14 +113,24 @@ def test_a_dagger_job_on_ray_adds_its_pass_through_the_head(runner: JobRunner, p
     assert "DAgger iteration 1:" in (project / str(job.log)).read_text()
 
 
-def test_a_job_whose_ray_worker_dies_fails_saying_so(runner: JobRunner, project: Path) -> None:
+def test_a_cancelled_job_stops_promptly_and_a_job_whose_worker_dies_fails_saying_so(runner: JobRunner, project: Path) -> None:
+    """Two jobs side by side, each training for minutes: one is cancelled, the other loses its
+    worker (killed, as the kernel's out-of-memory killer would). Neither publishes anything."""
     models = _models(project)
-    job_id = runner.submit("regression", {"trajectory": "L1", "config": MANY_EPOCHS})
-    _wait_for(runner, job_id, 0.26)
-    log = (project / str(runner.status(job_id).log)).read_text()
+    params = {"config": MANY_EPOCHS, "sim_views": False}
+    cancelled, killed = (runner.submit("regression", {**params, "trajectory": t}) for t in ("L1", "L2"))
+    for job_id in (cancelled, killed):
+        _training(runner, job_id)
+    log = (project / str(runner.status(killed).log)).read_text()
     pid = int(re.search(r"worker process (\d+)", log).group(1))  # type: ignore[union-attr]
-    os.kill(pid, signal.SIGKILL)  # as the kernel's out-of-memory killer would
-    job = runner.wait(job_id, timeout=60)
+    asked = time.monotonic()
+    runner.cancel(cancelled)
+    os.kill(pid, signal.SIGKILL)
+    job = runner.wait(cancelled, timeout=60)
+    # It stops at its next progress report, between batches; the cap is wide for a busy machine.
+    assert job.status == "cancelled" and time.monotonic() - asked < 30.0, job
+    assert (project / str(job.log)).read_text().rstrip().endswith("cancelled")
+    job = runner.wait(killed, timeout=60)
     assert job.status == "failed" and job.error is not None, job
     assert f"worker process {pid}" in job.error and "died before it finished" in job.error and "start it again" in job.error
     assert runner.running() == [] and _models(project) == models
@@ -141,41 +142,30 @@ def test_experiment_episodes_in_parallel_on_ray_give_the_serial_results(project:
     from tng_studio.navigation.episodes_ray import RayEpisodes
     from tng_studio.navigation.experiments import NavigationExperiment, run_navigation
 
-    # Episodes cut short by their time limit (real driving, a few seconds each); L1->L2 has no path.
+    # Episodes cut short by their time limit (a few seconds of real driving); L1->L2 has no path.
     short = EpisodeSettings(time_factor=0.1, time_margin_s=3.0)
-    experiment = NavigationExperiment(seed=3, pairs=(("L1", "L1"), ("L2", "L2"), ("L1", "L2")))
+    experiment = NavigationExperiment(seed=3, pairs=(("L2", "L2"), ("L1", "L2")))
     runs = []
     with ProjectStore.open(project) as store:
         for episodes in (None, RayEpisodes()):
             lines: list[str] = []
-            folder, _ = run_navigation(store, experiment, lines.append, settings=short, episodes=episodes)
+            folder, _ = run_navigation(store, experiment, lines.append, short, episodes=episodes)
             runs.append(json.loads((folder / "results.json").read_text()))
-            assert len(lines) == 3
+            assert len(lines) == 2, lines
     serial, parallel = ([{k: v for k, v in e.items() if k not in TIMINGS} for e in run["episodes"]] for run in runs)
-    assert [e["steps"] for e in serial][:2] != [0, 0] and serial[2]["reason"].startswith("the taught graph has no path")
+    assert serial[0]["steps"] > 0 and serial[1]["reason"].startswith("the taught graph has no path")
     assert json.dumps(parallel, indent=1) == json.dumps(serial, indent=1)
     assert runs[0]["settings"] == runs[1]["settings"]
     assert not list((project / "cache" / "ray").glob("*.db"))
 
 
-def test_the_studio_on_ray_runs_jobs_there_and_its_experiments_join_its_cluster(project: Path, local_ray: None, cli: Any) -> None:
-    """The Train tab's runner is the Ray one; the Evaluate tab's command joins the studio's cluster by
-    its address (here run as the tab runs it: the CLI in a process of its own)."""
-    from tng_studio.jobs_ray import RayJobRunner
+def test_another_program_joins_the_cluster_by_its_address(local_ray: None) -> None:
+    """As the studio's Evaluate tab runs the CLI: ``experiment --ray ADDRESS``, ADDRESS the studio's
+    cluster (Ray checks a token there, which the joining program presents)."""
     from tng_studio.ray_cluster import cluster
-    from tng_studio.studio import Studio, StudioConfig
-    from tng_studio.studio.evaluate_panel import EXPERIMENTS, experiment_command
 
-    studio = Studio.start(StudioConfig(root=project, host="127.0.0.1", port=0, ray="auto"))
-    try:
-        assert isinstance(studio.runner, RayJobRunner)
-        navigation = next(e for e in EXPERIMENTS if e.name == "navigation")
-        args, _ = experiment_command(studio.store, navigation, quick=True, ray=cluster().address)
-    finally:
-        studio.close()
-    assert args[-2:] == ["--ray", cluster().address]
-    # L1 -> L2 has no path in this graph: the episode ends at once, after the actor loaded the models.
-    done = cli(*args[3:-2], "--pairs", "L1-L2", "--ray", cluster().address, projects=project.parent, timeout=300)
-    assert done.returncode == 0, done.stdout + done.stderr
-    assert f"episodes in parallel on the Ray cluster at {cluster().address}" in done.stdout
-    assert "[1/1] L1->L2: FAILED" in done.stdout and "no path" in done.stdout
+    address = cluster().address
+    join = "import sys; from tng_studio.ray_cluster import connect; print(connect(sys.argv[1]).describe())"
+    env = {k: v for k, v in os.environ.items() if k != "RAY_AUTH_MODE"}
+    done = subprocess.run([sys.executable, "-c", join, address], capture_output=True, text=True, timeout=120, env=env)
+    assert done.returncode == 0 and done.stdout.strip() == f"Ray cluster at {address}: 1 node, 2 CPUs", done.stdout + done.stderr

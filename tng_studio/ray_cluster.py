@@ -56,6 +56,11 @@ def ray_address(option: str | None) -> str | None:
 def connect(address: str) -> Cluster:
     """Join the Ray cluster at ``address`` ("auto": see the module) unless this program already has.
     Workers' output is not forwarded here: jobs report through their logs, episodes through their results."""
+    if address != "auto":
+        # Ray checks a token on the clusters it starts (~/.ray/auth_token, or $RAY_AUTH_TOKEN); a
+        # program joining by address presents it only in token mode (read when Ray is imported),
+        # which a cluster without tokens accepts too.
+        os.environ.setdefault("RAY_AUTH_MODE", "token")
     ray = import_ray()
     if not ray.is_initialized():
         options: dict[str, Any] = {"log_to_driver": False, "include_dashboard": False}
@@ -66,10 +71,6 @@ def connect(address: str) -> Cluster:
                 except ConnectionError:  # the cluster `ray start` recorded here has stopped since
                     ray.init(address="local", **options)
             else:
-                # Ray checks a token on the clusters it starts (~/.ray/auth_token, or $RAY_AUTH_TOKEN);
-                # a program joining by address presents it only in token mode, which a cluster
-                # without tokens accepts too.
-                os.environ.setdefault("RAY_AUTH_MODE", "token")
                 ray.init(address=address, **options)
         except ConnectionError as exc:
             raise UsageError(

@@ -108,7 +108,6 @@ def _on_ray(run: Any, address: str | None, workers: int) -> tuple[Any, dict[str,
     if address is None:
         ray.init(address="local", num_cpus=workers, include_dashboard=False, log_to_driver=False)
     else:
-        os.environ.setdefault("RAY_AUTH_MODE", "token")  # as ray_cluster.connect does
         ray.init(address=address, log_to_driver=False)
     try:
         deadline = time.monotonic() + 60
@@ -170,6 +169,9 @@ def main(args: argparse.Namespace) -> int:
     from tng_studio.projects import project_path
     from tng_studio.ray_cluster import import_ray
 
+    # A program joining a cluster by address presents its token (as ray_cluster.connect), in the mode
+    # Ray reads when it is imported.
+    os.environ.setdefault("RAY_AUTH_MODE", "token")
     import_ray()
     project = project_path(args.project)
     pairs = None
