@@ -160,7 +160,7 @@ def train_people(
             opt.zero_grad()
             value.backward()
             opt.step()
-            total += float(value) * len(idx)
+            total += float(value.detach()) * len(idx)
         history.append(total / len(y))
         if progress:
             progress((epoch + 1) / config.epochs, epoch + 1, history[-1])
