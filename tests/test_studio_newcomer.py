@@ -216,31 +216,32 @@ def test_a_newcomer_teaches_two_crossing_trajectories_trains_and_the_robot_reach
     north, newcomer = (view.marker(v) for v in sorted(view.vertices, key=lambda v: v.name != "North"))
     assert math.dist(north, newcomer) >= min(MARKERS_APART_M, 5.0), (north, newcomer)
 
-    # One button: the classifier, each trajectory's controller (regression), the recognisers.
+    # One button: the classifier, each trajectory's controller (regression), the recognisers, and
+    # (the passes were recorded in the simulator) the people head.
     ui.tab("Graph")
     warning = page.locator("#tng-warnings", has_text="Newcomer has no trained controller")
     warning.wait_for()
     ui.tab("Train")
-    page.locator("#tng-plan", has_text="classifier, regression North, regression Newcomer, recogniser").wait_for()
+    page.locator("#tng-plan", has_text="classifier, regression North, regression Newcomer, recogniser, people").wait_for()
     last = max([j.id for j in studio.loop.call(lambda s: s.store.jobs())], default=0)
     ui.click("Train what navigation needs")
     ui.notification("queued, in this order")
     queued = [(j.kind, j.params.get("trajectory", "")) for j in studio.loop.call(lambda s: s.store.jobs()) if j.id > last]
-    assert queued == [("classifier", ""), ("regression", "North"), ("regression", "Newcomer"), ("recogniser", "")]
+    assert queued == [("classifier", ""), ("regression", "North"), ("regression", "Newcomer"), ("recogniser", ""), ("people", "")]
     page.locator("#tng-plan[data-jobs='0']", has_text="queued or running: classifier").wait_for()  # a second press queues nothing twice
-    checklist.filter(has_text="4 job(s) queued or running").wait_for()
+    checklist.filter(has_text="5 job(s) queued or running").wait_for()
     ui.click("Cancel all jobs")
     ui.notification("cancelled")
-    wait_for(lambda: all(studio.runner.status(j).status == "cancelled" for j in range(last + 1, last + 5)), 20, "every job cancelled")
+    wait_for(lambda: all(studio.runner.status(j).status == "cancelled" for j in range(last + 1, last + 6)), 20, "every job cancelled")
     checklist.filter(has_not_text="queued or running").wait_for()
     lap("cancelled")
     # Then for real, with the checklist's own button for its next step.
     ui.click("Train now")
     ui.notification("queued, in this order")
-    jobs = range(last + 5, last + 9)
+    jobs = range(last + 6, last + 11)
     ui.tour("newcomer-04-training")
     lap("queued")
-    wait_for(lambda: all(studio.runner.status(j).status in ("done", "failed") for j in jobs), 60, "the four jobs to end", every=0.5)
+    wait_for(lambda: all(studio.runner.status(j).status in ("done", "failed") for j in jobs), 180, "the five jobs to end", every=0.5)
     failed = {j: studio.runner.status(j).error for j in jobs if studio.runner.status(j).status != "done"}
     assert not failed, failed
     checklist.locator("[data-step='train'][data-done='1']").wait_for()

@@ -2,7 +2,7 @@
 encoder + the active vertex's controller + the classifier + the recogniser checks of its out-edges
 (and, beside it, what the navigator does near an intersection: the next planned edge only).
 
-    python -m tng_studio.learning.bench_step --project demo [--trajectory T5] [-n 200] [--json]
+    python -m tng_studio.benchmarks.step --project demo [--trajectory T5] [-n 200] [--json]
 
 Steps are timed on ``n`` real frames of the vertex's last pass, in driving order, each step followed
 by a bare encoder pass on the same frame (the ratio's denominator is their median), so that a change
@@ -47,6 +47,7 @@ def run(project: str, trajectory: str | None = None, n: int = 200) -> dict[str, 
     from tng_studio.learning.detection import load_detection
     from tng_studio.learning.encoder import load_encoder
     from tng_studio.learning.models import load_classifier, load_regression
+    from tng_studio.learning.people import load_people
     from tng_studio.learning.recogniser import Recogniser, describe
     from tng_studio.projects import open_project
 
@@ -59,18 +60,20 @@ def run(project: str, trajectory: str | None = None, n: int = 200) -> dict[str, 
         out_degree = {t.name: sum(1 for e in store.edges() if e.src == t.id) for t in trajectories}
         active = trajectory or max(out_degree, key=lambda k: out_degree[k])
         t = store.trajectory(active)
-        regs = [m for m in store.models("regression") if m.trajectory_id == t.id]
-        clss = store.models("classifier")
-        recs = store.models("recogniser")
-        if not (regs and clss and (recs or out_degree[active] == 0)):
+        reg = store.current_model("regression", t.id)
+        cls = store.current_model("classifier")
+        rec = store.current_model("recogniser")
+        if reg is None or cls is None or (rec is None and out_degree[active] > 0):
             raise TngError(
                 f"project {project!r} lacks a trained regression controller for {active}, a classifier or recognisers; train them first"
             )
-        head = load_regression(store, regs[-1], encoder.id, size)  # type: ignore[arg-type]
-        dets = [m for m in store.models("detection") if m.trajectory_id == t.id]
-        detection = load_detection(store, dets[-1], encoder.id, size) if dets else None  # type: ignore[arg-type]
-        classifier = load_classifier(store, clss[-1], encoder.id, size)  # type: ignore[arg-type]
-        entries = torch.load(store.root / recs[-1].path, weights_only=True)["entries"] if recs else {}
+        head = load_regression(store, reg, encoder.id, size)  # type: ignore[arg-type]
+        det = store.current_model("detection", t.id)
+        detection = load_detection(store, det, encoder.id, size) if det else None  # type: ignore[arg-type]
+        classifier = load_classifier(store, cls, encoder.id, size)  # type: ignore[arg-type]
+        people_model = store.current_model("people")
+        people = load_people(store, people_model, encoder.id, size) if people_model else None  # type: ignore[arg-type]
+        entries = torch.load(store.root / rec.path, weights_only=True)["entries"] if rec else {}
         out = [
             Recogniser.from_dict(e["recogniser"], store.load_image)
             for label, e in entries.items()
@@ -84,7 +87,7 @@ def run(project: str, trajectory: str | None = None, n: int = 200) -> dict[str, 
         picked = [frames[int(i)] for i in np.linspace(0, len(frames) - 1, min(n, len(frames)))]
         images = [store.load_image(f.image) for f in picked]
 
-    inputs = str(regs[-1].meta.get("input", "pooled"))
+    inputs = str(reg.meta.get("input", "pooled"))
 
     def encoder_only(image: np.ndarray) -> object:
         return encoder.encode(image[None])  # the maps too: the controller's column features read c5
@@ -95,6 +98,8 @@ def run(project: str, trajectory: str | None = None, n: int = 200) -> dict[str, 
         features = encoded.pooled
         head.predict(regression_input(encoded, inputs))
         classifier.probabilities(features)
+        if people is not None:
+            people.detect(encoded)
         keypoints, matched = None, 0
         for r in out:
             if gated and r.screen(features[0]) is not None:
@@ -111,6 +116,8 @@ def run(project: str, trajectory: str | None = None, n: int = 200) -> dict[str, 
         encoded = encoder.encode(image[None])
         detection.act(encoded)
         classifier.probabilities(encoded.pooled)
+        if people is not None:
+            people.detect(encoded)
         keypoints = None
         for r in out:
             if r.screen(encoded.pooled[0]) is not None:
@@ -126,6 +133,8 @@ def run(project: str, trajectory: str | None = None, n: int = 200) -> dict[str, 
         features = encoded.pooled
         head.predict(regression_input(encoded, inputs))
         classifier.probabilities(features)
+        if people is not None:
+            people.detect(encoded)
         if not out:
             return None
         return out[0].screen(features[0]) or out[0].check_features(describe(image))
@@ -165,6 +174,7 @@ def run(project: str, trajectory: str | None = None, n: int = 200) -> dict[str, 
         "encoder_ms": statistics.median(encoder_ms),
         "controller_ms": _median_ms(lambda: head.predict(head_input), 100),
         "classifier_ms": _median_ms(lambda: classifier.probabilities(features), 100),
+        "people_ms": _median_ms(lambda: people.detect(first), 100) if people is not None else 0.0,
         "gate_ms": _median_ms(lambda: [r.screen(features[0]) for r in out], 100),
         "describe_ms": _median_ms(lambda: describe(images[0]), 100),
         "step_mean_ms": statistics.fmean(gated_ms),
@@ -209,7 +219,7 @@ def run(project: str, trajectory: str | None = None, n: int = 200) -> dict[str, 
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m tng_studio.learning.bench_step", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="python -m tng_studio.benchmarks.step", description=__doc__.splitlines()[0])
     parser.add_argument("--project", required=True)
     parser.add_argument("--trajectory", default=None)
     parser.add_argument("-n", type=int, default=200, help="frames of the last pass to time (evenly spaced)")
@@ -227,7 +237,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(
             f"  {result['frames']} frames of its last pass in driving order; {result['gated_edges']} of the recognisers have a feature gate"
         )
-        keys = ("encoder_ms", "controller_ms", "classifier_ms", "gate_ms", "describe_ms", "step_mean_ms", "step_p50_ms", "step_p95_ms")
+        keys: tuple[str, ...] = ("encoder_ms", "controller_ms", "classifier_ms", "people_ms", "gate_ms", "describe_ms")
+        keys += ("step_mean_ms", "step_p50_ms", "step_p95_ms")
         for key in (*keys, "ungated_step_mean_ms", "navigator_step_mean_ms"):
             print(f"  {key[:-3]:>20}: {result[key]:7.2f} ms")
         print(f"  frames whose keypoints were matched (a gate let them through): {100 * result['keypoint_frames']:.0f}%")
