@@ -3,8 +3,9 @@ at its goal, with only clicks and keys (the robot's pose read from the studio st
 eyes, to know when to stop): two short trajectories that cross, *North* from the office's central
 crossing and *Newcomer* east through it; their meeting marked while recording the second (a mark
 refused with nothing chosen, made, undone whole, redone); one button trains what navigation needs
-(the order checked, Cancel all, then the checklist's own button); a goal on North is clicked while
-the robot stands on Newcomer, and it arrives. On the way: the checklist ticks from the project, the
+(the order checked, Cancel all, then the checklist's own button); once the models the trip needs
+exist (the people head, queued last, still training), a goal on North is clicked while the robot
+stands on Newcomer, and it arrives. On the way: the checklist ticks from the project, the
 trajectories table counts the pass it records, standing still records nothing, the Graph tab's
 warning clears when a training job (another process) publishes a model, the readout stays in view
 when the goal is clicked, the notifications read in order, the status says the navigator drives.
@@ -241,10 +242,13 @@ def test_a_newcomer_teaches_two_crossing_trajectories_trains_and_the_robot_reach
     jobs = range(last + 6, last + 11)
     ui.tour("newcomer-04-training")
     lap("queued")
-    wait_for(lambda: all(studio.runner.status(j).status in ("done", "failed") for j in jobs), 180, "the five jobs to end", every=0.5)
-    failed = {j: studio.runner.status(j).error for j in jobs if studio.runner.status(j).status != "done"}
+    # A goal can be driven to once the models its plan uses exist: the people head, queued last (the
+    # robot drives on without it), goes on training while the newcomer sends the robot off.
+    needed, people = jobs[:4], jobs[4]
+    wait_for(lambda: all(studio.runner.status(j).status in ("done", "failed") for j in needed), 60, "the jobs navigation needs", every=0.5)
+    failed = {j: studio.runner.status(j).error for j in needed if studio.runner.status(j).status != "done"}
     assert not failed, failed
-    checklist.locator("[data-step='train'][data-done='1']").wait_for()
+    assert studio.runner.status(people).status in ("queued", "running", "done")
     # Every panel follows the project, whoever changes it: the job processes' models clear the warning.
     ui.tab("Graph")
     warning.wait_for(state="detached")
