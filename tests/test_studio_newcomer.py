@@ -253,6 +253,8 @@ def test_a_newcomer_teaches_two_crossing_trajectories_trains_and_the_robot_reach
     failed = {j: studio.runner.status(j).error for j in needed if studio.runner.status(j).status != "done"}
     assert not failed, failed
     assert studio.runner.status(people).status in ("queued", "running", "done")
+    checklist.locator("[data-step='train'][data-done='1']").wait_for()  # the checklist says a goal can be clicked
+    assert checklist.get_attribute("data-next") == "goal"
     # Every panel follows the project, whoever changes it: the job processes' models clear the warning.
     ui.tab("Graph")
     warning.wait_for(state="detached")

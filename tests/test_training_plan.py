@@ -130,6 +130,10 @@ def test_the_checklist_is_ticked_from_the_project(store: ProjectStore) -> None:
         store.add_model(kind, f"models/{kind}{tid}.pt", tid, {"classes": ["A", "B"], "input": "columns"})
     store.add_model("recogniser", "models/r.pt", None, {"trajectory_names": ["A", "B"]})
     assert ticks() == {"record": True, "second": True, "mark": True, "train": True, "goal": False}
+    # What a trip drives without (the people head) may still be training: a goal can be clicked, and the step says so.
+    store.add_job("people", {})
+    steps = {s.key: s for s in checklist(store)}
+    assert steps["train"].done and steps["goal"].note.startswith("still training: people (the robot drives without it")
 
 
 def test_tng_studio_train_trains_what_navigation_needs_by_default(

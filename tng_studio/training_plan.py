@@ -26,6 +26,8 @@ from typing import Any
 from tng_studio.store import ModelRecord, ProjectStore
 
 CONTROLLER_KINDS = ("regression", "detection")
+# Kinds a trip can start without: with no people head the navigator drives on (it waits for nobody).
+DRIVES_WITHOUT = ("people",)
 
 
 @dataclass(frozen=True)
@@ -56,6 +58,14 @@ class Plan:
     def done(self) -> bool:
         """Everything navigation needs exists and is up to date."""
         return not self.jobs and not self.blocked and not self.under_way
+
+    @property
+    def drivable(self) -> bool:
+        """Everything a trip needs exists and is up to date; what it drives without
+        (:data:`DRIVES_WITHOUT`) may still be missing or training."""
+        jobs = [j for j in self.jobs if j.kind not in DRIVES_WITHOUT]
+        under_way = [label for label in self.under_way if label.split()[0] not in DRIVES_WITHOUT]
+        return not jobs and not self.blocked and not under_way
 
 
 def navigation_plan(store: ProjectStore, controllers: Sequence[str] = ("regression",), stale_only: bool = True) -> Plan:

@@ -15,7 +15,7 @@ import viser
 
 from tng_studio.store import ProjectStore
 from tng_studio.studio.server import Studio, guarded
-from tng_studio.training_plan import navigation_plan
+from tng_studio.training_plan import DRIVES_WITHOUT, navigation_plan
 
 ORDER = 0.4  # after the camera, the driving state and the take-over button (live_panel), before the tabs
 
@@ -45,7 +45,14 @@ def checklist(store: ProjectStore, controller: str = "regression") -> list[Step]
     names = {t.id: t.name for t in store.trajectories()}
     recording = [names[p.trajectory_id] for p in store.passes() if p.status == "recording" and p.id not in dead]
     record_note = f"recording {recording[0]}: drive along its route, then press Stop pass" if recording else ""
-    if active:
+    needed = [j for j in active if j.kind not in DRIVES_WITHOUT]
+    # A goal can be clicked once a trip has what it needs: the rest trains on meanwhile, and says so.
+    trained = plan.drivable and not needed
+    goal_note = ""
+    if active and trained:
+        kinds = ", ".join(sorted({j.kind for j in active}))
+        train_note = goal_note = f"still training: {kinds} (the robot drives without it meanwhile; progress in the Train tab)"
+    elif active:
         train_note = f"training: {len(active)} job(s) queued or running (progress in the Train tab; Cancel all jobs stops them)"
     elif plan.jobs:
         train_note = f"to train: {', '.join(p.label for p in plan.jobs)}"
@@ -77,7 +84,7 @@ def checklist(store: ProjectStore, controller: str = "regression") -> list[Step]
         Step(
             "train",
             "Train what navigation needs",
-            plan.done and not active,
+            trained,
             "Train now (or Train tab → Train what navigation needs): classifier, controllers, recognisers.",
             train_note,
             can_act=bool(plan.jobs) and not active,
@@ -87,6 +94,7 @@ def checklist(store: ProjectStore, controller: str = "regression") -> list[Step]
             "Click a goal",
             False,  # navigating leaves nothing in the project to tick it by
             "Navigate tab: click a goal image, and the robot drives there.",
+            goal_note,
         ),
     ]
 
