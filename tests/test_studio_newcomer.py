@@ -2,8 +2,8 @@
 at its goal, with only clicks and keys (the robot's pose read from the studio stands in for their
 eyes, to know when to stop): two short trajectories that cross, *North* from the office's central
 crossing and *Newcomer* east through it; their meeting marked while recording the second (a mark
-refused with nothing chosen, made, undone whole, redone); one button trains what navigation needs
-(the order checked, Cancel all, then the checklist's own button); once the models the trip needs
+refused with nothing chosen, made, undone whole, redone); one button (the checklist's) trains what
+navigation needs, in the order checked (Cancel all is test_studio_graph_train's); once the models the trip needs
 exist (the people head, queued last, still training), a goal on North is clicked while the robot
 stands on Newcomer, and it arrives. On the way: the checklist ticks from the project, the
 trajectories table counts the pass it records, standing still records nothing, the Graph tab's
@@ -229,21 +229,12 @@ def test_a_newcomer_teaches_two_crossing_trajectories_trains_and_the_robot_reach
     ui.tab("Train")
     page.locator("#tng-plan", has_text="classifier, regression North, regression Newcomer, recogniser, people").wait_for()
     last = max([j.id for j in studio.loop.call(lambda s: s.store.jobs())], default=0)
-    ui.click("Train what navigation needs")
+    ui.click("Train now")  # the checklist's own button for its next step: the Train tab's, from above the tabs
     ui.notification("queued, in this order")
     queued = [(j.kind, j.params.get("trajectory", "")) for j in studio.loop.call(lambda s: s.store.jobs()) if j.id > last]
     assert queued == [("classifier", ""), ("regression", "North"), ("regression", "Newcomer"), ("recogniser", ""), ("people", "")]
     page.locator("#tng-plan[data-jobs='0']", has_text="queued or running: classifier").wait_for()  # a second press queues nothing twice
-    checklist.filter(has_text="5 job(s) queued or running").wait_for()
-    ui.click("Cancel all jobs")
-    ui.notification("cancelled")
-    wait_for(lambda: all(studio.runner.status(j).status == "cancelled" for j in range(last + 1, last + 6)), 20, "every job cancelled")
-    checklist.filter(has_not_text="queued or running").wait_for()
-    lap("cancelled")
-    # Then for real, with the checklist's own button for its next step.
-    ui.click("Train now")
-    ui.notification("queued, in this order")
-    jobs = range(last + 6, last + 11)
+    jobs = range(last + 1, last + 6)
     ui.tour("newcomer-04-training")
     lap("queued")
     # A goal can be driven to once the models its plan uses exist: the people head, queued last (the
