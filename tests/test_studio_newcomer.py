@@ -2,9 +2,10 @@
 at its goal, with only clicks and keys (the robot's pose read from the studio stands in for their
 eyes, to know when to stop): two short trajectories that cross, *North* from the office's central
 crossing and *Newcomer* east through it; their meeting marked while recording the second (a mark
-refused with nothing chosen, made, undone whole, redone); one button trains what navigation needs
-(the order checked, Cancel all, then the checklist's own button); a goal on North is clicked while
-the robot stands on Newcomer, and it arrives. On the way: the checklist ticks from the project, the
+refused with nothing chosen, made, undone whole, redone); one button (the checklist's) trains what
+navigation needs, in the order checked (Cancel all is test_studio_graph_train's); once the models the trip needs
+exist (the people head, queued last, still training), a goal on North is clicked while the robot
+stands on Newcomer, and it arrives. On the way: the checklist ticks from the project, the
 trajectories table counts the pass it records, standing still records nothing, the Graph tab's
 warning clears when a training job (another process) publishes a model, the readout stays in view
 when the goal is clicked, the notifications read in order, the status says the navigator drives.
@@ -180,13 +181,17 @@ def test_a_newcomer_teaches_two_crossing_trajectories_trains_and_the_robot_reach
     assert teach.target.value == CHOOSE and teach.target.options == (CHOOSE, "North")  # type: ignore[attr-defined]
     ui.click("Mark intersection")
     assert "nothing is chosen" in ui.notification("choose the trajectory this place leads to")
+    lap("refused")
     assert _edges(studio) == []
     ui.choose("Intersection toward", "North")
     ui.choose("Turn onto it", "left (90°)")
+    lap("chosen")
     ui.click("Mark intersection")
     ui.notification("Intersection marked")
+    lap("mark notified")
     assert _edges(studio) == [("Newcomer", "North")]
     checklist.locator("[data-step='mark'][data-done='1']").wait_for()
+    lap("checklist ticked")
     ui.tour("newcomer-03-marked")
     lap("marked")
 
@@ -224,27 +229,23 @@ def test_a_newcomer_teaches_two_crossing_trajectories_trains_and_the_robot_reach
     ui.tab("Train")
     page.locator("#tng-plan", has_text="classifier, regression North, regression Newcomer, recogniser, people").wait_for()
     last = max([j.id for j in studio.loop.call(lambda s: s.store.jobs())], default=0)
-    ui.click("Train what navigation needs")
+    ui.click("Train now")  # the checklist's own button for its next step: the Train tab's, from above the tabs
     ui.notification("queued, in this order")
     queued = [(j.kind, j.params.get("trajectory", "")) for j in studio.loop.call(lambda s: s.store.jobs()) if j.id > last]
     assert queued == [("classifier", ""), ("regression", "North"), ("regression", "Newcomer"), ("recogniser", ""), ("people", "")]
     page.locator("#tng-plan[data-jobs='0']", has_text="queued or running: classifier").wait_for()  # a second press queues nothing twice
-    checklist.filter(has_text="5 job(s) queued or running").wait_for()
-    ui.click("Cancel all jobs")
-    ui.notification("cancelled")
-    wait_for(lambda: all(studio.runner.status(j).status == "cancelled" for j in range(last + 1, last + 6)), 20, "every job cancelled")
-    checklist.filter(has_not_text="queued or running").wait_for()
-    lap("cancelled")
-    # Then for real, with the checklist's own button for its next step.
-    ui.click("Train now")
-    ui.notification("queued, in this order")
-    jobs = range(last + 6, last + 11)
+    jobs = range(last + 1, last + 6)
     ui.tour("newcomer-04-training")
     lap("queued")
-    wait_for(lambda: all(studio.runner.status(j).status in ("done", "failed") for j in jobs), 180, "the five jobs to end", every=0.5)
-    failed = {j: studio.runner.status(j).error for j in jobs if studio.runner.status(j).status != "done"}
+    # A goal can be driven to once the models its plan uses exist: the people head, queued last (the
+    # robot drives on without it), goes on training while the newcomer sends the robot off.
+    needed, people = jobs[:4], jobs[4]
+    wait_for(lambda: all(studio.runner.status(j).status in ("done", "failed") for j in needed), 60, "the jobs navigation needs", every=0.5)
+    failed = {j: studio.runner.status(j).error for j in needed if studio.runner.status(j).status != "done"}
     assert not failed, failed
-    checklist.locator("[data-step='train'][data-done='1']").wait_for()
+    assert studio.runner.status(people).status in ("queued", "running", "done")
+    checklist.locator("[data-step='train'][data-done='1']").wait_for()  # the checklist says a goal can be clicked
+    assert checklist.get_attribute("data-next") == "goal"
     # Every panel follows the project, whoever changes it: the job processes' models clear the warning.
     ui.tab("Graph")
     warning.wait_for(state="detached")
@@ -277,7 +278,7 @@ def test_a_newcomer_teaches_two_crossing_trajectories_trains_and_the_robot_reach
     # The readout (state, PA, the leg's progress) and the trip's buttons are in view, and stay put.
     for part in ("#tng-nav .head", "#tng-pa", "#tng-nav-goal", "#tng-nav .row"):
         wait_for(lambda part=part: ui.shown(part) > 0.99, 5, f"{part} of the readout in view")  # type: ignore[misc]
-    assert ui.shown(stop_css) > 0.99 and abs(_box(stop)["y"] - _box(tab)["y"] - offset) < 1.5
+    assert ui.shown(stop_css) > 0.9 and abs(_box(stop)["y"] - _box(tab)["y"] - offset) < 1.5  # (at the edge, to a pixel)
     assert page.locator("#tng-nav-goal").get_attribute("data-vertex") == "North"
     ui.tour("newcomer-06-navigating")
     lap("following")
