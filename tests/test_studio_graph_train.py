@@ -163,18 +163,19 @@ def test_train_a_trajectory_and_what_navigation_needs_queue_the_right_jobs(ui: S
     cancel_after(last)
 
     # T1's regression controller is up to date (the 100% test trained it). The classifier waits for
-    # 'empty' to be recorded (and says so), and there are no edges for recognisers.
+    # 'empty' to be recorded (and says so), and there are no edges for recognisers. The passes were
+    # recorded in the simulator, so the people head is queued, last.
     last = max(j.id for j in studio.loop.call(lambda s: s.store.jobs()))
     plan = ui.page.locator("#tng-plan", has_text="up to date: regression T1")
     plan.filter(has_text="to train, in this order: regression T5").wait_for()  # the plan after the cancel
     ui.click_until("Train what navigation needs", lambda: bool(queued_after(last)), "a job queued by the plan")
     text = ui.notification("queued, in this order")
-    assert queued_after(last) == [("regression", "T5")], text
+    assert queued_after(last) == [("regression", "T5"), ("people", "")], text
     assert "empty has no complete pass" in text
     ui.page.locator(f"#tng-jobs tr[data-job='{last + 1}']").wait_for()  # the new job is listed
     ui.click("Cancel all jobs")
     ui.notification("cancelled")
-    wait_for(lambda: studio.runner.status(last + 1).status == "cancelled", 30, "the job to be cancelled", every=0.2)
+    wait_for(lambda: all(studio.runner.status(j).status == "cancelled" for j in (last + 1, last + 2)), 30, "the jobs to be cancelled", every=0.2)
     ui.choose("Controller kind", "detection")  # detection only when asked
     ui.page.locator("#tng-plan", has_text="detection T1, detection T5").wait_for()
     ui.choose("Controller kind", "regression")
