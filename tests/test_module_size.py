@@ -14,9 +14,6 @@ MAX_LINES = 600
 # Modules that may stay longer for now, each with why. The list only shrinks: an entry whose module
 # is split (or back under the limit) must go, and the test says so.
 ALLOWED = {
-    # The navigator's state machine: every state's decision in one class that reads one percept. Its
-    # split (each state's decisions in a module of their own behind the transition table) is open.
-    "tng_studio/navigation/navigator.py",
     # Every subcommand's parser and handler. Being changed in parallel; the handlers move next to
     # what they run (as the benchmarks' did) once that change is in.
     "tng_studio/cli.py",

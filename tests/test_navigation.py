@@ -26,10 +26,12 @@ from tng_studio.navigation.bundle import Goal, Memory, NavigationError, check_go
 from tng_studio.navigation.episode import LAP_START_LATERAL_M, LAP_START_YAW_DEG, lap_start
 from tng_studio.navigation.goal_stop import GoalStopSettings, zero_crossing
 from tng_studio.navigation.localiser import Localiser, LocaliserSettings, PlaceIndex
-from tng_studio.navigation.navigator import TRANSITIONS, Navigator, NavigatorSettings, State
+from tng_studio.navigation.navigator import Navigator
 from tng_studio.navigation.perception import PerceptionSettings, ViewMotion
 from tng_studio.navigation.planner import GraphEdge, Leg, Plan, PlanError, along, plan
 from tng_studio.navigation.safety import SafetyDriver, SafetySettings, percentage_autonomy
+from tng_studio.navigation.settings import NavigatorSettings
+from tng_studio.navigation.states import TRANSITIONS, State
 
 
 def test_distance_along_a_closed_trajectory_wraps() -> None:

@@ -175,7 +175,9 @@ def test_train_a_trajectory_and_what_navigation_needs_queue_the_right_jobs(ui: S
     ui.page.locator(f"#tng-jobs tr[data-job='{last + 1}']").wait_for()  # the new job is listed
     ui.click("Cancel all jobs")
     ui.notification("cancelled")
-    wait_for(lambda: all(studio.runner.status(j).status == "cancelled" for j in (last + 1, last + 2)), 30, "the jobs to be cancelled", every=0.2)
+    wait_for(
+        lambda: all(studio.runner.status(j).status == "cancelled" for j in (last + 1, last + 2)), 30, "the jobs to be cancelled", every=0.2
+    )
     ui.choose("Controller kind", "detection")  # detection only when asked
     ui.page.locator("#tng-plan", has_text="detection T1, detection T5").wait_for()
     ui.choose("Controller kind", "regression")

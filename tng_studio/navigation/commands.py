@@ -26,7 +26,7 @@ def _navigate(args: argparse.Namespace) -> int:
     from sim.world import load_world
     from tng_studio.navigation.bundle import NavigationModels
     from tng_studio.navigation.episode import EpisodeSpec, run_episode
-    from tng_studio.navigation.navigator import NavEvent
+    from tng_studio.navigation.states import NavEvent
     from tng_studio.projects import open_project
 
     start = _place(args.start, "--start")

@@ -19,10 +19,12 @@ from sim.geometry import Polyline, wrap_angle
 from sim.sim import Sim
 from sim.world import Pose2D
 from tng_studio.navigation.bundle import NavigationError, NavigationModels
-from tng_studio.navigation.navigator import NavEvent, Navigator, NavigatorSettings
+from tng_studio.navigation.navigator import Navigator
 from tng_studio.navigation.planner import Plan, PlanError
 from tng_studio.navigation.safety import SafetyDriver, SafetySettings, percentage_autonomy, plan_truth
 from tng_studio.navigation.session import NavigationSession
+from tng_studio.navigation.settings import NavigatorSettings
+from tng_studio.navigation.states import NavEvent
 
 
 @dataclass(frozen=True)

@@ -42,8 +42,8 @@ from tng_studio.errors import TngError, UsageError
 from tng_studio.learning.recogniser import RecogniserSettings, describe
 from tng_studio.navigation.bundle import NavigationError, NavigationModels
 from tng_studio.navigation.episode import EpisodeResult, EpisodeSettings, EpisodeSpec, draw_place, run_episode
-from tng_studio.navigation.navigator import NavigatorSettings
 from tng_studio.navigation.safety import SafetySettings
+from tng_studio.navigation.settings import NavigatorSettings
 from tng_studio.store import ProjectStore, validate_project_name
 
 PAPER_TABLE_2 = {"mean_pa": 96.3, "worst_pa": 92.1}

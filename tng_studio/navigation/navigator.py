@@ -5,52 +5,8 @@ features, the trajectory classifier ``g``, the metres and radians odometry moved
 camera's view still changes, and the localiser's belief (:mod:`~tng_studio.navigation.localiser`),
 moved by odometry and weighed by the view. **Decision** reads only the percept and the state.
 
-States (:class:`State`) and their transitions (:data:`TRANSITIONS`)::
-
-                 +------------------------- replan (left the plan, a hand-back) ----------+
-                 v                                                                        |
-    localise --> follow --(place recognised ahead)--> approach --(crossing)--> turn --> follow
-       |  ^        |  \\--(alongside: switch controllers)--> follow                          |
-       |  |        |   \\-(goal leg)--> approach --> arrived                                  |
-       v  |        +--> unsure (detection controller, stopped) --> follow                    |
-      lost         +--> stuck (wheels turn, view does not change) --(hand-back)--------------+
-                   +--> wait (a person in the way) --(the way clear)--> follow / approach
-                              \\--(max_wait_s)--> stuck
-
-* **localise**: stand still for ``localise_frames``; the belief's best place is the start when it
-  holds ``localise_confidence`` of the probability near it, or when ``trajectory_confidence`` of
-  it lies on its trajectory (the controller needs only the trajectory; driving sharpens the place);
-  then **plan** (Dijkstra with recorded distances, :func:`~tng_studio.navigation.planner.plan`).
-  Not sure enough: **lost**, which goes on weighing every frame (a person may drive it) and starts
-  once sure.
-* **follow**: the active vertex's controller drives. The leg's progress is the belief's mean on
-  the leg's vertex near where odometry expects the robot; the next edge's recogniser is consulted
-  once the place is within ``window_m`` (or three spreads of the belief) ahead, and a place is
-  recognised on ``confirm_frames`` consecutive fires. When the belief has left the leg (its mass
-  there under ``on_plan_mass`` for ``off_plan_s``) the robot replans from the belief's best place
-  without stopping; so it does when it is sure it passed an edge's place the recogniser never
-  confirmed. Recognisers confirm places where the estimate expects them; the estimate alone
-  decides a place the recogniser missed (:meth:`Navigator._missed`).
-* **approach**: a place is usually recognised a little before it is reached; how far was measured
-  by replaying the recording through its recogniser (``approach_m``). The robot drives on that far
-  by odometry (towards a crossing keeping the heading it recognised the place at), then turns (a
-  crossing), switches controllers (alongside, ``alongside_lead_m`` before the place) or, on the
-  goal's leg, stops where the goal image's keypoints say it was taken
-  (:mod:`~tng_studio.navigation.goal_stop`). Entering a trajectory at its own corner, the robot
-  drives on straight until the target's recording is straight (``corner_straight_deg``).
-* **turn**: the edge stores the turn from the source's heading to the target's. The robot turns in
-  place, measured by odometry, to within ``turn_search_deg`` of it, on to as far past it, and
-  back to the heading where its view looked most like the target's recorded frames just past the
-  entry, where the recording is straight (a visual compass: the robot reaches the place off the
-  source's recorded heading).
-* **wait**: following or approaching, the people head (:mod:`~tng_studio.learning.people`) finds a
-  person in the robot's lane within ``stop_m``: the robot stands until nobody has been in its lane
-  for ``clear_s``, then goes on as it was; from ``slow_m`` it slows. Waiting is the robot's own
-  time; after ``max_wait_s`` it asks for a person (stuck). Without a people head nobody is waited
-  for.
-* **stuck**: commanded forward while the wheels do not turn, or the wheels turn and the camera's
-  view does not change (:class:`~tng_studio.navigation.perception.ViewMotion`): the robot stops
-  and asks for a person. After a hand-back it replans from the belief.
+States, their transitions and what the robot does in each: :mod:`~tng_studio.navigation.states`;
+the settings, each with its reason: :mod:`~tng_studio.navigation.settings`.
 
 While a person drives (:meth:`Navigator.take_over`) perception goes on, the localiser follows
 their driving, and no decision but acting on a recognised place is made; at the hand-back the
@@ -62,8 +18,7 @@ ground truth never reaches the navigator.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
-from enum import StrEnum
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -71,149 +26,13 @@ import numpy as np
 from sim.geometry import wrap_angle
 from sim.sim import STOP, Command, Observation
 from tng_studio.learning.recogniser import Confirmation, Decision, Recogniser, describe
-from tng_studio.navigation.bundle import WINDOW_M, Goal, NavigationModels, wrapped_gap
-from tng_studio.navigation.goal_stop import GoalStop, GoalStopSettings
-from tng_studio.navigation.localiser import Estimate, Localiser, LocaliserSettings
-from tng_studio.navigation.perception import Percept, Perception, PerceptionSettings
+from tng_studio.navigation.bundle import Goal, NavigationModels, wrapped_gap
+from tng_studio.navigation.goal_stop import GoalStop
+from tng_studio.navigation.localiser import Estimate, Localiser
+from tng_studio.navigation.perception import Percept, Perception
 from tng_studio.navigation.planner import GraphEdge, Leg, Plan, PlanError, plan
-
-
-class State(StrEnum):
-    LOCALISE = "localise"
-    FOLLOW = "follow"
-    APPROACH = "approach"
-    TURN = "turn"
-    ARRIVED = "arrived"
-    UNSURE = "unsure"
-    LOST = "lost"
-    STUCK = "stuck"
-    WAIT = "wait"
-
-
-S = State
-TRANSITIONS: dict[State, frozenset[State]] = {
-    S.LOCALISE: frozenset({S.LOCALISE, S.FOLLOW, S.LOST, S.ARRIVED}),
-    S.LOST: frozenset({S.LOST, S.LOCALISE, S.FOLLOW, S.ARRIVED}),
-    S.FOLLOW: frozenset({S.FOLLOW, S.APPROACH, S.TURN, S.LOCALISE, S.LOST, S.UNSURE, S.STUCK, S.ARRIVED, S.WAIT}),
-    S.UNSURE: frozenset({S.UNSURE, S.FOLLOW, S.LOCALISE, S.LOST, S.STUCK}),
-    S.APPROACH: frozenset({S.APPROACH, S.FOLLOW, S.TURN, S.ARRIVED, S.LOCALISE, S.LOST, S.STUCK, S.WAIT}),
-    S.TURN: frozenset({S.TURN, S.FOLLOW, S.LOCALISE, S.LOST}),
-    S.STUCK: frozenset({S.STUCK, S.FOLLOW, S.LOCALISE, S.LOST}),
-    S.WAIT: frozenset({S.WAIT, S.FOLLOW, S.APPROACH, S.STUCK}),
-    S.ARRIVED: frozenset({S.ARRIVED}),
-}
-LOCALISE, FOLLOW, APPROACH, TURN, ARRIVED, UNSURE, LOST, STUCK, WAIT = (s.value for s in State)
-
-
-@dataclass(frozen=True)
-class PeopleSettings:
-    """How the robot minds the people its people head (:mod:`tng_studio.learning.people`) finds."""
-
-    # A person is in the way when they stand ahead nearer the robot's axis than its half width
-    # (0.34 m), a person's half width (0.23 m) and the 0.15 m a person keeps from a machine.
-    lane_half_m: float = 0.7
-    # Metres ahead of the camera (at the front bumper): the robot slows from slow_m and stands from
-    # stop_m, which leaves a person walking towards it at a brisk pace about a second to stop, and
-    # the people head's distance (least sure close up, where a person fills the image) room to err.
-    slow_m: float = 3.0
-    stop_m: float = 1.6
-    clear_s: float = 1.0  # nobody in the way for this long: it goes on (a person seen once is not gone)
-    # Then it asks for a person: someone who will not step aside needs one (an episode that waits
-    # for ever fails).
-    max_wait_s: float = 30.0
-
-
-@dataclass(frozen=True)
-class NavigatorSettings:
-    localise_frames: int = 3  # frames of a standing robot before it starts (the first carries the evidence)
-    # The belief's best place starts a plan when it holds this much probability near it; below, the
-    # robot is lost (and says which places it hesitates between).
-    localise_confidence: float = 0.3
-    # ...or when this much of it lies on one trajectory, wherever along it: its controller needs
-    # only the trajectory, and driving sharpens the place (a plain corridor looks alike for tens of
-    # metres; standing in it, no view can say where along it the robot is, driving past a door can).
-    trajectory_confidence: float = 0.75
-    # Recognisers are consulted this many metres either side of where the estimate expects the
-    # place, or three spreads of the belief, whichever is larger (goals are calibrated for it).
-    window_m: float = WINDOW_M
-    confirm_frames: int = 2  # consecutive recogniser fires that recognise a place
-    # The belief has left the leg when less than this of it lies near where the leg expects the
-    # robot, for off_plan_s (a moment's doubt, a person in view, is not leaving it).
-    on_plan_mass: float = 0.15
-    off_plan_s: float = 4.0
-    # A place its recogniser never confirmed is taken by the estimate once the belief is this sure
-    # (spread at most act_sigma_m) that the robot is act_past_m past it; otherwise it replans.
-    act_sigma_m: float = 0.75
-    act_past_m: float = 0.5
-    # An alongside meeting (no turn) switches controllers this far before the place: the source's
-    # controller, taught to leave the shared stretch there, begins to turn away before the line.
-    alongside_lead_m: float = 0.7
-    approach_min_m: float = 0.05  # a place recognised less than this before it is reached is acted on at once
-    turn_threshold_deg: float = 30.0  # larger turns at an edge are made in place
-    turn_rate: float = 1.0  # rad/s while turning in place
-    # Approaching a crossing the robot keeps the heading it recognised the place at (a proportional
-    # steer, rad/s per radian of error, at most hold_max_w): see Navigator._hold_heading.
-    hold_gain: float = 1.5
-    hold_max_w: float = 0.5
-    # Entering a trajectory where its own recording turns (a corner), the robot, already turned in
-    # place to the heading the corner ends at, drives on straight until the recording is straight
-    # (it turns less than corner_straight_deg in the next metre; at most corner_hold_max_m): the
-    # target's controller, shown the corner's views, would make the corner's turn a second time.
-    corner_straight_deg: float = 10.0
-    corner_hold_max_m: float = 3.0
-    # A turn ends where the view looks most like the target's recorded frames at its entry (a
-    # visual compass, as teach-and-repeat aligns its heading to the taught images): searched up to
-    # turn_search_deg either side of the edge's stored turn, since the robot reaches the place up to
-    # that far off the source's recorded heading. The whole arc is searched (likeness against
-    # heading has more than one bump: a doorway, a poster), then the robot turns back to the best
-    # heading, to within compass_settle_deg.
-    turn_search_deg: float = 25.0
-    # The compass is the target's recorded frames over this many metres from where its recording is
-    # straight after the entry (before the entry, and through a corner there, it faces elsewhere).
-    compass_window_m: float = 1.5
-    compass_settle_deg: float = 3.0
-    # Views within this much cosine similarity of the best are alike: among them the compass takes
-    # the heading nearest the stored turn (a plain wall looks alike over a wide arc).
-    compass_margin: float = 0.01
-    # A person who hands back the robot turned more than this from where they took it drove it
-    # through a turn the leg had not reached: the robot replans.
-    person_turned_deg: float = 60.0
-    # An approach a person interrupted goes on if they left the robot turned less than this and
-    # no further than approach_resume_m past where it was to act.
-    approach_resume_deg: float = 20.0
-    approach_resume_m: float = 1.0
-    # Localised on the goal's vertex up to this far past the goal, with the goal in view: arrived
-    # (a plan from there is a lap of the building).
-    goal_behind_m: float = 1.0
-    max_replans: int = 12  # replans (left the plan, hand-backs) before the navigator gives up: lost
-    localiser: LocaliserSettings = field(default_factory=LocaliserSettings)
-    perception: PerceptionSettings = field(default_factory=PerceptionSettings)
-    goal_stop: GoalStopSettings = field(default_factory=GoalStopSettings)
-    people: PeopleSettings = field(default_factory=PeopleSettings)
-
-
-@dataclass(frozen=True)
-class NavEvent:
-    """Everything the navigator decided in one step (the CLI logs these; the studio draws them)."""
-
-    step: int
-    t: float
-    state: str
-    vertex: str | None
-    plan: tuple[str, ...]
-    leg: int
-    command: tuple[float, float]
-    message: str
-    probabilities: dict[str, float]
-    leg_travelled_m: float
-    leg_expected_m: float | None
-    recogniser: dict[str, Any] | None = None  # what: edge label or "goal", inliers, need, fired, reason
-    detection: dict[str, Any] | None = None  # box, confidence, error, unsure (detection controllers)
-    estimate: dict[str, Any] | None = None  # the localiser's best place: vertex, at_m, confidence, sigma_m
-    people: tuple[dict[str, Any], ...] = ()  # each person found: box, score, distance_m, lateral_m (people head)
-
-    def to_dict(self) -> dict[str, Any]:
-        return {k: getattr(self, k) for k in self.__dataclass_fields__}
+from tng_studio.navigation.settings import NavigatorSettings
+from tng_studio.navigation.states import TRANSITIONS, NavEvent, State
 
 
 @dataclass

@@ -14,7 +14,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from sim.sim import STOP, Command, Observation
-from tng_studio.navigation.navigator import NavEvent, Navigator, State
+from tng_studio.navigation.navigator import Navigator
+from tng_studio.navigation.states import NavEvent, State
 
 TIMELINE_MAX = 200  # state runs kept for the live view
 
