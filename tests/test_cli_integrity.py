@@ -28,7 +28,8 @@ def refused(out: subprocess.CompletedProcess[str], message: str) -> None:
 
 def test_record_refuses_zero_or_negative_passes_and_names_with_line_breaks(tmp_path: Path) -> None:
     refused(
-        run("record", "--project", "p", "--route", "T1", "--passes", "-3", projects=tmp_path), "-3 passes records nothing; give 1 or more"
+        run("record", "--project", "p", "--route", "T1", "--passes", "-3", projects=tmp_path),
+        "argument --passes: -3 is fewer than 1; give 1 or more",
     )
     refused(run("record", "--project", "p", "--route", "T1", "--passes", "0", projects=tmp_path), "give 1 or more")
     refused(run("record", "--project", "nl\n", "--route", "T1", "--passes", "1", projects=tmp_path), "project name 'nl\\n'")

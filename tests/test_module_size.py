@@ -13,11 +13,7 @@ MAX_LINES = 600
 
 # Modules that may stay longer for now, each with why. The list only shrinks: an entry whose module
 # is split (or back under the limit) must go, and the test says so.
-ALLOWED = {
-    # Every subcommand's parser and handler. Being changed in parallel; the handlers move next to
-    # what they run (as the benchmarks' did) once that change is in.
-    "tng_studio/cli.py",
-}
+ALLOWED: set[str] = set()
 
 
 def _lines(path: Path) -> int:
