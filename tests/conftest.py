@@ -109,14 +109,25 @@ def detection_loops(taught_loops: tuple[object, str], tmp_path_factory: pytest.T
 SLOW_FIXTURES = {"office_session", "taught_loops", "detection_loops", "small_project", "int8_encoder", "int8_cache_dir"}
 
 
+# ---- two workers (pytest-xdist, ``-n 2`` in pyproject): each group of tests runs on one worker --------
+
+# Every test on the taught loops project (or a copy of it) is one group, so that the session
+# fixture recording and training it is built once; every other file is a group of its own, so that
+# its module fixtures (a project, a studio) are built once too.
+SHARED_PROJECTS = {"taught_loops", "detection_loops"}
+
+
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
-    """Tests that drive Chromium are ``browser``; tests on the recorded-and-trained fixtures are ``slow``."""
+    """Tests that drive Chromium are ``browser``; tests on the recorded-and-trained fixtures are
+    ``slow``; each test's ``xdist_group`` is its shared project's or else its file's."""
     for item in items:
         names = set(getattr(item, "fixturenames", ()))
         if "chromium" in names:
             item.add_marker(pytest.mark.browser)
         if names & SLOW_FIXTURES:
             item.add_marker(pytest.mark.slow)
+        group = "taught_loops" if names & SHARED_PROJECTS else item.nodeid.split("::")[0]
+        item.add_marker(pytest.mark.xdist_group(group))
 
 
 # ---- what the page showed when a browser test failed --------------------------------------------

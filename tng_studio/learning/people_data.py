@@ -2,7 +2,8 @@
 known places, and its job (``tng-studio train --kind people``).
 
 Views are taken from the recorded frames' ground-truth poses (kept for metrics and simulator
-augmentation, never a model input): one, two or no people are placed at random places in view,
+augmentation, never a model input), half of them moved off the lane and turned towards the walls
+as navigation turns and strays (:data:`OFF_LANE_SHARE`): one, two or no people are placed at random places in view,
 clear of walls and furniture, and the simulator renders the picture. A person's box is where the
 picture changes when that person alone is added (so a person hidden behind a wall or a door frame
 has no box, and a person cut by the image's edge has the visible part); their distance is the
@@ -41,6 +42,12 @@ BEARING_MARGIN_DEG = 4.0  # ...within the field of view and this much beyond (a 
 CHANGED_LEVEL = 10  # grey levels: a pixel the person changes
 MIN_PIXELS = 25  # a person who changes fewer pixels than this is not in view
 ONE, TWO = 0.5, 0.2  # shares of views with one and with two people (the rest have none)
+# The head sees what navigation sees, not only what was taught: turning in place the camera sweeps
+# across walls, and a robot off its lane or at a corner faces them close up. This share of the views
+# is taken from a recorded pose moved sideways by up to OFF_LANE_M, turned by up to OFF_LANE_DEG and
+# moved on by up to OFF_LANE_AHEAD_M, wherever the robot fits there (else the recorded pose).
+OFF_LANE_SHARE = 0.5
+OFF_LANE_M, OFF_LANE_DEG, OFF_LANE_AHEAD_M = 0.8, 100.0, 1.0
 
 
 @dataclass(frozen=True)
@@ -58,14 +65,35 @@ def _with_bodies(world: World) -> World:
     return dataclasses.replace(world, pedestrians=extra)
 
 
-def render_people_views(world: World, poses: list[Pose2D], seed: int, progress: Callable[[float], None] | None = None) -> PeopleViews:
-    """One labelled view from each pose (a robot's pose: the camera is mounted ahead of it)."""
+def _off_lane(sim: Sim, pose: Pose2D, rng: np.random.Generator) -> Pose2D:
+    """``pose`` moved sideways, turned and moved on at random (:data:`OFF_LANE_SHARE`), where the
+    robot fits; the recorded pose when five tries do not fit."""
+    for _ in range(5):
+        side, ahead = rng.uniform(-OFF_LANE_M, OFF_LANE_M), rng.uniform(0.0, OFF_LANE_AHEAD_M)
+        c, s = math.cos(pose.theta), math.sin(pose.theta)
+        turn = math.radians(rng.uniform(-OFF_LANE_DEG, OFF_LANE_DEG))
+        moved = Pose2D(pose.x + ahead * c - side * s, pose.y + ahead * s + side * c, pose.theta + turn)
+        if sim.clearance(moved) > 0.02:
+            return moved
+    return pose
+
+
+def render_people_views(
+    world: World,
+    poses: list[Pose2D],
+    seed: int,
+    progress: Callable[[float], None] | None = None,
+    off_lane_share: float = OFF_LANE_SHARE,
+) -> PeopleViews:
+    """One labelled view from each pose (a robot's pose: the camera is mounted ahead of it), or
+    from near it for ``off_lane_share`` of them (:func:`_off_lane`)."""
     rng = np.random.default_rng(seed)
     cam = CameraSpec()
     half = math.radians(cam.hfov_deg / 2 + BEARING_MARGIN_DEG)
     images, labels = [], []
     with Sim(_with_bodies(world), SimConfig()) as sim:
-        for k, pose in enumerate(poses):
+        for k, recorded in enumerate(poses):
+            pose = _off_lane(sim, recorded, rng) if rng.random() < off_lane_share else recorded
             camera = (pose.x + cam.forward * math.cos(pose.theta), pose.y + cam.forward * math.sin(pose.theta))
             u = rng.random()
             count = 1 if u < ONE else 2 if u < ONE + TWO else 0
@@ -169,22 +197,27 @@ def train_people(
 
 
 Label = tuple[float, float, float, float, float]  # box x0, y0, x1, y1 (pixels) and distance (m)
+# The lane and the standing distance of the navigator's default people settings, for the metrics.
+LANE_HALF_M, STOP_AHEAD_M = 0.7, 1.6
 
 
 def detection_metrics(model: PeopleHead, encoded: EncoderOutput, people: list[list[Label]]) -> dict[str, Any]:
     """Recall and precision of people within 4 m (a found box whose centre lies in a labelled box
     matches it), the recall of those in the robot's way (within 3 m ahead and 0.7 m of its axis,
-    the navigator's concern), the median distance error, and false people per empty image."""
+    the navigator's concern), the median distance error, false people per empty image, and the
+    share of empty images that would stop the robot (a person found in its lane within
+    :data:`STOP_AHEAD_M`)."""
     found = model.detect(encoded)
     hits = near = wrong = 0
     in_way = in_way_hits = 0
     errors = []
-    false_in_empty = 0
+    false_in_empty = false_stops = 0
     empties = 0
     for got, want in zip(found, people, strict=True):
         if not want:
             empties += 1
             false_in_empty += len(got)
+            false_stops += any(p.ahead_m <= STOP_AHEAD_M and abs(p.lateral_m) <= LANE_HALF_M for p in got)
         used = set()
         for x0, y0, x1, y1, d in want:
             if d > 4.0:
@@ -215,6 +248,7 @@ def detection_metrics(model: PeopleHead, encoded: EncoderOutput, people: list[li
         "recall_in_the_way": round(in_way_hits / in_way, 3) if in_way else None,
         "false_within_4m": wrong,
         "false_per_empty_image": round(false_in_empty / empties, 3) if empties else None,
+        "false_stops_per_empty_image": round(false_stops / empties, 3) if empties else None,
         "median_distance_error_m": round(float(np.median(errors)), 3) if errors else None,
     }
 

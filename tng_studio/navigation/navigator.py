@@ -82,6 +82,7 @@ class Navigator:
         self._wait_from = State.FOLLOW  # the state a wait for a person returns to
         self._wait_started = 0.0
         self._clear_since: float | None = None
+        self._in_way_frames = 0  # consecutive frames with a person in the lane within stop_m
 
     @property
     def vertex(self) -> str | None:
@@ -443,13 +444,15 @@ class Navigator:
         return min(ahead) if ahead else None
 
     def _person_stops(self, p: Percept) -> bool:
-        """A person in the lane within ``stop_m``: the robot stands and waits (driving states only)."""
-        if self.person_driving or self.state not in (State.FOLLOW, State.APPROACH):
-            return False
+        """A person in the lane within ``stop_m`` on ``confirm_frames`` consecutive frames: the robot
+        stands and waits (driving states only)."""
+        s = self.settings.people
         ahead = self._in_the_way(p)
-        if ahead is None or ahead > self.settings.people.stop_m:
+        near = ahead is not None and ahead <= s.stop_m
+        self._in_way_frames = self._in_way_frames + 1 if near else 0
+        if self.person_driving or self.state not in (State.FOLLOW, State.APPROACH) or self._in_way_frames < s.confirm_frames:
             return False
-        self._wait_from, self._wait_started, self._clear_since = self.state, p.observation.t, None
+        self._wait_from, self._wait_started, self._clear_since, self._in_way_frames = self.state, p.observation.t, None, 0
         self._go(State.WAIT, f"waiting for a person {ahead:.1f} m ahead")
         return True
 
@@ -474,7 +477,10 @@ class Navigator:
         if self._clear_since is not None and t - self._clear_since >= s.clear_s - 1e-6:
             self._go(self._wait_from, f"the way is clear after {waited:.0f} s; going on")
         elif waited >= s.max_wait_s:
-            why = f"stuck: a person has stood in the way for {waited:.0f} s; take over and drive round them, then hand back"
+            why = (
+                f"stuck: a person (or what the people head takes for one) has stood in the way for {waited:.0f} s; "
+                "take over and drive round, then hand back"
+            )
             self._go(State.STUCK, why)
         else:
             self.message = f"waiting for a person {ahead if ahead is not None else 0.0:.1f} m ahead ({waited:.0f} s)"

@@ -24,6 +24,10 @@ class PeopleSettings:
     slow_m: float = 3.0
     stop_m: float = 1.6
     clear_s: float = 1.0  # nobody in the way for this long: it goes on (a person seen once is not gone)
+    # A person stops the robot once in the way on this many consecutive frames: a person stays in
+    # view from one frame to the next, a detector's mistake on one view mostly does not (at 10 Hz
+    # the robot drives on a few centimetres meanwhile, well inside stop_m's margin).
+    confirm_frames: int = 3
     # Then it asks for a person: someone who will not step aside needs one (an episode that waits
     # for ever fails).
     max_wait_s: float = 30.0
