@@ -75,6 +75,15 @@ def add_parsers(sub: Any) -> None:
     brec.add_argument("--seed", type=int, default=0)
     brec.add_argument("--json", action="store_true")
     brec.set_defaults(func=lambda a: __import__("tng_studio.benchmarks.recovery", fromlist=["main"]).main(a))
+    bpeople = bench_sub.add_parser(
+        "people", help="a project's people heads on the same held-out views, on the lane and off it: recall, false people and false stops"
+    )
+    bpeople.add_argument("--project", required=True)
+    bpeople.add_argument("--model", type=int, action="append", help="this people model's id (repeat; default: every people model)")
+    bpeople.add_argument("--views", type=at_least_one, default=400, help="held-out poses (default 400)")
+    bpeople.add_argument("--seed", type=int, default=7)
+    bpeople.add_argument("--json", action="store_true")
+    bpeople.set_defaults(func=lambda a: __import__("tng_studio.benchmarks.people", fromlist=["main"]).main(a))
     bstudio = bench_sub.add_parser("studio", help="the studio in headless Chromium: camera fps while recording, drive-to-motion latency")
     bstudio.add_argument("--seconds", type=float, default=20.0, help="camera measuring window (default 20)")
     bstudio.add_argument("--trials", type=int, default=10, help="latency trials per input, key and button (default 10)")

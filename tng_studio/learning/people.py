@@ -32,7 +32,9 @@ OUTPUTS = 6  # per cell: person logit, centre x and y in the cell (0..1), log bo
 @dataclass(frozen=True)
 class PeopleConfig:
     channels: int = 64
-    epochs: int = 40
+    # An epoch is every view and its mirror image; more epochs overfit the few people rendered
+    # (docs/results/people.md).
+    epochs: int = 20
     batch_size: int = 64
     lr: float = 2e-3
     weight_decay: float = 1e-4

@@ -271,6 +271,20 @@ def _poses(store: ProjectStore, every: int, held_out: bool) -> list[Pose2D]:
     return out
 
 
+def mirrored(views: PeopleViews) -> PeopleViews:
+    """``views`` and each of them mirrored left to right, its people's boxes with it: a building's
+    mirror image is as plausible a building, and a person's distance does not change (twice the
+    views at no render cost)."""
+    width = views.images.shape[2]
+    flipped = [[(width - x1, y0, width - x0, y1, d) for x0, y0, x1, y1, d in people] for people in views.people]
+    return PeopleViews(np.concatenate([views.images, views.images[:, :, ::-1]]), views.people + flipped)
+
+
+def held_out_poses(store: ProjectStore) -> list[Pose2D]:
+    """The simulator poses of every frame of the trajectories' held-out passes (never trained on)."""
+    return _poses(store, 1, held_out=True)
+
+
 def job_people(ctx: Any) -> int | None:
     """Train the people head on views rendered from this project's recorded poses (the held-out
     passes' poses give the metrics)."""
@@ -294,9 +308,10 @@ def job_people(ctx: Any) -> int | None:
     world = load_world(store.world)
     train_views = render_people_views(world, picked, seed=1, progress=lambda f: ctx.progress(0.35 * f))
     held_views = render_people_views(world, held, seed=2, progress=lambda f: ctx.progress(0.35 + 0.1 * f)) if held else None
-    ctx.log(f"people: {len(picked)} views rendered, {sum(map(len, train_views.people))} people in them")
+    ctx.log(f"people: {len(picked)} views rendered, {sum(map(len, train_views.people))} people in them (and as many mirrored)")
     encoder = load_encoder(ctx.params.get("backend", "auto"))
     input_size = (int(encoder.input_size[0]), int(encoder.input_size[1]))
+    train_views = mirrored(train_views)
     encoded = encoder.encode(train_views.images)
     ctx.progress(0.55)
     cfg = PeopleConfig(**ctx.params.get("config", {}))
