@@ -54,7 +54,7 @@ def test_adding_an_edge_with_a_camera_snapshot_and_removing_it(ui: StudioPage, s
     ui.notification("Edge added")
     snaps = studio.loop.call(lambda s: s.store.snapshots(kind="intersection", edge=("T1", "T5")))
     assert len(snaps) == 1 and len(snaps[0].images) == 1
-    ui.page.locator("#tng-graph-svg path.edge[data-src='T1'][data-dst='T5'][data-snapshots='1']").wait_for()
+    ui.page.locator("#tng-graph-svg path.edge[data-src='T1'][data-dst='T5'][data-snapshots='1']").wait_for(state="attached")
     ui.page.locator("#tng-edge-info img").first.wait_for()
     ui.screenshot("05-graph-edge-added")
     ui.click("Remove edge…")
@@ -78,7 +78,7 @@ def test_an_edge_with_a_picked_frame_and_an_edge_without_snapshots(ui: StudioPag
     frame_10 = studio.loop.call(lambda s: s.store.frames(s.store.passes("T5")[0].id))[10]
     snaps = studio.loop.call(lambda s: s.store.snapshots(kind="intersection", edge=("T5", "T1")))
     assert len(snaps) == 1 and [i.frame_id for i in snaps[0].images] == [frame_10.id]
-    ui.page.locator("#tng-graph-svg path.edge[data-src='T5'][data-dst='T1'][data-snapshots='1']").wait_for()
+    ui.page.locator("#tng-graph-svg path.edge[data-src='T5'][data-dst='T1'][data-snapshots='1']").wait_for(state="attached")
     # On the 3D map each vertex is a sphere on its route: a click on T5's selects it here.
     view = studio.panels["Graph"].view  # type: ignore[attr-defined]
     t5 = view.marker(next(v for v in view.vertices if v.name == "T5"))
@@ -92,7 +92,7 @@ def test_an_edge_with_a_picked_frame_and_an_edge_without_snapshots(ui: StudioPag
     ui.choose("To", "T5")
     ui.click("Add edge")  # no snapshot yet: drawn dashed, and the validation says so
     ui.notification("Edge added")
-    ui.page.locator("#tng-graph-svg path.edge[data-src='T1'][data-dst='T5'][data-snapshots='0']").wait_for()
+    ui.page.locator("#tng-graph-svg path.edge[data-src='T1'][data-dst='T5'][data-snapshots='0']").wait_for(state="attached")
     ui.page.locator("#tng-warnings", has_text="edge T1 -> T5 has no intersection snapshot").wait_for()
     for label in ("T1 → T5", "T5 → T1"):
         ui.choose("Edge", label)

@@ -404,7 +404,7 @@ def test_the_graph_map_shows_the_graph_large_and_edits_its_edges(ui: StudioPage,
         assert sorted(_edges(studio)) == [("Newcomer", "North"), ("North", "Newcomer")]
         there = svg.locator("path.edge[data-src='Newcomer'][data-dst='North']")
         back = svg.locator("path.edge[data-src='North'][data-dst='Newcomer']")
-        back.wait_for()
+        back.wait_for(state="attached")  # drawn (an arrow at one height has a box of no height: "hidden")
         (a0, a1), (b0, b1) = _ends(there.get_attribute("d")), _ends(back.get_attribute("d"))
         ux, uy = (a1[0] - a0[0], a1[1] - a0[1])
         norm = (ux * ux + uy * uy) ** 0.5
@@ -417,7 +417,7 @@ def test_the_graph_map_shows_the_graph_large_and_edits_its_edges(ui: StudioPage,
         wait_for(lambda: graph.map.edge.value == "Newcomer → North", 10, "a click on the arrow to select it")  # type: ignore[attr-defined]
         svg.locator("path.edge-hit[data-src='North'][data-dst='Newcomer']").click()
         wait_for(lambda: graph.map.edge.value == "North → Newcomer", 10, "a click on the arrow to select it")  # type: ignore[attr-defined]
-        svg.locator("path.edge.selected[data-src='North'][data-dst='Newcomer']").wait_for()
+        svg.locator("path.edge.selected[data-src='North'][data-dst='Newcomer']").wait_for(state="attached")
         ui.click("Remove this edge…")
         ui.click("Remove North → Newcomer")
         ui.notification("Edge removed")

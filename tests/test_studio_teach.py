@@ -219,7 +219,9 @@ def test_marking_an_intersection_creates_an_edge_with_a_snapshot_shown_in_the_gr
     assert edge.at_m is not None and len(snaps) == 1 and len(snaps[0].images) >= 1
     ui.tab("Graph")
     arrow = ui.page.locator("#tng-graph-svg path.edge[data-src='Hall'][data-dst='Corridor']")
-    arrow.wait_for()
+    # Drawn, not "visible": an arrow between two markers at one height is a path whose box has no
+    # height, which Playwright calls hidden (how the recorded passes lie depends on the held keys).
+    arrow.wait_for(state="attached")
     assert arrow.get_attribute("data-snapshots") == "1"
     assert ui.page.locator("#tng-graph-svg g.vertex").count() == 2
     ui.choose("Edge", "Hall → Corridor")  # (no dropdown picks for the operator)
