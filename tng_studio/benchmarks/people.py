@@ -24,9 +24,12 @@ def run(project: str, model_ids: list[int] | None, views: int, seed: int) -> lis
     rows = []
     with open_project(project) as store:
         records = [store.model(m) for m in model_ids] if model_ids else store.models("people", current_only=False)
-        bad = [r.id for r in records if r.kind != "people"]
-        if bad or not records:
-            raise UsageError(f"bench people: {project} has no people model {bad or ''}; train one: tng-studio train --kind people")
+        bad = [f"{r.id} ({r.kind})" for r in records if r.kind != "people"]
+        if bad:
+            listing = f"tng-studio models --project {project}"
+            raise UsageError(f"bench people: --model {', '.join(bad)} is not a people model; `{listing}` lists them")
+        if not records:
+            raise UsageError(f"bench people: {project} has no people model; train one: tng-studio train --project {project} --kind people")
         held = held_out_poses(store)
         if not held:
             raise UsageError(f"bench people: {project} has no held-out pass with simulator poses")

@@ -3,8 +3,9 @@ known places, and its job (``tng-studio train --kind people``).
 
 Views are taken from the recorded frames' ground-truth poses (kept for metrics and simulator
 augmentation, never a model input), half of them moved off the lane and turned towards the walls
-as navigation turns and strays (:data:`OFF_LANE_SHARE`): one, two or no people are placed at random places in view,
-clear of walls and furniture, and the simulator renders the picture. A person's box is where the
+as navigation turns and strays (:data:`OFF_LANE_SHARE`), and each is also trained on mirrored
+(:func:`mirrored`): one, two or no people are placed at random places in view, clear of walls and
+furniture, and the simulator renders the picture. A person's box is where the
 picture changes when that person alone is added (so a person hidden behind a wall or a door frame
 has no box, and a person cut by the image's edge has the visible part); their distance is the
 simulator's. The people used wear other clothes than the pedestrians the experiments' variations put
@@ -295,7 +296,7 @@ def job_people(ctx: Any) -> int | None:
     started = time.perf_counter()
     views = int(ctx.params.get("views", 1200))
     train_poses = _poses(store, 1, held_out=False)
-    held_poses = _poses(store, 1, held_out=True)
+    held_poses = held_out_poses(store)
     if not train_poses:
         raise TrainingError(
             "people: no recorded frame has a simulator pose to place people around; record a trajectory in the simulator first"
