@@ -291,6 +291,11 @@ class Sim:
         return self._pose
 
     @property
+    def pedestrians(self) -> tuple[Pose2D, ...]:
+        """Where the world's pedestrians stand now, in the world's order (ground truth)."""
+        return tuple(self._walker_poses)
+
+    @property
     def collision(self) -> bool:
         """Whether the robot touches an obstacle now (ground truth; cheaper than :attr:`truth`)."""
         return self.scene.in_collision()

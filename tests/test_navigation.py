@@ -21,6 +21,7 @@ import pytest
 from sim.geometry import Polyline, wrap_angle
 from sim.sim import Command, GroundTruth, Observation, Odometry, Sim, SimConfig
 from sim.world import Pose2D, World
+from tng_studio.learning.people import Person
 from tng_studio.learning.recogniser import Decision, FeatureSettings
 from tng_studio.navigation.bundle import Goal, Memory, NavigationError, check_goal_image, wrapped_gap
 from tng_studio.navigation.episode import LAP_START_LATERAL_M, LAP_START_YAW_DEG, lap_start
@@ -976,3 +977,45 @@ def test_the_goal_knows_how_its_recording_turns_just_past_it() -> None:
     assert abs(math.degrees(_turn_after(memory, {1: 10.6 - GOAL_CORNER_M - 0.3, 2: 4.0}))) < 1.0  # the corner is further on
     bare = Memory(memory.features, memory.at_m, pass_ids, memory.images, 20.0)
     assert _turn_after(bare, {1: 10.0}) == 0.0
+
+
+class _PeopleHead:
+    """A stand-in people head: a person straight ahead at ``ahead_m`` on the frames ``seen``
+    (counted from the head's first call) says yes to, nobody on the others."""
+
+    def __init__(self, ahead_m: float, seen: Callable[[int], bool]) -> None:
+        self.ahead_m, self.seen, self.calls = ahead_m, seen, 0
+
+    def detect(self, encoded: Any) -> tuple[list[Person]]:
+        k, self.calls = self.calls, self.calls + 1
+        return ([Person((60.0, 40.0, 100.0, 120.0), 0.9, self.ahead_m, 0.0)] if self.seen(k) else [],)
+
+
+@pytest.mark.parametrize("run", [1, 2])
+def test_a_person_seen_on_fewer_frames_running_than_confirm_frames_does_not_stop_the_robot(run: int) -> None:
+    """A person in the lane on ``run`` frames in a row, then gone, then again, over and over: the
+    people head's one-frame mistakes. Under ``confirm_frames`` (3) the robot slows for them and
+    never stands to wait."""
+    models = _Scripted()
+    nav = Navigator(models, models.goal)  # type: ignore[arg-type]
+    models.drive(nav, lambda e: e.state == "follow" and models.odometry.distance > 1.0)
+    models.people = _PeopleHead(1.0, lambda k: k % 5 < run)  # type: ignore[attr-defined]
+    event = models.drive(nav, lambda e: e.state != "follow" or models.odometry.x > 7.0)
+    assert event.state == "follow" and nav.settings.people.confirm_frames > run, (event.state, event.message)
+
+
+def test_a_person_in_the_lane_on_confirm_frames_running_stops_the_robot_until_they_step_aside() -> None:
+    """A person stands 1 m ahead in the lane: on the third frame running the robot stands
+    ("waiting for a person"), and a second after they are gone it follows again."""
+    models = _Scripted()
+    nav = Navigator(models, models.goal)  # type: ignore[arg-type]
+    models.drive(nav, lambda e: e.state == "follow" and models.odometry.distance > 1.0)
+    head = _PeopleHead(1.0, lambda k: k < 40)
+    models.people = head  # type: ignore[attr-defined]
+    event = models.drive(nav, lambda e: e.state == "wait")
+    assert head.calls == nav.settings.people.confirm_frames and event.command == (0.0, 0.0), head.calls
+    assert event.message.startswith("waiting for a person 1.0 m ahead"), event.message
+    x = models.odometry.x
+    event = models.drive(nav, lambda e: e.state == "follow")
+    assert event.message.startswith("the way is clear") and head.calls >= 40 + 10, (head.calls, event.message)
+    assert models.odometry.x == pytest.approx(x, abs=1e-6)  # it stood while it waited

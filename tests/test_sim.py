@@ -14,6 +14,7 @@ import pytest
 
 from sim.bullet import CameraSpec
 from sim.expert import Expert, HumanNoise
+from sim.geometry import Polyline
 from sim.sim import Command, Observation, Sim, SimConfig
 from sim.variations import apply_variation
 from sim.world import Pose2D, World, parse_world
@@ -162,12 +163,12 @@ def test_pedestrians_walk_and_are_obstacles(office: World) -> None:
     world = apply_variation(office, "workday", seed=2)
     with Sim(world, SimConfig(render=False)) as sim:
         sim.reset(0, "T1")
-        before = [p.xy for p in sim._walker_poses]
+        before = [p.xy for p in sim.pedestrians]
         for _ in range(20):
             sim.step(Command(0.0, 0.0))
-        after = [p.xy for p in sim._walker_poses]
+        after = [p.xy for p in sim.pedestrians]
         assert all(math.dist(a, b) > 1.0 for a, b in zip(before, after, strict=True))
-        people = sim._walker_poses
+        people = sim.pedestrians
         # Stand right in a person's path: the clearance sensor sees them.
         sim.teleport(Pose2D(people[0].x + 0.9 * math.cos(people[0].theta), people[0].y + 0.9 * math.sin(people[0].theta), 0.0))
         assert sim.truth.clearance < 0.6
@@ -179,13 +180,13 @@ def test_a_picture_without_people_leaves_them_out_of_that_image_only(office: Wor
     world = apply_variation(office, "workday", seed=2)
     with Sim(world) as sim:
         sim.reset(0, "T1")
-        p = sim._walker_poses[0]
+        p = sim.pedestrians[0]
         camera = Pose2D(p.x - 2.0 * math.cos(p.theta), p.y - 2.0 * math.sin(p.theta), p.theta)  # 2 m behind them
         with_them = sim.render(camera)
         clear = sim.render(camera, people=False)
         assert np.abs(with_them.astype(int) - clear.astype(int)).max(axis=2).astype(bool).mean() > 0.05
         assert np.array_equal(sim.render(camera), with_them)
-        assert sim._walker_poses[0] == p
+        assert sim.pedestrians[0] == p
 
 
 def test_a_person_the_robot_stands_in_front_of_waits_then_walks_round_it(office: World) -> None:
@@ -196,21 +197,24 @@ def test_a_person_the_robot_stands_in_front_of_waits_then_walks_round_it(office:
     world = apply_variation(office, "workday", seed=2)
     with Sim(world, SimConfig(render=False)) as sim:
         sim.reset(0, "T1")
-        walker = sim._walkers[0]
-        p = sim._walker_poses[0]
+        path = Polyline.of(world.pedestrians[0].path, world.pedestrians[0].closed)
+        p = sim.pedestrians[0]
         robot = Pose2D(p.x + 1.2 * math.cos(p.theta), p.y + 1.2 * math.sin(p.theta), p.theta + math.pi)
         sim.teleport(robot)
-        start_s = walker.s
+        start_s = path.project(p.xy)[0]
         waited, clearances = 0.0, []
         for _ in range(int(12.0 / sim.dt)):
-            s_before = walker.s
+            before = sim.pedestrians[0]
             sim.step(Command(0.0, 0.0))
-            waited += sim.dt if walker.s == s_before else 0.0
+            waited += sim.dt if sim.pedestrians[0].xy == before.xy else 0.0
             clearances.append(sim.truth.clearance)
-        assert WALKER_PATIENCE_S <= waited <= WALKER_PATIENCE_S + 2.0, waited
-        assert abs(walker.s - start_s) > 6.0 and math.dist(sim._walker_poses[0].xy, robot.xy) > 3.0
+        assert WALKER_PATIENCE_S - sim.dt <= waited <= WALKER_PATIENCE_S + 2.0, waited  # stood still (to a step), then went
+        end = sim.pedestrians[0]
+        along = abs(path.project(end.xy)[0] - start_s)
+        along = min(along, path.length - along) if path.closed else along
+        assert along > 6.0 and math.dist(end.xy, robot.xy) > 3.0
         assert min(clearances) > 0.1 and not sim.collision, min(clearances)
-        assert walker.offset == pytest.approx(0.0, abs=0.05)  # back on its path
+        assert path.project(end.xy)[1] == pytest.approx(0.0, abs=0.05)  # back on its path
 
 
 def test_a_person_stepping_back_onto_their_path_does_not_walk_into_the_robot(office: World) -> None:

@@ -29,7 +29,7 @@ from tng_studio.studio.navigate_readout import STATE_COLORS
 from tng_studio.studio.scene import hex_rgb
 
 GOAL_M = (25.0, 30.0)  # the goal frame: this far along L1's first pass
-START_BEFORE_M = 12.0  # the robot starts this far before it (the sim runs in real time: ~20 s of driving)
+START_BEFORE_M = 16.0  # the robot starts this far before it (the sim runs in real time: ~30 s of driving)
 
 
 @pytest.fixture(scope="module")
@@ -87,17 +87,15 @@ def test_click_a_frame_of_l1_and_the_robot_gets_there_with_a_take_over(ui: Studi
     strip.nth(k).click()
     wait_for(lambda: studio.loop.state.command.v > 0.05, 120, "the robot to move")
     print(f"[{time.monotonic() - t0:.1f} s] first motion after the click (models loaded, goal placed, localised)")
-    wait_for(lambda: ui.status()["driver"] == "navigator", 10, "the status to say the navigator drives")
-    page.locator("#tng-status", has_text=f"driving: the navigator (sent by client {ui.client_id})").wait_for()
     wait_for(lambda: "follow" in ui.nav("states").split(","), 90, "the navigator to localise and follow")
     print(f"[{time.monotonic() - t0:.1f} s] following")
-    # The click brought the readout (state, PA, the leg's progress) and the trip's buttons into view.
-    for part in ("#tng-nav .head", "#tng-pa", "#tng-nav .row", stop_css):
-        wait_for(lambda part=part: ui.shown(part) > 0.99, 5, f"{part} in view after the click")  # type: ignore[misc]
-    assert abs(stop_place() - idle_place) < 1.5, "the Stop button moved when the trip started"
+    # Take over at once: the trip is a few tens of seconds, and a page slowed by a busy machine must
+    # not let it end first. What the page shows is checked while the robot waits for the operator.
+    assert studio.loop.state.autopilot == "driving"
+    assert ui.status()["driver"] == "navigator"
+    page.locator("#tng-status", has_text=f"driving: the navigator (sent by client {ui.client_id})").wait_for(timeout=5000)
     states = ui.nav("states").split(",")
     assert states[0] == "localise" and states.index("follow") > 0, states  # state text: localising, then following
-    assert studio.loop.state.autopilot == "driving"
     # The streamed camera image carries the navigator's view: a banner in the state's colour and
     # the regression controller's commanded turn as an arrow.
     streamed = np.asarray(studio.panels["live"].camera.image)  # type: ignore[attr-defined]
@@ -114,6 +112,10 @@ def test_click_a_frame_of_l1_and_the_robot_gets_there_with_a_take_over(ui: Studi
     wait_for(lambda: ui.nav("taken") == "1", 10, "the take-over to show")
     assert studio.loop.state.autopilot == "taken over"
     wait_for(lambda: ui.status()["driver"] == f"client {ui.client_id}", 10, "the status to say who took over")
+    # The click brought the readout (state, PA, the leg's progress) and the trip's buttons into view.
+    for part in ("#tng-nav .head", "#tng-pa", "#tng-nav .row", stop_css):
+        wait_for(lambda part=part: ui.shown(part) > 0.99, 5, f"{part} in view after the click")  # type: ignore[misc]
+    assert abs(stop_place() - idle_place) < 1.5, "the Stop button moved when the trip started"
     page.locator("#tng-status", has_text=f"driving: client {ui.client_id} (took over from the navigator)").wait_for()
     page.locator("#tng-nav", has_text="taken over").wait_for()
     h1 = float(ui.nav("human"))

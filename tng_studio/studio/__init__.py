@@ -3,6 +3,7 @@ robot (``tng-studio serve``). See :mod:`tng_studio.studio.server`."""
 
 from __future__ import annotations
 
-from tng_studio.studio.server import Studio, StudioConfig, TabSpec, host_warning
+from tng_studio.studio.server import Studio, StudioConfig, host_warning
+from tng_studio.studio.tabs import TabSpec
 
 __all__ = ["Studio", "StudioConfig", "TabSpec", "host_warning"]

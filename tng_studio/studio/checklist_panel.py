@@ -10,12 +10,16 @@ from __future__ import annotations
 import html
 import threading
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import viser
 
 from tng_studio.store import ProjectStore
-from tng_studio.studio.server import Studio, guarded
+from tng_studio.studio.callbacks import guarded
 from tng_studio.training_plan import DRIVES_WITHOUT, navigation_plan
+
+if TYPE_CHECKING:
+    from tng_studio.studio.server import Studio
 
 ORDER = 0.4  # after the camera, the driving state and the take-over button (live_panel), before the tabs
 

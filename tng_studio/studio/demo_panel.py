@@ -14,10 +14,13 @@ operator can look around and drive; a banner above the tabs says what is happeni
 from __future__ import annotations
 
 import time
+from typing import TYPE_CHECKING
 
 from tng_studio.store import ProjectStore
-from tng_studio.studio.server import Studio
 from tng_studio.training_plan import navigation_plan
+
+if TYPE_CHECKING:
+    from tng_studio.studio.server import Studio
 
 POLL_S = 1.0
 

@@ -20,6 +20,7 @@ import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
@@ -27,7 +28,10 @@ import viser
 
 from tng_studio.errors import UsageError
 from tng_studio.store import ProjectStore
-from tng_studio.studio.server import Studio, guarded, notify, set_value
+from tng_studio.studio.callbacks import guarded, notify, set_value
+
+if TYPE_CHECKING:
+    from tng_studio.studio.server import Studio
 
 NONE = "(no runs yet)"
 LOG_LINES = 40

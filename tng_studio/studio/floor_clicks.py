@@ -19,8 +19,8 @@ from dataclasses import dataclass
 
 import viser
 
+from tng_studio.studio.callbacks import guarded, set_value
 from tng_studio.studio.scene import floor_point
-from tng_studio.studio.server import guarded, set_value
 
 NODE_CLICK_S = 0.3  # a scene click this soon after a node's click belongs to the node
 

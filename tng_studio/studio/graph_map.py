@@ -18,8 +18,11 @@ from typing import TYPE_CHECKING, Any
 import viser
 
 from tng_studio.errors import UsageError
+from tng_studio.studio.callbacks import guarded, set_value
 from tng_studio.studio.graph_diagram import GraphView, diagram_svg, large_look
-from tng_studio.studio.server import Studio, guarded, set_value
+
+if TYPE_CHECKING:
+    from tng_studio.studio.server import Studio
 
 if TYPE_CHECKING:
     from tng_studio.studio.graph_panel import GraphPanel

@@ -13,13 +13,14 @@ import math
 import threading
 import time
 from collections.abc import Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import viser
 
 from tng_studio import graph_file
 from tng_studio.errors import UsageError
+from tng_studio.studio.callbacks import guarded, notify, set_value
 from tng_studio.studio.graph_diagram import (
     PLAN_COLOR,
     PROPOSED_COLOR,
@@ -33,9 +34,11 @@ from tng_studio.studio.graph_diagram import (
 from tng_studio.studio.graph_map import GraphMap
 from tng_studio.studio.proposals_panel import ProposalsPanel
 from tng_studio.studio.scene import hex_rgb
-from tng_studio.studio.server import Studio, guarded, notify, set_value
 from tng_studio.studio.uploads import UploadLimit
 from tng_studio.teach import TeachingService
+
+if TYPE_CHECKING:
+    from tng_studio.studio.server import Studio
 
 NONE = "(choose)"  # the placeholder of every dropdown here: none changes its value on its own
 MARKER_Z = 1.6  # vertex markers float above the cut-away walls (metres)

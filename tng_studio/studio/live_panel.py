@@ -12,6 +12,7 @@ import logging
 import math
 import threading
 from collections.abc import Callable
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
@@ -19,9 +20,12 @@ import viser
 
 from sim.world import Pose2D
 from tng_studio.studio import assets
+from tng_studio.studio.callbacks import guarded, notify
 from tng_studio.studio.graph_diagram import PLAN_COLOR
-from tng_studio.studio.server import Studio, guarded, notify
 from tng_studio.studio.sim_loop import LiveFrame
+
+if TYPE_CHECKING:
+    from tng_studio.studio.server import Studio
 
 log = logging.getLogger(__name__)
 

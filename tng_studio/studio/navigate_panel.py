@@ -26,7 +26,7 @@ import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import viser
@@ -34,6 +34,7 @@ import viser
 from sim.bullet import CameraSpec
 from tng_studio.errors import TngError, UsageError
 from tng_studio.store import Frame, ProjectStore
+from tng_studio.studio.callbacks import NoteColor, guarded, notify
 from tng_studio.studio.goal_cards import (
     MAX_UPLOAD_BYTES,
     GoalChoice,
@@ -49,8 +50,10 @@ from tng_studio.studio.navigate_models import ModelCache
 from tng_studio.studio.navigate_readout import CSS, draw_overlay, in_studio_words, status_html
 from tng_studio.studio.navigate_session import NavSession
 from tng_studio.studio.scene import hex_rgb
-from tng_studio.studio.server import NoteColor, Studio, guarded, notify
 from tng_studio.studio.uploads import UploadLimit
+
+if TYPE_CHECKING:
+    from tng_studio.studio.server import Studio
 
 log = logging.getLogger(__name__)
 

@@ -21,7 +21,10 @@ from typing import TYPE_CHECKING, Any
 import viser
 
 from tng_studio.navigation.propose import Proposal, ProposalError, ProposalSet, accept, load_proposals, move_mark, save_proposals
-from tng_studio.studio.server import Studio, guarded, notify, set_value
+from tng_studio.studio.callbacks import guarded, notify, set_value
+
+if TYPE_CHECKING:
+    from tng_studio.studio.server import Studio
 
 if TYPE_CHECKING:
     from tng_studio.studio.graph_panel import GraphPanel

@@ -9,28 +9,28 @@ panel's own state are guarded by locks.
 from __future__ import annotations
 
 import asyncio
-import functools
 import logging
 import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Literal, Protocol, TypeVar
+from typing import TYPE_CHECKING, Any
 
 import viser
 
-from sim.errors import SimError
 from sim.world import World, load_world
-from tng_studio.errors import TngError, UsageError
+from tng_studio.errors import UsageError
 from tng_studio.job_kinds import StudioJobRunner
 from tng_studio.jobs import JobRunner
 from tng_studio.projects import project_path
 from tng_studio.store import ProjectStore
 from tng_studio.studio import assets
 from tng_studio.studio.access import AccessPolicy, is_loopback, policy_for, start_viser, studio_url
+from tng_studio.studio.callbacks import NoteColor, notify
 from tng_studio.studio.scene import WorldScene
 from tng_studio.studio.sim_loop import SimLoop
+from tng_studio.studio.tabs import Panel, TabSpec, default_tabs
 
 if TYPE_CHECKING:
     from tng_studio.studio.changes import ProjectChanges
@@ -38,7 +38,6 @@ if TYPE_CHECKING:
     from tng_studio.studio.uploads import LimitedUploads
 
 log = logging.getLogger(__name__)
-E = TypeVar("E")
 
 DEMO_PROJECT = "demo"
 TICK_HZ = 5.0  # counters, job progress and plots (charts stay at or below 10 Hz)
@@ -76,23 +75,6 @@ def host_warning(host: str) -> str | None:
         "drive the robot and edit or delete the project. Prefer the default --host 127.0.0.1 with an SSH tunnel "
         "(ssh -L 8080:127.0.0.1:8080 this-machine); use this only on a trusted network."
     )
-
-
-class Panel(Protocol):
-    def tick(self) -> None:
-        """Refresh what changes over time (called ``TICK_HZ`` times a second on the UI ticker)."""
-
-    def refresh(self, select: str | None = None) -> None:
-        """Re-read the project after it changed (``select``: a trajectory name to show)."""
-
-
-@dataclass(frozen=True)
-class TabSpec:
-    """A tab of the studio: its label, icon and the panel class built inside it (``build(studio)``)."""
-
-    label: str
-    icon: Any
-    build: Callable[[Studio], Panel]
 
 
 class DriveLock:
@@ -249,42 +231,6 @@ def _close_frame(frame: Any) -> str:
     return "no close frame" if frame is None else f"{frame.code} {frame.reason!r}"
 
 
-NoteColor = Literal["red", "orange", "green", "gray", "blue"]
-
-
-def notify(client: viser.ClientHandle | None, title: str, body: str, color: NoteColor = "red", seconds: float = 10.0) -> None:
-    """A notification for one client (the one whose action failed)."""
-    if client is None:
-        return
-    client.add_notification(title, body, color=color, auto_close_seconds=seconds)
-
-
-def set_value(handle: Any, value: object) -> None:
-    """Assign a GUI input's value (viser's typed property trips mypy: its setter takes T | ndarray)."""
-    handle.value = value
-
-
-def guarded(title: str) -> Callable[[Callable[[E], None]], Callable[[E], None]]:
-    """Decorate a viser callback: a TngError/SimError becomes a notification to the client that
-    acted (its message names the value and the fix); anything else is logged and reported too."""
-
-    def wrap(fn: Callable[[E], None]) -> Callable[[E], None]:
-        @functools.wraps(fn)
-        def run(event: E) -> None:
-            client = getattr(event, "client", None)
-            try:
-                fn(event)
-            except (TngError, SimError) as exc:
-                notify(client, title, str(exc))
-            except Exception as exc:
-                log.exception("%s failed", title)
-                notify(client, title, f"internal error: {type(exc).__name__}: {exc} (see the server log)")
-
-        return run
-
-    return wrap
-
-
 @dataclass
 class Studio:
     """A running studio. Build with :meth:`start`; stop with :meth:`close`."""
@@ -317,8 +263,6 @@ class Studio:
 
     @classmethod
     def start(cls, config: StudioConfig, tabs: Sequence[TabSpec] | None = None) -> Studio:
-        from tng_studio.studio.tabs import default_tabs
-
         root = config.root or project_path(config.project)
         if (root / "project.db").exists():
             store = ProjectStore.open(root)

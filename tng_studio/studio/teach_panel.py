@@ -9,7 +9,7 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, cast
+from typing import TYPE_CHECKING, Any, cast
 
 import viser
 
@@ -18,8 +18,11 @@ from sim.sim import Command
 from sim.world import Pose2D
 from tng_studio.errors import UsageError
 from tng_studio.store import TRAJECTORY_NAME_RE, Edge, ProjectStore, Snapshot
-from tng_studio.studio.server import Studio, guarded, notify, set_value
+from tng_studio.studio.callbacks import guarded, notify, set_value
 from tng_studio.teach import TeachingService
+
+if TYPE_CHECKING:
+    from tng_studio.studio.server import Studio
 
 # A dropdown never changes its value on its own: one whose options come from the project starts
 # at a placeholder, keeps what the operator chose while it is an option, and falls back to the

@@ -8,7 +8,7 @@ from __future__ import annotations
 import html
 import threading
 import time
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import viser
@@ -17,8 +17,11 @@ import viser.uplot as uplot
 from tng_studio.errors import UsageError
 from tng_studio.learning.models import metrics_summary
 from tng_studio.store import Job, ProjectStore
-from tng_studio.studio.server import Studio, guarded, notify, set_value
+from tng_studio.studio.callbacks import guarded, notify, set_value
 from tng_studio.training_plan import CONTROLLER_KINDS, Plan, navigation_plan
+
+if TYPE_CHECKING:
+    from tng_studio.studio.server import Studio
 
 NONE = "(none)"
 CHOOSE = "(choose a trajectory)"
