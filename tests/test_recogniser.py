@@ -417,3 +417,14 @@ def test_a_turned_frame_spreads_its_inliers_as_if_it_faced_the_snapshot() -> Non
         at_place = match(0.0, turned).spread_if(12, hfov)
         assert at_place is not None and abs(at_place) < 1e-6, (turned, at_place)
     assert match(0.0, 15.0).spread_if(1000, hfov) is None  # too few inliers to say
+
+
+def test_the_recognisers_score_line_says_when_there_was_nothing_to_score_it_on() -> None:
+    """One pass per trajectory keeps none back: the line says so, not "0/0 edges found" (which
+    reads as a failure) nor a rate of "None"."""
+    from tng_studio.learning.models import metrics_summary
+
+    nothing = {"edges_found": 0, "edges": 0, "places_found": 0, "places": 0, "false_fires": 0, "false_fires_per_100m": None}
+    assert metrics_summary("recogniser", {"held_out": nothing}).startswith("no held-out pass to score it on")
+    scored = {**nothing, "edges_found": 2, "edges": 3, "places_found": 4, "places": 5, "false_fires_per_100m": None}
+    assert metrics_summary("recogniser", {"held_out": scored}) == "2/3 edges found (4/5 places), 0 false fires (? per 100 m elsewhere)"

@@ -289,6 +289,10 @@ def test_a_newcomer_teaches_two_crossing_trajectories_trains_and_the_robot_reach
     error = math.dist(studio.loop.state.pose.xy, (goal.gt_x, goal.gt_y))
     print(f"arrived {error:.2f} m from where the goal was marked; PA {ui.nav('pa')} over {ui.nav('total')} s; states {ui.nav('states')}")
     assert error < ARRIVED_WITHIN_M
+    # The checklist's last step ticks by the arrival, and it says the session is done.
+    wait_for(lambda: _checklist(ui)["goal"] == "1", 10, "the checklist to tick Click a goal")
+    assert all(v == "1" for v in _checklist(ui).values()), _checklist(ui)
+    page.locator("#tng-checklist", has_text="Done. the robot reached").wait_for()
     ui.tour("newcomer-07-arrived")
     lap("arrived")
     # The notifications read in order: once "Navigating" shows, nothing says the trip is still being prepared.
@@ -376,7 +380,7 @@ def test_the_graph_map_shows_the_graph_large_and_edits_its_edges(ui: StudioPage,
     ui.tab("Graph")
     try:
         # In the sidebar's diagram too, a long name is whole.
-        small = page.locator("#tng-graph-svg:visible")
+        small = page.locator("#tng-graph-svg")
         name = small.locator("g.vertex[data-name='Newcomer'] text.name")
         assert name.text_content() == "Newcomer" and _inside(_box(name), _box(small))
         ui.click("Open the graph map")

@@ -13,7 +13,7 @@ from test_store import image, record
 from tng_studio.jobs import JobContext
 from tng_studio.learning.features import TrainingError
 from tng_studio.store import ProjectStore
-from tng_studio.studio.checklist_panel import checklist
+from tng_studio.studio.checklist_panel import checklist, checklist_html
 from tng_studio.training_plan import navigation_plan
 
 
@@ -134,6 +134,10 @@ def test_the_checklist_is_ticked_from_the_project(store: ProjectStore) -> None:
     store.add_job("people", {})
     steps = {s.key: s for s in checklist(store)}
     assert steps["train"].done and steps["goal"].note.startswith("still training: people (the robot drives without it")
+    # The last step ticks by the trip that arrived in the studio, and the checklist says it is done.
+    steps = checklist(store, arrived="goal 1: PA 100.0% in 19.1 s")
+    assert all(s.done for s in steps) and steps[-1].note.startswith("the robot reached goal 1: PA 100.0%")
+    assert "<b>Done.</b> the robot reached goal 1" in checklist_html(steps) and "Next:" not in checklist_html(steps)
 
 
 def test_tng_studio_train_trains_what_navigation_needs_by_default(

@@ -165,10 +165,13 @@ def metrics_summary(kind: str, metrics: dict[str, Any]) -> str:
     if kind == "classifier" and "accuracy" in held:
         return f"accuracy {held['accuracy'] * 100:.1f}% on {held.get('frames', 0):.0f} held-out frames"
     if kind == "recogniser" and "edges" in held:
+        if not held["edges"]:  # no edge leaves a trajectory with a held-out pass
+            return "no held-out pass to score it on (a trajectory with two or more taught passes keeps its last one back)"
         places = f" ({held['places_found']}/{held['places']} places)" if "places" in held else ""
+        rate = held.get("false_fires_per_100m")
         return (
             f"{held['edges_found']}/{held['edges']} edges found{places}, {held['false_fires']} false fires "
-            f"({held.get('false_fires_per_100m', '?')} per 100 m elsewhere)"
+            f"({'?' if rate is None else rate} per 100 m elsewhere)"
         )
     if kind == "detection" and "iou_mean" in held:
         return (

@@ -36,8 +36,10 @@ class Step:
     can_act: bool = False  # its button would do something now (the training step: there are jobs to queue)
 
 
-def checklist(store: ProjectStore, controller: str = "regression") -> list[Step]:
-    """The steps from an empty project to the robot at a goal, ticked from ``store``."""
+def checklist(store: ProjectStore, controller: str = "regression", arrived: str | None = None) -> list[Step]:
+    """The steps from an empty project to the robot at a goal, ticked from ``store``; the last one
+    by ``arrived``, the trip that reached its goal in this studio (a trip leaves nothing in the
+    project)."""
     counts = store.counts()
     recorded = [n for n, c in counts.items() if c["passes"] > 0]
     g = store.graph()
@@ -96,9 +98,9 @@ def checklist(store: ProjectStore, controller: str = "regression") -> list[Step]
         Step(
             "goal",
             "Click a goal",
-            False,  # navigating leaves nothing in the project to tick it by
+            arrived is not None,
             "Navigate tab: click a goal image, and the robot drives there.",
-            goal_note,
+            f"the robot reached {arrived}; send it to another goal, or teach more" if arrived else goal_note,
         ),
     ]
 
@@ -113,7 +115,9 @@ def checklist_html(steps: list[Step]) -> str:
             f'<span class="tng-step tng-step-{state}" data-step="{s.key}" data-done="{int(s.done)}" title="{html.escape(s.how)}">'
             f'<span class="tng-step-mark">{mark}</span>{html.escape(s.title)}</span>'
         )
-    note = f'<div class="tng-warn tng-next">{html.escape(nxt.note)}</div>' if nxt.note else ""
+    note = f'<div class="tng-warn tng-next">{html.escape(nxt.note)}</div>' if nxt.note and not nxt.done else ""
+    # Every step done: say so, and what the last one saw.
+    line = f"<b>Done.</b> {html.escape(nxt.note)}" if nxt.done else f"<b>Next: {html.escape(nxt.title)}.</b> {html.escape(nxt.how)}"
     return (
         "<style>"
         ".tng-steps { display: flex; flex-wrap: wrap; gap: 2px 6px; font-size: 0.8em; padding: 0 0.75em; }"
@@ -128,7 +132,7 @@ def checklist_html(steps: list[Step]) -> str:
         "</style>"
         f'<div id="tng-checklist" data-next="{nxt.key if not nxt.done else ""}">'
         f'<div class="tng-steps">{"".join(items)}</div>'
-        f'<div class="tng-next"><b>Next: {html.escape(nxt.title)}.</b> {html.escape(nxt.how)}</div>{note}</div>'
+        f'<div class="tng-next">{line}</div>{note}</div>'
     )
 
 
@@ -151,7 +155,12 @@ class ChecklistPanel:
         )
         self.train_btn.on_click(guarded("Train now")(self._train))
         self.steps: list[Step] = []
+        self._shown_arrival: str | None = None
         self.refresh()
+
+    def _arrived(self) -> str | None:
+        nav = self.studio.panels.get("Navigate")
+        return getattr(nav, "last_arrival", None)
 
     def _controller(self) -> str:
         train = self.studio.panels.get("Train")
@@ -159,7 +168,8 @@ class ChecklistPanel:
 
     def refresh(self, select: str | None = None) -> None:
         with self._lock:
-            steps = checklist(self._reader, self._controller())
+            self._shown_arrival = self._arrived()
+            steps = checklist(self._reader, self._controller(), self._shown_arrival)
             self.steps = steps
         content = checklist_html(steps)
         if content != self.view.content:
@@ -170,7 +180,8 @@ class ChecklistPanel:
             self.train_btn.visible = show
 
     def tick(self) -> None:
-        pass  # it changes only with the project: refresh
+        if self._arrived() != self._shown_arrival:  # else it changes only with the project: refresh
+            self.refresh()
 
     def _train(self, event: viser.GuiEvent[viser.GuiButtonHandle]) -> None:
         train = self.studio.panels.get("Train")

@@ -119,6 +119,7 @@ class NavigatePanel:
         self._last_status = ""
         self._last_highlight: tuple[Any, ...] | None = None
         self._announced: NavSession | None = None
+        self.last_arrival: str | None = None  # the last trip that arrived, in words (the checklist ticks its last step by it)
         self._tracks: dict[str, tuple[np.ndarray, np.ndarray]] = {}
         self._models_note = ""
         self._graph_view = None
@@ -493,7 +494,8 @@ class NavigatePanel:
             self._announced = s
             client = self.studio.server.get_clients().get(s.client_id) if s.client_id is not None else None
             if snap.outcome == "arrived":
-                notify(client, "Arrived", f"{s.choice.title}: PA {snap.pa:.1f}% in {snap.total_s:.1f} s", "green", 8)
+                self.last_arrival = f"{s.choice.title}: PA {snap.pa:.1f}% in {snap.total_s:.1f} s"
+                notify(client, "Arrived", self.last_arrival, "green", 8)
             elif not snap.outcome.startswith("stopped by") and not snap.outcome.startswith("stopped: a new goal"):
                 notify(client, "Navigation ended", snap.outcome, "orange", 10)
             self._draw_gallery()
@@ -528,9 +530,8 @@ class NavigatePanel:
         self._last_highlight = key
         view = self._graph_view
         if view is not None:
-            self.diagram.content = (
-                f'<div class="tng-graph" id="tng-nav-graph">{diagram_svg(view, None, height=220, active=active, plan=plan)}</div>'
-            )
+            svg = diagram_svg(view, None, height=220, active=active, plan=plan, svg_id="tng-nav-graph-svg")  # its own ids
+            self.diagram.content = f'<div class="tng-graph" id="tng-nav-graph">{svg}</div>'
         graph = self.studio.panels.get("Graph")
         if graph is not None and hasattr(graph, "set_navigation"):
             graph.set_navigation(active, plan)
