@@ -27,8 +27,11 @@ lint: $(STAMP)
 	$(BIN)/ruff format --check .
 	$(BIN)/lint-imports
 
+# The navigator's tests too: their stand-ins for the models are checked against the protocols the
+# navigator reads them through (tng_studio/navigation/needs.py), as the real models are.
 typecheck: $(STAMP)
 	$(BIN)/mypy
+	$(BIN)/mypy tests/test_navigation.py
 
 # The studio's browser tests drive Debian's Chromium (never `playwright install`, which downloads).
 chromium:

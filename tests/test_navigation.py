@@ -28,6 +28,7 @@ from tng_studio.navigation.episode import LAP_START_LATERAL_M, LAP_START_YAW_DEG
 from tng_studio.navigation.goal_stop import GoalStopSettings, zero_crossing
 from tng_studio.navigation.localiser import Localiser, LocaliserSettings, PlaceIndex
 from tng_studio.navigation.navigator import Navigator
+from tng_studio.navigation.needs import Drives, Encodes, FindsPeople, RecognisesPlaces, Spreads
 from tng_studio.navigation.perception import PerceptionSettings, ViewMotion
 from tng_studio.navigation.planner import GraphEdge, Leg, Plan, PlanError, along, plan
 from tng_studio.navigation.safety import SafetyDriver, SafetySettings, percentage_autonomy
@@ -78,7 +79,7 @@ def test_the_navigator_takes_camera_and_odometry_only() -> None:
     assert fields == {"image", "odometry", "t", "step"}  # no pose, no ground truth
     nav = Navigator.__new__(Navigator)
     with pytest.raises(TypeError, match=r"takes a sim\.sim\.Observation"):
-        nav.step(GroundTruth(Pose2D(0, 0, 0), 0.0, False, 1.0, 0.0))  # type: ignore[arg-type]
+        nav.step(GroundTruth(Pose2D(0, 0, 0), 0.0, False, 1.0, 0.0))  # type: ignore[arg-type]  # what this test passes on purpose
 
 
 def test_a_bad_goal_image_is_refused_saying_what_it_got() -> None:
@@ -261,6 +262,32 @@ def _embedding(seed: int, length: float) -> Callable[[float], np.ndarray]:
     return at
 
 
+class _NoSpread:
+    """A match too weak to say how far the place is."""
+
+    def spread_if(self, min_inliers: int, hfov_deg: float | None = None) -> float | None:
+        return None
+
+
+class _Place:
+    """A stand-in recogniser (:class:`~tng_studio.navigation.needs.RecognisesPlaces`) that never
+    sees its place: each test's stand-in says where it does, by ``screen`` or ``check``."""
+
+    settings: Any = type("Settings", (), {"min_inliers": 15, "features": FeatureSettings()})()
+
+    def screen(self, pooled: Any) -> Decision:
+        return Decision(False, 0, 40, 0, 0.0, "not seen")
+
+    def check(self, image: Any) -> Decision:
+        return self.screen(None)
+
+    def check_features(self, features: Any) -> Decision:
+        return self.screen(None)
+
+    def match(self, features: Any, snapshot: int = 0) -> Spreads:
+        return _NoSpread()
+
+
 class _Scripted:
     """Stand-ins for the learned parts, so a test can say exactly where a crossing is recognised and
     what g says; the navigator, its localiser, the planner and the odometry arithmetic are real.
@@ -286,9 +313,7 @@ class _Scripted:
             def act(self, encoded: Any) -> Command:
                 return Command(0.5, 0.0)
 
-        class Recogniser:
-            settings = type("Settings", (), {"min_inliers": 15})()
-
+        class Recogniser(_Place):
             def __init__(self, at_m: float) -> None:
                 self.at_m = at_m
 
@@ -297,15 +322,15 @@ class _Scripted:
                 fired = vertex == "A" and at >= self.at_m
                 return Decision(fired, 30 if fired else 0, 40, 0, 0.75, "fired" if fired else "not yet")
 
-            def check(self, image: Any) -> Decision:
-                return self.screen(None)
-
-        self.encoder, self.classes = Encoder(), ["A", "B"]
-        self.controllers = {"A": Controller(), "B": Controller()}
+        self.encoder: Encodes = Encoder()
+        self.classes = ["A", "B"]
+        self.controllers: dict[str, Drives] = {"A": Controller(), "B": Controller()}
+        self.people: FindsPeople | None = None
         self.edges = [GraphEdge("A", "B", at_m=8.0, entry_m=0.0, turn=0.0 if alongside else math.pi / 2, approach_m=0.0)]
         self.lengths = {"A": 30.0, "B": 30.0}
-        self.recognisers = {("A", "B"): Recogniser(8.0)}
-        self.goal = Goal("B", 20.0, {"A": 0.0, "B": 1.0}, Recogniser(1e9), np.zeros((1, 1, 3), np.uint8))  # type: ignore[arg-type]
+        self.crossing = Recogniser(8.0)
+        self.recognisers: dict[tuple[str, str], RecognisesPlaces] = {("A", "B"): self.crossing}
+        self.goal = Goal("B", 20.0, {"A": 0.0, "B": 1.0}, Recogniser(1e9), np.zeros((1, 1, 3), np.uint8))
         at = np.arange(0.0, 30.0, 0.1)
         rng = np.random.default_rng(0)
         self.memory = {}
@@ -334,11 +359,14 @@ class _Scripted:
         b = 1.0 if self.where()[0] == "B" else 0.0
         return {"A": 1.0 - b, "B": b}
 
-    def drive(self, nav: Navigator, until: Callable[[Any], bool], steps: int = 400) -> Any:
-        """Step the navigator with exact kinematics until ``until(event)``; returns that event."""
+    def drive(self, nav: Navigator, until: Callable[[Any], bool], steps: int = 400, each: Callable[[Any], None] | None = None) -> Any:
+        """Step the navigator with exact kinematics until ``until(event)``; returns that event
+        (``each`` sees every event, that one included)."""
         o = self.odometry
         for step in range(steps):
             command, event = nav.step(Observation(self.frame(), o, self.t + step * 0.1, step))
+            if each is not None:
+                each(event)
             if until(event):
                 self.t += step * 0.1 + 0.1
                 return event
@@ -362,9 +390,9 @@ def test_every_state_change_is_in_the_transition_table() -> None:
     TRANSITIONS (``_go`` refuses any other): an episode from the start to a crossing, a turn and
     the next leg, with each state seen."""
     models = _Scripted()
-    nav = Navigator(models, models.goal)  # type: ignore[arg-type]
+    nav = Navigator(models, models.goal)
     seen: list[str] = []
-    models.drive(nav, lambda e: seen.append(e.state) or (e.state == "follow" and e.vertex == "B" and e.leg_travelled_m > 2.0))
+    models.drive(nav, lambda e: e.state == "follow" and e.vertex == "B" and e.leg_travelled_m > 2.0, each=lambda e: seen.append(e.state))
     runs = [s for k, s in enumerate(seen) if k == 0 or seen[k - 1] != s]
     assert runs == ["localise", "follow", "turn", "follow"], runs
     assert all(isinstance(nav.state, State) for _ in [0]) and set(TRANSITIONS) == set(State)
@@ -403,7 +431,7 @@ def test_a_turn_ends_where_the_view_looks_like_the_target_trajectory_not_at_the_
     B's recorded frames at the entry, facing north."""
     models = _Compass()
     models.odometry = Odometry(0.0, 0.0, math.radians(-18.0), 0.0, 0.0, 0.0)
-    nav = Navigator(models, models.goal)  # type: ignore[arg-type]
+    nav = Navigator(models, models.goal)
     event = models.drive(nav, lambda e: e.state == "follow" and e.vertex == "B")
     assert math.degrees(models.odometry.theta) == pytest.approx(90.0, abs=7.0), event.message
     assert "the edge: 90" in event.message and "alike" in event.message, event.message
@@ -413,7 +441,7 @@ def test_a_turn_whose_views_all_look_alike_ends_at_the_stored_angle() -> None:
     """The stand-in camera sees B alike from 45° on (a plain wall): no view is clearly more like
     B's, so the turn ends at the edge's stored 90°, after searching the arc past it."""
     models = _Scripted()
-    nav = Navigator(models, models.goal)  # type: ignore[arg-type]
+    nav = Navigator(models, models.goal)
     most = [0.0]
 
     def until(e: Any) -> bool:
@@ -440,10 +468,10 @@ def test_a_robot_sure_of_its_trajectory_but_not_of_the_place_along_it_starts_and
     models.memory["A"] = Memory(f, m.at_m, m.pass_ids, m.images, m.length_m)
     models.looks["A"] = lambda m: plain if (m % 30.0) < 12.0 else look_a(m)
     models.odometry = Odometry(2.0, 0.0, 0.0, 0.0, 0.0, 0.0)
-    strict = Navigator(models, models.goal, NavigatorSettings(trajectory_confidence=1.01))  # type: ignore[arg-type]
+    strict = Navigator(models, models.goal, NavigatorSettings(trajectory_confidence=1.01))
     assert models.drive(strict, lambda e: e.state in ("lost", "follow")).state == "lost"
     models.odometry, models.t = Odometry(2.0, 0.0, 0.0, 0.0, 0.0, 0.0), 0.0
-    nav = Navigator(models, models.goal)  # type: ignore[arg-type]
+    nav = Navigator(models, models.goal)
     event = models.drive(nav, lambda e: e.state in ("lost", "follow"))
     assert event.state == "follow" and event.vertex == "A" and "place along it unsure" in event.message, event.message
     models.drive(nav, lambda e: e.state == "turn")
@@ -455,7 +483,7 @@ def test_the_robot_starts_where_its_camera_says_and_plans_from_there() -> None:
     the 3 m to the crossing, and the crossing is turned at 8 m."""
     models = _Scripted()
     models.odometry = Odometry(5.0, 0.0, 0.0, 0.0, 0.0, 0.0)  # the camera sees A at 5 m; odometry counts from here
-    nav = Navigator(models, models.goal)  # type: ignore[arg-type]
+    nav = Navigator(models, models.goal)
     event = models.drive(nav, lambda e: e.state == "follow")
     assert event.estimate["vertex"] == "A" and abs(event.estimate["at_m"] - 5.0) <= 0.3, event.estimate
     assert event.plan == ("A", "B") and event.leg_expected_m == pytest.approx(3.0, abs=0.3), event.message
@@ -467,7 +495,7 @@ def test_the_belief_corrects_odometry_that_over_counts() -> None:
     """Wheels that slip count 20 % more metres than the robot drives: the leg's progress follows the
     camera, and the crossing is still turned at its place, not 20 % early."""
     models = _Scripted()
-    nav = Navigator(models, models.goal)  # type: ignore[arg-type]
+    nav = Navigator(models, models.goal)
     o = models.odometry
     for step in range(400):
         command, event = nav.step(Observation(models.frame(), o, step * 0.1, step))
@@ -484,8 +512,8 @@ def test_an_approach_a_person_interrupted_goes_on_counting_the_way_the_robot_was
     recognised (counting driven metres, 0.8 m early). Left turned round the corner, it replans."""
     models = _Scripted()
     models.edges = [dataclasses.replace(models.edges[0], approach_m=2.0)]
-    models.recognisers[("A", "B")].at_m = 6.0  # type: ignore[attr-defined]
-    nav = Navigator(models, models.goal)  # type: ignore[arg-type]
+    models.crossing.at_m = 6.0
+    nav = Navigator(models, models.goal)
     models.drive(nav, lambda e: e.state == "approach")
     x0 = models.odometry.x
     nav.take_over()
@@ -499,8 +527,8 @@ def test_an_approach_a_person_interrupted_goes_on_counting_the_way_the_robot_was
 
     models = _Scripted()
     models.edges = [dataclasses.replace(models.edges[0], approach_m=2.0)]
-    models.recognisers[("A", "B")].at_m = 6.0  # type: ignore[attr-defined]
-    nav = Navigator(models, models.goal)  # type: ignore[arg-type]
+    models.crossing.at_m = 6.0
+    nav = Navigator(models, models.goal)
     models.drive(nav, lambda e: e.state == "approach")
     nav.take_over()
     _person_drives(models, nav, [(0.05, 0.0)] * 40 + [(0.0, 9.0)] * 10 + [(0.05, 0.0)] * 30)  # round the corner and on
@@ -516,9 +544,9 @@ def test_the_estimate_alone_never_says_the_robot_has_arrived() -> None:
     it goes on (and replans once clearly past)."""
     models = _Scripted()
     models.odometry = Odometry(0.0, 19.0, math.pi / 2, 0.0, 0.0, 0.0)  # on B at 19 m, facing north
-    nav = Navigator(models, models.goal)  # type: ignore[arg-type]
+    nav = Navigator(models, models.goal)
     states: list[str] = []
-    models.drive(nav, lambda e: states.append(e.state) or models.odometry.y > 22.0)
+    models.drive(nav, lambda e: models.odometry.y > 22.0, each=lambda e: states.append(e.state))
     assert "arrived" not in states and "follow" in states, states[:5]
 
 
@@ -529,15 +557,15 @@ def test_approaching_a_crossing_the_robot_keeps_its_heading_while_the_source_con
     right of it."""
     models = _Scripted()
     models.edges = [dataclasses.replace(models.edges[0], approach_m=2.0)]
-    models.recognisers[("A", "B")].at_m = 6.0  # type: ignore[attr-defined]
+    models.crossing.at_m = 6.0
     outer = models
 
     class CornerController:
         def act(self, encoded: Any) -> Command:
             return Command(0.5, -0.6 if outer.odometry.x > 6.3 else 0.0)
 
-    models.controllers["A"] = CornerController()  # type: ignore[assignment]
-    nav = Navigator(models, models.goal)  # type: ignore[arg-type]
+    models.controllers["A"] = CornerController()
+    nav = Navigator(models, models.goal)
     models.drive(nav, lambda e: e.state == "turn")
     o = models.odometry
     assert o.x == pytest.approx(8.0, abs=0.2) and abs(o.y) < 0.1 and abs(math.degrees(o.theta)) < 5.0, o
@@ -557,8 +585,8 @@ def test_entering_a_trajectory_at_its_own_corner_the_robot_drives_on_straight_un
         def act(self, encoded: Any) -> Command:
             return Command(0.5, -0.6 if outer.where() == ("B", outer.odometry.y) and outer.odometry.y < 1.2 else 0.0)
 
-    models.controllers["B"] = CornerController()  # type: ignore[assignment]
-    nav = Navigator(models, models.goal)  # type: ignore[arg-type]
+    models.controllers["B"] = CornerController()
+    nav = Navigator(models, models.goal)
     event = models.drive(nav, lambda e: e.state == "follow" and e.vertex == "B")
     assert nav.current is not None and nav.current.hold_m == pytest.approx(1.25, abs=0.3), event.message
     heading = models.odometry.theta
@@ -566,12 +594,10 @@ def test_entering_a_trajectory_at_its_own_corner_the_robot_drives_on_straight_un
     assert abs(math.degrees(wrap_angle(models.odometry.theta - heading))) < 5.0, models.odometry
 
 
-class _GoalMatch:
+class _GoalMatch(_Place):
     """A goal recogniser whose match peaks where the goal is (odometry x = ``at``), with a frame
     that drops out now and then, as real matching does; with ``spread`` its goal image also says
     how far the goal still is (PairMatch.spread: about 0.1 a metre, noisy)."""
-
-    settings = type("Settings", (), {"min_inliers": 15, "features": FeatureSettings()})()
 
     def __init__(self, models: _Scripted, at: float, spread: bool) -> None:
         self.models, self.at, self.spread, self.calls = models, at, spread, 0
@@ -632,8 +658,8 @@ def test_the_robot_stops_at_the_goal_by_its_image(replayed: float, spread: bool)
     before it; where they do not, it drives on while the match improves and stops just past it."""
     models = _Scripted()
     match = _GoalMatch(models, at=10.0, spread=spread)
-    models.goal = Goal("A", 10.0, {"A": 1.0, "B": 0.0}, match, np.zeros((1, 1, 3), np.uint8), approach_m=replayed)  # type: ignore[arg-type]
-    nav = Navigator(models, models.goal)  # type: ignore[arg-type]
+    models.goal = Goal("A", 10.0, {"A": 1.0, "B": 0.0}, match, np.zeros((1, 1, 3), np.uint8), approach_m=replayed)
+    nav = Navigator(models, models.goal)
     event = models.drive(nav, lambda e: e.state == "arrived")
     lo, hi = (9.6, 10.3) if spread else (10.0, 10.5)
     assert lo <= models.odometry.x <= hi, (models.odometry.x, event.message)
@@ -654,10 +680,10 @@ def test_a_goal_just_past_a_corner_is_approached_round_it() -> None:
             return 0 if self.calls % 4 == 0 else max(0, round(30 - 8 * abs(self.models.odometry.distance - self.at)))
 
     models = _Scripted()
-    models.controllers = {"A": Cornering(), "B": Cornering()}  # type: ignore[dict-item]
+    models.controllers = {"A": Cornering(), "B": Cornering()}
     at = 9.0 + math.pi / 2 + 0.4
-    models.goal = Goal("A", at, {"A": 1.0, "B": 0.0}, GoalAlong(models, at=at, spread=False), np.zeros((1, 1, 3), np.uint8), approach_m=1.2)  # type: ignore[arg-type]
-    nav = Navigator(models, models.goal)  # type: ignore[arg-type]
+    models.goal = Goal("A", at, {"A": 1.0, "B": 0.0}, GoalAlong(models, at=at, spread=False), np.zeros((1, 1, 3), np.uint8), approach_m=1.2)
+    nav = Navigator(models, models.goal)
     event = models.drive(nav, lambda e: e.state == "arrived")
     assert at <= models.odometry.distance <= at + 0.7, (models.odometry.distance, event.message)  # plain wall: stops past the peak
 
@@ -682,11 +708,11 @@ def test_a_goal_just_before_a_corner_stops_the_robot_once_it_turns_into_the_corn
 
     at = 10.0
     models = _Scripted()
-    models.controllers = {"A": Cornering(), "B": Cornering()}  # type: ignore[dict-item]
+    models.controllers = {"A": Cornering(), "B": Cornering()}
     match = SeenFromItsPlace(models, at=at, spread=False)
     image = np.zeros((1, 1, 3), np.uint8)
-    models.goal = Goal("A", at, {"A": 1.0, "B": 0.0}, match, image, approach_m=0.5, turn_after=math.radians(recorded_turn_deg))  # type: ignore[arg-type]
-    nav = Navigator(models, models.goal)  # type: ignore[arg-type]
+    models.goal = Goal("A", at, {"A": 1.0, "B": 0.0}, match, image, approach_m=0.5, turn_after=math.radians(recorded_turn_deg))
+    nav = Navigator(models, models.goal)
     event = models.drive(nav, lambda e: e.state == "arrived")
     off = math.hypot(models.odometry.x - at, models.odometry.y)
     if recorded_turn_deg > 0:
@@ -701,9 +727,7 @@ def test_a_robot_localised_just_past_its_goal_with_the_goal_in_view_has_arrived(
     from there is a lap of the building). Without the goal in view it plans as before."""
     behind = NavigatorSettings().goal_behind_m
 
-    class InView:
-        settings = type("Settings", (), {"min_inliers": 15, "features": FeatureSettings()})()
-
+    class InView(_Place):
         def __init__(self, seen: bool) -> None:
             self.seen = seen
 
@@ -712,9 +736,9 @@ def test_a_robot_localised_just_past_its_goal_with_the_goal_in_view_has_arrived(
 
     for past, seen, arrived in ((0.3, True, True), (0.3, False, False), (behind + 0.5, True, False)):
         models = _Scripted()
-        models.goal = Goal("A", 20.0, {"A": 1.0, "B": 0.0}, InView(seen), np.zeros((1, 1, 3), np.uint8))  # type: ignore[arg-type]
+        models.goal = Goal("A", 20.0, {"A": 1.0, "B": 0.0}, InView(seen), np.zeros((1, 1, 3), np.uint8))
         models.odometry = Odometry(20.0 + past, 0.0, 0.0, 0.0, 0.0, 0.0)
-        nav = Navigator(models, models.goal)  # type: ignore[arg-type]
+        nav = Navigator(models, models.goal)
         event = models.drive(nav, lambda e: e.state != "localise")
         assert (event.state == "arrived") == arrived, (past, seen, event.state, event.message)
         if arrived:
@@ -729,10 +753,10 @@ def test_a_meeting_recognised_before_its_place_switches_controllers_just_before_
     lead = NavigatorSettings().alongside_lead_m
     models = _Scripted(alongside=True)
     models.edges = [dataclasses.replace(models.edges[0], approach_m=2.0)]
-    models.recognisers[("A", "B")].at_m = 6.0  # type: ignore[attr-defined]
-    nav = Navigator(models, models.goal)  # type: ignore[arg-type]
+    models.crossing.at_m = 6.0
+    nav = Navigator(models, models.goal)
     commands = []
-    event = models.drive(nav, lambda e: commands.append((e.state, e.command[0])) or e.vertex == "B")
+    event = models.drive(nav, lambda e: e.vertex == "B", each=lambda e: commands.append((e.state, e.command[0])))
     assert models.odometry.distance == pytest.approx(8.0 - lead, abs=0.15), (models.odometry.distance, event.message)
     states = [state for state, _ in commands]
     assert "approach" in states
@@ -759,16 +783,14 @@ def test_a_person_who_drives_the_robot_through_the_next_turn_is_followed_by_the_
     their driving onto B. Handed back turned 90 degrees, the robot plans from where the belief
     says it is, on B, without standing still to localise."""
     models = _Scripted()
-    cross = models.recognisers[("A", "B")]
+    cross = models.crossing
 
-    class FacingA:  # the crossing is seen only looking down A: a robot already round it never sees it
-        settings = cross.settings
-
+    class FacingA(_Place):  # the crossing is seen only looking down A: a robot already round it never sees it
         def screen(self, pooled: Any) -> Decision:
             return cross.screen(pooled) if abs(models.odometry.theta) < math.radians(30) else Decision(False, 0, 40, 0, 0.0, "not seen")
 
-    models.recognisers[("A", "B")] = FacingA()  # type: ignore[assignment]
-    nav = Navigator(models, models.goal)  # type: ignore[arg-type]
+    models.recognisers[("A", "B")] = FacingA()
+    nav = Navigator(models, models.goal)
     models.drive(nav, lambda e: e.state == "follow" and models.odometry.distance > 5.0)
     nav.take_over()
     x = models.odometry.x
@@ -787,7 +809,7 @@ def test_a_person_who_only_steers_round_something_hands_back_the_leg_and_localis
     keeps the leg; a localisation a person interrupts starts again once they hand back, from
     frames of a standing robot."""
     models = _Scripted()
-    nav = Navigator(models, models.goal)  # type: ignore[arg-type]
+    nav = Navigator(models, models.goal)
     models.drive(nav, lambda e: e.state == "follow" and models.odometry.distance > 3.0)
     nav.take_over()
     _person_drives(models, nav, [(0.05, 5.0)] * 6 + [(0.05, 0.0)] * 10 + [(0.05, -5.0)] * 6)
@@ -797,19 +819,19 @@ def test_a_person_who_only_steers_round_something_hands_back_the_leg_and_localis
     assert models.odometry.x == pytest.approx(8.0, abs=0.4), event.message
 
     models = _Scripted()
-    nav = Navigator(models, models.goal)  # type: ignore[arg-type]
+    nav = Navigator(models, models.goal)
     nav.take_over()
     _person_drives(models, nav, [(0.05, 0.0)] * 20)
     assert nav.state == "localise" and nav.plan is None and "once the person hands back" in nav.message, nav.message
     nav.hand_back()
     frames: list[str] = []
-    models.drive(nav, lambda e: frames.append(e.state) or e.state == "follow")
+    models.drive(nav, lambda e: e.state == "follow", each=lambda e: frames.append(e.state))
     assert frames.count("localise") == NavigatorSettings().localise_frames - 1
 
 
 def test_a_hand_back_during_a_turn_replans_from_the_belief() -> None:
     models = _Scripted()
-    nav = Navigator(models, models.goal)  # type: ignore[arg-type]
+    nav = Navigator(models, models.goal)
     models.drive(nav, lambda e: e.state == "turn" and models.odometry.theta > math.radians(20))
     nav.take_over()
     nav.hand_back()  # a person took over mid-turn and hands back
@@ -937,7 +959,7 @@ def test_a_stuck_robot_stops_and_asks_for_a_person() -> None:
     odometry counts on): the navigator stops in state stuck with the reason; handed back it
     replans from the belief."""
     models = _Scripted()
-    nav = Navigator(models, models.goal)  # type: ignore[arg-type]
+    nav = Navigator(models, models.goal)
     models.drive(nav, lambda e: e.state == "follow" and models.odometry.distance > 2.0)
     wall = _view(2)
     o = models.odometry
@@ -997,9 +1019,9 @@ def test_a_person_seen_on_fewer_frames_running_than_confirm_frames_does_not_stop
     people head's one-frame mistakes. Under ``confirm_frames`` (3) the robot slows for them and
     never stands to wait."""
     models = _Scripted()
-    nav = Navigator(models, models.goal)  # type: ignore[arg-type]
+    nav = Navigator(models, models.goal)
     models.drive(nav, lambda e: e.state == "follow" and models.odometry.distance > 1.0)
-    models.people = _PeopleHead(1.0, lambda k: k % 5 < run)  # type: ignore[attr-defined]
+    models.people = _PeopleHead(1.0, lambda k: k % 5 < run)
     event = models.drive(nav, lambda e: e.state != "follow" or models.odometry.x > 7.0)
     assert event.state == "follow" and nav.settings.people.confirm_frames > run, (event.state, event.message)
 
@@ -1008,10 +1030,10 @@ def test_a_person_in_the_lane_on_confirm_frames_running_stops_the_robot_until_th
     """A person stands 1 m ahead in the lane: on the third frame running the robot stands
     ("waiting for a person"), and a second after they are gone it follows again."""
     models = _Scripted()
-    nav = Navigator(models, models.goal)  # type: ignore[arg-type]
+    nav = Navigator(models, models.goal)
     models.drive(nav, lambda e: e.state == "follow" and models.odometry.distance > 1.0)
     head = _PeopleHead(1.0, lambda k: k < 40)
-    models.people = head  # type: ignore[attr-defined]
+    models.people = head
     event = models.drive(nav, lambda e: e.state == "wait")
     assert head.calls == nav.settings.people.confirm_frames and event.command == (0.0, 0.0), head.calls
     assert event.message.startswith("waiting for a person 1.0 m ahead"), event.message

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import hashlib
 from dataclasses import dataclass, field
-from typing import Any, Literal, TypeVar
+from typing import TYPE_CHECKING, Any, Literal, TypeVar
 
 import numpy as np
 import torch
@@ -26,6 +26,9 @@ from tng_studio.learning.models import load_classifier
 from tng_studio.learning.recogniser import Confirmation, Features, FeatureSettings, Recogniser, RecogniserError, calibrate, describe
 from tng_studio.navigation.planner import GraphEdge
 from tng_studio.store import ProjectStore
+
+if TYPE_CHECKING:
+    from tng_studio.navigation.needs import RecognisesPlaces
 
 ControllerKind = Literal["regression", "detection"]
 
@@ -84,7 +87,7 @@ class Goal:
     vertex: str
     at_m: float  # metres along the vertex where the goal image was taken (median over passes)
     probabilities: dict[str, float]  # g on the goal image
-    recogniser: Recogniser
+    recogniser: RecognisesPlaces
     image: np.ndarray
     approach_m: float = 0.0  # the recogniser is confirmed this many metres before the place (median over the recording)
     # Each likely trajectory searched for the goal: (passes that show it, passes, best inliers).

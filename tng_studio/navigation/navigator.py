@@ -25,10 +25,11 @@ import numpy as np
 
 from sim.geometry import wrap_angle
 from sim.sim import STOP, Command, Observation
-from tng_studio.learning.recogniser import Confirmation, Decision, Recogniser, describe
-from tng_studio.navigation.bundle import Goal, NavigationModels, wrapped_gap
+from tng_studio.learning.recogniser import Confirmation, Decision, describe
+from tng_studio.navigation.bundle import Goal, wrapped_gap
 from tng_studio.navigation.goal_stop import GoalStop
 from tng_studio.navigation.localiser import Estimate, Localiser
+from tng_studio.navigation.needs import NavigatorModels, RecognisesPlaces
 from tng_studio.navigation.perception import Percept, Perception
 from tng_studio.navigation.planner import GraphEdge, Leg, Plan, PlanError, plan
 from tng_studio.navigation.settings import NavigatorSettings
@@ -51,7 +52,7 @@ class _Leg:
 class Navigator:
     """One trip to one goal (see the module docstring)."""
 
-    def __init__(self, models: NavigationModels, goal: Goal, settings: NavigatorSettings | None = None) -> None:
+    def __init__(self, models: NavigatorModels, goal: Goal, settings: NavigatorSettings | None = None) -> None:
         self.models, self.goal = models, goal
         self.settings = settings or NavigatorSettings()
         s = self.settings
@@ -497,7 +498,7 @@ class Navigator:
 
     # ---- recognisers ----------------------------------------------------------------------------
 
-    def _recogniser(self, leg: Leg) -> Recogniser:
+    def _recogniser(self, leg: Leg) -> RecognisesPlaces:
         if leg.edge is None:
             return self.goal.recogniser
         return self.models.recognisers[(leg.edge.src, leg.edge.dst)]

@@ -19,6 +19,7 @@ from sim.bullet import CameraSpec
 from sim.geometry import wrap_angle
 from sim.sim import Command, Observation, Odometry
 from tng_studio.navigation.localiser import Estimate, Localiser
+from tng_studio.navigation.needs import NavigatorModels
 
 
 @dataclass(frozen=True)
@@ -111,7 +112,7 @@ class ViewMotion:
 
 
 class Perception:
-    def __init__(self, models: Any, localiser: Localiser, settings: PerceptionSettings | None = None) -> None:
+    def __init__(self, models: NavigatorModels, localiser: Localiser, settings: PerceptionSettings | None = None) -> None:
         self.models, self.localiser = models, localiser
         self.settings = settings or PerceptionSettings()
         self.motion = ViewMotion(self.settings)
@@ -138,7 +139,7 @@ class Perception:
         self.localiser.move(advance)
         self.localiser.weigh(pooled, probs, observation.t, turning=in_place)
         stuck = self.motion.update(observation.t, odo.distance, observation.image, self.commanded.v) if observation.image.size else None
-        head = getattr(self.models, "people", None)
+        head = self.models.people
         people = tuple(head.detect(encoded)[0]) if head is not None else ()
         return Percept(observation, encoded, pooled, probs, advance, turned, self.localiser.estimate(), stuck, people)
 
