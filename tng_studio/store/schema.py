@@ -1,7 +1,12 @@
 """The project database's schema: its forward migrations, one per ``PRAGMA user_version``.
 
 A migration only adds (tables, columns, indexes), so a project written by an older TNG Studio
-opens in a newer one with its data kept; ``store.ProjectStore.open`` runs the missing ones.
+opens in a newer one with its data kept; ``Database._migrate`` (``store/database.py``, run by
+``ProjectStore.create`` and ``open``) runs the missing ones.
+
+To change the schema: write ``_migrate_to_N`` below, register it in ``MIGRATIONS``
+(``SCHEMA_VERSION`` follows), add the column to its record in ``store/records.py`` and to the
+repository that reads it, and update ``docs/project-format.md`` (its tables and version notes).
 """
 
 from __future__ import annotations
