@@ -15,9 +15,10 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from sim.bullet import BulletScene, CameraSpec
+from sim.bullet import BulletScene
 from sim.expert import Expert
 from sim.geometry import Polyline
+from sim.robot import CameraSpec
 from sim.sim import Sim, SimConfig
 from sim.world import Pose2D, World, load_world
 

@@ -25,6 +25,7 @@ import pybullet
 import pybullet_data
 
 from sim import textures as tx
+from sim.robot import ROBOT_LENGTH, ROBOT_WIDTH, CameraSpec
 from sim.world import Color, Pedestrian, Pose2D, Prop, Wall, World
 
 HUSKY_WHEELS = ("front_left_wheel", "rear_left_wheel", "front_right_wheel", "rear_right_wheel")
@@ -32,7 +33,6 @@ HUSKY_WHEEL_RADIUS = 0.17775  # m, from husky.urdf
 HUSKY_TRACK = 0.5708  # m, distance between left and right wheel centres
 PEDESTRIAN_SIZE = (0.3, 0.45, 1.7)  # depth, width, height in metres
 SOLVER_ITERATIONS = 10
-ROBOT_LENGTH, ROBOT_WIDTH = 0.99, 0.67  # the Husky's footprint in metres, wheels and bumpers included
 
 
 @dataclass
@@ -69,25 +69,6 @@ class _Mesh:
         for normal, corners in faces:
             world = np.asarray(corners) @ rot.T + center
             self.quad(world, rot @ np.asarray(normal, float), tex)
-
-
-@dataclass(frozen=True)
-class CameraSpec:
-    """The onboard camera: ``width`` x ``height`` pixels, horizontal field of view in degrees,
-    mounted ``forward`` metres ahead of the robot's centre at ``height_m`` above the floor."""
-
-    width: int = 160
-    height: int = 120
-    hfov_deg: float = 70.58
-    height_m: float = 0.5
-    forward: float = 0.42
-    pitch_deg: float = 0.0
-    near: float = 0.05
-    far: float = 60.0
-
-    @property
-    def vfov_deg(self) -> float:
-        return math.degrees(2 * math.atan(math.tan(math.radians(self.hfov_deg) / 2) * self.height / self.width))
 
 
 @contextlib.contextmanager

@@ -14,7 +14,7 @@ import numpy as np
 
 from sim.errors import SimError
 from sim.geometry import Polyline, wrap_angle
-from sim.sim import Command
+from sim.robot import Command
 from sim.world import Pose2D, Route
 
 

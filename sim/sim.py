@@ -15,47 +15,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from sim.bullet import HUSKY_WHEEL_RADIUS, PEDESTRIAN_SIZE, ROBOT_LENGTH, ROBOT_WIDTH, BulletScene, CameraSpec
+from sim.bullet import HUSKY_WHEEL_RADIUS, PEDESTRIAN_SIZE, BulletScene
 from sim.errors import SimError
 from sim.geometry import Polyline, rectangle_corners, rectangles_clearance, wrap_angle
+from sim.robot import ROBOT_FOOTPRINT, STOP, CameraSpec, Command, Observation, Odometry
 from sim.world import Pose2D, World
 
-ROBOT_FOOTPRINT = (ROBOT_LENGTH, ROBOT_WIDTH)
-
-
-@dataclass(frozen=True)
-class Command:
-    """A motion command: forward speed ``v`` in m/s and turn rate ``w`` in rad/s (left positive)."""
-
-    v: float = 0.0
-    w: float = 0.0
-
-
-STOP = Command(0.0, 0.0)
 PEDESTRIAN_HIDDEN_Z = -50.0  # where render(people=False) puts the pedestrians for one image: under the floor, out of view
 _NO_IMAGE = np.zeros((0, 0, 3), np.uint8)
-
-
-@dataclass(frozen=True)
-class Odometry:
-    """Wheel odometry integrated from the wheel encoders, in the frame the robot had at reset."""
-
-    x: float
-    y: float
-    theta: float
-    distance: float  # metres travelled (path length)
-    v: float  # m/s, over the last control period
-    w: float  # rad/s
-
-
-@dataclass(frozen=True)
-class Observation:
-    """What the robot senses after a step."""
-
-    image: np.ndarray  # (height, width, 3) uint8 RGB
-    odometry: Odometry
-    t: float  # seconds since reset
-    step: int
 
 
 @dataclass(frozen=True)

@@ -17,10 +17,11 @@ import numpy as np
 import pytest
 import torch
 
-from sim.sim import STOP, Sim
+from sim.robot import STOP
+from sim.sim import Sim
 from sim.world import load_world
 from tng_studio.jobs import JobContext
-from tng_studio.learning.controllers import drive_lap
+from tng_studio.learning.closed_loop import drive_lap
 from tng_studio.learning.dagger import DaggerSettings, collect
 from tng_studio.learning.detection import (
     DetectionConfig,

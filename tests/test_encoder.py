@@ -17,7 +17,8 @@ import pytest
 import torch
 from skimage import data
 
-from sim.sim import Command, Sim
+from sim.robot import Command
+from sim.sim import Sim
 from sim.world import World
 from tng_studio.errors import TngError
 from tng_studio.learning.encoder import (

@@ -6,7 +6,8 @@ from pathlib import Path
 
 import numpy as np
 
-from sim.sim import STOP, Command, Sim
+from sim.robot import STOP, Command
+from sim.sim import Sim
 from sim.world import World
 from tng_studio.learning.encoder import load_encoder
 from tng_studio.learning.features import cache_features, regression_data

@@ -19,7 +19,8 @@ import numpy as np
 import pytest
 
 from sim.geometry import Polyline, wrap_angle
-from sim.sim import Command, GroundTruth, Observation, Odometry, Sim, SimConfig
+from sim.robot import Command, Observation, Odometry
+from sim.sim import GroundTruth, Sim, SimConfig
 from sim.world import Pose2D, World
 from tng_studio.learning.people import Person
 from tng_studio.learning.recogniser import Decision, FeatureSettings
@@ -78,7 +79,7 @@ def test_the_navigator_takes_camera_and_odometry_only() -> None:
     fields = set(inspect.signature(Observation).parameters)
     assert fields == {"image", "odometry", "t", "step"}  # no pose, no ground truth
     nav = Navigator.__new__(Navigator)
-    with pytest.raises(TypeError, match=r"takes a sim\.sim\.Observation"):
+    with pytest.raises(TypeError, match=r"takes a sim\.robot\.Observation"):
         nav.step(GroundTruth(Pose2D(0, 0, 0), 0.0, False, 1.0, 0.0))  # type: ignore[arg-type]  # what this test passes on purpose
 
 

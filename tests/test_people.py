@@ -12,8 +12,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sim.bullet import CameraSpec
 from sim.geometry import Polyline
+from sim.robot import CameraSpec
 from sim.sim import Sim, SimConfig
 from sim.world import Pedestrian, Pose2D, load_world
 from tng_studio.jobs import JobContext

@@ -12,10 +12,10 @@ import sys
 import numpy as np
 import pytest
 
-from sim.bullet import CameraSpec
 from sim.expert import Expert, HumanNoise
 from sim.geometry import Polyline
-from sim.sim import Command, Observation, Sim, SimConfig
+from sim.robot import CameraSpec, Command, Observation
+from sim.sim import Sim, SimConfig
 from sim.variations import apply_variation
 from sim.world import Pose2D, World, parse_world
 

@@ -16,9 +16,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sim.bullet import CameraSpec
 from sim.expert import Expert, ExpertConfig, HumanNoise
-from sim.sim import Command, Sim, SimConfig
+from sim.robot import CameraSpec, Command
+from sim.sim import Sim, SimConfig
 from sim.world import World
 from tng_studio.benchmarks.progress import nose_on_bench
 from tng_studio.learning.dagger import DaggerSettings, dagger_episode

@@ -20,7 +20,7 @@ import pytest
 from studio_page import ARTIFACTS, StudioPage, open_page, running_studio, wait_for
 
 from sim.geometry import Polyline
-from sim.sim import STOP, Command
+from sim.robot import STOP, Command
 from sim.world import Pose2D
 from tng_studio.errors import UsageError
 from tng_studio.studio import Studio

@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 from studio_page import StudioPage, open_page, running_studio, wait_for
 
-from sim.sim import STOP, Command
+from sim.robot import STOP, Command
 from sim.world import Pose2D
 from tng_studio.studio import Studio
 from tng_studio.teach import TeachingService
@@ -66,7 +66,7 @@ def test_holding_forward_drives_and_releasing_stops_it(ui: StudioPage, studio: S
 def test_a_lost_release_stops_the_robot_within_the_button_watchdog(studio: Studio) -> None:
     """A held button renews its command every 0.1 s; if the release never arrives, the server's
     watchdog stops the robot BUTTON_HOLD_S (0.3 s) after the last renewal, on the server's clock."""
-    from sim.sim import Command
+    from sim.robot import Command
     from tng_studio.studio.teach_panel import BUTTON_HOLD_S
 
     studio.loop.drive(Command(0.3, 0.0), BUTTON_HOLD_S, "test: a button whose release is lost")

@@ -18,7 +18,8 @@ from pathlib import Path
 import cv2
 import pytest
 
-from sim.sim import Command, Sim, SimConfig
+from sim.robot import Command
+from sim.sim import Sim, SimConfig
 from sim.world import World
 from tng_studio.store import ProjectStore
 from tng_studio.teach import KEEP_MOVE_M, KEEP_TURN, TeachError, TeachingService, route_meetings

@@ -334,7 +334,8 @@ def _drive(args: argparse.Namespace) -> int:
     from sim.sim import Sim, SimConfig
     from sim.variations import apply_variation
     from sim.world import load_world
-    from tng_studio.learning.controllers import drive_lap, load_controller
+    from tng_studio.learning.closed_loop import drive_lap
+    from tng_studio.learning.controllers import load_controller
     from tng_studio.learning.encoder import load_encoder
     from tng_studio.projects import open_project
 

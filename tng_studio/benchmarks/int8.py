@@ -115,8 +115,9 @@ def levers() -> dict[str, Any]:
     from onnxruntime.quantization import QuantFormat, QuantType, quantize_static
     from onnxruntime.quantization.shape_inference import quant_pre_process
 
-    from sim.bullet import BulletScene, CameraSpec
+    from sim.bullet import BulletScene
     from sim.geometry import Polyline
+    from sim.robot import CameraSpec
     from sim.variations import apply_variation
     from sim.world import load_world
     from tng_studio.learning import encoder_int8

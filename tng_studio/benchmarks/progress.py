@@ -18,9 +18,9 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from sim.bullet import ROBOT_LENGTH
 from sim.expert import Expert, HumanNoise
 from sim.geometry import Polyline, wrap_angle
+from sim.robot import ROBOT_LENGTH
 from sim.sim import Sim, SimConfig
 from sim.world import Pose2D, World, bundled_worlds, load_world
 from tng_studio.teach import STUCK_WINDOW_S, ProgressWatch

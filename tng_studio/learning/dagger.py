@@ -20,7 +20,8 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 from sim.expert import Expert
-from sim.sim import Command, Sim
+from sim.robot import Command
+from sim.sim import Sim
 from sim.world import Route, load_world
 from tng_studio.jobs import JobContext
 from tng_studio.learning.controllers import load_controller

@@ -189,8 +189,9 @@ def calibration_images(width: int = 160, height: int = 120) -> np.ndarray:
     built-in worlds, plain and under the lighting and furniture variations the experiments use
     (184 images at the default size). Rendered, so nothing is downloaded and every machine gets
     the same set."""
-    from sim.bullet import BulletScene, CameraSpec
+    from sim.bullet import BulletScene
     from sim.geometry import Polyline
+    from sim.robot import CameraSpec
     from sim.variations import apply_variation
     from sim.world import load_world
 

@@ -26,7 +26,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from sim.bullet import CameraSpec
+from sim.robot import CameraSpec
 from sim.sim import Sim, SimConfig
 from sim.world import Pedestrian, Pose2D, World, load_world
 from tng_studio.learning.encoder import EncoderOutput, feature_shapes

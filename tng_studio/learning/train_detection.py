@@ -230,7 +230,7 @@ def drive_one_lap(store: ProjectStore, model_id: int, backend: Literal["auto", "
     intervention (``controllers.drive_lap``); print the result; 0 if the lap was completed."""
     from sim.sim import Sim
     from sim.world import load_world
-    from tng_studio.learning.controllers import drive_lap
+    from tng_studio.learning.closed_loop import drive_lap
     from tng_studio.learning.detection import load_detection
     from tng_studio.learning.encoder import load_encoder
 

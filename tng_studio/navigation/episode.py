@@ -1,6 +1,6 @@
 """One navigation episode in the simulator: start pose, goal image, navigator and safety driver.
 
-The navigator sees only :class:`sim.sim.Observation` (image, odometry); the safety driver and the
+The navigator sees only :class:`sim.robot.Observation` (image, odometry); the safety driver and the
 scoring see ground truth. An episode succeeds when the navigator says it has arrived within
 ``success_m`` of the pose the goal image was rendered at, before the time limit.
 """

@@ -11,7 +11,7 @@ the settings, each with its reason: :mod:`~tng_studio.navigation.settings`.
 While a person drives (:meth:`Navigator.take_over`) perception goes on, the localiser follows
 their driving, and no decision but acting on a recognised place is made; at the hand-back the
 robot goes on with its leg if they left it heading as they found it, else it replans from the
-belief. The inputs are the camera image and wheel odometry (:class:`sim.sim.Observation`);
+belief. The inputs are the camera image and wheel odometry (:class:`sim.robot.Observation`);
 ground truth never reaches the navigator.
 """
 
@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from sim.geometry import wrap_angle
-from sim.sim import STOP, Command, Observation
+from sim.robot import STOP, Command, Observation
 from tng_studio.learning.recogniser import Confirmation, Decision, describe
 from tng_studio.navigation.bundle import Goal, wrapped_gap
 from tng_studio.navigation.goal_stop import GoalStop
@@ -99,7 +99,7 @@ class Navigator:
     def step(self, observation: Observation) -> tuple[Command, NavEvent]:
         """Decide the next command from the camera image and wheel odometry."""
         if not isinstance(observation, Observation):
-            raise TypeError(f"Navigator.step takes a sim.sim.Observation (camera image and odometry), got {type(observation).__name__}")
+            raise TypeError(f"Navigator.step takes a sim.robot.Observation (camera image and odometry), got {type(observation).__name__}")
         p = self.perception.perceive(observation)
         self._last = p
         if self.state == State.APPROACH:

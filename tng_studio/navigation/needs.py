@@ -13,7 +13,7 @@ from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
-from sim.sim import Command
+from sim.robot import Command
 
 if TYPE_CHECKING:
     from tng_studio.learning.people import Person

@@ -15,9 +15,8 @@ from typing import Any
 import cv2
 import numpy as np
 
-from sim.bullet import CameraSpec
 from sim.geometry import wrap_angle
-from sim.sim import Command, Observation, Odometry
+from sim.robot import CameraSpec, Command, Observation, Odometry
 from tng_studio.navigation.localiser import Estimate, Localiser
 from tng_studio.navigation.needs import NavigatorModels
 

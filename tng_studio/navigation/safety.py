@@ -20,7 +20,8 @@ import numpy as np
 
 from sim.expert import Expert
 from sim.geometry import Polyline, wrap_angle
-from sim.sim import Command, GroundTruth
+from sim.robot import Command
+from sim.sim import GroundTruth
 from sim.world import Pose2D, Route, World
 from tng_studio.navigation.planner import GraphEdge, Plan, PlanError, plan
 from tng_studio.teach import route_meetings

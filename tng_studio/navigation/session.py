@@ -13,7 +13,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from sim.sim import STOP, Command, Observation
+from sim.robot import STOP, Command, Observation
 from tng_studio.navigation.navigator import Navigator
 from tng_studio.navigation.states import NavEvent, State
 

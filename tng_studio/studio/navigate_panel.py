@@ -31,7 +31,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import viser
 
-from sim.bullet import CameraSpec
+from sim.robot import CameraSpec
 from tng_studio.errors import TngError, UsageError
 from tng_studio.store import Frame, ProjectStore
 from tng_studio.studio.callbacks import NoteColor, guarded, notify

@@ -10,7 +10,7 @@ import time
 from dataclasses import dataclass
 from typing import Any
 
-from sim.sim import Command, Observation
+from sim.robot import Command, Observation
 from tng_studio.studio.goal_cards import GoalChoice
 
 log = logging.getLogger(__name__)

@@ -17,7 +17,7 @@ import trimesh
 import viser
 import viser.transforms as vtf
 
-from sim.bullet import ROBOT_LENGTH, ROBOT_WIDTH, CameraSpec
+from sim.robot import ROBOT_LENGTH, ROBOT_WIDTH, CameraSpec
 from sim.world import Color, Pose2D, World
 
 # Walls are drawn cut away at this height (metres) so the routes stay visible from above; the

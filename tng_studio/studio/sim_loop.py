@@ -11,7 +11,7 @@ Everything else reaches the simulator, the teaching service or the store through
 browser sends no key-up and no button-release for a held key). UI callbacks never step or render.
 
 An **autopilot** (:meth:`SimLoop.set_autopilot`, e.g. the navigator) is called on this thread once
-per control step with the latest :class:`~sim.sim.Observation` and drives instead of the operator.
+per control step with the latest :class:`~sim.robot.Observation` and drives instead of the operator.
 An operator command while it is installed (:meth:`drive`, or :meth:`stop_driving` with ``by``)
 **takes over**: from then on the operator's command is applied and the autopilot is told
 ``human=True`` (it keeps perceiving, as the navigator does under a safety driver) until
@@ -32,7 +32,8 @@ from typing import Any, TypeVar
 
 import numpy as np
 
-from sim.sim import STOP, Command, Observation, Sim, SimConfig
+from sim.robot import STOP, Command, Observation
+from sim.sim import Sim, SimConfig
 from sim.world import Pose2D, World
 from tng_studio.store import ProjectStore
 from tng_studio.teach import TeachingService

@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING, Any, cast
 import viser
 
 from sim.geometry import Polyline
-from sim.sim import Command
+from sim.robot import Command
 from sim.world import Pose2D
 from tng_studio.errors import UsageError
 from tng_studio.store import TRAJECTORY_NAME_RE, Edge, ProjectStore, Snapshot

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 from sim.expert import Expert
 from sim.geometry import wrap_angle
-from sim.sim import Command, Odometry
+from sim.robot import Command, Odometry
 from sim.world import Pose2D
 from tng_studio.store import Pass
 from tng_studio.teach.service import TeachingService

@@ -15,7 +15,8 @@ from collections import deque
 from dataclasses import dataclass
 
 from sim.geometry import wrap_angle
-from sim.sim import Command, Observation, Sim
+from sim.robot import Command, Observation
+from sim.sim import Sim
 from tng_studio.errors import StoreError, TngError
 from tng_studio.store import Driver, Frame, MarkChange, Pass, ProjectStore, Snapshot, SnapshotKind
 

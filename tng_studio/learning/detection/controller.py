@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from sim.sim import STOP, Command
+from sim.robot import STOP, Command
 from tng_studio.learning.detection.config import FORMAT_VERSION, KIND, DetectionConfig, config_from
 from tng_studio.learning.detection.model import Detector
 from tng_studio.learning.encoder import EncoderOutput

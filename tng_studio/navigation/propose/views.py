@@ -10,8 +10,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sim.bullet import CameraSpec
 from sim.geometry import wrap_angle
+from sim.robot import CameraSpec
 from tng_studio.learning.recogniser import Features, FeatureSettings, Recogniser, RecogniserSettings, describe
 from tng_studio.navigation.propose.samples import Samples
 from tng_studio.store import ProjectStore
