@@ -125,7 +125,10 @@ def test_click_a_frame_of_l1_and_the_robot_gets_there_with_a_take_over(ui: Studi
     # diagrams, g's probabilities and the camera (with the take-over banner) can be looked at.
     page.locator("#tng-pa", has_text="PA").wait_for()
     page.locator("#tng-nav-graph g.vertex.active[data-name='L1']").wait_for()
-    assert page.locator("#tng-graph-svg g.vertex.active[data-name='L1']").count() == 1  # the Graph tab's diagram too
+    ui.tab("Graph")  # the Graph tab's diagram too (a tab's controls are drawn while it is shown)
+    page.locator("#tng-graph-svg g.vertex.active[data-name='L1']").wait_for()
+    ui.tab("Navigate")
+    ui.button("Hand back to the navigator").wait_for()
     assert page.locator(".tng-prob[data-name='L1']").count() == 1
     ui.camera().scroll_into_view_if_needed()
     assert ui.camera_pixels().std() > 12, "the camera image is blank"
