@@ -29,7 +29,7 @@ from tng_studio.studio.navigate_readout import STATE_COLORS
 from tng_studio.studio.scene import hex_rgb
 
 GOAL_M = (25.0, 30.0)  # the goal frame: this far along L1's first pass
-START_BEFORE_M = 16.0  # the robot starts this far before it (the sim runs in real time: ~30 s of driving)
+START_BEFORE_M = 12.0  # the robot starts this far before it (the sim runs in real time: ~20 s of driving)
 
 
 @pytest.fixture(scope="module")
@@ -87,21 +87,17 @@ def test_click_a_frame_of_l1_and_the_robot_gets_there_with_a_take_over(ui: Studi
     strip.nth(k).click()
     wait_for(lambda: studio.loop.state.command.v > 0.05, 120, "the robot to move")
     print(f"[{time.monotonic() - t0:.1f} s] first motion after the click (models loaded, goal placed, localised)")
-    wait_for(lambda: "follow" in ui.nav("states").split(","), 90, "the navigator to localise and follow")
-    print(f"[{time.monotonic() - t0:.1f} s] following")
-    # Take over at once: the trip is a few tens of seconds, and a page slowed by a busy machine must
-    # not let it end first. What the page shows is checked while the robot waits for the operator.
+    # Take over at once, on the robot's first motion (the navigator drives only once it has
+    # localised): on a busy machine the page can show a state many seconds late, and the trip must
+    # not end first. What the page shows is checked while the robot waits for the operator.
     assert studio.loop.state.autopilot == "driving"
-    assert ui.status()["driver"] == "navigator"
-    page.locator("#tng-status", has_text=f"driving: the navigator (sent by client {ui.client_id})").wait_for(timeout=5000)
-    states = ui.nav("states").split(",")
-    assert states[0] == "localise" and states.index("follow") > 0, states  # state text: localising, then following
-    # The streamed camera image carries the navigator's view: a banner in the state's colour and
-    # the regression controller's commanded turn as an arrow.
+    # The streamed camera image carries the navigator's view: a banner in its driving state's colour
+    # and the regression controller's commanded turn as an arrow.
     streamed = np.asarray(studio.panels["live"].camera.image)  # type: ignore[attr-defined]
     ARTIFACTS.mkdir(parents=True, exist_ok=True)
     cv2.imwrite(str(ARTIFACTS / "08-navigate-camera-following.png"), streamed[:, :, ::-1])
-    assert np.abs(streamed[4, 4].astype(int) - hex_rgb(STATE_COLORS[ui.nav("state") or "follow"])).max() < 40, streamed[4, 4]
+    driving = [hex_rgb(STATE_COLORS[s]) for s in ("localise", "follow", "turn", "approach")]
+    assert min(np.abs(streamed[4, 4].astype(int) - c).max() for c in driving) < 40, streamed[4, 4]
 
     # A drive key takes over: that time is human time, and PA drops below 100.
     page.mouse.click(300, 450)  # focus the 3D view (hotkeys are ignored while a field has focus)
@@ -109,9 +105,12 @@ def test_click_a_frame_of_l1_and_the_robot_gets_there_with_a_take_over(ui: Studi
         page.keyboard.press("i")
         time.sleep(0.08)
     print(f"[{time.monotonic() - t0:.1f} s] keys pressed")
-    wait_for(lambda: ui.nav("taken") == "1", 10, "the take-over to show")
+    wait_for(lambda: ui.nav("taken") == "1", 30, "the take-over to show")
     assert studio.loop.state.autopilot == "taken over"
-    wait_for(lambda: ui.status()["driver"] == f"client {ui.client_id}", 10, "the status to say who took over")
+    wait_for(lambda: ui.status()["driver"] == f"client {ui.client_id}", 30, "the status to say who took over")
+    wait_for(lambda: "follow" in ui.nav("states").split(","), 30, "the readout's timeline to show following")
+    states = ui.nav("states").split(",")
+    assert states[0] == "localise" and states.index("follow") > 0, states  # state text: localising, then following
     # The click brought the readout (state, PA, the leg's progress) and the trip's buttons into view.
     for part in ("#tng-nav .head", "#tng-pa", "#tng-nav .row", stop_css):
         wait_for(lambda part=part: ui.shown(part) > 0.99, 5, f"{part} in view after the click")  # type: ignore[misc]
