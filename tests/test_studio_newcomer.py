@@ -280,6 +280,16 @@ def test_a_newcomer_teaches_two_crossing_trajectories_trains_and_the_robot_reach
         wait_for(lambda part=part: ui.shown(part) > 0.99, 5, f"{part} of the readout in view")  # type: ignore[misc]
     assert ui.shown(stop_css) > 0.9 and abs(_box(stop)["y"] - _box(tab)["y"] - offset) < 1.5  # (at the edge, to a pixel)
     assert page.locator("#tng-nav-goal").get_attribute("data-vertex") == "North"
+    # The Navigate tab's diagram draws its arrows with markers of its own: a marker is found by id
+    # across the page, and one in the hidden Graph tab is not drawn.
+    own = page.evaluate(
+        """() => [...document.querySelectorAll('#tng-nav-graph path.edge')].map(p => {
+            const id = (p.getAttribute('marker-end') || '').slice(5, -1);
+            const m = document.getElementById(id);  // what url(#id) resolves to: the page's first
+            return m !== null && m.closest('#tng-nav-graph') !== null;
+        })"""
+    )
+    assert own and all(own), own
     ui.tour("newcomer-06-navigating")
     lap("following")
     wait_for(lambda: ui.nav("state") in ("arrived", "stopped"), 90, "the robot to arrive", every=0.25)
