@@ -54,7 +54,7 @@ def test_adding_an_edge_with_a_camera_snapshot_and_removing_it(ui: StudioPage, s
     ui.notification("Edge added")
     snaps = studio.loop.call(lambda s: s.store.snapshots(kind="intersection", edge=("T1", "T5")))
     assert len(snaps) == 1 and len(snaps[0].images) == 1
-    ui.page.locator("#tng-graph-svg path.edge[data-src='T1'][data-dst='T5'][data-snapshots='1']").wait_for()
+    ui.page.locator("#tng-graph-svg path.edge[data-src='T1'][data-dst='T5'][data-snapshots='1']").wait_for(state="attached")
     ui.page.locator("#tng-edge-info img").first.wait_for()
     ui.screenshot("05-graph-edge-added")
     ui.click("Remove edge…")
@@ -78,7 +78,7 @@ def test_an_edge_with_a_picked_frame_and_an_edge_without_snapshots(ui: StudioPag
     frame_10 = studio.loop.call(lambda s: s.store.frames(s.store.passes("T5")[0].id))[10]
     snaps = studio.loop.call(lambda s: s.store.snapshots(kind="intersection", edge=("T5", "T1")))
     assert len(snaps) == 1 and [i.frame_id for i in snaps[0].images] == [frame_10.id]
-    ui.page.locator("#tng-graph-svg path.edge[data-src='T5'][data-dst='T1'][data-snapshots='1']").wait_for()
+    ui.page.locator("#tng-graph-svg path.edge[data-src='T5'][data-dst='T1'][data-snapshots='1']").wait_for(state="attached")
     # On the 3D map each vertex is a sphere on its route: a click on T5's selects it here.
     view = studio.panels["Graph"].view  # type: ignore[attr-defined]
     t5 = view.marker(next(v for v in view.vertices if v.name == "T5"))
@@ -92,7 +92,7 @@ def test_an_edge_with_a_picked_frame_and_an_edge_without_snapshots(ui: StudioPag
     ui.choose("To", "T5")
     ui.click("Add edge")  # no snapshot yet: drawn dashed, and the validation says so
     ui.notification("Edge added")
-    ui.page.locator("#tng-graph-svg path.edge[data-src='T1'][data-dst='T5'][data-snapshots='0']").wait_for()
+    ui.page.locator("#tng-graph-svg path.edge[data-src='T1'][data-dst='T5'][data-snapshots='0']").wait_for(state="attached")
     ui.page.locator("#tng-warnings", has_text="edge T1 -> T5 has no intersection snapshot").wait_for()
     for label in ("T1 → T5", "T5 → T1"):
         ui.choose("Edge", label)
@@ -163,18 +163,21 @@ def test_train_a_trajectory_and_what_navigation_needs_queue_the_right_jobs(ui: S
     cancel_after(last)
 
     # T1's regression controller is up to date (the 100% test trained it). The classifier waits for
-    # 'empty' to be recorded (and says so), and there are no edges for recognisers.
+    # 'empty' to be recorded (and says so), and there are no edges for recognisers. The passes were
+    # recorded in the simulator, so the people head is queued, last.
     last = max(j.id for j in studio.loop.call(lambda s: s.store.jobs()))
     plan = ui.page.locator("#tng-plan", has_text="up to date: regression T1")
     plan.filter(has_text="to train, in this order: regression T5").wait_for()  # the plan after the cancel
     ui.click_until("Train what navigation needs", lambda: bool(queued_after(last)), "a job queued by the plan")
     text = ui.notification("queued, in this order")
-    assert queued_after(last) == [("regression", "T5")], text
+    assert queued_after(last) == [("regression", "T5"), ("people", "")], text
     assert "empty has no complete pass" in text
     ui.page.locator(f"#tng-jobs tr[data-job='{last + 1}']").wait_for()  # the new job is listed
     ui.click("Cancel all jobs")
     ui.notification("cancelled")
-    wait_for(lambda: studio.runner.status(last + 1).status == "cancelled", 30, "the job to be cancelled", every=0.2)
+    wait_for(
+        lambda: all(studio.runner.status(j).status == "cancelled" for j in (last + 1, last + 2)), 30, "the jobs to be cancelled", every=0.2
+    )
     ui.choose("Controller kind", "detection")  # detection only when asked
     ui.page.locator("#tng-plan", has_text="detection T1, detection T5").wait_for()
     ui.choose("Controller kind", "regression")

@@ -2,8 +2,10 @@
 known places, and its job (``tng-studio train --kind people``).
 
 Views are taken from the recorded frames' ground-truth poses (kept for metrics and simulator
-augmentation, never a model input): one, two or no people are placed at random places in view,
-clear of walls and furniture, and the simulator renders the picture. A person's box is where the
+augmentation, never a model input), half of them moved off the lane and turned towards the walls
+as navigation turns and strays (:data:`OFF_LANE_SHARE`), and each is also trained on mirrored
+(:func:`mirrored`): one, two or no people are placed at random places in view, clear of walls and
+furniture, and the simulator renders the picture. A person's box is where the
 picture changes when that person alone is added (so a person hidden behind a wall or a door frame
 has no box, and a person cut by the image's edge has the visible part); their distance is the
 simulator's. The people used wear other clothes than the pedestrians the experiments' variations put
@@ -24,7 +26,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from sim.bullet import CameraSpec
+from sim.robot import CameraSpec
 from sim.sim import Sim, SimConfig
 from sim.world import Pedestrian, Pose2D, World, load_world
 from tng_studio.learning.encoder import EncoderOutput, feature_shapes
@@ -41,6 +43,12 @@ BEARING_MARGIN_DEG = 4.0  # ...within the field of view and this much beyond (a 
 CHANGED_LEVEL = 10  # grey levels: a pixel the person changes
 MIN_PIXELS = 25  # a person who changes fewer pixels than this is not in view
 ONE, TWO = 0.5, 0.2  # shares of views with one and with two people (the rest have none)
+# The head sees what navigation sees, not only what was taught: turning in place the camera sweeps
+# across walls, and a robot off its lane or at a corner faces them close up. This share of the views
+# is taken from a recorded pose moved sideways by up to OFF_LANE_M, turned by up to OFF_LANE_DEG and
+# moved on by up to OFF_LANE_AHEAD_M, wherever the robot fits there (else the recorded pose).
+OFF_LANE_SHARE = 0.5
+OFF_LANE_M, OFF_LANE_DEG, OFF_LANE_AHEAD_M = 0.8, 100.0, 1.0
 
 
 @dataclass(frozen=True)
@@ -58,14 +66,35 @@ def _with_bodies(world: World) -> World:
     return dataclasses.replace(world, pedestrians=extra)
 
 
-def render_people_views(world: World, poses: list[Pose2D], seed: int, progress: Callable[[float], None] | None = None) -> PeopleViews:
-    """One labelled view from each pose (a robot's pose: the camera is mounted ahead of it)."""
+def _off_lane(sim: Sim, pose: Pose2D, rng: np.random.Generator) -> Pose2D:
+    """``pose`` moved sideways, turned and moved on at random (:data:`OFF_LANE_SHARE`), where the
+    robot fits; the recorded pose when five tries do not fit."""
+    for _ in range(5):
+        side, ahead = rng.uniform(-OFF_LANE_M, OFF_LANE_M), rng.uniform(0.0, OFF_LANE_AHEAD_M)
+        c, s = math.cos(pose.theta), math.sin(pose.theta)
+        turn = math.radians(rng.uniform(-OFF_LANE_DEG, OFF_LANE_DEG))
+        moved = Pose2D(pose.x + ahead * c - side * s, pose.y + ahead * s + side * c, pose.theta + turn)
+        if sim.clearance(moved) > 0.02:
+            return moved
+    return pose
+
+
+def render_people_views(
+    world: World,
+    poses: list[Pose2D],
+    seed: int,
+    progress: Callable[[float], None] | None = None,
+    off_lane_share: float = OFF_LANE_SHARE,
+) -> PeopleViews:
+    """One labelled view from each pose (a robot's pose: the camera is mounted ahead of it), or
+    from near it for ``off_lane_share`` of them (:func:`_off_lane`)."""
     rng = np.random.default_rng(seed)
     cam = CameraSpec()
     half = math.radians(cam.hfov_deg / 2 + BEARING_MARGIN_DEG)
     images, labels = [], []
     with Sim(_with_bodies(world), SimConfig()) as sim:
-        for k, pose in enumerate(poses):
+        for k, recorded in enumerate(poses):
+            pose = _off_lane(sim, recorded, rng) if rng.random() < off_lane_share else recorded
             camera = (pose.x + cam.forward * math.cos(pose.theta), pose.y + cam.forward * math.sin(pose.theta))
             u = rng.random()
             count = 1 if u < ONE else 2 if u < ONE + TWO else 0
@@ -160,7 +189,7 @@ def train_people(
             opt.zero_grad()
             value.backward()
             opt.step()
-            total += float(value) * len(idx)
+            total += float(value.detach()) * len(idx)
         history.append(total / len(y))
         if progress:
             progress((epoch + 1) / config.epochs, epoch + 1, history[-1])
@@ -169,22 +198,27 @@ def train_people(
 
 
 Label = tuple[float, float, float, float, float]  # box x0, y0, x1, y1 (pixels) and distance (m)
+# The lane and the standing distance of the navigator's default people settings, for the metrics.
+LANE_HALF_M, STOP_AHEAD_M = 0.7, 1.6
 
 
 def detection_metrics(model: PeopleHead, encoded: EncoderOutput, people: list[list[Label]]) -> dict[str, Any]:
     """Recall and precision of people within 4 m (a found box whose centre lies in a labelled box
     matches it), the recall of those in the robot's way (within 3 m ahead and 0.7 m of its axis,
-    the navigator's concern), the median distance error, and false people per empty image."""
+    the navigator's concern), the median distance error, false people per empty image, and the
+    share of empty images that would stop the robot (a person found in its lane within
+    :data:`STOP_AHEAD_M`)."""
     found = model.detect(encoded)
     hits = near = wrong = 0
     in_way = in_way_hits = 0
     errors = []
-    false_in_empty = 0
+    false_in_empty = false_stops = 0
     empties = 0
     for got, want in zip(found, people, strict=True):
         if not want:
             empties += 1
             false_in_empty += len(got)
+            false_stops += any(p.ahead_m <= STOP_AHEAD_M and abs(p.lateral_m) <= LANE_HALF_M for p in got)
         used = set()
         for x0, y0, x1, y1, d in want:
             if d > 4.0:
@@ -215,6 +249,7 @@ def detection_metrics(model: PeopleHead, encoded: EncoderOutput, people: list[li
         "recall_in_the_way": round(in_way_hits / in_way, 3) if in_way else None,
         "false_within_4m": wrong,
         "false_per_empty_image": round(false_in_empty / empties, 3) if empties else None,
+        "false_stops_per_empty_image": round(false_stops / empties, 3) if empties else None,
         "median_distance_error_m": round(float(np.median(errors)), 3) if errors else None,
     }
 
@@ -237,6 +272,20 @@ def _poses(store: ProjectStore, every: int, held_out: bool) -> list[Pose2D]:
     return out
 
 
+def mirrored(views: PeopleViews) -> PeopleViews:
+    """``views`` and each of them mirrored left to right, its people's boxes with it: a building's
+    mirror image is as plausible a building, and a person's distance does not change (twice the
+    views at no render cost)."""
+    width = views.images.shape[2]
+    flipped = [[(width - x1, y0, width - x0, y1, d) for x0, y0, x1, y1, d in people] for people in views.people]
+    return PeopleViews(np.concatenate([views.images, views.images[:, :, ::-1]]), views.people + flipped)
+
+
+def held_out_poses(store: ProjectStore) -> list[Pose2D]:
+    """The simulator poses of every frame of the trajectories' held-out passes (never trained on)."""
+    return _poses(store, 1, held_out=True)
+
+
 def job_people(ctx: Any) -> int | None:
     """Train the people head on views rendered from this project's recorded poses (the held-out
     passes' poses give the metrics)."""
@@ -247,7 +296,7 @@ def job_people(ctx: Any) -> int | None:
     started = time.perf_counter()
     views = int(ctx.params.get("views", 1200))
     train_poses = _poses(store, 1, held_out=False)
-    held_poses = _poses(store, 1, held_out=True)
+    held_poses = held_out_poses(store)
     if not train_poses:
         raise TrainingError(
             "people: no recorded frame has a simulator pose to place people around; record a trajectory in the simulator first"
@@ -260,9 +309,10 @@ def job_people(ctx: Any) -> int | None:
     world = load_world(store.world)
     train_views = render_people_views(world, picked, seed=1, progress=lambda f: ctx.progress(0.35 * f))
     held_views = render_people_views(world, held, seed=2, progress=lambda f: ctx.progress(0.35 + 0.1 * f)) if held else None
-    ctx.log(f"people: {len(picked)} views rendered, {sum(map(len, train_views.people))} people in them")
+    ctx.log(f"people: {len(picked)} views rendered, {sum(map(len, train_views.people))} people in them (and as many mirrored)")
     encoder = load_encoder(ctx.params.get("backend", "auto"))
     input_size = (int(encoder.input_size[0]), int(encoder.input_size[1]))
+    train_views = mirrored(train_views)
     encoded = encoder.encode(train_views.images)
     ctx.progress(0.55)
     cfg = PeopleConfig(**ctx.params.get("config", {}))

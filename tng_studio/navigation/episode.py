@@ -1,6 +1,6 @@
 """One navigation episode in the simulator: start pose, goal image, navigator and safety driver.
 
-The navigator sees only :class:`sim.sim.Observation` (image, odometry); the safety driver and the
+The navigator sees only :class:`sim.robot.Observation` (image, odometry); the safety driver and the
 scoring see ground truth. An episode succeeds when the navigator says it has arrived within
 ``success_m`` of the pose the goal image was rendered at, before the time limit.
 """
@@ -19,10 +19,12 @@ from sim.geometry import Polyline, wrap_angle
 from sim.sim import Sim
 from sim.world import Pose2D
 from tng_studio.navigation.bundle import NavigationError, NavigationModels
-from tng_studio.navigation.navigator import NavEvent, Navigator, NavigatorSettings
+from tng_studio.navigation.navigator import Navigator
 from tng_studio.navigation.planner import Plan, PlanError
 from tng_studio.navigation.safety import SafetyDriver, SafetySettings, percentage_autonomy, plan_truth
 from tng_studio.navigation.session import NavigationSession
+from tng_studio.navigation.settings import NavigatorSettings
+from tng_studio.navigation.states import NavEvent
 
 if TYPE_CHECKING:
     from sim.world import World

@@ -13,8 +13,9 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from sim.sim import STOP, Command, Observation
-from tng_studio.navigation.navigator import NavEvent, Navigator, State
+from sim.robot import STOP, Command, Observation
+from tng_studio.navigation.navigator import Navigator
+from tng_studio.navigation.states import NavEvent, State
 
 TIMELINE_MAX = 200  # state runs kept for the live view
 

@@ -26,14 +26,15 @@ import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import viser
 
-from sim.bullet import CameraSpec
+from sim.robot import CameraSpec
 from tng_studio.errors import TngError, UsageError
 from tng_studio.store import Frame, ProjectStore
+from tng_studio.studio.callbacks import NoteColor, guarded, notify
 from tng_studio.studio.goal_cards import (
     MAX_UPLOAD_BYTES,
     GoalChoice,
@@ -49,8 +50,10 @@ from tng_studio.studio.navigate_models import ModelCache
 from tng_studio.studio.navigate_readout import CSS, draw_overlay, in_studio_words, status_html
 from tng_studio.studio.navigate_session import NavSession
 from tng_studio.studio.scene import hex_rgb
-from tng_studio.studio.server import NoteColor, Studio, guarded, notify
 from tng_studio.studio.uploads import UploadLimit
+
+if TYPE_CHECKING:
+    from tng_studio.studio.server import Studio
 
 log = logging.getLogger(__name__)
 
@@ -116,6 +119,7 @@ class NavigatePanel:
         self._last_status = ""
         self._last_highlight: tuple[Any, ...] | None = None
         self._announced: NavSession | None = None
+        self.last_arrival: str | None = None  # the last trip that arrived, in words (the checklist ticks its last step by it)
         self._tracks: dict[str, tuple[np.ndarray, np.ndarray]] = {}
         self._models_note = ""
         self._graph_view = None
@@ -490,7 +494,8 @@ class NavigatePanel:
             self._announced = s
             client = self.studio.server.get_clients().get(s.client_id) if s.client_id is not None else None
             if snap.outcome == "arrived":
-                notify(client, "Arrived", f"{s.choice.title}: PA {snap.pa:.1f}% in {snap.total_s:.1f} s", "green", 8)
+                self.last_arrival = f"{s.choice.title}: PA {snap.pa:.1f}% in {snap.total_s:.1f} s"
+                notify(client, "Arrived", self.last_arrival, "green", 8)
             elif not snap.outcome.startswith("stopped by") and not snap.outcome.startswith("stopped: a new goal"):
                 notify(client, "Navigation ended", snap.outcome, "orange", 10)
             self._draw_gallery()
@@ -525,9 +530,8 @@ class NavigatePanel:
         self._last_highlight = key
         view = self._graph_view
         if view is not None:
-            self.diagram.content = (
-                f'<div class="tng-graph" id="tng-nav-graph">{diagram_svg(view, None, height=220, active=active, plan=plan)}</div>'
-            )
+            svg = diagram_svg(view, None, height=220, active=active, plan=plan, svg_id="tng-nav-graph-svg")  # its own ids
+            self.diagram.content = f'<div class="tng-graph" id="tng-nav-graph">{svg}</div>'
         graph = self.studio.panels.get("Graph")
         if graph is not None and hasattr(graph, "set_navigation"):
             graph.set_navigation(active, plan)
