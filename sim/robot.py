@@ -1,13 +1,16 @@
 """The robot as the navigation framework sees it: what it senses (:class:`Observation`: the camera
 image and wheel odometry), what it is told (:class:`Command`), its camera (:class:`CameraSpec`) and
-footprint. Plain data, no simulator: the framework imports these from here, and only an experiment
-or a recorder, which runs the simulator, imports :mod:`sim.sim`.
+footprint, and the interface that drives it (:class:`Robot`). Plain data and a protocol, no
+simulator: the framework imports these from here, and only an experiment or a recorder, which runs
+the simulator, imports :mod:`sim.sim` (:class:`sim.sim.Sim` implements :class:`Robot`; a real robot's
+driver would too).
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 
@@ -65,3 +68,17 @@ class CameraSpec:
     @property
     def vfov_deg(self) -> float:
         return math.degrees(2 * math.atan(math.tan(math.radians(self.hfov_deg) / 2) * self.height / self.width))
+
+
+@runtime_checkable
+class Robot(Protocol):
+    """A robot the framework can drive: one :meth:`step` per control period of ``dt`` seconds, each
+    returning what the robot then senses, through a camera described by ``camera``."""
+
+    @property
+    def dt(self) -> float: ...
+
+    @property
+    def camera(self) -> CameraSpec: ...
+
+    def step(self, command: Command) -> Observation: ...

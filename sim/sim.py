@@ -253,6 +253,11 @@ class Sim:
         return self._observe()
 
     @property
+    def camera(self) -> CameraSpec:
+        """The onboard camera the observations' images come from."""
+        return self.config.camera
+
+    @property
     def pose(self) -> Pose2D:
         """The robot's true pose (ground truth; cheap, for the expert)."""
         return self._pose

@@ -26,19 +26,15 @@ from tng_studio.learning.dagger import DaggerSettings, collect
 from tng_studio.learning.detection import (
     DetectionConfig,
     DetectionController,
-    cache_map_views,
-    cache_maps,
     detection_metrics,
     focal_loss,
     label_boxes,
     load_detection,
-    load_pass_maps,
-    load_pass_views,
-    map_data,
     predict,
     train_detection,
     turn_rate_of_box,
 )
+from tng_studio.learning.detection.maps import cache_map_views, cache_maps, load_pass_maps, load_pass_views, map_data
 from tng_studio.learning.encoder import Encoder, load_encoder
 from tng_studio.learning.features import HFOV, SHIFT_GAIN, shift_label, split_passes
 from tng_studio.learning.heads import TrainingError

@@ -9,6 +9,8 @@ import itertools
 import json
 import math
 import re
+import subprocess
+import sys
 import typing
 from collections.abc import Callable
 from pathlib import Path
@@ -19,7 +21,7 @@ import numpy as np
 import pytest
 
 from sim.geometry import Polyline, wrap_angle
-from sim.robot import Command, Observation, Odometry
+from sim.robot import CameraSpec, Command, Observation, Odometry
 from sim.sim import GroundTruth, Sim, SimConfig
 from sim.world import Pose2D, World
 from tng_studio.learning.people import Person
@@ -384,6 +386,28 @@ class _Scripted:
         raise AssertionError(f"not reached in {steps} steps: {event.state} {event.message}")
 
     t = 0.0
+
+
+def test_the_navigator_reads_angles_with_the_robots_own_camera() -> None:
+    """A goal's spread is measured in degrees of the camera's view: the navigator takes the robot's
+    camera, not the default one."""
+    models = _Scripted()
+    assert Navigator(models, models.goal).perception.hfov_deg == CameraSpec().hfov_deg
+    assert Navigator(models, models.goal, camera=CameraSpec(hfov_deg=90.0)).perception.hfov_deg == 90.0
+
+
+
+def test_the_driving_code_loads_without_the_simulator() -> None:
+    """The navigator, its session, the model bundle and the controllers it loads import the robot
+    (sim.robot) and never the simulator: on a real robot pybullet is not there."""
+    code = (
+        "import sys\n"
+        "import tng_studio.navigation.session, tng_studio.navigation.bundle, tng_studio.navigation.navigator\n"
+        "import tng_studio.learning.controllers, tng_studio.learning.detection, tng_studio.learning.people\n"
+        "print(sorted(m for m in sys.modules if m == 'pybullet' or m in ('sim.sim', 'sim.bullet', 'sim.expert')))\n"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=120)
+    assert done.stdout.strip() == "[]", done.stdout
 
 
 def test_every_state_change_is_in_the_transition_table() -> None:

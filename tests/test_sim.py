@@ -14,7 +14,7 @@ import pytest
 
 from sim.expert import Expert, HumanNoise
 from sim.geometry import Polyline
-from sim.robot import CameraSpec, Command, Observation
+from sim.robot import CameraSpec, Command, Observation, Robot
 from sim.sim import Sim, SimConfig
 from sim.variations import apply_variation
 from sim.world import Pose2D, World, parse_world
@@ -34,6 +34,16 @@ def test_observation_is_image_odometry_and_time_only(office: World) -> None:
         assert obs.image.shape == (120, 160, 3) and obs.image.dtype == np.uint8
         obs = sim.step(Command(0.5, 0.0))
         assert obs.t == pytest.approx(0.1) and obs.step == 1
+
+
+def test_the_simulator_is_a_robot_the_framework_drives_through_its_camera(office: World) -> None:
+    camera = CameraSpec(width=96, height=72, hfov_deg=90.0)
+    with Sim(office, SimConfig(camera=camera)) as sim:
+        robot: Robot = sim  # the protocol the navigator's side is written against
+        assert isinstance(sim, Robot) and robot.camera == camera and robot.dt == pytest.approx(0.1)
+        sim.reset(0, "T1")
+        obs = robot.step(Command(0.5, 0.0))
+        assert obs.image.shape == (camera.height, camera.width, 3)
 
 
 @pytest.mark.slow

@@ -12,6 +12,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from playwright.sync_api import TimeoutError as PlaywrightTimeoutError
 from studio_page import ARTIFACTS, StudioPage, open_page, running_studio, wait_for
 
 from sim.geometry import Polyline
@@ -59,9 +60,19 @@ def test_the_detection_controller_drives_with_its_box_and_pid_error_on_the_camer
     ui.camera().scroll_into_view_if_needed()
     assert ui.camera_pixels().std() > 12, "the camera image is blank"
     ui.screenshot("12-navigate-detection")
-    # On a busy machine the robot may have reached the goal by now: then there is nothing to stop.
+    # On a busy machine the robot may reach the goal at any moment, even between seeing the button
+    # enabled and clicking it: then there is nothing to stop. So each click gets a short try, and
+    # the wait ends when one lands or the page shows the arrival.
     stop = ui.button("Stop navigating")
-    wait_for(lambda: stop.is_enabled() or ui.nav("state") == "arrived", 120, "Stop navigating to be enabled, or the arrival")
-    if ui.nav("state") != "arrived":
-        stop.click()
+
+    def stopped_or_arrived() -> bool:
+        if ui.nav("state") == "arrived":
+            return True
+        try:
+            stop.click(timeout=2_000)
+        except PlaywrightTimeoutError:
+            return False
+        return True
+
+    wait_for(stopped_or_arrived, 120, "a click on Stop navigating, or the arrival")
     wait_for(lambda: ui.nav("state") in ("stopped", "arrived"), 120, "the navigation to end")  # as the page shows it: a starved page lags

@@ -27,14 +27,11 @@ from tng_studio.learning.detection import (
     KIND,
     ControlConfig,
     DetectionConfig,
-    cache_map_views,
-    cache_maps,
     detection_metrics,
-    map_data,
     model_payload,
-    straight_speed,
     train_detection,
 )
+from tng_studio.learning.detection.maps import cache_map_views, cache_maps, map_data, straight_speed
 from tng_studio.learning.features import data_hash, split_passes
 from tng_studio.learning.heads import Progress, TrainingError
 from tng_studio.learning.models import ModelError, project_id, publish

@@ -121,7 +121,7 @@ def run_episode(
     except NavigationError as exc:
         return failed(f"goal refused: {exc}", truth_plan.distance_m)
     goal_s = time.perf_counter() - placing
-    navigator = Navigator(models, goal, navigator_settings or NavigatorSettings())
+    navigator = Navigator(models, goal, navigator_settings or NavigatorSettings(), sim.camera)
 
     def back_to_goal(pose: Pose2D) -> Plan:
         return plan_truth(sim.world, models.edges, pose, goal_pose, spec.goal_route, spec.goal_route)

@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from sim.geometry import wrap_angle
-from sim.robot import STOP, Command, Observation
+from sim.robot import STOP, CameraSpec, Command, Observation
 from tng_studio.learning.recogniser import Confirmation, Decision, describe
 from tng_studio.navigation.bundle import Goal, wrapped_gap
 from tng_studio.navigation.goal_stop import GoalStop
@@ -52,7 +52,9 @@ class _Leg:
 class Navigator:
     """One trip to one goal (see the module docstring)."""
 
-    def __init__(self, models: NavigatorModels, goal: Goal, settings: NavigatorSettings | None = None) -> None:
+    def __init__(
+        self, models: NavigatorModels, goal: Goal, settings: NavigatorSettings | None = None, camera: CameraSpec | None = None
+    ) -> None:
         self.models, self.goal = models, goal
         self.settings = settings or NavigatorSettings()
         s = self.settings
@@ -63,7 +65,7 @@ class Navigator:
         self.current: _Leg | None = None
         self.relocalisations = 0  # replans after the first plan
         self.localiser = Localiser(models.place_index(s.localiser.bin_m), s.localiser)
-        self.perception = Perception(models, self.localiser, s.perception)
+        self.perception = Perception(models, self.localiser, s.perception, camera)
         self._standing = 0  # frames stood still while localising
         self._confirm = Confirmation(s.confirm_frames)
         self._off_plan_since: float | None = None

@@ -111,11 +111,13 @@ class ViewMotion:
 
 
 class Perception:
-    def __init__(self, models: NavigatorModels, localiser: Localiser, settings: PerceptionSettings | None = None) -> None:
+    def __init__(
+        self, models: NavigatorModels, localiser: Localiser, settings: PerceptionSettings | None = None, camera: CameraSpec | None = None
+    ) -> None:
         self.models, self.localiser = models, localiser
         self.settings = settings or PerceptionSettings()
         self.motion = ViewMotion(self.settings)
-        self.hfov_deg = CameraSpec().hfov_deg
+        self.hfov_deg = (camera or CameraSpec()).hfov_deg  # the robot's camera: a goal's spread is an angle
         self.commanded = Command(0.0, 0.0)  # the navigator's last command (it sets it)
         self._odometry: Odometry | None = None
         self._t: float | None = None

@@ -31,7 +31,6 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import viser
 
-from sim.robot import CameraSpec
 from tng_studio.errors import TngError, UsageError
 from tng_studio.store import Frame, ProjectStore
 from tng_studio.studio.callbacks import NoteColor, guarded, notify
@@ -123,7 +122,7 @@ class NavigatePanel:
         self._tracks: dict[str, tuple[np.ndarray, np.ndarray]] = {}
         self._models_note = ""
         self._graph_view = None
-        self._camera = CameraSpec()
+        self._camera = self.loop.camera
 
         gui.add_html(CSS)
         # The trip's buttons come first: the readout under them grows and shrinks as the trip goes.
@@ -404,7 +403,7 @@ class NavigatePanel:
             with self._lock:
                 if generation != self._generation:
                     return
-                session = NavSession(Navigator(models, goal), goal, choice, client_id, 1.0 / self.loop.control_hz)
+                session = NavSession(Navigator(models, goal, camera=self._camera), goal, choice, client_id, 1.0 / self.loop.control_hz)
                 self._session = session
                 self._preparing = ""
                 self._last_highlight = None

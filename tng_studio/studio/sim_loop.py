@@ -32,7 +32,7 @@ from typing import Any, TypeVar
 
 import numpy as np
 
-from sim.robot import STOP, Command, Observation
+from sim.robot import STOP, CameraSpec, Command, Observation
 from sim.sim import Sim, SimConfig
 from sim.world import Pose2D, World
 from tng_studio.store import ProjectStore
@@ -90,6 +90,7 @@ class SimLoop:
             raise ValueError(f"display_fps={display_fps}: expected a multiple of control_hz={control_hz}")
         self.store, self.world = store, world
         self.control_hz, self.display_fps = control_hz, display_fps
+        self.camera = CameraSpec()  # the robot's camera: what its images are and what a goal picture is fitted to
         self._start = start
         self.sim: Sim | None = None
         self.service: TeachingService | None = None
@@ -246,7 +247,7 @@ class SimLoop:
 
     def _run(self) -> None:
         try:
-            self.sim = Sim(self.world, SimConfig(control_hz=self.control_hz))
+            self.sim = Sim(self.world, SimConfig(control_hz=self.control_hz, camera=self.camera))
             self.service = TeachingService(self.store, self.sim)
             self.service.last_observation = self.sim.reset(0, self._start)
         except BaseException as exc:  # reported to start()

@@ -59,8 +59,8 @@ on views far outside the training data (tune it with the metrics' ``unsure_fract
 
 **Training data**: the c3–c5 maps of recorded frames, of a shifted copy and of a lighting + dropout copy
 of each are cached as float16 in ``<project>/cache/maps/<encoder id>/pass-<id>.npz``, rebuilt when the
-pass's frames change (:func:`cache_maps`); in the simulator also an offset view of each frame, rendered
-off the route and labelled by the expert (:func:`cache_map_views`, as ``sim_views`` does for the pooled
+pass's frames change (:func:`.maps.cache_maps`); in the simulator also an offset view of each frame, rendered
+off the route and labelled by the expert (:func:`.maps.cache_map_views`, as ``sim_views`` does for the pooled
 features). Turning samples are drawn ``turn_weight`` times as often, as for the regression head. Both
 matter in closed loop: demonstrations never leave the route, so without offset views a detector that
 drifts has never seen where it is, and with few turning samples it learns to drive straight.
@@ -68,7 +68,9 @@ drifts has never seen where it is, and with few turning samples it learns to dri
 The package, one module a job: :mod:`.config` (settings), :mod:`.boxes` (labels, anchors, box
 coding), :mod:`.model` (the network), :mod:`.maps` (the map cache and training data),
 :mod:`.training` (loss, training loop, metrics) and :mod:`.controller` (driving, publishing and
-loading). Import from ``tng_studio.learning.detection``.
+loading). Import from ``tng_studio.learning.detection``, except the training caches: import those
+from :mod:`.maps`. They render views in the simulator, and a robot that only drives with a detector
+must not load the simulator to do it.
 """
 
 from __future__ import annotations
@@ -76,19 +78,6 @@ from __future__ import annotations
 from tng_studio.learning.detection.boxes import box_iou, decode_boxes, encode_boxes, label_boxes, make_anchors, turn_rate_of_box
 from tng_studio.learning.detection.config import BOX_WEIGHTS, FORMAT_VERSION, KIND, LEVELS, MAPS_VERSION, DetectionConfig
 from tng_studio.learning.detection.controller import ControlConfig, Detection, DetectionController, load_detection, model_payload
-from tng_studio.learning.detection.maps import (
-    MapCacheStats,
-    MapEncoder,
-    PassMaps,
-    PassViewMaps,
-    cache_map_views,
-    cache_maps,
-    load_pass_maps,
-    load_pass_views,
-    map_data,
-    maps_dir,
-    straight_speed,
-)
 from tng_studio.learning.detection.model import Detector, Subnet
 from tng_studio.learning.detection.training import (
     DetectionHistory,
@@ -112,15 +101,9 @@ __all__ = [
     "DetectionController",
     "DetectionHistory",
     "Detector",
-    "MapCacheStats",
     "MapData",
-    "MapEncoder",
-    "PassMaps",
-    "PassViewMaps",
     "Subnet",
     "box_iou",
-    "cache_map_views",
-    "cache_maps",
     "decode_boxes",
     "detection_loss",
     "detection_metrics",
@@ -128,14 +111,9 @@ __all__ = [
     "focal_loss",
     "label_boxes",
     "load_detection",
-    "load_pass_maps",
-    "load_pass_views",
     "make_anchors",
-    "map_data",
-    "maps_dir",
     "model_payload",
     "predict",
-    "straight_speed",
     "train_detection",
     "turn_rate_of_box",
 ]
