@@ -12,6 +12,7 @@ import time
 import uuid
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
@@ -34,6 +35,18 @@ class GroundTruth:
     collision: bool  # touching a wall, a piece of furniture or a pedestrian now
     clearance: float  # metres from the robot's footprint to the nearest obstacle
     t: float
+    nearest: str = ""  # what that obstacle is: "wall", "furniture" or "person" ("" when none is within 3 m)
+    nearest_in_view: bool = True  # a person: their centre is in the camera's field of view
+    moving: bool = True  # the robot's applied command moves or turns it (False: it stands)
+
+
+class Nearest(NamedTuple):
+    """The nearest obstacle: metres from the robot's footprint, what it is, and (a person) whether
+    the camera sees them."""
+
+    clearance: float
+    kind: str
+    in_view: bool = True
 
 
 @dataclass(frozen=True)
@@ -68,6 +81,7 @@ def _clamp(x: float, limit: float) -> float:
     return max(-limit, min(limit, float(x)))
 
 
+MOVING_EPS = 0.01  # m/s or rad/s: an applied command below this in both stands the robot
 WALKER_PATIENCE_S = 2.0  # a person the robot stands in front of waits this long, then walks round it
 WALKER_PASS_M = 1.0  # ...keeping this far to the side of the robot's centre
 WALKER_IN_WAY_M = 0.9  # the robot is in a person's way when its centre is this near their line, ahead of them
@@ -275,12 +289,16 @@ class Sim:
     @property
     def truth(self) -> GroundTruth:
         """All ground truth, including collision and clearance (costs ~0.2 ms)."""
+        nearest = self.nearest_obstacle(self._pose)
         return GroundTruth(
             pose=self._pose,
             distance=self._distance,
             collision=self.scene.in_collision(),
-            clearance=self.clearance(self._pose),
+            clearance=nearest.clearance,
             t=self._t,
+            nearest=nearest.kind,
+            nearest_in_view=nearest.in_view,
+            moving=abs(self._command.v) > MOVING_EPS or abs(self._command.w) > MOVING_EPS,
         )
 
     @property
@@ -327,13 +345,27 @@ class Sim:
 
     def clearance(self, pose: Pose2D) -> float:
         """Metres from the robot's footprint at ``pose`` to the nearest wall, prop or pedestrian."""
+        return self.nearest_obstacle(pose).clearance
+
+    def nearest_obstacle(self, pose: Pose2D) -> Nearest:
+        """The nearest obstacle to the robot's footprint at ``pose``: how far, what it is ("wall",
+        "furniture" or "person"; ``Nearest(inf, "")`` when nothing is within 3 m) and, for a
+        person, whether their centre is in the camera's horizontal field of view."""
         robot = rectangle_corners(pose.x, pose.y, pose.theta, *ROBOT_FOOTPRINT)
-        obstacles = self._static_obstacles
         near = np.linalg.norm(self._obstacle_centres - np.array(pose.xy), axis=1) - self._obstacle_radii < 3.0
-        found = [obstacles[near]]
-        for walker_pose in self._walker_poses:
-            found.append(rectangle_corners(walker_pose.x, walker_pose.y, walker_pose.theta, PEDESTRIAN_SIZE[0], PEDESTRIAN_SIZE[1])[None])
-        return rectangles_clearance(robot, np.concatenate(found))
+        best = Nearest(math.inf, "")
+        for kind, mask in (("wall", near & self._is_wall), ("furniture", near & ~self._is_wall)):
+            if mask.any():
+                gap = rectangles_clearance(robot, self._static_obstacles[mask])
+                best = min(best, Nearest(gap, kind), key=lambda b: b.clearance)
+        camera = self.config.camera
+        eye = (pose.x + camera.forward * math.cos(pose.theta), pose.y + camera.forward * math.sin(pose.theta))
+        for p in self._walker_poses:
+            gap = rectangles_clearance(robot, rectangle_corners(p.x, p.y, p.theta, PEDESTRIAN_SIZE[0], PEDESTRIAN_SIZE[1])[None])
+            if gap < best.clearance:
+                bearing = math.atan2(p.y - eye[1], p.x - eye[0]) - pose.theta
+                best = Nearest(gap, "person", abs(math.remainder(bearing, math.tau)) <= math.radians(camera.hfov_deg) / 2)
+        return best
 
     def close(self) -> None:
         self.scene.close()
@@ -373,6 +405,7 @@ class Sim:
         for prop in self.world.props:
             rects.append(rectangle_corners(prop.pose.x, prop.pose.y, prop.pose.theta, prop.size[0], prop.size[1]))
         corners = np.array(rects)
+        self._is_wall = np.arange(len(rects)) < len(rects) - len(self.world.props)
         self._obstacle_centres = corners.mean(axis=1)
         self._obstacle_radii = np.linalg.norm(corners - self._obstacle_centres[:, None, :], axis=2).max(axis=1)
         return corners

@@ -67,9 +67,10 @@ def test_a_trajectory_that_is_no_route_of_its_world_is_refused_before_any_episod
     assert "project 'w': trajectories corner are not routes of world 'ward' (its routes: W1, W2, W3, W4)" in err, err
 
 
-def _episode(src: str, dst: str, pa: float, error: float, success: bool = True) -> Any:
+def _episode(src: str, dst: str, pa: float, error: float, success: bool = True, causes: tuple[str, ...] = ()) -> Any:
     return SimpleNamespace(
         spec=SimpleNamespace(start_route=src, goal_route=dst),
+        takeovers=[{"t": 1.0, "reason": "...", "cause": c} for c in causes],
         pa=pa,
         goal_error_m=error,
         success=success,
@@ -84,8 +85,8 @@ def test_the_table_across_worlds_has_each_world_and_all_episodes(tmp_path: Path,
     project(tmp_path, "wq", "ward", ("W1", "W2"))
     project(tmp_path, "lq", "lab", ("B1", "B2"))
     fake = {
-        "ward": [_episode("W1", "W2", 90.0, 0.1), _episode("W2", "W1", 70.0, 0.3, success=False)],
-        "lab": [_episode("B1", "B2", 100.0, 0.2), _episode("B2", "B1", 80.0, 0.4)],
+        "ward": [_episode("W1", "W2", 90.0, 0.1, causes=("path", "person")), _episode("W2", "W1", 70.0, 0.3, success=False)],
+        "lab": [_episode("B1", "B2", 100.0, 0.2), _episode("B2", "B1", 80.0, 0.4, causes=("person out of view", "path"))],
     }
 
     def run(store: ProjectStore, experiment: Any, progress: Any, settings: Any, safety: Any) -> tuple[Path, dict[str, Any], list[Any]]:
@@ -106,5 +107,7 @@ def test_the_table_across_worlds_has_each_world_and_all_episodes(tmp_path: Path,
     overall = data["overall"]
     assert (overall["success"], overall["mean_pa"], overall["worst_pair"], overall["median_goal_error_m"]) == (3, 85.0, "ward W2->W1", 0.25)
     report = (folder / "report.md").read_text()
-    assert "| ward | wq | 1 / 2 | 80.0 | 70.0 (W2->W1) | 0.2 m |" in report, report
-    assert "| **overall** |  | 3 / 4 | 85.0 | 70.0 (ward W2->W1) | 0.25 m |" in report, report
+    assert "| ward | wq | 1 / 2 | 80.0 | 70.0 (W2->W1) | 0.2 m | 1 path, 1 person |" in report, report
+    assert "| lab | lq | 2 / 2 | 90.0 | 80.0 (B2->B1) | 0.3 m | 1 path, 1 person out of view |" in report, report
+    assert "| **overall** |  | 3 / 4 | 85.0 | 70.0 (ward W2->W1) | 0.25 m | 2 path, 1 person, 1 person out of view |" in report, report
+    assert overall["takeovers"] == {"path": 2, "person": 1, "person out of view": 1}  # in the order of safety.CAUSES

@@ -34,7 +34,7 @@ from tng_studio.navigation.navigator import Navigator
 from tng_studio.navigation.needs import Drives, Encodes, FindsPeople, RecognisesPlaces, Spreads
 from tng_studio.navigation.perception import PerceptionSettings, ViewMotion
 from tng_studio.navigation.planner import GraphEdge, Leg, Plan, PlanError, along, plan
-from tng_studio.navigation.safety import SafetyDriver, SafetySettings, percentage_autonomy
+from tng_studio.navigation.safety import CAUSES, SafetyDriver, SafetySettings, percentage_autonomy
 from tng_studio.navigation.settings import NavigatorSettings
 from tng_studio.navigation.states import TRANSITIONS, State
 
@@ -214,6 +214,29 @@ def test_safety_driver_takes_over_off_the_path_and_hands_back_on_it(office: Worl
     turned = Pose2D(p.x, p.y, p.theta + math.radians(60))
     assert driver.update(truth(turned, 0.3), 0.1) is not None and "heading" in driver.takeovers[1].reason
     assert driver.human_s == pytest.approx(0.2)
+    assert [k.cause for k in driver.takeovers] == ["path", "heading"]
+
+
+@pytest.mark.parametrize(
+    ("nearest", "moving", "in_view", "reason", "cause"),
+    [
+        ("person", True, True, "0.10 m from a person", "person"),
+        ("person", True, False, "0.10 m from a person out of the camera's view", "person out of view"),
+        ("person", False, False, "0.10 m from a person, the robot standing", "person, the robot standing"),
+        ("furniture", False, True, "0.10 m from furniture", "furniture"),
+        ("wall", True, True, "0.10 m from a wall", "wall"),
+        ("", True, True, "0.10 m from an obstacle", "obstacle"),
+    ],
+)
+def test_a_take_over_near_an_obstacle_says_what_it_was(
+    office: World, nearest: str, moving: bool, in_view: bool, reason: str, cause: str
+) -> None:
+    line = Polyline.of(office.route("T1").waypoints, office.route("T1").closed)
+    start = line.pose_at(2.0)
+    driver = SafetyDriver(office, Plan((Leg("T1", 0.0, 20.0, 20.0, None),)), start, SafetySettings())
+    assert driver.update(GroundTruth(start, 0.0, False, 0.10, 0.0, nearest, in_view, moving), 0.1) is not None
+    assert driver.takeovers[0].to_dict() == {"t": 0.0, "reason": reason, "cause": cause}
+    assert cause in CAUSES
 
 
 def test_navigate_to_a_goal_image_on_a_taught_loop(taught_loops: tuple[Path, str], cli: Any, tmp_path: Path) -> None:
@@ -243,7 +266,10 @@ def test_experiments_write_their_reports(taught_loops: tuple[Path, str], cli: An
         assert {"results.json", "report.md", "pa.png", "map.png"} <= {p.name for p in folder.iterdir()}
         data = json.loads((folder / "results.json").read_text())
         assert data["seed"] == 0 and data["code_version"] and data["settings"]["safety"]["max_offset_m"] == 0.5
-    assert "| mean PA |" in (folder / "report.md").read_text()
+    assert "| mean PA |" in (folder / "report.md").read_text() and "| take-overs by cause |" in (folder / "report.md").read_text()
+    assert all(k["cause"] in CAUSES for e in data["episodes"] for k in e["takeovers"])
+    assert sum(data["summary"]["takeovers"].values()) == sum(len(e["takeovers"]) for e in data["episodes"])
+    assert "take-overs: " in nav.stdout
     bad = cli("experiment", "navigation", "--project", name, "--pairs", "L1-X9", projects=projects)
     assert bad.returncode != 0 and "X9" in bad.stderr and "known: L1, L2" in bad.stderr
 
@@ -394,7 +420,6 @@ def test_the_navigator_reads_angles_with_the_robots_own_camera() -> None:
     models = _Scripted()
     assert Navigator(models, models.goal).perception.hfov_deg == CameraSpec().hfov_deg
     assert Navigator(models, models.goal, camera=CameraSpec(hfov_deg=90.0)).perception.hfov_deg == 90.0
-
 
 
 def test_the_driving_code_loads_without_the_simulator() -> None:

@@ -14,7 +14,7 @@ import pytest
 
 from sim.expert import Expert, HumanNoise
 from sim.geometry import Polyline
-from sim.robot import CameraSpec, Command, Observation, Robot
+from sim.robot import ROBOT_WIDTH, CameraSpec, Command, Observation, Robot
 from sim.sim import Sim, SimConfig
 from sim.variations import apply_variation
 from sim.world import Pose2D, World, parse_world
@@ -181,7 +181,29 @@ def test_pedestrians_walk_and_are_obstacles(office: World) -> None:
         people = sim.pedestrians
         # Stand right in a person's path: the clearance sensor sees them.
         sim.teleport(Pose2D(people[0].x + 0.9 * math.cos(people[0].theta), people[0].y + 0.9 * math.sin(people[0].theta), 0.0))
-        assert sim.truth.clearance < 0.6
+        assert sim.truth.clearance < 0.6 and sim.truth.nearest == "person"
+        assert not sim.truth.moving  # a teleported robot stands
+        p = people[0]
+        behind = (p.x - 1.0 * math.cos(p.theta), p.y - 1.0 * math.sin(p.theta))  # 1 m behind the person
+        facing = sim.nearest_obstacle(Pose2D(*behind, p.theta))
+        away = sim.nearest_obstacle(Pose2D(*behind, p.theta + math.pi))
+        assert facing.kind == "person" and facing.in_view
+        assert away.kind == "person" and not away.in_view  # the person behind the robot
+
+
+def test_ground_truth_names_the_nearest_obstacle_and_whether_the_robot_moves(office: World) -> None:
+    with Sim(office, SimConfig(render=False)) as sim:
+        sim.reset(0, Pose2D(12.0, 3.25, math.pi / 2))  # facing the wing wall 1 m away
+        wall = sim.truth
+        assert wall.nearest == "wall" and wall.clearance == pytest.approx(sim.clearance(wall.pose)) and not wall.moving
+        sim.step(Command(0.3, 0.0))
+        assert sim.truth.moving
+    world = _fov_world(30.0)  # two 5 cm posts, a wall far off
+    post = world.props[0].pose
+    with Sim(world, SimConfig(render=False)) as sim:
+        gap, kind, _ = sim.nearest_obstacle(Pose2D(post.x, post.y - 0.025 - ROBOT_WIDTH / 2 - 0.1, 0.0))  # its side 0.1 m from a post
+        assert kind == "furniture" and gap == pytest.approx(0.1, abs=1e-6)
+        assert sim.nearest_obstacle(Pose2D(2.0, 15.0, 0.0)) == (math.inf, "", True)  # nothing within 3 m
 
 
 def test_a_picture_without_people_leaves_them_out_of_that_image_only(office: World) -> None:

@@ -157,6 +157,7 @@ def _experiment(args: argparse.Namespace) -> int:
     from tng_studio.navigation.experiments import (
         ControllersExperiment,
         NavigationExperiment,
+        describe_causes,
         navigation_pairs,
         run_controllers,
         run_navigation,
@@ -178,7 +179,7 @@ def _experiment(args: argparse.Namespace) -> int:
                 f"navigation: {summary['success']}/{summary['episodes']} pairs reached the goal; mean PA {summary['mean_pa']} "
                 f"(paper {summary['paper']['mean_pa']}), worst {summary['worst_pa']} (paper {summary['paper']['worst_pa']}); "
                 f"median goal error {summary['median_goal_error_m']} m; mean real-time factor {summary['mean_real_time_factor']} "
-                f"(control loop {summary['mean_loop_real_time_factor']})"
+                f"(control loop {summary['mean_loop_real_time_factor']}); take-overs: {describe_causes(summary['takeovers'])}"
             )
         else:
             kinds = tuple(args.controllers.split(","))

@@ -20,6 +20,7 @@ the worlds (:func:`run_navigation_worlds`), in ``$TNG_PROJECTS/runs/``.
 
 from __future__ import annotations
 
+import collections
 import json
 import math
 import sqlite3
@@ -42,7 +43,7 @@ from tng_studio.errors import TngError, UsageError
 from tng_studio.learning.recogniser import RecogniserSettings, describe
 from tng_studio.navigation.bundle import NavigationError, NavigationModels
 from tng_studio.navigation.episode import EpisodeResult, EpisodeSettings, EpisodeSpec, draw_place, run_episode
-from tng_studio.navigation.safety import SafetySettings
+from tng_studio.navigation.safety import CAUSES, SafetySettings
 from tng_studio.navigation.settings import NavigatorSettings
 from tng_studio.store import ProjectStore, validate_project_name
 
@@ -202,8 +203,19 @@ def _navigation_summary(episodes: Sequence[EpisodeResult]) -> dict[str, Any]:
         "mean_real_time_factor": round(statistics.fmean(e.real_time_factor for e in episodes), 2) if episodes else None,
         "mean_loop_real_time_factor": round(statistics.fmean(e.loop_real_time_factor for e in moved), 2) if moved else None,
         "median_goal_s": round(statistics.median(e.goal_s for e in moved), 2) if moved else None,
+        "takeovers": takeover_causes(episodes),
         "paper": PAPER_TABLE_2,
     }
+
+
+def takeover_causes(episodes: Sequence[EpisodeResult]) -> dict[str, int]:
+    """How many take-overs of each cause (:data:`~tng_studio.navigation.safety.CAUSES`), in that order."""
+    counts = collections.Counter(str(k.get("cause", "")) for e in episodes for k in e.takeovers)
+    return {c: counts[c] for c in CAUSES if counts[c]}
+
+
+def describe_causes(causes: dict[str, int]) -> str:
+    return ", ".join(f"{n} {c}" for c, n in causes.items()) or "none"
 
 
 def _navigation_report(data: dict[str, Any], names: list[str], episodes: Sequence[EpisodeResult]) -> str:
@@ -232,6 +244,7 @@ def _navigation_report(data: dict[str, Any], names: list[str], episodes: Sequenc
         f"| mean real-time factor (whole episode) | {s['mean_real_time_factor']} | — |",
         f"| mean real-time factor (control loop) | {s['mean_loop_real_time_factor']} | — |",
         f"| median time to place the goal image | {s['median_goal_s']} s | — |",
+        f"| take-overs by cause | {describe_causes(s['takeovers'])} | — |",
         "",
         "## PA",
         "",
@@ -380,8 +393,8 @@ def run_navigation_worlds(
 def worlds_table(data: dict[str, Any]) -> list[str]:
     """The table across worlds, as Markdown rows (the report's and the command's)."""
     rows = [
-        "| world | project | pairs reaching the goal | mean PA | worst pair PA | median goal error |",
-        "|---|---|---|---|---|---|",
+        "| world | project | pairs reaching the goal | mean PA | worst pair PA | median goal error | take-overs by cause |",
+        "|---|---|---|---|---|---|---|",
     ]
     for r in [
         *data["worlds"],
@@ -390,7 +403,8 @@ def worlds_table(data: dict[str, Any]) -> list[str]:
         s = r["summary"]
         error = f"{s['median_goal_error_m']} m" if s["median_goal_error_m"] is not None else "—"
         worst = f"{s['worst_pa']} ({r['worst_pair']})"
-        rows.append(f"| {r['world']} | {r['project']} | {s['success']} / {s['episodes']} | {s['mean_pa']} | {worst} | {error} |")
+        causes = describe_causes(s.get("takeovers", {}))
+        rows.append(f"| {r['world']} | {r['project']} | {s['success']} / {s['episodes']} | {s['mean_pa']} | {worst} | {error} | {causes} |")
     return rows
 
 

@@ -81,10 +81,22 @@ def path_polyline(world: World, legs: Plan, step: float = 0.1, beyond_m: float =
     return Polyline.of(np.array(pts), closed=False)
 
 
+CAUSES = ("path", "heading", "person", "person out of view", "person, the robot standing", "furniture", "wall", "obstacle", "asked")
+
+
 @dataclass(frozen=True)
 class Takeover:
+    """When the safety driver took over, why in words, and the cause as one of :data:`CAUSES`:
+    off the path, heading off it, near a person (in the camera's view; out of it, beside or behind
+    the robot; or come to a robot standing still), near furniture or a wall (an obstacle the
+    ground truth did not name), or asked by the navigator."""
+
     t: float
     reason: str
+    cause: str = ""
+
+    def to_dict(self) -> dict[str, object]:
+        return {"t": round(self.t, 1), "reason": self.reason, "cause": self.cause}
 
 
 class SafetyDriver:
@@ -152,21 +164,21 @@ class SafetyDriver:
         command = self.expert.act(truth.pose, dt)  # keeps its place on the path every step
         self.offset_m, self.heading_deg = self.errors(truth.pose)
         if not self.driving:
-            reason = None
+            reason, cause = None, ""
             if self.offset_m > s.max_offset_m:
-                reason = f"{self.offset_m:.2f} m from the path"
+                reason, cause = f"{self.offset_m:.2f} m from the path", "path"
             elif self.heading_deg > s.max_heading_deg:
-                reason = f"heading {self.heading_deg:.0f} degrees off the path"
+                reason, cause = f"heading {self.heading_deg:.0f} degrees off the path", "heading"
             elif truth.clearance < s.min_clearance_m:
-                reason = f"{truth.clearance:.2f} m from an obstacle"
+                reason, cause = _obstacle_reason(truth)
             elif self._asked is not None:
-                reason = f"asked: {self._asked}"
+                reason, cause = f"asked: {self._asked}", "asked"
             self._asked = None
             if reason is None:
                 return None
             self.driving = True
             self._driven_s = 0.0
-            self.takeovers.append(Takeover(truth.t, reason))
+            self.takeovers.append(Takeover(truth.t, reason, cause))
         elif (
             self.offset_m <= s.handback_offset_m
             and self.heading_deg <= s.handback_heading_deg
@@ -192,6 +204,20 @@ class SafetyDriver:
             self._phase_from = truth.pose.xy
         self._phase_s += dt
         return Command(REVERSE_MPS, 0.0) if self._backing else command
+
+
+def _obstacle_reason(truth: GroundTruth) -> tuple[str, str]:
+    """Words and cause for a take-over near an obstacle. Near a person, what could have prevented
+    it is told apart: a person who walked up to a robot standing still (nothing the robot did), one
+    beside or behind it, out of the camera's view (nothing a camera-only robot sees), and one in
+    view (what waiting for people is for)."""
+    what = {"person": "a person", "furniture": "furniture", "wall": "a wall"}.get(truth.nearest, "an obstacle")
+    near = f"{truth.clearance:.2f} m from {what}"
+    if truth.nearest == "person" and not truth.moving:
+        return f"{near}, the robot standing", "person, the robot standing"
+    if truth.nearest == "person" and not truth.nearest_in_view:
+        return f"{near} out of the camera's view", "person out of view"
+    return near, truth.nearest or "obstacle"
 
 
 def plan_truth(world: World, taught: Sequence[GraphEdge], start: Pose2D, goal: Pose2D, start_route: str, goal_route: str) -> Plan:
