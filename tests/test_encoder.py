@@ -22,6 +22,7 @@ from sim.sim import Sim
 from sim.world import World
 from tng_studio.errors import TngError
 from tng_studio.learning.encoder import (
+    ENCODER_THREADS,
     EncoderError,
     EncoderOutput,
     OnnxEncoder,
@@ -34,6 +35,7 @@ from tng_studio.learning.encoder import (
     load_network,
     onnx_cache_path,
     ort_session,
+    set_session_threads,
 )
 from tng_studio.learning.encoder_int8 import BOUND_MEAN, BOUND_WORST, check_path, int8_cache_path
 from tng_studio.learning.int8_check import Agreement, cosines, cpu_kind
@@ -193,6 +195,20 @@ def test_int8_build_is_cached_and_reproducible(int8_cache_dir: Path, onnx_encode
     other = OnnxEncoder.load(cache_dir=_with_float32_file(tmp_path, onnx_encoder), precision="int8")  # quantized again elsewhere
     assert other.path is not None
     assert int8_cache_path(tmp_path / path.name.replace("-int8-q1", "")).read_bytes() == path.read_bytes()
+
+
+def test_a_process_holding_one_cpu_encodes_the_same_on_one_thread(cache_dir: Path, onnx_encoder: OnnxEncoder, frames: np.ndarray) -> None:
+    set_session_threads(1)
+    try:
+        single = OnnxEncoder.load(cache_dir=cache_dir)
+    finally:
+        set_session_threads(ENCODER_THREADS)
+    assert single.session.get_session_options().intra_op_num_threads == 1
+    assert onnx_encoder.session.get_session_options().intra_op_num_threads == ENCODER_THREADS
+    a, b = single.encode(frames), onnx_encoder.encode(frames)
+    assert all(np.array_equal(getattr(a, k), getattr(b, k)) for k in ("pooled", "c3", "c4", "c5"))
+    with pytest.raises(ValueError, match="at least 1"):
+        set_session_threads(0)
 
 
 def test_precision_is_checked_and_named(monkeypatch: pytest.MonkeyPatch) -> None:

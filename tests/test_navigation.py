@@ -19,6 +19,7 @@ from typing import Any
 import cv2
 import numpy as np
 import pytest
+import torch
 
 from sim.geometry import Polyline, wrap_angle
 from sim.robot import CameraSpec, Command, Observation, Odometry
@@ -27,7 +28,7 @@ from sim.world import Pose2D, World
 from tng_studio.learning.people import Person
 from tng_studio.learning.recogniser import Decision, FeatureSettings
 from tng_studio.navigation.bundle import Goal, Memory, NavigationError, check_goal_image, wrapped_gap
-from tng_studio.navigation.episode import LAP_START_LATERAL_M, LAP_START_YAW_DEG, lap_start
+from tng_studio.navigation.episode import LAP_START_LATERAL_M, LAP_START_YAW_DEG, lap_start, one_thread
 from tng_studio.navigation.goal_stop import GoalStopSettings, zero_crossing
 from tng_studio.navigation.localiser import Localiser, LocaliserSettings, PlaceIndex
 from tng_studio.navigation.navigator import Navigator
@@ -420,6 +421,17 @@ def test_the_navigator_reads_angles_with_the_robots_own_camera() -> None:
     models = _Scripted()
     assert Navigator(models, models.goal).perception.hfov_deg == CameraSpec().hfov_deg
     assert Navigator(models, models.goal, camera=CameraSpec(hfov_deg=90.0)).perception.hfov_deg == 90.0
+
+
+def test_an_episode_computes_on_one_thread_and_gives_the_threads_back() -> None:
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        with one_thread():
+            assert torch.get_num_threads() == 1 and cv2.getNumThreads() == 1
+        assert torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(before)
 
 
 def test_the_driving_code_loads_without_the_simulator() -> None:

@@ -92,12 +92,13 @@ def cluster() -> Cluster:
 
 
 def worker_env() -> dict[str, Any]:
-    """The runtime environment of this program's Ray tasks and actors: the threads of a process here.
+    """The runtime environment of this program's Ray job tasks: the threads of a process here.
 
     Ray starts a worker with ``OMP_NUM_THREADS=1`` (it reserved one CPU for it), so torch computes
     with one thread there, and a sum over threads comes out in another order than in a process here:
-    an episode or a job on Ray would not give the same numbers as here. A worker gets this
-    program's ``OMP_NUM_THREADS``, or as many threads as it may use CPUs."""
+    a training job on Ray would not give the same numbers as here. A task gets this program's
+    ``OMP_NUM_THREADS``, or as many threads as it may use CPUs. (Episodes compute on one thread
+    wherever they run: navigation/episodes_ray.py.)"""
     threads = os.environ.get("OMP_NUM_THREADS") or str(len(os.sched_getaffinity(0)))
     return {"env_vars": {"OMP_NUM_THREADS": threads}}
 

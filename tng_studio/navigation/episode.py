@@ -7,13 +7,16 @@ scoring see ground truth. An episode succeeds when the navigator says it has arr
 
 from __future__ import annotations
 
+import contextlib
 import math
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import asdict, dataclass, field
 from typing import TYPE_CHECKING, Any, Protocol
 
+import cv2
 import numpy as np
+import torch
 
 from sim.geometry import Polyline, wrap_angle
 from sim.sim import Sim
@@ -108,6 +111,22 @@ def route_pose(sim: Sim, route: str, s: float) -> Pose2D:
     return Polyline.of(r.waypoints, r.closed).pose_at(s)
 
 
+@contextlib.contextmanager
+def one_thread() -> Iterator[None]:
+    """torch and OpenCV on one thread while inside. An episode computes on one thread wherever it
+    runs, so that its numbers do not depend on how many threads a machine or a cluster worker gives
+    it (a sum split over threads comes out in another order, and an episode's path follows its
+    numbers); a machine's cores are used by episodes side by side (``--ray``), not by one episode."""
+    torch_threads, cv_threads = torch.get_num_threads(), cv2.getNumThreads()
+    torch.set_num_threads(1)
+    cv2.setNumThreads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(torch_threads)
+        cv2.setNumThreads(cv_threads)
+
+
 def run_episode(
     sim: Sim,
     models: NavigationModels,
@@ -117,7 +136,21 @@ def run_episode(
     navigator_settings: NavigatorSettings | None = None,
     on_event: Callable[[NavEvent, bool], None] | None = None,
 ) -> EpisodeResult:
-    """Drive from ``spec``'s start to its goal; ``on_event(event, human_driving)`` sees every step."""
+    """Drive from ``spec``'s start to its goal; ``on_event(event, human_driving)`` sees every step.
+    Computed on one thread (:func:`one_thread`)."""
+    with one_thread():
+        return _drive(sim, models, spec, settings, safety, navigator_settings, on_event)
+
+
+def _drive(
+    sim: Sim,
+    models: NavigationModels,
+    spec: EpisodeSpec,
+    settings: EpisodeSettings | None,
+    safety: SafetySettings | None,
+    navigator_settings: NavigatorSettings | None,
+    on_event: Callable[[NavEvent, bool], None] | None,
+) -> EpisodeResult:
     cfg = settings or EpisodeSettings()
     started = time.perf_counter()
     goal_pose = route_pose(sim, spec.goal_route, spec.goal_m)

@@ -21,11 +21,17 @@ import ray
 from sim.sim import Sim, SimConfig
 from sim.world import World
 from tng_studio.errors import TngError
+from tng_studio.learning.encoder import set_session_threads
 from tng_studio.navigation.bundle import NavigationModels
 from tng_studio.navigation.episode import EpisodeResult, EpisodeSettings, EpisodeSpec, run_episode
 from tng_studio.navigation.safety import SafetySettings
-from tng_studio.ray_cluster import cluster, worker_env
+from tng_studio.ray_cluster import cluster
 from tng_studio.store import ProjectStore
+
+# An episode computes on one thread (episode.one_thread, the same numbers with any thread count);
+# an actor holds one CPU, so its numeric libraries' thread pools get one thread too and no idle
+# pool thread spins on the CPU of the actor beside it.
+EPISODE_ENV = {"env_vars": {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}}
 
 
 @ray.remote(num_cpus=1, max_restarts=0, max_task_retries=0)
@@ -33,6 +39,7 @@ class EpisodeWorker:
     """One simulator and one set of the project's navigation models, driving episodes one at a time."""
 
     def __init__(self, root: str, db_copy: str, world: World, controller: str) -> None:
+        set_session_threads(1)  # the actor holds one CPU
         self._store = ProjectStore.open_copy(root, db_copy)
         self._models = NavigationModels.load(self._store, controller=controller)  # type: ignore[arg-type]
         self._sim = Sim(world, SimConfig())
@@ -64,7 +71,7 @@ class RayEpisodes:
         started = time.perf_counter()
         db_copy = store.copy_database(store.root.resolve() / "cache" / "ray" / f"experiment-{os.getpid()}.db")
         n = min(len(specs), self.workers or max(cluster().cpus, 1))
-        actor = cast(Any, EpisodeWorker).options(runtime_env=worker_env())
+        actor = cast(Any, EpisodeWorker).options(runtime_env=EPISODE_ENV)
         workers = [actor.remote(str(store.root.resolve()), str(db_copy), world, controller) for _ in range(n)]
         results: list[EpisodeResult | None] = [None] * len(specs)
         todo = list(enumerate(specs))

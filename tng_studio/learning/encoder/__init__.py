@@ -52,6 +52,7 @@ from tng_studio.learning.encoder.runtime import (
     onnx_cache_path,
     ort_session,
     resolve_precision,
+    set_session_threads,
 )
 
 __all__ = [
@@ -90,4 +91,5 @@ __all__ = [
     "ort_session",
     "preprocess",
     "resolve_precision",
+    "set_session_threads",
 ]

@@ -289,11 +289,26 @@ class OnnxEncoder(Encoder):
         return tuple(self.session.run(names, {"image": x}))
 
 
+_session_threads = ENCODER_THREADS
+
+
+def set_session_threads(threads: int) -> None:
+    """The intra-op threads of the onnxruntime sessions this process starts from now on (default
+    :data:`ENCODER_THREADS`). A process that holds one CPU among others of its kind (an experiment's
+    episode actor on a Ray node) takes one: more threads than CPUs only queue for them. The outputs
+    must not depend on it: ``bench ray`` and ``tests/test_ray.py`` check that episodes on Ray give
+    the serial ones' entries byte for byte."""
+    global _session_threads
+    if threads < 1:
+        raise ValueError(f"threads={threads}: expected at least 1")
+    _session_threads = threads
+
+
 def ort_session(ort: Any, path: Path | bytes) -> Any:
-    """An onnxruntime CPU session on a model file (or its bytes) with the studio's thread budget;
-    the heads (``onnx_heads``) use the same settings."""
+    """An onnxruntime CPU session on a model file (or its bytes) with the process's thread budget
+    (:func:`set_session_threads`); the heads (``onnx_heads``) use the same settings."""
     options = ort.SessionOptions()
-    options.intra_op_num_threads = ENCODER_THREADS
+    options.intra_op_num_threads = _session_threads
     options.inter_op_num_threads = 1
     options.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
     options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
