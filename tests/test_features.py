@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -10,7 +11,7 @@ from sim.robot import STOP, Command
 from sim.sim import Sim
 from sim.world import World
 from tng_studio.learning.encoder import load_encoder
-from tng_studio.learning.features import cache_features, regression_data
+from tng_studio.learning.features import cache_features, pass_seed, regression_data
 from tng_studio.learning.heads import CommandScale
 from tng_studio.store import ProjectStore
 from tng_studio.teach import TeachingService
@@ -38,3 +39,19 @@ def test_pauses_in_a_pass_are_not_driving_examples(tmp_path: Path, office: World
         assert np.allclose(y, scale.to_output(np.array([f.v for f in moving]), np.array([f.w for f in moving])))
         xa, _ = regression_data(store, encoder.id, [p], scale, augment=True)  # with its shifted and photometric copies
         assert len(xa) == 3 * len(moving)
+
+
+def test_a_pass_draws_its_augmentations_by_which_pass_it_is_not_by_its_id(tmp_path: Path, office: World) -> None:
+    """A pass handed over from a Ray task is stored under whatever id is free: the same pass of the
+    same trajectory must draw the same shifted and photometric copies under any id."""
+    with ProjectStore.create(tmp_path / "p", "office") as store, Sim(office) as sim:
+        service = TeachingService(store, sim)
+        service.last_observation = sim.reset(0, "T1")
+        service.start_pass("Hall")
+        for _ in range(6):
+            service.step(Command(0.4, 0.0))
+        service.stop_pass()
+        (p,) = store.passes("Hall")
+    assert pass_seed(dataclasses.replace(p, id=p.id + 17)) == pass_seed(p)
+    assert pass_seed(dataclasses.replace(p, number=p.number + 1)) != pass_seed(p)
+    assert pass_seed(dataclasses.replace(p, trajectory_id=p.trajectory_id + 1)) != pass_seed(p)

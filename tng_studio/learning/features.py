@@ -54,7 +54,7 @@ class PooledEncoder(Protocol):
 
 # What a cache file holds besides the pooled features: it is part of every file's signature, so a
 # cache made before is rebuilt rather than read without them.
-FEATURES_VERSION = "pooled+columns"
+FEATURES_VERSION = "pooled+columns, drawn by pass_seed"
 
 
 def pooled_and_columns(encoder: PooledEncoder, images: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -131,6 +131,14 @@ def cache_dir(store: ProjectStore, encoder_id: str) -> Path:
     return cache_folder(store, "features", encoder_id)
 
 
+def pass_seed(p: Pass) -> list[int]:
+    """The seed of a pass's random draws (augmentations, offset views): which pass of which
+    trajectory it is, never its database id. A pass recorded elsewhere and handed over (a DAgger
+    task on a Ray node) is stored under whatever id is free when it arrives, and the same pass must
+    give the same training data wherever and in whatever order it was recorded."""
+    return [p.trajectory_id, p.number]
+
+
 def frames_signature(frames: Sequence[Frame], salt: str = "") -> str:
     """Changes when a pass's frames (ids, images) change — or ``salt``, what is cached for them."""
     h = hashlib.sha256(salt.encode())
@@ -183,7 +191,7 @@ def cache_features(
         sig = frames_signature(frames, FEATURES_VERSION)
         if cache_is_current(path, sig):
             continue
-        rng = np.random.default_rng(p.id)
+        rng = np.random.default_rng(pass_seed(p))
         pooled, shifted, photo, dxs, columns = [], [], [], [], []
         for i in range(0, len(frames), batch):
             chunk = frames[i : i + batch]

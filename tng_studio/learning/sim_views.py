@@ -38,6 +38,7 @@ from tng_studio.learning.features import (
     cache_dir,
     cache_is_current,
     frames_signature,
+    pass_seed,
     pooled_and_columns,
     save_atomically,
     views_path,
@@ -53,7 +54,7 @@ YAW_DEG = 12.0  # ...and rotation (degrees) of the view every frame gets
 WIDE_LATERAL_M = 0.9
 WIDE_YAW_DEG = 30.0
 MIN_CLEARANCE_M = 0.05  # a view inside furniture is skipped
-VERSION = f"views-3:{LATERAL_M}:{YAW_DEG}:{WIDE_LATERAL_M}:{WIDE_YAW_DEG}:pooled+columns"
+VERSION = f"views-4:{LATERAL_M}:{YAW_DEG}:{WIDE_LATERAL_M}:{WIDE_YAW_DEG}:pooled+columns"
 
 T = TypeVar("T")
 
@@ -146,7 +147,7 @@ def render_views(
             sim = sims[key]
             route = sim.world.route(task.route) if task.route else driven_route(task.frames)
             assert route is not None  # stale_views keeps only passes that have one
-            rng = np.random.default_rng([seed, p.id])
+            rng = np.random.default_rng([seed, *pass_seed(p)])
             out: RenderedViews[T] = RenderedViews()
             pending: list[np.ndarray] = []
             for n, f in enumerate(task.frames):

@@ -12,7 +12,7 @@ from tng_studio.learning.heads import TrainingError
 
 KIND = "detection"
 FORMAT_VERSION = 1  # of the published model file
-MAPS_VERSION = 1  # of the map cache files: bump when what is cached changes
+MAPS_VERSION = 2  # of the map cache files: bump when what is cached changes
 LEVELS = ("c3", "c4", "c5")
 BOX_WEIGHTS = (10.0, 10.0, 5.0, 5.0)  # delta scaling (x, y, log w, log h), as in Faster R-CNN / RetinaNet
 MAX_LOG_SCALE = math.log(1000.0 / 16)  # clamp of decoded log size deltas (torchvision's)

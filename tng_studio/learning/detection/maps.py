@@ -20,6 +20,7 @@ from tng_studio.learning.features import (
     cache_folder,
     cache_is_current,
     frames_signature,
+    pass_seed,
     photometric,
     save_atomically,
     shift_image,
@@ -95,7 +96,7 @@ def cache_maps(
         copies = 3 if augment else 1
         if cache_is_current(path, sig, copies):
             continue
-        rng = np.random.default_rng(10_000 + p.id)
+        rng = np.random.default_rng([10_000, *pass_seed(p)])
         parts: dict[str, list[np.ndarray]] = {name: [] for name in LEVELS}
         dxs, width = [], 0
         for i in range(0, len(frames), batch):
@@ -177,7 +178,7 @@ def cache_map_views(
     human demonstrator rarely records. Passes without a simulator route or ground truth are skipped."""
     started, images, cached = time.perf_counter(), 0, 0
     maps_dir(store, encoder.id).mkdir(parents=True, exist_ok=True)
-    todo = stale_views(store, passes, lambda p: _views_path(store, encoder.id, p.id), f"views seed {seed}")
+    todo = stale_views(store, passes, lambda p: _views_path(store, encoder.id, p.id), f"views seed {seed} by pass_seed")
     shapes = feature_shapes(encoder.input_size)
 
     def encode(images: np.ndarray) -> dict[str, np.ndarray]:
