@@ -189,7 +189,8 @@ class Sim:
         self.scene = BulletScene(world, self.config.camera, self.config.physics_hz, tile=2.0)
         self._substeps = self.config.physics_hz // self.config.control_hz
         self.dt = 1.0 / self.config.control_hz
-        self._static_obstacles = self._obstacle_corners()
+        self._static_obstacles = self._obstacle_corners()  # the walls' solid spans, then the props
+        self._is_wall = np.arange(len(self._static_obstacles)) < len(self._static_obstacles) - len(world.props)
         self._walkers: list[_Walker] = []
         self._walker_poses: list[Pose2D] = []
         self._pose = Pose2D(0.0, 0.0, 0.0)
@@ -405,7 +406,6 @@ class Sim:
         for prop in self.world.props:
             rects.append(rectangle_corners(prop.pose.x, prop.pose.y, prop.pose.theta, prop.size[0], prop.size[1]))
         corners = np.array(rects)
-        self._is_wall = np.arange(len(rects)) < len(rects) - len(self.world.props)
         self._obstacle_centres = corners.mean(axis=1)
         self._obstacle_radii = np.linalg.norm(corners - self._obstacle_centres[:, None, :], axis=2).max(axis=1)
         return corners
