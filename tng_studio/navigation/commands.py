@@ -158,11 +158,11 @@ def _experiment(args: argparse.Namespace) -> int:
     from tng_studio.navigation.experiments import (
         ControllersExperiment,
         NavigationExperiment,
-        describe_causes,
         navigation_pairs,
         run_controllers,
         run_navigation,
     )
+    from tng_studio.navigation.safety import describe_causes
     from tng_studio.projects import open_project
 
     episodes = _episode_runner(args)

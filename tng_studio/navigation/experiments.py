@@ -20,7 +20,6 @@ the worlds (:func:`run_navigation_worlds`), in ``$TNG_PROJECTS/runs/``.
 
 from __future__ import annotations
 
-import collections
 import json
 import math
 import sqlite3
@@ -43,7 +42,7 @@ from tng_studio.errors import TngError, UsageError
 from tng_studio.learning.recogniser import RecogniserSettings, describe
 from tng_studio.navigation.bundle import NavigationError, NavigationModels
 from tng_studio.navigation.episode import EpisodeResult, EpisodeRunner, EpisodeSettings, EpisodeSpec, draw_place, run_episode
-from tng_studio.navigation.safety import CAUSES, SafetySettings
+from tng_studio.navigation.safety import SafetySettings, count_causes, describe_causes
 from tng_studio.navigation.settings import NavigatorSettings
 from tng_studio.store import ProjectStore, validate_project_name
 
@@ -218,19 +217,9 @@ def _navigation_summary(episodes: Sequence[EpisodeResult]) -> dict[str, Any]:
         "mean_real_time_factor": round(statistics.fmean(e.real_time_factor for e in episodes), 2) if episodes else None,
         "mean_loop_real_time_factor": round(statistics.fmean(e.loop_real_time_factor for e in moved), 2) if moved else None,
         "median_goal_s": round(statistics.median(e.goal_s for e in moved), 2) if moved else None,
-        "takeovers": takeover_causes(episodes),
+        "takeovers": count_causes(k for e in episodes for k in e.takeovers),
         "paper": PAPER_TABLE_2,
     }
-
-
-def takeover_causes(episodes: Sequence[EpisodeResult]) -> dict[str, int]:
-    """How many take-overs of each cause (:data:`~tng_studio.navigation.safety.CAUSES`), in that order."""
-    counts = collections.Counter(str(k.get("cause", "")) for e in episodes for k in e.takeovers)
-    return {c: counts[c] for c in CAUSES if counts[c]}
-
-
-def describe_causes(causes: dict[str, int]) -> str:
-    return ", ".join(f"{n} {c}" for c, n in causes.items()) or "none"
 
 
 def _navigation_report(data: dict[str, Any], names: list[str], episodes: Sequence[EpisodeResult]) -> str:

@@ -12,8 +12,9 @@ Simulator only: this is the one navigation module that reads ground truth.
 
 from __future__ import annotations
 
+import collections
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -97,6 +98,16 @@ class Takeover:
 
     def to_dict(self) -> dict[str, object]:
         return {"t": round(self.t, 1), "reason": self.reason, "cause": self.cause}
+
+
+def count_causes(takeovers: Iterable[dict[str, object]]) -> dict[str, int]:
+    """How many take-overs (as :meth:`Takeover.to_dict` gives them) of each cause, in :data:`CAUSES`' order."""
+    counts = collections.Counter(str(k.get("cause", "")) for k in takeovers)
+    return {c: counts[c] for c in CAUSES if counts[c]}
+
+
+def describe_causes(causes: dict[str, int]) -> str:
+    return ", ".join(f"{n} {c}" for c, n in causes.items()) or "none"
 
 
 class SafetyDriver:
