@@ -359,14 +359,17 @@ class Sim:
             if mask.any():
                 gap = rectangles_clearance(robot, self._static_obstacles[mask])
                 best = min(best, Nearest(gap, kind), key=lambda b: b.clearance)
+        if not self._walker_poses:
+            return best
+        people = np.array([rectangle_corners(p.x, p.y, p.theta, PEDESTRIAN_SIZE[0], PEDESTRIAN_SIZE[1]) for p in self._walker_poses])
+        gap = rectangles_clearance(robot, people)  # one call on the control loop's path; which person only when one is nearest
+        if gap >= best.clearance:
+            return best
+        p = min(zip(self._walker_poses, people, strict=True), key=lambda wc: rectangles_clearance(robot, wc[1][None]))[0]
         camera = self.config.camera
         eye = (pose.x + camera.forward * math.cos(pose.theta), pose.y + camera.forward * math.sin(pose.theta))
-        for p in self._walker_poses:
-            gap = rectangles_clearance(robot, rectangle_corners(p.x, p.y, p.theta, PEDESTRIAN_SIZE[0], PEDESTRIAN_SIZE[1])[None])
-            if gap < best.clearance:
-                bearing = math.atan2(p.y - eye[1], p.x - eye[0]) - pose.theta
-                best = Nearest(gap, "person", abs(math.remainder(bearing, math.tau)) <= math.radians(camera.hfov_deg) / 2)
-        return best
+        bearing = math.atan2(p.y - eye[1], p.x - eye[0]) - pose.theta
+        return Nearest(gap, "person", abs(math.remainder(bearing, math.tau)) <= math.radians(camera.hfov_deg) / 2)
 
     def close(self) -> None:
         self.scene.close()
