@@ -198,6 +198,12 @@ def test_an_uploaded_goal_image_sends_the_robot_and_stop_navigating_stops_it(ui:
     assert ui.button("Stop navigating").is_disabled()
 
 
+def _seconds_until(timeline: list[list[object]], state: str) -> float:
+    """Navigation seconds before the last stretch in ``state`` began, from a session's timeline."""
+    last = max(i for i, (name, _) in enumerate(timeline) if name == state)
+    return sum(float(seconds) for _, seconds in timeline[:last])  # type: ignore[arg-type]
+
+
 def test_a_robot_pushed_against_a_wall_under_navigation_says_it_is_stuck(ui: StudioPage, studio: Studio) -> None:
     """The newcomer's robot sat against a wall for minutes at PA 100 %. Here it is navigating, and
     is then carried up against the corridor wall facing it, its controller pushing on into the wall
@@ -216,7 +222,7 @@ def test_a_robot_pushed_against_a_wall_under_navigation_says_it_is_stuck(ui: Stu
     )
     wait_for(lambda: ui.nav("state") == "follow", 90, "the navigator to follow")
 
-    def against_the_wall(s: Any) -> None:
+    def against_the_wall(s: Any) -> float:
         here = s.sim.truth.pose
         facing = Pose2D(here.x, here.y, here.theta + math.pi / 2)  # turned to face the corridor's side wall
         step = 0.0
@@ -230,7 +236,7 @@ def test_a_robot_pushed_against_a_wall_under_navigation_says_it_is_stuck(ui: Stu
         s.last_observation = s.sim.teleport(
             Pose2D(facing.x + step * math.cos(facing.theta), facing.y + step * math.sin(facing.theta), facing.theta)
         )
-        return s.last_observation.t
+        return session.total_s  # navigation seconds (simulated) when it was carried there
 
     class IntoTheWall:
         def act(self, encoded: Any) -> Command:
@@ -241,12 +247,13 @@ def test_a_robot_pushed_against_a_wall_under_navigation_says_it_is_stuck(ui: Stu
     taught = controllers["L1"]
     controllers["L1"] = IntoTheWall()
     try:
-        studio.loop.call(against_the_wall)
-        carried = session.total_s  # navigation seconds (simulated) when it was carried there
+        carried = studio.loop.call(against_the_wall)
         wait_for(lambda: ui.nav("state") == "stuck", 60, "the page to say stuck")
     finally:
         controllers["L1"] = taught
-    took = session.total_s - carried
+    # when the navigator said stuck, in navigation seconds: the page shows it later on a busy machine
+    said = studio.loop.call(lambda s: _seconds_until(session.timeline, "stuck"))
+    took = said - carried
     ui.page.locator("#tng-nav-stuck", has_text="press a drive key (U I O J K L ,").wait_for()  # the studio's keys
     text = ui.page.locator("#tng-nav-say").inner_text()
     print(f"stuck after {took:.1f} s of navigation against the wall: {text}")
