@@ -159,6 +159,23 @@ def test_experiment_episodes_in_parallel_on_ray_give_the_serial_results(project:
     assert not list((project / "cache" / "ray").glob("*.db"))
 
 
+def test_episodes_are_handed_out_longest_planned_path_first(project: Path, loops: object) -> None:
+    """So that the short ones are left for the end, when the other actors have nothing to do; a
+    pair the graph cannot plan fails at once and goes last; equal lengths keep the specs' order."""
+    from tng_studio.navigation.episode import EpisodeSpec
+    from tng_studio.navigation.episodes_ray import longest_first
+
+    specs = [
+        EpisodeSpec("L1", 5.0, "L1", 10.0),  # 5 m
+        EpisodeSpec("L1", 2.0, "L2", 8.0),  # no edge L1->L2: no plan
+        EpisodeSpec("L2", 1.0, "L2", 31.0),  # 30 m
+        EpisodeSpec("L1", 10.0, "L1", 5.0),  # round the loop: its length less 5 m
+        EpisodeSpec("L2", 3.0, "L2", 33.0),  # 30 m
+    ]
+    with ProjectStore.open(project) as store:
+        assert longest_first(store, loops, specs) == [3, 2, 4, 0, 1]  # type: ignore[arg-type]
+
+
 def test_another_program_joins_the_cluster_by_its_address(local_ray: None) -> None:
     """As the studio's Evaluate tab runs the CLI: ``experiment --ray ADDRESS``, ADDRESS the studio's
     cluster (Ray checks a token there, which the joining program presents)."""

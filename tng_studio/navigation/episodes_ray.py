@@ -5,8 +5,8 @@ each episode then resets the simulator from its own spec, so it drives the same 
 whatever order it runs. :class:`RayEpisodes` starts one :class:`EpisodeWorker` actor per CPU of the
 cluster (at most one per episode): each loads the models once, from a read-only copy of the
 project's database and the project's files, and builds its own simulator; the head hands each
-free actor the next episode and collects the results in the specs' order. Only the head writes
-(the run folder and its ``results.json``).
+free actor the next episode, the longest planned paths first, and collects the results in the
+specs' order. Only the head writes (the run folder and its ``results.json``).
 """
 
 from __future__ import annotations
@@ -18,13 +18,15 @@ from typing import Any, cast
 
 import ray
 
+from sim.geometry import Polyline
 from sim.sim import Sim, SimConfig
 from sim.world import World
 from tng_studio.errors import TngError
 from tng_studio.learning.encoder import set_session_threads
 from tng_studio.navigation.bundle import NavigationModels
 from tng_studio.navigation.episode import EpisodeResult, EpisodeSettings, EpisodeSpec, run_episode
-from tng_studio.navigation.safety import SafetySettings
+from tng_studio.navigation.planner import GraphEdge, PlanError
+from tng_studio.navigation.safety import SafetySettings, plan_truth
 from tng_studio.ray_cluster import cluster
 from tng_studio.store import ProjectStore
 
@@ -32,6 +34,36 @@ from tng_studio.store import ProjectStore
 # an actor holds one CPU, so its numeric libraries' thread pools get one thread too and no idle
 # pool thread spins on the CPU of the actor beside it.
 EPISODE_ENV = {"env_vars": {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}}
+
+
+def longest_first(store: ProjectStore, world: World, specs: Sequence[EpisodeSpec]) -> list[int]:
+    """The specs' indices, the longest planned path (on the taught graph, as the episode plans it)
+    first. An episode's time grows with its path, so handing the long ones out first leaves only
+    short ones for the end, when the other actors have nothing left to do; a pair the graph cannot
+    plan fails at once and goes last."""
+    names = {t.id: t.name for t in store.trajectories()}
+    edges = [
+        GraphEdge(names[e.src], names[e.dst], float(e.at_m), float(e.entry_m or 0.0), float(e.turn or 0.0), 0.0)
+        for e in store.edges()
+        if e.at_m is not None and e.src in names and e.dst in names
+    ]
+
+    def planned_m(spec: EpisodeSpec) -> float:
+        start, goal = world.route(spec.start_route), world.route(spec.goal_route)
+        try:
+            return plan_truth(
+                world,
+                edges,
+                Polyline.of(start.waypoints, start.closed).pose_at(spec.start_m),
+                Polyline.of(goal.waypoints, goal.closed).pose_at(spec.goal_m),
+                spec.start_route,
+                spec.goal_route,
+            ).distance_m
+        except PlanError:
+            return 0.0
+
+    lengths = [planned_m(spec) for spec in specs]
+    return sorted(range(len(specs)), key=lambda k: (-lengths[k], k))
 
 
 @ray.remote(num_cpus=1, max_restarts=0, max_task_retries=0)
@@ -74,7 +106,7 @@ class RayEpisodes:
         actor = cast(Any, EpisodeWorker).options(runtime_env=EPISODE_ENV)
         workers = [actor.remote(str(store.root.resolve()), str(db_copy), world, controller) for _ in range(n)]
         results: list[EpisodeResult | None] = [None] * len(specs)
-        todo = list(enumerate(specs))
+        todo = [(k, specs[k]) for k in longest_first(store, world, specs)]
         running: dict[Any, tuple[int, Any]] = {}  # result reference -> (episode index, actor)
 
         def hand(worker: Any) -> None:
