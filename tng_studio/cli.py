@@ -242,6 +242,19 @@ def _project_import(args: argparse.Namespace) -> int:
 TRAIN_KINDS = ("regression", "detection", "classifier", "recogniser", "people")
 
 
+def _changes_option(text: str | None) -> tuple[str, ...] | None:
+    """``--changes light,furniture`` (or ``none``) as a checked tuple; None when not given."""
+    if text is None:
+        return None
+    from tng_studio.learning.changed_views import check_changes
+
+    names = [] if text.strip() == "none" else [c.strip() for c in text.split(",") if c.strip()]
+    try:
+        return check_changes(names)
+    except UsageError as e:
+        raise UsageError(f"--changes {text}: {e}") from e
+
+
 def _train(args: argparse.Namespace) -> int:
     from tng_studio.job_kinds import studio_runner
     from tng_studio.progress import progress_bar
@@ -249,11 +262,14 @@ def _train(args: argparse.Namespace) -> int:
     from tng_studio.ray_cluster import ray_address
     from tng_studio.training_plan import navigation_plan
 
+    changes = _changes_option(args.changes)
+
     def controller_job(kind: str, name: str) -> tuple[str, dict[str, object]]:
+        more: dict[str, object] = {"changes": list(changes)} if changes is not None and kind == "regression" else {}
         if args.dagger > 0:
             dagger_kind = "dagger" if kind == "regression" else "detection_dagger"
-            return dagger_kind, {"trajectory": name, "backend": args.backend, "settings": {"iterations": args.dagger}}
-        return kind, {"trajectory": name, "backend": args.backend}
+            return dagger_kind, {"trajectory": name, "backend": args.backend, "settings": {"iterations": args.dagger}, **more}
+        return kind, {"trajectory": name, "backend": args.backend, **more}
 
     plan: list[tuple[str, dict[str, object]]] = []
     with open_project(args.project) as store:
@@ -471,6 +487,11 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--trajectory", help="only this trajectory's controller")
     tr.add_argument("--backend", default="auto", choices=["auto", "onnx", "torch"], help="encoder runtime")
     tr.add_argument("--dagger", type=int, default=0, help="DAgger iterations for the controllers (simulator worlds)")
+    tr.add_argument(
+        "--changes",
+        help="the changes of the building the regression controllers are trained under, seen in the simulator: a comma list "
+        "of light, furniture, posters, people, or none (default: the training default, learning.changed_views)",
+    )
     add_ray_option(tr)
     tr.set_defaults(func=_train)
     dr = sub.add_parser("drive", help="drive one lap closed-loop with a trajectory's trained controller (no intervention)")

@@ -264,6 +264,11 @@ def views_path(store: ProjectStore, encoder_id: str, pass_id: int) -> Path:
     return cache_dir(store, encoder_id) / f"pass-{pass_id}.views.npz"
 
 
+def changed_views_path(store: ProjectStore, encoder_id: str, pass_id: int) -> Path:
+    """Where a pass's views in changed copies of its building (:mod:`~tng_studio.learning.changed_views`) are cached."""
+    return cache_dir(store, encoder_id) / f"pass-{pass_id}.changed.npz"
+
+
 def load_views(store: ProjectStore, encoder_id: str, pass_id: int) -> PassViews | None:
     """The pass's offset views, or None when it has none (not a simulator pass, or not cached)."""
     path = views_path(store, encoder_id, pass_id)
@@ -303,12 +308,17 @@ def split_passes(store: ProjectStore) -> Split:
 
 
 def regression_data(
-    store: ProjectStore, encoder_id: str, passes: Sequence[Pass], scale: CommandScale, augment: bool = True
+    store: ProjectStore,
+    encoder_id: str,
+    passes: Sequence[Pass],
+    scale: CommandScale,
+    augment: bool = True,
+    more_views: Callable[[Pass], PassViews | None] | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """(column features, targets in [-1.5, 1.5]) for the given passes, with augmented copies (and,
     with ``augment``, the simulator's offset views of :mod:`~tng_studio.learning.sim_views` when
-    cached). Frames where the operator's command was zero (``PAUSE_EPS``) are left out: pauses, not
-    driving."""
+    cached, and each pass's ``more_views``). Frames where the operator's command was zero
+    (``PAUSE_EPS``) are left out: pauses, not driving."""
     xs, ys = [], []
     for p in passes:
         feats = load_pass_features(store, encoder_id, p.id)
@@ -325,10 +335,10 @@ def regression_data(
             w_shift = np.array([shift_label(wi, int(dx), 160) for wi, dx in zip(w, feats.shift_dx[moving], strict=True)])
             xs += [feats.shifted_columns[moving], feats.photo_columns[moving]]
             ys += [scale.to_output(v, w_shift), scale.to_output(v, w)]
-            views = load_views(store, encoder_id, p.id)
-            if views is not None and len(views.frame_ids):
-                xs.append(views.columns)
-                ys.append(scale.to_output(views.v, views.w))
+            for views in (load_views(store, encoder_id, p.id), more_views(p) if more_views else None):
+                if views is not None and len(views.frame_ids):
+                    xs.append(views.columns)
+                    ys.append(scale.to_output(views.v, views.w))
     return np.concatenate(xs), np.concatenate(ys)
 
 

@@ -69,6 +69,26 @@ def _cache_views(ctx: JobContext, encoder: Any, passes: list[Any], lo: float, hi
         ctx.log(f"offset views: {stats.images} rendered, labelled and encoded for {stats.cached} passes in {stats.seconds:.1f} s")
 
 
+def _changes(ctx: JobContext) -> tuple[str, ...]:
+    """The changes a controller is trained under (``params.changes``; none without the simulator's views)."""
+    from tng_studio.learning.changed_views import DEFAULT_CHANGES, check_changes
+
+    if not ctx.params.get("sim_views", True):
+        return ()
+    return check_changes(ctx.params.get("changes", DEFAULT_CHANGES))
+
+
+def _cache_changed_views(ctx: JobContext, encoder: Any, passes: list[Any], changes: tuple[str, ...], lo: float, hi: float) -> None:
+    """Each training pass seen in changed copies of its building (``params.changes``)."""
+    if not changes:
+        return
+    from tng_studio.learning.changed_views import cache_changed_views
+
+    stats = cache_changed_views(ctx.store, encoder, passes, changes, progress=lambda f: ctx.progress(lo + (hi - lo) * f))
+    if stats.cached:
+        ctx.log(f"changed views ({', '.join(changes)}): {stats.images} rendered for {stats.cached} passes in {stats.seconds:.1f} s")
+
+
 def job_features(ctx: JobContext) -> int | None:
     encoder = _encoder(ctx)
     stats = cache_features(ctx.store, encoder, progress=lambda f, m: ctx.progress(f, message=""))
@@ -86,9 +106,18 @@ def job_regression(ctx: JobContext) -> int | None:
     encoder = _encoder(ctx)
     held = split.held_out[t.id]
     cache_features(store, encoder, [*train_passes, *([held] if held else [])], progress=lambda f, m: ctx.progress(0.15 * f))
-    _cache_views(ctx, encoder, train_passes, 0.15, 0.25)
+    changes = _changes(ctx)
+    _cache_views(ctx, encoder, train_passes, 0.15, 0.22 if changes else 0.25)
+    _cache_changed_views(ctx, encoder, train_passes, changes, 0.22, 0.25)
     scale = CommandScale()
-    x, y = regression_data(store, encoder.id, train_passes, scale, augment=ctx.params.get("augment", True))
+
+    def changed(p: Any) -> Any:
+        from tng_studio.learning.changed_views import load_changed_views
+
+        return load_changed_views(store, encoder.id, p.id, changes)
+
+    augment = ctx.params.get("augment", True)
+    x, y = regression_data(store, encoder.id, train_passes, scale, augment=augment, more_views=changed if changes else None)
     cfg = RegressionConfig(**{k: v for k, v in ctx.params.get("config", {}).items()})
     ctx.log(f"training on {len(x)} samples ({len(train_passes)} passes, augmented)")
     model, history = train_regression(x, y, cfg, _scaled(ctx, 0.25, 0.95))
@@ -104,12 +133,13 @@ def job_regression(ctx: JobContext) -> int | None:
         "project_id": project_id(store),
         "trajectory_ids": [t.id],
         "trajectory_names": [t.name],
-        "data_hash": data_hash(store, train_passes, repr(config_dict(cfg))),
+        "data_hash": data_hash(store, train_passes, repr(config_dict(cfg)) + (f":changes={','.join(changes)}" if changes else "")),
         "config": config_dict(cfg),
         "input": "columns",  # what the head reads (learning.controllers.regression_input)
         "scale": {"max_v": scale.max_v, "max_w": scale.max_w},
         "metrics": metrics,
         "loss_history": history.loss,
+        "changes": list(changes),  # the changes of the building it was trained under (learning.changed_views)
     }
     payload = {"state_dict": model.state_dict(), "config": config_dict(cfg), "in_dim": int(x.shape[1])}
     return ctx.commit(publish, "regression", payload, meta, t.id, ctx.job.id).id
