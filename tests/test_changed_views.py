@@ -87,7 +87,8 @@ def test_changed_views_are_labelled_by_the_expert_and_drawn_the_same_again(tmp_p
         cache_features(store, encoder, [p])
         scale = CommandScale()
         x, _ = regression_data(store, encoder.id, [p], scale)
-        more, _ = regression_data(store, encoder.id, [p], scale, more_views=lambda q: load_changed_views(store, encoder.id, q.id, CHANGE_KINDS))
+        changed = lambda q: load_changed_views(store, encoder.id, q.id, CHANGE_KINDS)  # noqa: E731
+        more, _ = regression_data(store, encoder.id, [p], scale, more_views=changed)
         assert len(more) == len(x) + len(frames)
 
 
