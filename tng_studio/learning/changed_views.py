@@ -40,7 +40,7 @@ from tng_studio.learning.features import (
     pooled_and_columns,
     save_atomically,
 )
-from tng_studio.learning.sim_views import LATERAL_M, MIN_CLEARANCE_M, YAW_DEG, ViewTask, driven_route, stale_views
+from tng_studio.learning.sim_views import LATERAL_M, YAW_DEG, ViewTask, driven_route, offset_pose, stale_views
 from tng_studio.store import Pass, ProjectStore
 
 CHANGE_KINDS = ("light", "furniture", "posters", "people")
@@ -144,14 +144,7 @@ def _render(
         assert f.gt_x is not None and f.gt_y is not None and f.gt_theta is not None
         true = Pose2D(f.gt_x, f.gt_y, f.gt_theta)
         sim = sims[int(rng.integers(len(sims)))]
-        pose = None
-        for scale in (1.0, 0.5, 0.25):
-            lateral = scale * rng.uniform(-LATERAL_M, LATERAL_M)
-            yaw = math.radians(scale * rng.uniform(-YAW_DEG, YAW_DEG))
-            cand = Pose2D(true.x - lateral * math.sin(true.theta), true.y + lateral * math.cos(true.theta), true.theta + yaw)
-            if sim.clearance(cand) >= MIN_CLEARANCE_M:
-                pose = cand
-                break
+        pose = offset_pose(sim, true, LATERAL_M, YAW_DEG, rng)
         if pose is None:
             continue  # inside moved furniture even close to the lane
         expert = Expert(route)

@@ -120,6 +120,18 @@ def driven_route(frames: Sequence[Frame]) -> Route | None:
     return Route("driven", False, speed, tuple(points), (0.5, 0.5, 0.5), "the path the operator drove")
 
 
+def offset_pose(sim: Sim, true: Pose2D, most_m: float, most_deg: float, rng: np.random.Generator) -> Pose2D | None:
+    """A camera pose up to ``most_m`` sideways of ``true`` and ``most_deg`` turned, drawn from ``rng``;
+    inside furniture it is tried at half and a quarter of its offset, then given up (None)."""
+    for scale in (1.0, 0.5, 0.25):
+        lateral = scale * rng.uniform(-most_m, most_m)
+        yaw = math.radians(scale * rng.uniform(-most_deg, most_deg))
+        cand = Pose2D(true.x - lateral * math.sin(true.theta), true.y + lateral * math.cos(true.theta), true.theta + yaw)
+        if sim.clearance(cand) >= MIN_CLEARANCE_M:
+            return cand
+    return None
+
+
 def render_views(
     store: ProjectStore,
     todo: Sequence[ViewTask],
@@ -156,14 +168,7 @@ def render_views(
                 assert f.gt_x is not None and f.gt_y is not None and f.gt_theta is not None
                 true = Pose2D(f.gt_x, f.gt_y, f.gt_theta)
                 for most_m, most_deg in levels:
-                    pose = None
-                    for scale in (1.0, 0.5, 0.25):
-                        lateral = scale * rng.uniform(-most_m, most_m)
-                        yaw = math.radians(scale * rng.uniform(-most_deg, most_deg))
-                        cand = Pose2D(true.x - lateral * math.sin(true.theta), true.y + lateral * math.cos(true.theta), true.theta + yaw)
-                        if sim.clearance(cand) >= MIN_CLEARANCE_M:
-                            pose = cand
-                            break
+                    pose = offset_pose(sim, true, most_m, most_deg, rng)
                     if pose is None:
                         continue
                     expert = Expert(route)
