@@ -45,7 +45,7 @@ from tng_studio.store import Pass, ProjectStore
 
 CHANGE_KINDS = ("light", "furniture", "posters", "people")
 DEFAULT_CHANGES: tuple[str, ...] = ()
-COPIES_PER_PASS = 2  # changed buildings per pass; building one costs about as much as 150 views
+COPIES_PER_PASS = 2  # changed buildings per pass: each is a whole simulator to build, so a few, each seen often
 PEOPLE_PER_COPY = 4  # people walking each copy's routes (placed afresh for every view)
 PERSON_CLEARANCE_M = 0.6  # a person placed nearer the camera than this is left out of that view
 VERSION = f"changed-1:{COPIES_PER_PASS}:{PEOPLE_PER_COPY}:{LATERAL_M}:{YAW_DEG}:pooled+columns"
@@ -60,7 +60,8 @@ def check_changes(changes: Sequence[str]) -> tuple[str, ...]:
 
 
 def training_change(changes: Sequence[str], rng: np.random.Generator, name: str) -> Variation:
-    """One changed building: for each kind asked, a draw from ranges wider than any one revisit's."""
+    """One changed building: for each kind asked, its settings drawn from ranges (light) or set to
+    a thorough change (furniture, posters, people), placed by the variation's own seed."""
     kw: dict[str, object] = {}
     if "light" in changes:
         azimuth, elevation = rng.uniform(0.0, 2 * math.pi), rng.uniform(0.35, 1.2)
