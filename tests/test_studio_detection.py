@@ -61,15 +61,16 @@ def test_the_detection_controller_drives_with_its_box_and_pid_error_on_the_camer
     assert ui.camera_pixels().std() > 12, "the camera image is blank"
     ui.screenshot("12-navigate-detection")
     # On a busy machine the robot may reach the goal at any moment, even between seeing the button
-    # enabled and clicking it: then there is nothing to stop. So each click gets a short try, and
-    # the wait ends when one lands or the page shows the arrival.
+    # enabled and clicking it: then there is nothing to stop. So each click gets a bounded try (one
+    # long enough for Playwright's two still animation frames on a starved page), and the wait ends
+    # when one lands or the page shows the arrival.
     stop = ui.button("Stop navigating")
 
     def stopped_or_arrived() -> bool:
         if ui.nav("state") == "arrived":
             return True
         try:
-            stop.click(timeout=2_000)
+            stop.click(timeout=15_000)
         except PlaywrightTimeoutError:
             return False
         return True

@@ -17,6 +17,7 @@ from typing import Any
 import cv2
 import numpy as np
 import pytest
+from playwright.sync_api import TimeoutError as PlaywrightTimeoutError
 from studio_page import ARTIFACTS, StudioPage, open_page, running_studio, wait_for
 
 from sim.geometry import Polyline
@@ -150,7 +151,12 @@ def test_click_a_frame_of_l1_and_the_robot_gets_there_with_a_take_over(ui: Studi
         return ui.nav("state") in ("arrived", "stopped")
 
     wait_for(ended, 150, "arrival", every=0.25)
-    assert any(i.split("/")[0] not in ("", "0") for i in inliers), f"the recogniser's inliers never showed: {inliers}"
+    # The readout keeps the match that stopped the robot: a starved page may skip every update on the
+    # way, and this one stays.
+    row = page.locator("#tng-recogniser", has_text="fired")
+    row.wait_for()
+    inliers.add(f"{row.get_attribute('data-inliers')}/{row.get_attribute('data-need')}")
+    assert int(row.get_attribute("data-inliers") or 0) >= int(row.get_attribute("data-need") or 1), inliers
     took = time.monotonic() - t0
     assert ui.nav("state") == "arrived", page.locator("#tng-nav").inner_text()
     assert "arrived" in ui.nav("states").split(",")
@@ -177,8 +183,12 @@ def test_an_uploaded_goal_image_sends_the_robot_and_stop_navigating_stops_it(ui:
     frames = studio.loop.call(lambda s: s.store.frames(s.store.passes("L1")[0].id))
     goal = min(frames, key=lambda f: abs(f.odom_distance - 35.0))
     picture = (studio.store.root / goal.image).read_bytes()
+    # The robot starts 10 m past the goal, so the trip goes round the loop (about 44 m, a minute and
+    # a half of driving): a starved page can show a state a minute late, and the trip must still be on
+    # when the click lands.
     r = studio.world.route("L1")
-    studio.loop.call(lambda s: setattr(s, "last_observation", s.sim.teleport(Polyline.of(r.waypoints, r.closed).pose_at(5.0))))
+    start = Polyline.of(r.waypoints, r.closed).pose_at(45.0)
+    studio.loop.call(lambda s: setattr(s, "last_observation", s.sim.teleport(start)))
     upload = studio.panels["Navigate"].upload  # type: ignore[attr-defined]
     field = ui.page.locator(f"#file_upload_{upload._impl.uuid}")
     field.set_input_files(files=[{"name": "kitchen-door.jpg", "mimeType": "image/jpeg", "buffer": picture}])
@@ -187,7 +197,17 @@ def test_an_uploaded_goal_image_sends_the_robot_and_stop_navigating_stops_it(ui:
     wait_for(lambda: studio.loop.state.command.v > 0.05, 10, "the robot to drive")
     card = ui.page.locator("#tng-gallery button.tng-goal.current")  # the upload joined the gallery, marked as the current goal
     assert card.count() == 1 and "kitchen-door.jpg" in card.inner_text()
-    ui.click("Stop navigating")
+    stop = ui.button("Stop navigating")
+
+    def clicked() -> bool:  # tries of a bounded length: the trip's end would leave the button disabled
+        assert studio.loop.autopilot is not None, f"the trip ended before Stop was clicked: {ui.nav('state')}"
+        try:  # (Playwright waits for two animation frames with the button still: seconds on a starved page)
+            stop.click(timeout=15_000)
+        except PlaywrightTimeoutError:
+            return False
+        return True
+
+    wait_for(clicked, 60, "a click on Stop navigating")
     wait_for(lambda: ui.nav("state") == "stopped", 10, "the page to say stopped")
     ui.page.locator("#tng-nav-say", has_text="stopped by client").wait_for()
     assert studio.loop.autopilot is None and studio.loop.state.autopilot == ""
