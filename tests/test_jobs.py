@@ -200,3 +200,27 @@ def test_a_job_stops_when_the_program_that_started_it_dies(small_project: Path) 
     finally:
         proc.kill()
         proc.wait()
+
+
+def test_train_seed_draws_another_training_and_the_model_says_which(
+    small_project: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import shutil
+
+    from tng_studio.cli import main
+    from tng_studio.learning.models import load_classifier
+
+    project = tmp_path / "seeded"
+    shutil.copytree(small_project, project)
+    with ProjectStore.open(project) as store:
+        store.delete_trajectory("empty")  # (a classifier needs every trajectory recorded)
+    monkeypatch.setenv("TNG_PROJECTS", str(tmp_path))
+    weights = []
+    for seed in ([], ["--seed", "5"], ["--seed", "6"]):
+        assert main(["train", "--project", "seeded", "--kind", "classifier", *seed]) == 0, capsys.readouterr()
+        with ProjectStore.open(project) as store:
+            model = store.models("classifier")[-1]
+            assert model.meta["config"]["seed"] == (int(seed[1]) if seed else 0)
+            head = load_classifier(store, model, model.meta["encoder"], (120, 160), runtime=False)
+            weights.append(torch.cat([p.detach().flatten() for p in head.parameters()]))
+    assert not torch.equal(weights[0], weights[1]) and not torch.equal(weights[1], weights[2])

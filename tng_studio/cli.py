@@ -263,9 +263,12 @@ def _train(args: argparse.Namespace) -> int:
     from tng_studio.training_plan import navigation_plan
 
     changes = _changes_option(args.changes)
+    # A training's seed draws its weights' initialisation and the order of its samples.
+    seeded: dict[str, object] = {"config": {"seed": args.seed}} if args.seed is not None else {}
 
     def controller_job(kind: str, name: str) -> tuple[str, dict[str, object]]:
         more: dict[str, object] = {"changes": list(changes)} if changes is not None and kind == "regression" else {}
+        more.update(seeded)
         if args.dagger > 0:
             dagger_kind = "dagger" if kind == "regression" else "detection_dagger"
             return dagger_kind, {"trajectory": name, "backend": args.backend, "settings": {"iterations": args.dagger}, **more}
@@ -283,7 +286,8 @@ def _train(args: argparse.Namespace) -> int:
             needed = navigation_plan(store, (args.controller,))
             for p in needed.jobs:
                 t = p.params.get("trajectory")
-                plan.append(controller_job(p.kind, str(t)) if t else (p.kind, {"backend": args.backend}))
+                seeds = seeded if p.kind in ("classifier", "people") else {}
+                plan.append(controller_job(p.kind, str(t)) if t else (p.kind, {"backend": args.backend, **seeds}))
             for line in needed.blocked:
                 print(f"not trained: {line}")
             if needed.current:
@@ -294,10 +298,10 @@ def _train(args: argparse.Namespace) -> int:
     if args.kind != "navigation":
         # The navigation plan's order: the classifier, then each trajectory's controllers, then the recognisers.
         kinds = list(TRAIN_KINDS) if args.kind == "all" else [args.kind]
-        plan += [("classifier", {"backend": args.backend})] if "classifier" in kinds else []
+        plan += [("classifier", {"backend": args.backend, **seeded})] if "classifier" in kinds else []
         plan += [controller_job(k, n) for n in names for k in kinds if k in ("regression", "detection")]
         plan += [("recogniser", {"backend": args.backend})] if "recogniser" in kinds else []
-        plan += [("people", {"backend": args.backend})] if "people" in kinds else []
+        plan += [("people", {"backend": args.backend, **seeded})] if "people" in kinds else []
     ray = ray_address(args.ray)
     runner = studio_runner(project_path(args.project), ray)
     failed = 0
@@ -491,6 +495,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--changes",
         help="the changes of the building the regression controllers are trained under, seen in the simulator: a comma list "
         "of light, furniture, posters, people, or none (default: the training default, learning.changed_views)",
+    )
+    tr.add_argument(
+        "--seed",
+        type=int,
+        help="the trainings' seed: weights' initialisation and sample order (default: each kind's own, 0); train again with "
+        "another seed to see how much a figure owes to one training (the recognisers are calibrated, not drawn)",
     )
     add_ray_option(tr)
     tr.set_defaults(func=_train)
