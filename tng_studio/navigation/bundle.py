@@ -201,7 +201,7 @@ class NavigationModels:
             if e.at_m is None:
                 raise NavigationError(f"edge {label} has no position along {names[e.src]}; mark it again while driving a pass")
             approach = float(entries[label].get("approach_m", 0.0))
-            edges.append(GraphEdge(names[e.src], names[e.dst], float(e.at_m), float(e.entry_m or 0.0), float(e.turn or 0.0), approach))
+            edges.append(GraphEdge.of(e, names, approach))
         memory = {t.name: _memory(store, encoder.id, t.id, t.name) for t in trajectories}
         people_model = store.current_model("people")
         people = None

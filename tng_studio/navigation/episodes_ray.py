@@ -42,11 +42,7 @@ def longest_first(store: ProjectStore, world: World, specs: Sequence[EpisodeSpec
     short ones for the end, when the other actors have nothing left to do; a pair the graph cannot
     plan fails at once and goes last."""
     names = {t.id: t.name for t in store.trajectories()}
-    edges = [
-        GraphEdge(names[e.src], names[e.dst], float(e.at_m), float(e.entry_m or 0.0), float(e.turn or 0.0), 0.0)
-        for e in store.edges()
-        if e.at_m is not None and e.src in names and e.dst in names
-    ]
+    edges = [GraphEdge.of(e, names) for e in store.edges() if e.at_m is not None and e.src in names and e.dst in names]
 
     def planned_m(spec: EpisodeSpec) -> float:
         start, goal = world.route(spec.start_route), world.route(spec.goal_route)

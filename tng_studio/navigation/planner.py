@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import networkx as nx
 
 from tng_studio.errors import TngError
+from tng_studio.store.records import Edge
 
 
 class PlanError(TngError):
@@ -36,6 +37,13 @@ class GraphEdge:
     entry_m: float  # odometry metres along dst where it is entered
     turn: float  # radians from src's heading to dst's at the switch (0 when unknown)
     approach_m: float = 0.0  # its recogniser is confirmed this many metres before the place (from the recording)
+
+    @classmethod
+    def of(cls, edge: Edge, names: Mapping[int, str], approach_m: float = 0.0) -> GraphEdge:
+        """What planning needs of a stored edge that has a position along its source (``names``:
+        trajectory ids to names); an unknown entry is ``dst``'s start, an unknown turn 0."""
+        assert edge.at_m is not None, "an edge is planned only once it has a position along its source"
+        return cls(names[edge.src], names[edge.dst], float(edge.at_m), float(edge.entry_m or 0.0), float(edge.turn or 0.0), approach_m)
 
 
 @dataclass(frozen=True)
