@@ -142,23 +142,15 @@ def test_click_a_frame_of_l1_and_the_robot_gets_there_with_a_take_over(ui: Studi
     assert float(ui.nav("human")) == pytest.approx(human, abs=0.15), "τ_h kept growing after the hand-back"
     assert studio.loop.state.autopilot in ("driving", "")  # the navigator drives again (or has arrived already)
 
-    inliers: set[str] = set()  # what the readout's recogniser row showed on the way (the goal's, on this leg)
-
-    def ended() -> bool:
-        row = page.locator("#tng-recogniser")
-        if row.count():
-            inliers.add(f"{row.get_attribute('data-inliers')}/{row.get_attribute('data-need')}")
-        return ui.nav("state") in ("arrived", "stopped")
-
-    wait_for(ended, 150, "arrival", every=0.25)
-    # The readout keeps the match that stopped the robot: a starved page may skip every update on the
-    # way, and this one stays.
-    row = page.locator("#tng-recogniser", has_text="fired")
-    row.wait_for()
-    inliers.add(f"{row.get_attribute('data-inliers')}/{row.get_attribute('data-need')}")
-    assert int(row.get_attribute("data-inliers") or 0) >= int(row.get_attribute("data-need") or 1), inliers
+    wait_for(lambda: ui.nav("state") in ("arrived", "stopped"), 150, "arrival", every=0.25)
     took = time.monotonic() - t0
     assert ui.nav("state") == "arrived", page.locator("#tng-nav").inner_text()
+    # The readout keeps the goal recogniser's match that stopped the robot (a starved page may skip
+    # every update on the way; this one stays).
+    row = page.locator("#tng-recogniser", has_text="fired")
+    row.wait_for()
+    matched, need = (int(row.get_attribute(f"data-{a}") or 0) for a in ("inliers", "need"))
+    assert matched >= need > 0, f"the readout's match: {matched} / {need}"
     assert "arrived" in ui.nav("states").split(",")
     assert abs(stop_place() - idle_place) < 1.5, "the Stop button moved when the trip ended"
     page.locator("#tng-nav-say", has_text="arrived").wait_for()  # the state in words
