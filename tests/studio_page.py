@@ -154,6 +154,17 @@ class StudioPage(PageControls):
         self.page.mouse.up()
         return time.monotonic()
 
+    def press(self, name: str) -> None:
+        """A person's click on the button ``name`` where it is now, as soon as it is there: scrolled
+        to by the page itself, then a mouse click at its centre. Playwright's ``click`` (and its
+        ``scroll_into_view_if_needed``) first wait for two animation frames with the button still,
+        which a page starved of CPU (software WebGL) can withhold for a minute while the studio goes on."""
+        button = self.button(name)
+        button.evaluate("el => el.scrollIntoView({block: 'center'})")
+        box = button.bounding_box()
+        assert box is not None, f"button {name!r} is not shown"
+        self.page.mouse.click(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
+
     def tick(self, label: str, checked: bool = True, timeout: float = 10.0) -> None:
         """Click the checkbox ``label`` until the page shows it ``checked``. A click on it can be
         lost: seen in a CI run and in one of three reruns, right after its folder was opened."""

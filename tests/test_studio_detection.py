@@ -5,6 +5,7 @@ The project is the session's ``detection_loops`` (a detector per trajectory), co
 
 from __future__ import annotations
 
+import contextlib
 import shutil
 from collections.abc import Iterator
 from pathlib import Path
@@ -12,7 +13,6 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-from playwright.sync_api import TimeoutError as PlaywrightTimeoutError
 from studio_page import ARTIFACTS, StudioPage, open_page, running_studio, wait_for
 
 from sim.geometry import Polyline
@@ -61,19 +61,18 @@ def test_the_detection_controller_drives_with_its_box_and_pid_error_on_the_camer
     assert ui.camera_pixels().std() > 12, "the camera image is blank"
     ui.screenshot("12-navigate-detection")
     # On a busy machine the robot may reach the goal at any moment, even between seeing the button
-    # enabled and clicking it: then there is nothing to stop. So each click gets a bounded try (one
-    # long enough for Playwright's two still animation frames on a starved page), and the wait ends
-    # when one lands or the page shows the arrival.
+    # enabled and clicking it: then there is nothing to stop. So the wait ends when a click stops the
+    # trip or the trip arrives.
     stop = ui.button("Stop navigating")
 
     def stopped_or_arrived() -> bool:
-        if ui.nav("state") == "arrived":
+        if studio.loop.autopilot is None:
             return True
-        try:
-            stop.click(timeout=15_000)
-        except PlaywrightTimeoutError:
-            return False
-        return True
+        if stop.is_enabled():
+            ui.press("Stop navigating")  # (not click(): a starved page kept it waiting until the trip ended)
+            with contextlib.suppress(AssertionError):
+                wait_for(lambda: studio.loop.autopilot is None, 5, "the trip to end")
+        return studio.loop.autopilot is None
 
     wait_for(stopped_or_arrived, 120, "a click on Stop navigating, or the arrival")
     wait_for(lambda: ui.nav("state") in ("stopped", "arrived"), 120, "the navigation to end")  # as the page shows it: a starved page lags

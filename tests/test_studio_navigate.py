@@ -7,6 +7,7 @@ the Evaluate tab refusing an experiment that does not fit the project and showin
 
 from __future__ import annotations
 
+import contextlib
 import math
 import shutil
 import time
@@ -17,7 +18,6 @@ from typing import Any
 import cv2
 import numpy as np
 import pytest
-from playwright.sync_api import TimeoutError as PlaywrightTimeoutError
 from studio_page import ARTIFACTS, StudioPage, open_page, running_studio, wait_for
 
 from sim.geometry import Polyline
@@ -191,13 +191,14 @@ def test_an_uploaded_goal_image_sends_the_robot_and_stop_navigating_stops_it(ui:
     assert card.count() == 1 and "kitchen-door.jpg" in card.inner_text()
     stop = ui.button("Stop navigating")
 
-    def clicked() -> bool:  # tries of a bounded length: the trip's end would leave the button disabled
+    def clicked() -> bool:
         assert studio.loop.autopilot is not None, f"the trip ended before Stop was clicked: {ui.nav('state')}"
-        try:  # (Playwright waits for two animation frames with the button still: seconds on a starved page)
-            stop.click(timeout=15_000)
-        except PlaywrightTimeoutError:
+        if not stop.is_enabled():  # the page has not yet shown the trip
             return False
-        return True
+        ui.press("Stop navigating")  # (not click(): a starved page kept it waiting until the trip ended)
+        with contextlib.suppress(AssertionError):
+            wait_for(lambda: studio.loop.autopilot is None, 5, "the trip to stop")
+        return studio.loop.autopilot is None
 
     wait_for(clicked, 60, "a click on Stop navigating")
     wait_for(lambda: ui.nav("state") == "stopped", 10, "the page to say stopped")
