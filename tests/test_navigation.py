@@ -26,9 +26,9 @@ from sim.robot import CameraSpec, Command, Observation, Odometry
 from sim.sim import GroundTruth, Sim, SimConfig
 from sim.world import Pose2D, World
 from tng_studio.learning.people import Person
-from tng_studio.learning.recogniser import Decision, FeatureSettings
+from tng_studio.learning.recogniser import Decision, FeatureSettings, RecogniserSettings, describe
 from tng_studio.navigation.bundle import Goal, Memory, NavigationError, check_goal_image, wrapped_gap
-from tng_studio.navigation.episode import LAP_START_LATERAL_M, LAP_START_YAW_DEG, lap_start, one_thread
+from tng_studio.navigation.episode import LAP_START_LATERAL_M, LAP_START_YAW_DEG, lap_start, one_thread, pickable_goal
 from tng_studio.navigation.goal_stop import GoalStopSettings, zero_crossing
 from tng_studio.navigation.localiser import Localiser, LocaliserSettings, PlaceIndex
 from tng_studio.navigation.navigator import Navigator
@@ -121,6 +121,21 @@ def test_laps_start_at_seeded_places_on_straight_stretches(loops: World) -> None
                 assert sim.clearance(pose) >= 0.3
                 for k in (-1.0, 1.0):
                     assert abs(wrap_angle(line.heading_at(s + k) - on.theta)) <= math.radians(10.0)
+
+
+def test_a_goal_view_with_keypoints_only_on_the_floor_is_not_one_an_operator_would_pick(office: World) -> None:
+    """Experiment navigation draws goal pictures an operator could pick. Office T1 at 56 m faces a
+    plain wall: all its keypoints are on the floor tiles and the skirting, below the horizon, which
+    look alike along every corridor. Counted all together they were enough, and such a goal was
+    refused by the recognisers. At 10 m the view shows the corridor's doors and posters."""
+    need = RecogniserSettings().min_inliers
+    line = Polyline.of(office.route("T1").waypoints, True)
+    with Sim(office, SimConfig()) as sim:
+        sim.reset(0)
+        blank, shown = (sim.render(line.pose_at(m), people=False) for m in (56.0, 10.0))
+        assert describe(blank).count >= 2 * need, "the plain wall's view has keypoints enough, on the floor"
+        assert not pickable_goal(blank, sim.camera, need)
+        assert pickable_goal(shown, sim.camera, need)
 
 
 def test_a_robot_that_went_past_its_goal_is_driven_round_again_not_left_standing(office: World) -> None:

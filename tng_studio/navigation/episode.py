@@ -19,8 +19,10 @@ import numpy as np
 import torch
 
 from sim.geometry import Polyline, wrap_angle
+from sim.robot import CameraSpec
 from sim.sim import Sim
 from sim.world import Pose2D
+from tng_studio.learning.recogniser import describe
 from tng_studio.navigation.bundle import NavigationError, NavigationModels
 from tng_studio.navigation.navigator import Navigator
 from tng_studio.navigation.planner import Plan, PlanError
@@ -240,6 +242,18 @@ def on_straight(line: Polyline, s: float) -> bool:
     """The route turns less than 10° within ``LAP_START_STRAIGHT_M`` of ``s`` (closed routes; an open
     route's every place counts): at a corner the route's heading is undefined."""
     return not line.closed or line.straight_at(s, LAP_START_STRAIGHT_M)
+
+
+def pickable_goal(image: np.ndarray, camera: CameraSpec, need: int) -> bool:
+    """Whether an operator would pick ``image`` as a goal picture: it has twice the keypoints a
+    recogniser needs (``need``), and what it needs above the horizon. Below the horizon of a camera
+    that looks about level lies the floor, whose tiles, boards and skirting look alike along every
+    corridor: a view that has keypoints only there (a blank end wall) shows no place, and no
+    recogniser could be calibrated on it."""
+    features = describe(image)
+    height = features.size[1]
+    horizon = height / 2 * (1 + math.tan(math.radians(camera.pitch_deg)) / math.tan(math.radians(camera.vfov_deg) / 2))
+    return features.count >= 2 * need and int((features.points[:, 1] < horizon).sum()) >= need
 
 
 def draw_place(sim: Sim, route: str, rng: np.random.Generator, accept: Callable[[Pose2D], bool] | None = None, tries: int = 50) -> float:

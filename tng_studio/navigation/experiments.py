@@ -7,9 +7,9 @@
   (the paper's on ``office``; any world whose trajectories are its routes, as ``record --all``
   makes them), from a random pose on the source route to a goal image rendered fresh at a random
   pose on the target route, under the "workday" variation (pedestrians). Both poses are on straight stretches,
-  clear of furniture, and the goal's view has the keypoints a recogniser needs twice over, as an
-  operator's pick would (a start at a corner or against a chair was a take-over before the robot
-  moved; a goal facing a blank wall was refused).
+  clear of furniture, and the goal's view is one an operator would pick: the keypoints a recogniser
+  needs twice over, and enough of them above the horizon, off the floor (a start at a corner or
+  against a chair was a take-over before the robot moved; a goal facing a blank wall was refused).
 
 Each run writes ``<project>/runs/<experiment>-<seed>-<time>/``: ``results.json`` (every episode,
 every setting, the seed, the code version), ``report.md`` (tables beside the paper's numbers),
@@ -39,9 +39,9 @@ from sim.topdown import PathOverlay, render_map, save_png
 from sim.variations import apply_variation
 from sim.world import Pose2D, World
 from tng_studio.errors import TngError, UsageError
-from tng_studio.learning.recogniser import RecogniserSettings, describe
+from tng_studio.learning.recogniser import RecogniserSettings
 from tng_studio.navigation.bundle import NavigationError, NavigationModels
-from tng_studio.navigation.episode import EpisodeResult, EpisodeRunner, EpisodeSettings, EpisodeSpec, draw_place, run_episode
+from tng_studio.navigation.episode import EpisodeResult, EpisodeRunner, EpisodeSettings, EpisodeSpec, draw_place, pickable_goal, run_episode
 from tng_studio.navigation.safety import SafetySettings, count_causes, describe_causes
 from tng_studio.navigation.settings import NavigatorSettings
 from tng_studio.store import ProjectStore, validate_project_name
@@ -134,13 +134,12 @@ def _run_navigation(
     if unknown:
         raise NavigationError(f"pairs name {', '.join(unknown)}, not trajectories of {store.name!r} (known: {', '.join(sorted(known))})")
     episodes: list[EpisodeResult] = []
-    # A goal view an operator could pick: twice the keypoints a recogniser needs (a blank wall is refused).
-    min_goal_keypoints = 2 * RecogniserSettings().min_inliers
+    need = RecogniserSettings().min_inliers
 
     with Sim(world, SimConfig()) as sim:
 
         def recognisable(pose: Pose2D) -> bool:
-            return describe(sim.render(pose, people=False)).count >= min_goal_keypoints
+            return pickable_goal(sim.render(pose, people=False), sim.camera, need)
 
         # Starts and goals: random places on straight stretches, clear of furniture (draw_place);
         # goal pictures are taken with nobody in them, as an operator would pick one (episode.py).
