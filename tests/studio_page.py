@@ -165,6 +165,27 @@ class StudioPage(PageControls):
         assert box is not None, f"button {name!r} is not shown"
         self.page.mouse.click(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
 
+    def press_until(self, name: str, done: Callable[[], bool], what: str, timeout: float = 60.0, settle: float = 5.0) -> int:
+        """:meth:`press` ``name`` whenever the page shows it enabled, until ``done()``; each press is
+        given ``settle`` s to take effect before the next. Returns the number of presses (0: ``done``
+        held before the page offered the button). For buttons that stop something the studio is
+        doing: it may end by itself meanwhile, so the caller's ``done`` says what counts."""
+        button, presses = self.button(name), [0]
+
+        def pressed() -> bool:
+            if done():
+                return True
+            if not button.is_enabled():  # the page has not yet shown what the button acts on
+                return False
+            self.press(name)
+            presses[0] += 1
+            with contextlib.suppress(AssertionError):
+                wait_for(done, settle, what)
+            return done()
+
+        wait_for(pressed, timeout, f"{what} (pressing {name!r})")
+        return presses[0]
+
     def tick(self, label: str, checked: bool = True, timeout: float = 10.0) -> None:
         """Click the checkbox ``label`` until the page shows it ``checked``. A click on it can be
         lost: seen in a CI run and in one of three reruns, right after its folder was opened."""

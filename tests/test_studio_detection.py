@@ -5,7 +5,6 @@ The project is the session's ``detection_loops`` (a detector per trajectory), co
 
 from __future__ import annotations
 
-import contextlib
 import shutil
 from collections.abc import Iterator
 from pathlib import Path
@@ -63,16 +62,5 @@ def test_the_detection_controller_drives_with_its_box_and_pid_error_on_the_camer
     # On a busy machine the robot may reach the goal at any moment, even between seeing the button
     # enabled and clicking it: then there is nothing to stop. So the wait ends when a click stops the
     # trip or the trip arrives.
-    stop = ui.button("Stop navigating")
-
-    def stopped_or_arrived() -> bool:
-        if studio.loop.autopilot is None:
-            return True
-        if stop.is_enabled():
-            ui.press("Stop navigating")  # (not click(): a starved page kept it waiting until the trip ended)
-            with contextlib.suppress(AssertionError):
-                wait_for(lambda: studio.loop.autopilot is None, 5, "the trip to end")
-        return studio.loop.autopilot is None
-
-    wait_for(stopped_or_arrived, 120, "a click on Stop navigating, or the arrival")
+    ui.press_until("Stop navigating", lambda: studio.loop.autopilot is None, "the trip to stop or arrive", timeout=120)
     wait_for(lambda: ui.nav("state") in ("stopped", "arrived"), 120, "the navigation to end")  # as the page shows it: a starved page lags

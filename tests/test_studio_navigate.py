@@ -7,7 +7,6 @@ the Evaluate tab refusing an experiment that does not fit the project and showin
 
 from __future__ import annotations
 
-import contextlib
 import math
 import shutil
 import time
@@ -189,18 +188,10 @@ def test_an_uploaded_goal_image_sends_the_robot_and_stop_navigating_stops_it(ui:
     wait_for(lambda: studio.loop.state.command.v > 0.05, 10, "the robot to drive")
     card = ui.page.locator("#tng-gallery button.tng-goal.current")  # the upload joined the gallery, marked as the current goal
     assert card.count() == 1 and "kitchen-door.jpg" in card.inner_text()
-    stop = ui.button("Stop navigating")
-
-    def clicked() -> bool:
-        assert studio.loop.autopilot is not None, f"the trip ended before Stop was clicked: {ui.nav('state')}"
-        if not stop.is_enabled():  # the page has not yet shown the trip
-            return False
-        ui.press("Stop navigating")  # (not click(): a starved page kept it waiting until the trip ended)
-        with contextlib.suppress(AssertionError):
-            wait_for(lambda: studio.loop.autopilot is None, 5, "the trip to stop")
-        return studio.loop.autopilot is None
-
-    wait_for(clicked, 60, "a click on Stop navigating")
+    # press(), not click(): Playwright's click waits for the page to hold the button still for two
+    # frames, which a page starved of CPU withheld until the trip had ended.
+    presses = ui.press_until("Stop navigating", lambda: studio.loop.autopilot is None, "the trip to end")
+    assert presses, f"the trip ended before Stop was clicked: {ui.nav('state')}"
     wait_for(lambda: ui.nav("state") == "stopped", 10, "the page to say stopped")
     ui.page.locator("#tng-nav-say", has_text="stopped by client").wait_for()
     assert studio.loop.autopilot is None and studio.loop.state.autopilot == ""
