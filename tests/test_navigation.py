@@ -269,6 +269,32 @@ def test_navigate_to_a_goal_image_on_a_taught_loop(taught_loops: tuple[Path, str
     assert (tmp_path / "events.jsonl").stat().st_size > 0
 
 
+def test_a_goal_picture_the_classifier_is_unsure_of_is_placed_by_its_keypoints(taught_loops: tuple[Path, str]) -> None:
+    """g says where to look for a goal; the keypoints place it. A picture of a taught place that g
+    gives no trajectory half its belief (a place two routes share, a view unlike its neighbours) is
+    still sent, to where its recorded frames match it; a picture with nothing to match is refused."""
+    from sim.world import load_world
+    from tng_studio.navigation.bundle import NavigationModels
+    from tng_studio.store import ProjectStore
+
+    projects, name = taught_loops
+    with ProjectStore.open(Path(str(projects)) / name) as store:
+        models = NavigationModels.load(store)
+        world = load_world(store.world)
+    route = world.route("L1")
+    with Sim(world, SimConfig()) as sim:
+        sim.reset(0)
+        picture = sim.render(Polyline.of(route.waypoints, route.closed).pose_at(30.0), people=False)
+    sure = models.probabilities(models.encoder.encode(picture[None]))
+    assert max(sure, key=sure.__getitem__) == "L1", sure
+    # g's output held unsure (two trajectories, so the real g always gives one at least half).
+    models.probabilities = lambda encoded: {"L1": 0.4, "L2": 0.35}  # type: ignore[method-assign]
+    goal = models.place_goal(picture)
+    assert goal.vertex == "L1" and abs(wrapped_gap(goal.at_m - 30.0, models.lengths["L1"])) < 1.5, (goal.vertex, goal.at_m)
+    with pytest.raises(NavigationError, match=r"no recorded frame of any trajectory matches it by keypoints \(g's candidates: L1 0.40"):
+        models.place_goal(cv2.GaussianBlur(np.random.default_rng(0).integers(0, 255, picture.shape, np.uint8), (0, 0), 1.0))
+
+
 def test_experiments_write_their_reports(taught_loops: tuple[Path, str], cli: Any) -> None:
     """Both experiment commands, quick, on the taught loops: JSON, Markdown and PNGs in a run folder."""
     projects, name = taught_loops

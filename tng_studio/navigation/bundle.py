@@ -32,7 +32,6 @@ if TYPE_CHECKING:
 
 ControllerKind = Literal["regression", "detection"]
 
-GOAL_MIN_PROBABILITY = 0.5  # g's best probability for a goal image below this: refuse, name the candidates
 GOAL_NEAR_M = (-0.8, 0.2)  # recorded frames this far before/after the goal's place show it (calibration positives)
 GOAL_AWAY_M = 4.0  # frames further than this from the goal's place are elsewhere (negatives)...
 # ...but only those the navigator could see while it looks for the goal: it consults a place's
@@ -266,27 +265,22 @@ class NavigationModels:
     def place_goal(self, image: np.ndarray) -> Goal:
         """Target vertex, place and recogniser for a goal image.
 
-        g names the likely trajectories; where routes share a corridor it may prefer one that only
-        passes near the goal. So every trajectory with ``g >= GOAL_CANDIDATE_PROBABILITY`` (the
-        best always) is searched by keypoints for the recorded frames that show the goal, and the
-        one whose passes show it best (keypoint inliers per pass, 0 for a pass that does not show
-        it; then g) is the target.
+        g says where to look first; the goal image's keypoints place it. Where routes share a
+        corridor g may prefer one that only passes near the goal, and at a place two routes share,
+        or a view unlike the rest of its route, g may be unsure of every trajectory: a picture of a
+        taught place is still one. So every trajectory with ``g >= GOAL_CANDIDATE_PROBABILITY``
+        (the best always) is searched by keypoints for the recorded frames that show the goal, the
+        rest on the frames most like it by features, and the trajectory whose passes show it best
+        (keypoint inliers per pass, 0 for a pass that does not show it; then g) is the target.
 
         Raises:
-            NavigationError: g is unsure (naming the best candidates), or the image cannot be placed
-                on any likely trajectory by keypoints.
+            NavigationError: the image has no keypoints to match, or no recorded frame of any
+                trajectory matches it by keypoints (naming g's candidates).
         """
         check_goal_image(image, self.encoder.input_size)
         encoded = self.encoder.encode(image[None])
         probs = self.probabilities(encoded)
         ranked = sorted(probs.items(), key=lambda kv: -kv[1])
-        first, best = ranked[0]
-        if best < GOAL_MIN_PROBABILITY:
-            top = ", ".join(f"{k} {v:.2f}" for k, v in ranked[:3])
-            raise NavigationError(
-                f"goal image: no trajectory is likely enough (best candidates: {top}; need {GOAL_MIN_PROBABILITY:.2f}); "
-                "pick an image taken on a taught route"
-            )
         try:
             probe = Recogniser.from_images([image])
         except RecogniserError as exc:
@@ -303,9 +297,10 @@ class NavigationModels:
                 found[v] = self._place_goal(probe, v, q, full=False)
         placed = {v: f for v, f in found.items() if f[0]}
         if not placed:
+            top = ", ".join(f"{k} {v:.2f}" for k, v in ranked[:3])
             raise NavigationError(
-                f"goal image: g says {first} ({best:.2f}) but no recorded frame of {', '.join(candidates)} matches it by keypoints; "
-                "pick an image with more texture in view (posters, doors), or teach the route there again"
+                f"goal image: no recorded frame of any trajectory matches it by keypoints (g's candidates: {top}); "
+                "pick an image taken on a taught route with texture in view (posters, doors), or teach the route there again"
             )
 
         def evidence(v: str) -> tuple[float, float]:
