@@ -167,9 +167,10 @@ class StudioPage(PageControls):
 
     def press_until(self, name: str, done: Callable[[], bool], what: str, timeout: float = 60.0, settle: float = 5.0) -> int:
         """:meth:`press` ``name`` whenever the page shows it enabled, until ``done()``; each press is
-        given ``settle`` s to take effect before the next. Returns the number of presses (0: ``done``
-        held before the page offered the button). For buttons that stop something the studio is
-        doing: it may end by itself meanwhile, so the caller's ``done`` says what counts."""
+        given ``settle`` × PATIENCE s to take effect before the next, and all of them ``timeout`` ×
+        PATIENCE s. Returns the number of presses (0: ``done`` held before the page offered the
+        button). For buttons that stop something the studio is doing: it may end by itself
+        meanwhile, so the caller's ``done`` says what counts."""
         button, presses = self.button(name), [0]
 
         def pressed() -> bool:
